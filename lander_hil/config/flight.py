@@ -1,0 +1,271 @@
+"""The flight definition (`flights/*.yaml`): one validated schema for eval, sim, dry runs and real flights.
+
+A flight file says where the pad is and how it moves, where the drone starts, the wind, the
+motion-capture model and body names, the flight volume, the safety thresholds and the controller
+settings.  Every section has safe defaults, so `scenario: spl` alone is a valid file.  A wrong key
+or value is reported with its path in the file and what is allowed there, e.g.::
+
+    flights/x.yaml: pad.path.kind: 'circle' is not allowed; allowed values: 'static', 'linear', ...
+    flights/x.yaml: wind.episode_prob: unknown key; allowed keys here: episode_probability, ...
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+#: The paper's pad speed bound (m/s per axis), Methodology §A.
+PAD_SPEED_LIMIT_MPS = 0.46
+SCENARIOS = ("spl", "lmpl", "cmpl", "ctl")
+#: Directory of the shipped flight files, next to the package in a checkout.
+FLIGHTS_DIR = Path(__file__).resolve().parents[2] / "flights"
+
+
+class FlightConfigError(ValueError):
+    """A flight file that cannot be flown: unreadable, not YAML, or against the schema."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+Range = tuple[float, float]
+
+
+def _ordered(r: Range, what: str) -> Range:
+    lo, hi = r
+    if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
+        raise ValueError(f"{what} must be [low, high] with low <= high, got {list(r)}")
+    return r
+
+
+class PadPathConfig(_Section):
+    """How the pad moves.  Speeds are per axis and capped at the paper's 0.46 m/s."""
+
+    kind: Literal["static", "linear", "curved", "complex3d"] = "static"
+    speed_mps: Range = Field((0.2, 0.46), description="speed drawn uniformly per episode (m/s)")
+    direction_change_interval_s: Range = Field(
+        (2.0, 5.0), description="linear: time between sudden reversals; curved: between turn-rate shifts (s)")
+    turn_rate_radps: Range = Field((0.3, 0.9), description="curved/complex3d: |heading rate| (rad/s)")
+    vertical_amplitude_m: float = Field(0.10, ge=0.0, le=0.5, description="complex3d: z excursion (m)")
+    vertical_period_s: Range = Field((3.0, 6.0), description="complex3d: period of the z motion (s)")
+    area_half_width_m: float = Field(1.5, gt=0.0, le=10.0,
+                                     description="the pad centre stays inside +-this in x and y (m)")
+
+    @field_validator("speed_mps")
+    @classmethod
+    def _speed(cls, v: Range) -> Range:
+        _ordered(v, "speed_mps")
+        if v[0] < 0 or v[1] > PAD_SPEED_LIMIT_MPS:
+            raise ValueError(f"speed_mps must lie in [0, {PAD_SPEED_LIMIT_MPS}] m/s (the paper's bound)")
+        return v
+
+    @field_validator("direction_change_interval_s", "turn_rate_radps", "vertical_period_s")
+    @classmethod
+    def _range(cls, v: Range, info: Any) -> Range:
+        _ordered(v, info.field_name)
+        if v[0] <= 0 and info.field_name != "turn_rate_radps":
+            raise ValueError(f"{info.field_name} must be positive")
+        return v
+
+
+class PadConfig(_Section):
+    """The landing platform: the paper's cube whose top face is the pad."""
+
+    size_m: float = Field(0.5, gt=0.05, le=2.0, description="cube edge (m); its top face is the pad")
+    start_xy_m: tuple[float, float] = (0.0, 0.0)
+    path: PadPathConfig = PadPathConfig()
+
+
+class DroneStartConfig(_Section):
+    """Seeded random start pose of the drone relative to the pad's top centre."""
+
+    height_above_pad_m: Range = (0.8, 1.2)
+    horizontal_distance_m: Range = (0.0, 1.5)
+    yaw_rad: Range = (-0.3, 0.3)
+    start_airborne: bool = Field(
+        True, description="eval/training start hovering at the start pose; flights take off from it")
+
+    @field_validator("height_above_pad_m", "horizontal_distance_m", "yaw_rad")
+    @classmethod
+    def _range(cls, v: Range, info: Any) -> Range:
+        return _ordered(v, info.field_name)
+
+
+class ImpellerConfig(_Section):
+    """CTL's impeller on the pad: a jet blowing up/out of the pad top (see sim/wind.py for the model)."""
+
+    enabled: bool = False
+    peak_force_n: float = Field(0.02, ge=0.0, le=0.2, description="force on the drone at the jet's core (N)")
+    core_radius_m: float = Field(0.15, gt=0.0, le=2.0, description="radius of the jet's core (m)")
+    reach_m: float = Field(0.6, gt=0.0, le=5.0, description="height above the pad where it has decayed (m)")
+    gust_frequency_hz: float = Field(1.5, ge=0.0, le=50.0, description="turbulent fluctuation frequency")
+
+
+class WindConfig(_Section):
+    """The paper's probabilistic external force (eqs. 1-2), plus CTL's impeller."""
+
+    episode_probability: float = Field(0.2, ge=0.0, le=1.0)
+    step_probability: float = Field(0.2, ge=0.0, le=1.0)
+    max_force_n: float = Field(0.005, ge=0.0, le=0.1, description="per world axis (N)")
+    impeller: ImpellerConfig = ImpellerConfig()
+
+
+class MocapConfig(_Section):
+    """Motion capture: body names, rate, and the imperfections the simulated mocap adds."""
+
+    drone_body: str = Field("cf1", min_length=1)
+    pad_body: str = Field("pad", min_length=1)
+    rate_hz: float = Field(100.0, gt=1.0, le=1000.0)
+    position_noise_m: float = Field(0.0005, ge=0.0, le=0.1)
+    orientation_noise_rad: float = Field(0.002, ge=0.0, le=0.5)
+    latency_s: float = Field(0.005, ge=0.0, le=0.5)
+    drop_probability: float = Field(0.0, ge=0.0, le=1.0, description="chance that one frame is lost")
+    dropouts: tuple[tuple[float, float], ...] = Field(
+        (), description="fault injection: [start_s, duration_s] windows with no drone pose at all")
+
+
+class VolumeConfig(_Section):
+    """The flight volume (m, world frame): setpoints are clamped inside it; outside it, the drone lands."""
+
+    min_m: tuple[float, float, float] = (-2.5, -2.5, 0.0)
+    max_m: tuple[float, float, float] = (2.5, 2.5, 2.5)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "VolumeConfig":
+        if any(lo >= hi for lo, hi in zip(self.min_m, self.max_m)):
+            raise ValueError(f"volume min_m {list(self.min_m)} must be below max_m {list(self.max_m)} on every axis")
+        return self
+
+
+class SafetyConfig(_Section):
+    """Thresholds of the safety layer; each decision is logged with its reason."""
+
+    mocap_hold_after_s: float = Field(0.10, gt=0.0, le=5.0, description="stale mocap -> hold position")
+    mocap_land_after_s: float = Field(0.50, gt=0.0, le=10.0, description="-> land on the onboard estimate")
+    mocap_cut_after_s: float = Field(3.0, gt=0.0, le=30.0, description="-> motors off")
+    min_mocap_rate_hz: float = Field(80.0, gt=0.0, le=1000.0, description="preflight: both bodies at least")
+    battery_min_takeoff_v: float = Field(3.7, ge=3.0, le=4.3)
+    battery_land_v: float = Field(3.3, ge=3.0, le=4.2)
+    max_setpoint_speed_mps: float = Field(1.5, gt=0.0, le=5.0, description="setpoint rate limit")
+    link_lost_after_s: float = Field(0.5, gt=0.0, le=5.0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "SafetyConfig":
+        if not self.mocap_hold_after_s < self.mocap_land_after_s < self.mocap_cut_after_s:
+            raise ValueError("mocap_hold_after_s < mocap_land_after_s < mocap_cut_after_s must hold")
+        return self
+
+
+class TrackerConfig(_Section):
+    """The EKF-PID target tracker (the paper's baseline, made honest and strong)."""
+
+    process_noise: float = Field(0.5, gt=0.0, description="white acceleration noise of the pad (m/s^2)")
+    measurement_noise_m: float = Field(0.002, gt=0.0, description="mocap position noise (m)")
+    approach_height_m: float = Field(0.35, gt=0.0, le=3.0, description="height above the pad to line up at (m)")
+    capture_radius_m: float = Field(0.06, gt=0.0, le=0.5, description="horizontal error that allows descent (m)")
+    descent_speed_mps: float = Field(0.35, gt=0.0, le=2.0)
+    lead_time_s: float = Field(0.25, ge=0.0, le=2.0, description="predict the pad this far ahead (s)")
+    touchdown_height_m: float = Field(0.03, gt=0.0, le=0.3, description="cut motors below this over the pad (m)")
+
+
+class PolicyConfig(_Section):
+    """Settings for a learned policy; the action scale and observation bounds come from the model file."""
+
+    model_path: str | None = Field(None, description="default model when --policy gives none")
+    touchdown_height_m: float = Field(0.03, gt=0.0, le=0.3)
+
+
+class ControllerConfig(_Section):
+    tracker: TrackerConfig = TrackerConfig()
+    policy: PolicyConfig = PolicyConfig()
+
+
+class FlightConfig(_Section):
+    """A whole flight or evaluation scenario."""
+
+    name: str = ""
+    description: str = ""
+    scenario: Literal["spl", "lmpl", "cmpl", "ctl", "custom"] = "custom"
+    episode_s: float = Field(20.0, gt=0.0, le=600.0, description="time cap for the landing (s)")
+    control_rate_hz: float = Field(100.0, gt=1.0, le=500.0)
+    firmware_params: str | None = Field(None, description="firmware_params/*.yaml applied before flight")
+    pad: PadConfig = PadConfig()
+    drone: DroneStartConfig = DroneStartConfig()
+    wind: WindConfig = WindConfig()
+    mocap: MocapConfig = MocapConfig()
+    volume: VolumeConfig = VolumeConfig()
+    safety: SafetyConfig = SafetyConfig()
+    controller: ControllerConfig = ControllerConfig()
+
+
+def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:
+    """The schema section that owns the key at `loc` (for listing the allowed keys)."""
+    model: type[BaseModel] = FlightConfig
+    for part in loc:
+        field = model.model_fields.get(part) if isinstance(part, str) else None
+        if field is None or not (isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel)):
+            return model if part == loc[-1] else None
+        model = field.annotation
+    return model
+
+
+def _describe(err: dict[str, Any]) -> str:
+    loc = tuple(err["loc"])
+    where = ".".join(str(p) for p in loc) or "(top level)"
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        owner = _model_at(loc)
+        allowed = ", ".join(owner.model_fields) if owner else "?"
+        return f"{where}: unknown key; allowed keys here: {allowed}"
+    if kind == "literal_error":
+        expected = err.get("ctx", {}).get("expected", "")
+        return f"{where}: {err['input']!r} is not allowed; allowed values: {expected}"
+    msg = err["msg"].removeprefix("Value error, ")
+    return f"{where}: {msg} (got {err.get('input')!r})"
+
+
+def parse_flight(doc: Any, source: str = "<flight>") -> FlightConfig:
+    """Validate an already-loaded YAML document; errors name `source` and each key path."""
+    if doc is None:
+        doc = {}
+    if not isinstance(doc, dict):
+        raise FlightConfigError(f"{source}: a flight file must be a YAML mapping, got {type(doc).__name__}")
+    try:
+        return FlightConfig.model_validate(doc)
+    except ValidationError as exc:
+        lines = [f"{source}: {_describe(e)}" for e in exc.errors()]
+        raise FlightConfigError("\n".join(lines)) from None
+
+
+def resolve_flight_path(name_or_path: str) -> Path:
+    """A path as given, or a shipped scenario by name (`spl` -> flights/spl.yaml)."""
+    p = Path(name_or_path)
+    if p.exists():
+        return p
+    shipped = FLIGHTS_DIR / f"{name_or_path.lower()}.yaml"
+    if shipped.exists():
+        return shipped
+    known = ", ".join(sorted(f.stem for f in FLIGHTS_DIR.glob("*.yaml"))) if FLIGHTS_DIR.exists() else ""
+    raise FlightConfigError(f"no flight file {name_or_path!r}" + (f"; shipped scenarios: {known}" if known else ""))
+
+
+def load_flight(name_or_path: str | Path) -> FlightConfig:
+    """Read and validate a flight file (or a shipped scenario name); raise FlightConfigError."""
+    path = resolve_flight_path(str(name_or_path))
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise FlightConfigError(f"cannot read flight file {path}: {exc.strerror}") from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise FlightConfigError(f"{path}: not valid YAML: {exc}") from None
+    cfg = parse_flight(doc, str(path))
+    if not cfg.name:
+        cfg = cfg.model_copy(update={"name": path.stem})
+    return cfg
