@@ -1,0 +1,283 @@
+"""Velocity and angular-velocity estimates of the drone and the pad from motion-capture poses.
+
+Mocap gives poses only; the observation, the controllers and the touchdown detector need
+velocities.  `BodyEstimator` turns a stream of timestamped poses into a `BodyEstimate`:
+
+* velocity: least-squares slope of position over the samples of the last `window_s` seconds,
+  using the samples' own time stamps, so jitter and dropped frames do not bias it (a plain
+  difference of consecutive frames divides noise by a jittery dt);
+* angular velocity (world frame, rad/s): rotation between the oldest and newest orientation of the
+  window, divided by their time difference;
+* latency: `estimate(now)` extrapolates the position to `now` with the velocity (at most
+  `max_extrapolation_s`), so a controller acts on where the body is, not where it was;
+* duplicate and out-of-order stamps are ignored (counted), non-finite poses and zero-norm
+  quaternions raise `PoseRejected`, and a position jump no body can fly (more than
+  `max_speed_mps` from the previous sample) is flagged and held back until a few consecutive
+  samples confirm the new position (a mislabelled marker set produces single-frame jumps).
+
+Everything is plain Python floats: this runs twice per mocap frame and must stay cheap.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+from lander_hil.core.types import (IDENTITY_QUAT, MocapSample, Pose, PoseRejected, Quat, Vec3,
+                                   euler_from_quat)
+
+__all__ = ["BodyEstimate", "DroneEstimate", "PadEstimate", "BodyEstimator", "StateEstimator",
+           "PoseRejected", "EstimatorStats"]
+
+ZERO3 = Vec3(0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class BodyEstimate:
+    """A body's estimated state at time `t` (s).
+
+    position (m, world), orientation (x, y, z, w), velocity (m/s, world), angular_velocity
+    (rad/s, world frame); `sample_t` is the time of the newest pose it rests on, so
+    `t - sample_t` is how far it was extrapolated; `velocity_valid` is False until two poses
+    close enough in time have been seen (the velocity is then zero).
+    """
+
+    t: float
+    position: Vec3
+    orientation: Quat
+    velocity: Vec3
+    angular_velocity: Vec3
+    sample_t: float
+    velocity_valid: bool = True
+
+    @property
+    def euler(self) -> Vec3:
+        """Roll, pitch, yaw (rad), see core/types.py for the convention."""
+        return euler_from_quat(self.orientation)
+
+    def age(self, now: float) -> float:
+        """Seconds since the newest pose this estimate rests on."""
+        return now - self.sample_t
+
+
+class DroneEstimate(BodyEstimate):
+    """The drone's estimate (its mocap body origin)."""
+
+    __slots__ = ()
+
+
+class PadEstimate(BodyEstimate):
+    """The pad's estimate: the position is the centre of the pad's TOP FACE (its mocap origin)."""
+
+    __slots__ = ()
+
+
+@dataclass(slots=True)
+class EstimatorStats:
+    """Counters a person at the bench wants to see: what the estimator threw away and why."""
+
+    accepted: int = 0
+    duplicates: int = 0
+    out_of_order: int = 0
+    rejected: int = 0
+    jumps: int = 0
+    gaps: int = 0
+
+
+def _quat_mul(a: tuple[float, float, float, float], b: tuple[float, float, float, float]
+              ) -> tuple[float, float, float, float]:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz)
+
+
+def rotation_vector_between(q_from: Quat, q_to: Quat) -> Vec3:
+    """World-frame rotation vector (rad) taking orientation `q_from` to `q_to`."""
+    qx, qy, qz, qw = _quat_mul(q_to, (-q_from[0], -q_from[1], -q_from[2], q_from[3]))
+    if qw < 0.0:  # q and -q are the same rotation: take the short way round
+        qx, qy, qz, qw = -qx, -qy, -qz, -qw
+    s = math.sqrt(qx * qx + qy * qy + qz * qz)
+    if s < 1e-12:
+        return ZERO3
+    angle = 2.0 * math.atan2(s, qw)
+    k = angle / s
+    return Vec3(qx * k, qy * k, qz * k)
+
+
+class BodyEstimator:
+    """Sans-I/O estimator of one rigid body from its mocap poses (see the module docstring)."""
+
+    def __init__(self, *, window_s: float = 0.05, max_samples: int = 8, max_gap_s: float = 0.3,
+                 max_speed_mps: float = 8.0, jump_confirm_samples: int = 3,
+                 max_extrapolation_s: float = 0.1, velocity_smoothing_s: float = 0.02) -> None:
+        if window_s <= 0 or max_samples < 2 or max_gap_s <= 0 or max_speed_mps <= 0:
+            raise ValueError("window_s, max_gap_s, max_speed_mps must be > 0 and max_samples >= 2")
+        self.window_s = window_s
+        self.max_gap_s = max_gap_s
+        self.max_speed_mps = max_speed_mps
+        self.jump_confirm_samples = jump_confirm_samples
+        self.max_extrapolation_s = max_extrapolation_s
+        self.velocity_smoothing_s = velocity_smoothing_s
+        self._history: deque[Pose] = deque(maxlen=max_samples)
+        self._pending_jump: list[Pose] = []
+        self._velocity = ZERO3
+        self._omega = ZERO3
+        self._velocity_valid = False
+        self.stats = EstimatorStats()
+        self.last_jump_m: float = 0.0
+
+    def reset(self) -> None:
+        self._history.clear()
+        self._pending_jump.clear()
+        self._velocity, self._omega, self._velocity_valid = ZERO3, ZERO3, False
+
+    @property
+    def last_pose(self) -> Pose | None:
+        return self._history[-1] if self._history else None
+
+    def add(self, pose: Pose) -> bool:
+        """Take one pose; return True if it was used (False: duplicate, out of order, held jump).
+
+        Raises PoseRejected for a non-finite pose or a zero-norm quaternion.
+        """
+        if not pose.is_finite() or not math.isfinite(pose.t):
+            self.stats.rejected += 1
+            raise PoseRejected(f"non-finite pose at t={pose.t}: {pose.position} {pose.orientation}")
+        q = pose.orientation
+        qn = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        if qn < 1e-6:
+            self.stats.rejected += 1
+            raise PoseRejected(f"zero-norm quaternion at t={pose.t}: {tuple(q)}")
+        if abs(qn - 1.0) > 1e-9:
+            pose = Pose(pose.t, pose.position, Quat(q[0] / qn, q[1] / qn, q[2] / qn, q[3] / qn))
+        last = self._history[-1] if self._history else None
+        if last is not None:
+            if pose.t == last.t:
+                self.stats.duplicates += 1
+                return False
+            if pose.t < last.t:
+                self.stats.out_of_order += 1
+                return False
+            dt = pose.t - last.t
+            if dt > self.max_gap_s:
+                # After a long gap the old samples say nothing about the velocity now.
+                self.stats.gaps += 1
+                self._history.clear()
+                self._pending_jump.clear()
+                self._velocity, self._omega, self._velocity_valid = ZERO3, ZERO3, False
+            else:
+                dist = math.dist(pose.position, last.position)
+                if dist > self.max_speed_mps * dt + 0.02:
+                    return self._held_jump(pose, dist)
+        self._pending_jump.clear()
+        self._accept(pose)
+        return True
+
+    def _held_jump(self, pose: Pose, dist: float) -> bool:
+        """A jump is flagged; it is believed once `jump_confirm_samples` samples agree with it."""
+        if not self._pending_jump:
+            self.stats.jumps += 1
+            self.last_jump_m = dist
+        pend = self._pending_jump
+        if pend:
+            prev = pend[-1]
+            dt = max(pose.t - prev.t, 1e-6)
+            if pose.t <= prev.t or math.dist(pose.position, prev.position) > self.max_speed_mps * dt + 0.02:
+                pend.clear()
+        pend.append(pose)
+        if len(pend) >= self.jump_confirm_samples:
+            confirmed = list(pend)
+            self._history.clear()
+            pend.clear()
+            self._velocity, self._omega, self._velocity_valid = ZERO3, ZERO3, False
+            for p in confirmed:
+                self._accept(p)
+            return True
+        return False
+
+    def _accept(self, pose: Pose) -> None:
+        self.stats.accepted += 1
+        hist = self._history
+        hist.append(pose)
+        t_new = pose.t
+        # samples inside the window (always keep at least the previous one)
+        n = len(hist)
+        start = n - 1
+        while start > 0 and (t_new - hist[start - 1].t <= self.window_s or start == n - 1):
+            start -= 1
+        if start == n - 1:
+            return
+        pts = [hist[i] for i in range(start, n)]
+        m = len(pts)
+        tm = sum(p.t for p in pts) / m
+        stt = 0.0
+        sx = sy = sz = 0.0
+        for p in pts:
+            dtp = p.t - tm
+            stt += dtp * dtp
+            sx += dtp * p.position[0]
+            sy += dtp * p.position[1]
+            sz += dtp * p.position[2]
+        if stt <= 0.0:
+            return
+        v_raw = Vec3(sx / stt, sy / stt, sz / stt)
+        first = pts[0]
+        span = t_new - first.t
+        rv = rotation_vector_between(first.orientation, pose.orientation)
+        w_raw = Vec3(rv[0] / span, rv[1] / span, rv[2] / span)
+        if not self._velocity_valid:
+            self._velocity, self._omega, self._velocity_valid = v_raw, w_raw, True
+            return
+        dt = t_new - hist[-2].t
+        a = dt / (dt + self.velocity_smoothing_s) if self.velocity_smoothing_s > 0 else 1.0
+        v, w = self._velocity, self._omega
+        self._velocity = Vec3(v[0] + a * (v_raw[0] - v[0]), v[1] + a * (v_raw[1] - v[1]),
+                              v[2] + a * (v_raw[2] - v[2]))
+        self._omega = Vec3(w[0] + a * (w_raw[0] - w[0]), w[1] + a * (w_raw[1] - w[1]),
+                           w[2] + a * (w_raw[2] - w[2]))
+
+    def estimate(self, now: float, kind: type[BodyEstimate] = BodyEstimate) -> BodyEstimate | None:
+        """The state at `now` (position extrapolated by the velocity), or None before any pose."""
+        if not self._history:
+            return None
+        last = self._history[-1]
+        lead = min(max(now - last.t, 0.0), self.max_extrapolation_s)
+        v = self._velocity
+        p = last.position
+        pos = Vec3(p[0] + v[0] * lead, p[1] + v[1] * lead, p[2] + v[2] * lead) if lead > 0 else p
+        return kind(now, pos, last.orientation, v, self._omega, last.t, self._velocity_valid)
+
+
+class StateEstimator:
+    """The drone's and the pad's estimators, fed by MocapSamples addressed by body name."""
+
+    def __init__(self, drone_body: str, pad_body: str, **options: float) -> None:
+        self.drone_body, self.pad_body = drone_body, pad_body
+        self.drone = BodyEstimator(**options)  # type: ignore[arg-type]
+        self.pad = BodyEstimator(**options)  # type: ignore[arg-type]
+
+    def on_mocap(self, sample: MocapSample) -> bool:
+        """Route a sample to its body; False if the body is unknown or the pose was not used.
+
+        Raises PoseRejected for an unusable pose (the caller logs it as an event).
+        """
+        if sample.body == self.drone_body:
+            return self.drone.add(sample.pose)
+        if sample.body == self.pad_body:
+            return self.pad.add(sample.pose)
+        return False
+
+    def drone_estimate(self, now: float) -> DroneEstimate | None:
+        return self.drone.estimate(now, DroneEstimate)  # type: ignore[return-value]
+
+    def pad_estimate(self, now: float) -> PadEstimate | None:
+        return self.pad.estimate(now, PadEstimate)  # type: ignore[return-value]
+
+
+def hold_estimate(position: Vec3, t: float) -> DroneEstimate:
+    """A still estimate at `position` (for tests and the onboard-estimate fallback)."""
+    return DroneEstimate(t, position, IDENTITY_QUAT, ZERO3, ZERO3, t, True)

@@ -1,0 +1,104 @@
+"""The Lander.AI observation: one builder shared by eval, training and the flight service.
+
+The paper (Methodology, "Lander.AI Agent Architecture") observes
+``o_t = [theta, v, omega, d, dv]``: attitude (roll, pitch, yaw), the drone's linear velocity, its
+angular velocity, the relative pad position and the relative pad velocity, "clipped and
+normalized to a range of -1 to 1".  Here, exactly:
+
+====  =================  ==========================================  ===========
+idx   name               quantity (world frame)                      bound
+====  =================  ==========================================  ===========
+0-2   roll, pitch, yaw   drone attitude (rad), ZYX, core/types.py    pi
+3-5   vx, vy, vz         drone velocity (m/s)                        3, 3, 2
+6-8   wx, wy, wz         drone angular velocity (rad/s)              2 pi
+9-11  dx, dy, dz         pad top-face centre - drone position (m)    3, 3, 2
+12-14 dvx, dvy, dvz      pad velocity - drone velocity (m/s)         3.5, 3.5, 2.5
+====  =================  ==========================================  ===========
+
+Each entry is clipped to +-bound and divided by it.  Where the bounds come from:
+
+* angles +-pi and velocity 3 m/s (xy), 2 m/s (z): the paper's stated drone ranges (Methodology §A).
+* angular velocity 2 pi rad/s (one turn per second): a Crazyflie landing under the stock PID,
+  whose attitude is limited to 20 deg, corrects at well under that; a larger rate only happens in a
+  tumble, where saturation loses nothing a landing policy can use.
+* relative position 3 m (xy), 2 m (z): the drone starts up to ~1.5 m from a pad that itself
+  stays within +-1.5 m (flights/*.yaml), so 3 m spans the worst case; vertically it starts
+  0.8-1.2 m above the pad and the flight volume is 2.5 m high.
+* relative velocity: drone bound plus the pad's 0.46 m/s bound (config.flight.PAD_SPEED_LIMIT_MPS),
+  rounded up: 3.5 m/s (xy), 2.5 m/s (z).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from lander_hil.core.estimator import DroneEstimate, PadEstimate
+from lander_hil.core.types import euler_from_quat
+
+__all__ = ["OBSERVATION_LAYOUT", "OBSERVATION_BOUNDS", "OBSERVATION_SIZE", "build_observation",
+           "observation_from_arrays", "denormalise"]
+
+#: Names of the 15 entries, in order (the policy file's metadata stores and checks this).
+OBSERVATION_LAYOUT: tuple[str, ...] = (
+    "roll", "pitch", "yaw",
+    "vx", "vy", "vz",
+    "wx", "wy", "wz",
+    "dx", "dy", "dz",
+    "dvx", "dvy", "dvz",
+)
+OBSERVATION_SIZE = len(OBSERVATION_LAYOUT)
+
+_ANGLE = math.pi
+_OMEGA = 2.0 * math.pi
+#: Clip bound of each entry in its unit (rad, m/s, rad/s, m); see the module docstring.
+OBSERVATION_BOUNDS: np.ndarray = np.array(
+    [_ANGLE, _ANGLE, _ANGLE,
+     3.0, 3.0, 2.0,
+     _OMEGA, _OMEGA, _OMEGA,
+     3.0, 3.0, 2.0,
+     3.5, 3.5, 2.5], dtype=np.float64)
+OBSERVATION_BOUNDS.setflags(write=False)
+_INV_BOUNDS = 1.0 / OBSERVATION_BOUNDS
+
+
+def observation_from_arrays(euler_rad: np.ndarray, velocity: np.ndarray, omega: np.ndarray,
+                            rel_position: np.ndarray, rel_velocity: np.ndarray) -> np.ndarray:
+    """Normalise raw quantities (see the layout) into the (15,) float32 observation in [-1, 1].
+
+    For callers that already hold arrays (vectorised training).  Non-finite input raises
+    ValueError: a NaN must never reach a policy as a silent number.
+    """
+    raw = np.concatenate([np.asarray(euler_rad, float).ravel(), np.asarray(velocity, float).ravel(),
+                          np.asarray(omega, float).ravel(), np.asarray(rel_position, float).ravel(),
+                          np.asarray(rel_velocity, float).ravel()])
+    if raw.shape != (OBSERVATION_SIZE,):
+        raise ValueError(f"observation needs 5 groups of 3 values, got {raw.shape[0]} values")
+    if not np.all(np.isfinite(raw)):
+        bad = [OBSERVATION_LAYOUT[i] for i in np.flatnonzero(~np.isfinite(raw))]
+        raise ValueError(f"non-finite observation entries: {', '.join(bad)}")
+    return np.clip(raw * _INV_BOUNDS, -1.0, 1.0).astype(np.float32)
+
+
+def build_observation(drone: DroneEstimate, pad: PadEstimate) -> np.ndarray:
+    """The paper's normalised observation (15 float32 in [-1, 1]) from the two estimates."""
+    dp, pp = drone.position, pad.position
+    dv, pv = drone.velocity, pad.velocity
+    w = drone.angular_velocity
+    roll, pitch, yaw = euler_from_quat(drone.orientation)
+    raw = (roll, pitch, yaw, dv[0], dv[1], dv[2], w[0], w[1], w[2],
+           pp[0] - dp[0], pp[1] - dp[1], pp[2] - dp[2],
+           pv[0] - dv[0], pv[1] - dv[1], pv[2] - dv[2])
+    arr = np.array(raw, dtype=np.float64)
+    if not np.all(np.isfinite(arr)):
+        bad = [OBSERVATION_LAYOUT[i] for i in np.flatnonzero(~np.isfinite(arr))]
+        raise ValueError(f"non-finite observation entries: {', '.join(bad)}")
+    arr *= _INV_BOUNDS
+    np.clip(arr, -1.0, 1.0, out=arr)
+    return arr.astype(np.float32)
+
+
+def denormalise(observation: np.ndarray) -> np.ndarray:
+    """Back to physical units (saturated entries stay at their bound): for logs and plots."""
+    return np.asarray(observation, dtype=np.float64) * OBSERVATION_BOUNDS
