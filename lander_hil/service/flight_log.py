@@ -1,0 +1,335 @@
+"""The flight log: everything a flight saw and decided, written as it goes, readable with common tools.
+
+A flight log is one folder (by default `flight_logs/<YYYYmmdd-HHMMSS>-<flight name>/`)::
+
+    meta.json         written first: flight name, command line, software versions, clock origin
+    mocap.csv         t, body, x, y, z, qx, qy, qz, qw, received_at, source_time
+    estimate.csv      t, then the drone/pad estimate fields (position m, velocity m/s, ...)
+    observation.csv   t, o0 .. o14   (the normalised observation the controller saw)
+    action.csv        t, a0 .. a2    (policy output in [-1, 1]; the tracker logs its velocity command)
+    setpoint.csv      t, x, y, z, yaw, stop     (what went to the drone: m, rad, 1 = motors off)
+    telemetry.csv     t, name, value            (onboard log values: pm.vbat, stateEstimate.x, ...)
+    timing.csv        t, period_s, latency_s, compute_s, drone_age_s, pad_age_s
+    events.jsonl      one JSON object a line: {"t", "kind", "reason", "data"} (every decision)
+    summary.json      written at the end: outcome, landing metrics, timing figures
+    flight.rrd        the rerun recording (see service/viewer.py)
+
+Times: `t` is seconds since the log was opened, on the monotonic clock; `meta.json` holds that
+origin as `t0_monotonic_s` (and the wall clock `started_at`), so every row maps back to
+`time.monotonic()`.  `received_at` in mocap.csv is on the same relative scale; `source_time` is the
+mocap system's own stamp (its clock, blank when it has none).
+
+Durability: rows are buffered and flushed to the OS at least every `FLUSH_INTERVAL_S` (the owner
+calls `flush_if_due(now)` every control tick; every write checks too), so a process killed with
+SIGKILL leaves a log that reads back to within 0.5 s of the kill.  A row cut in half by a kill is
+dropped by the reader, which marks the log `complete=False` when `summary.json` is missing.
+
+CSV opens in pandas (`pd.read_csv`), MATLAB, spreadsheets and PlotJuggler; events.jsonl in `jq` or
+`pd.read_json(..., lines=True)`.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+#: Longest time (s) a written row may stay in the process's buffers.
+FLUSH_INTERVAL_S = 0.25
+
+META_FILE = "meta.json"
+SUMMARY_FILE = "summary.json"
+EVENTS_FILE = "events.jsonl"
+RRD_FILE = "flight.rrd"
+
+#: The CSV streams and their leading columns; a stream may add columns on its first row
+#: (estimate, observation and action depend on the controller), then its header is fixed.
+STREAM_COLUMNS: dict[str, tuple[str, ...]] = {
+    "mocap": ("t", "body", "x", "y", "z", "qx", "qy", "qz", "qw", "received_at", "source_time"),
+    "estimate": ("t",),
+    "observation": ("t",),
+    "action": ("t",),
+    "setpoint": ("t", "x", "y", "z", "yaw", "stop"),
+    "telemetry": ("t", "name", "value"),
+    "timing": ("t", "period_s", "latency_s", "compute_s", "drone_age_s", "pad_age_s"),
+}
+
+
+class FlightLogError(ValueError):
+    """A folder that is not a readable flight log."""
+
+
+def _json_default(obj: Any) -> Any:
+    """Make numpy scalars/arrays, tuples and dataclass-ish values JSON-serialisable."""
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    if hasattr(obj, "_asdict"):
+        return obj._asdict()
+    if hasattr(obj, "__dataclass_fields__"):
+        return {k: getattr(obj, k) for k in obj.__dataclass_fields__}
+    if hasattr(obj, "model_dump"):
+        return obj.model_dump(mode="json")
+    return str(obj)
+
+
+def _finite_or_none(v: Any) -> Any:
+    """JSON has no NaN/Inf: write them as null (a non-finite controller output is an event, not a crash)."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _finite_or_none(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite_or_none(x) for x in v]
+    return v
+
+
+def dumps(obj: Any) -> str:
+    """One-line JSON as the log writes it."""
+    return json.dumps(_finite_or_none(json.loads(json.dumps(obj, default=_json_default, allow_nan=True))),
+                      allow_nan=False, separators=(",", ":"))
+
+
+def new_log_dir(root: str | Path, flight_name: str, wall_time: float | None = None) -> Path:
+    """A fresh folder `<root>/<YYYYmmdd-HHMMSS>-<name>` (suffixed -2, -3 ... if taken)."""
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(wall_time))
+    safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in flight_name) or "flight"
+    base = Path(root) / f"{stamp}-{safe}"
+    path, n = base, 1
+    while path.exists():
+        n += 1
+        path = base.with_name(f"{base.name}-{n}")
+    return path
+
+
+class FlightLogWriter:
+    """Appends rows to the flight log folder; never blocks the control loop for long.
+
+    Not thread-safe: one owner (the service's event loop) writes.  `now` arguments are
+    `time.monotonic()` seconds; rows store `t = now - t0`.
+    """
+
+    def __init__(self, folder: str | Path, meta: Mapping[str, Any], *, t0: float | None = None,
+                 flush_interval_s: float = FLUSH_INTERVAL_S) -> None:
+        self.folder = Path(folder)
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise FlightLogError(f"cannot create flight log folder {self.folder}: {exc.strerror}") from None
+        self.t0 = time.monotonic() if t0 is None else t0
+        self.flush_interval_s = flush_interval_s
+        self._files: dict[str, io.TextIOWrapper] = {}
+        self._writers: dict[str, Any] = {}
+        self._columns: dict[str, tuple[str, ...]] = {}
+        self._last_flush = self.t0
+        self._closed = False
+        self.rows_written = 0
+        full_meta = {"format": "lander-hil flight log", "format_version": 1,
+                     "t0_monotonic_s": self.t0, "started_at": time.time(),
+                     "streams": {k: list(v) for k, v in STREAM_COLUMNS.items()}, **dict(meta)}
+        (self.folder / META_FILE).write_text(dumps(full_meta) + "\n", encoding="utf-8")
+        self._events = open(self.folder / EVENTS_FILE, "a", encoding="utf-8", buffering=1 << 16)
+
+    def rel(self, now: float) -> float:
+        """Seconds since the log was opened."""
+        return now - self.t0
+
+    def _open_stream(self, stream: str, row: Mapping[str, Any]) -> None:
+        lead = STREAM_COLUMNS.get(stream)
+        if lead is None:
+            raise ValueError(f"unknown flight-log stream {stream!r}; known: {', '.join(STREAM_COLUMNS)}")
+        extra = tuple(k for k in row if k not in lead)
+        cols = lead + extra
+        fh = open(self.folder / f"{stream}.csv", "a", encoding="utf-8", newline="", buffering=1 << 16)
+        writer = csv.writer(fh, lineterminator="\n")
+        writer.writerow(cols)
+        self._files[stream], self._writers[stream], self._columns[stream] = fh, writer, cols
+
+    def write(self, stream: str, now: float, **values: Any) -> None:
+        """Append one row to a CSV stream; `values` are that stream's columns (blank if left out)."""
+        if self._closed:
+            return
+        row = {"t": round(now - self.t0, 6), **values}
+        if stream not in self._writers:
+            self._open_stream(stream, row)
+        cols = self._columns[stream]
+        unknown = [k for k in row if k not in cols]
+        if unknown:
+            raise ValueError(f"flight-log stream {stream!r} has columns {cols}; got unknown {unknown}")
+        self._writers[stream].writerow(["" if row.get(c) is None else row[c] for c in cols])
+        self.rows_written += 1
+        self.flush_if_due(now)
+
+    def write_vector(self, stream: str, now: float, prefix: str, values: Iterable[float]) -> None:
+        """Append a vector (observation o0.., action a0..) as one row."""
+        self.write(stream, now, **{f"{prefix}{i}": float(v) for i, v in enumerate(values)})
+
+    def event(self, now: float, kind: str, reason: str = "", data: Mapping[str, Any] | None = None) -> None:
+        """Append one event line (a safety decision, a mission transition, an operator action)."""
+        if self._closed:
+            return
+        self._events.write(dumps({"t": round(now - self.t0, 6), "kind": kind, "reason": reason,
+                                  "data": dict(data or {})}) + "\n")
+        self.flush_if_due(now)
+
+    def flush_if_due(self, now: float) -> None:
+        """Flush every stream if the last flush is older than the flush interval."""
+        if now - self._last_flush >= self.flush_interval_s:
+            self.flush(now)
+
+    def flush(self, now: float | None = None) -> None:
+        """Hand every buffered row to the OS (survives the process being killed)."""
+        for fh in self._files.values():
+            fh.flush()
+        self._events.flush()
+        self._last_flush = time.monotonic() if now is None else now
+
+    def write_summary(self, summary: Mapping[str, Any]) -> Path:
+        """Write summary.json atomically (a reader never sees half of it)."""
+        path = self.folder / SUMMARY_FILE
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(_finite_or_none(json.loads(json.dumps(summary, default=_json_default))),
+                                  indent=2) + "\n", encoding="utf-8")
+        os.replace(tmp, path)
+        return path
+
+    def close(self) -> None:
+        """Flush and close every file; later writes are ignored."""
+        if self._closed:
+            return
+        self.flush()
+        for fh in self._files.values():
+            fh.close()
+        self._events.close()
+        self._closed = True
+
+    def __enter__(self) -> "FlightLogWriter":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# ----------------------------------------------------------------------------------------- reader
+
+def _parse_cell(text: str) -> Any:
+    if text == "":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+@dataclass
+class FlightLog:
+    """A flight log read back: rows per stream (dicts), events, meta and summary."""
+
+    folder: Path
+    meta: dict[str, Any]
+    streams: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    summary: dict[str, Any] | None = None
+    dropped_partial_rows: int = 0
+
+    @property
+    def complete(self) -> bool:
+        """True when the flight ended normally (its summary was written)."""
+        return self.summary is not None
+
+    @property
+    def t0_monotonic_s(self) -> float:
+        return float(self.meta.get("t0_monotonic_s", 0.0))
+
+    def rows(self, stream: str) -> list[dict[str, Any]]:
+        return self.streams.get(stream, [])
+
+    def column(self, stream: str, name: str, *, where: Mapping[str, Any] | None = None) -> list[Any]:
+        """One column of a stream, optionally only rows whose fields equal `where`."""
+        out = []
+        for r in self.rows(stream):
+            if where and any(r.get(k) != v for k, v in where.items()):
+                continue
+            out.append(r.get(name))
+        return out
+
+    def last_t(self) -> float:
+        """Latest `t` (s since start) in any stream or event: how far the log reaches."""
+        ts = [rows[-1]["t"] for rows in self.streams.values() if rows and rows[-1].get("t") is not None]
+        if self.events:
+            ts.append(self.events[-1]["t"])
+        return max(ts) if ts else 0.0
+
+    def event_kinds(self) -> list[str]:
+        return [e["kind"] for e in self.events]
+
+
+def _read_csv(path: Path) -> tuple[list[dict[str, Any]], int]:
+    """Rows of one stream; a last line cut by a kill (missing its newline or cells) is dropped."""
+    text = path.read_text(encoding="utf-8", errors="replace")
+    dropped = 0
+    if text and not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]
+        dropped += 1
+    lines = list(csv.reader(io.StringIO(text)))
+    if not lines:
+        return [], dropped
+    header, rows = lines[0], []
+    for cells in lines[1:]:
+        if len(cells) != len(header):
+            dropped += 1
+            continue
+        rows.append({h: _parse_cell(c) for h, c in zip(header, cells)})
+    return rows, dropped
+
+
+def read_flight_log(folder: str | Path) -> FlightLog:
+    """Read a flight log folder (complete, or cut short by a crash) for replay and tests."""
+    folder = Path(folder)
+    meta_path = folder / META_FILE
+    if not meta_path.is_file():
+        raise FlightLogError(f"{folder} is not a flight log: it has no {META_FILE}")
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise FlightLogError(f"{meta_path}: not valid JSON: {exc}") from None
+    log = FlightLog(folder=folder, meta=meta)
+    for stream in STREAM_COLUMNS:
+        p = folder / f"{stream}.csv"
+        if p.is_file():
+            rows, dropped = _read_csv(p)
+            log.streams[stream] = rows
+            log.dropped_partial_rows += dropped
+    ev = folder / EVENTS_FILE
+    if ev.is_file():
+        for line in ev.read_text(encoding="utf-8", errors="replace").splitlines():
+            try:
+                log.events.append(json.loads(line))
+            except json.JSONDecodeError:
+                log.dropped_partial_rows += 1
+    sp = folder / SUMMARY_FILE
+    if sp.is_file():
+        try:
+            log.summary = json.loads(sp.read_text(encoding="utf-8"))
+        except json.JSONDecodeError:
+            log.summary = None
+    return log
+
+
+def find_latest_log(root: str | Path) -> Path | None:
+    """The newest flight log folder under `root` (for `replay` without an exact folder)."""
+    root = Path(root)
+    if not root.is_dir():
+        return None
+    logs = sorted((p for p in root.iterdir() if (p / META_FILE).is_file()), key=lambda p: p.stat().st_mtime)
+    return logs[-1] if logs else None
+
+
+def rows_to_columns(rows: Sequence[Mapping[str, Any]], names: Sequence[str]) -> dict[str, list[Any]]:
+    """Transpose rows to columns (for plotting)."""
+    return {n: [r.get(n) for r in rows] for n in names}
