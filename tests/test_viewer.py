@@ -1,0 +1,51 @@
+"""rerun traces: what a flight logs to rerun is in the saved recording (never spawns a viewer)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from lander_hil.service.viewer import FlightViewer, event_level, read_recording
+
+
+def test_recording_holds_scene_series_and_events(tmp_path: Path) -> None:
+    rrd = tmp_path / "flight.rrd"
+    v = FlightViewer(rrd_path=rrd, recording_name="test flight")
+    v.scene(volume_min_m=(-2, -2, 0), volume_max_m=(2, 2, 2), pad_size_m=0.5)
+    for i in range(100):
+        t = i * 0.01
+        v.pose(t, "drone", (0.01 * i, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0))
+        v.pose(t, "pad", (0.0, 0.002 * i, 0.5), (0.0, 0.0, 0.0, 1.0))
+        v.setpoint(t, 0.5, 0.0, 0.8, 0.0)
+        v.vector(t, "observation", [0.1] * 15, "o")
+        v.vector(t, "action", [0.0, -0.5, 1.0], "a")
+        v.velocities(t, (1.0, 0.0, 0.0), (0.0, 0.2, 0.0))
+        v.timing(t, latency_s=0.0004, period_s=0.01)
+        v.telemetry(t, "pm.vbat", 4.0 - i * 0.001)
+    v.event(0.5, "safety.hold", "mocap stale for 0.11 s")
+    v.close()
+
+    back = read_recording(rrd)
+    texts = [r["TextLog:text"] for r in back["events"]]
+    assert texts == ["safety.hold: mocap stale for 0.11 s"]
+    assert back["events"][0]["TextLog:level"] == "WARN" and back["events"][0]["t"] == pytest.approx(0.5)
+    battery = back["series/telemetry/pm.vbat"]
+    assert len(battery) == 100 and battery[-1]["Scalars:scalars"] == pytest.approx(3.901)
+    assert back["series/timing/latency_ms"][0]["Scalars:scalars"] == pytest.approx(0.4)
+    assert len(back["series/observation/o14"]) == 100
+    assert back["series/action/a1"][0]["Scalars:scalars"] == -0.5
+    assert back["series/velocity/pad_vy"][0]["Scalars:scalars"] == pytest.approx(0.2)
+    # the 3-D scene: the last drone pose is where the drone was, and a trajectory was drawn
+    drone = back["world/drone"]
+    assert drone[-1]["Transform3D:translation"] == pytest.approx([0.98, 0.0, 1.0], abs=0.03)
+    assert back["world/trajectory/drone"]
+    assert back["world/setpoint"][0]["Points3D:positions"] == pytest.approx([0.5, 0.0, 0.8])
+    assert back["world/volume"][0]["t"] is None  # static
+    assert back["world/events"][0]["Points3D:labels"] == "safety.hold"
+
+
+def test_event_levels_follow_severity() -> None:
+    assert event_level("safety.land") == "WARN"
+    assert event_level("emergency_stop") == "CRITICAL"
+    assert event_level("mission.takeoff") == "INFO"
