@@ -33,9 +33,12 @@ def test_recording_holds_scene_series_and_events(tmp_path: Path) -> None:
     battery = back["series/telemetry/pm.vbat"]
     assert len(battery) == 100 and battery[-1]["Scalars:scalars"] == pytest.approx(3.901)
     assert back["series/timing/latency_ms"][0]["Scalars:scalars"] == pytest.approx(0.4)
-    assert len(back["series/observation/o14"]) == 100
-    assert back["series/action/a1"][0]["Scalars:scalars"] == -0.5
-    assert back["series/velocity/pad_vy"][0]["Scalars:scalars"] == pytest.approx(0.2)
+    obs = [r for r in back["series/observation"] if r["t"] is not None]
+    assert len(obs) == 100 and obs[0]["Scalars:scalars"] == pytest.approx([0.1] * 15)
+    names = [r for r in back["series/observation"] if r["t"] is None][0]["SeriesLines:names"]
+    assert names[0] == "o0" and names[14] == "o14"
+    assert back["series/action"][-1]["Scalars:scalars"] == [0.0, -0.5, 1.0]
+    assert back["series/velocity/pad"][-1]["Scalars:scalars"] == pytest.approx([0.0, 0.2, 0.0])
     # the 3-D scene: the last drone pose is where the drone was, and a trajectory was drawn
     drone = back["world/drone"]
     assert drone[-1]["Transform3D:translation"] == pytest.approx([0.98, 0.0, 1.0], abs=0.03)

@@ -11,11 +11,15 @@ Entity layout (timeline `flight_time`, seconds since the flight log was opened):
     world/trajectory/{drone,pad} LineStrips3D: the last TRAIL_S seconds of each body (10 Hz)
     world/setpoint               Points3D: the position setpoint sent to the drone
     world/events                 Points3D labelled with the event kind, at the drone's position
-    series/observation/o0..o14   Scalars
-    series/action/a0..a2         Scalars
-    series/velocity/{drone,pad}_{vx,vy,vz}   Scalars (m/s, from the estimator)
-    series/timing/{latency_ms,period_ms,compute_ms,drone_age_ms,pad_age_ms}
+    series/observation           Scalars, 15 series named o0..o14
+    series/action                Scalars, a0..a2
+    series/setpoint              Scalars x, y, z (m), yaw (rad)
+    series/velocity/{drone,pad}  Scalars vx, vy, vz (m/s, from the estimator)
+    series/timing/<name>_ms      Scalars: latency_ms, period_ms, compute_ms, drone_age_ms, ...
     series/telemetry/<log name>  Scalars (battery: series/telemetry/pm.vbat)
+
+Each multi-series entity logs one batch per time step (one rerun call, not one per value: at
+100 Hz that matters), its series names logged once as a static SeriesLines.
     events                       TextLog: every decision with its reason
 
 `read_recording` reads an .rrd back (rerun.chunk.RrdReader): the tests and `replay` use it.
@@ -84,6 +88,7 @@ class FlightViewer:
         self._trail_last_t: dict[str, float] = {}
         self._scene_last_t: dict[str, float] = {}
         self._last_drone: tuple[float, float, float] | None = None
+        self._named: set[str] = set()
         self._closed = False
 
     # -------------------------------------------------------------------------------- static
@@ -157,24 +162,34 @@ class FlightViewer:
                 self._scene_last_t["setpoint"] = t
                 self.rec.log("world/setpoint", rr.Points3D([[x, y, z]], colors=[_COLOURS["setpoint"]],
                                                            radii=[0.015]))
-        self._scalars("series/setpoint", {"x": x, "y": y, "z": z, "yaw": yaw})
+        self._batch("series/setpoint", ("x", "y", "z", "yaw"), (x, y, z, yaw))
 
     def _scalars(self, prefix: str, values: dict[str, float | None]) -> None:
+        """One entity per value (for series that come and go independently)."""
         rr = self._rr
         for name, v in values.items():
             if v is not None:
                 self.rec.log(f"{prefix}/{name}", rr.Scalars(float(v)))
 
+    def _batch(self, entity: str, names: Sequence[str], values: Sequence[float]) -> None:
+        """Several series in one entity and one call; names are sent once (static)."""
+        rr = self._rr
+        if entity not in self._named:
+            self._named.add(entity)
+            self.rec.log(entity, rr.SeriesLines(names=list(names)), static=True)
+        self.rec.log(entity, rr.Scalars([float(v) for v in values]))
+
     def vector(self, t: float, kind: str, values: Iterable[float], prefix: str) -> None:
         """An observation (kind='observation', prefix 'o') or action (kind='action', prefix 'a')."""
         self._time(t)
-        self._scalars(f"series/{kind}", {f"{prefix}{i}": float(v) for i, v in enumerate(values)})
+        vals = [float(v) for v in values]
+        self._batch(f"series/{kind}", [f"{prefix}{i}" for i in range(len(vals))], vals)
 
     def velocities(self, t: float, drone_v: Sequence[float] | None, pad_v: Sequence[float] | None) -> None:
         self._time(t)
         for who, v in (("drone", drone_v), ("pad", pad_v)):
             if v is not None:
-                self._scalars("series/velocity", {f"{who}_v{a}": float(c) for a, c in zip("xyz", v)})
+                self._batch(f"series/velocity/{who}", ("vx", "vy", "vz"), v)
 
     def timing(self, t: float, **values_s: float | None) -> None:
         """Timing figures given in seconds (latency_s=...), plotted in milliseconds."""
@@ -213,7 +228,8 @@ def read_recording(path: str | Path) -> dict[str, list[dict[str, Any]]]:
     """Rows of an .rrd per entity path (leading '/' removed): {'events': [{'t': s, 'TextLog:text': ...}]}.
 
     Only the `flight_time` timeline is kept (as `t`, seconds); static rows have `t` None.
-    Each component column holds the first value of its batch (one scalar, one text, one point).
+    A component column holds its batch as a list, or the value itself when the batch has one
+    (one scalar, one text, one point).
     """
     from rerun.chunk import RrdReader
 
@@ -232,7 +248,7 @@ def read_recording(path: str | Path) -> dict[str, list[dict[str, Any]]]:
             row: dict[str, Any] = {"t": times[i] if times else None}
             for n, col in comps.items():
                 v = col[i]
-                row[n] = v[0] if isinstance(v, list) and v else v
+                row[n] = v[0] if isinstance(v, list) and len(v) == 1 else v
             rows.append(row)
     for rows in out.values():
         rows.sort(key=lambda r: (-1.0 if r["t"] is None else r["t"]))
