@@ -1,0 +1,372 @@
+"""`model.pt`: a TorchScript actor that carries its own contract, and its safe loader.
+
+A policy file is a TorchScript archive (`torch.jit.save`) of `policy.network.PolicyNetwork`, with
+one JSON document in the archive's extra files (`extra/lander_hil_policy.json`):
+
+* ``format_version`` - this module's `FORMAT_VERSION`; a newer or older file is refused;
+* ``observation_layout`` and ``observation_bounds`` - the names and clip bounds the policy was
+  trained on; they must equal `core.observation`'s, or the policy would see wrongly scaled inputs;
+* ``action_scale_m`` - setpoint = drone position + action_scale_m * action (m per unit action);
+* ``control_rate_hz`` - how often the policy was queried in training (setpoints held between);
+* ``hidden_sizes``, ``output_bound`` - the network's shape (for the fast inference path);
+* ``training`` - how it was made: command, algorithm, seed, steps, date, and free-form notes.
+
+Why TorchScript and not a pickle: `torch.jit.load` rebuilds a graph and tensors, it never runs
+Python code from the file, whereas `torch.load(weights_only=False)` unpickles arbitrary objects.
+A plain `torch.save` file, an SB3 zip or a state_dict is detected and refused with a message that
+says what it is and how to export a real policy file.
+
+Inference: `LoadedPolicy.act` evaluates the MLP with numpy on one thread from the weights it read
+out of the TorchScript module; the loader checks on probe inputs that this agrees with the
+TorchScript graph itself, and falls back to running the graph if it does not (a file whose graph
+is not the plain MLP its parameters suggest).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import warnings
+import zipfile
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from lander_hil.core.observation import OBSERVATION_BOUNDS, OBSERVATION_LAYOUT
+
+__all__ = ["FORMAT_VERSION", "METADATA_NAME", "PolicyFileError", "TrainingInfo", "PolicyMetadata",
+           "LoadedPolicy", "load_policy", "save_policy"]
+
+#: Version of the policy-file contract written and accepted by this code.
+FORMAT_VERSION = 1
+#: Name of the metadata entry in the TorchScript archive's extra files.
+METADATA_NAME = "lander_hil_policy.json"
+#: Largest |difference| tolerated between the numpy path and the TorchScript graph on probes.
+_PROBE_TOLERANCE = 1e-4
+#: Relative tolerance when comparing the file's observation bounds with this code's.
+_BOUNDS_RTOL = 1e-6
+
+
+@contextmanager
+def _quiet_torchscript_deprecation():
+    """torch 2.13 marks torch.jit as deprecated; TorchScript is still our file format on purpose."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=DeprecationWarning, message=r".*torch\.jit\.")
+        yield
+
+
+class PolicyFileError(ValueError):
+    """A model file that must not fly: unreadable, not TorchScript, incompatible or corrupt."""
+
+
+@dataclass(frozen=True, slots=True)
+class TrainingInfo:
+    """How a policy was made, so a flight log can say exactly which policy flew."""
+
+    algorithm: str
+    command: str
+    seed: int
+    steps: int
+    date: str = field(default_factory=lambda: _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
+    notes: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class PolicyMetadata:
+    """The contract a policy file carries (see the module docstring)."""
+
+    action_scale_m: float
+    control_rate_hz: float
+    training: TrainingInfo
+    observation_layout: tuple[str, ...] = OBSERVATION_LAYOUT
+    observation_bounds: tuple[float, ...] = tuple(float(b) for b in OBSERVATION_BOUNDS)
+    hidden_sizes: tuple[int, ...] = (512, 512, 256, 128)
+    output_bound: str = "tanh"
+    action_size: int = 3
+    format_version: int = FORMAT_VERSION
+
+    def to_json(self) -> str:
+        doc = asdict(self)
+        doc["observation_layout"] = list(self.observation_layout)
+        doc["observation_bounds"] = list(self.observation_bounds)
+        doc["hidden_sizes"] = list(self.hidden_sizes)
+        return json.dumps(doc, indent=2, sort_keys=True)
+
+    @staticmethod
+    def from_json(text: str, source: str = "<model>") -> "PolicyMetadata":
+        """Parse and validate; every problem names the key."""
+        try:
+            doc = json.loads(text)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise PolicyFileError(f"{source}: metadata is not valid JSON: {exc}") from None
+        if not isinstance(doc, dict):
+            raise PolicyFileError(f"{source}: metadata must be a JSON object")
+        version = doc.get("format_version")
+        if version != FORMAT_VERSION:
+            raise PolicyFileError(f"{source}: policy file format_version {version!r} is not supported "
+                                  f"by this lander-hil (it reads version {FORMAT_VERSION}); "
+                                  "re-export the policy with this version's `lander-hil export`")
+        required = ("action_scale_m", "control_rate_hz", "training", "observation_layout",
+                    "observation_bounds", "hidden_sizes", "output_bound", "action_size")
+        missing = [k for k in required if k not in doc]
+        if missing:
+            raise PolicyFileError(f"{source}: metadata lacks {', '.join(missing)}")
+        unknown = set(doc) - set(required) - {"format_version"}
+        if unknown:
+            raise PolicyFileError(f"{source}: metadata has unknown key(s) {sorted(unknown)}")
+
+        def number(key: str, lo: float, hi: float) -> float:
+            v = doc[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo < v <= hi:
+                raise PolicyFileError(f"{source}: metadata {key}={v!r} must be a number in ({lo:g}, {hi:g}]")
+            return float(v)
+
+        scale = number("action_scale_m", 0.0, 2.0)
+        rate = number("control_rate_hz", 0.0, 1000.0)
+        layout = doc["observation_layout"]
+        bounds = doc["observation_bounds"]
+        if not (isinstance(layout, list) and all(isinstance(n, str) for n in layout)):
+            raise PolicyFileError(f"{source}: metadata observation_layout must be a list of names")
+        if not (isinstance(bounds, list) and len(bounds) == len(layout)
+                and all(isinstance(b, (int, float)) and not isinstance(b, bool) and math.isfinite(b) and b > 0
+                        for b in bounds)):
+            raise PolicyFileError(f"{source}: metadata observation_bounds must be {len(layout)} positive numbers")
+        hidden = doc["hidden_sizes"]
+        if not (isinstance(hidden, list) and hidden and all(isinstance(h, int) and h > 0 for h in hidden)):
+            raise PolicyFileError(f"{source}: metadata hidden_sizes must be a list of positive integers")
+        if doc["output_bound"] not in ("tanh", "clip"):
+            raise PolicyFileError(f"{source}: metadata output_bound {doc['output_bound']!r} must be 'tanh' or 'clip'")
+        if doc["action_size"] != 3:
+            raise PolicyFileError(f"{source}: metadata action_size {doc['action_size']!r}: "
+                                  "a landing policy outputs 3 values (dx, dy, dz)")
+        tr = doc["training"]
+        try:
+            training = TrainingInfo(algorithm=str(tr["algorithm"]), command=str(tr["command"]),
+                                    seed=int(tr["seed"]), steps=int(tr["steps"]), date=str(tr["date"]),
+                                    notes=str(tr.get("notes", "")))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PolicyFileError(f"{source}: metadata training must have algorithm, command, seed, "
+                                  f"steps and date ({exc!r})") from None
+        return PolicyMetadata(action_scale_m=scale, control_rate_hz=rate, training=training,
+                              observation_layout=tuple(layout), observation_bounds=tuple(float(b) for b in bounds),
+                              hidden_sizes=tuple(hidden), output_bound=doc["output_bound"], action_size=3)
+
+
+def check_compatible(meta: PolicyMetadata, source: str = "<model>") -> None:
+    """Refuse a policy trained on another observation than the one this code builds."""
+    if tuple(meta.observation_layout) != OBSERVATION_LAYOUT:
+        raise PolicyFileError(
+            f"{source}: trained on observation layout {list(meta.observation_layout)}, but this "
+            f"lander-hil builds {list(OBSERVATION_LAYOUT)}; the policy would read the wrong inputs")
+    ours = np.asarray(OBSERVATION_BOUNDS, dtype=float)
+    theirs = np.asarray(meta.observation_bounds, dtype=float)
+    if not np.allclose(theirs, ours, rtol=_BOUNDS_RTOL, atol=0.0):
+        diff = [f"{n}: {t:g} vs {o:g}" for n, t, o in zip(OBSERVATION_LAYOUT, theirs, ours) if not math.isclose(t, o, rel_tol=_BOUNDS_RTOL)]
+        raise PolicyFileError(f"{source}: trained with other observation bounds ({'; '.join(diff)}): "
+                              "the policy would see wrongly scaled inputs")
+
+
+def save_policy(network: Any, path: str | Path, metadata: PolicyMetadata) -> Path:
+    """Script `network` (a PolicyNetwork) and write it with `metadata` as a policy file.
+
+    The result is loaded back through `load_policy` before this returns, so a file that this
+    function wrote is one the flight service accepts.
+    """
+    import torch
+
+    check_compatible(metadata, "export")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    network = network.eval()
+    tmp = path.with_name(path.name + ".tmp")
+    with _quiet_torchscript_deprecation():
+        scripted = torch.jit.script(network)
+        torch.jit.save(scripted, str(tmp), _extra_files={METADATA_NAME: metadata.to_json()})
+    try:
+        load_policy(tmp)  # refuse to publish a file we would not fly
+    except PolicyFileError:
+        tmp.unlink(missing_ok=True)
+        raise
+    tmp.replace(path)
+    return path
+
+
+def _archive_kind(path: Path) -> str:
+    """'torchscript', 'pickle' (torch.save/SB3/state_dict zip), 'legacy' (old torch.save), 'other'."""
+    with open(path, "rb") as fh:
+        head = fh.read(8)
+    if not zipfile.is_zipfile(path):
+        # torch.save before PyTorch 1.6 wrote a raw pickle stream: protocol 2 starts with 0x80 0x02.
+        return "legacy" if head[:1] == b"\x80" else "other"
+    with zipfile.ZipFile(path) as zf:
+        names = zf.namelist()
+    if any("/code/" in n for n in names) and any(n.endswith("constants.pkl") for n in names):
+        return "torchscript"
+    if any(n.endswith("data.pkl") for n in names):
+        return "pickle"
+    if "policy.pth" in names or "data" in names:
+        return "sb3"
+    return "other"
+
+
+class LoadedPolicy:
+    """A checked policy, ready to run: `act(observation (15,)) -> action (3,) in [-1, 1]`."""
+
+    def __init__(self, module: Any, metadata: PolicyMetadata, path: Path) -> None:
+        self.metadata = metadata
+        self.path = path
+        self._module = module
+        self._layers: list[tuple[np.ndarray, np.ndarray]] | None = None
+        self.uses_fast_path = False
+        self._size = len(metadata.observation_layout)
+
+    # -- inference ---------------------------------------------------------------------
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        """Action in [-1, 1]^3 for one normalised (15,) observation (see core/observation.py).
+
+        Raises ValueError for a wrong shape or a non-finite entry: nothing silent reaches a drone.
+        """
+        obs = np.asarray(observation, dtype=np.float32)
+        if obs.shape != (self._size,):
+            raise ValueError(f"policy input must be a ({self._size},) observation, got shape {obs.shape}")
+        if not np.isfinite(obs).all():
+            raise ValueError("policy input has non-finite entries")
+        if self._layers is not None:
+            out = self._numpy_forward(obs)
+        else:
+            out = self._graph_forward(obs[None, :])[0]
+        return out
+
+    def _numpy_forward(self, x: np.ndarray) -> np.ndarray:
+        layers = self._layers
+        assert layers is not None
+        for w, b in layers[:-1]:
+            x = w @ x
+            x += b
+            np.maximum(x, 0.0, out=x)
+        w, b = layers[-1]
+        y = w @ x + b
+        return np.tanh(y) if self.metadata.output_bound == "tanh" else np.clip(y, -1.0, 1.0)
+
+    def _graph_forward(self, batch: np.ndarray) -> np.ndarray:
+        import torch
+
+        with torch.inference_mode():
+            out = self._module(torch.from_numpy(np.ascontiguousarray(batch, dtype=np.float32)))
+        return out.numpy().astype(np.float32, copy=False)
+
+    # -- checks --------------------------------------------------------------------------
+    def _probe(self) -> None:
+        """Check shapes and values on probe inputs, then enable the numpy path if it agrees."""
+        src = str(self.path)
+        rng = np.random.default_rng(0)
+        probes = np.concatenate([np.zeros((1, self._size)), np.ones((1, self._size)),
+                                 -np.ones((1, self._size)),
+                                 rng.uniform(-1, 1, (5, self._size))]).astype(np.float32)
+        try:
+            out = self._graph_forward(probes[:1])
+        except Exception as exc:  # noqa: BLE001 - any failure here means the file cannot fly
+            raise PolicyFileError(f"{src}: the model does not accept a (1, {self._size}) observation batch: "
+                                  f"{str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__}") from None
+        if out.shape != (1, self.metadata.action_size):
+            raise PolicyFileError(f"{src}: the model returns shape {tuple(out.shape)} for a (1, {self._size}) "
+                                  f"input; a landing policy must return (1, {self.metadata.action_size})")
+        graph = np.concatenate([self._graph_forward(p[None, :]) for p in probes])
+        if not np.isfinite(graph).all():
+            raise PolicyFileError(f"{src}: the model returns non-finite actions on probe inputs (corrupt weights?)")
+        if np.abs(graph).max() > 1.0 + 1e-6:
+            raise PolicyFileError(f"{src}: the model returns actions outside [-1, 1] "
+                                  f"(max |a| = {np.abs(graph).max():.3g}); it must end in a tanh or a clip")
+        layers = self._extract_layers()
+        if layers is None:
+            return
+        self._layers = layers
+        fast = np.stack([self._numpy_forward(p.copy()) for p in probes])
+        if np.abs(fast - graph).max() <= _PROBE_TOLERANCE:
+            self.uses_fast_path = True
+        else:
+            self._layers = None
+
+    def _extract_layers(self) -> list[tuple[np.ndarray, np.ndarray]] | None:
+        """(weight, bias) of each Linear, if the parameters look like the metadata's MLP."""
+        try:
+            params = [(name, p.detach().cpu().numpy().astype(np.float32)) for name, p in self._module.named_parameters()]
+        except Exception:  # noqa: BLE001
+            return None
+        weights = [p for n, p in params if n.endswith("weight")]
+        biases = [p for n, p in params if n.endswith("bias")]
+        sizes = [self._size, *self.metadata.hidden_sizes, self.metadata.action_size]
+        if len(weights) != len(sizes) - 1 or len(biases) != len(weights):
+            return None
+        out = []
+        for (w, b), n_in, n_out in zip(zip(weights, biases), sizes[:-1], sizes[1:]):
+            if w.shape != (n_out, n_in) or b.shape != (n_out,):
+                return None
+            out.append((np.ascontiguousarray(w), np.ascontiguousarray(b)))
+        return out
+
+    def __repr__(self) -> str:
+        t = self.metadata.training
+        return (f"LoadedPolicy({self.path.name}: {t.algorithm}, {t.steps} steps, seed {t.seed}, "
+                f"scale {self.metadata.action_scale_m} m, {self.metadata.control_rate_hz:g} Hz)")
+
+
+def load_policy(path: str | Path) -> LoadedPolicy:
+    """Open, check and probe a policy file; raise PolicyFileError saying what is wrong."""
+    path = Path(path)
+    src = str(path)
+    if not path.exists():
+        raise PolicyFileError(f"no policy file at {src}")
+    if not path.is_file():
+        raise PolicyFileError(f"{src} is not a file")
+    try:
+        kind = _archive_kind(path)
+    except OSError as exc:
+        raise PolicyFileError(f"cannot read policy file {src}: {exc.strerror or exc}") from None
+    except zipfile.BadZipFile:
+        kind = "other"
+    if kind == "pickle":
+        raise PolicyFileError(f"{src} is a torch.save() pickle (a state_dict or a pickled module), not a "
+                              "TorchScript policy file; lander-hil never unpickles model files. "
+                              "Export a policy with `lander-hil export CHECKPOINT model.pt`")
+    if kind == "legacy":
+        raise PolicyFileError(f"{src} is a Python pickle, not a TorchScript policy file; lander-hil never "
+                              "unpickles model files. Export with `lander-hil export CHECKPOINT model.pt`")
+    if kind == "sb3":
+        raise PolicyFileError(f"{src} is a stable-baselines3 checkpoint, not a policy file; "
+                              f"export it with `lander-hil export {src} model.pt`")
+    if kind != "torchscript":
+        raise PolicyFileError(f"{src} is not a TorchScript policy file (not a TorchScript archive: "
+                              "truncated, corrupt or another format)")
+    import torch
+
+    extra = {METADATA_NAME: ""}
+    try:
+        with _quiet_torchscript_deprecation():
+            module = torch.jit.load(src, map_location="cpu", _extra_files=extra)
+    except Exception as exc:  # noqa: BLE001 - torch raises RuntimeError and friends for corrupt archives
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise PolicyFileError(f"{src}: TorchScript archive cannot be loaded (corrupt?): {first}") from None
+    text = extra[METADATA_NAME]
+    if not text:
+        raise PolicyFileError(f"{src}: TorchScript file without lander-hil metadata "
+                              f"(extra/{METADATA_NAME}): its observation, action scale and control rate are "
+                              "unknown, so it cannot fly. Export policies with `lander-hil export`")
+    if isinstance(text, bytes):
+        text = text.decode("utf-8", errors="replace")
+    meta = PolicyMetadata.from_json(text, src)
+    check_compatible(meta, src)
+    module.eval()
+    policy = LoadedPolicy(module, meta, path)
+    policy._probe()
+    return policy
+
+
+def metadata_of(path: str | Path) -> Mapping[str, Any]:
+    """The raw metadata document of a policy file (for `lander-hil export --show` and logs)."""
+    policy = load_policy(path)
+    return json.loads(policy.metadata.to_json())

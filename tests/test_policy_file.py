@@ -1,0 +1,154 @@
+"""The policy file: a model exported by lander-hil loads and acts; anything else is refused, clearly."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from lander_hil.core.observation import OBSERVATION_BOUNDS, OBSERVATION_LAYOUT
+from lander_hil.policy.model_file import (METADATA_NAME, PolicyFileError, PolicyMetadata, TrainingInfo,
+                                          load_policy, save_policy)
+from lander_hil.policy.network import PolicyNetwork
+
+
+def _meta(**over) -> PolicyMetadata:
+    base = dict(action_scale_m=0.3, control_rate_hz=25.0,
+                training=TrainingInfo(algorithm="td3", command="lander-hil train --algo td3", seed=7, steps=1000))
+    base.update(over)
+    return PolicyMetadata(**base)
+
+
+def _script_with(tmp_path: Path, module: torch.nn.Module, meta_json: str | None, name: str = "m.pt") -> Path:
+    path = tmp_path / name
+    extra = {METADATA_NAME: meta_json} if meta_json is not None else {}
+    torch.jit.save(torch.jit.script(module.eval()), str(path), _extra_files=extra)
+    return path
+
+
+def test_exported_policy_round_trips_metadata_and_actions(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    net = PolicyNetwork()
+    path = save_policy(net, tmp_path / "model.pt", _meta())
+    policy = load_policy(path)
+    assert policy.metadata.action_scale_m == 0.3
+    assert policy.metadata.control_rate_hz == 25.0
+    assert policy.metadata.training.seed == 7 and policy.metadata.training.algorithm == "td3"
+    assert policy.metadata.observation_layout == OBSERVATION_LAYOUT
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        obs = rng.uniform(-1, 1, 15).astype(np.float32)
+        expected = net(torch.from_numpy(obs)[None]).detach().numpy()[0]
+        action = policy.act(obs)
+        assert action.shape == (3,)
+        np.testing.assert_allclose(action, expected, atol=1e-5)
+        assert np.all(np.abs(action) <= 1.0)
+
+
+def test_metadata_is_plain_json_inside_the_archive(tmp_path: Path) -> None:
+    path = save_policy(PolicyNetwork(), tmp_path / "model.pt", _meta())
+    with zipfile.ZipFile(path) as zf:
+        entry = next(n for n in zf.namelist() if n.endswith(f"extra/{METADATA_NAME}"))
+        doc = json.loads(zf.read(entry))
+    assert doc["format_version"] == 1
+    assert doc["observation_bounds"] == pytest.approx(list(OBSERVATION_BOUNDS))
+    assert set(doc["training"]) >= {"algorithm", "command", "seed", "steps", "date"}
+
+
+def test_act_refuses_bad_observations(tmp_path: Path) -> None:
+    policy = load_policy(save_policy(PolicyNetwork(), tmp_path / "model.pt", _meta()))
+    with pytest.raises(ValueError, match=r"\(15,\)"):
+        policy.act(np.zeros(14, dtype=np.float32))
+    bad = np.zeros(15, dtype=np.float32)
+    bad[3] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        policy.act(bad)
+
+
+def test_state_dict_and_pickled_module_are_refused_without_unpickling(tmp_path: Path) -> None:
+    net = PolicyNetwork()
+    torch.save(net.state_dict(), tmp_path / "sd.pt")
+    torch.save(net, tmp_path / "full.pt")
+    for name in ("sd.pt", "full.pt"):
+        with pytest.raises(PolicyFileError, match="torch.save.*not a TorchScript"):
+            load_policy(tmp_path / name)
+
+
+def test_garbage_truncated_and_missing_files_are_refused(tmp_path: Path) -> None:
+    good = save_policy(PolicyNetwork(), tmp_path / "model.pt", _meta()).read_bytes()
+    (tmp_path / "trunc.pt").write_bytes(good[: len(good) // 2])
+    (tmp_path / "text.pt").write_text("not a model")
+    for name in ("trunc.pt", "text.pt"):
+        with pytest.raises(PolicyFileError, match="not a TorchScript policy file"):
+            load_policy(tmp_path / name)
+    with pytest.raises(PolicyFileError, match="no policy file"):
+        load_policy(tmp_path / "absent.pt")
+
+
+def test_torchscript_without_metadata_is_refused(tmp_path: Path) -> None:
+    path = _script_with(tmp_path, PolicyNetwork(), None)
+    with pytest.raises(PolicyFileError, match="without lander-hil metadata"):
+        load_policy(path)
+
+
+def test_wrong_input_and_output_shapes_are_refused(tmp_path: Path) -> None:
+    meta = _meta().to_json()
+    narrow = _script_with(tmp_path, PolicyNetwork(observation_size=12), meta, "in.pt")
+    with pytest.raises(PolicyFileError, match=r"does not accept a \(1, 15\)"):
+        load_policy(narrow)
+    wide = _script_with(tmp_path, PolicyNetwork(action_size=4), meta, "out.pt")
+    with pytest.raises(PolicyFileError, match=r"returns shape \(1, 4\)"):
+        load_policy(wide)
+
+
+def test_corrupt_weights_are_refused(tmp_path: Path) -> None:
+    net = PolicyNetwork()
+    with torch.no_grad():
+        net.head.bias.fill_(float("nan"))
+    path = _script_with(tmp_path, net, _meta().to_json())
+    with pytest.raises(PolicyFileError, match="non-finite actions"):
+        load_policy(path)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"format_version": 99}, "format_version 99 is not supported"),
+    ({"action_scale_m": -0.1}, "action_scale_m"),
+    ({"control_rate_hz": "fast"}, "control_rate_hz"),
+    ({"observation_layout": list(reversed(OBSERVATION_LAYOUT))}, "observation layout"),
+    ({"observation_bounds": [1.0] * 15}, "other observation bounds"),
+    ({"training": {"algorithm": "td3"}}, "training must have"),
+])
+def test_incompatible_metadata_is_refused_with_the_key_named(tmp_path: Path, change: dict, message: str) -> None:
+    doc = json.loads(_meta().to_json())
+    doc.update(change)
+    path = _script_with(tmp_path, PolicyNetwork(), json.dumps(doc))
+    with pytest.raises(PolicyFileError, match=message):
+        load_policy(path)
+
+
+def test_missing_metadata_key_is_named(tmp_path: Path) -> None:
+    doc = json.loads(_meta().to_json())
+    del doc["action_scale_m"]
+    path = _script_with(tmp_path, PolicyNetwork(), json.dumps(doc))
+    with pytest.raises(PolicyFileError, match="lacks action_scale_m"):
+        load_policy(path)
+
+
+def test_graph_that_is_not_the_plain_mlp_still_runs_its_own_graph(tmp_path: Path) -> None:
+    """A scripted module whose graph differs from its parameters' MLP: act() must follow the graph."""
+
+    class Doubled(PolicyNetwork):
+        def forward(self, observation: torch.Tensor) -> torch.Tensor:
+            return torch.tanh(2.0 * self.head(self.hidden(observation)))
+
+    torch.manual_seed(3)
+    net = Doubled()
+    path = _script_with(tmp_path, net, _meta().to_json())
+    policy = load_policy(path)
+    assert not policy.uses_fast_path
+    obs = np.full(15, 0.5, dtype=np.float32)
+    np.testing.assert_allclose(policy.act(obs), net(torch.from_numpy(obs)[None]).detach().numpy()[0], atol=1e-5)

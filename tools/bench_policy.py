@@ -1,0 +1,83 @@
+"""Inference latency of a policy file on one CPU thread: p50/p99/p99.9 of `LoadedPolicy.act`.
+
+    python tools/bench_policy.py [MODEL.pt] [--calls 20000]
+
+Without MODEL it exports a randomly initialised paper network (512-512-256-128, 3 outputs) to a
+temporary file, so the figure is the network's cost, not a trained model's.  Target: p99 <= 100 us.
+It also times the TorchScript graph itself and a pure-Python loop of similar length: on a shared
+or virtual machine the loop's own p99/p50 ratio shows how much of the tail is the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import os
+import sys
+import tempfile
+import time
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one CPU thread, before numpy loads BLAS
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+
+def _percentiles(fn, calls: int) -> tuple[float, float, float]:
+    for _ in range(min(1000, calls)):
+        fn()
+    samples = np.empty(calls)
+    clock = time.perf_counter_ns
+    gc.disable()
+    try:
+        for i in range(calls):
+            t0 = clock()
+            fn()
+            samples[i] = clock() - t0
+    finally:
+        gc.enable()
+    us = samples / 1000.0
+    return tuple(float(np.percentile(us, q)) for q in (50, 99, 99.9))  # type: ignore[return-value]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("model", nargs="?", help="policy file (default: a fresh paper network)")
+    ap.add_argument("--calls", type=int, default=20000)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    from lander_hil.policy.model_file import PolicyMetadata, TrainingInfo, load_policy, save_policy
+    from lander_hil.policy.network import PolicyNetwork
+
+    if args.model:
+        policy = load_policy(args.model)
+    else:
+        tmp = tempfile.mkdtemp()
+        meta = PolicyMetadata(action_scale_m=0.3, control_rate_hz=25.0,
+                              training=TrainingInfo("none", "tools/bench_policy.py", 0, 0))
+        policy = load_policy(save_policy(PolicyNetwork(), os.path.join(tmp, "bench.pt"), meta))
+    obs = np.random.default_rng(0).uniform(-1, 1, 15).astype(np.float32)
+    print(f"policy: {policy!r}; numpy fast path: {policy.uses_fast_path}; torch threads: "
+          f"{torch.get_num_threads()}; {args.calls} calls each")
+    rows = [("LoadedPolicy.act", lambda: policy.act(obs))]
+    batch = obs[None, :]
+    rows.append(("TorchScript graph (same file)", lambda: policy._graph_forward(batch)))
+
+    def spin() -> int:
+        s = 0
+        for i in range(1200):
+            s += i
+        return s
+
+    rows.append(("pure-Python loop (machine jitter)", spin))
+    print(f"{'what':36s} {'p50 us':>8s} {'p99 us':>8s} {'p99.9 us':>9s}")
+    for name, fn in rows:
+        p50, p99, p999 = _percentiles(fn, args.calls)
+        print(f"{name:36s} {p50:8.1f} {p99:8.1f} {p999:9.1f}")
+    print("target: LoadedPolicy.act p99 <= 100 us on one CPU thread")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
