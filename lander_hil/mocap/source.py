@@ -1,0 +1,229 @@
+"""The MocapSource base every backend shares: validation, per-body statistics, the sample queue.
+
+A backend (VRPN, plain UDP, libmotioncapture, sim) only turns its input into raw numbers and
+calls `_deliver()`; this module decides what reaches the pilot: non-finite values and zero-norm
+quaternions are rejected (`PoseRejected`), implausible jumps are flagged (counted and logged, the
+sample is still delivered: the estimator and the safety layer decide what to do with it), and
+only the requested bodies are queued.  `BodyMonitor` is sans-I/O: it is given `now`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import AsyncIterator, Sequence
+
+from lander_hil.core.types import MocapSample, Pose, PoseRejected, validated_pose
+
+log = logging.getLogger(__name__)
+
+#: Rate is measured over this sliding window (s).
+RATE_WINDOW_S = 1.0
+#: A gap between two samples longer than this many typical intervals is one dropout...
+DROPOUT_INTERVALS = 3.0
+#: ...and never a gap shorter than this (s): asyncio jitter on a loaded host is not a dropout.
+MIN_DROPOUT_GAP_S = 0.03
+#: A position step faster than this (m/s) and larger than JUMP_MIN_M is flagged as a jump.
+MAX_PLAUSIBLE_SPEED_MPS = 10.0
+JUMP_MIN_M = 0.10
+
+
+@dataclass(frozen=True, slots=True)
+class BodyStats:
+    """What a person at the bench needs to trust one body's stream.
+
+    rate_hz: samples per second over the last second; age_s: since the last accepted sample
+    (inf if none); count: accepted samples; dropouts: gaps longer than DROPOUT_INTERVALS typical
+    intervals; jumps: implausible position steps; rejected: NaN/Inf or zero-norm quaternions;
+    latency_s: local wall clock at receipt minus the source's time stamp (only meaningful when the
+    clocks are synchronised, e.g. on loopback), None when the source has no time stamp.
+    """
+
+    rate_hz: float
+    age_s: float
+    count: int
+    dropouts: int
+    jumps: int
+    rejected: int = 0
+    latency_s: float | None = None
+    last_pose: Pose | None = None
+
+
+class BodyMonitor:
+    """Rate, age, dropouts and jumps of one body; sans-I/O (every call takes `now`, monotonic s)."""
+
+    def __init__(self, name: str, *, max_speed_mps: float = MAX_PLAUSIBLE_SPEED_MPS,
+                 jump_min_m: float = JUMP_MIN_M) -> None:
+        self.name = name
+        self.max_speed_mps = max_speed_mps
+        self.jump_min_m = jump_min_m
+        self.count = 0
+        self.dropouts = 0
+        self.jumps = 0
+        self.rejected = 0
+        self.latency_s: float | None = None
+        self.last_pose: Pose | None = None
+        self._last_at: float | None = None
+        self._typical_interval_s: float | None = None
+        self._times: deque[float] = deque()
+
+    def accept(self, now: float, pose: Pose, latency_s: float | None = None) -> bool:
+        """Record a valid sample; return True when it is an implausible jump from the last one."""
+        jump = False
+        if self._last_at is not None and self.last_pose is not None:
+            dt = max(now - self._last_at, 1e-6)
+            gap_limit = max(MIN_DROPOUT_GAP_S, DROPOUT_INTERVALS * (self._typical_interval_s or dt))
+            if self._typical_interval_s is not None and dt > gap_limit:
+                self.dropouts += 1
+            else:
+                prev = self._typical_interval_s
+                self._typical_interval_s = dt if prev is None else 0.9 * prev + 0.1 * dt
+            step = math.dist(pose.position, self.last_pose.position)
+            if step > self.jump_min_m and step / max(dt, 1e-3) > self.max_speed_mps:
+                self.jumps += 1
+                jump = True
+        self.count += 1
+        self.last_pose = pose
+        self.latency_s = latency_s
+        self._last_at = now
+        self._times.append(now)
+        self._trim(now)
+        return jump
+
+    def reject(self) -> None:
+        self.rejected += 1
+
+    def _trim(self, now: float) -> None:
+        while self._times and self._times[0] < now - RATE_WINDOW_S:
+            self._times.popleft()
+
+    def snapshot(self, now: float) -> BodyStats:
+        self._trim(now)
+        age = math.inf if self._last_at is None else max(0.0, now - self._last_at)
+        return BodyStats(rate_hz=len(self._times) / RATE_WINDOW_S, age_s=age, count=self.count,
+                         dropouts=self.dropouts, jumps=self.jumps, rejected=self.rejected,
+                         latency_s=self.latency_s, last_pose=self.last_pose)
+
+
+class MocapError(RuntimeError):
+    """A mocap source that cannot run (bad URI, unreachable system): the message says why."""
+
+
+_CLOSED = object()
+
+
+class MocapSource:
+    """Async context manager yielding MocapSample for the requested bodies, whatever the backend.
+
+    Subclasses implement `_run()` (connect, read, reconnect; call `_deliver()` per pose) and may
+    set `announced_bodies`.  The queue holds at most `queue_size` samples; when the consumer lags,
+    the oldest are dropped (the newest pose matters for control) and counted in `queue_overflows`.
+    """
+
+    def __init__(self, bodies: Sequence[str], *, queue_size: int = 1024,
+                 max_speed_mps: float = MAX_PLAUSIBLE_SPEED_MPS) -> None:
+        if not bodies:
+            raise MocapError("no bodies requested: give the rigid-body names, e.g. cf1,pad")
+        self.bodies = list(dict.fromkeys(bodies))
+        self.announced_bodies: list[str] = []
+        self.queue_overflows = 0
+        self._monitors = {b: BodyMonitor(b, max_speed_mps=max_speed_mps) for b in self.bodies}
+        self._queue: asyncio.Queue[object] = asyncio.Queue(maxsize=queue_size)
+        self._task: asyncio.Task[None] | None = None
+        self._error: BaseException | None = None
+        self._closed = False
+
+    # --- for subclasses --------------------------------------------------------------------
+    async def _run(self) -> None:
+        raise NotImplementedError
+
+    def _announce(self, name: str) -> None:
+        if name not in self.announced_bodies:
+            self.announced_bodies.append(name)
+
+    def _deliver(self, body: str, position: Sequence[float], orientation: Sequence[float], *,
+                 received_at: float, source_time: float | None = None, latency_s: float | None = None,
+                 known_latency_s: float = 0.0) -> MocapSample | None:
+        """Validate one raw pose and queue it; `received_at` is local monotonic (s).
+
+        pose.t = received_at - known_latency_s (what the source knows of its own latency).
+        Returns the queued sample, or None when it was rejected or not requested.
+        """
+        monitor = self._monitors.get(body)
+        if monitor is None:
+            return None
+        try:
+            pose = validated_pose(received_at - known_latency_s, tuple(position), tuple(orientation))
+        except PoseRejected as exc:
+            monitor.reject()
+            if monitor.rejected in (1, 10, 100) or monitor.rejected % 1000 == 0:
+                log.warning("mocap %s: pose rejected (%d so far): %s", body, monitor.rejected, exc)
+            return None
+        if monitor.accept(received_at, pose, latency_s):
+            log.warning("mocap %s: implausible jump to %s (%d jumps so far)", body,
+                        tuple(round(p, 3) for p in pose.position), monitor.jumps)
+        sample = MocapSample(body, pose, received_at, source_time)
+        if self._queue.full():
+            self._queue.get_nowait()
+            self.queue_overflows += 1
+        self._queue.put_nowait(sample)
+        return sample
+
+    # --- public ----------------------------------------------------------------------------
+    def stats(self, now: float | None = None) -> dict[str, BodyStats]:
+        """Per requested body; `now` defaults to time.monotonic()."""
+        t = time.monotonic() if now is None else now
+        return {b: m.snapshot(t) for b, m in self._monitors.items()}
+
+    async def __aenter__(self) -> "MocapSource":
+        self._task = asyncio.create_task(self._guarded_run(), name=f"mocap {type(self).__name__}")
+        return self
+
+    async def __aexit__(self, *exc_info: object) -> None:
+        await self.close()
+
+    async def _guarded_run(self) -> None:
+        try:
+            await self._run()
+        except asyncio.CancelledError:
+            raise
+        except BaseException as exc:  # surfaces to the consumer through the iterator
+            self._error = exc
+            log.error("mocap source stopped: %s", exc)
+        finally:
+            self._finish()
+
+    def _finish(self) -> None:
+        if self._queue.full():
+            self._queue.get_nowait()
+        self._queue.put_nowait(_CLOSED)
+
+    async def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if self._task is not None:
+            self._task.cancel()
+            try:
+                await self._task
+            except asyncio.CancelledError:
+                pass
+            self._task = None
+
+    def __aiter__(self) -> AsyncIterator[MocapSample]:
+        return self._iterate()
+
+    async def _iterate(self) -> AsyncIterator[MocapSample]:
+        while True:
+            item = await self._queue.get()
+            if item is _CLOSED:
+                self._queue.put_nowait(_CLOSED)  # later iterators end too
+                if self._error is not None:
+                    raise MocapError(str(self._error)) from self._error
+                return
+            assert isinstance(item, MocapSample)
+            yield item
