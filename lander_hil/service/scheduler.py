@@ -1,0 +1,102 @@
+"""A fixed-rate schedule for the control loop that does not drift, on asyncio.
+
+Tick k is due at the absolute deadline `origin + k * period` on `time.monotonic()`; the loop never
+sleeps "one period" (that accumulates every wake-up's error), so after an hour it is still on
+the same grid.  If the loop falls more than a period behind, the deadlines it can no longer meet
+are skipped and counted as missed cycles rather than run back to back.
+
+Precision: asyncio's epoll wait has millisecond granularity, so the scheduler sleeps until
+`SPIN_MARGIN_S` before the deadline and then yields to the event loop (`sleep(0)`) until the
+deadline passes: mocap datagrams are still read during that time, and the wake-up lands within
+tens of microseconds of the deadline.
+
+Phase lock (optional): a mocap system delivers its frames on its own clock.  `lock_to(arrival)`
+moves the grid's phase, by at most `MAX_PHASE_STEP_S` per frame, so that ticks fall
+`lock_lag_s` after each drone frame arrives; the setpoint then carries a frame that is a fraction
+of a millisecond old instead of up to a whole period.  The period stays fixed; only the phase
+follows the mocap, and without frames the grid simply keeps its last phase.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from dataclasses import dataclass
+from typing import Awaitable, Callable
+
+#: Sleep with the event loop until this long before a deadline, then yield-spin (s).
+SPIN_MARGIN_S = 0.0015
+#: Largest phase correction per mocap frame (s): slow enough to ride through arrival jitter.
+MAX_PHASE_STEP_S = 0.0001
+#: Fraction of the phase error corrected per frame.
+PHASE_GAIN = 0.1
+
+
+@dataclass(frozen=True, slots=True)
+class Tick:
+    """One scheduled tick: its index on the grid, its deadline, when it woke, deadlines skipped."""
+
+    index: int
+    deadline: float
+    woke_at: float
+    missed: int
+
+
+class FixedRateScheduler:
+    """Yields ticks on absolute deadlines at `rate_hz`."""
+
+    def __init__(self, rate_hz: float, *, start: float | None = None,
+                 clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+                 spin_margin_s: float = SPIN_MARGIN_S, lock_lag_s: float = 0.0003) -> None:
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"scheduler rate must be a positive number of Hz, got {rate_hz!r}")
+        self.period_s = 1.0 / rate_hz
+        self._clock = clock
+        self._sleep = sleep
+        self.spin_margin_s = spin_margin_s
+        self.origin = clock() if start is None else start
+        self._next_index = 0
+        self.missed_total = 0
+        self.lock_lag_s = lock_lag_s
+        self.phase_shift_total_s = 0.0
+
+    def deadline(self, index: int) -> float:
+        return self.origin + index * self.period_s
+
+    @property
+    def next_deadline(self) -> float:
+        return self.deadline(self._next_index)
+
+    async def next_tick(self) -> Tick:
+        """Wait for the next deadline (skipping any already more than a period in the past)."""
+        now = self._clock()
+        index = self._next_index
+        missed = 0
+        # more than a whole period late: skip to the latest deadline not in the future
+        behind = int((now - self.deadline(index)) / self.period_s)
+        if behind >= 1:
+            missed = behind
+            index += behind
+        deadline = self.deadline(index)
+        wait = deadline - now - self.spin_margin_s
+        if wait > 0:
+            await self._sleep(wait)
+        while self._clock() < self.deadline(index):  # the deadline may move (phase lock)
+            await self._sleep(0)
+        woke = self._clock()
+        self._next_index = index + 1
+        self.missed_total += missed
+        return Tick(index, self.deadline(index), woke, missed)
+
+    def lock_to(self, arrival: float) -> float:
+        """Nudge the grid so ticks fall `lock_lag_s` after frames arriving like this one; returns the step (s)."""
+        target = arrival + self.lock_lag_s
+        # phase error in (-period/2, period/2]: how far the nearest deadline is after the target
+        k = round((target - self.origin) / self.period_s)
+        error = target - self.deadline(k)
+        step = max(-MAX_PHASE_STEP_S, min(MAX_PHASE_STEP_S, PHASE_GAIN * error))
+        self.origin += step
+        self.phase_shift_total_s += step
+        return step

@@ -1,0 +1,147 @@
+"""Timing figures measured all through a flight: loop period, mocap-to-setpoint latency, body ages.
+
+Definitions (all on `time.monotonic()`, seconds; printed in ms):
+
+* **latency**: from a drone mocap datagram's arrival (`MocapSample.received_at`) to the first
+  position-setpoint datagram handed to the link after the Pilot has seen that sample.  Each
+  sample counts once; a sample superseded before any tick does not count.
+* **compute**: from the tick's wake-up to the setpoint handed to the link (Pilot + link call).
+* **period**: between consecutive tick wake-ups; **jitter** is |period - nominal|; **lateness** is
+  wake-up minus the tick's absolute deadline.
+* **missed cycles**: deadlines the scheduler skipped because the loop was over a period late.
+* **age** of a body: now minus the arrival of its newest sample.
+
+Memory is bounded: each figure keeps its last `RollingStats.capacity` values (about 22 minutes at
+100 Hz) plus an exact count and maximum over the whole flight.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+
+#: Values kept per figure for percentiles (2**17 = 22 min at 100 Hz, 1 MiB per figure).
+DEFAULT_CAPACITY = 1 << 17
+
+
+class RollingStats:
+    """The last `capacity` values of one figure, for percentiles; count and max over everything."""
+
+    def __init__(self, capacity: int = DEFAULT_CAPACITY) -> None:
+        self.capacity = capacity
+        self._buf = np.empty(capacity, dtype=np.float64)
+        self._n = 0
+        self.count = 0
+        self.max = -math.inf
+        self.last = math.nan
+
+    def add(self, value: float) -> None:
+        self._buf[self._n % self.capacity] = value
+        self._n += 1
+        self.count += 1
+        self.last = value
+        if value > self.max:
+            self.max = value
+
+    def values(self) -> np.ndarray:
+        return self._buf[: min(self._n, self.capacity)]
+
+    def percentile(self, q: float) -> float:
+        v = self.values()
+        return float(np.percentile(v, q)) if v.size else math.nan
+
+    def mean(self) -> float:
+        v = self.values()
+        return float(v.mean()) if v.size else math.nan
+
+
+@dataclass(frozen=True, slots=True)
+class TickTiming:
+    """What the service measured for one tick (s)."""
+
+    period_s: float | None
+    lateness_s: float
+    compute_s: float
+    latency_s: float | None
+    ages_s: Mapping[str, float | None]
+
+
+class TimingMonitor:
+    """Collects the service's timing figures; sans-I/O (callers pass the times)."""
+
+    def __init__(self, nominal_period_s: float, drone_body: str, bodies: tuple[str, ...]) -> None:
+        self.nominal_period_s = nominal_period_s
+        self.drone_body = drone_body
+        self.bodies = bodies
+        self.latency = RollingStats()
+        self.compute = RollingStats()
+        self.period = RollingStats()
+        self.jitter = RollingStats()
+        self.lateness = RollingStats()
+        self.missed_cycles = 0
+        self.ticks = 0
+        self._last_wake: float | None = None
+        self._last_arrival: dict[str, float] = {}
+        self._pending_drone_arrival: float | None = None
+
+    def on_mocap(self, body: str, received_at: float) -> None:
+        """A sample reached the Pilot (call after Pilot.on_mocap)."""
+        self._last_arrival[body] = received_at
+        if body == self.drone_body:
+            self._pending_drone_arrival = received_at
+
+    def ages(self, now: float) -> dict[str, float | None]:
+        return {b: (now - self._last_arrival[b]) if b in self._last_arrival else None for b in self.bodies}
+
+    def on_tick(self, *, deadline: float, woke_at: float, sent_at: float, missed: int = 0,
+                setpoint_sent: bool = True) -> TickTiming:
+        """One tick done: `woke_at` when the loop woke, `sent_at` after the link call returned."""
+        self.ticks += 1
+        self.missed_cycles += missed
+        period = None
+        if self._last_wake is not None:
+            period = woke_at - self._last_wake
+            self.period.add(period)
+            if not missed:
+                self.jitter.add(abs(period - self.nominal_period_s))
+        self._last_wake = woke_at
+        lateness = woke_at - deadline
+        self.lateness.add(lateness)
+        compute = sent_at - woke_at
+        self.compute.add(compute)
+        latency = None
+        if setpoint_sent and self._pending_drone_arrival is not None:
+            latency = sent_at - self._pending_drone_arrival
+            self.latency.add(latency)
+            self._pending_drone_arrival = None
+        return TickTiming(period, lateness, compute, latency, self.ages(sent_at))
+
+    def summary(self) -> dict[str, float | int]:
+        """The figures printed at the end of a flight and stored in summary.json (ms)."""
+        ms = 1e3
+
+        def p(stats: RollingStats, q: float) -> float:
+            return round(stats.percentile(q) * ms, 3)
+
+        return {
+            "ticks": self.ticks,
+            "missed_cycles": self.missed_cycles,
+            "latency_p50_ms": p(self.latency, 50), "latency_p99_ms": p(self.latency, 99),
+            "latency_max_ms": round(self.latency.max * ms, 3) if self.latency.count else math.nan,
+            "compute_p50_ms": p(self.compute, 50), "compute_p99_ms": p(self.compute, 99),
+            "period_mean_ms": round(self.period.mean() * ms, 4),
+            "jitter_p50_ms": p(self.jitter, 50), "jitter_p99_ms": p(self.jitter, 99),
+            "jitter_max_ms": round(self.jitter.max * ms, 3) if self.jitter.count else math.nan,
+            "lateness_p99_ms": p(self.lateness, 99),
+        }
+
+
+def format_timing(summary: Mapping[str, float | int]) -> str:
+    """The timing block printed at the end of a flight, for a person at the bench."""
+    s = summary
+    return (f"timing: mocap->setpoint latency p50 {s['latency_p50_ms']:.3f} ms, p99 {s['latency_p99_ms']:.3f} ms; "
+            f"loop period {s['period_mean_ms']:.3f} ms, jitter p99 {s['jitter_p99_ms']:.3f} ms; "
+            f"compute p99 {s['compute_p99_ms']:.3f} ms; missed cycles {s['missed_cycles']} of {s['ticks']}")

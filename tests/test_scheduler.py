@@ -1,0 +1,125 @@
+"""The 100 Hz schedule: absolute deadlines (no drift), missed cycles counted, phase lock to mocap."""
+
+from __future__ import annotations
+
+import asyncio
+import random
+import time
+
+import pytest
+
+from lander_hil.service.scheduler import FixedRateScheduler
+from lander_hil.service.timing import RollingStats, TimingMonitor, format_timing
+
+
+class FakeClock:
+    """A clock whose sleeps overshoot like a loaded machine's (deterministic per seed)."""
+
+    def __init__(self, seed: int = 1, overshoot_s: float = 0.0009) -> None:
+        self.t = 100.0
+        self.rng = random.Random(seed)
+        self.overshoot_s = overshoot_s
+        self.stall_next_s = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+    async def sleep(self, dt: float) -> None:
+        if dt <= 0:
+            self.t += 2e-6  # one pass through the event loop
+            return
+        self.t += dt + self.rng.uniform(0, self.overshoot_s) + self.stall_next_s
+        self.stall_next_s = 0.0
+
+
+def run(coro):  # noqa: ANN001, ANN201
+    return asyncio.run(coro)
+
+
+def test_ticks_stay_on_the_absolute_grid_despite_sleep_overshoot() -> None:
+    clock = FakeClock()
+    sched = FixedRateScheduler(100.0, clock=clock, sleep=clock.sleep)
+
+    async def go() -> list:
+        return [await sched.next_tick() for _ in range(6000)]  # one minute at 100 Hz
+
+    ticks = run(go())
+    assert [t.index for t in ticks] == list(range(6000))
+    assert all(t.missed == 0 for t in ticks)
+    # never early, never far late, and tick 5999 is due exactly 59.99 s after tick 0
+    assert all(0 <= t.woke_at - t.deadline < 1e-4 for t in ticks)
+    assert ticks[-1].deadline - ticks[0].deadline == pytest.approx(59.99, abs=1e-9)
+
+
+def test_a_stall_skips_deadlines_and_counts_them_missed() -> None:
+    clock = FakeClock(overshoot_s=0.0)
+    sched = FixedRateScheduler(100.0, clock=clock, sleep=clock.sleep)
+
+    async def go() -> list:
+        out = [await sched.next_tick() for _ in range(10)]
+        clock.t += 0.035  # the loop was blocked for 35 ms after tick 9 (due 100.09 s)
+        out += [await sched.next_tick() for _ in range(5)]
+        return out
+
+    ticks = run(go())
+    after = ticks[10]
+    # at 100.125 s deadlines 10, 11 and 12 have passed: 12 runs at once, 10 and 11 are missed
+    assert after.missed == 2 and sched.missed_total == 2
+    assert after.index == 12  # back on the grid, not three ticks in a burst
+    assert [t.index for t in ticks[10:]] == [12, 13, 14, 15, 16]
+    assert ticks[11].woke_at - ticks[11].deadline < 1e-4
+
+
+def test_phase_lock_puts_ticks_just_after_mocap_frames() -> None:
+    sched = FixedRateScheduler(100.0, start=0.0, lock_lag_s=0.0003)
+    first_frame = 0.0037  # frames arrive 3.7 ms into each period, with 0.2 ms of jitter
+    rng = random.Random(3)
+    for k in range(2000):
+        sched.lock_to(first_frame + k * 0.01 + rng.uniform(-1e-4, 1e-4))
+    # the nearest deadline is 0.3 ms after where frames arrive, within the jitter
+    phase = (sched.deadline(5000) - first_frame) % 0.01
+    assert phase == pytest.approx(0.0003, abs=1.5e-4)
+
+
+def test_real_event_loop_keeps_period_without_drift() -> None:
+    """On the real clock: 100 ticks span 0.99 s; a sleep(period) loop would drift by ~100 wake-up errors."""
+    sched = FixedRateScheduler(100.0)
+
+    async def go() -> list:
+        return [await sched.next_tick() for _ in range(100)]
+
+    ticks = run(go())
+    assert all(t.woke_at >= t.deadline for t in ticks)
+    total_missed = sum(t.missed for t in ticks)
+    span = ticks[-1].woke_at - ticks[0].woke_at
+    assert span == pytest.approx(0.99 + total_missed * 0.0, abs=0.02)
+
+
+def test_invalid_rate_is_refused() -> None:
+    with pytest.raises(ValueError, match="positive number of Hz"):
+        FixedRateScheduler(0.0)
+
+
+def test_latency_counts_each_drone_frame_once_and_ages_follow_bodies() -> None:
+    mon = TimingMonitor(0.01, "cf1", ("cf1", "pad"))
+    mon.on_mocap("cf1", 1.0000)
+    mon.on_mocap("pad", 0.9950)
+    t1 = mon.on_tick(deadline=1.0003, woke_at=1.0003, sent_at=1.0005)
+    assert t1.latency_s == pytest.approx(0.0005)
+    assert t1.ages_s["pad"] == pytest.approx(0.0055)
+    t2 = mon.on_tick(deadline=1.0103, woke_at=1.0104, sent_at=1.0106)  # no new frame: no latency
+    assert t2.latency_s is None and t2.period_s == pytest.approx(0.0101)
+    mon.on_tick(deadline=1.0403, woke_at=1.0403, sent_at=1.0404, missed=2)
+    s = mon.summary()
+    assert s["missed_cycles"] == 2 and s["ticks"] == 3
+    assert s["latency_p99_ms"] == pytest.approx(0.5)
+    assert s["jitter_max_ms"] == pytest.approx(0.1)  # the period after a missed cycle is not jitter
+    assert "missed cycles 2 of 3" in format_timing(s)
+
+
+def test_rolling_stats_memory_is_bounded() -> None:
+    st = RollingStats(capacity=1000)
+    for i in range(10_000):
+        st.add(float(i))
+    assert st.values().size == 1000 and st.count == 10_000 and st.max == 9999.0
+    assert st.percentile(0) == 9000.0
