@@ -15,6 +15,9 @@ from lander_hil.policy.model_file import (METADATA_NAME, PolicyFileError, Policy
                                           load_policy, save_policy)
 from lander_hil.policy.network import PolicyNetwork
 
+# torch 2.13 deprecates torch.jit; TorchScript is the policy-file format on purpose (model_file.py).
+pytestmark = pytest.mark.filterwarnings("ignore:.*torch.jit.*:DeprecationWarning")
+
 
 def _meta(**over) -> PolicyMetadata:
     base = dict(action_scale_m=0.3, control_rate_hz=25.0,

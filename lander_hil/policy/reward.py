@@ -1,0 +1,153 @@
+"""The Lander.AI reward (paper, "Reward Function"), made concrete, as a pure function of plain states.
+
+The paper gives the shape but not the numbers, and uses two symbols (d_target, R) for "the
+distance to the target".  Our reading, with every constant in `RewardParams`:
+
+* target: the centre of the pad's top face; ``R`` = 3-D distance drone -> target (m);
+  ``h`` = drone height above the pad top (m), ``rho`` = horizontal distance to the pad centre (m).
+* ``U = U_att + U_rep``, ``U_att = zeta * R**2 / 2``; ``U_rep = 0`` (the paper: future work).
+* ``Delta`` (speed term) <= 0: ``-delta * max(0, |v_rel| - (v_allow0 + v_allow_per_m * R))`` with
+  ``v_rel`` = drone velocity - pad velocity: the relative speed allowed shrinks as the drone nears
+  the pad, so a steady descent is free and a fast arrival costs.
+* The cases, checked in this order (the paper's four):
+
+  1. ``far``      R > 2 m                                 -> tanh(gamma)
+  2. ``below``    h < 0.1 m and not over the top face      -> tanh(-U - beta + Delta)
+                  (the paper's beta: "edge proximity" and "below the landing pad altitude":
+                  level with or below the pad top while beside it = about to hit its side or miss)
+  3. ``target``   R < 0.1 m                               -> tanh(-U + Delta)
+  4. ``approach`` otherwise (0.1 <= R <= 2 m)             -> tanh(alpha * closing - U + Delta)
+                  The paper's tanh(alpha * (d_target - R)): we read d_target as the distance one
+                  policy step earlier, so the term rewards closing in; ``closing`` is that change per
+                  second (m/s), which keeps alpha independent of the policy rate.  The attractive
+                  potential is kept in this band too (the paper: it "guides the drone towards its
+                  landing target"), so hovering in place is never free.
+
+* Terminal rewards (the paper does not give any; without them a per-step reward <= 0 teaches the
+  agent to end episodes early by crashing, and nothing pays for actually landing):
+  a landing judged successful pays ``landed_bonus * (1 - 0.5 * min(1, rho / half_size))``
+  (full at the centre, half at the edge); a crash, a miss, leaving the flight volume or cutting
+  the motors off the pad costs ``failure_penalty``.  Running out of time (20 s) costs nothing more.
+
+Why these numbers: zeta = 1 m^-2 with gamma = -2 makes the reward continuous at R = 2 m
+(tanh(-U(2 m)) = tanh(-2)); alpha = 0.5 s/m lets closing at 1 m/s cancel the pull at 1 m; beta = 1
+is as strong as the pull from 1.4 m away; the speed allowance (0.3 m/s + 0.7 /s * R) lets the drone
+arrive at 0.3-0.35 m/s relative.  The failure penalty (100) is at least what any state can cost
+over a 0.99 discount's horizon (per-step rewards >= -1, sum of 0.99**k = 100), so crashing is never
+a way out of an expensive state; the landing bonus (50 at the centre, 25 at the edge) makes landing
+beat hovering at the target (which costs ~0 per step) and pays for precision.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal, Sequence
+
+Case = Literal["far", "below", "target", "approach"]
+Outcome = Literal["landed", "failed", "timeout"]
+
+
+@dataclass(frozen=True, slots=True)
+class RewardParams:
+    """The reward's constants (units in the names); see the module docstring for the reasons."""
+
+    far_distance_m: float = 2.0          # paper: d_target > 2
+    near_distance_m: float = 0.1         # paper: d_target < 0.1
+    gamma: float = -2.0                  # far-away penalty, tanh(gamma) per step
+    alpha_s_per_m: float = 0.5           # weight of the closing speed (m/s)
+    zeta_per_m2: float = 1.0             # attractive potential strength
+    beta: float = 1.0                    # below / beside the pad penalty
+    below_height_m: float = 0.1          # "below the pad altitude": h under this while beside the pad
+    edge_margin_m: float = 0.0           # the top face counts as shrunk by this for "over the pad"
+    delta_s_per_m: float = 1.0           # weight of the excess relative speed
+    v_allow0_mps: float = 0.3            # relative speed allowed at the target
+    v_allow_per_m: float = 0.7           # extra allowed relative speed per metre of distance (1/s)
+    landed_bonus: float = 50.0
+    failure_penalty: float = 100.0
+
+    def __post_init__(self) -> None:
+        for name in ("far_distance_m", "near_distance_m", "zeta_per_m2", "below_height_m",
+                     "v_allow0_mps", "landed_bonus", "failure_penalty"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"RewardParams.{name} must be a positive number, got {v!r}")
+        if self.near_distance_m >= self.far_distance_m:
+            raise ValueError("RewardParams.near_distance_m must be below far_distance_m")
+
+
+@dataclass(frozen=True, slots=True)
+class RewardTerms:
+    """One step's reward and the parts it came from (for logs and tests)."""
+
+    reward: float
+    case: Case
+    distance_m: float          # R
+    height_m: float            # h, drone above the pad top
+    horizontal_m: float        # rho
+    potential: float           # U
+    speed_term: float          # Delta (<= 0)
+    closing_mps: float         # rate at which R shrinks (> 0: getting closer)
+
+
+def _vec3(v: Sequence[float], what: str) -> tuple[float, float, float]:
+    if len(v) != 3:
+        raise ValueError(f"{what} must have 3 components (x, y, z), got {len(v)}")
+    x, y, z = (float(c) for c in v)
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        raise ValueError(f"{what} has a non-finite component: {tuple(v)}")
+    return x, y, z
+
+
+def step_reward(drone_position_m: Sequence[float], drone_velocity_mps: Sequence[float],
+                pad_position_m: Sequence[float], pad_velocity_mps: Sequence[float], *,
+                pad_half_size_m: float, previous_distance_m: float | None, dt_s: float,
+                params: RewardParams = RewardParams()) -> RewardTerms:
+    """The per-step reward for the drone's state after a policy step of `dt_s` seconds.
+
+    `pad_position_m` is the centre of the pad's top face; `previous_distance_m` is R one step
+    earlier (None on the first step: no closing term).
+    """
+    if not (math.isfinite(dt_s) and dt_s > 0):
+        raise ValueError(f"dt_s must be a positive number of seconds, got {dt_s!r}")
+    if not (math.isfinite(pad_half_size_m) and pad_half_size_m > 0):
+        raise ValueError(f"pad_half_size_m must be positive, got {pad_half_size_m!r}")
+    px, py, pz = _vec3(drone_position_m, "drone_position_m")
+    vx, vy, vz = _vec3(drone_velocity_mps, "drone_velocity_mps")
+    tx, ty, tz = _vec3(pad_position_m, "pad_position_m")
+    ux, uy, uz = _vec3(pad_velocity_mps, "pad_velocity_mps")
+    ex, ey, ez = px - tx, py - ty, pz - tz
+    horizontal = math.hypot(ex, ey)
+    distance = math.sqrt(ex * ex + ey * ey + ez * ez)
+    closing = 0.0 if previous_distance_m is None else (previous_distance_m - distance) / dt_s
+    potential = 0.5 * params.zeta_per_m2 * distance * distance   # + U_repulsive (= 0)
+    rel_speed = math.sqrt((vx - ux) ** 2 + (vy - uy) ** 2 + (vz - uz) ** 2)
+    allowed = params.v_allow0_mps + params.v_allow_per_m * distance
+    speed_term = -params.delta_s_per_m * max(0.0, rel_speed - allowed)
+    half = pad_half_size_m - params.edge_margin_m
+    over_pad = abs(ex) <= half and abs(ey) <= half
+
+    case: Case
+    if distance > params.far_distance_m:
+        case, value = "far", math.tanh(params.gamma)
+    elif ez < params.below_height_m and not over_pad:
+        case, value = "below", math.tanh(-potential - params.beta + speed_term)
+    elif distance < params.near_distance_m:
+        case, value = "target", math.tanh(-potential + speed_term)
+    else:
+        case, value = "approach", math.tanh(params.alpha_s_per_m * closing - potential + speed_term)
+    return RewardTerms(value, case, distance, ez, horizontal, potential, speed_term, closing)
+
+
+def terminal_reward(outcome: Outcome, *, precision_m: float | None = None, pad_half_size_m: float,
+                    params: RewardParams = RewardParams()) -> float:
+    """Extra reward when an episode ends: landed (by precision), failed, or timed out (0)."""
+    if outcome == "landed":
+        if precision_m is None or not math.isfinite(precision_m) or precision_m < 0:
+            raise ValueError(f"a landing needs its precision (m, >= 0), got {precision_m!r}")
+        return params.landed_bonus * (1.0 - 0.5 * min(1.0, precision_m / pad_half_size_m))
+    if outcome == "failed":
+        return -params.failure_penalty
+    if outcome == "timeout":
+        return 0.0
+    raise ValueError(f"unknown episode outcome {outcome!r}; expected 'landed', 'failed' or 'timeout'")

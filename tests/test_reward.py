@@ -1,0 +1,117 @@
+"""The reward's cases on hand-made states: what each case pays and why a user's policy learns to land."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from lander_hil.policy.reward import RewardParams, step_reward, terminal_reward
+
+P = RewardParams()
+PAD = (0.0, 0.0, 0.5)       # top-face centre of the 0.5 m cube
+STILL = (0.0, 0.0, 0.0)
+HALF = 0.25
+DT = 0.04
+
+
+def reward(pos, vel=STILL, pad=PAD, pad_vel=STILL, prev=None):
+    return step_reward(pos, vel, pad, pad_vel, pad_half_size_m=HALF, previous_distance_m=prev, dt_s=DT)
+
+
+def test_far_from_the_pad_is_the_constant_gamma_penalty() -> None:
+    for pos in [(3.0, 0.0, 1.0), (0.0, 0.0, 3.0), (-2.5, 1.0, 0.6)]:
+        t = reward(pos)
+        assert t.case == "far"
+        assert t.reward == pytest.approx(math.tanh(P.gamma))
+
+
+def test_far_penalty_joins_the_attractive_potential_continuously_at_2_m() -> None:
+    inside = reward((0.0, 0.0, 0.5 + 1.999), prev=1.999)
+    outside = reward((0.0, 0.0, 0.5 + 2.001))
+    assert inside.case == "approach" and outside.case == "far"
+    assert inside.reward == pytest.approx(outside.reward, abs=0.01)
+
+
+def test_approach_pays_the_attractive_potential_and_closing_in() -> None:
+    hover = reward((0.6, 0.0, 1.3), prev=1.0)          # R = 1 m, not moving closer
+    assert hover.case == "approach"
+    assert hover.potential == pytest.approx(0.5 * P.zeta_per_m2 * 1.0)
+    assert hover.reward == pytest.approx(math.tanh(-0.5))
+    closing = reward((0.6, 0.0, 1.3), vel=(-0.6, 0.0, -0.8), prev=1.0 + 1.0 * DT)  # closing at 1 m/s
+    assert closing.closing_mps == pytest.approx(1.0)
+    assert closing.reward == pytest.approx(math.tanh(P.alpha_s_per_m * 1.0 - 0.5))
+    receding = reward((0.6, 0.0, 1.3), prev=1.0 - 0.5 * DT)
+    assert receding.reward < hover.reward < closing.reward
+
+
+def test_nearer_is_better_at_equal_speed() -> None:
+    values = [reward((0.0, 0.0, 0.5 + h), prev=h).reward for h in (1.8, 1.2, 0.6, 0.2, 0.05)]
+    assert values == sorted(values)
+
+
+def test_at_the_target_only_the_potential_and_speed_count() -> None:
+    t = reward((0.03, 0.0, 0.54))
+    assert t.case == "target"
+    assert t.distance_m == pytest.approx(0.05)
+    assert t.reward == pytest.approx(math.tanh(-0.5 * 0.05 ** 2))
+    assert t.reward > reward((0.0, 0.0, 0.7), prev=0.2).reward
+
+
+def test_beside_and_below_the_pad_top_costs_beta() -> None:
+    beside = reward((0.4, 0.0, 0.55), prev=0.4)         # outside the top face, level with it
+    assert beside.case == "below"
+    assert beside.reward == pytest.approx(math.tanh(-beside.potential - P.beta))
+    under = reward((0.0, 0.6, 0.2), prev=0.67)          # below the pad top, off to the side
+    assert under.case == "below"
+    # the same distance above the pad is an ordinary approach, and pays better
+    above = reward((0.0, 0.0, 0.5 + beside.distance_m), prev=beside.distance_m)
+    assert above.case == "approach" and above.reward > beside.reward
+
+
+def test_low_over_the_pad_top_is_not_the_below_penalty() -> None:
+    over = reward((0.2, 0.0, 0.55), prev=0.2)           # 5 cm above the face, inside its edges
+    assert over.case == "approach"
+
+
+def test_excess_relative_speed_is_penalised_and_pad_motion_is_relative() -> None:
+    slow = reward((0.0, 0.0, 0.55), vel=(0.0, 0.0, -0.2))
+    fast = reward((0.0, 0.0, 0.55), vel=(0.0, 0.0, -1.5))
+    assert slow.speed_term == 0.0
+    assert fast.speed_term == pytest.approx(-(1.5 - (P.v_allow0_mps + P.v_allow_per_m * 0.05)))
+    assert fast.reward < slow.reward
+    # moving with a 0.46 m/s pad is free; standing still while it moves away is not
+    along = reward((0.0, 0.0, 0.55), vel=(0.46, 0.0, 0.0), pad_vel=(0.46, 0.0, 0.0))
+    assert along.speed_term == 0.0
+    left_behind = reward((0.0, 0.0, 0.55), vel=STILL, pad_vel=(0.46, 0.46, 0.0))
+    assert left_behind.speed_term < 0.0
+
+
+def test_rewards_stay_in_minus_one_one_per_step() -> None:
+    for pos in [(0, 0, 0.5), (1, 1, 0.0), (0.2, 0.1, 2.0), (1.9, 0, 0.5)]:
+        for vel in [STILL, (3, -3, 2)]:
+            assert -1.0 <= reward(pos, vel, prev=0.0).reward <= 1.0
+
+
+def test_terminal_rewards_pay_landing_by_precision_and_punish_failure() -> None:
+    centre = terminal_reward("landed", precision_m=0.0, pad_half_size_m=HALF)
+    edge = terminal_reward("landed", precision_m=HALF, pad_half_size_m=HALF)
+    assert centre == P.landed_bonus and edge == pytest.approx(P.landed_bonus / 2)
+    assert terminal_reward("landed", precision_m=0.05, pad_half_size_m=HALF) > edge
+    assert terminal_reward("failed", pad_half_size_m=HALF) == -P.failure_penalty
+    assert terminal_reward("timeout", pad_half_size_m=HALF) == 0.0
+    # crashing must never be a cheaper way out than hovering far away for a discount horizon
+    assert P.failure_penalty >= 1.0 / (1.0 - 0.99)
+
+
+def test_bad_input_names_the_problem() -> None:
+    with pytest.raises(ValueError, match="drone_position_m.*non-finite"):
+        reward((float("nan"), 0.0, 1.0))
+    with pytest.raises(ValueError, match="3 components"):
+        reward((0.0, 1.0))
+    with pytest.raises(ValueError, match="dt_s"):
+        step_reward((0, 0, 1), STILL, PAD, STILL, pad_half_size_m=HALF, previous_distance_m=None, dt_s=0.0)
+    with pytest.raises(ValueError, match="unknown episode outcome"):
+        terminal_reward("crashed", pad_half_size_m=HALF)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="precision"):
+        terminal_reward("landed", pad_half_size_m=HALF)
