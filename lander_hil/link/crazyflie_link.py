@@ -1,0 +1,440 @@
+"""The service's link to a Crazyflie, on cflib, for `radio://` and `udp://` alike.
+
+cflib is threaded and has no timeouts of its own (its UDP driver never retries; `open_link` can
+wait for ever).  This class adds what a flight needs: a bounded connect, a verified parameter
+set, an estimator reset that waits for convergence, telemetry from two log blocks, a lost-link
+detector, and a clean stop.  cflib callbacks run on cflib's threads; every state change they
+cause is handed to the asyncio loop with `call_soon_threadsafe`, and the only thing they write
+directly is the time of the last packet (one float, read by the loop's watchdog).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import difflib
+import logging
+import math
+import struct
+import time
+from dataclasses import dataclass
+from typing import Callable, Mapping
+
+from lander_hil.core.types import Quat, Vec3
+from lander_hil.firmware.params import ParamError, check_set, lookup
+
+log = logging.getLogger(__name__)
+
+#: Log variables of the two telemetry blocks, with cflib's fetch type names.  A variable the
+#: drone's TOC lacks is left out with a warning (older firmware has no supervisor.info).
+STATE_VARIABLES = (("stateEstimate.x", "float"), ("stateEstimate.y", "float"),
+                   ("stateEstimate.z", "float"), ("stateEstimate.vx", "float"),
+                   ("stateEstimate.vy", "float"), ("stateEstimate.vz", "float"))
+STATUS_VARIABLES = (("pm.vbat", "float"), ("pm.state", "int8_t"),
+                    ("supervisor.info", "uint16_t"), ("stabilizer.roll", "float"),
+                    ("stabilizer.pitch", "float"), ("stabilizer.yaw", "float"))
+KALMAN_VARIANCES = ("kalman.varPX", "kalman.varPY", "kalman.varPZ")
+
+#: `supervisor.info` bits (crtp.md §7).
+SUP_CAN_BE_ARMED, SUP_ARMED, SUP_CAN_FLY, SUP_FLYING, SUP_TUMBLED, SUP_LOCKED, SUP_CRASHED = (
+    0, 1, 3, 4, 5, 6, 7)
+
+RADIO_HINT = ("for radio:// check that the Crazyradio is plugged in, that its firmware is "
+              "current, that your user may open it (udev rule, see README), and that the "
+              "Crazyflie is on and uses the same channel/address")
+UDP_HINT = "for udp:// check that `lander-hil sim` (or another simulator) is running on that port"
+
+
+class LinkError(RuntimeError):
+    """The link could not do what was asked: no answer, lost, or the drone refused."""
+
+
+@dataclass
+class Telemetry:
+    """The latest values the drone reported; `*_t` are local monotonic receive times (s)."""
+
+    battery_v: float | None = None
+    battery_t: float | None = None
+    pm_state: int | None = None              # 0 battery, 1 charging, 2 charged, 3 low, 4 shutdown
+    supervisor_info: int | None = None
+    supervisor_t: float | None = None
+    position: Vec3 | None = None             # onboard estimate (m, world)
+    velocity: Vec3 | None = None             # m/s
+    estimate_t: float | None = None
+    attitude_deg: Vec3 | None = None         # roll, pitch, yaw as the firmware logs them (deg)
+    drone_time_ms: int | None = None         # the firmware's own log timestamp
+
+    def _bit(self, bit: int) -> bool | None:
+        return None if self.supervisor_info is None else bool(self.supervisor_info >> bit & 1)
+
+    @property
+    def armed(self) -> bool | None:
+        return self._bit(SUP_ARMED)
+
+    @property
+    def can_fly(self) -> bool | None:
+        return self._bit(SUP_CAN_FLY)
+
+    @property
+    def flying(self) -> bool | None:
+        return self._bit(SUP_FLYING)
+
+    @property
+    def tumbled(self) -> bool | None:
+        return self._bit(SUP_TUMBLED)
+
+    @property
+    def locked(self) -> bool | None:
+        return self._bit(SUP_LOCKED)
+
+
+def _same_on_the_wire(spec_type: str, asked: float, echoed: str) -> bool:
+    """Whether the drone's echo equals what was asked, after the firmware type's rounding."""
+    try:
+        got = float(echoed)
+    except ValueError:
+        return False
+    if spec_type == "float":
+        (asked32,) = struct.unpack("<f", struct.pack("<f", asked))
+        return got == asked32 or math.isclose(got, asked32, rel_tol=1e-6, abs_tol=1e-12)
+    return got == int(asked)
+
+
+class CrazyflieLink:
+    """One Crazyflie over cflib; use from one asyncio loop (see docs/interfaces.md)."""
+
+    def __init__(self, uri: str, *, cache_dir: str | None = None, state_period_ms: int = 20,
+                 status_period_ms: int = 100, link_lost_after_s: float = 0.25,
+                 on_link_lost: Callable[[str], None] | None = None) -> None:
+        if not uri.startswith(("radio://", "udp://", "usb://", "debug://")):
+            raise LinkError(f"unsupported Crazyflie URI {uri!r}: use radio://0/80/2M/E7E7E7E7E7 "
+                            "or udp://127.0.0.1:19850")
+        for period in (state_period_ms, status_period_ms):
+            if not 10 <= period <= 2540:
+                raise LinkError(f"log period {period} ms outside cflib's 10..2540 ms")
+        self.uri = uri
+        self._cache_dir = cache_dir
+        self._state_period_ms, self._status_period_ms = state_period_ms, status_period_ms
+        self._lost_after_s = link_lost_after_s
+        self._on_link_lost = on_link_lost
+        self.telemetry = Telemetry()
+        self.link_lost = False
+        self.link_lost_reason = ""
+        self.dropped_sends = 0
+        self._cf = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._connected = False
+        self._last_rx = 0.0                   # monotonic; written by cflib's thread
+        self._watchdog: asyncio.Task | None = None
+        self._log_configs: list = []
+
+    # ------------------------------------------------------------------ connect / close
+    async def connect(self, timeout_s: float = 10.0) -> None:
+        """Open the link and wait for every param value (cflib's 'fully connected')."""
+        import cflib.crtp
+        from cflib.crazyflie import Crazyflie
+
+        if self._cf is not None:
+            raise LinkError("already connected; close() first")
+        loop = self._loop = asyncio.get_running_loop()
+        cflib.crtp.init_drivers()
+        cf = self._cf = Crazyflie(rw_cache=self._cache_dir)
+        ready: asyncio.Future = loop.create_future()
+
+        def resolve(exc: Exception | None) -> None:
+            if not ready.done():
+                ready.set_exception(exc) if exc else ready.set_result(None)
+
+        cf.fully_connected.add_callback(lambda uri: loop.call_soon_threadsafe(resolve, None))
+        cf.connection_failed.add_callback(lambda uri, msg: loop.call_soon_threadsafe(
+            resolve, LinkError(f"cannot connect to {uri}: {msg.splitlines()[0]}; {self._hint()}")))
+        cf.connection_lost.add_callback(lambda uri, msg: loop.call_soon_threadsafe(
+            self._lost, f"cflib reports the connection lost: {msg.splitlines()[0]}"))
+        cf.packet_received.add_callback(self._packet_seen)
+        try:
+            await loop.run_in_executor(None, cf.open_link, self.uri)
+            await asyncio.wait_for(ready, timeout_s)
+        except asyncio.TimeoutError:
+            await self._shutdown_cflib()
+            raise LinkError(f"no complete answer from {self.uri} within {timeout_s:g} s; "
+                            f"{self._hint()}") from None
+        except BaseException:
+            await self._shutdown_cflib()
+            raise
+        self._connected = True
+        self._last_rx = time.monotonic()
+        self._start_telemetry()
+        self._watchdog = loop.create_task(self._watch_link())
+        log.info("connected to %s (%d params, %d log variables)", self.uri,
+                 len(self.param_names()), len(self._log_names()))
+
+    def _hint(self) -> str:
+        return RADIO_HINT if self.uri.startswith(("radio://", "usb://")) else UDP_HINT
+
+    async def close(self) -> None:
+        """Stop cleanly: stop setpoint, notify-setpoint-stop, stop the logs, close cflib."""
+        if self._cf is None:
+            return
+        if self._connected and not self.link_lost:
+            self.send_stop()
+            self.send_notify_setpoint_stop()
+            for lc in self._log_configs:
+                try:
+                    lc.stop()
+                    lc.delete()
+                except Exception:   # a dying link may refuse; closing matters more
+                    pass
+        if self._watchdog is not None:
+            self._watchdog.cancel()
+            self._watchdog = None
+        await self._shutdown_cflib()
+
+    async def _shutdown_cflib(self) -> None:
+        cf, self._cf, self._connected = self._cf, None, False
+        self._log_configs = []
+        if cf is not None:
+            # close_link joins cflib's receive thread (about 1 s over UDP): keep the loop free.
+            await asyncio.get_running_loop().run_in_executor(None, cf.close_link)
+
+    async def __aenter__(self) -> "CrazyflieLink":
+        await self.connect()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    # ------------------------------------------------------------------ lost link
+    def _packet_seen(self, pk: object) -> None:      # cflib thread
+        self._last_rx = time.monotonic()
+
+    @property
+    def silent_for_s(self) -> float:
+        """Seconds since the drone last sent anything (logs at 50 Hz, echo pings at 10 Hz)."""
+        return time.monotonic() - self._last_rx
+
+    async def _watch_link(self) -> None:
+        period = min(0.05, self._lost_after_s / 4)
+        while True:
+            await asyncio.sleep(period)
+            if self.silent_for_s > self._lost_after_s:
+                self._lost(f"nothing from the drone for {self.silent_for_s:.2f} s")
+                return
+
+    def _lost(self, reason: str) -> None:           # loop thread
+        if self.link_lost or not self._connected:
+            return
+        self.link_lost, self.link_lost_reason = True, reason
+        log.warning("link to %s lost: %s", self.uri, reason)
+        if self._on_link_lost is not None:
+            self._on_link_lost(reason)
+
+    # ------------------------------------------------------------------ telemetry
+    def _log_names(self) -> set[str]:
+        toc = self._cf.log.toc.toc if self._cf is not None and self._cf.log.toc else {}
+        return {f"{g}.{n}" for g, names in toc.items() for n in names}
+
+    def _start_telemetry(self) -> None:
+        from cflib.crazyflie.log import LogConfig
+
+        available = self._log_names()
+        for name, variables, period, handler in (
+                ("lander_state", STATE_VARIABLES, self._state_period_ms, self._on_state),
+                ("lander_status", STATUS_VARIABLES, self._status_period_ms, self._on_status)):
+            lc = LogConfig(name=name, period_in_ms=period)
+            for var, fetch in variables:
+                if var in available:
+                    lc.add_variable(var, fetch)
+                else:
+                    log.warning("the drone has no log variable %s; telemetry will lack it", var)
+            if not lc.variables:
+                continue
+            lc.data_received_cb.add_callback(self._bridge(handler))
+            self._cf.log.add_config(lc)
+            lc.start()
+            self._log_configs.append(lc)
+
+    def _bridge(self, handler: Callable[[int, dict, float], None]) -> Callable:
+        loop = self._loop
+
+        def on_data(timestamp: int, data: dict, _lc: object) -> None:      # cflib thread
+            loop.call_soon_threadsafe(handler, timestamp, dict(data), time.monotonic())
+        return on_data
+
+    def _on_state(self, stamp: int, d: dict, t: float) -> None:
+        tel = self.telemetry
+        if "stateEstimate.x" in d:
+            tel.position = Vec3(d["stateEstimate.x"], d.get("stateEstimate.y", math.nan),
+                                d.get("stateEstimate.z", math.nan))
+        if "stateEstimate.vx" in d:
+            tel.velocity = Vec3(d["stateEstimate.vx"], d.get("stateEstimate.vy", math.nan),
+                                d.get("stateEstimate.vz", math.nan))
+        tel.estimate_t, tel.drone_time_ms = t, stamp
+
+    def _on_status(self, stamp: int, d: dict, t: float) -> None:
+        tel = self.telemetry
+        if "pm.vbat" in d:
+            tel.battery_v, tel.battery_t = float(d["pm.vbat"]), t
+        if "pm.state" in d:
+            tel.pm_state = int(d["pm.state"])
+        if "supervisor.info" in d:
+            tel.supervisor_info, tel.supervisor_t = int(d["supervisor.info"]), t
+        if "stabilizer.roll" in d:
+            tel.attitude_deg = Vec3(d["stabilizer.roll"], d.get("stabilizer.pitch", math.nan),
+                                    d.get("stabilizer.yaw", math.nan))
+        tel.drone_time_ms = stamp
+
+    # ------------------------------------------------------------------ params
+    def _require(self):
+        if self._cf is None or not self._connected:
+            raise LinkError(f"not connected to {self.uri}")
+        if self.link_lost:
+            raise LinkError(f"link to {self.uri} lost: {self.link_lost_reason}")
+        return self._cf
+
+    def param_names(self) -> list[str]:
+        """Every parameter the drone's TOC lists, as group.name, in TOC order."""
+        cf = self._require()
+        return [f"{g}.{n}" for g, names in cf.param.toc.toc.items() for n in names]
+
+    def param_values(self) -> dict[str, str]:
+        """Every parameter's latest value as cflib holds it (strings, as cflib stores them)."""
+        cf = self._require()
+        return {f"{g}.{n}": v for g, names in cf.param.values.items() for n, v in names.items()}
+
+    async def _write_param(self, name: str, value: float | int, timeout_s: float) -> str:
+        """Write one param and return the value the drone echoed back (string)."""
+        cf = self._require()
+        loop = asyncio.get_running_loop()
+        echoed: asyncio.Future = loop.create_future()
+        group, short = name.split(".", 1)
+
+        def on_update(complete_name: str, value_s: str) -> None:       # cflib thread
+            loop.call_soon_threadsafe(lambda: echoed.done() or echoed.set_result(value_s))
+
+        cf.param.add_update_callback(group=group, name=short, cb=on_update)
+        try:
+            await loop.run_in_executor(None, cf.param.set_value, name, str(value))
+            return await asyncio.wait_for(echoed, timeout_s)
+        except asyncio.TimeoutError:
+            raise LinkError(f"the drone did not confirm {name}={value} within {timeout_s:g} s") from None
+        finally:
+            cf.param.remove_update_callback(group=group, name=short, cb=on_update)
+
+    async def apply_params(self, values: Mapping[str, float], *, timeout_s: float = 2.0) -> None:
+        """Validate the whole set, then write each value and verify the drone's read-back.
+
+        Nothing is written if any name is unknown (to our table or to this drone) or any value
+        has the wrong type or range; the error names every problem and the closest real names.
+        """
+        checked = check_set(values)                          # ParamError before any write
+        on_drone = self.param_names()
+        missing = [n for n in checked if n not in on_drone]
+        if missing:
+            hints = []
+            for n in missing:
+                close = difflib.get_close_matches(n, on_drone, n=3, cutoff=0.6)
+                hints.append(f"{n!r} is not on this drone" +
+                             (f" (closest: {', '.join(close)})" if close else ""))
+            raise ParamError("; ".join(hints))
+        problems = []
+        for name, value in checked.items():
+            echoed = await self._write_param(name, value, timeout_s)
+            if not _same_on_the_wire(lookup(name).type, value, echoed):
+                problems.append(f"{name}: wrote {value!r}, the drone kept {echoed}")
+        if problems:
+            raise ParamError("read-back verification failed: " + "; ".join(problems))
+
+    # ------------------------------------------------------------------ estimator
+    async def reset_estimator(self, timeout_s: float = 5.0, *, variance_threshold_m2: float = 1e-3,
+                              samples_needed: int = 5, period_ms: int = 50) -> None:
+        """Reset the Kalman filter and wait until its position variances settle below a bound.
+
+        The filter converges only while it gets positions (extpose, or the simulator's mocap),
+        so start streaming the pose before calling this.
+        """
+        from cflib.crazyflie.log import LogConfig
+
+        cf = self._require()
+        missing = [v for v in KALMAN_VARIANCES if v not in self._log_names()]
+        if missing:
+            raise LinkError(f"the drone logs no {', '.join(missing)}: is the Kalman estimator "
+                            "built in and selected (stabilizer.estimator=2)?")
+        loop = asyncio.get_running_loop()
+        samples: asyncio.Queue = asyncio.Queue()
+        lc = LogConfig(name="lander_kalman", period_in_ms=period_ms)
+        for v in KALMAN_VARIANCES:
+            lc.add_variable(v, "float")
+        lc.data_received_cb.add_callback(
+            lambda ts, data, _lc: loop.call_soon_threadsafe(samples.put_nowait, dict(data)))
+        await self._write_param("kalman.resetEstimation", 1, 2.0)
+        await asyncio.sleep(0.1)
+        await self._write_param("kalman.resetEstimation", 0, 2.0)
+        cf.log.add_config(lc)
+        lc.start()
+        deadline = loop.time() + timeout_s
+        good, last = 0, None
+        try:
+            while good < samples_needed:
+                remaining = deadline - loop.time()
+                if remaining <= 0:
+                    raise LinkError(
+                        f"the estimator did not converge within {timeout_s:g} s (last variances "
+                        f"{last}; need all < {variance_threshold_m2:g} m^2): is the pose reaching "
+                        "the drone (extpose streaming, mocap bodies visible)?")
+                try:
+                    data = await asyncio.wait_for(samples.get(), remaining)
+                except asyncio.TimeoutError:
+                    continue
+                last = {k.split(".")[1]: round(v, 6) for k, v in data.items()}
+                ok = all(math.isfinite(data[v]) and data[v] < variance_threshold_m2
+                         for v in KALMAN_VARIANCES)
+                good = good + 1 if ok else 0
+        finally:
+            try:
+                lc.stop()
+                lc.delete()
+            except Exception:
+                pass
+
+    # ------------------------------------------------------------------ streaming
+    def _sender(self):
+        cf = self._cf
+        if cf is None or not self._connected or self.link_lost:
+            self.dropped_sends += 1
+            return None
+        return cf
+
+    def send_extpose(self, position: Vec3, orientation: Quat) -> None:
+        """The mocap pose for the onboard estimator (m; quaternion x, y, z, w); call per frame."""
+        cf = self._sender()
+        if cf is not None:
+            cf.extpos.send_extpose(*position, *orientation)
+
+    def send_position_setpoint(self, x: float, y: float, z: float, yaw_deg: float) -> None:
+        """An absolute position setpoint (m, world; yaw in degrees); stream it at 100 Hz."""
+        cf = self._sender()
+        if cf is not None:
+            cf.commander.send_position_setpoint(x, y, z, yaw_deg)
+
+    def send_stop(self) -> None:
+        """The stop setpoint: motors off now."""
+        cf = self._sender()
+        if cf is not None:
+            cf.commander.send_stop_setpoint()
+
+    def send_notify_setpoint_stop(self) -> None:
+        """Hand the commander back to the high-level planner (and off the setpoint watchdog)."""
+        cf = self._sender()
+        if cf is not None:
+            cf.commander.send_notify_setpoint_stop()
+
+    def emergency_stop(self) -> None:
+        """Supervisor emergency stop: motors off and the drone locked until rebooted."""
+        cf = self._sender()
+        if cf is not None:
+            cf.supervisor.send_emergency_stop()
+
+    def send_arming_request(self, armed: bool) -> None:
+        """Arm or disarm (needed on builds without auto-arm, e.g. the 2.1 Brushless)."""
+        cf = self._sender()
+        if cf is not None:
+            cf.supervisor.send_arming_request(armed)

@@ -1,0 +1,165 @@
+"""The asyncio shells of the simulated Crazyflie: a CRTP-over-UDP server and the real-time runner.
+
+`CrtpUdpServer` feeds datagrams to the sans-I/O `SimulatedCrazyflie` and sends its replies from
+the bound socket to the client's latest address (cflib's socket is `connect()`ed and drops
+anything else, crtp.md §0.2).  `RealTimeSimulator` advances a `SimRig` by the wall-clock time
+elapsed, in slices of a few ms, and streams due log blocks after each slice.  Everything runs on
+one event loop thread, so the rig is never touched from two threads.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from typing import Any, Callable, Mapping
+
+from lander_hil.core.types import Pose
+from lander_hil.protocols.crtp.simulated_crazyflie import SimulatedCrazyflie
+
+log = logging.getLogger(__name__)
+
+#: cflib pings every 0.1 s once connected; this long a silence means the client has gone.
+CLIENT_SILENCE_S = 1.0
+DEFAULT_CRTP_PORT = 19850
+
+
+class CrtpUdpServer(asyncio.DatagramProtocol):
+    """Serve one simulated Crazyflie at udp://host:port; one client at a time, as a radio has."""
+
+    def __init__(self, crazyflie: SimulatedCrazyflie, clock: Callable[[], float], *,
+                 host: str = "127.0.0.1", port: int = DEFAULT_CRTP_PORT,
+                 announce: Callable[[str], None] | None = None,
+                 client_silence_s: float = CLIENT_SILENCE_S) -> None:
+        self.crazyflie = crazyflie
+        self._clock = clock                       # sim time (s): the `now` of the protocol
+        self.host, self._requested_port = host, port
+        self._announce = announce or (lambda line: log.info("%s", line))
+        self._silence_s = client_silence_s
+        self._transport: asyncio.DatagramTransport | None = None
+        self.client: tuple[str, int] | None = None
+        self._last_heard = 0.0                    # wall clock (monotonic s)
+        self.connections = 0
+        self.send_errors = 0
+
+    # ------------------------------------------------------------ lifecycle
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        self._transport, _ = await loop.create_datagram_endpoint(
+            lambda: self, local_addr=(self.host, self._requested_port))
+
+    @property
+    def port(self) -> int:
+        if self._transport is None:
+            raise RuntimeError("server not started")
+        return self._transport.get_extra_info("sockname")[1]
+
+    @property
+    def uri(self) -> str:
+        return f"udp://{self.host}:{self.port}"
+
+    async def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+    # ------------------------------------------------------------ asyncio callbacks
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        if addr != self.client:
+            if self.client is not None:
+                self._announce(f"client {self.client[0]}:{self.client[1]} replaced by a new one")
+            self.client = addr
+            self.connections += 1
+            self._announce(f"client {addr[0]}:{addr[1]} connected (connection {self.connections})")
+        self._last_heard = time.monotonic()
+        for reply in self.crazyflie.receive_datagram(data, self._clock()):
+            self._send(reply, addr)
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable from a vanished client: the firmware keeps flying on its own.
+        self.send_errors += 1
+
+    # ------------------------------------------------------------ called by the runner
+    def _send(self, datagram: bytes, addr: tuple[str, int]) -> None:
+        if self._transport is not None:
+            self._transport.sendto(datagram, addr)
+
+    def flush_logs(self) -> None:
+        """Send the log blocks that are due at the current sim time to the latest client."""
+        packets = self.crazyflie.due_log_packets(self._clock())
+        if self.client is not None:
+            for p in packets:
+                self._send(p, self.client)
+
+    def check_client(self) -> None:
+        """Announce a client that has gone silent (its socket closed, its process died)."""
+        if self.client is not None and time.monotonic() - self._last_heard > self._silence_s:
+            self._announce(f"client {self.client[0]}:{self.client[1]} disconnected "
+                           f"(silent for {self._silence_s:.1f} s; the firmware watchdogs act)")
+            self.client = None
+
+
+class RealTimeSimulator:
+    """A SimRig in real time, served over CRTP (and VRPN when a server factory is given)."""
+
+    SLICE_S = 0.003          # wall time between rig advances
+    MAX_CATCH_UP_S = 0.05    # at most this much sim time per slice; beyond, real time is dropped
+    BEHIND_WARN_S = 0.1
+
+    def __init__(self, rig: Any, *, host: str = "127.0.0.1", crtp_port: int = DEFAULT_CRTP_PORT,
+                 announce: Callable[[str], None] | None = None,
+                 vrpn_factory: Callable[[Callable[[], Mapping[str, Pose]]], Any] | None = None,
+                 ) -> None:
+        self.rig = rig
+        self._announce = announce or (lambda line: log.info("%s", line))
+        self.crazyflie = SimulatedCrazyflie(rig.firmware)
+        self.crtp = CrtpUdpServer(self.crazyflie, lambda: self.rig.t, host=host, port=crtp_port,
+                                  announce=self._announce)
+        self._latest_poses: dict[str, Pose] = {}
+        self.vrpn = vrpn_factory(lambda: dict(self._latest_poses)) if vrpn_factory else None
+        self._stop = asyncio.Event()
+        self.behind_events = 0
+        self.after_advance: list[Callable[[], None]] = []     # hooks for benchmarks
+
+    async def start(self) -> None:
+        await self.crtp.start()
+        if self.vrpn is not None:
+            await self.vrpn.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    async def run(self) -> None:
+        """Advance the rig with the wall clock until stop(); serve CRTP meanwhile."""
+        dt = float(getattr(self.rig.world, "dt", 0.002))
+        wall0, sim0 = time.monotonic(), self.rig.t
+        last_warn = -1e9
+        try:
+            while not self._stop.is_set():
+                lag = sim0 + (time.monotonic() - wall0) - self.rig.t
+                if lag > self.BEHIND_WARN_S:
+                    self.behind_events += 1
+                    now = time.monotonic()
+                    if now - last_warn > 5.0:
+                        self._announce(f"warning: the simulation fell {lag * 1000:.0f} ms behind "
+                                       "real time (CPU busy); dropping the backlog")
+                        last_warn = now
+                    wall0, sim0 = time.monotonic(), self.rig.t
+                    lag = dt
+                steps = int(min(lag, self.MAX_CATCH_UP_S) / dt + 1e-9)
+                if steps > 0:
+                    for sample in self.rig.advance(steps * dt):
+                        self._latest_poses[sample.body] = sample.pose
+                    for hook in self.after_advance:
+                        hook()
+                self.crtp.flush_logs()
+                self.crtp.check_client()
+                await asyncio.sleep(self.SLICE_S)
+        finally:
+            await self.close()
+
+    async def close(self) -> None:
+        await self.crtp.close()
+        if self.vrpn is not None:
+            await self.vrpn.close()
+            self.vrpn = None
