@@ -153,6 +153,14 @@ class SafetyConfig(_Section):
     battery_land_v: float = Field(3.3, ge=3.0, le=4.2)
     max_setpoint_speed_mps: float = Field(1.5, gt=0.0, le=5.0, description="setpoint rate limit")
     link_lost_after_s: float = Field(0.5, gt=0.0, le=5.0)
+    land_descent_speed_mps: float = Field(0.4, gt=0.0, le=2.0,
+                                          description="safety landing: setpoint descent speed (m/s)")
+    controller_fault_hold_s: float = Field(0.5, gt=0.0, le=10.0,
+                                           description="controller fault: hold this long, then land (s)")
+    battery_low_for_s: float = Field(1.0, ge=0.0, le=30.0,
+                                     description="battery below battery_land_v this long -> land (s)")
+    preflight_timeout_s: float = Field(15.0, gt=0.0, le=600.0,
+                                       description="preflight checks must pass within this (s)")
 
     @model_validator(mode="after")
     def _ordered(self) -> "SafetyConfig":
@@ -169,7 +177,8 @@ class TrackerConfig(_Section):
     approach_height_m: float = Field(0.35, gt=0.0, le=3.0, description="height above the pad to line up at (m)")
     capture_radius_m: float = Field(0.06, gt=0.0, le=0.5, description="horizontal error that allows descent (m)")
     descent_speed_mps: float = Field(0.35, gt=0.0, le=2.0)
-    lead_time_s: float = Field(0.25, ge=0.0, le=2.0, description="predict the pad this far ahead (s)")
+    lead_time_s: float = Field(0.05, ge=0.0, le=2.0,
+                               description="predict the pad this far ahead (s): mocap latency + control period")
     touchdown_height_m: float = Field(0.03, gt=0.0, le=0.3, description="cut motors below this over the pad (m)")
 
 

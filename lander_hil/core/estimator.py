@@ -40,7 +40,8 @@ class BodyEstimate:
     position (m, world), orientation (x, y, z, w), velocity (m/s, world), angular_velocity
     (rad/s, world frame); `sample_t` is the time of the newest pose it rests on, so
     `t - sample_t` is how far it was extrapolated; `velocity_valid` is False until two poses
-    close enough in time have been seen (the velocity is then zero).
+    close enough in time have been seen (the velocity is then zero); `measured_position` is that
+    newest pose's position as measured (not extrapolated), for filters that want raw measurements.
     """
 
     t: float
@@ -50,6 +51,7 @@ class BodyEstimate:
     angular_velocity: Vec3
     sample_t: float
     velocity_valid: bool = True
+    measured_position: Vec3 | None = None
 
     @property
     def euler(self) -> Vec3:
@@ -249,7 +251,7 @@ class BodyEstimator:
         v = self._velocity
         p = last.position
         pos = Vec3(p[0] + v[0] * lead, p[1] + v[1] * lead, p[2] + v[2] * lead) if lead > 0 else p
-        return kind(now, pos, last.orientation, v, self._omega, last.t, self._velocity_valid)
+        return kind(now, pos, last.orientation, v, self._omega, last.t, self._velocity_valid, p)
 
 
 class StateEstimator:
@@ -280,4 +282,4 @@ class StateEstimator:
 
 def hold_estimate(position: Vec3, t: float) -> DroneEstimate:
     """A still estimate at `position` (for tests and the onboard-estimate fallback)."""
-    return DroneEstimate(t, position, IDENTITY_QUAT, ZERO3, ZERO3, t, True)
+    return DroneEstimate(t, position, IDENTITY_QUAT, ZERO3, ZERO3, t, True, position)

@@ -1,0 +1,132 @@
+"""Controllers: from the drone's and the pad's estimates to a position setpoint.
+
+Both controllers are sans-I/O and are driven by the Pilot (core/pilot.py) at the control rate;
+the Pilot owns the mission, the touchdown detector, the motor cut and the safety layer, so a
+controller only says where the drone should be now.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from lander_hil.config.flight import TrackerConfig
+from lander_hil.core.estimator import DroneEstimate, PadEstimate
+from lander_hil.core.observation import OBSERVATION_LAYOUT, build_observation
+from lander_hil.core.tracker import DEFAULT_POSITION_KP, LandingGuidance, PadTracker
+from lander_hil.core.types import PositionSetpoint, euler_from_quat
+
+__all__ = ["Controller", "TrackerController", "PolicyController", "ControllerError"]
+
+
+class ControllerError(RuntimeError):
+    """A controller produced something that must not be flown (wrong shape, non-finite)."""
+
+
+@runtime_checkable
+class Controller(Protocol):
+    name: str
+
+    def reset(self) -> None: ...
+
+    def command(self, now: float, drone: DroneEstimate, pad: PadEstimate) -> PositionSetpoint: ...
+
+
+class TrackerController:
+    """The EKF-PID baseline: filterpy CV filter on the pad + landing guidance (core/tracker.py)."""
+
+    name = "tracker"
+
+    def __init__(self, cfg: TrackerConfig | None = None, *,
+                 position_kp: float = DEFAULT_POSITION_KP) -> None:
+        self.cfg = cfg or TrackerConfig()
+        self.pad_filter = PadTracker(self.cfg)
+        self.guidance = LandingGuidance(self.cfg, position_kp=position_kp)
+        self._yaw: float | None = None
+        self._last_pad_t: float | None = None
+
+    def reset(self) -> None:
+        self.pad_filter.reset()
+        self.guidance.reset()
+        self._yaw = None
+        self._last_pad_t = None
+
+    @property
+    def phase(self) -> str:
+        return self.guidance.phase
+
+    def command(self, now: float, drone: DroneEstimate, pad: PadEstimate) -> PositionSetpoint:
+        if self._yaw is None:
+            self._yaw = euler_from_quat(drone.orientation)[2]
+        if self._last_pad_t is None or pad.sample_t > self._last_pad_t:
+            measured = pad.measured_position if pad.measured_position is not None else pad.position
+            self.pad_filter.update(pad.sample_t, measured,
+                                   pad.velocity if pad.velocity_valid else None)
+            self._last_pad_t = pad.sample_t
+        position, velocity = self.pad_filter.predict(now)
+        return self.guidance.setpoint(now, drone, position, velocity, self._yaw)
+
+
+class PolicyController:
+    """A learned policy: setpoint = drone position + action_scale_m * action (paper eq. 4).
+
+    `policy` is duck-typed (anything with ``act(obs) -> (3,)`` and ``metadata`` carrying
+    ``action_scale_m`` and ``control_rate_hz``, e.g. policy/model_file.py's LoadedPolicy).  It is
+    evaluated at the model's control rate and its setpoint is held between evaluations, so a
+    model trained at 30 Hz flies at 30 Hz even though the Pilot ticks at 100 Hz.
+    """
+
+    name = "policy"
+
+    def __init__(self, policy: Any, *, action_scale_m: float | None = None,
+                 control_rate_hz: float | None = None) -> None:
+        meta = getattr(policy, "metadata", None)
+        self.policy = policy
+        self.action_scale_m = float(action_scale_m if action_scale_m is not None
+                                    else getattr(meta, "action_scale_m", 0.1))
+        self.control_rate_hz = float(control_rate_hz if control_rate_hz is not None
+                                     else getattr(meta, "control_rate_hz", 100.0))
+        if not (self.action_scale_m > 0 and math.isfinite(self.action_scale_m)):
+            raise ValueError(f"action_scale_m must be a positive number, got {self.action_scale_m}")
+        if not (self.control_rate_hz > 0 and math.isfinite(self.control_rate_hz)):
+            raise ValueError(f"control_rate_hz must be a positive number, got {self.control_rate_hz}")
+        layout = getattr(meta, "observation_layout", None)
+        if layout is not None and tuple(layout) != OBSERVATION_LAYOUT:
+            raise ValueError(f"the policy expects observation layout {list(layout)}, "
+                             f"this build produces {list(OBSERVATION_LAYOUT)}")
+        self._period_s = 1.0 / self.control_rate_hz
+        self._next_eval_t: float | None = None
+        self._held: PositionSetpoint | None = None
+        self._yaw: float | None = None
+        self.last_observation: np.ndarray | None = None
+        self.last_action: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self._next_eval_t = None
+        self._held = None
+        self._yaw = None
+        self.last_observation = self.last_action = None
+
+    def command(self, now: float, drone: DroneEstimate, pad: PadEstimate) -> PositionSetpoint:
+        if self._yaw is None:
+            self._yaw = euler_from_quat(drone.orientation)[2]
+        # tolerance of 1 % of a period: a 100 Hz tick that is a hair early still evaluates
+        if self._held is not None and self._next_eval_t is not None and now < self._next_eval_t - 0.01 * self._period_s:
+            return self._held
+        obs = build_observation(drone, pad)
+        action = np.asarray(self.policy.act(obs), dtype=np.float64).reshape(-1)
+        if action.shape != (3,):
+            raise ControllerError(f"policy returned {action.shape[0]} action values, expected 3")
+        if not np.all(np.isfinite(action)):
+            raise ControllerError(f"policy returned a non-finite action {action.tolist()}")
+        action = np.clip(action, -1.0, 1.0)
+        self.last_observation, self.last_action = obs, action
+        p = drone.position
+        k = self.action_scale_m
+        self._held = PositionSetpoint(p[0] + k * float(action[0]), p[1] + k * float(action[1]),
+                                      p[2] + k * float(action[2]), self._yaw)
+        self._next_eval_t = now + self._period_s if self._next_eval_t is None else max(
+            self._next_eval_t + self._period_s, now)
+        return self._held

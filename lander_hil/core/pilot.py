@@ -1,0 +1,415 @@
+"""The Pilot: the sans-I/O mission core that the flight service and the eval runner both drive.
+
+Mocap samples go in (`on_mocap`), telemetry goes in (`on_telemetry`), and once per control period
+`tick(now)` returns a `Decision`: the position setpoint to send, whether to stop the motors, and
+the events that explain it.  The Pilot never reads a clock and never touches a socket, so the
+asyncio service (real time, cflib) and the lockstep eval runner (SimRig) run it unchanged.
+
+Mission::
+
+    PREFLIGHT -> TAKEOFF -> APPROACH <-> DESCEND -> TOUCHDOWN (motors cut) -> DONE
+         |  (airborne_start skips TAKEOFF)      \\-> HOLD -> (back, or) LANDING_SAFE -> TOUCHDOWN
+         \\-> ABORTED (preflight failed / motors cut in the air because the mocap was lost)
+
+The touchdown detector decides the motor cut for every controller: the drone over the pad (its
+centre inside the top face by `TOUCHDOWN_EDGE_MARGIN_M`), within the touchdown height of the top
+face and not moving vertically relative to it (`TOUCHDOWN_MAX_REL_VZ_MPS`) for
+`TOUCHDOWN_CONFIRM_TICKS` ticks; or anywhere near the floor if it missed the pad.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+from lander_hil.config.flight import FlightConfig
+from lander_hil.core.controllers import Controller
+from lander_hil.core.estimator import DroneEstimate, PadEstimate, StateEstimator
+from lander_hil.core.events import Decision, Event, MissionState
+from lander_hil.core.safety import (BatteryMonitor, MocapVerdict, SetpointShaper, inside_volume,
+                                    landing_setpoint, mocap_verdict)
+from lander_hil.core.types import MocapSample, PositionSetpoint, PoseRejected, Vec3, euler_from_quat
+
+__all__ = ["Pilot", "Decision", "Event", "MissionState", "TOUCHDOWN_EDGE_MARGIN_M"]
+
+#: The drone's centre must be this far inside the pad's edge for a touchdown on the pad (m).
+TOUCHDOWN_EDGE_MARGIN_M = 0.02
+#: Largest drone-minus-pad vertical speed (m/s) at which the drone counts as sitting on a surface.
+TOUCHDOWN_MAX_REL_VZ_MPS = 0.15
+#: Consecutive ticks the touchdown condition must hold (debounces mocap noise).
+TOUCHDOWN_CONFIRM_TICKS = 3
+#: Time (s) from the motor cut to DONE: let it settle, keep sending stop.
+SETTLE_AFTER_CUT_S = 0.5
+#: Takeoff: climb speed (m/s) and clearance (m) above the approach height over the pad top.
+TAKEOFF_SPEED_MPS = 0.5
+TAKEOFF_CLEARANCE_M = 0.2
+#: Window (s) over which the mocap rate is measured for the preflight check.
+RATE_WINDOW_S = 0.5
+#: Least time (s) between two events of the same noisy kind (rejected poses, jumps).
+NOISY_EVENT_PERIOD_S = 1.0
+
+_ACTIVE = (MissionState.TAKEOFF, MissionState.APPROACH, MissionState.DESCEND, MissionState.HOLD,
+           MissionState.LANDING_SAFE)
+
+
+class Pilot:
+    """Mission state machine + touchdown detector + safety around one Controller."""
+
+    def __init__(self, flight: FlightConfig, controller: Controller, *, airborne_start: bool) -> None:
+        self.flight = flight
+        self.controller = controller
+        self.airborne_start = airborne_start
+        self.safety = flight.safety
+        self.estimator = StateEstimator(flight.mocap.drone_body, flight.mocap.pad_body)
+        self.shaper = SetpointShaper(flight.volume, flight.safety.max_setpoint_speed_mps)
+        self.battery = BatteryMonitor(flight.safety)
+        ctl = flight.controller
+        self.touchdown_height_m = (ctl.policy.touchdown_height_m
+                                   if getattr(controller, "name", "") == "policy"
+                                   else ctl.tracker.touchdown_height_m)
+        self.approach_height_m = ctl.tracker.approach_height_m
+        self.pad_half_size_m = flight.pad.size_m / 2.0
+        self.state = MissionState.PREFLIGHT
+        self.events: list[Event] = []          # every event of the flight
+        self._pending: list[Event] = []        # not yet returned by tick()
+        self._first_tick: float | None = None
+        self.mission_start: float | None = None   # left PREFLIGHT
+        self.touchdown_at: float | None = None     # motor cut time
+        self.touchdown_where: str | None = None    # "pad" / "floor" / None
+        self.outcome: str = ""
+        self._touch_count = 0
+        self._takeoff_from: Vec3 | None = None
+        self._takeoff_target_z = 0.0
+        self._hold_since: float | None = None
+        self._hold_for_fault = False
+        self._resume_state = MissionState.APPROACH
+        self._landing_from: Vec3 | None = None
+        self._landing_started = 0.0
+        self._yaw = 0.0
+        self._arrivals = {flight.mocap.drone_body: deque(), flight.mocap.pad_body: deque()}
+        self._noisy_last: dict[str, float] = {}
+        self._battery_known = False
+        self.link_lost = False
+        self.last_setpoint: PositionSetpoint | None = None
+        self.drone: DroneEstimate | None = None
+        self.pad: PadEstimate | None = None
+        controller.reset()
+
+    # ------------------------------------------------------------------ inputs
+    def _emit(self, t: float, kind: str, reason: str, **data: object) -> None:
+        ev = Event(t, kind, reason, dict(data))
+        self.events.append(ev)
+        self._pending.append(ev)
+
+    def _noisy(self, t: float, kind: str, reason: str, **data: object) -> None:
+        last = self._noisy_last.get(kind)
+        if last is None or t - last >= NOISY_EVENT_PERIOD_S:
+            self._noisy_last[kind] = t
+            self._emit(t, kind, reason, **data)
+
+    def on_mocap(self, sample: MocapSample) -> None:
+        """Feed one mocap sample (any body; unknown bodies are ignored)."""
+        arrivals = self._arrivals.get(sample.body)
+        if arrivals is None:
+            return
+        est = self.estimator.drone if sample.body == self.estimator.drone_body else self.estimator.pad
+        jumps = est.stats.jumps
+        try:
+            used = self.estimator.on_mocap(sample)
+        except PoseRejected as exc:
+            self._noisy(sample.received_at, "pose_rejected", f"{sample.body}: {exc}",
+                        body=sample.body, count=est.stats.rejected)
+            return
+        if est.stats.jumps != jumps:
+            self._noisy(sample.received_at, "pose_jump",
+                        f"{sample.body}: implausible jump of {est.last_jump_m:.2f} m held back",
+                        body=sample.body, jump_m=est.last_jump_m, count=est.stats.jumps)
+        if used:
+            arrivals.append(sample.pose.t)
+            while arrivals and arrivals[0] < sample.pose.t - RATE_WINDOW_S:
+                arrivals.popleft()
+
+    def on_telemetry(self, now: float, *, battery_v: float | None = None, link_ok: bool = True) -> None:
+        """Feed what the drone reports: battery voltage (V) and whether the radio link is up."""
+        if battery_v is not None:
+            self._battery_known = True
+            if self.battery.update(now, battery_v) and self.state in _ACTIVE \
+                    and self.state != MissionState.LANDING_SAFE:
+                self._start_landing(now, f"battery low: {battery_v:.2f} V below "
+                                         f"{self.safety.battery_land_v:.2f} V", "battery_low")
+        if not link_ok and not self.link_lost:
+            self.link_lost = True
+            self._emit(now, "link_lost", "radio link lost: the firmware watchdog will bring the drone down")
+        elif link_ok and self.link_lost:
+            self.link_lost = False
+            self._emit(now, "link_restored", "radio link back")
+
+    def request_land(self, now: float, reason: str) -> None:
+        """Operator (Ctrl-C) or service asks for a landing now."""
+        if self.state == MissionState.PREFLIGHT:
+            self._finish(now, MissionState.ABORTED, f"landing requested before takeoff: {reason}",
+                         "aborted")
+        elif self.state in _ACTIVE and self.state != MissionState.LANDING_SAFE:
+            self._start_landing(now, f"landing requested: {reason}", "land_requested")
+
+    # ------------------------------------------------------------------ helpers
+    def _set_state(self, now: float, new: MissionState, reason: str, **data: object) -> None:
+        if new != self.state:
+            old = self.state
+            self.state = new
+            self._emit(now, "state", f"{old.value} -> {new.value}: {reason}",
+                       old=old.value, new=new.value, **data)
+
+    def _finish(self, now: float, state: MissionState, reason: str, outcome: str) -> None:
+        self.outcome = outcome
+        self._set_state(now, state, reason)
+
+    def _cut(self, now: float, where: str | None, reason: str) -> None:
+        self.touchdown_at = now
+        self.touchdown_where = where
+        data: dict[str, object] = {"where": where}
+        d, p = self.drone, self.pad
+        if d is not None and p is not None:
+            data.update(offset_m=[round(d.position[0] - p.position[0], 4), round(d.position[1] - p.position[1], 4)],
+                        height_m=round(d.position[2] - p.position[2], 4),
+                        rel_vz_mps=round(d.velocity[2] - p.velocity[2], 3))
+        self._emit(now, "motor_cut", reason, **data)
+        self._set_state(now, MissionState.TOUCHDOWN, reason)
+
+    def _start_landing(self, now: float, reason: str, kind: str) -> None:
+        d = self.drone
+        start = d.position if d is not None else (
+            Vec3(self.last_setpoint.x, self.last_setpoint.y, self.last_setpoint.z)
+            if self.last_setpoint is not None else None)
+        if start is None:
+            self._emit(now, kind, reason)
+            self._cut(now, None, f"{reason}; no position known: motors off")
+            return
+        self._landing_from = start
+        self._landing_started = now
+        self._emit(now, kind, reason, from_position=list(start))
+        self._set_state(now, MissionState.LANDING_SAFE, reason)
+
+    def mocap_rate_hz(self, body: str) -> float:
+        """Rate (Hz) of used samples of `body` over the last RATE_WINDOW_S."""
+        a = self._arrivals.get(body)
+        if not a or len(a) < 2:
+            return 0.0
+        return (len(a) - 1) / max(a[-1] - a[0], 1e-9)
+
+    def _hold_setpoint(self) -> PositionSetpoint | None:
+        if self.last_setpoint is not None:
+            return self.last_setpoint
+        if self.drone is not None:
+            p = self.drone.position
+            return PositionSetpoint(p[0], p[1], p[2], self._yaw)
+        return None
+
+    def _touchdown_check(self, now: float) -> str | None:
+        """'pad' or 'floor' once the drone has sat on one for TOUCHDOWN_CONFIRM_TICKS ticks."""
+        d, p = self.drone, self.pad
+        where = None
+        if d is not None:
+            pad_fresh = p is not None and p.age(now) <= self.safety.mocap_land_after_s
+            if pad_fresh:
+                rx, ry = d.position[0] - p.position[0], d.position[1] - p.position[1]
+                h = d.position[2] - p.position[2]
+                inner = self.pad_half_size_m - TOUCHDOWN_EDGE_MARGIN_M
+                if (abs(rx) <= inner and abs(ry) <= inner and -0.05 < h < self.touchdown_height_m
+                        and abs(d.velocity[2] - p.velocity[2]) < TOUCHDOWN_MAX_REL_VZ_MPS):
+                    where = "pad"
+            if where is None and d.position[2] < self.touchdown_height_m \
+                    and abs(d.velocity[2]) < TOUCHDOWN_MAX_REL_VZ_MPS:
+                where = "floor"
+        self._touch_count = self._touch_count + 1 if where else 0
+        return where if self._touch_count >= TOUCHDOWN_CONFIRM_TICKS else None
+
+    # ------------------------------------------------------------------ tick
+    def tick(self, now: float) -> Decision:
+        """Decide what to send now (call once per control period)."""
+        if self._first_tick is None:
+            self._first_tick = now
+        self.drone = self.estimator.drone_estimate(now)
+        self.pad = self.estimator.pad_estimate(now)
+        setpoint = self._decide(now)
+        stop = self.state in (MissionState.TOUCHDOWN, MissionState.DONE) or (
+            self.state == MissionState.ABORTED and self.mission_start is not None)
+        if stop:
+            setpoint = None
+        if setpoint is not None:
+            self.last_setpoint = setpoint
+        events, self._pending = self._pending, []
+        return Decision(setpoint, stop, events, self.state)
+
+    def _decide(self, now: float) -> PositionSetpoint | None:
+        st = self.state
+        if st.finished:
+            return None
+        if st == MissionState.TOUCHDOWN:
+            if self.touchdown_at is not None and now - self.touchdown_at >= SETTLE_AFTER_CUT_S:
+                done = self.touchdown_where is not None
+                self._finish(now, MissionState.DONE if done else MissionState.ABORTED,
+                             "motors off, settled", self.outcome or "landed")
+            return None
+        if st == MissionState.PREFLIGHT:
+            return self._preflight(now)
+
+        d = self.drone
+        age = d.age(now) if d is not None else None
+        verdict = mocap_verdict(age, self.safety)
+        if verdict == MocapVerdict.CUT:
+            self.outcome = "motors cut: no drone mocap"
+            self._emit(now, "mocap_lost", f"no drone pose for {age if age is not None else math.inf:.2f} s "
+                       f"(> {self.safety.mocap_cut_after_s} s): motors off", age_s=age)
+            self.touchdown_at = now
+            self._finish(now, MissionState.ABORTED, "drone mocap lost: motors off", self.outcome)
+            return None
+        # time cap
+        if self.mission_start is not None and now - self.mission_start > self.flight.episode_s \
+                and st != MissionState.LANDING_SAFE:
+            self._start_landing(now, f"time cap of {self.flight.episode_s:g} s reached", "timeout")
+            st = self.state
+        if verdict == MocapVerdict.LAND and st != MissionState.LANDING_SAFE:
+            self._start_landing(now, f"no drone pose for {age:.2f} s (> {self.safety.mocap_land_after_s} s): "
+                                     "landing on the onboard estimate", "mocap_stale_land")
+            st = self.state
+        if d is not None and verdict == MocapVerdict.OK and st != MissionState.LANDING_SAFE \
+                and not inside_volume(d.position, self.flight.volume):
+            self._start_landing(now, f"drone at {tuple(round(v, 2) for v in d.position)} is outside "
+                                     "the flight volume", "outside_volume")
+            st = self.state
+
+        if st == MissionState.LANDING_SAFE:
+            if verdict == MocapVerdict.OK:
+                where = self._touchdown_check(now)
+                if where:
+                    self.outcome = self.outcome or f"safety landing on the {where}"
+                    self._cut(now, where, f"touchdown on the {where} during a safety landing")
+                    return None
+            sp = landing_setpoint(self._landing_from or d.position, self._landing_started, now,
+                                  self.safety.land_descent_speed_mps, self.flight.volume.min_m[2],
+                                  self._yaw)
+            return self._shape(now, sp)
+
+        if verdict == MocapVerdict.HOLD:
+            if st != MissionState.HOLD:
+                self._resume_state = st if st != MissionState.HOLD else self._resume_state
+                self._hold_since = now
+                self._hold_for_fault = False
+                self._emit(now, "mocap_stale_hold", f"no drone pose for {age:.2f} s: holding position",
+                           age_s=age)
+                self._set_state(now, MissionState.HOLD, "drone mocap stale")
+            return self._hold_setpoint()
+        if st == MissionState.HOLD:
+            if self._hold_for_fault:
+                if now - (self._hold_since or now) >= self.safety.controller_fault_hold_s:
+                    self._start_landing(now, "controller fault: landing after holding", "fault_land")
+                    return self._decide_landing(now)
+                return self._hold_setpoint()
+            self._set_state(now, self._resume_state, "drone mocap back")
+            st = self.state
+
+        if st == MissionState.TAKEOFF:
+            return self._takeoff(now)
+        return self._fly(now)
+
+    def _decide_landing(self, now: float) -> PositionSetpoint:
+        sp = landing_setpoint(self._landing_from or Vec3(0, 0, 0), self._landing_started, now,
+                              self.safety.land_descent_speed_mps, self.flight.volume.min_m[2], self._yaw)
+        return self._shape(now, sp)
+
+    def _shape(self, now: float, sp: PositionSetpoint) -> PositionSetpoint:
+        ref = self.drone.position if self.drone is not None else Vec3(sp.x, sp.y, sp.z)
+        return self.shaper.shape(now, sp, ref)
+
+    def _preflight(self, now: float) -> PositionSetpoint | None:
+        d, p = self.drone, self.pad
+        waited = now - (self._first_tick or now)
+        problems: list[str] = []
+        if d is None or d.age(now) > self.safety.mocap_hold_after_s:
+            problems.append(f"no fresh pose of the drone body {self.flight.mocap.drone_body!r}")
+        if p is None or p.age(now) > self.safety.mocap_hold_after_s:
+            problems.append(f"no fresh pose of the pad body {self.flight.mocap.pad_body!r}")
+        if not self.airborne_start:
+            for body in self._arrivals:
+                rate = self.mocap_rate_hz(body)
+                if rate < self.safety.min_mocap_rate_hz:
+                    problems.append(f"{body!r} tracked at {rate:.0f} Hz (< {self.safety.min_mocap_rate_hz:g} Hz)")
+            if not self._battery_known:
+                problems.append("no battery reading yet")
+            elif self.battery.last_v is not None and self.battery.last_v < self.safety.battery_min_takeoff_v:
+                problems.append(f"battery {self.battery.last_v:.2f} V below "
+                                f"{self.safety.battery_min_takeoff_v:.2f} V needed to take off")
+            if self.link_lost:
+                problems.append("radio link down")
+        if d is not None and not inside_volume(d.position, self.flight.volume):
+            problems.append("drone outside the flight volume")
+        if problems:
+            if waited >= self.safety.preflight_timeout_s:
+                self._finish(now, MissionState.ABORTED, "preflight failed: " + "; ".join(problems),
+                             "preflight failed")
+                self._emit(now, "preflight_failed", "; ".join(problems), problems=problems)
+            return None
+        assert d is not None and p is not None
+        self._yaw = euler_from_quat(d.orientation)[2]
+        self.mission_start = now
+        self._emit(now, "preflight_ok", "mocap, battery and link ready",
+                   drone_rate_hz=self.mocap_rate_hz(self.flight.mocap.drone_body),
+                   pad_rate_hz=self.mocap_rate_hz(self.flight.mocap.pad_body),
+                   battery_v=self.battery.last_v)
+        if self.airborne_start:
+            self._set_state(now, MissionState.APPROACH, "airborne start: controller takes over")
+            return self._fly(now)
+        self._takeoff_from = d.position
+        self._takeoff_target_z = max(d.position[2], p.position[2]) + self.approach_height_m + TAKEOFF_CLEARANCE_M
+        self._set_state(now, MissionState.TAKEOFF, f"taking off to {self._takeoff_target_z:.2f} m")
+        return self._takeoff(now)
+
+    def _takeoff(self, now: float) -> PositionSetpoint:
+        start = self._takeoff_from
+        assert start is not None and self.mission_start is not None
+        z = min(start[2] + 0.05 + TAKEOFF_SPEED_MPS * (now - self.mission_start), self._takeoff_target_z)
+        d = self.drone
+        if d is not None and d.position[2] >= self._takeoff_target_z - 0.1:
+            self._set_state(now, MissionState.APPROACH, "takeoff height reached: controller takes over")
+            return self._fly(now)
+        return self._shape(now, PositionSetpoint(start[0], start[1], z, self._yaw))
+
+    def _fly(self, now: float) -> PositionSetpoint | None:
+        d, p = self.drone, self.pad
+        assert d is not None
+        where = self._touchdown_check(now)
+        if where:
+            self.outcome = "landed on the pad" if where == "pad" else "missed the pad: on the floor"
+            self._cut(now, where, f"touchdown on the {where}: motors off")
+            return None
+        pad_age = p.age(now) if p is not None else math.inf
+        if p is None or pad_age > self.safety.mocap_cut_after_s:
+            self._start_landing(now, f"no pad pose for {pad_age:.2f} s: landing where the drone is",
+                                "pad_lost")
+            return self._decide_landing(now)
+        if pad_age > self.safety.mocap_land_after_s:
+            self._noisy(now, "pad_stale_hold", f"no pad pose for {pad_age:.2f} s: holding")
+            return self._hold_setpoint()
+        # geometry label: approach vs descend (for the log; control is the controller's)
+        rx, ry = d.position[0] - p.position[0], d.position[1] - p.position[1]
+        horiz = math.hypot(rx, ry)
+        h = d.position[2] - p.position[2]
+        if self.state == MissionState.APPROACH and horiz < self.pad_half_size_m \
+                and h < self.approach_height_m + 0.05:
+            self._set_state(now, MissionState.DESCEND, "over the pad, below the approach height",
+                            offset_m=round(horiz, 3), height_m=round(h, 3))
+        elif self.state == MissionState.DESCEND and (horiz > self.pad_half_size_m + 0.1
+                                                     or h > self.approach_height_m + 0.15):
+            self._set_state(now, MissionState.APPROACH, "off the pad again", offset_m=round(horiz, 3),
+                            height_m=round(h, 3))
+        try:
+            sp = self.controller.command(now, d, p)
+            return self._shape(now, sp)
+        except Exception as exc:  # noqa: BLE001 - any controller failure must end in a safe hold
+            self._hold_for_fault = True
+            self._hold_since = now
+            self._emit(now, "controller_fault", f"{getattr(self.controller, 'name', 'controller')} "
+                       f"failed: {type(exc).__name__}: {exc}; holding position")
+            self._set_state(now, MissionState.HOLD, "controller fault")
+            return self._hold_setpoint()

@@ -1,0 +1,194 @@
+"""The EKF-PID target tracker: the paper's baseline, made into a good, honest one.
+
+The paper (Baseline Comparison) tracks the pad with a constant-velocity Kalman filter,
+``A = [[I, dt I], [0, I]]``, ``H = [I 0]``, and sends position setpoints to the Crazyflie's
+onboard PID.  Its landing logic is not described and its results are weak (Table I: 80/20/40/10 %).
+Here the same filter (filterpy's KalmanFilter, the real time step between mocap samples, Q from a
+white-acceleration model of strength `TrackerConfig.process_noise`) drives a landing guidance
+that does what a careful engineer would:
+
+1. **Line up** above the predicted pad at `approach_height_m` above its top face.
+2. **Velocity feed-forward.**  With position setpoints only, the onboard position loop commands
+   ``v = Kp (setpoint - position)`` (``posCtlPid.xKp``, 2.0 by default), so a drone following a
+   pad moving at ``v_pad`` lags it by ``v_pad / Kp`` (0.23 m at 0.46 m/s).  The setpoint therefore
+   leads the pad by ``v_pad / Kp`` plus `lead_time_s` of prediction, which covers the mocap latency
+   and the inner velocity loop's lag.
+3. **Descend** at `descent_speed_mps` only while the horizontal error to the pad is small (it starts
+   within `capture_radius_m`, keeps going within twice that, and climbs back to the approach
+   height above four times that: a go-around rather than a landing on the edge).
+4. **Ground-effect-aware final descent**: below `FINAL_HEIGHT_M` the drone is committed; the
+   setpoint goes `FINAL_PUSH_M` *below* the pad top so that the onboard PID keeps pushing down
+   through the ground-effect cushion (which otherwise makes the drone float just above the pad)
+   until the touchdown detector cuts the motors.
+
+`PadTracker` and `LandingGuidance` are sans-I/O: they take measurements with their times.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from lander_hil.config.flight import TrackerConfig
+from lander_hil.core.estimator import DroneEstimate, PadEstimate
+from lander_hil.core.types import PositionSetpoint, Vec3
+from lander_hil.firmware.params import PARAMS
+
+__all__ = ["PadTracker", "LandingGuidance", "GuidancePhase", "FINAL_HEIGHT_M", "FINAL_PUSH_M",
+           "DEFAULT_POSITION_KP"]
+
+#: The onboard position-loop gain the feed-forward compensates (firmware default, params table).
+DEFAULT_POSITION_KP = float(PARAMS["posCtlPid.xKp"].default)
+#: Height above the pad top (m) below which the descent is committed (no more go-around).
+FINAL_HEIGHT_M = 0.10
+#: How far below the pad top (m) the final setpoint goes, to push through the ground effect.
+FINAL_PUSH_M = 0.06
+#: Slower descent (m/s) in the final phase: the ground cushion and a soft touchdown.
+FINAL_DESCENT_SPEED_MPS = 0.25
+#: Largest time step (s) the filter predicts over in one go; beyond it, it is re-initialised.
+MAX_FILTER_GAP_S = 0.5
+
+
+class PadTracker:
+    """Constant-velocity Kalman filter on the pad's top-face centre (filterpy)."""
+
+    def __init__(self, cfg: TrackerConfig) -> None:
+        self.cfg = cfg
+        self._kf = KalmanFilter(dim_x=6, dim_z=3)
+        self._kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
+        self._kf.R = np.eye(3) * cfg.measurement_noise_m ** 2
+        self._t: float | None = None
+        self.updates = 0
+
+    @property
+    def initialised(self) -> bool:
+        return self._t is not None
+
+    def reset(self) -> None:
+        self._t = None
+        self.updates = 0
+
+    def _start(self, t: float, position: Vec3, velocity: Vec3 | None) -> None:
+        kf = self._kf
+        kf.x = np.array([*position, *(velocity or (0.0, 0.0, 0.0))], dtype=float).reshape(6, 1)
+        kf.P = np.diag([self.cfg.measurement_noise_m ** 2] * 3 + [0.5 ** 2] * 3)
+        self._t = t
+
+    def _set_dt(self, dt: float) -> None:
+        """The paper's A with the real time step, and Q of a white-acceleration (piecewise) model."""
+        kf = self._kf
+        F = np.eye(6)
+        F[0, 3] = F[1, 4] = F[2, 5] = dt
+        kf.F = F
+        q = self.cfg.process_noise ** 2
+        q11, q12, q22 = q * dt ** 4 / 4.0, q * dt ** 3 / 2.0, q * dt ** 2
+        Q = np.zeros((6, 6))
+        for i in range(3):
+            Q[i, i], Q[i, i + 3], Q[i + 3, i], Q[i + 3, i + 3] = q11, q12, q12, q22
+        kf.Q = Q
+
+    def update(self, t: float, position: Vec3, velocity_hint: Vec3 | None = None) -> None:
+        """Fuse one measured pad position taken at time `t` (s); older-or-equal stamps are ignored."""
+        if self._t is None or t - self._t > MAX_FILTER_GAP_S:
+            self._start(t, position, velocity_hint)
+            self.updates += 1
+            return
+        dt = t - self._t
+        if dt <= 0.0:
+            return
+        self._set_dt(dt)
+        self._kf.predict()
+        self._kf.update(np.asarray(position, dtype=float).reshape(3, 1))
+        self._t = t
+        self.updates += 1
+
+    def predict(self, t: float) -> tuple[Vec3, Vec3]:
+        """Predicted pad position (m) and velocity (m/s) at time `t` (constant velocity)."""
+        if self._t is None:
+            raise RuntimeError("PadTracker.predict before the first pad measurement")
+        x = self._kf.x
+        lead = t - self._t
+        v = Vec3(float(x[3, 0]), float(x[4, 0]), float(x[5, 0]))
+        return Vec3(float(x[0, 0]) + v[0] * lead, float(x[1, 0]) + v[1] * lead,
+                    float(x[2, 0]) + v[2] * lead), v
+
+
+class GuidancePhase:
+    LINE_UP = "line_up"
+    DESCEND = "descend"
+    FINAL = "final"
+
+
+@dataclass(slots=True)
+class _GuidanceState:
+    height_sp_m: float | None = None     # commanded height above the pad top (m)
+    t_last: float | None = None
+    phase: str = GuidancePhase.LINE_UP
+
+
+class LandingGuidance:
+    """Position setpoints that line up above, follow and descend onto the predicted pad."""
+
+    def __init__(self, cfg: TrackerConfig, *, position_kp: float = DEFAULT_POSITION_KP) -> None:
+        if position_kp <= 0:
+            raise ValueError(f"position_kp must be > 0, got {position_kp}")
+        self.cfg = cfg
+        self.position_kp = position_kp
+        self._s = _GuidanceState()
+
+    @property
+    def phase(self) -> str:
+        return self._s.phase
+
+    def reset(self) -> None:
+        self._s = _GuidanceState()
+
+    def setpoint(self, now: float, drone: DroneEstimate, pad_position: Vec3, pad_velocity: Vec3,
+                 yaw_rad: float) -> PositionSetpoint:
+        cfg, s = self.cfg, self._s
+        dt = 0.0 if s.t_last is None else max(0.0, min(now - s.t_last, 0.1))
+        s.t_last = now
+        lead = cfg.lead_time_s
+        ff = 1.0 / self.position_kp
+        # where the pad will be, plus the onboard loop's lag compensation
+        px = pad_position[0] + pad_velocity[0] * lead
+        py = pad_position[1] + pad_velocity[1] * lead
+        pz = pad_position[2] + pad_velocity[2] * lead
+        ex, ey = px - drone.position[0], py - drone.position[1]
+        err = math.hypot(ex, ey)
+        height = drone.position[2] - pad_position[2]
+        if s.height_sp_m is None:
+            s.height_sp_m = max(min(height, 2.0 * cfg.approach_height_m + 1.0), cfg.approach_height_m)
+        r = cfg.capture_radius_m
+        h = s.height_sp_m
+        if s.phase != GuidancePhase.FINAL:
+            if height < FINAL_HEIGHT_M and err < 2.0 * r:
+                s.phase = GuidancePhase.FINAL
+            elif s.phase == GuidancePhase.LINE_UP:
+                # come down to the approach height while lining up; start descending when lined up
+                h = max(cfg.approach_height_m, h - cfg.descent_speed_mps * dt)
+                if err < r and abs(height - cfg.approach_height_m) < 0.1 + max(0.0, h - cfg.approach_height_m):
+                    s.phase = GuidancePhase.DESCEND
+            elif s.phase == GuidancePhase.DESCEND:
+                if err > 4.0 * r:
+                    s.phase = GuidancePhase.LINE_UP           # go around: climb back
+                    h = min(h + cfg.descent_speed_mps * dt, cfg.approach_height_m)
+                elif err < 2.0 * r:
+                    h = h - cfg.descent_speed_mps * dt
+                # between 2r and 4r: hold the height until lined up again
+        if s.phase == GuidancePhase.LINE_UP and h < cfg.approach_height_m:
+            h = min(cfg.approach_height_m, h + cfg.descent_speed_mps * dt)
+        if s.phase == GuidancePhase.FINAL:
+            if err > 3.0 * r and height > 0.5 * FINAL_HEIGHT_M:
+                # the pad got away (a reversal): hover low and chase it before pushing down
+                h = min(FINAL_HEIGHT_M, h + FINAL_DESCENT_SPEED_MPS * dt)
+            elif err < 2.0 * r or height <= 0.5 * FINAL_HEIGHT_M:
+                h = max(-FINAL_PUSH_M, h - FINAL_DESCENT_SPEED_MPS * dt)
+        else:
+            h = max(h, FINAL_HEIGHT_M * 0.5)
+        s.height_sp_m = h
+        return PositionSetpoint(px + pad_velocity[0] * ff, py + pad_velocity[1] * ff,
+                                pz + pad_velocity[2] * ff + h, yaw_rad)
