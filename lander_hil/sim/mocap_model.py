@@ -1,0 +1,90 @@
+"""A simulated motion-capture system: the drone's and the pad's poses with a real system's faults.
+
+Frames are captured at `MocapConfig.rate_hz` on the simulation clock.  Each frame gets Gaussian
+position noise (σ `position_noise_m` per axis) and a small random rotation (σ
+`orientation_noise_rad` per axis), and becomes available `latency_s` after capture.  A frame of a
+body is lost with probability `drop_probability`; inside a `dropouts` window `[start_s, duration_s]`
+the DRONE body is not seen at all (the pad stays tracked).  `MocapSample.pose.t` is the capture
+time, `received_at` = capture time + latency.  Deterministic for a seed.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections import deque
+
+from lander_hil.config.flight import MocapConfig
+from lander_hil.core.types import MocapSample, Pose, Quat, Vec3
+from lander_hil.sim.world import RigidState
+
+
+class SimulatedMocap:
+    """Captures poses at the mocap rate; `poll(now)` returns those whose latency has elapsed."""
+
+    def __init__(self, cfg: MocapConfig, seed: int) -> None:
+        self.cfg = cfg
+        self._rng = random.Random(seed)
+        self.period_s = 1.0 / cfg.rate_hz
+        self.next_capture_t = 0.0
+        self._frame = 0
+        self._pending: deque[MocapSample] = deque()
+        self.frames_captured = 0
+        self.frames_dropped = 0
+
+    def in_dropout(self, t: float) -> bool:
+        """True inside a configured dropout window (s) of the drone body."""
+        return any(start <= t < start + dur for start, dur in self.cfg.dropouts)
+
+    def _measure(self, body: str, t: float, state_pos: tuple[float, float, float],
+                 state_orn: tuple[float, float, float, float]) -> MocapSample:
+        cfg = self.cfg
+        g = self._rng.gauss
+        sp, so = cfg.position_noise_m, cfg.orientation_noise_rad
+        x, y, z = state_pos
+        if sp > 0.0:
+            x += g(0.0, sp); y += g(0.0, sp); z += g(0.0, sp)
+        qx, qy, qz, qw = state_orn
+        if so > 0.0:
+            # q_noise = small rotation (ex, ey, ez) rad, applied in the world frame: q' = dq * q
+            ex, ey, ez = g(0.0, so) * 0.5, g(0.0, so) * 0.5, g(0.0, so) * 0.5
+            dw = math.sqrt(max(0.0, 1.0 - ex * ex - ey * ey - ez * ez))
+            qx, qy, qz, qw = (dw * qx + ex * qw + ey * qz - ez * qy,
+                              dw * qy - ex * qz + ey * qw + ez * qx,
+                              dw * qz + ex * qy - ey * qx + ez * qw,
+                              dw * qw - ex * qx - ey * qy - ez * qz)
+            n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+            qx, qy, qz, qw = qx / n, qy / n, qz / n, qw / n
+        return MocapSample(body, Pose(t, Vec3(x, y, z), Quat(qx, qy, qz, qw)), t + cfg.latency_s)
+
+    def observe(self, now: float, drone: RigidState, pad: RigidState) -> None:
+        """Offer the true states at time `now` (s); a frame is captured when one is due."""
+        if now + 1e-9 < self.next_capture_t:
+            return
+        self.capture(now, drone.position, drone.orientation, pad.position, pad.orientation)
+
+    def capture(self, now: float, drone_pos: tuple[float, float, float], drone_orn: tuple[float, float, float, float],
+                pad_pos: tuple[float, float, float], pad_orn: tuple[float, float, float, float]) -> None:
+        """`observe` with plain tuples (the rig's hot path); captures unconditionally."""
+        self._frame += 1
+        self.next_capture_t = self._frame * self.period_s
+        if self.next_capture_t <= now:  # started late (rig reset at t > 0): catch up
+            self._frame = int(now / self.period_s) + 1
+            self.next_capture_t = self._frame * self.period_s
+        self.frames_captured += 1
+        cfg = self.cfg
+        rnd = self._rng.random
+        if not self.in_dropout(now) and not (cfg.drop_probability and rnd() < cfg.drop_probability):
+            self._pending.append(self._measure(cfg.drone_body, now, drone_pos, drone_orn))
+        else:
+            self.frames_dropped += 1
+        if not (cfg.drop_probability and rnd() < cfg.drop_probability):
+            self._pending.append(self._measure(cfg.pad_body, now, pad_pos, pad_orn))
+
+    def poll(self, now: float) -> list[MocapSample]:
+        """Samples whose `received_at` ≤ now (s), oldest first."""
+        out: list[MocapSample] = []
+        pending = self._pending
+        while pending and pending[0].received_at <= now + 1e-9:
+            out.append(pending.popleft())
+        return out

@@ -1,0 +1,125 @@
+"""The simulation rig: World + FirmwareEmulator + SimulatedMocap stepped together in lockstep.
+
+Everything that runs the simulation (the eval runner, the gym env, `lander-hil sim`) drives a
+`SimRig`; nothing else steps pybullet.  Per physics step: the firmware sees the true state and
+returns motor commands, the world steps, the mocap captures a frame when one is due, and (with
+`estimator_source="mocap"`) each drone frame reaches the firmware's estimator `LINK_LATENCY_S`
+after the ground station received it, as extpose over the radio would (CrazySim does the same).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections import deque
+from pathlib import Path
+from typing import Literal, Mapping
+
+from lander_hil.config.flight import FlightConfig
+from lander_hil.core.types import MocapSample, Vec3
+from lander_hil.firmware.params import load_param_file
+from lander_hil.sim.firmware import FirmwareEmulator
+from lander_hil.sim.mocap_model import SimulatedMocap
+from lander_hil.sim.world import World
+
+#: Radio latency (s) from the ground station to the drone's estimator (Crazyradio PA: 2-5 ms).
+LINK_LATENCY_S = 0.004
+FIRMWARE_PARAMS_DIR = Path(__file__).resolve().parents[2] / "firmware_params"
+
+
+def resolve_firmware_params(name_or_path: str) -> dict[str, float | int]:
+    """A `firmware_params/*.yaml` set by path or by name (`default` -> firmware_params/default.yaml)."""
+    p = Path(name_or_path)
+    if not p.exists():
+        p = FIRMWARE_PARAMS_DIR / (name_or_path if name_or_path.endswith(".yaml") else f"{name_or_path}.yaml")
+    return load_param_file(str(p))
+
+
+def draw_start_pose(flight: FlightConfig, seed: int) -> tuple[Vec3, float]:
+    """Seeded start position (m) and yaw (rad): flight.drone ranges relative to the pad's top centre."""
+    rng = random.Random(seed)
+    d = flight.drone
+    h = rng.uniform(*d.height_above_pad_m)
+    r = rng.uniform(*d.horizontal_distance_m)
+    bearing = rng.uniform(-math.pi, math.pi)
+    yaw = rng.uniform(*d.yaw_rad)
+    px, py = flight.pad.start_xy_m
+    top = flight.pad.size_m
+    return Vec3(px + r * math.cos(bearing), py + r * math.sin(bearing), top + h), yaw
+
+
+class SimRig:
+    """A simulated Crazyflie in its world, with the mocap that watches it."""
+
+    def __init__(self, flight: FlightConfig, seed: int, *, physics_hz: float = 500.0, gui: bool = False,
+                 airborne_start: bool | None = None, firmware_params: Mapping[str, float] | None = None,
+                 estimator_source: Literal["mocap", "extpose"] = "mocap") -> None:
+        if estimator_source not in ("mocap", "extpose"):
+            raise ValueError(f"estimator_source must be 'mocap' or 'extpose', got {estimator_source!r}")
+        self.flight = flight
+        self.seed = seed
+        self.estimator_source = estimator_source
+        self.airborne_start = flight.drone.start_airborne if airborne_start is None else bool(airborne_start)
+        if firmware_params is None and flight.firmware_params:
+            firmware_params = resolve_firmware_params(flight.firmware_params)
+        seeds = random.Random(seed)
+        world_seed, fw_seed, mocap_seed, start_seed = (seeds.getrandbits(32) for _ in range(4))
+        self.world = World(flight, world_seed, physics_hz=physics_hz, gui=gui)
+        self.firmware = FirmwareEmulator(firmware_params, seed=fw_seed)
+        self.mocap = SimulatedMocap(flight.mocap, mocap_seed)
+        self.start_position, self.start_yaw_rad = draw_start_pose(flight, start_seed)
+        x, y, z = self.start_position
+        if self.airborne_start:
+            self.world.reset(world_seed, self.start_position, drone_yaw_rad=self.start_yaw_rad, motors_spinning=True)
+            self.firmware.initialise_hovering(0.0, self.world.drone_state())
+        else:
+            self.world.reset(world_seed, Vec3(x, y, 0.0), drone_yaw_rad=self.start_yaw_rad)
+        self.dt = self.world.dt
+        self._steps = 0
+        self._target_steps = 0
+        self._to_estimator: deque[tuple[float, MocapSample]] = deque()
+        self.t = 0.0
+
+    def advance(self, duration_s: float) -> list[MocapSample]:
+        """Run the whole physics steps that fit in `duration_s` (s, carried over between calls);
+        return the mocap samples that became available meanwhile, oldest first."""
+        if not (math.isfinite(duration_s) and duration_s >= 0.0):
+            raise ValueError(f"advance() needs a finite duration >= 0 s, got {duration_s!r}")
+        self._target_steps = int(math.floor((self._target_steps * self.dt + duration_s) / self.dt + 1e-6))
+        world, fw, mocap = self.world, self.firmware, self.mocap
+        dt = self.dt
+        feed = self.estimator_source == "mocap"
+        drone_body = self.flight.mocap.drone_body
+        to_est = self._to_estimator
+        out: list[MocapSample] = []
+        steps = self._steps
+        while steps < self._target_steps:
+            t = steps * dt
+            pos, orn, vel, avel = world.drone_raw()
+            world.step(fw.update_raw(t, pos, orn, vel, avel))
+            steps += 1
+            t = steps * dt
+            if t + 1e-9 >= mocap.next_capture_t:
+                pad = world.pad_state()
+                pos, orn, _, _ = world.drone_raw()
+                mocap.capture(t, pos, orn, pad.position, pad.orientation)
+            if mocap._pending and mocap._pending[0].received_at <= t + 1e-9:
+                for s in mocap.poll(t):
+                    out.append(s)
+                    if feed and s.body == drone_body:
+                        to_est.append((s.received_at + LINK_LATENCY_S, s))
+            while to_est and to_est[0][0] <= t + 1e-9:
+                _, s = to_est.popleft()
+                fw.external_pose(t, s.pose.position, s.pose.orientation)
+        self._steps = steps
+        self.t = steps * dt
+        return out
+
+    def close(self) -> None:
+        self.world.close()
+
+    def __enter__(self) -> "SimRig":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

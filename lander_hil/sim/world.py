@@ -1,0 +1,292 @@
+"""The simulated world: a Crazyflie 2.x, the moving landing cube and the floor, on pybullet.
+
+One pybullet physics client per `World` (DIRECT, or GUI when asked), so several worlds can live in
+one process (parallel evaluation, tests).  Deterministic for a seed: the pad path, the wind and
+the impeller draw from generators seeded from it, and `reset` rebuilds the pybullet scene.
+
+Per physics step the drone gets ONE external force (world frame, at the centre of mass) and ONE
+torque (body frame) that sum everything: rotor thrust kf·rpm², ground effect, rotor drag, wind
+and the impeller; yaw torque is ±km·rpm² per rotor (layout and spin directions in
+crazyflie_model.py).  Motor speeds follow the commanded PWM through a first-order lag.  The drone
+state is read once after each `stepSimulation` and cached, so one step costs five pybullet calls
+for the drone plus two for the pad.
+
+Ground effect (gym-pybullet-drones' model): each prop's thrust is raised by
+`gnd_eff_coeff · (r_prop / 4h)²`, h = the prop's height above the surface under it (the pad's top
+face when the prop is over the pad, the floor otherwise), clipped below at the model's clip height
+(≈ 3.8 cm) and ignored above `GROUND_EFFECT_MAX_H_M` (< 0.2 % there) or when the drone is upside
+down.
+
+The pad is a heavy (1 t) dynamic box, not a static one: its position AND velocity are set every
+step from the path (`pad_paths.py`), so the contact solver sees a moving surface and friction
+carries a drone resting on it (a static body moved by teleporting would slide away under it).
+Its gravity drop over one step is pre-compensated, it does not rotate, and it does not collide
+with the floor (CTL moves it vertically).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass
+
+import pybullet as pb
+
+from lander_hil.config.flight import FlightConfig
+from lander_hil.core.types import IDENTITY_QUAT, Quat, Vec3, quat_from_euler
+from lander_hil.sim.crazyflie_model import (GRAVITY_MPS2, MOTOR_LAYOUT, MOTOR_YAW_SIGN, CrazyflieModel,
+                                            load_model)
+from lander_hil.sim.pad_paths import PadPath
+from lander_hil.sim.wind import Impeller, PaperWind
+
+#: Lowest physics rate accepted (Hz): below it the attitude loop and contacts misbehave.
+MIN_PHYSICS_HZ = 240.0
+#: Above this prop height (m) the ground effect is ignored (its gain is < 0.2 % there).
+GROUND_EFFECT_MAX_H_M = 0.5
+#: Coulomb friction of the drone's feet and the pad / floor (rubbery pad, plastic feet).
+FRICTION = 1.0
+PAD_MASS_KG = 1000.0
+_RPM_TO_RADPS = 2.0 * math.pi / 60.0
+
+
+@dataclass(frozen=True, slots=True)
+class RigidState:
+    """A rigid body's state in the world frame."""
+
+    position: Vec3  # m
+    orientation: Quat  # (x, y, z, w)
+    velocity: Vec3  # m/s
+    angular_velocity: Vec3  # rad/s, world frame
+
+
+class WorldError(ValueError):
+    """A world that cannot be built as asked (rate, start pose)."""
+
+
+class World:
+    """pybullet scene with the drone, the landing cube and the floor; `step` advances one physics step."""
+
+    def __init__(self, flight: FlightConfig, seed: int, *, physics_hz: float = 500.0, gui: bool = False) -> None:
+        if not (math.isfinite(physics_hz) and physics_hz >= MIN_PHYSICS_HZ):
+            raise WorldError(f"physics_hz must be at least {MIN_PHYSICS_HZ:g} Hz, got {physics_hz!r}")
+        self.flight = flight
+        self.model: CrazyflieModel = load_model()
+        self.physics_hz = float(physics_hz)
+        self.dt = 1.0 / self.physics_hz
+        self.pad_half_size_m = flight.pad.size_m / 2.0
+        self.gui = gui
+        self._client = pb.connect(pb.GUI if gui else pb.DIRECT)
+        if self._client < 0:
+            raise WorldError("pybullet could not open a physics client" + (" (GUI needs a display)" if gui else ""))
+        m = self.model
+        self._lag_alpha = 1.0 - math.exp(-self.dt / m.motor_tau_s)
+        self._props = tuple((sx * m.prop_offset_m, sy * m.prop_offset_m) for sx, sy in MOTOR_LAYOUT)
+        self._ge_clip = m.ground_effect_clip_m
+        self._ge_k = m.gnd_eff_coeff * (m.prop_radius_m / 4.0) ** 2
+        self._steps_per_control = max(1, round(self.physics_hz / flight.control_rate_hz))
+        self.t = 0.0
+        self.reset(seed)
+
+    # ---------------------------------------------------------------- set-up
+    def reset(self, seed: int, drone_position: Vec3 | None = None, *, drone_yaw_rad: float = 0.0,
+              motors_spinning: bool = False) -> None:
+        """Rebuild the scene for `seed`: pad at its start, drone at `drone_position` (m, default
+        resting on the floor at the origin), level, at yaw `drone_yaw_rad`, at rest.
+        `motors_spinning` starts the rotors at hover speed (an airborne start)."""
+        c = self._client
+        pb.resetSimulation(physicsClientId=c)
+        pb.setGravity(0.0, 0.0, -GRAVITY_MPS2, physicsClientId=c)
+        pb.setPhysicsEngineParameter(fixedTimeStep=self.dt, deterministicOverlappingPairs=1, physicsClientId=c)
+        if self.gui:
+            pb.configureDebugVisualizer(pb.COV_ENABLE_GUI, 0, physicsClientId=c)
+        self.seed = seed
+        self.t = 0.0
+        self._step_count = 0
+        seeds = random.Random(seed)
+        path_seed, wind_seed, imp_seed = (seeds.getrandbits(32) for _ in range(3))
+        size = self.flight.pad.size_m
+        sx, sy = self.flight.pad.start_xy_m
+        self.path = PadPath(self.flight.pad.path, (sx, sy, size / 2.0), path_seed)
+        self.wind = PaperWind(self.flight.wind, wind_seed)
+        self.impeller = Impeller(self.flight.wind.impeller, imp_seed)
+        self.wind_force_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+        plane = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
+        self.floor_id = pb.createMultiBody(0.0, plane, physicsClientId=c)
+        half = self.pad_half_size_m
+        box = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=(half, half, half), physicsClientId=c)
+        vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=(half, half, half), rgbaColor=(0.85, 0.1, 0.1, 1.0),
+                                   physicsClientId=c) if self.gui else -1
+        self.pad_id = pb.createMultiBody(PAD_MASS_KG, box, vis, (self.path.x, self.path.y, self.path.z),
+                                         physicsClientId=c)
+        self.drone_id = pb.loadURDF(self.model.urdf_path, (0.0, 0.0, 1.0), flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                                    physicsClientId=c)
+        pb.setCollisionFilterPair(self.pad_id, self.floor_id, -1, -1, 0, physicsClientId=c)
+        for body in (self.floor_id, self.pad_id, self.drone_id):
+            pb.changeDynamics(body, -1, lateralFriction=FRICTION, restitution=0.0, linearDamping=0.0,
+                              angularDamping=0.0, physicsClientId=c)
+        if drone_position is None:
+            drone_position = Vec3(0.0, 0.0, 0.0)
+            rest = True
+        else:
+            rest = False
+        x, y, z = (float(v) for v in drone_position)
+        if rest or z < self.model_half_height_m:
+            z = self.surface_height(x, y) + self.model_half_height_m
+        if not all(math.isfinite(v) for v in (x, y, z, drone_yaw_rad)):
+            raise WorldError(f"drone start pose must be finite, got {(x, y, z)} yaw {drone_yaw_rad}")
+        pb.resetBasePositionAndOrientation(self.drone_id, (x, y, z), quat_from_euler(0.0, 0.0, drone_yaw_rad),
+                                           physicsClientId=c)
+        hover = self.model.hover_rpm if motors_spinning else 0.0
+        self.rpm = [hover, hover, hover, hover]
+        self._place_pad()
+        self._read_drone()
+
+    model_half_height_m = 0.0125  # half the collision cylinder's length (cf2x.urdf)
+
+    def surface_height(self, x: float, y: float) -> float:
+        """Height (m) of the surface under (x, y): the pad's top face over the pad, else the floor."""
+        p = self.path
+        h = self.pad_half_size_m
+        if abs(x - p.x) <= h and abs(y - p.y) <= h:
+            return p.z + h
+        return 0.0
+
+    def _place_pad(self) -> None:
+        p = self.path
+        c = self._client
+        pb.resetBasePositionAndOrientation(self.pad_id, (p.x, p.y, p.z), (0.0, 0.0, 0.0, 1.0), physicsClientId=c)
+        pb.resetBaseVelocity(self.pad_id, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), physicsClientId=c)
+
+    def _read_drone(self) -> None:
+        c = self._client
+        self._pos, self._orn = pb.getBasePositionAndOrientation(self.drone_id, physicsClientId=c)
+        self._vel, self._avel = pb.getBaseVelocity(self.drone_id, physicsClientId=c)
+
+    # ---------------------------------------------------------------- stepping
+    def step(self, motor_pwm: tuple[int, int, int, int]) -> None:
+        """Advance one physics step with the four 16-bit motor commands (M1..M4)."""
+        m = self.model
+        if self._step_count % self._steps_per_control == 0:
+            self.wind_force_n = self.wind.control_step()
+            self.impeller.control_step(self.dt * self._steps_per_control)
+        self._step_count += 1
+        # motor lag (first order on rpm, exact discretisation)
+        a = self._lag_alpha
+        ra, rb = m.pwm_to_rpm_a, m.pwm_to_rpm_b
+        rpm = self.rpm
+        for i in range(4):
+            pwm = motor_pwm[i]
+            target = ra * pwm + rb if pwm > 0 else 0.0
+            rpm[i] += (target - rpm[i]) * a
+        # rotation matrix (body -> world) from the cached quaternion
+        qx, qy, qz, qw = self._orn
+        r00 = 1.0 - 2.0 * (qy * qy + qz * qz); r01 = 2.0 * (qx * qy - qz * qw); r02 = 2.0 * (qx * qz + qy * qw)
+        r10 = 2.0 * (qx * qy + qz * qw); r11 = 1.0 - 2.0 * (qx * qx + qz * qz); r12 = 2.0 * (qy * qz - qx * qw)
+        r20 = 2.0 * (qx * qz - qy * qw); r21 = 2.0 * (qy * qz + qx * qw); r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        px, py, pz = self._pos
+        kf = m.kf
+        t1 = kf * rpm[0] * rpm[0]; t2 = kf * rpm[1] * rpm[1]; t3 = kf * rpm[2] * rpm[2]; t4 = kf * rpm[3] * rpm[3]
+        # ground effect under each prop (pad top or floor), only near a surface and upright
+        if pz < GROUND_EFFECT_MAX_H_M + self.path.z + self.pad_half_size_m and r22 > 0.0:
+            thrusts = [t1, t2, t3, t4]
+            for i, (bx, by) in enumerate(self._props):
+                wx = px + r00 * bx + r01 * by
+                wy = py + r10 * bx + r11 * by
+                h = pz + r20 * bx + r21 * by - self.surface_height(wx, wy)
+                if h < GROUND_EFFECT_MAX_H_M:
+                    if h < self._ge_clip:
+                        h = self._ge_clip
+                    thrusts[i] *= 1.0 + self._ge_k / (h * h)
+            t1, t2, t3, t4 = thrusts
+        thrust = t1 + t2 + t3 + t4
+        o = m.prop_offset_m
+        tau_x = o * (-t1 - t2 + t3 + t4)
+        tau_y = o * (-t1 + t2 + t3 - t4)
+        km = m.km
+        tau_z = km * (MOTOR_YAW_SIGN[0] * rpm[0] * rpm[0] + MOTOR_YAW_SIGN[1] * rpm[1] * rpm[1]
+                      + MOTOR_YAW_SIGN[2] * rpm[2] * rpm[2] + MOTOR_YAW_SIGN[3] * rpm[3] * rpm[3])
+        # rotor drag in the body frame, proportional to the summed rotor speed (rad/s)
+        vx, vy, vz = self._vel
+        omega_sum = (rpm[0] + rpm[1] + rpm[2] + rpm[3]) * _RPM_TO_RADPS
+        bvx = r00 * vx + r10 * vy + r20 * vz
+        bvy = r01 * vx + r11 * vy + r21 * vz
+        bvz = r02 * vx + r12 * vy + r22 * vz
+        cxy = -m.drag_coeff_xy * omega_sum
+        fbx = cxy * bvx
+        fby = cxy * bvy
+        fbz = thrust - m.drag_coeff_z * omega_sum * bvz
+        fx = r00 * fbx + r01 * fby + r02 * fbz
+        fy = r10 * fbx + r11 * fby + r12 * fbz
+        fz = r20 * fbx + r21 * fby + r22 * fbz
+        wfx, wfy, wfz = self.wind_force_n
+        fx += wfx; fy += wfy; fz += wfz
+        if self.impeller.enabled:
+            p = self.path
+            jet = self.impeller.force(px - p.x, py - p.y, pz - p.z - self.pad_half_size_m)
+            if jet is not None:
+                fx += jet[0]; fy += jet[1]; fz += jet[2]
+        c = self._client
+        d = self.drone_id
+        pb.applyExternalForce(d, -1, (fx, fy, fz), self._pos, pb.WORLD_FRAME, physicsClientId=c)
+        pb.applyExternalTorque(d, -1, (tau_x, tau_y, tau_z), pb.LINK_FRAME, physicsClientId=c)
+        self._move_pad()
+        pb.stepSimulation(physicsClientId=c)
+        self.t = self._step_count * self.dt
+        self._read_drone()
+
+    def _move_pad(self) -> None:
+        """Put the pad where the path is now, moving at the path's mean velocity over this step."""
+        p = self.path
+        x0, y0, z0 = p.x, p.y, p.z
+        dt = self.dt
+        p.advance(dt)
+        c = self._client
+        pb.resetBasePositionAndOrientation(self.pad_id, (x0, y0, z0), (0.0, 0.0, 0.0, 1.0), physicsClientId=c)
+        # gravity is added to the velocity before the contact solve: pre-compensate it
+        pb.resetBaseVelocity(self.pad_id, ((p.x - x0) / dt, (p.y - y0) / dt, (p.z - z0) / dt + GRAVITY_MPS2 * dt),
+                             (0.0, 0.0, 0.0), physicsClientId=c)
+
+    # ---------------------------------------------------------------- truth
+    def drone_state(self) -> RigidState:
+        """The drone's true state after the last step."""
+        return RigidState(Vec3(*self._pos), Quat(*self._orn), Vec3(*self._vel), Vec3(*self._avel))
+
+    def drone_raw(self) -> tuple[tuple[float, float, float], tuple[float, float, float, float],
+                                 tuple[float, float, float], tuple[float, float, float]]:
+        """The same as plain tuples (position, orientation, velocity, angular velocity): the hot path."""
+        return self._pos, self._orn, self._vel, self._avel
+
+    def pad_state(self) -> RigidState:
+        """The pad's top-face centre (m) and velocity (m/s); the cube never rotates."""
+        p = self.path
+        return RigidState(Vec3(p.x, p.y, p.z + self.pad_half_size_m), IDENTITY_QUAT,
+                          Vec3(p.vx, p.vy, p.vz), Vec3(0.0, 0.0, 0.0))
+
+    def drone_on_pad(self) -> bool:
+        """True when the drone touches the pad (any contact point after the last step)."""
+        return bool(pb.getContactPoints(self.drone_id, self.pad_id, physicsClientId=self._client))
+
+    def drone_on_floor(self) -> bool:
+        """True when the drone touches the floor."""
+        return bool(pb.getContactPoints(self.drone_id, self.floor_id, physicsClientId=self._client))
+
+    @property
+    def motor_rpm(self) -> tuple[float, float, float, float]:
+        """Current rotor speeds M1..M4 (rpm), after the motor lag."""
+        return tuple(self.rpm)  # type: ignore[return-value]
+
+    def close(self) -> None:
+        """Disconnect the physics client (idempotent)."""
+        if self._client >= 0:
+            try:
+                pb.disconnect(physicsClientId=self._client)
+            except pb.error:
+                pass
+            self._client = -1
+
+    def __del__(self) -> None:  # a World dropped without close() must not leak its client
+        try:
+            self.close()
+        except Exception:
+            pass
