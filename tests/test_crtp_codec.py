@@ -12,37 +12,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lander_hil.firmware.params import PARAMS, ParamError, check_value, defaults
+from lander_hil.firmware.params import PARAMS, ParamError
 from lander_hil.protocols.crtp import codec as c
 from lander_hil.protocols.crtp.codec import Port
 from lander_hil.protocols.crtp.simulated_crazyflie import SimulatedCrazyflie
 from lander_hil.protocols.crtp.toc import TocError, build_log_toc
 
-
-class FakeFirmware:
-    LOG_VARIABLES = {"stateEstimate.x": "float", "stateEstimate.z": "float", "pm.vbat": "float",
-                     "pm.state": "int8", "supervisor.info": "uint16", "kalman.varPX": "float"}
-
-    def __init__(self) -> None:
-        self.params = defaults()
-        self.calls: list[tuple] = []
-        self.values = {"stateEstimate.x": 1.5, "stateEstimate.z": 0.25, "pm.vbat": 4.1,
-                       "pm.state": 0, "supervisor.info": 0x020E, "kalman.varPX": 0.5}
-
-    def __getattr__(self, name: str):
-        if name.startswith(("command_", "notify_", "external_", "emergency_", "hl_", "arm")):
-            return lambda *args: self.calls.append((name, *args))
-        raise AttributeError(name)
-
-    def set_param(self, name, value):
-        self.params[name] = check_value(name, value)
-        return self.params[name]
-
-    def get_param(self, name):
-        return self.params[name]
-
-    def log_value(self, name):
-        return self.values[name]
+from crtp_harness import FakeFirmware
 
 
 def up(port, channel, *parts) -> bytes:

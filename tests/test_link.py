@@ -1,0 +1,167 @@
+"""CrazyflieLink (cflib) against the simulated Crazyflie on loopback.
+
+Protocol-level behaviour uses a fake firmware (no physics, fast); the flight through the link
+with the real FirmwareEmulator is in test_crtp_sim.py.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import time
+
+import pytest
+
+from crtp_harness import FakeFirmware, FakeRig, SimThread
+from lander_hil.core.types import Quat, Vec3
+from lander_hil.firmware.params import ParamError
+from lander_hil.link import CrazyflieLink, LinkError
+
+
+def run(coro, timeout_s: float = 20.0):
+    """Every test coroutine is bounded: cflib must never stall the suite."""
+    return asyncio.run(asyncio.wait_for(coro, timeout_s))
+
+
+@pytest.fixture
+def sim():
+    with SimThread(FakeRig()) as s:
+        yield s
+
+
+def test_connect_times_out_on_a_silent_port():
+    silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    silent.bind(("127.0.0.1", 0))
+    uri = f"udp://127.0.0.1:{silent.getsockname()[1]}"
+
+    async def go():
+        t0 = time.monotonic()
+        with pytest.raises(LinkError, match="no complete answer .* within 0.5 s.*lander-hil sim"):
+            await CrazyflieLink(uri).connect(timeout_s=0.5)
+        return time.monotonic() - t0
+    try:
+        assert run(go()) < 3.0                   # 0.5 s + cflib's ~1 s close
+    finally:
+        silent.close()
+
+
+def test_connect_fails_fast_when_nothing_listens():
+    free = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    free.bind(("127.0.0.1", 0))
+    port = free.getsockname()[1]
+    free.close()
+
+    async def go():
+        with pytest.raises(LinkError):
+            await CrazyflieLink(f"udp://127.0.0.1:{port}").connect(timeout_s=5.0)
+    run(go())
+
+
+def test_bad_uri_is_refused_with_examples():
+    with pytest.raises(LinkError, match="radio://0/80/2M"):
+        CrazyflieLink("tcp://1.2.3.4")
+
+
+def test_params_are_validated_before_anything_is_written(sim):
+    fw = sim.rig.firmware
+
+    async def go():
+        async with CrazyflieLink(sim.uri) as link:
+            with pytest.raises(ParamError, match="did you mean stabilizer.estimator"):
+                await link.apply_params({"stabilizer.controller": 1, "stabilizer.estimatr": 2})
+            with pytest.raises(ParamError, match=r"outside its range"):
+                await link.apply_params({"stabilizer.controller": 1, "stabilizer.estimator": 9})
+            with pytest.raises(ParamError, match="whole number"):
+                await link.apply_params({"stabilizer.estimator": 1.5})
+            assert fw.param_writes == []
+            await link.apply_params({"stabilizer.estimator": 2, "posCtlPid.xKp": 1.7,
+                                     "locSrv.extQuatStdDev": 0.008})
+            assert link.param_values()["stabilizer.estimator"] == "2"
+    run(go())
+    assert fw.params["stabilizer.estimator"] == 2
+    assert fw.params["posCtlPid.xKp"] == pytest.approx(1.7)
+
+
+class StubbornFirmware(FakeFirmware):
+    """A drone that silently keeps its own xKp (as a firmware with a clamp would)."""
+
+    def set_param(self, name, value):
+        if name == "posCtlPid.xKp":
+            return self.params[name]
+        return super().set_param(name, value)
+
+
+def test_read_back_catches_a_value_the_drone_did_not_keep():
+    with SimThread(FakeRig(StubbornFirmware())) as s:
+        async def go():
+            async with CrazyflieLink(s.uri) as link:
+                with pytest.raises(ParamError, match="posCtlPid.xKp: wrote 3.0, the drone kept 2.0"):
+                    await link.apply_params({"posCtlPid.xKp": 3.0})
+        run(go())
+
+
+def test_telemetry_streams_and_setpoints_reach_the_firmware(sim):
+    fw = sim.rig.firmware
+
+    async def go():
+        async with CrazyflieLink(sim.uri, state_period_ms=20, status_period_ms=50) as link:
+            await asyncio.sleep(0.4)
+            tel = link.telemetry
+            assert tel.battery_v == pytest.approx(4.1) and tel.pm_state == 0
+            assert tel.supervisor_info == 0x020E and tel.armed and tel.can_fly and not tel.locked
+            assert tel.position.x == pytest.approx(1.5) and tel.position.z == pytest.approx(0.25)
+            assert time.monotonic() - tel.estimate_t < 0.2
+            link.send_extpose(Vec3(0.1, 0.2, 0.3), Quat(0, 0, 0, 1))
+            link.send_position_setpoint(0.5, 0.0, 1.0, 45.0)
+            await asyncio.sleep(0.1)
+    run(go())
+    names = [c[0] for c in fw.calls]
+    assert names[:2] == ["external_pose", "command_position"]
+    assert fw.calls[1][2:] == (0.5, 0.0, 1.0, 45.0)
+    # a clean stop: stop setpoint, then notify-setpoint-stop, then cflib's own zero RPYT
+    assert names[-3:] == ["command_stop", "notify_setpoint_stop", "command_rpyt"]
+
+
+def _mute(s: SimThread) -> None:
+    """Make the simulated drone go silent without closing its socket (a radio out of range)."""
+    def mute():
+        s.sim.crtp.datagram_received = lambda data, addr: None
+        s.sim.crtp.flush_logs = lambda: None
+    s.call(mute)
+
+
+def test_a_silent_drone_is_reported_lost_within_half_a_second(sim):
+    async def go():
+        reasons = []
+        link = CrazyflieLink(sim.uri, on_link_lost=reasons.append)
+        await link.connect(5.0)
+        await asyncio.sleep(0.3)
+        assert not link.link_lost
+        _mute(sim)
+        t0 = time.monotonic()
+        while not link.link_lost and time.monotonic() - t0 < 2.0:
+            await asyncio.sleep(0.01)
+        detected = time.monotonic() - t0
+        assert link.link_lost and reasons and "nothing from the drone" in reasons[0]
+        assert detected < 0.5
+        with pytest.raises(LinkError, match="lost"):
+            await link.apply_params({"stabilizer.estimator": 2})
+        link.send_position_setpoint(0, 0, 1, 0)          # dropped, never raises mid-flight
+        assert link.dropped_sends == 1
+        await link.close()
+    run(go())
+
+
+def test_a_vanished_simulator_is_reported_lost():
+    s = SimThread(FakeRig()).__enter__()
+
+    async def go():
+        link = CrazyflieLink(s.uri)
+        await link.connect(5.0)
+        s.stop()                                          # socket closed: ICMP unreachable
+        t0 = time.monotonic()
+        while not link.link_lost and time.monotonic() - t0 < 2.0:
+            await asyncio.sleep(0.01)
+        assert link.link_lost and time.monotonic() - t0 < 0.5
+        await link.close()
+    run(go())
