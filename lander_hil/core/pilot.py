@@ -342,8 +342,8 @@ class Pilot:
                                 f"{self.safety.battery_min_takeoff_v:.2f} V needed to take off")
             if self.link_lost:
                 problems.append("radio link down")
-        if d is not None and not inside_volume(d.position, self.flight.volume):
-            problems.append("drone outside the flight volume")
+            if d is not None and not inside_volume(d.position, self.flight.volume):
+                problems.append("drone outside the flight volume")
         if problems:
             if waited >= self.safety.preflight_timeout_s:
                 self._finish(now, MissionState.ABORTED, "preflight failed: " + "; ".join(problems),

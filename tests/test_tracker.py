@@ -1,0 +1,110 @@
+"""The EKF-PID tracker and the policy controller, on plain numbers."""
+
+import math
+import random
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from lander_hil.config.flight import TrackerConfig
+from lander_hil.core.controllers import ControllerError, PolicyController, TrackerController
+from lander_hil.core.estimator import DroneEstimate, PadEstimate
+from lander_hil.core.observation import OBSERVATION_LAYOUT
+from lander_hil.core.tracker import DEFAULT_POSITION_KP, PadTracker
+from lander_hil.core.types import IDENTITY_QUAT, Vec3
+
+Z3 = Vec3(0.0, 0.0, 0.0)
+
+
+def _drone(t, pos, vel=Z3):
+    return DroneEstimate(t, Vec3(*pos), IDENTITY_QUAT, Vec3(*vel), Z3, t, True, Vec3(*pos))
+
+
+def _pad(t, pos, vel=Z3):
+    return PadEstimate(t, Vec3(*pos), IDENTITY_QUAT, Vec3(*vel), Z3, t, True, Vec3(*pos))
+
+
+def test_pad_filter_learns_the_velocity_from_jittered_noisy_positions():
+    rng = random.Random(1)
+    kf = PadTracker(TrackerConfig())
+    t = 0.0
+    for _ in range(300):
+        t += 0.01 + rng.uniform(-0.004, 0.004)
+        kf.update(t, Vec3(0.4 * t + rng.gauss(0, 0.0005), -0.2 * t, 0.5))
+    pos, vel = kf.predict(t + 0.1)
+    assert vel.x == pytest.approx(0.4, abs=0.02) and vel.y == pytest.approx(-0.2, abs=0.02)
+    assert pos.x == pytest.approx(0.4 * (t + 0.1), abs=0.01)
+
+
+def test_pad_filter_refuses_prediction_before_data():
+    with pytest.raises(RuntimeError, match="before the first"):
+        PadTracker(TrackerConfig()).predict(0.0)
+
+
+def test_setpoint_leads_a_moving_pad_by_the_onboard_loop_lag():
+    cfg = TrackerConfig(lead_time_s=0.0)
+    ctl = TrackerController(cfg)
+    v = 0.4
+    for k in range(200):
+        t = k * 0.01
+        sp = ctl.command(t, _drone(t, (v * t, 0.0, 0.85), (v, 0, 0)), _pad(t, (v * t, 0.0, 0.5), (v, 0, 0)))
+    # onboard position loop commands Kp*(sp - p): to move at v with no lag, sp leads by v/Kp
+    assert sp.x - v * t == pytest.approx(v / DEFAULT_POSITION_KP, abs=0.01)
+
+
+def test_no_descent_until_lined_up_then_descends_and_pushes_into_the_pad():
+    cfg = TrackerConfig()
+    ctl = TrackerController(cfg)
+    pad = (0.0, 0.0, 0.5)
+    far = (1.0, 0.0, 0.5 + cfg.approach_height_m)
+    for k in range(200):
+        sp = ctl.command(k * 0.01, _drone(k * 0.01, far), _pad(k * 0.01, pad))
+    assert sp.z == pytest.approx(0.5 + cfg.approach_height_m, abs=1e-6)   # holds approach height
+    assert ctl.phase == "line_up"
+    # lined up: the drone follows the setpoint down
+    z = far[2]
+    zs = []
+    for k in range(200, 600):
+        t = k * 0.01
+        sp = ctl.command(t, _drone(t, (0.0, 0.0, z)), _pad(t, pad))
+        z = max(0.51, z + 2.0 * (sp.z - z) * 0.01)
+        zs.append(sp.z)
+    assert ctl.phase == "final"
+    assert min(zs) < 0.5          # final setpoint below the pad top: pushes through ground effect
+
+
+class FakePolicy:
+    def __init__(self, action=(0.5, -1.0, 0.2), rate_hz=25.0, layout=OBSERVATION_LAYOUT):
+        self.metadata = SimpleNamespace(action_scale_m=0.1, control_rate_hz=rate_hz,
+                                        observation_layout=list(layout))
+        self.action = np.array(action)
+        self.calls = []
+
+    def act(self, obs):
+        self.calls.append(obs)
+        return self.action
+
+
+def test_policy_setpoint_is_drone_position_plus_scaled_action_held_at_model_rate():
+    pol = FakePolicy()
+    ctl = PolicyController(pol)
+    sps = [ctl.command(k * 0.01, _drone(k * 0.01, (1.0 + k * 0.01, 0.0, 1.0)), _pad(0.0, (0, 0, 0.5)))
+           for k in range(100)]
+    assert len(pol.calls) == 25                        # 25 Hz over 1 s of 100 Hz ticks
+    assert sps[0].x == pytest.approx(1.0 + 0.05) and sps[0].y == pytest.approx(-0.1)
+    assert sps[1] == sps[0] and sps[3] == sps[0]      # held between evaluations
+    assert sps[4].x == pytest.approx(1.04 + 0.05)
+    assert pol.calls[0].shape == (15,)
+
+
+def test_policy_non_finite_or_wrong_size_actions_raise():
+    with pytest.raises(ControllerError, match="non-finite"):
+        PolicyController(FakePolicy(action=(math.nan, 0, 0))).command(0.0, _drone(0, (0, 0, 1)), _pad(0, (0, 0, 0.5)))
+    with pytest.raises(ControllerError, match="2 action values"):
+        PolicyController(FakePolicy(action=(0, 0))).command(0.0, _drone(0, (0, 0, 1)), _pad(0, (0, 0, 0.5)))
+
+
+def test_policy_with_another_observation_layout_is_refused():
+    with pytest.raises(ValueError, match="observation layout"):
+        PolicyController(FakePolicy(layout=list(reversed(OBSERVATION_LAYOUT))))
