@@ -55,8 +55,8 @@ def open_mocap(uri: str, bodies: Sequence[str], **options: Any) -> MocapSource:
     if scheme == "udp":
         from lander_hil.mocap.udp import UdpSource
         host, port = _host_port(uri, None)
-        if not port:
-            raise MocapError(f"{uri}: udp:// needs the port to listen on, e.g. udp://0.0.0.0:9870")
+        if port is None:
+            raise MocapError(f"{uri}: udp:// needs the port to listen on, e.g. udp://0.0.0.0:9870 (0 = any free port)")
         query = parse_qs(urlsplit(uri).query)
         allowed = query.get("from", [None])[0]
         return UdpSource(host, port, bodies, allowed_source=allowed, **options)
