@@ -1,0 +1,229 @@
+"""`lander-hil fly`: fly the Crazyflie onto the pad from the mocap ground station.
+
+examples:
+  lander-hil fly --dry-run --controller tracker --flight flights/spl.yaml
+  lander-hil fly --flight flights/lmpl.yaml --policy model.pt --uri radio://0/80/2M/E7E7E7E7E7 \\
+      --mocap vrpn://192.168.1.10 --params firmware_params/mocap_pid_kalman.yaml --viewer
+
+Every input (flight file, parameter file, model file, controller, URIs, log folder) is checked
+before anything is sent to the drone; a bad one is one clear error and exit code 2.
+Exit codes: 0 landed on the pad, 1 flown (or started) but not landed on the pad, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import importlib
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+HELP = "fly onto the pad (real drone, or --dry-run against the simulator over the same protocols)"
+
+DEFAULT_URI = "radio://0/80/2M/E7E7E7E7E7"
+DEFAULT_LOG_DIR = "flight_logs"
+#: The param set a mocap flight needs when neither --params nor the flight file names one.
+DEFAULT_PARAMS = "firmware_params/mocap_pid_kalman.yaml"
+
+_RADIO_URI = re.compile(r"^radio://\d+/(\d+)/(250K|1M|2M)(/[0-9A-Fa-f]{1,10})?(\?.*)?$")
+_UDP_URI = re.compile(r"^udp://([0-9A-Za-z.\-]+):(\d+)$")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = __doc__.split("examples:", 1)[1].split("Every input", 1)[0].rstrip() \
+        if __doc__ else None
+    parser.add_argument("--flight", required=True,
+                        help="flight file (flights/*.yaml) or shipped scenario name (spl, lmpl, cmpl, ctl)")
+    who = parser.add_mutually_exclusive_group(required=True)
+    who.add_argument("--policy", metavar="MODEL.pt", help="exported policy file (lander-hil export)")
+    who.add_argument("--controller", metavar="NAME",
+                     help="'tracker' (the EKF-PID baseline), or MODULE:FACTORY for your own "
+                          "controller class (called with the flight config)")
+    parser.add_argument("--uri", default=None, help=f"Crazyflie URI (default {DEFAULT_URI})")
+    parser.add_argument("--mocap", default=None, metavar="URI",
+                        help="motion capture, e.g. vrpn://192.168.1.10 (required unless --dry-run)")
+    parser.add_argument("--params", default=None, metavar="FILE",
+                        help="firmware_params/*.yaml applied and read back before takeoff "
+                             f"(default: the flight file's firmware_params, else {DEFAULT_PARAMS})")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="start the simulated Crazyflie and VRPN mocap for this flight on loopback "
+                             "and fly against them in real time")
+    parser.add_argument("--seed", type=int, default=0, help="dry run: the simulated world's seed")
+    out = parser.add_mutually_exclusive_group()
+    out.add_argument("--viewer", action="store_true", help="spawn the rerun viewer (recording kept too)")
+    out.add_argument("--rrd", metavar="FILE", help="save the rerun recording here (default: in the log folder)")
+    parser.add_argument("--log-dir", default=DEFAULT_LOG_DIR, metavar="DIR",
+                        help=f"folder for flight logs (default {DEFAULT_LOG_DIR}/)")
+    parser.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
+                        help="radio connect timeout (s), default 10")
+
+
+def check_crazyflie_uri(uri: str) -> str:
+    """A Crazyflie URI cflib can open, or UserError saying what a good one looks like."""
+    from lander_hil.cli import UserError
+
+    m = _RADIO_URI.match(uri)
+    if m:
+        if not 0 <= int(m.group(1)) <= 125:
+            raise UserError(f"--uri {uri}: radio channel must be 0..125")
+        return uri
+    m = _UDP_URI.match(uri)
+    if m:
+        if not 0 < int(m.group(2)) <= 65535:
+            raise UserError(f"--uri {uri}: port must be 1..65535")
+        return uri
+    raise UserError(f"--uri {uri!r} is not a Crazyflie URI; use radio://0/80/2M/E7E7E7E7E7 "
+                    "(Crazyradio: device/channel/rate/address) or udp://127.0.0.1:19850 (lander-hil sim)")
+
+
+def _resolve_file(name: str) -> Path:
+    """A path as given, or relative to the checkout (so `firmware_params/x.yaml` works anywhere)."""
+    from lander_hil.config.flight import FLIGHTS_DIR
+
+    p = Path(name)
+    if p.exists() or p.is_absolute():
+        return p
+    alt = FLIGHTS_DIR.parent / name
+    return alt if alt.exists() else p
+
+
+def build_controller(args: argparse.Namespace, flight: Any) -> tuple[Any, str]:
+    """The controller and its label; UserError for a bad model file or controller name."""
+    from lander_hil.cli import UserError
+
+    if args.policy:
+        from lander_hil.core.controllers import PolicyController
+        from lander_hil.policy.model_file import PolicyFileError, load_policy
+
+        try:
+            policy = load_policy(args.policy)
+        except PolicyFileError as exc:
+            raise UserError(f"--policy: {exc}") from None
+        try:
+            return PolicyController(policy), f"policy {args.policy}"
+        except ValueError as exc:
+            raise UserError(f"--policy {args.policy}: {exc}") from None
+    name = args.controller
+    if name == "tracker":
+        from lander_hil.core.controllers import TrackerController
+
+        return TrackerController(flight.controller.tracker), "tracker"
+    if ":" not in name:
+        raise UserError(f"--controller {name!r}: use 'tracker', or MODULE:FACTORY for your own controller "
+                        "(or --policy MODEL.pt for a learned policy)")
+    module_name, _, attr = name.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise UserError(f"--controller {name}: cannot import {module_name!r}: {exc}") from None
+    factory = getattr(module, attr, None)
+    if not callable(factory):
+        raise UserError(f"--controller {name}: {module_name} has no callable {attr!r}")
+    try:
+        controller = factory(flight)
+    except Exception as exc:  # noqa: BLE001 - the user's code: say so and stop
+        raise UserError(f"--controller {name}: building it failed: {type(exc).__name__}: {exc}") from None
+    for needed in ("reset", "command"):
+        if not callable(getattr(controller, needed, None)):
+            raise UserError(f"--controller {name}: the object has no {needed}() method "
+                            "(see lander_hil/core/controllers.py Controller)")
+    return controller, f"controller {name}"
+
+
+def prepare(args: argparse.Namespace) -> dict[str, Any]:
+    """Check every input; return what the flight needs.  Nothing touches the drone here."""
+    from lander_hil.cli import UserError
+    from lander_hil.config.flight import FlightConfigError, load_flight, resolve_flight_path
+    from lander_hil.firmware.params import ParamError, load_param_file
+
+    try:
+        flight_path = resolve_flight_path(args.flight)
+        flight = load_flight(flight_path)
+    except FlightConfigError as exc:
+        raise UserError(str(exc)) from None
+    params_name = args.params or flight.firmware_params or DEFAULT_PARAMS
+    params_path = _resolve_file(params_name)
+    try:
+        params = load_param_file(str(params_path))
+    except ParamError as exc:
+        raise UserError(f"{'--params' if args.params else 'firmware params'}: {exc}") from None
+    controller, label = build_controller(args, flight)
+    if args.dry_run:
+        if args.uri or args.mocap:
+            print("lander-hil fly: --dry-run flies against its own simulator; ignoring --uri/--mocap",
+                  file=sys.stderr)
+        uri, mocap = None, None
+    else:
+        uri = check_crazyflie_uri(args.uri or DEFAULT_URI)
+        if not args.mocap:
+            raise UserError("--mocap is required for a real flight (e.g. --mocap vrpn://192.168.1.10); "
+                            "or use --dry-run")
+        mocap = args.mocap
+        from lander_hil.mocap import MocapError, open_mocap
+
+        try:
+            open_mocap(mocap, [flight.mocap.drone_body, flight.mocap.pad_body])
+        except MocapError as exc:
+            raise UserError(f"--mocap: {exc}") from None
+    if not (args.connect_timeout > 0):
+        raise UserError("--connect-timeout must be a positive number of seconds")
+    from lander_hil.service.flight_log import new_log_dir
+
+    root = Path(args.log_dir)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        probe = root / ".lander-hil-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise UserError(f"--log-dir {root}: cannot write there: {exc.strerror or exc}") from None
+    rrd = Path(args.rrd) if args.rrd else None
+    if rrd is not None and (rrd.is_dir() or not rrd.parent.exists()):
+        raise UserError(f"--rrd {rrd}: give a file name in an existing folder")
+    return {"flight": flight, "flight_path": flight_path, "params": params, "params_path": params_path,
+            "controller": controller, "label": label, "uri": uri, "mocap": mocap,
+            "log_dir": new_log_dir(root, flight.name or flight_path.stem), "rrd": rrd}
+
+
+async def _fly(args: argparse.Namespace, ready: dict[str, Any]) -> int:
+    from lander_hil.service.dry_run import SimulatorError, SimulatorProcess
+    from lander_hil.service.flight import FlightPlan, FlightService, format_report
+
+    log_dir: Path = ready["log_dir"]
+    log_dir.mkdir(parents=True, exist_ok=True)
+    meta: dict[str, Any] = {"command": sys.argv, "flight_file": str(ready["flight_path"]),
+                            "params_file": str(ready["params_path"]), "dry_run": bool(args.dry_run)}
+    sim = None
+    uri, mocap = ready["uri"], ready["mocap"]
+    try:
+        if args.dry_run:
+            sim = SimulatorProcess(str(ready["flight_path"]), seed=args.seed, output=log_dir / "sim.log")
+            print(f"dry run: starting the simulator for {ready['flight_path']} (seed {args.seed}) ...",
+                  flush=True)
+            try:
+                uri, mocap = await sim.start()
+            except SimulatorError as exc:
+                print(f"lander-hil fly: {exc}", file=sys.stderr)
+                return 1
+            meta.update(sim_pid=sim.pid, sim_command=sim.command())
+            print(f"dry run: simulated Crazyflie at {uri}, VRPN mocap at {mocap}", flush=True)
+        plan = FlightPlan(flight=ready["flight"], controller=ready["controller"],
+                          controller_label=ready["label"], uri=uri, mocap_uri=mocap, params=ready["params"],
+                          log_dir=log_dir, rrd_path=ready["rrd"], spawn_viewer=bool(args.viewer), meta=meta,
+                          connect_timeout_s=args.connect_timeout)
+        service = FlightService(plan, say=lambda line: print(line, flush=True))
+        report = await service.run()
+    finally:
+        if sim is not None:
+            await sim.stop()
+    print(format_report(report), flush=True)
+    return report.exit_code
+
+
+def run(args: argparse.Namespace) -> int:
+    ready = prepare(args)
+    print(f"flight {ready['flight'].name!r} with {ready['label']}; log {ready['log_dir']}", flush=True)
+    return asyncio.run(_fly(args, ready))

@@ -1,0 +1,592 @@
+"""The flight service: a thin asyncio shell that runs the sans-I/O Pilot against a real drone and mocap.
+
+What it owns (and nothing else: every control and safety decision is the Pilot's)::
+
+    mocap source --sample--> Pilot.on_mocap ; drone pose --extpose--> link   (as samples arrive)
+    100 Hz schedule --tick--> Pilot.tick(now) --Decision--> link.send_position_setpoint / send_stop
+    link.telemetry --> Pilot.on_telemetry (battery, link up)
+    SIGINT / SIGTERM --> Pilot.request_land ; a second one --> link.emergency_stop
+
+The order of a flight: mocap first (so the drone's estimator gets extpose), both bodies seen,
+link up, firmware params applied and read back, the onboard estimator reset and converged, then
+the Pilot's own preflight (mocap rates, battery, volume) -> takeoff -> ... -> DONE.  Anything that
+fails before the first setpoint ends the flight with nothing but extpose and params sent.
+
+The hot path is: tick -> Pilot.tick -> link call.  Logging (flight log, rerun) happens after the
+datagram has gone, and a failure there is reported but never stops the control loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+from array import array
+import logging
+import math
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+from lander_hil.config.flight import FlightConfig
+from lander_hil.core.events import Decision, MissionState
+from lander_hil.service.flight_log import RRD_FILE, FlightLogWriter
+from lander_hil.service.scheduler import FixedRateScheduler
+from lander_hil.service.timing import TimingMonitor, format_timing
+
+log = logging.getLogger(__name__)
+
+#: Waiting for the first pose of each body before anything else (s).
+MOCAP_WAIT_S = 5.0
+#: Stops sent after the Pilot finishes, so a lost datagram cannot leave the motors running.
+FINAL_STOPS = 5
+#: Telemetry log rows are written at most this often per value (s).
+TELEMETRY_LOG_PERIOD_S = 0.1
+#: Phase-lock the schedule to the drone's mocap frames when their rate is within this fraction
+#: of the control rate (a 100 Hz mocap and a 100 Hz loop).
+PHASE_LOCK_RATE_TOLERANCE = 0.05
+
+EXIT_LANDED, EXIT_FAILED = 0, 1
+
+#: One row of the judge's trace per tick: time, drone pose/velocity, pad position/velocity, cut.
+TRACE_FIELDS = ("t", "dx", "dy", "dz", "dqx", "dqy", "dqz", "dqw", "dvx", "dvy", "dvz",
+                "px", "py", "pz", "pvx", "pvy", "pvz", "cut")
+
+
+class FlightSetupError(RuntimeError):
+    """Something needed before takeoff failed (link, params, estimator, mocap): nothing was flown."""
+
+
+@dataclass
+class FlightPlan:
+    """Everything a flight needs, already validated by the command (nothing here is checked again)."""
+
+    flight: FlightConfig
+    controller: Any                           # a core Controller (TrackerController, PolicyController)
+    controller_label: str                     # "tracker" or "policy model.pt" for the log and summary
+    uri: str                                  # radio://... or udp://...
+    mocap_uri: str                            # vrpn://...
+    params: Mapping[str, float | int]         # firmware params, validated
+    log_dir: Path                             # this flight's folder
+    rrd_path: Path | None = None              # None: <log_dir>/flight.rrd
+    spawn_viewer: bool = False
+    meta: dict[str, Any] = field(default_factory=dict)
+    connect_timeout_s: float = 10.0
+    estimator_timeout_s: float = 5.0
+    mocap_wait_s: float = MOCAP_WAIT_S
+    use_viewer: bool = True                   # False: no rerun at all (benchmarks)
+
+
+@dataclass
+class FlightReport:
+    """How the flight ended: printed at the end and stored as summary.json."""
+
+    outcome: str
+    exit_code: int
+    final_state: str
+    log_dir: Path
+    rrd_path: Path | None
+    landing: dict[str, Any] | None
+    timing: dict[str, Any]
+    link_lost: bool = False
+    emergency_stop: bool = False
+    events: int = 0
+
+    def as_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["log_dir"], d["rrd_path"] = str(self.log_dir), (str(self.rrd_path) if self.rrd_path else None)
+        return d
+
+
+def _default_link_factory(uri: str, flight: FlightConfig) -> Any:
+    from lander_hil.link import CrazyflieLink
+
+    return CrazyflieLink(uri, link_lost_after_s=flight.safety.link_lost_after_s)
+
+
+def _default_mocap_factory(uri: str, bodies: list[str]) -> Any:
+    from lander_hil.mocap import open_mocap
+
+    return open_mocap(uri, bodies)
+
+
+def _telemetry_values(tel: Any) -> dict[str, float]:
+    """Numeric onboard values from the link's Telemetry (whatever shape it has)."""
+    if tel is None:
+        return {}
+    if isinstance(tel, Mapping):
+        raw = dict(tel)
+    elif dataclasses.is_dataclass(tel):
+        raw = {f.name: getattr(tel, f.name) for f in dataclasses.fields(tel)}
+    else:
+        raw = {k: v for k, v in vars(tel).items() if not k.startswith("_")} if hasattr(tel, "__dict__") else {}
+    values = raw.pop("values", None)
+    out: dict[str, float] = {}
+    if isinstance(values, Mapping):
+        raw.update(values)
+    for k, v in raw.items():
+        if isinstance(v, bool):
+            out[k] = float(v)
+        elif isinstance(v, (int, float)) and math.isfinite(float(v)):
+            out[k] = float(v)
+        elif isinstance(v, (tuple, list)) and len(v) <= 4 and all(isinstance(c, (int, float)) for c in v):
+            for i, c in enumerate(v):
+                out[f"{k}.{'xyzw'[i]}"] = float(c)
+    return out
+
+
+class FlightService:
+    """Runs one flight.  `link_factory(uri, flight)` and `mocap_factory(uri, bodies)` default to the real ones."""
+
+    def __init__(self, plan: FlightPlan, *, link_factory: Callable[[str, FlightConfig], Any] | None = None,
+                 mocap_factory: Callable[[str, list[str]], Any] | None = None,
+                 clock: Callable[[], float] = time.monotonic,
+                 say: Callable[[str], None] = print) -> None:
+        from lander_hil.core.pilot import Pilot
+
+        self.plan = plan
+        self.flight = plan.flight
+        self._link_factory = link_factory or _default_link_factory
+        self._mocap_factory = mocap_factory or _default_mocap_factory
+        self._clock = clock
+        self._say = say
+        self.drone_body = self.flight.mocap.drone_body
+        self.pad_body = self.flight.mocap.pad_body
+        # a flight always starts on the ground: the Pilot's preflight checks rates and battery
+        self.pilot = Pilot(self.flight, plan.controller, airborne_start=False)
+        self.timing = TimingMonitor(1.0 / self.flight.control_rate_hz, self.drone_body,
+                                    (self.drone_body, self.pad_body))
+        self.scheduler: FixedRateScheduler | None = None
+        self.link: Any = None
+        self.flog: FlightLogWriter | None = None
+        self.viewer: Any = None
+        self._seen: dict[str, int] = {self.drone_body: 0, self.pad_body: 0}
+        self._signals = 0
+        self._setup_task: asyncio.Task[Any] | None = None
+        self._emergency = False
+        self._link_lost = False
+        self._phase_lock = False
+        self._outcome = ""
+        self._tel_last: dict[str, tuple[float, float]] = {}
+        self._tel_stamp: Any = None
+        self._log_errors = 0
+        self._mocap_error: str | None = None
+        self._flying = False
+        # the judge's trace, one row per tick (TRACE_FIELDS); array('d') keeps it at 8 bytes a value
+        self._trace = array("d")
+
+    # --------------------------------------------------------------------------- logging
+    def _event(self, now: float, kind: str, reason: str = "", data: Mapping[str, Any] | None = None,
+               *, say: bool = True) -> None:
+        """A decision of the shell itself (link up, params, signals): logged like the Pilot's."""
+        if self.flog is not None:
+            self.flog.event(now, kind, reason, data)
+        if self.viewer is not None:
+            self._guard(self.viewer.event, self.flog.rel(now) if self.flog else 0.0, kind, reason)
+        if say:
+            self._say(f"[{self.flog.rel(now) if self.flog else 0.0:7.2f} s] {kind}: {reason}")
+
+    def _guard(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
+        """Logging must never stop the control loop: report its failures once, then count them."""
+        try:
+            fn(*args, **kwargs)
+        except Exception as exc:  # noqa: BLE001
+            self._log_errors += 1
+            if self._log_errors == 1:
+                log.warning("flight log / viewer write failed (control continues): %s", exc)
+
+    # --------------------------------------------------------------------------- signals
+    def _on_signal(self, signame: str) -> None:
+        now = self._clock()
+        self._signals += 1
+        if self._signals == 1:
+            self._event(now, "operator_land", f"{signame}: landing now (again to stop the motors at once)")
+            self.pilot.request_land(now, f"operator {signame}")
+            if not self._flying and self._setup_task is not None:
+                self._setup_task.cancel()
+        else:
+            self._emergency_stop(now, f"second {signame}: emergency stop")
+
+    def _emergency_stop(self, now: float, reason: str) -> None:
+        if self._emergency:
+            return
+        self._emergency = True
+        if self.link is not None:
+            try:
+                self.link.emergency_stop()
+            except Exception as exc:  # noqa: BLE001 - we still record that we tried
+                reason += f" (sending it failed: {exc})"
+        self._event(now, "emergency_stop", reason)
+
+    # --------------------------------------------------------------------------- mocap
+    async def _pump_mocap(self, source: Any) -> None:
+        """Every sample: Pilot, timing, extpose to the drone, then log."""
+        drone = self.drone_body
+        rate = self.flight.mocap.rate_hz
+        self._phase_lock = abs(rate - self.flight.control_rate_hz) <= PHASE_LOCK_RATE_TOLERANCE * self.flight.control_rate_hz
+        try:
+            async for sample in source:
+                self.pilot.on_mocap(sample)
+                self.timing.on_mocap(sample.body, sample.received_at)
+                pose = sample.pose
+                if sample.body == drone:
+                    if self.link is not None and not self._emergency and not self._link_lost:
+                        self.link.send_extpose(pose.position, pose.orientation)
+                    if self._phase_lock and self.scheduler is not None:
+                        self.scheduler.lock_to(sample.received_at)
+                if sample.body in self._seen:
+                    self._seen[sample.body] += 1
+                self._guard(self._log_mocap, sample)
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - the Pilot sees the mocap go stale and acts
+            self._mocap_error = str(exc)
+            self._event(self._clock(), "mocap_source_error", f"mocap stopped: {exc}")
+
+    def _log_mocap(self, sample: Any) -> None:
+        flog, pose = self.flog, sample.pose
+        if flog is None:
+            return
+        p, q = pose.position, pose.orientation
+        flog.write("mocap", pose.t, body=sample.body, x=p[0], y=p[1], z=p[2], qx=q[0], qy=q[1], qz=q[2],
+                   qw=q[3], received_at=round(flog.rel(sample.received_at), 6),
+                   source_time=sample.source_time)
+        if self.viewer is not None:
+            which = "drone" if sample.body == self.drone_body else "pad"
+            self.viewer.pose(flog.rel(pose.t), which, p, q)
+
+    async def _wait_for_bodies(self) -> None:
+        deadline = self._clock() + self.plan.mocap_wait_s
+        while self._clock() < deadline:
+            if all(self._seen.values()):
+                return
+            if self._mocap_error:
+                break
+            await asyncio.sleep(0.02)
+        missing = [b for b, n in self._seen.items() if not n]
+        why = f" ({self._mocap_error})" if self._mocap_error else ""
+        raise FlightSetupError(f"no pose of {', '.join(repr(b) for b in missing)} from {self.plan.mocap_uri} "
+                               f"within {self.plan.mocap_wait_s:g} s{why}: is the mocap running and are the "
+                               f"rigid bodies named like mocap.drone_body / mocap.pad_body in the flight file?")
+
+    # --------------------------------------------------------------------------- setup
+    async def _setup_link(self) -> None:
+        now = self._clock
+        link = self._link_factory(self.plan.uri, self.flight)
+        self.link = link
+        self._say(f"connecting to {self.plan.uri} ...")
+        try:
+            await link.connect(timeout_s=self.plan.connect_timeout_s)
+        except Exception as exc:  # noqa: BLE001
+            raise FlightSetupError(f"cannot connect to the Crazyflie at {self.plan.uri}: {exc}") from exc
+        self._event(now(), "link_up", f"connected to {self.plan.uri}")
+        if self.plan.params:
+            try:
+                await link.apply_params(dict(self.plan.params))
+            except Exception as exc:  # noqa: BLE001
+                raise FlightSetupError(f"firmware params were not applied: {exc}") from exc
+            self._event(now(), "params_applied", f"{len(self.plan.params)} firmware params set and read back",
+                        {"params": dict(self.plan.params)})
+        try:
+            await link.reset_estimator(timeout_s=self.plan.estimator_timeout_s)
+        except Exception as exc:  # noqa: BLE001
+            raise FlightSetupError(f"the drone's estimator did not converge on the mocap pose: {exc}") from exc
+        self._event(now(), "estimator_converged", "onboard estimator reset and converged on extpose")
+
+    # --------------------------------------------------------------------------- control
+    def _feed_telemetry(self, now: float) -> None:
+        link = self.link
+        lost = bool(getattr(link, "link_lost", False))
+        tel = getattr(link, "telemetry", None)
+        battery = getattr(tel, "battery_v", None) if tel is not None else None
+        if battery is not None and not (isinstance(battery, (int, float)) and math.isfinite(battery)):
+            battery = None
+        self.pilot.on_telemetry(now, battery_v=battery, link_ok=not lost)
+        if lost and not self._link_lost:
+            self._link_lost = True
+        if self.flog is not None and tel is not None:
+            self._guard(self._log_telemetry, now, tel)
+
+    def _log_telemetry(self, now: float, tel: Any) -> None:
+        for name, value in _telemetry_values(tel).items():
+            last = self._tel_last.get(name)
+            if last is not None and (now - last[0] < TELEMETRY_LOG_PERIOD_S or last[1] == value):
+                continue
+            self._tel_last[name] = (now, value)
+            self.flog.write("telemetry", now, name=name, value=value)  # type: ignore[union-attr]
+            if self.viewer is not None:
+                self.viewer.telemetry(self.flog.rel(now), name, value)  # type: ignore[union-attr]
+
+    def _record_tick(self, now: float, decision: Decision, tick_timing: Any) -> None:
+        """Everything about one tick, after the datagram has gone."""
+        flog, viewer = self.flog, self.viewer
+        assert flog is not None
+        t = flog.rel(now)
+        for ev in decision.events:
+            flog.event(ev.t, ev.kind, ev.reason, ev.data)
+            self._say(f"[{flog.rel(ev.t):7.2f} s] {ev.kind}: {ev.reason}")
+            if viewer is not None:
+                viewer.event(flog.rel(ev.t), ev.kind, ev.reason)
+        sp = decision.setpoint
+        if sp is not None:
+            flog.write("setpoint", now, x=sp.x, y=sp.y, z=sp.z, yaw=sp.yaw, stop=0)
+            if viewer is not None:
+                viewer.setpoint(t, sp.x, sp.y, sp.z, sp.yaw)
+        elif decision.stop_motors:
+            flog.write("setpoint", now, x=None, y=None, z=None, yaw=None, stop=1)
+            if viewer is not None:
+                viewer.setpoint(t, math.nan, math.nan, math.nan, math.nan, stop=True)
+        d, p = self.pilot.drone, self.pilot.pad
+        if d is not None and p is not None:
+            row = {}
+            for who, e in (("drone", d), ("pad", p)):
+                for a, v in zip("xyz", e.position):
+                    row[f"{who}_{a}"] = v
+                for a, v in zip("xyz", e.velocity):
+                    row[f"{who}_v{a}"] = v
+                for a, v in zip("xyz", e.angular_velocity):
+                    row[f"{who}_w{a}"] = v
+                row[f"{who}_age_s"] = round(e.age(now), 6)
+            for a, v in zip(("qx", "qy", "qz", "qw"), d.orientation):
+                row[f"drone_{a}"] = v
+            row["state"] = decision.state.value
+            row["cut"] = int(decision.stop_motors)
+            flog.write("estimate", now, **row)
+            obs = getattr(self.pilot.controller, "last_observation", None)
+            if obs is None:
+                from lander_hil.core.observation import build_observation
+                obs = build_observation(d, p)
+            flog.write_vector("observation", now, "o", obs)
+            action = getattr(self.pilot.controller, "last_action", None)
+            if action is not None:
+                flog.write_vector("action", now, "a", action)
+            if viewer is not None:
+                viewer.vector(t, "observation", obs, "o")
+                if action is not None:
+                    viewer.vector(t, "action", action, "a")
+                viewer.velocities(t, d.velocity, p.velocity)
+        tt = tick_timing
+        ages = tt.ages_s
+        flog.write("timing", now, period_s=tt.period_s, latency_s=tt.latency_s, compute_s=round(tt.compute_s, 7),
+                   drone_age_s=ages.get(self.drone_body), pad_age_s=ages.get(self.pad_body))
+        if viewer is not None:
+            viewer.timing(t, latency_s=tt.latency_s, period_s=tt.period_s, compute_s=tt.compute_s,
+                          drone_age_s=ages.get(self.drone_body))
+
+    def _trace_row(self, now: float, cut: bool) -> None:
+        d, p = self.pilot.drone, self.pilot.pad
+        if d is None or p is None or self.pilot.mission_start is None:
+            return
+        self._trace.extend((now, *d.position, *d.orientation, *d.velocity, *p.position, *p.velocity,
+                            1.0 if cut else 0.0))
+
+    async def _control_loop(self) -> None:
+        link, pilot = self.link, self.pilot
+        sched = self.scheduler
+        assert sched is not None and self.flog is not None
+        self._flying = True
+        while True:
+            tick = await sched.next_tick()
+            now = tick.woke_at
+            if self._emergency:
+                break
+            self._feed_telemetry(now)
+            decision = pilot.tick(now)
+            sp = decision.setpoint
+            if self._link_lost:
+                sent_at = self._clock()
+            elif sp is not None:
+                link.send_position_setpoint(sp.x, sp.y, sp.z, math.degrees(sp.yaw))
+                sent_at = self._clock()
+            elif decision.stop_motors:
+                link.send_stop()
+                sent_at = self._clock()
+            else:
+                sent_at = self._clock()
+            tt = self.timing.on_tick(deadline=tick.deadline, woke_at=tick.woke_at, sent_at=sent_at,
+                                     missed=tick.missed, setpoint_sent=sp is not None and not self._link_lost)
+            self._trace_row(now, decision.stop_motors)
+            self._guard(self._record_tick, now, decision, tt)
+            self.flog.flush_if_due(sent_at)
+            if self._link_lost:
+                self._outcome = "radio link lost"
+                self._event(self._clock(), "flight_ended", "radio link lost: the firmware watchdog "
+                            "brings the drone down; check the radio and the drone")
+                break
+            if decision.state.finished:
+                for _ in range(FINAL_STOPS):
+                    link.send_stop()
+                    await asyncio.sleep(0.01)
+                break
+
+    # --------------------------------------------------------------------------- run
+    async def run(self) -> FlightReport:
+        """Fly the plan; always returns a report (and leaves a readable log)."""
+        plan = self.plan
+        loop = asyncio.get_running_loop()
+        start = self._clock()
+        meta = {"flight": self.flight.name, "scenario": self.flight.scenario,
+                "controller": plan.controller_label, "uri": plan.uri, "mocap": plan.mocap_uri,
+                "bodies": {"drone": self.drone_body, "pad": self.pad_body},
+                "control_rate_hz": self.flight.control_rate_hz,
+                "flight_config": self.flight.model_dump(mode="json"),
+                "firmware_params": dict(plan.params), **plan.meta}
+        self.flog = FlightLogWriter(plan.log_dir, meta, t0=start)
+        rrd = plan.rrd_path or (plan.log_dir / RRD_FILE)
+        if plan.use_viewer:
+            from lander_hil.service.viewer import FlightViewer
+
+            try:
+                self.viewer = FlightViewer(rrd_path=rrd, spawn=plan.spawn_viewer,
+                                           recording_name=f"{self.flight.name} {plan.controller_label}")
+                self.viewer.scene(volume_min_m=self.flight.volume.min_m, volume_max_m=self.flight.volume.max_m,
+                                  pad_size_m=self.flight.pad.size_m)
+            except Exception as exc:  # noqa: BLE001 - no viewer is no reason not to fly safely
+                log.warning("rerun unavailable (%s): flying without a recording", exc)
+                self.viewer, rrd = None, None
+        else:
+            rrd = None
+        handled = []
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, self._on_signal, sig.name)
+                handled.append(sig)
+            except (NotImplementedError, RuntimeError, ValueError):
+                pass
+        self.scheduler = FixedRateScheduler(self.flight.control_rate_hz, clock=self._clock)
+        pump: asyncio.Task[None] | None = None
+        source = None
+        try:
+            source = self._mocap_factory(plan.mocap_uri, [self.drone_body, self.pad_body])
+            await source.__aenter__()
+            pump = asyncio.create_task(self._pump_mocap(source), name="mocap pump")
+            self._setup_task = asyncio.create_task(self._setup(), name="flight setup")
+            try:
+                await self._setup_task
+            except asyncio.CancelledError:
+                if self._signals == 0:
+                    raise
+                raise FlightSetupError("stopped by the operator before takeoff") from None
+            self.scheduler = FixedRateScheduler(self.flight.control_rate_hz, clock=self._clock)
+            await self._control_loop()
+        except FlightSetupError as exc:
+            self._outcome = f"not flown: {exc}"
+            self._event(self._clock(), "preflight_failed", str(exc))
+        except Exception as exc:  # noqa: BLE001 - a bug in the shell: motors off, record it
+            log.exception("flight service failed")
+            self._outcome = f"service error: {type(exc).__name__}: {exc}"
+            if self.link is not None and self._flying and not self._link_lost:
+                try:
+                    self.link.send_stop()
+                except Exception:  # noqa: BLE001
+                    pass
+            self._event(self._clock(), "service_error", self._outcome + " (motors stopped)")
+        finally:
+            for sig in handled:
+                loop.remove_signal_handler(sig)
+            if pump is not None:
+                pump.cancel()
+                await asyncio.gather(pump, return_exceptions=True)
+            if source is not None:
+                try:
+                    await source.__aexit__(None, None, None)
+                except Exception as exc:  # noqa: BLE001
+                    log.warning("closing the mocap source: %s", exc)
+            if self.link is not None:
+                try:
+                    await asyncio.wait_for(self.link.close(), 5.0)
+                except Exception as exc:  # noqa: BLE001
+                    log.warning("closing the link: %s", exc)
+        report = self._report(rrd)
+        self.flog.write_summary(report.as_dict())
+        self.flog.close()
+        if self.viewer is not None:
+            self._guard(self.viewer.close)
+        return report
+
+    async def _setup(self) -> None:
+        await self._wait_for_bodies()
+        self._event(self._clock(), "mocap_up", f"both bodies seen on {self.plan.mocap_uri}",
+                    {b: n for b, n in self._seen.items()})
+        await self._setup_link()
+
+    # --------------------------------------------------------------------------- report
+    def _report(self, rrd: Path | None) -> FlightReport:
+        pilot = self.pilot
+        state = pilot.state
+        landing = self._landing_metrics()
+        if self._emergency:
+            outcome = "emergency stop"
+        elif self._link_lost:
+            outcome = "radio link lost"
+        elif self._outcome:
+            outcome = self._outcome
+        else:
+            outcome = pilot.outcome or state.value
+        landed_on_pad = (state == MissionState.DONE and pilot.touchdown_where == "pad"
+                         and not self._emergency and not self._link_lost)
+        return FlightReport(outcome=outcome, exit_code=EXIT_LANDED if landed_on_pad else EXIT_FAILED,
+                            final_state=state.value, log_dir=self.plan.log_dir, rrd_path=rrd,
+                            landing=landing, timing=self.timing.summary(), link_lost=self._link_lost,
+                            emergency_stop=self._emergency, events=len(pilot.events))
+
+    def _landing_metrics(self) -> dict[str, Any] | None:
+        """The eval metrics (evaluation/judge.py) from what the mocap saw during the flight."""
+        n = len(TRACE_FIELDS)
+        if len(self._trace) < n:
+            return None
+        try:
+            import numpy as np
+
+            rows = np.frombuffer(self._trace, dtype=np.float64).reshape(-1, n)
+            return judge_rows(rows, self.flight, self.pilot.mission_start,
+                              [e.as_dict() for e in self.pilot.events])
+        except Exception as exc:  # noqa: BLE001 - a summary problem must not hide the flight's end
+            log.warning("landing metrics unavailable: %s", exc)
+            return {"error": str(exc)}
+
+
+def judge_rows(rows: Any, flight: FlightConfig, mission_start: float | None,
+               events: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """Judge a flight from trace rows (columns TRACE_FIELDS) with the eval's judge; a dict of metrics."""
+    import numpy as np
+
+    from lander_hil.evaluation.judge import EpisodeTrace, WorldFacts, judge_episode
+
+    r = np.asarray(rows, dtype=np.float64)
+    col = {name: i for i, name in enumerate(TRACE_FIELDS)}
+
+    def cols(*names: str) -> Any:
+        return r[:, [col[n] for n in names]]
+
+    trace = EpisodeTrace(t=r[:, col["t"]], drone_position=cols("dx", "dy", "dz"),
+                         drone_velocity=cols("dvx", "dvy", "dvz"),
+                         drone_orientation=cols("dqx", "dqy", "dqz", "dqw"),
+                         pad_position=cols("px", "py", "pz"), pad_velocity=cols("pvx", "pvy", "pvz"),
+                         motors_cut=r[:, col["cut"]] > 0.5, on_pad_contact=None,
+                         events=list(events or []), mission_start=mission_start)
+    result = judge_episode(trace, WorldFacts(pad_half_size_m=flight.pad.size_m / 2.0,
+                                             episode_s=flight.episode_s))
+    return result.as_dict()
+
+
+def format_report(report: FlightReport) -> str:
+    """The end-of-flight text for the person at the bench."""
+    lines = [f"flight: {report.outcome} (final state {report.final_state}, exit {report.exit_code})"]
+    m = report.landing
+    if m and "error" not in m:
+        parts = []
+        for key, label, fmt in (("success", "success", "{}"), ("precision_m", "precision", "{:.3f} m"),
+                                ("velocity_correlation", "velocity correlation", "{:.3f}"),
+                                ("time_to_land_s", "time to land", "{:.2f} s")):
+            if m.get(key) is not None:
+                parts.append(f"{label} {fmt.format(m[key])}")
+        if parts:
+            lines.append("landing: " + ", ".join(parts))
+    elif m:
+        lines.append(f"landing: metrics unavailable ({m['error']})")
+    if report.timing.get("ticks"):
+        lines.append(format_timing(report.timing))
+    lines.append(f"log: {report.log_dir}" + (f"  rerun: {report.rrd_path}" if report.rrd_path else ""))
+    return "\n".join(lines)
