@@ -179,3 +179,59 @@ def test_motioncapture_adapter_reads_poses_off_the_event_loop() -> None:
         assert source.stats()["cf1"].rate_hz > 60.0
         assert ticks > 50
     run(main(), 30.0)
+
+
+# --- sim:// ----------------------------------------------------------------------------------
+def test_sim_uri_runs_the_simulated_mocap_in_real_time() -> None:
+    pytest.importorskip("pybullet")
+
+    async def main() -> None:
+        async with open_mocap("sim://spl", ["cf1", "pad"]) as source:
+            samples = []
+            t0 = time.monotonic()
+            async for s in source:
+                samples.append(s)
+                if time.monotonic() - t0 > 1.0:
+                    break
+            stats = source.stats()
+        assert source.announced_bodies == ["cf1", "pad"]
+        assert stats["cf1"].rate_hz > 80.0 and stats["pad"].rate_hz > 80.0
+        pad = [s for s in samples if s.body == "pad"]
+        assert pad[-1].pose.position.z == pytest.approx(0.5, abs=0.01)  # the top of the 0.5 m cube
+        # the simulated mocap knows its latency: the pose is time-stamped before it arrived
+        assert all(s.pose.t < s.received_at for s in samples)
+    run(main(), 60.0)
+
+
+# --- lander-hil mocap ------------------------------------------------------------------------
+def _run_cli(*argv: str) -> tuple[int, str, str]:
+    import subprocess
+    import sys
+
+    async def main() -> tuple[int, str, str]:
+        async with VrpnServer(lambda: {"cf1": Pose(0.0, Vec3(0.1, 0.2, 0.3)), "pad": Pose(0.0, Vec3(0, 0, 0))},
+                              port=0) as server:
+            args = [a.replace("PORT", str(server.port)) for a in argv]
+            proc = await asyncio.create_subprocess_exec(sys.executable, "-m", "lander_hil", "mocap", *args,
+                                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+            out, err = await asyncio.wait_for(proc.communicate(), 30.0)
+            return proc.returncode or 0, out.decode(), err.decode()
+    return run(main(), 40.0)
+
+
+def test_mocap_command_shows_each_body_and_succeeds() -> None:
+    rc, out, err = _run_cli("vrpn://127.0.0.1:PORT", "--bodies", "cf1,pad", "--duration", "1.2")
+    assert rc == 0, err
+    last_cf1 = [line for line in out.splitlines() if " cf1 " in line][-1]
+    assert "+0.100 +0.200 +0.300" in last_cf1
+
+
+def test_mocap_command_names_a_missing_body_and_what_was_announced() -> None:
+    rc, _out, err = _run_cli("vrpn+tcp://127.0.0.1:PORT", "--bodies", "cf1,cf9", "--wait", "1.0")
+    assert rc == 1
+    assert "no pose received for cf9" in err and "announced: cf1, pad" in err
+
+
+def test_mocap_command_bad_uri_is_exit_2() -> None:
+    rc, _out, err = _run_cli("tcp://127.0.0.1:PORT")
+    assert rc == 2 and "unknown mocap URI" in err
