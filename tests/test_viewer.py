@@ -52,3 +52,51 @@ def test_event_levels_follow_severity() -> None:
     assert event_level("safety.land") == "WARN"
     assert event_level("emergency_stop") == "CRITICAL"
     assert event_level("mission.takeoff") == "INFO"
+
+
+def _synthetic_log(folder: Path, *, complete: bool = True) -> None:
+    from lander_hil.service.flight_log import FlightLogWriter
+
+    with FlightLogWriter(folder, {"flight": "spl", "controller": "tracker", "bodies": {"drone": "cf1", "pad": "pad"},
+                                  "flight_config": {"pad": {"size_m": 0.5}}}, t0=0.0) as log:
+        for i in range(200):
+            t = i * 0.01
+            log.write("mocap", t, body="cf1", x=0.5 - 0.0025 * i, y=0.0, z=1.0 - 0.0025 * i,
+                      qx=0, qy=0, qz=0, qw=1, received_at=t)
+            log.write("mocap", t, body="pad", x=0.0, y=0.0, z=0.5, qx=0, qy=0, qz=0, qw=1, received_at=t)
+            log.write("setpoint", t, x=0.0, y=0.0, z=0.5, yaw=0.0, stop=0)
+            log.write("estimate", t, drone_vx=-0.25, drone_vy=0.0, drone_vz=-0.25, pad_vx=0.0, pad_vy=0.0, pad_vz=0.0)
+            log.write_vector("observation", t, "o", [0.0] * 15)
+            log.write("timing", t, period_s=0.01, latency_s=0.0004, compute_s=0.0001, drone_age_s=0.001)
+            log.write("telemetry", t, name="battery_v", value=4.1)
+        log.event(1.9, "motor_cut", "touchdown on the pad: motors off")
+        if complete:
+            log.write_summary({"outcome": "landed on the pad"})
+
+
+def test_replay_writes_a_recording_and_every_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from lander_hil.cli import main
+    from lander_hil.commands.replay import PLOT_FILES
+
+    _synthetic_log(tmp_path / "flights" / "one")
+    rc = main(["replay", str(tmp_path / "flights"), "--plots", str(tmp_path / "plots")])
+    assert rc == 0
+    assert "landed on the pad" in capsys.readouterr().out
+    back = read_recording(tmp_path / "flights" / "one" / "replay.rrd")
+    assert [r["TextLog:text"] for r in back["events"]] == ["motor_cut: touchdown on the pad: motors off"]
+    assert back["world/drone"][-1]["Transform3D:translation"] == pytest.approx([0.0025, 0.0, 0.5025], abs=0.02)
+    assert len(back["series/telemetry/battery_v"]) == 200
+    for name in PLOT_FILES:
+        png = tmp_path / "plots" / name
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+
+
+def test_replay_of_a_crashed_log_says_so_and_of_nothing_is_an_error(tmp_path: Path,
+                                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    from lander_hil.cli import main
+
+    _synthetic_log(tmp_path / "cut", complete=False)
+    assert main(["replay", str(tmp_path / "cut"), "--no-plots"]) == 0
+    assert "did not end normally" in capsys.readouterr().out
+    assert main(["replay", str(tmp_path / "nowhere")]) == 2
+    assert "no such flight log folder" in capsys.readouterr().err

@@ -126,6 +126,8 @@ def _telemetry_values(tel: Any) -> dict[str, float]:
     if isinstance(values, Mapping):
         raw.update(values)
     for k, v in raw.items():
+        if k.endswith("_t"):
+            continue  # receive times, not onboard values
         if isinstance(v, bool):
             out[k] = float(v)
         elif isinstance(v, (int, float)) and math.isfinite(float(v)):
@@ -175,6 +177,7 @@ class FlightService:
         self._flying = False
         # the judge's trace, one row per tick (TRACE_FIELDS); array('d') keeps it at 8 bytes a value
         self._trace = array("d")
+        self._unlogged: list[Any] = []
 
     # --------------------------------------------------------------------------- logging
     def _event(self, now: float, kind: str, reason: str = "", data: Mapping[str, Any] | None = None,
@@ -237,7 +240,10 @@ class FlightService:
                         self.scheduler.lock_to(sample.received_at)
                 if sample.body in self._seen:
                     self._seen[sample.body] += 1
-                self._guard(self._log_mocap, sample)
+                if self._flying:
+                    self._unlogged.append(sample)   # logged after the next tick's setpoint has gone
+                else:
+                    self._guard(self._log_mocap, sample)
         except asyncio.CancelledError:
             raise
         except Exception as exc:  # noqa: BLE001 - the Pilot sees the mocap go stale and acts
@@ -323,6 +329,9 @@ class FlightService:
         flog, viewer = self.flog, self.viewer
         assert flog is not None
         t = flog.rel(now)
+        unlogged, self._unlogged = self._unlogged, []
+        for sample in unlogged:
+            self._log_mocap(sample)
         for ev in decision.events:
             flog.event(ev.t, ev.kind, ev.reason, ev.data)
             self._say(f"[{flog.rel(ev.t):7.2f} s] {ev.kind}: {ev.reason}")
