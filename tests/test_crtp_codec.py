@@ -169,9 +169,9 @@ def test_high_level_commands_are_answered_and_decoded(sim):
     sim.receive_datagram(up(Port.HIGH_LEVEL, 0, 3, 0), 4.0)
     (unknown,) = sim.receive_datagram(up(Port.HIGH_LEVEL, 0, 42), 5.0)
     assert unknown[-1] == c.Errno.ENOEXEC
-    assert sim.backend.calls == [("hl_takeoff", 1.0, pytest.approx(.5), 2.0),
+    assert sim.backend.calls == [("hl_takeoff", 1.0, pytest.approx(.5), 2.0, None),
                                  ("hl_go_to", 2.0, 1, 2, 3, .5, 4, True),
-                                 ("hl_land", 3.0, 0, 2.0), ("hl_stop", 4.0)]
+                                 ("hl_land", 3.0, 0, 2.0, None), ("hl_stop", 4.0)]
 
 
 def test_supervisor_bitfield_and_arming_answers(sim):

@@ -53,12 +53,15 @@ class CrazyflieBackend(Protocol):
     def external_position(self, now: float, position: Vec3) -> None: ...
     def emergency_stop(self, now: float) -> None: ...
     def emergency_stop_watchdog(self, now: float) -> None: ...
-    def arm(self, now: float, armed: bool) -> None: ...
-    def hl_takeoff(self, now: float, height_m: float, duration_s: float) -> None: ...
-    def hl_land(self, now: float, height_m: float, duration_s: float) -> None: ...
+    def arm(self, now: float, armed: bool) -> tuple[bool, bool] | None: ...  # success, armed
+    # high-level commands return the firmware's errno (0 accepted, EBUSY 16 while grounded)
+    def hl_takeoff(self, now: float, height_m: float, duration_s: float,
+                   yaw_rad: float | None = None) -> int | None: ...
+    def hl_land(self, now: float, height_m: float, duration_s: float,
+                yaw_rad: float | None = None) -> int | None: ...
     def hl_go_to(self, now: float, x: float, y: float, z: float, yaw_rad: float,
-                 duration_s: float, relative: bool) -> None: ...
-    def hl_stop(self, now: float) -> None: ...
+                 duration_s: float, relative: bool) -> int | None: ...
+    def hl_stop(self, now: float) -> int | None: ...
     def set_param(self, name: str, value: Any) -> float | int: ...
     def get_param(self, name: str) -> float | int: ...
     def log_value(self, name: str) -> float: ...
@@ -150,6 +153,9 @@ class SimulatedCrazyflie:
         except MalformedPacket as exc:
             self.stats.malformed += 1
             self.stats.last_problem = str(exc)
+            return []
+        except ValueError as exc:       # the firmware backend refused it (FirmwareError, ParamError)
+            self._refused(f"{datagram.hex()}: {exc}")
             return []
         except Exception as exc:  # a device must outlive any packet; count and report the bug
             self.stats.internal_errors += 1
@@ -471,16 +477,18 @@ class SimulatedCrazyflie:
             self._refused(f"non-finite setpoint {v}")       # the firmware would fly it; don't
             return []
         self._setpoint(now)
+        # The backend negates the yaw rate as the firmware's legacy decoders (types 1, 5) do;
+        # the current types 8 and 10 carry it unnegated, so undo the backend's flip for them.
         if kind == c.SETPOINT_POSITION:
             b.command_position(now, *v)
         elif kind == c.SETPOINT_VELOCITY_WORLD:
-            b.command_velocity_world(now, *v)
-        elif kind == c.SETPOINT_VELOCITY_WORLD_LEGACY:      # legacy types negate the yaw rate
             b.command_velocity_world(now, v[0], v[1], v[2], -v[3])
+        elif kind == c.SETPOINT_VELOCITY_WORLD_LEGACY:
+            b.command_velocity_world(now, *v)
         elif kind == c.SETPOINT_HOVER:
-            b.command_hover(now, *v)
-        else:
             b.command_hover(now, v[0], v[1], -v[2], v[3])
+        else:
+            b.command_hover(now, *v)
         return []
 
     def _generic_meta(self, p: Packet, now: float) -> list[bytes]:
@@ -519,7 +527,9 @@ class SimulatedCrazyflie:
         if len(payload) < 2:
             raise MalformedPacket("arming request without its flag")
         want = bool(payload[1])
-        self.backend.arm(now, want)
+        result = self.backend.arm(now, want)
+        if isinstance(result, tuple):                 # (success, is_armed) from the emulator
+            return int(bool(result[0])), int(bool(result[1]))
         armed = bool(self._supervisor_bits() >> SUPERVISOR_BIT_ARMED & 1)
         return int(armed == want), int(armed)
 
@@ -567,32 +577,37 @@ class SimulatedCrazyflie:
         if not p.payload:
             raise MalformedPacket("high-level command without a command byte")
         cmd, data, b = p.payload[0], p.payload[1:], self.backend
-        status = Errno.OK
+        result: object = None
         try:
             if cmd == c.HL_STOP:
                 c.unpack_exact(c.HL_STOP_REQUEST, data, "HL stop")
-                b.hl_stop(now)
+                result = b.hl_stop(now)
             elif cmd in (c.HL_TAKEOFF_2, c.HL_LAND_2):
-                _, height, _yaw, _use_current, duration = c.unpack_exact(
+                _, height, yaw, use_current_yaw, duration = c.unpack_exact(
                     c.HL_TAKEOFF_LAND_2, data, "HL takeoff/land")
-                (b.hl_takeoff if cmd == c.HL_TAKEOFF_2 else b.hl_land)(now, height, duration)
+                fn = b.hl_takeoff if cmd == c.HL_TAKEOFF_2 else b.hl_land
+                result = fn(now, height, duration, None if use_current_yaw else yaw)
             elif cmd == c.HL_GO_TO_2:
                 _, relative, _linear, x, y, z, yaw, duration = c.unpack_exact(
                     c.HL_GO_TO_2_REQUEST, data, "HL go_to")
-                b.hl_go_to(now, x, y, z, yaw, duration, bool(relative))
+                result = b.hl_go_to(now, x, y, z, yaw, duration, bool(relative))
             elif cmd == c.HL_GO_TO_V1:
                 _, relative, x, y, z, yaw, duration = c.unpack_exact(
                     c.HL_GO_TO_V1_REQUEST, data, "HL go_to v1")
-                b.hl_go_to(now, x, y, z, yaw, duration, bool(relative))
+                result = b.hl_go_to(now, x, y, z, yaw, duration, bool(relative))
             elif cmd == c.HL_SET_GROUP_MASK:
                 pass                                  # one drone, every group accepted
             else:
-                status = Errno.ENOEXEC
+                result = Errno.ENOEXEC
                 self.stats.unsupported += 1
-        except (ValueError, RuntimeError) as exc:
-            if isinstance(exc, MalformedPacket):
-                raise
+        except MalformedPacket:
+            raise
+        except ValueError as exc:                     # non-finite values: the firmware's EINVAL
             self._refused(f"high-level command {cmd}: {exc}")
-            status = Errno.EBUSY
+            result = Errno.EINVAL
+        # the emulator answers with the firmware's errno (EBUSY while it may not fly)
+        status = int(result) if isinstance(result, int) else Errno.OK
+        if status:
+            self._refused(f"high-level command {cmd}: errno {status}")
         echo = (p.payload[1:3] + b"\0\0")[:2]
         return [_ok(Port.HIGH_LEVEL, 0, bytes((cmd,)) + echo + bytes((status,)))]
