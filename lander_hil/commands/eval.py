@@ -1,0 +1,141 @@
+"""`lander-hil eval`: many simulated landings in lockstep, the paper's Tables I-III, plots."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from lander_hil.cli import UserError
+
+HELP = "evaluate a controller over the paper's scenarios in simulation (Tables I-III, plots)"
+
+#: Trajectory plots written per scenario (the first trials).
+PLOTS_PER_SCENARIO = 3
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--controller", default="tracker", help="tracker | policy (default: tracker)")
+    parser.add_argument("--policy", help="policy file (model.pt) for --controller policy")
+    parser.add_argument("--scenarios", default="spl,lmpl,cmpl,ctl",
+                        help="comma-separated shipped scenario names or flight files (default: all four)")
+    parser.add_argument("--trials", type=int, default=10, help="episodes per scenario (default: 10)")
+    parser.add_argument("--seed", type=int, default=0, help="base seed; same seed, same numbers")
+    parser.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
+    parser.add_argument("--out", default="out/eval", help="output folder (results.json, results.md, plots/)")
+    parser.add_argument("--plots", type=int, default=PLOTS_PER_SCENARIO,
+                        help=f"trajectory plots per scenario (default: {PLOTS_PER_SCENARIO})")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _load_scenarios(spec: str):
+    from lander_hil.config.flight import FlightConfigError, load_flight
+
+    names = [s.strip() for s in spec.split(",") if s.strip()]
+    if not names:
+        raise UserError("--scenarios is empty; give e.g. spl,lmpl,cmpl,ctl or a flight file")
+    flights = {}
+    for name in names:
+        try:
+            flight = load_flight(name)
+        except FlightConfigError as exc:
+            raise UserError(str(exc)) from None
+        label = flight.name or Path(name).stem
+        if label in flights:
+            raise UserError(f"scenario {label!r} is given twice in --scenarios")
+        flights[label] = flight
+    return flights
+
+
+def run(args: argparse.Namespace) -> int:
+    from lander_hil.evaluation.runner import CONTROLLERS, EpisodeTask, make_controller, run_tasks
+
+    if args.controller not in CONTROLLERS:
+        raise UserError(f"unknown controller {args.controller!r}; choose one of: {', '.join(CONTROLLERS)}")
+    if args.trials < 1:
+        raise UserError(f"--trials must be at least 1, got {args.trials}")
+    if args.workers < 1:
+        raise UserError(f"--workers must be at least 1, got {args.workers}")
+    flights = _load_scenarios(args.scenarios)
+    policy_path = None
+    if args.controller == "policy":
+        from lander_hil.policy.model_file import PolicyFileError, load_policy
+
+        policy_path = args.policy or next((f.controller.policy.model_path for f in flights.values()
+                                           if f.controller.policy.model_path), None)
+        if not policy_path:
+            raise UserError("--controller policy needs --policy model.pt")
+        try:
+            policy = load_policy(policy_path)        # fail here, once, not in every worker
+            make_controller("policy", next(iter(flights.values())), policy_path, policy=policy)
+        except (PolicyFileError, ValueError) as exc:
+            raise UserError(f"{policy_path}: {exc}") from None
+        policy_path = str(Path(policy_path).resolve())
+    elif args.policy:
+        raise UserError("--policy is only used with --controller policy")
+
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"cannot create output folder {out}: {exc.strerror}") from None
+
+    tasks = [EpisodeTask(name, trial, args.seed, flight, args.controller, policy_path,
+                         keep_trajectory=trial < args.plots)
+             for name, flight in flights.items() for trial in range(args.trials)]
+    workers = min(args.workers, len(tasks), os.cpu_count() or 1) if args.workers > 1 else 1
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(tasks), unit="ep", desc=f"eval {args.controller}", disable=args.no_progress,
+               file=sys.stderr)
+    successes = {"n": 0}
+
+    def done(r):
+        successes["n"] += int(r["result"]["success"])
+        bar.update(1)
+        bar.set_postfix(landed=f"{successes['n']}/{bar.n}")
+
+    t0 = time.perf_counter()
+    try:
+        episodes = run_tasks(tasks, workers, on_done=done)
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    return _write_outputs(args, flights, episodes, wall, workers, out)
+
+
+def _write_outputs(args, flights, episodes, wall, workers, out: Path) -> int:
+    from lander_hil.evaluation.plots import plot_trajectory
+    from lander_hil.evaluation.report import format_tables, markdown_report, summarise_scenario
+
+    label = "EKF-PID tracker" if args.controller == "tracker" else f"policy {Path(args.policy or '').name}"
+    summary = {name: summarise_scenario([e for e in episodes if e["scenario"] == name]) for name in flights}
+    sim_s = sum(e["sim_time_s"] for e in episodes)
+    command = "lander-hil eval " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
+        if len(sys.argv) > 1 and sys.argv[1] == "eval" else "lander-hil eval"
+    meta = {"command": command, "controller": args.controller, "policy": args.policy,
+            "scenarios": {n: f.model_dump(mode="json") for n, f in flights.items()},
+            "trials": args.trials, "seed": args.seed, "workers": workers, "wall_s": wall,
+            "simulated_s": sim_s}
+    plots = []
+    for e in episodes:
+        traj = e.pop("trajectory", None)
+        if traj is not None:
+            r = e["result"]
+            title = (f"{e['scenario'].upper()} trial {e['trial']}: "
+                     f"{'landed' if r['success'] else 'failed'} - {r['outcome']}")
+            p = plot_trajectory(traj, title, out / "plots" / f"{e['scenario']}-{e['trial']:03d}.png")
+            plots.append(str(p.relative_to(out)))
+    doc = {"meta": meta, "summary": summary, "episodes": episodes, "plots": plots}
+    (out / "results.json").write_text(json.dumps(doc, indent=1, allow_nan=False, default=str) + "\n",
+                                      encoding="utf-8")
+    (out / "results.md").write_text(markdown_report(summary, label, meta), encoding="utf-8")
+    print(format_tables(summary, label))
+    print(f"\n{len(episodes)} episodes, {sim_s:.0f} s simulated in {wall:.1f} s wall "
+          f"({workers} worker{'s' if workers > 1 else ''}); results in {out}/results.json, "
+          f"{out}/results.md, {len(plots)} plots in {out}/plots/")
+    return 0

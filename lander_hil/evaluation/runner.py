@@ -1,0 +1,178 @@
+"""Lockstep evaluation: the Pilot flies a SimRig exactly as the flight service flies a drone.
+
+Per control period (1 / flight.control_rate_hz): the rig advances the physics (500 Hz) and returns
+the mocap samples that arrived; they go to `Pilot.on_mocap`; `Pilot.tick(rig.t)` decides; a
+setpoint goes to `rig.firmware.command_position`, a stop to `rig.firmware.command_stop`.  No
+sleeping, no sockets.  The trace for the judge is the simulation's truth at every tick.
+
+Episodes are independent and seeded from (seed, scenario, trial) only, so the same seed gives the
+same numbers whatever the number of workers or the order they finish in.  Each worker process
+builds its own pybullet World (a pybullet client cannot cross a process boundary).
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import time
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from lander_hil.config.flight import FlightConfig
+from lander_hil.core.controllers import Controller, PolicyController, TrackerController
+from lander_hil.core.pilot import SETTLE_AFTER_CUT_S, Pilot
+from lander_hil.evaluation.judge import EpisodeTrace, LandingResult, WorldFacts, judge_episode
+
+__all__ = ["episode_seed", "make_controller", "run_episode_in_rig", "EpisodeRun", "EpisodeTask",
+           "run_episode_task", "run_tasks", "CONTROLLERS", "TRAJECTORY_EVERY"]
+
+CONTROLLERS = ("tracker", "policy")
+#: Keep every n-th tick of the trajectories returned for plots (100 Hz -> 20 Hz).
+TRAJECTORY_EVERY = 5
+#: Battery telemetry is fed to the Pilot this often (ticks), as a 10 Hz log block would.
+TELEMETRY_EVERY = 10
+
+
+def episode_seed(seed: int, scenario: str, trial: int) -> int:
+    """A 32-bit episode seed from (seed, scenario, trial); stable across processes and runs."""
+    ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, zlib.crc32(scenario.encode("utf-8")), int(trial)])
+    return int(ss.generate_state(1)[0])
+
+
+def make_controller(kind: str, flight: FlightConfig, policy_path: str | None,
+                    policy: Any | None = None) -> Controller:
+    """The controller named `kind` for this flight (a policy is loaded from `policy_path`)."""
+    if kind == "tracker":
+        return TrackerController(flight.controller.tracker)
+    if kind == "policy":
+        if policy is None:
+            path = policy_path or flight.controller.policy.model_path
+            if not path:
+                raise ValueError("the policy controller needs a model file (--policy model.pt)")
+            from lander_hil.policy.model_file import load_policy
+            policy = load_policy(path)
+        return PolicyController(policy)
+    raise ValueError(f"unknown controller {kind!r}; known: {', '.join(CONTROLLERS)}")
+
+
+@dataclass
+class EpisodeRun:
+    """One flown episode: its trace, the pilot's events and outcome, and what it cost."""
+
+    trace: EpisodeTrace
+    events: list[dict[str, Any]]
+    outcome: str
+    sim_time_s: float
+    ticks: int
+    wall_s: float
+
+
+def run_episode_in_rig(rig: Any, flight: FlightConfig, controller: Controller, *,
+                       airborne_start: bool = True) -> EpisodeRun:
+    """Fly one episode in lockstep in `rig` (a SimRig) and return its trace."""
+    t_wall = time.perf_counter()
+    pilot = Pilot(flight, controller, airborne_start=airborne_start)
+    fw, world = rig.firmware, rig.world
+    period = 1.0 / flight.control_rate_hz
+    t_end = flight.episode_s + SETTLE_AFTER_CUT_S + 2 * period
+    ts: list[float] = []
+    dpos: list[tuple[float, float, float]] = []
+    dvel: list[tuple[float, float, float]] = []
+    dq: list[tuple[float, float, float, float]] = []
+    ppos: list[tuple[float, float, float]] = []
+    pvel: list[tuple[float, float, float]] = []
+    cut: list[bool] = []
+    contact: list[bool] = []
+    motors_off = False
+    ticks = 0
+    while not pilot.state.finished and rig.t < t_end:
+        for sample in rig.advance(period):
+            pilot.on_mocap(sample)
+        now = rig.t
+        if ticks % TELEMETRY_EVERY == 0:
+            pilot.on_telemetry(now, battery_v=fw.log_value("pm.vbat"))
+        decision = pilot.tick(now)
+        ticks += 1
+        if decision.stop_motors:
+            fw.command_stop(now)
+            motors_off = True
+        elif decision.setpoint is not None:
+            sp = decision.setpoint
+            fw.command_position(now, sp.x, sp.y, sp.z, math.degrees(sp.yaw))
+        d, p = world.drone_state(), world.pad_state()
+        ts.append(now)
+        dpos.append(d.position); dvel.append(d.velocity); dq.append(d.orientation)
+        ppos.append(p.position); pvel.append(p.velocity)
+        cut.append(motors_off)
+        contact.append(world.drone_on_pad())
+    trace = EpisodeTrace(np.array(ts), np.array(dpos), np.array(dvel), np.array(dq), np.array(ppos),
+                         np.array(pvel), np.array(cut, dtype=bool), np.array(contact, dtype=bool),
+                         [e.as_dict() for e in pilot.events], pilot.mission_start)
+    return EpisodeRun(trace, trace.events, pilot.outcome, rig.t, ticks, time.perf_counter() - t_wall)
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    """Everything a worker needs to fly one episode (picklable)."""
+
+    scenario: str
+    trial: int
+    seed: int
+    flight: FlightConfig
+    controller: str
+    policy_path: str | None
+    keep_trajectory: bool
+
+
+def run_episode_task(task: EpisodeTask) -> dict[str, Any]:
+    """Worker entry: build the rig here, fly, judge; return plain data."""
+    from lander_hil.sim.rig import SimRig  # pybullet lives in the worker
+
+    seed = episode_seed(task.seed, task.scenario, task.trial)
+    controller = make_controller(task.controller, task.flight, task.policy_path)
+    rig = SimRig(task.flight, seed, airborne_start=True)
+    try:
+        run = run_episode_in_rig(rig, task.flight, controller)
+        facts = WorldFacts(pad_half_size_m=rig.world.pad_half_size_m, episode_s=task.flight.episode_s)
+    finally:
+        rig.close()
+    result = judge_episode(run.trace, facts)
+    out: dict[str, Any] = {"scenario": task.scenario, "trial": task.trial, "episode_seed": seed,
+                           "result": result.as_dict(), "pilot_outcome": run.outcome,
+                           "sim_time_s": run.sim_time_s, "wall_s": run.wall_s,
+                           "events": [e for e in run.events if e["kind"] not in ("pose_rejected",)]}
+    if task.keep_trajectory:
+        k = TRAJECTORY_EVERY
+        tr = run.trace
+        out["trajectory"] = {"t": tr.t[::k].tolist(), "drone": tr.drone_position[::k].tolist(),
+                             "pad": tr.pad_position[::k].tolist(),
+                             "drone_velocity": tr.drone_velocity[::k].tolist(),
+                             "pad_velocity": tr.pad_velocity[::k].tolist(),
+                             "success": result.success}
+    return out
+
+
+def run_tasks(tasks: list[EpisodeTask], workers: int,
+              on_done: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+    """Run the tasks over `workers` processes (1: in this process); results in task order."""
+    results: list[dict[str, Any]] = []
+    if workers <= 1:
+        for task in tasks:
+            r = run_episode_task(task)
+            results.append(r)
+            if on_done:
+                on_done(r)
+    else:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(processes=workers) as pool:
+            for r in pool.imap_unordered(run_episode_task, tasks, chunksize=1):
+                results.append(r)
+                if on_done:
+                    on_done(r)
+    order = {(t.scenario, t.trial): i for i, t in enumerate(tasks)}
+    results.sort(key=lambda r: order[(r["scenario"], r["trial"])])
+    return results
