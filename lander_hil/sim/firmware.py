@@ -83,10 +83,10 @@ LANDED_RESET_S = 3.0
 PRIO_DISABLE, PRIO_HIGHLEVEL, PRIO_CRTP = 0, 1, 2
 
 # estimator noise model
-ACC_BIAS_SIGMA_MPS2 = 0.1
+ACC_BIAS_SIGMA_MPS2 = 0.05  # 5 mg residual after the firmware's level calibration
 ACC_NOISE_MPS2 = 0.1  # std of the 10 ms mean acceleration (vibration dominates the sensor noise)
 GYRO_BIAS_SIGMA_DPS = 0.2
-ATT_ERROR_SIGMA_DEG = 0.2
+ATT_ERROR_SIGMA_DEG = 0.1  # IMU mounting misalignment
 PROC_NOISE_ACC_XY = 0.5
 PROC_NOISE_ACC_Z = 1.0
 INITIAL_POS_STD_XY_M = 100.0
@@ -107,6 +107,10 @@ BATTERY_LOW_S = 5.0
 #: (state of charge, open-circuit volts) of a 1S LiPo, linearly interpolated.
 LIPO_OCV = ((0.0, 3.0), (0.05, 3.45), (0.15, 3.62), (0.3, 3.72), (0.5, 3.82), (0.7, 3.93),
             (0.85, 4.04), (0.93, 4.12), (1.0, 4.2))
+
+
+_RAD2DEG = 180.0 / math.pi
+_atan2, _asin = math.atan2, math.asin
 
 
 class FirmwareError(ValueError):
@@ -722,37 +726,40 @@ class FirmwareEmulator:
             self._yaw_desired_deg = _wrap_deg(self._yaw_desired_deg + self._yaw_rate_sp * dt)
 
     def _attitude_tick(self, orn: tuple[float, float, float, float], avel: tuple[float, float, float]) -> None:
-        # estimated attitude (deg): truth + the estimator's errors
-        roll, pitch, yaw = euler_from_quat(orn)
-        roll_e = math.degrees(roll) + self._att_err_roll
-        pitch_e = math.degrees(pitch) + self._att_err_pitch
-        yaw_e = _wrap_deg(math.degrees(yaw) + self._yaw_err)
+        # hot path (500 Hz): plain floats, no helper calls beyond the six PIDs
+        qx, qy, qz, qw = orn
+        r00 = 1.0 - 2.0 * (qy * qy + qz * qz); r01 = 2.0 * (qx * qy - qz * qw); r02 = 2.0 * (qx * qz + qy * qw)
+        r10 = 2.0 * (qx * qy + qz * qw); r11 = 1.0 - 2.0 * (qx * qx + qz * qz); r12 = 2.0 * (qy * qz - qx * qw)
+        r20 = 2.0 * (qx * qz - qy * qw); r21 = 2.0 * (qy * qz + qx * qw); r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        # estimated attitude (deg): truth (ZYX Euler, as core.types.euler_from_quat) + estimator errors
+        k = _RAD2DEG
+        sinp = -r20
+        pitch = (1.5707963267948966 if sinp > 0 else -1.5707963267948966) if abs(sinp) >= 1.0 else _asin(sinp)
+        roll_e = _atan2(r21, r22) * k + self._att_err_roll
+        pitch_e = pitch * k + self._att_err_pitch
+        yaw_e = (_atan2(r10, r00) * k + self._yaw_err + 180.0) % 360.0 - 180.0
         self._att_deg = (roll_e, pitch_e, yaw_e)
         thrust = self._thrust
         if thrust <= 0.0:
             self._motors = (0, 0, 0, 0)
             self._reset_pids(yaw_e)
             return
-        # gyro: body rates (deg/s) from the world angular velocity
-        qx, qy, qz, qw = orn
+        # gyro: body rates (deg/s) from the world angular velocity, plus the z bias
         wx, wy, wz = avel
-        r00 = 1.0 - 2.0 * (qy * qy + qz * qz); r01 = 2.0 * (qx * qy - qz * qw); r02 = 2.0 * (qx * qz + qy * qw)
-        r10 = 2.0 * (qx * qy + qz * qw); r11 = 1.0 - 2.0 * (qx * qx + qz * qz); r12 = 2.0 * (qy * qz - qx * qw)
-        r20 = 2.0 * (qx * qz - qy * qw); r21 = 2.0 * (qy * qz + qx * qw); r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        k = 180.0 / math.pi
         gx = (r00 * wx + r10 * wy + r20 * wz) * k
         gy = (r01 * wx + r11 * wy + r21 * wz) * k
         gz = (r02 * wx + r12 * wy + r22 * wz) * k + self._gyro_bias_z_dps
-        roll_rate_des = self._pid_roll.update(self._att_des[0] - roll_e)
-        pitch_rate_des = self._pid_pitch.update(self._att_des[1] - pitch_e)
-        yaw_rate_des = self._pid_yaw.update(_wrap_deg(self._yaw_desired_deg - yaw_e))
+        att_des = self._att_des
+        roll_rate_des = self._pid_roll.update(att_des[0] - roll_e)
+        pitch_rate_des = self._pid_pitch.update(att_des[1] - pitch_e)
+        yaw_rate_des = self._pid_yaw.update((self._yaw_desired_deg - yaw_e + 180.0) % 360.0 - 180.0)
         r_out = self._pid_roll_rate.update(roll_rate_des - gx)
         p_out = self._pid_pitch_rate.update(pitch_rate_des - gy)
         y_out = self._pid_yaw_rate.update(yaw_rate_des - gz)
-        r_out = max(-INT16_MAX, min(INT16_MAX, r_out))
-        p_out = max(-INT16_MAX, min(INT16_MAX, p_out))
-        y_out = max(-INT16_MAX, min(INT16_MAX, y_out))
-        self._rate_out = (r_out, p_out, y_out)
+        lim = 32767.0
+        r_out = lim if r_out > lim else (-lim if r_out < -lim else r_out)
+        p_out = lim if p_out > lim else (-lim if p_out < -lim else p_out)
+        y_out = lim if y_out > lim else (-lim if y_out < -lim else y_out)
         r = r_out * 0.5
         p = -p_out * 0.5  # legacy (nose-up) pitch output
         y = -y_out
@@ -760,8 +767,11 @@ class FirmwareEmulator:
         m2 = thrust - r - p - y
         m3 = thrust + r - p + y
         m4 = thrust + r + p - y
-        self._motors = (int(min(max(m1, 0.0), UINT16_MAX)), int(min(max(m2, 0.0), UINT16_MAX)),
-                        int(min(max(m3, 0.0), UINT16_MAX)), int(min(max(m4, 0.0), UINT16_MAX)))
+        top = 65535.0
+        self._motors = (int(top if m1 > top else (0.0 if m1 < 0.0 else m1)),
+                        int(top if m2 > top else (0.0 if m2 < 0.0 else m2)),
+                        int(top if m3 > top else (0.0 if m3 < 0.0 else m3)),
+                        int(top if m4 > top else (0.0 if m4 < 0.0 else m4)))
 
     def _reset_pids(self, yaw_deg: float) -> None:
         for pid in (self._pid_x, self._pid_y, self._pid_z, self._pid_vx, self._pid_vy, self._pid_vz,

@@ -30,7 +30,7 @@ from lander_hil.config.flight import PAD_SPEED_LIMIT_MPS, PadPathConfig
 #: Acceleration of a linear-path reversal (m/s^2).
 REVERSAL_ACCEL_MPS2 = 3.0
 #: Radius (m) of the turn back towards the centre at the edge of the area.
-EDGE_TURN_RADIUS_M = 0.45
+EDGE_TURN_RADIUS_M = 0.24  # any turn of up to 180+ deg stays within 2 r < EDGE_MARGIN_M
 #: Distance (m) from the edge of the area where the pad starts turning or braking back.
 EDGE_MARGIN_M = 0.5
 
@@ -67,6 +67,7 @@ class PadPath:
         self._line_v = self.speed if self.kind == "linear" else 0.0
         # curved: signed turn rate
         self.turn_rate = _uniform(rng, cfg.turn_rate_radps) * rng.choice((-1.0, 1.0))
+        self._steer_sign = 0.0
         self._amp = cfg.vertical_amplitude_m if self.kind == "complex3d" else 0.0
         self._period = _uniform(rng, cfg.vertical_period_s)
         self._phase = rng.uniform(0.0, 2.0 * math.pi)
@@ -117,9 +118,13 @@ class PadPath:
                 self._next_change = self.t + _uniform(self._rng, self.cfg.direction_change_interval_s)
             rate = self.turn_rate
             if self._heading_out(limit):
-                to_centre = math.atan2(-self.y, -self.x)
-                err = (to_centre - self.heading + math.pi) % (2.0 * math.pi) - math.pi
-                rate = math.copysign(max(abs(self.turn_rate), self.speed / EDGE_TURN_RADIUS_M), err)
+                if self._steer_sign == 0.0:  # choose once per manoeuvre: no chattering
+                    to_centre = math.atan2(-self.y, -self.x)
+                    err = (to_centre - self.heading + math.pi) % (2.0 * math.pi) - math.pi
+                    self._steer_sign = 1.0 if err >= 0.0 else -1.0
+                rate = self._steer_sign * max(abs(self.turn_rate), self.speed / EDGE_TURN_RADIUS_M)
+            else:
+                self._steer_sign = 0.0
             self.heading += rate * dt
         self._set_velocity()
         self.x += self.vx * dt

@@ -47,6 +47,11 @@ GROUND_EFFECT_MAX_H_M = 0.5
 FRICTION = 1.0
 PAD_MASS_KG = 1000.0
 _RPM_TO_RADPS = 2.0 * math.pi / 60.0
+_apply_force, _apply_torque, _step_simulation = pb.applyExternalForce, pb.applyExternalTorque, pb.stepSimulation
+_get_pose, _get_velocity = pb.getBasePositionAndOrientation, pb.getBaseVelocity
+_WORLD_FRAME, _LINK_FRAME = pb.WORLD_FRAME, pb.LINK_FRAME
+assert MOTOR_YAW_SIGN == (-1.0, 1.0, -1.0, 1.0) and MOTOR_LAYOUT == ((1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)), \
+    "World.step hard-codes the CF2 motor layout and spin directions"
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,7 +122,8 @@ class World:
         box = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=(half, half, half), physicsClientId=c)
         vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=(half, half, half), rgbaColor=(0.85, 0.1, 0.1, 1.0),
                                    physicsClientId=c) if self.gui else -1
-        self.pad_id = pb.createMultiBody(PAD_MASS_KG, box, vis, (self.path.x, self.path.y, self.path.z),
+        self._pad_moves = self.flight.pad.path.kind != "static"
+        self.pad_id = pb.createMultiBody(PAD_MASS_KG if self._pad_moves else 0.0, box, vis, (self.path.x, self.path.y, self.path.z),
                                          physicsClientId=c)
         self.drone_id = pb.loadURDF(self.model.urdf_path, (0.0, 0.0, 1.0), flags=pb.URDF_USE_INERTIA_FROM_FILE,
                                     physicsClientId=c)
@@ -171,14 +177,17 @@ class World:
             self.wind_force_n = self.wind.control_step()
             self.impeller.control_step(self.dt * self._steps_per_control)
         self._step_count += 1
-        # motor lag (first order on rpm, exact discretisation)
+        # motor lag: first order on rpm, exact discretisation (hot path: unrolled, plain floats)
         a = self._lag_alpha
         ra, rb = m.pwm_to_rpm_a, m.pwm_to_rpm_b
         rpm = self.rpm
-        for i in range(4):
-            pwm = motor_pwm[i]
-            target = ra * pwm + rb if pwm > 0 else 0.0
-            rpm[i] += (target - rpm[i]) * a
+        p1, p2, p3, p4 = motor_pwm
+        w1 = rpm[0] + ((ra * p1 + rb if p1 > 0 else 0.0) - rpm[0]) * a
+        w2 = rpm[1] + ((ra * p2 + rb if p2 > 0 else 0.0) - rpm[1]) * a
+        w3 = rpm[2] + ((ra * p3 + rb if p3 > 0 else 0.0) - rpm[2]) * a
+        w4 = rpm[3] + ((ra * p4 + rb if p4 > 0 else 0.0) - rpm[3]) * a
+        rpm[0] = w1; rpm[1] = w2; rpm[2] = w3; rpm[3] = w4
+        s1 = w1 * w1; s2 = w2 * w2; s3 = w3 * w3; s4 = w4 * w4
         # rotation matrix (body -> world) from the cached quaternion
         qx, qy, qz, qw = self._orn
         r00 = 1.0 - 2.0 * (qy * qy + qz * qz); r01 = 2.0 * (qx * qy - qz * qw); r02 = 2.0 * (qx * qz + qy * qw)
@@ -186,54 +195,58 @@ class World:
         r20 = 2.0 * (qx * qz - qy * qw); r21 = 2.0 * (qy * qz + qx * qw); r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
         px, py, pz = self._pos
         kf = m.kf
-        t1 = kf * rpm[0] * rpm[0]; t2 = kf * rpm[1] * rpm[1]; t3 = kf * rpm[2] * rpm[2]; t4 = kf * rpm[3] * rpm[3]
+        t1 = kf * s1; t2 = kf * s2; t3 = kf * s3; t4 = kf * s4
+        path = self.path
+        half = self.pad_half_size_m
+        pad_top = path.z + half
         # ground effect under each prop (pad top or floor), only near a surface and upright
-        if pz < GROUND_EFFECT_MAX_H_M + self.path.z + self.pad_half_size_m and r22 > 0.0:
-            thrusts = [t1, t2, t3, t4]
-            for i, (bx, by) in enumerate(self._props):
+        if r22 > 0.0 and (pz < GROUND_EFFECT_MAX_H_M or pz - pad_top < GROUND_EFFECT_MAX_H_M):
+            ge = []
+            for bx, by in self._props:
                 wx = px + r00 * bx + r01 * by
                 wy = py + r10 * bx + r11 * by
-                h = pz + r20 * bx + r21 * by - self.surface_height(wx, wy)
-                if h < GROUND_EFFECT_MAX_H_M:
+                h = pz + r20 * bx + r21 * by
+                if abs(wx - path.x) <= half and abs(wy - path.y) <= half:
+                    h -= pad_top
+                if h >= GROUND_EFFECT_MAX_H_M:
+                    ge.append(1.0)
+                else:
                     if h < self._ge_clip:
                         h = self._ge_clip
-                    thrusts[i] *= 1.0 + self._ge_k / (h * h)
-            t1, t2, t3, t4 = thrusts
+                    ge.append(1.0 + self._ge_k / (h * h))
+            t1 *= ge[0]; t2 *= ge[1]; t3 *= ge[2]; t4 *= ge[3]
         thrust = t1 + t2 + t3 + t4
         o = m.prop_offset_m
         tau_x = o * (-t1 - t2 + t3 + t4)
         tau_y = o * (-t1 + t2 + t3 - t4)
-        km = m.km
-        tau_z = km * (MOTOR_YAW_SIGN[0] * rpm[0] * rpm[0] + MOTOR_YAW_SIGN[1] * rpm[1] * rpm[1]
-                      + MOTOR_YAW_SIGN[2] * rpm[2] * rpm[2] + MOTOR_YAW_SIGN[3] * rpm[3] * rpm[3])
+        tau_z = m.km * (-s1 + s2 - s3 + s4)  # MOTOR_YAW_SIGN: M1, M3 CCW (-z); M2, M4 CW (+z)
         # rotor drag in the body frame, proportional to the summed rotor speed (rad/s)
         vx, vy, vz = self._vel
-        omega_sum = (rpm[0] + rpm[1] + rpm[2] + rpm[3]) * _RPM_TO_RADPS
-        bvx = r00 * vx + r10 * vy + r20 * vz
-        bvy = r01 * vx + r11 * vy + r21 * vz
-        bvz = r02 * vx + r12 * vy + r22 * vz
+        omega_sum = (w1 + w2 + w3 + w4) * _RPM_TO_RADPS
         cxy = -m.drag_coeff_xy * omega_sum
-        fbx = cxy * bvx
-        fby = cxy * bvy
-        fbz = thrust - m.drag_coeff_z * omega_sum * bvz
-        fx = r00 * fbx + r01 * fby + r02 * fbz
-        fy = r10 * fbx + r11 * fby + r12 * fbz
-        fz = r20 * fbx + r21 * fby + r22 * fbz
+        fbx = cxy * (r00 * vx + r10 * vy + r20 * vz)
+        fby = cxy * (r01 * vx + r11 * vy + r21 * vz)
+        fbz = thrust - m.drag_coeff_z * omega_sum * (r02 * vx + r12 * vy + r22 * vz)
         wfx, wfy, wfz = self.wind_force_n
-        fx += wfx; fy += wfy; fz += wfz
+        fx = r00 * fbx + r01 * fby + r02 * fbz + wfx
+        fy = r10 * fbx + r11 * fby + r12 * fbz + wfy
+        fz = r20 * fbx + r21 * fby + r22 * fbz + wfz
         if self.impeller.enabled:
-            p = self.path
-            jet = self.impeller.force(px - p.x, py - p.y, pz - p.z - self.pad_half_size_m)
+            jet = self.impeller.force(px - path.x, py - path.y, pz - pad_top)
             if jet is not None:
                 fx += jet[0]; fy += jet[1]; fz += jet[2]
         c = self._client
         d = self.drone_id
-        pb.applyExternalForce(d, -1, (fx, fy, fz), self._pos, pb.WORLD_FRAME, physicsClientId=c)
-        pb.applyExternalTorque(d, -1, (tau_x, tau_y, tau_z), pb.LINK_FRAME, physicsClientId=c)
-        self._move_pad()
-        pb.stepSimulation(physicsClientId=c)
+        _apply_force(d, -1, (fx, fy, fz), self._pos, _WORLD_FRAME, physicsClientId=c)
+        _apply_torque(d, -1, (tau_x, tau_y, tau_z), _LINK_FRAME, physicsClientId=c)
+        if self._pad_moves:
+            self._move_pad()
+        else:
+            path.advance(self.dt)
+        _step_simulation(physicsClientId=c)
         self.t = self._step_count * self.dt
-        self._read_drone()
+        self._pos, self._orn = _get_pose(d, physicsClientId=c)
+        self._vel, self._avel = _get_velocity(d, physicsClientId=c)
 
     def _move_pad(self) -> None:
         """Put the pad where the path is now, moving at the path's mean velocity over this step."""
