@@ -165,3 +165,70 @@ def test_a_vanished_simulator_is_reported_lost():
         assert link.link_lost and time.monotonic() - t0 < 0.5
         await link.close()
     run(go())
+
+
+def test_link_flies_the_simulator_on_its_own_extpose():
+    """The service's path: params from firmware_params/, extpose only (as on a real drone),
+    estimator reset, take off, two points and land on position setpoints at 100 Hz."""
+    from pathlib import Path
+
+    from lander_hil.config.flight import load_flight
+    from lander_hil.firmware.params import load_param_file
+    from lander_hil.sim.rig import SimRig
+
+    params = load_param_file(str(Path(__file__).parents[1] / "firmware_params/mocap_pid_kalman.yaml"))
+    rig = SimRig(load_flight("spl"), 1, airborne_start=False, estimator_source="extpose")
+    with SimThread(rig) as s:
+        def truth():
+            st = rig.world.drone_state()
+            return st.position, st.orientation
+
+        async def stream_for(link, seconds, target=None):
+            end = asyncio.get_running_loop().time() + seconds
+            while asyncio.get_running_loop().time() < end:
+                p, q = s.call(truth)
+                link.send_extpose(p, q)
+                if target is not None:
+                    link.send_position_setpoint(*target, 0.0)
+                await asyncio.sleep(0.01)
+
+        async def go():
+            async with CrazyflieLink(s.uri) as link:
+                await link.apply_params(params)
+                streamer = asyncio.ensure_future(stream_for(link, 3.0))
+                await link.reset_estimator(timeout_s=3.0)
+                await streamer
+                x0, y0, _ = link.telemetry.position
+                assert link.telemetry.battery_v > 3.7 and not link.telemetry.flying
+                path = [(x0, y0, 0.5), (x0 + 0.4, y0, 0.6), (x0 + 0.4, y0 - 0.4, 0.6)]
+                for target in path:
+                    await stream_for(link, 2.2, target)
+                    assert all(abs(a - b) < 0.1 for a, b in zip(link.telemetry.position, target)), \
+                        (target, link.telemetry.position)
+                assert link.telemetry.flying
+                for z in (0.3, 0.15, 0.04):
+                    await stream_for(link, 0.8, (*path[-1][:2], z))
+                link.send_stop()
+                link.send_notify_setpoint_stop()
+                await stream_for(link, 0.5)
+                assert link.telemetry.position.z < 0.06 and not link.link_lost
+                return path[-1]
+        x, y, _ = run(go(), 40.0)
+        p, _ = s.call(truth)
+        assert abs(p.x - x) < 0.1 and abs(p.y - y) < 0.1 and p.z < 0.05
+        assert s.call(lambda: rig.firmware.get_param("stabilizer.estimator")) == 2
+    rig.close()
+
+
+def test_reset_estimator_reports_a_drone_that_gets_no_pose():
+    from lander_hil.config.flight import load_flight
+    from lander_hil.sim.rig import SimRig
+
+    rig = SimRig(load_flight("spl"), 1, airborne_start=False, estimator_source="extpose")
+    with SimThread(rig) as s:
+        async def go():
+            async with CrazyflieLink(s.uri) as link:
+                with pytest.raises(LinkError, match="did not converge .* is the pose reaching"):
+                    await link.reset_estimator(timeout_s=1.0)
+        run(go())
+    rig.close()
