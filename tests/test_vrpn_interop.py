@@ -79,9 +79,11 @@ def test_libmotioncapture_receives_our_trackers_at_100_hz(host_format: str) -> N
                 await proc.wait()
                 raise AssertionError("libmotioncapture client hung") from None
             assert proc.returncode == 0, err.decode(errors="replace")[-2000:]
-            result = json.loads(out)
+            # VRPN prints its warnings on stdout: the JSON result is the last line
+            text = out.decode(errors="replace")
+            result = json.loads(text.strip().splitlines()[-1])
             result["sent"] = sequence.sent
-            result["stderr"] = err.decode(errors="replace")
+            result["stderr"] = text + err.decode(errors="replace")
             return result
 
     result = asyncio.run(main())
