@@ -1,0 +1,63 @@
+"""`lander-hil train --algo td3|sac|ppo`: train the landing policy in the simulator (resumable)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+from lander_hil.cli import UserError
+
+HELP = "train the landing policy with stable-baselines3 (td3 with the paper's settings, sac, ppo)"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--algo", choices=("td3", "sac", "ppo"), default="ppo",
+                        help="td3: the paper's settings (slow here, ~80 steps/s); ppo: the default (fast)")
+    parser.add_argument("--steps", type=int, default=10_000_000, help="total env steps of the run")
+    parser.add_argument("--envs", type=int, default=4, help="parallel env processes")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/<algo>)")
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out from latest.zip")
+    parser.add_argument("--checkpoint-every", type=int, default=200_000, help="steps between checkpoints")
+    parser.add_argument("--eval-every", type=int, default=250_000, help="steps between evaluations")
+    parser.add_argument("--eval-episodes", type=int, default=10, help="evaluation episodes per scenario")
+    parser.add_argument("--progress-every", type=float, default=30.0, help="seconds between progress lines")
+    parser.add_argument("--scenarios", default="spl,lmpl,cmpl,ctl", help="scenarios to train on")
+    parser.add_argument("--action-scale-m", type=float, default=None, help="action scale (m), default 0.5")
+    parser.add_argument("--policy-rate-hz", type=float, default=None, help="policy rate (Hz), default 25")
+    parser.add_argument("--no-randomise", action="store_true", help="no domain randomisation")
+    parser.add_argument("--hyper", default="{}",
+                        help='JSON overrides of the algorithm\'s hyperparameters, e.g. \'{"learning_rate": 1e-4}\'')
+
+
+def run(args: argparse.Namespace) -> int:
+    from lander_hil.policy.env import EnvConfig
+    from lander_hil.policy.train import TrainConfig, train
+
+    try:
+        hyper = json.loads(args.hyper)
+        if not isinstance(hyper, dict):
+            raise ValueError("--hyper must be a JSON object")
+    except ValueError as exc:
+        raise UserError(f"--hyper: {exc}") from None
+    env_kwargs = {"scenarios": tuple(s.strip().lower() for s in args.scenarios.split(",") if s.strip()),
+                  "randomise": not args.no_randomise}
+    if args.action_scale_m is not None:
+        env_kwargs["action_scale_m"] = args.action_scale_m
+    if args.policy_rate_hz is not None:
+        env_kwargs["policy_rate_hz"] = args.policy_rate_hz
+    try:
+        env = EnvConfig(**env_kwargs)
+        cfg = TrainConfig(algo=args.algo, steps=args.steps, envs=args.envs, seed=args.seed,
+                          out=args.out or Path("runs") / args.algo, resume=args.resume,
+                          checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
+                          eval_episodes=args.eval_episodes, progress_every_s=args.progress_every,
+                          hyper=hyper, env=env, command="lander-hil " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+        path = train(cfg)
+    except (ValueError, FileExistsError, FileNotFoundError) as exc:
+        raise UserError(str(exc)) from None
+    print(f"checkpoint: {path}\nexport it with: lander-hil export {path} model.pt")
+    return 0

@@ -1,0 +1,334 @@
+"""Gymnasium environment for training the landing policy: the real control core over a `SimRig`.
+
+One env step = one policy decision.  Underneath, each step runs the *same* loop as eval and the
+flight service: the `Pilot` ticks at the flight's control rate (100 Hz) around a `PolicyController`
+whose policy is the action the agent just chose; its decisions go to the emulated firmware
+(`command_position` / `command_stop`), the rig advances physics + firmware + mocap, and the mocap
+samples go back into the Pilot.  So the observation (`core.observation.build_observation` on the
+Pilot's own estimates), the setpoint (estimated drone position + action_scale_m * action, shaped by
+the safety layer), the touchdown detector and motor cut, and the landing judgement
+(`evaluation.judge.judge_episode` on the episode's trace) are exactly what `lander-hil eval
+--controller policy` will see.  The agent's observation for its next step is built from the
+Pilot's estimates at the time of the next policy tick, which is what the controller then builds.
+
+Action scale (measured, `python tools/policy_keepup.py`): a held setpoint `scale` metres ahead
+of the drone gives it a top speed of about 1.85 * scale m/s per axis under the firmware's default
+position gain (posCtlPid.xKp = 2; the velocity limit 1 m/s is not reached below scale 0.55).  The
+paper's scale 0.1 gives 0.18 m/s: the drone cannot follow a 0.46 m/s pad.  We use 0.5 m
+(0.93 m/s per axis: a 0.46 m/s pad is caught up from 1.5 m in about 3 s) and keep the firmware's
+default gains; the scale is recorded in the model file.
+
+Policy rate: 25 Hz (4 control ticks of 10 ms per step; the setpoint is held between decisions,
+as `PolicyController` does in flight).  Episodes last the flight's `episode_s` (20 s).
+
+Domain randomisation per episode (when `EnvConfig.randomise`): the scenario (pad path kind) from
+`scenarios`, the flight's seeded pad path, start pose and the paper's wind (by the episode seed),
+drone mass and rotor thrust constant (kf) within +-`mass_spread` / +-`kf_spread`, mocap position
+noise, latency and frame drops within the configured ranges.
+
+Episode ends: `terminated` when the Pilot has cut the motors and the drone has settled (landed or
+not: judged), when the drone crashed (tilt over the judge's crash angle, or hit the floor), or
+when the Pilot's safety layer took over (left the flight volume); `truncated` at the time cap.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+from typing import Any, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from lander_hil.config.flight import SCENARIOS, FlightConfig, load_flight
+from lander_hil.core.controllers import PolicyController
+from lander_hil.core.events import MissionState
+from lander_hil.core.observation import OBSERVATION_LAYOUT, OBSERVATION_SIZE, build_observation
+from lander_hil.core.pilot import Pilot
+from lander_hil.core.types import tilt_from_quat
+from lander_hil.evaluation.judge import CRASH_TILT_RAD, EpisodeTrace, WorldFacts, judge_episode
+from lander_hil.policy.reward import RewardParams, step_reward, terminal_reward
+from lander_hil.sim.rig import SimRig
+
+#: Default action scale (m per unit action); see the module docstring for the measurement.
+DEFAULT_ACTION_SCALE_M = 0.5
+#: Default policy rate (Hz): 4 ticks of the 100 Hz control loop per decision.
+DEFAULT_POLICY_RATE_HZ = 25.0
+#: Mocap samples gathered before the first decision (s), so the estimators have velocities.
+WARMUP_S = 0.06
+#: Height (m) of the drone's centre above the floor below which it has hit the floor.
+FLOOR_HIT_HEIGHT_M = 0.04
+#: Longest the env waits after the motor cut for the Pilot to finish settling (s).
+MAX_SETTLE_S = 1.5
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything the env varies or fixes; recorded in the training run's run.json."""
+
+    scenarios: tuple[str, ...] = SCENARIOS
+    action_scale_m: float = DEFAULT_ACTION_SCALE_M
+    policy_rate_hz: float = DEFAULT_POLICY_RATE_HZ
+    physics_hz: float = 500.0
+    randomise: bool = True
+    mass_spread: float = 0.10                     # +- fraction of the airframe's mass
+    kf_spread: float = 0.05                       # +- fraction of the rotor thrust constant
+    mocap_noise_m: tuple[float, float] = (0.0002, 0.002)
+    mocap_latency_s: tuple[float, float] = (0.0, 0.02)
+    mocap_drop_probability: tuple[float, float] = (0.0, 0.02)
+    reward: RewardParams = field(default_factory=RewardParams)
+
+    def __post_init__(self) -> None:
+        unknown = [s for s in self.scenarios if s not in SCENARIOS]
+        if not self.scenarios or unknown:
+            raise ValueError(f"scenarios must be a non-empty subset of {list(SCENARIOS)}, got {list(self.scenarios)}")
+        if not (math.isfinite(self.action_scale_m) and 0.0 < self.action_scale_m <= 2.0):
+            raise ValueError(f"action_scale_m must be in (0, 2] m, got {self.action_scale_m!r}")
+        if not (math.isfinite(self.policy_rate_hz) and self.policy_rate_hz > 0):
+            raise ValueError(f"policy_rate_hz must be positive, got {self.policy_rate_hz!r}")
+        for name in ("mass_spread", "kf_spread"):
+            if not 0.0 <= getattr(self, name) < 0.5:
+                raise ValueError(f"{name} must be in [0, 0.5), got {getattr(self, name)!r}")
+        for name in ("mocap_noise_m", "mocap_latency_s", "mocap_drop_probability"):
+            lo, hi = getattr(self, name)
+            if not (0.0 <= lo <= hi):
+                raise ValueError(f"{name} must be [low, high] with 0 <= low <= high, got {[lo, hi]}")
+
+    def as_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["scenarios"] = list(self.scenarios)
+        return d
+
+
+class _ActionSlot:
+    """The 'policy' the PolicyController calls: it returns the action the agent set for this step."""
+
+    def __init__(self, scale: float, rate: float) -> None:
+        self.metadata = SimpleNamespace(action_scale_m=scale, control_rate_hz=rate,
+                                        observation_layout=OBSERVATION_LAYOUT)
+        self.action = np.zeros(3)
+        self.calls = 0
+        self.last_observation: np.ndarray | None = None
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        self.last_observation = observation
+        return self.action
+
+
+class _Trace:
+    """The per-tick truth the judge reads (appended as plain tuples: cheap)."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple] = []
+
+    def add(self, t: float, rig: SimRig, cut: bool) -> None:
+        pos, orn, vel, _ = rig.world.drone_raw()
+        pad = rig.world.pad_state()
+        self.rows.append((t, pos, vel, orn, pad.position, pad.velocity, cut, rig.world.drone_on_pad()))
+
+    def to_trace(self, mission_start: float | None, events: list[dict[str, Any]]) -> EpisodeTrace:
+        r = self.rows
+        return EpisodeTrace(
+            t=np.array([x[0] for x in r]), drone_position=np.array([x[1] for x in r]),
+            drone_velocity=np.array([x[2] for x in r]), drone_orientation=np.array([x[3] for x in r]),
+            pad_position=np.array([x[4] for x in r]), pad_velocity=np.array([x[5] for x in r]),
+            motors_cut=np.array([x[6] for x in r], dtype=bool), on_pad_contact=np.array([x[7] for x in r], dtype=bool),
+            events=events, mission_start=mission_start)
+
+
+class LanderEnv(gym.Env):
+    """Land on the (moving) pad; observation (15,) in [-1, 1], action (3,) in [-1, 1]."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, config: EnvConfig | None = None, *, flights: Sequence[FlightConfig] | None = None) -> None:
+        super().__init__()
+        self.config = config or EnvConfig()
+        cfg = self.config
+        self.flights = {f.scenario: f for f in flights} if flights else {s: load_flight(s) for s in cfg.scenarios}
+        missing = [s for s in cfg.scenarios if s not in self.flights]
+        if missing:
+            raise ValueError(f"no flight given for scenario(s) {missing}")
+        rates = {f.control_rate_hz for f in self.flights.values()}
+        if len(rates) != 1:
+            raise ValueError(f"all flights must share one control rate, got {sorted(rates)} Hz")
+        self.control_rate_hz = rates.pop()
+        ticks = self.control_rate_hz / cfg.policy_rate_hz
+        if abs(ticks - round(ticks)) > 1e-9 or round(ticks) < 1:
+            raise ValueError(f"policy_rate_hz {cfg.policy_rate_hz:g} must divide the control rate "
+                             f"{self.control_rate_hz:g} Hz")
+        self.ticks_per_step = int(round(ticks))
+        self.control_dt = 1.0 / self.control_rate_hz
+        self.step_dt = self.ticks_per_step * self.control_dt
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, (OBSERVATION_SIZE,), dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
+        self.rig: SimRig | None = None
+        self.pilot: Pilot | None = None
+        self.flight: FlightConfig | None = None
+        self.scenario = ""
+        self.episode_seed = 0
+        self._slot = _ActionSlot(cfg.action_scale_m, cfg.policy_rate_hz)
+        self._trace = _Trace()
+        self._t = 0.0
+        self._prev_distance: float | None = None
+        self._done = True
+
+    # ------------------------------------------------------------------ episode set-up
+    def _episode_flight(self, rng: np.random.Generator, scenario: str) -> FlightConfig:
+        base = self.flights[scenario]
+        cfg = self.config
+        if not cfg.randomise:
+            return base
+        mocap = base.mocap.model_copy(update={
+            "position_noise_m": float(rng.uniform(*cfg.mocap_noise_m)),
+            "latency_s": float(rng.uniform(*cfg.mocap_latency_s)),
+            "drop_probability": float(rng.uniform(*cfg.mocap_drop_probability))})
+        return base.model_copy(update={"mocap": mocap})
+
+    def _randomise_airframe(self, rig: SimRig, rng: np.random.Generator) -> dict[str, float]:
+        """Scale the drone's mass (pybullet body) and thrust constant (the world's rotor model)."""
+        import pybullet as pb
+
+        cfg = self.config
+        world = rig.world
+        mass_factor = float(rng.uniform(1 - cfg.mass_spread, 1 + cfg.mass_spread))
+        kf_factor = float(rng.uniform(1 - cfg.kf_spread, 1 + cfg.kf_spread))
+        model = world.model
+        pb.changeDynamics(world.drone_id, -1, mass=model.mass_kg * mass_factor,
+                          physicsClientId=world._client)  # noqa: SLF001 - the world has no mass setter
+        world.model = dataclasses.replace(model, kf=model.kf * kf_factor)
+        return {"mass_factor": mass_factor, "kf_factor": kf_factor}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        """New episode; `options` may fix {"scenario": "lmpl", "episode_seed": 123}."""
+        super().reset(seed=seed)
+        options = options or {}
+        rng = self.np_random
+        scenario = options.get("scenario") or self.config.scenarios[int(rng.integers(len(self.config.scenarios)))]
+        if scenario not in self.flights:
+            raise ValueError(f"unknown scenario {scenario!r}; this env has {sorted(self.flights)}")
+        self.episode_seed = int(options.get("episode_seed", rng.integers(0, 2**31 - 1)))
+        ep_rng = np.random.default_rng(self.episode_seed)
+        self.scenario = scenario
+        self.flight = self._episode_flight(ep_rng, scenario)
+        if self.rig is not None:
+            self.rig.close()
+        self.rig = SimRig(self.flight, self.episode_seed, physics_hz=self.config.physics_hz, airborne_start=True)
+        self.airframe = self._randomise_airframe(self.rig, ep_rng) if self.config.randomise else {}
+        controller = PolicyController(self._slot, action_scale_m=self.config.action_scale_m,
+                                      control_rate_hz=self.config.policy_rate_hz)
+        self.pilot = Pilot(self.flight, controller, airborne_start=True)
+        self._slot.action = np.zeros(3)
+        self._trace = _Trace()
+        # hover at the start pose while the mocap fills the estimators
+        rig = self.rig
+        start = rig.world.drone_state().position
+        yaw_deg = math.degrees(rig.start_yaw_rad)
+        while rig.t < WARMUP_S - 1e-9:
+            rig.firmware.command_position(rig.t, start[0], start[1], start[2], yaw_deg)
+            self._feed(rig.advance(self.control_dt))
+        self._t = rig.t
+        self._prev_distance = None
+        self._done = False
+        self._steps = 0
+        return self._observation(), {"scenario": scenario, "episode_seed": self.episode_seed, **self.airframe}
+
+    def _feed(self, samples: list) -> None:
+        on_mocap = self.pilot.on_mocap  # type: ignore[union-attr]
+        for s in samples:
+            on_mocap(s)
+
+    def _observation(self) -> np.ndarray:
+        """What the PolicyController will build at the next tick (same estimates, same builder)."""
+        est = self.pilot.estimator  # type: ignore[union-attr]
+        drone, pad = est.drone_estimate(self._t), est.pad_estimate(self._t)
+        if drone is None or pad is None:
+            return np.zeros(OBSERVATION_SIZE, dtype=np.float32)
+        return build_observation(drone, pad)
+
+    # ------------------------------------------------------------------ stepping
+    def _tick(self) -> None:
+        rig, pilot = self.rig, self.pilot
+        assert rig is not None and pilot is not None
+        now = self._t
+        dec = pilot.tick(now)
+        if dec.stop_motors:
+            rig.firmware.command_stop(now)
+        elif dec.setpoint is not None:
+            sp = dec.setpoint
+            rig.firmware.command_position(now, sp.x, sp.y, sp.z, math.degrees(sp.yaw))
+        self._feed(rig.advance(self.control_dt))
+        self._t = rig.t
+        self._trace.add(self._t, rig, dec.stop_motors)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._done or self.rig is None or self.pilot is None:
+            raise RuntimeError("step() called on a finished episode: call reset() first")
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (3,):
+            raise ValueError(f"action must have 3 values (dx, dy, dz), got shape {np.shape(action)}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action has non-finite values: {a.tolist()}")
+        self._slot.action = np.clip(a, -1.0, 1.0)
+        rig, pilot = self.rig, self.pilot
+        outcome: str | None = None      # "landed" / "failed" -> terminated
+        why = ""
+        for _ in range(self.ticks_per_step):
+            self._tick()
+            st = pilot.state
+            if st in (MissionState.TOUCHDOWN, MissionState.DONE, MissionState.ABORTED):
+                outcome, why = self._settle_and_judge()
+                break
+            if st == MissionState.LANDING_SAFE:
+                outcome, why = "failed", "safety layer took over: " + (pilot.events[-1].reason if pilot.events else "")
+                break
+            pos, orn, _, _ = rig.world.drone_raw()
+            if tilt_from_quat(orn) > CRASH_TILT_RAD:
+                outcome, why = "failed", f"crash: tilted over {math.degrees(CRASH_TILT_RAD):.0f} deg"
+                break
+            if pos[2] < FLOOR_HIT_HEIGHT_M:
+                outcome, why = "failed", "hit the floor"
+                break
+        self._steps += 1
+        dstate = rig.world.drone_state()
+        pstate = rig.world.pad_state()
+        terms = step_reward(dstate.position, dstate.velocity, pstate.position, pstate.velocity,
+                            pad_half_size_m=rig.world.pad_half_size_m, previous_distance_m=self._prev_distance,
+                            dt_s=self.step_dt, params=self.config.reward)
+        self._prev_distance = terms.distance_m
+        reward = terms.reward
+        info: dict[str, Any] = {"scenario": self.scenario, "reward_case": terms.case}
+        mission_t = self._t - (pilot.mission_start if pilot.mission_start is not None else 0.0)
+        terminated = outcome is not None
+        truncated = not terminated and mission_t >= self.flight.episode_s - 1e-9  # type: ignore[union-attr]
+        if terminated:
+            precision = self._result.precision_m if outcome == "landed" else None
+            reward += terminal_reward(outcome, precision_m=precision, pad_half_size_m=rig.world.pad_half_size_m,
+                                      params=self.config.reward)
+            info.update(outcome=why, is_success=outcome == "landed", precision_m=precision,
+                        time_s=mission_t)
+        elif truncated:
+            info.update(outcome="time cap reached in flight", is_success=False, precision_m=None, time_s=mission_t)
+        self._done = terminated or truncated
+        return self._observation(), float(reward), terminated, truncated, info
+
+    def _settle_and_judge(self) -> tuple[str, str]:
+        """Keep ticking (motors off) until the Pilot is done settling, then judge the trace."""
+        pilot = self.pilot
+        assert pilot is not None and self.rig is not None
+        deadline = self._t + MAX_SETTLE_S
+        while not pilot.state.finished and self._t < deadline:
+            self._tick()
+        trace = self._trace.to_trace(pilot.mission_start, [e.as_dict() for e in pilot.events])
+        self._result = judge_episode(trace, WorldFacts(self.rig.world.pad_half_size_m,
+                                                       self.flight.episode_s))  # type: ignore[union-attr]
+        return ("landed" if self._result.success else "failed"), self._result.outcome
+
+    def close(self) -> None:
+        if self.rig is not None:
+            self.rig.close()
+            self.rig = None

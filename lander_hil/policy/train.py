@@ -1,0 +1,360 @@
+"""Training the landing policy with stable-baselines3: TD3 (the paper's), SAC or PPO.
+
+A run lives in one folder (``runs/NAME``)::
+
+    run.json                 algorithm, command, seed, env settings, hyperparameters (export reads it)
+    latest.zip               the newest checkpoint (resume point); checkpoints/step_N.zip older ones
+    best.zip                 the checkpoint with the best periodic evaluation so far
+    vecnormalize.pkl         PPO's reward-normalisation statistics (training only, our own pickle)
+    replay_buffer.pkl        TD3/SAC replay buffer, saved with each checkpoint (resume)
+    learning_curve.csv       periodic evaluation: steps, wall time, per-scenario success and precision
+    progress.csv             steps, steps/s, recent episode return / success, every few seconds
+    monitor/                 SB3 Monitor files: one line per training episode
+
+Budget (2-core machine, see README): SB3 TD3 with the paper's network is update-bound at about
+80 env steps/s; PPO with several envs runs an order of magnitude faster, so PPO is the default
+here and TD3 keeps the paper's settings for whoever has the time (or a GPU).
+
+Why the PPO settings: the actor is the paper's network (exported); the critic is smaller
+(256-256) because it is never exported and its size costs update time; 5 epochs over 2048-sample
+rollouts; the reward is normalised (VecNormalize, reward only: the observation is already the
+paper's normalised one, and must stay exactly that for the exported policy); initial action
+std 0.37 (log std -1), i.e. setpoint noise of about +-0.18 m at the 0.5 m action scale.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lander_hil.policy.env import EnvConfig, LanderEnv
+
+log = logging.getLogger("lander_hil.train")
+
+ALGORITHMS = ("td3", "sac", "ppo")
+#: The paper's network (actor); critics use it too for TD3/SAC as in the paper.
+PAPER_NET = [512, 512, 256, 128]
+
+
+@dataclass
+class TrainConfig:
+    """One training run (what `lander-hil train` parses)."""
+
+    algo: str = "ppo"
+    steps: int = 10_000_000
+    envs: int = 4
+    seed: int = 0
+    out: Path = Path("runs/ppo")
+    resume: bool = False
+    checkpoint_every: int = 200_000
+    eval_every: int = 250_000
+    eval_episodes: int = 10           # per scenario
+    progress_every_s: float = 30.0
+    hyper: dict[str, Any] = field(default_factory=dict)   # overrides of the algorithm defaults
+    env: EnvConfig = field(default_factory=EnvConfig)
+    command: str = ""
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGORITHMS:
+            raise ValueError(f"unknown algorithm {self.algo!r}; choose one of {', '.join(ALGORITHMS)}")
+        for name in ("steps", "envs", "checkpoint_every", "eval_every", "eval_episodes"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)!r}")
+        self.out = Path(self.out)
+
+
+def default_hyperparameters(algo: str, n_envs: int) -> dict[str, Any]:
+    """Constructor arguments per algorithm (JSON-able; activation and noise are added at build)."""
+    if algo == "td3":
+        # the paper: MlpPolicy, lr 1e-4, buffer 1e6, learning starts 100, batch 100, ReLU 512-512-256-128
+        return {"learning_rate": 1e-4, "buffer_size": 1_000_000, "learning_starts": 100, "batch_size": 100,
+                "gamma": 0.99, "train_freq": 1, "gradient_steps": 1, "action_noise_std": 0.1,
+                "net_arch": PAPER_NET}
+    if algo == "sac":
+        return {"learning_rate": 3e-4, "buffer_size": 1_000_000, "learning_starts": 10_000, "batch_size": 256,
+                "gamma": 0.99, "train_freq": 8, "gradient_steps": 2, "net_arch": PAPER_NET}
+    return {"learning_rate": 3e-4, "n_steps": max(64, 2048 // n_envs), "batch_size": 256, "n_epochs": 5,
+            "gamma": 0.99, "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0, "max_grad_norm": 0.5,
+            "log_std_init": -1.0, "net_arch": {"pi": PAPER_NET, "vf": [256, 256]}, "normalize_reward": True}
+
+
+def _make_env(config: EnvConfig, rank: int, seed: int, monitor_dir: Path | None):
+    def thunk():
+        from stable_baselines3.common.monitor import Monitor
+
+        env = LanderEnv(config)
+        env.reset(seed=seed + 1000 * rank)
+        filename = str(monitor_dir / f"env{rank}") if monitor_dir is not None else None
+        return Monitor(env, filename=filename, info_keywords=("is_success", "scenario"))
+    return thunk
+
+
+def _build_vec_env(cfg: TrainConfig, monitor_dir: Path | None):
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    thunks = [_make_env(cfg.env, i, cfg.seed, monitor_dir) for i in range(cfg.envs)]
+    if cfg.envs == 1:
+        return DummyVecEnv(thunks)
+    return SubprocVecEnv(thunks, start_method="fork" if sys.platform.startswith("linux") else "spawn")
+
+
+def _build_model(cfg: TrainConfig, venv, hyper: dict[str, Any]):
+    import torch
+    from stable_baselines3 import PPO, SAC, TD3
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    hp = dict(hyper)
+    net_arch = hp.pop("net_arch")
+    policy_kwargs: dict[str, Any] = {"net_arch": net_arch, "activation_fn": torch.nn.ReLU}
+    common = {"seed": cfg.seed, "device": "cpu", "verbose": 0}
+    if cfg.algo == "td3":
+        std = hp.pop("action_noise_std")
+        noise = NormalActionNoise(np.zeros(3), std * np.ones(3))
+        return TD3("MlpPolicy", venv, action_noise=noise, policy_kwargs=policy_kwargs, **hp, **common)
+    if cfg.algo == "sac":
+        return SAC("MlpPolicy", venv, policy_kwargs=policy_kwargs, **hp, **common)
+    hp.pop("normalize_reward", None)
+    policy_kwargs["log_std_init"] = hp.pop("log_std_init")
+    return PPO("MlpPolicy", venv, policy_kwargs=policy_kwargs, **hp, **common)
+
+
+def _algo_class(algo: str):
+    from stable_baselines3 import PPO, SAC, TD3
+
+    return {"td3": TD3, "sac": SAC, "ppo": PPO}[algo]
+
+
+# ---------------------------------------------------------------------- evaluation
+def evaluate(model, env_config: EnvConfig, episodes_per_scenario: int, seed: int = 10_000) -> dict[str, dict[str, float]]:
+    """Deterministic policy on the shipped scenarios (no randomisation): success rate and precision.
+
+    Same Pilot, touchdown detector and judge as `lander-hil eval` (the env runs them); fixed
+    episode seeds, so two evaluations of the same weights agree.
+    """
+    eval_cfg = EnvConfig(**{**env_config.as_dict(), "randomise": False, "reward": env_config.reward,
+                            "scenarios": tuple(env_config.scenarios)})
+    env = LanderEnv(eval_cfg)
+    out: dict[str, dict[str, float]] = {}
+    try:
+        for scenario in eval_cfg.scenarios:
+            wins, precisions, returns = 0, [], []
+            for i in range(episodes_per_scenario):
+                obs, _ = env.reset(seed=seed + i, options={"scenario": scenario, "episode_seed": seed + i})
+                done, total = False, 0.0
+                info: dict[str, Any] = {}
+                while not done:
+                    action, _ = model.predict(obs, deterministic=True)
+                    obs, r, term, trunc, info = env.step(action)
+                    total += r
+                    done = term or trunc
+                returns.append(total)
+                if info.get("is_success"):
+                    wins += 1
+                    precisions.append(info["precision_m"])
+            out[scenario] = {"success_rate": wins / episodes_per_scenario,
+                             "precision_mean_m": float(np.mean(precisions)) if precisions else math.nan,
+                             "return_mean": float(np.mean(returns))}
+    finally:
+        env.close()
+    return out
+
+
+# ---------------------------------------------------------------------- the run
+class _RunCallback:
+    """Progress lines, checkpoints, periodic evaluation, best model (an SB3 BaseCallback inside)."""
+
+    def __new__(cls, cfg: TrainConfig, venv, started_steps: int):
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        class Callback(BaseCallback):
+            def __init__(self) -> None:
+                super().__init__()
+                self.t0 = time.monotonic()
+                self.steps0 = started_steps
+                self.last_print = self.t0
+                self.last_print_steps = started_steps
+                self.next_ckpt = (started_steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+                self.next_eval = (started_steps // cfg.eval_every + 1) * cfg.eval_every
+                self.best = _read_best(cfg.out)
+
+            def _on_step(self) -> bool:
+                n = self.num_timesteps
+                now = time.monotonic()
+                if now - self.last_print >= cfg.progress_every_s:
+                    rate = (n - self.last_print_steps) / (now - self.last_print)
+                    self.last_print, self.last_print_steps = now, n
+                    buf = list(self.model.ep_info_buffer)
+                    ret = float(np.mean([e["r"] for e in buf])) if buf else math.nan
+                    succ = float(np.mean([float(e.get("is_success", 0.0)) for e in buf])) if buf else math.nan
+                    eta_h = (cfg.steps - n) / rate / 3600 if rate > 0 else math.inf
+                    log.info("step %d/%d  %.0f steps/s  recent return %.1f  success %.0f%%  ETA %.1f h",
+                             n, cfg.steps, rate, ret, 100 * succ, eta_h)
+                    _append_csv(cfg.out / "progress.csv",
+                                {"steps": n, "wall_s": round(now - self.t0, 1), "steps_per_s": round(rate, 1),
+                                 "return_recent": round(ret, 3), "success_recent": round(succ, 3)})
+                if n >= self.next_ckpt:
+                    self.next_ckpt += cfg.checkpoint_every
+                    save_checkpoint(self.model, cfg, venv, tag=f"step_{n}")
+                if n >= self.next_eval:
+                    self.next_eval += cfg.eval_every
+                    self._evaluate(n, now)
+                return True
+
+            def _evaluate(self, n: int, now: float) -> None:
+                t = time.monotonic()
+                res = evaluate(self.model, cfg.env, cfg.eval_episodes)
+                row: dict[str, Any] = {"steps": n, "wall_s": round(now - self.t0, 1)}
+                for s, m in res.items():
+                    row[f"{s}_success"] = m["success_rate"]
+                    row[f"{s}_precision_m"] = None if math.isnan(m["precision_mean_m"]) else round(m["precision_mean_m"], 4)
+                    row[f"{s}_return"] = round(m["return_mean"], 2)
+                succ = float(np.mean([m["success_rate"] for m in res.values()]))
+                prec = [m["precision_mean_m"] for m in res.values() if not math.isnan(m["precision_mean_m"])]
+                row["mean_success"] = round(succ, 3)
+                _append_csv(cfg.out / "learning_curve.csv", row)
+                log.info("eval at %d steps (%.0f s): %s", n, time.monotonic() - t,
+                         ", ".join(f"{s} {100 * m['success_rate']:.0f}%" +
+                                   (f" {m['precision_mean_m']:.3f} m" if not math.isnan(m['precision_mean_m']) else "")
+                                   for s, m in res.items()))
+                score = (succ, -float(np.mean(prec)) if prec else -math.inf)
+                if self.best is None or score > tuple(self.best):
+                    self.best = list(score)
+                    self.model.save(cfg.out / "best.zip")
+                    (cfg.out / "best.json").write_text(json.dumps({"steps": n, "score": self.best, "eval": res}, indent=2))
+                    log.info("new best policy at %d steps -> %s", n, cfg.out / "best.zip")
+
+        return Callback()
+
+
+def _read_best(out: Path) -> list[float] | None:
+    try:
+        return json.loads((out / "best.json").read_text())["score"]
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def _append_csv(path: Path, row: dict[str, Any]) -> None:
+    new = not path.exists()
+    with open(path, "a", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(row))
+        if new:
+            w.writeheader()
+        w.writerow(row)
+
+
+def save_checkpoint(model, cfg: TrainConfig, venv, tag: str | None = None) -> Path:
+    """latest.zip (+ normaliser, replay buffer), and checkpoints/<tag>.zip if tagged; atomic."""
+    out = cfg.out
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    tmp = out / "latest.tmp.zip"
+    model.save(tmp)
+    os.replace(tmp, out / "latest.zip")
+    if tag:
+        model.save(out / "checkpoints" / f"{tag}.zip")
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if isinstance(venv, VecNormalize):
+        venv.save(str(out / "vecnormalize.pkl"))
+    if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
+        model.save_replay_buffer(out / "replay_buffer.pkl")
+    return out / "latest.zip"
+
+
+def _write_run_file(cfg: TrainConfig, hyper: dict[str, Any]) -> None:
+    import stable_baselines3
+    import torch
+
+    env = cfg.env.as_dict()
+    doc = {"algorithm": cfg.algo, "command": cfg.command, "seed": cfg.seed, "steps_target": cfg.steps,
+           "envs": cfg.envs, "hyperparameters": hyper, "env": env,
+           "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+           "versions": {"python": platform.python_version(), "torch": torch.__version__,
+                        "stable_baselines3": stable_baselines3.__version__}}
+    path = cfg.out / "run.json"
+    if path.exists():  # a resume: the run keeps its original command; each resume is listed
+        old = json.loads(path.read_text())
+        doc["resumed"] = old.get("resumed", []) + [{"at": doc["started"], "command": cfg.command,
+                                                     "steps_target": cfg.steps}]
+        doc["started"] = old.get("started", doc["started"])
+        doc["command"] = old.get("command", cfg.command)
+    path.write_text(json.dumps(doc, indent=2, default=str))
+
+
+def train(cfg: TrainConfig) -> Path:
+    """Run (or resume) a training run; return the path of latest.zip."""
+    import torch
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    torch.set_num_threads(1)   # a shared 2-core machine: one thread trains, the env workers use the rest
+    out = cfg.out
+    latest = out / "latest.zip"
+    if latest.exists() and not cfg.resume:
+        raise FileExistsError(f"{out} already holds a run (latest.zip); pass --resume to continue it, "
+                              "or choose another --out")
+    if cfg.resume and not latest.exists():
+        raise FileNotFoundError(f"--resume: no {latest} to resume from")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "monitor").mkdir(exist_ok=True)
+    hyper = default_hyperparameters(cfg.algo, cfg.envs)
+    unknown = set(cfg.hyper) - set(hyper)
+    if unknown:
+        raise ValueError(f"unknown hyperparameter(s) for {cfg.algo}: {sorted(unknown)}; known: {sorted(hyper)}")
+    hyper.update(cfg.hyper)
+    if cfg.resume:
+        old = json.loads((out / "run.json").read_text())
+        if old.get("algorithm") != cfg.algo:
+            raise ValueError(f"{out} was trained with {old.get('algorithm')}, not {cfg.algo}")
+        hyper = old["hyperparameters"]
+        cfg.env = EnvConfig(**{**old["env"], "scenarios": tuple(old["env"]["scenarios"]),
+                               "mocap_noise_m": tuple(old["env"]["mocap_noise_m"]),
+                               "mocap_latency_s": tuple(old["env"]["mocap_latency_s"]),
+                               "mocap_drop_probability": tuple(old["env"]["mocap_drop_probability"]),
+                               "reward": _reward_from(old["env"]["reward"])})
+    _write_run_file(cfg, hyper)
+    monitor_dir = out / "monitor"
+    venv = _build_vec_env(cfg, monitor_dir)
+    if cfg.algo == "ppo" and hyper.get("normalize_reward"):
+        if cfg.resume and (out / "vecnormalize.pkl").exists():
+            venv = VecNormalize.load(str(out / "vecnormalize.pkl"), venv)
+        else:
+            venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=hyper["gamma"])
+    if cfg.resume:
+        model = _algo_class(cfg.algo).load(latest, env=venv, device="cpu")
+        if (out / "replay_buffer.pkl").exists() and hasattr(model, "load_replay_buffer"):
+            model.load_replay_buffer(out / "replay_buffer.pkl")
+        log.info("resuming %s at %d steps from %s", cfg.algo, model.num_timesteps, latest)
+    else:
+        model = _build_model(cfg, venv, hyper)
+    done = int(model.num_timesteps)
+    remaining = cfg.steps - done
+    callback = _RunCallback(cfg, venv, done)
+    try:
+        if remaining > 0:
+            log.info("training %s for %d more steps (%d envs) into %s", cfg.algo, remaining, cfg.envs, out)
+            model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False,
+                        progress_bar=False)
+        else:
+            log.info("%s already has %d >= %d steps: nothing to train", out, done, cfg.steps)
+    except KeyboardInterrupt:
+        log.warning("interrupted at %d steps: saving a checkpoint to resume from", model.num_timesteps)
+    finally:
+        path = save_checkpoint(model, cfg, venv)
+        venv.close()
+    return path
+
+
+def _reward_from(doc: dict[str, Any]):
+    from lander_hil.policy.reward import RewardParams
+
+    return RewardParams(**doc)
