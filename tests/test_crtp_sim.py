@@ -273,6 +273,20 @@ def test_lander_hil_sim_command_serves_cflib_and_stops_on_sigterm(tmp_path):
             m = re.search(r"Crazyflie : (udp://127\.0\.0\.1:\d+)", line)
             uri = m.group(1) if m else None
         assert uri, "".join(banner)
+        line = proc.stdout.readline()
+        banner.append(line)
+        vrpn = re.search(r"VRPN mocap: (vrpn://127\.0\.0\.1:\d+)", line)
+        assert vrpn, "".join(banner)
+
+        async def mocap_bodies():
+            from lander_hil.mocap import open_mocap
+            seen = set()
+            async with open_mocap(vrpn.group(1), ["cf1", "pad"]) as src:
+                async for sample in src:
+                    seen.add(sample.body)
+                    if len(seen) == 2:
+                        return seen
+        assert asyncio.run(asyncio.wait_for(mocap_bodies(), 10)) == {"cf1", "pad"}
 
         def session():
             with SyncCrazyflie(uri, cf=Crazyflie(rw_cache=None)) as scf:
