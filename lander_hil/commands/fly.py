@@ -224,6 +224,10 @@ async def _fly(args: argparse.Namespace, ready: dict[str, Any]) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    import logging
+
+    if not getattr(args, "verbose", False):
+        logging.getLogger("cflib").setLevel(logging.WARNING)  # its INFO lines drown the flight's events
     ready = prepare(args)
     print(f"flight {ready['flight'].name!r} with {ready['label']}; log {ready['log_dir']}", flush=True)
     return asyncio.run(_fly(args, ready))

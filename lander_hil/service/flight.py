@@ -99,10 +99,20 @@ class FlightReport:
         return d
 
 
+#: Where cflib caches the drone's TOCs between flights (faster connects).
+TOC_CACHE_DIR = Path.home() / ".cache" / "lander-hil" / "cflib"
+
+
 def _default_link_factory(uri: str, flight: FlightConfig) -> Any:
     from lander_hil.link import CrazyflieLink
 
-    return CrazyflieLink(uri, link_lost_after_s=flight.safety.link_lost_after_s)
+    cache: str | None = None
+    try:
+        TOC_CACHE_DIR.mkdir(parents=True, exist_ok=True)
+        cache = str(TOC_CACHE_DIR)
+    except OSError:
+        pass
+    return CrazyflieLink(uri, cache_dir=cache, link_lost_after_s=flight.safety.link_lost_after_s)
 
 
 def _default_mocap_factory(uri: str, bodies: list[str]) -> Any:

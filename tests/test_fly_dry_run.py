@@ -1,0 +1,80 @@
+"""`lander-hil fly --dry-run`: the very service a real flight runs, against the simulator over
+CRTP (cflib, udp://) and VRPN on loopback, in real time.  SPL and LMPL must land with the tracker;
+an exported policy file must load, fly and be judged."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from fly_harness import fly, write_flight
+from lander_hil.service.viewer import read_recording
+
+pytestmark = pytest.mark.slow
+
+
+def _assert_landed(run) -> None:  # noqa: ANN001
+    assert run.rc == 0, run.output[-3000:]
+    s = run.log.summary
+    assert s["outcome"] == "landed on the pad" and s["landing"]["success"] is True, s
+    assert s["landing"]["precision_m"] < 0.25  # inside the pad's top face
+
+
+def test_spl_with_the_tracker_lands_and_leaves_a_complete_log_and_recording(tmp_path: Path) -> None:
+    run = fly(tmp_path, "--flight", "spl", "--controller", "tracker")
+    _assert_landed(run)
+    # the mission went through every stage, in order
+    assert run.states() == ["takeoff", "approach", "descend", "touchdown", "done"]
+    kinds = run.kinds()
+    for needed in ("mocap_up", "link_up", "params_applied", "estimator_converged", "preflight_ok", "motor_cut"):
+        assert needed in kinds
+    assert kinds.index("estimator_converged") < kinds.index("preflight_ok")
+    log = run.log
+    # nothing was sent before the estimator converged: the first setpoint comes after preflight
+    assert log.rows("setpoint")[0]["t"] >= run.first("preflight_ok")["t"]
+    assert log.rows("setpoint")[-1]["stop"] == 1
+    drone_rows = log.column("mocap", "t", where={"body": "cf1"})
+    assert len(drone_rows) > 300 and len(log.rows("observation")) > 300
+    assert any(r["name"] == "battery_v" for r in log.rows("telemetry"))
+    # the end prints the eval metrics and the timing figures
+    assert "landing: success True" in run.output and "mocap->setpoint latency p50" in run.output
+    assert log.summary["timing"]["ticks"] > 300
+    # the default recording in the log folder holds the scene and the decisions
+    rec = read_recording(log.folder / "flight.rrd")
+    texts = [r["TextLog:text"] for r in rec["events"]]
+    assert any(t.startswith("motor_cut") for t in texts)
+    assert rec["world/drone"] and rec["world/pad"] and rec["series/timing/latency_ms"]
+
+
+def test_lmpl_moving_pad_with_the_tracker_lands(tmp_path: Path) -> None:
+    run = fly(tmp_path, "--flight", "lmpl", "--controller", "tracker", "--seed", "1")
+    _assert_landed(run)
+    pad_x = run.log.column("mocap", "x", where={"body": "pad"})
+    pad_y = run.log.column("mocap", "y", where={"body": "pad"})
+    moved = max(abs(pad_x[-1] - pad_x[0]), abs(pad_y[-1] - pad_y[0]))
+    assert moved > 0.3, "the pad should have moved during an LMPL flight"
+
+
+def test_an_exported_policy_file_loads_flies_and_is_judged(tmp_path: Path) -> None:
+    torch = pytest.importorskip("torch")
+    from lander_hil.policy.model_file import PolicyMetadata, TrainingInfo, save_policy
+    from lander_hil.policy.network import PolicyNetwork
+
+    torch.manual_seed(0)
+    model = save_policy(PolicyNetwork(), tmp_path / "untrained.pt",
+                        PolicyMetadata(action_scale_m=0.1, control_rate_hz=25.0,
+                                       training=TrainingInfo(algorithm="none", command="test: untrained",
+                                                             seed=0, steps=0)))
+    flight = write_flight(tmp_path, "policy_short", episode_s=3.0)
+    rrd = tmp_path / "policy.rrd"
+    run = fly(tmp_path, "--flight", str(flight), "--policy", str(model), "--rrd", str(rrd))
+    assert run.rc in (0, 1), run.output[-3000:]
+    log = run.log
+    assert log.meta["controller"] == f"policy {model}"
+    landing = log.summary["landing"]
+    assert isinstance(landing["success"], bool) and landing["outcome"], landing
+    actions = log.rows("action")
+    assert len(actions) > 50 and all(-1.0 <= r["a0"] <= 1.0 for r in actions)
+    assert "takeoff" in run.states() and run.states()[-1] in ("done", "aborted")
+    assert rrd.is_file() and read_recording(rrd)["series/action"]
