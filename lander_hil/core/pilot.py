@@ -36,6 +36,9 @@ __all__ = ["Pilot", "Decision", "Event", "MissionState", "TOUCHDOWN_EDGE_MARGIN_
 TOUCHDOWN_EDGE_MARGIN_M = 0.02
 #: Largest drone-minus-pad vertical speed (m/s) at which the drone counts as sitting on a surface.
 TOUCHDOWN_MAX_REL_VZ_MPS = 0.15
+#: Below this height (m) and not over the pad, the drone is down on the floor (possibly tilted or
+#: wedged against the pad's side, which puts its centre higher than when it rests flat).
+FLOOR_DETECT_HEIGHT_M = 0.1
 #: Consecutive ticks the touchdown condition must hold (debounces mocap noise).
 TOUCHDOWN_CONFIRM_TICKS = 3
 #: Time (s) from the motor cut to DONE: let it settle, keep sending stop.
@@ -218,7 +221,7 @@ class Pilot:
                 if (abs(rx) <= inner and abs(ry) <= inner and -0.05 < h < self.touchdown_height_m
                         and abs(d.velocity[2] - p.velocity[2]) < TOUCHDOWN_MAX_REL_VZ_MPS):
                     where = "pad"
-            if where is None and d.position[2] < self.touchdown_height_m \
+            if where is None and d.position[2] < max(self.touchdown_height_m, FLOOR_DETECT_HEIGHT_M) \
                     and abs(d.velocity[2]) < TOUCHDOWN_MAX_REL_VZ_MPS:
                 where = "floor"
         self._touch_count = self._touch_count + 1 if where else 0

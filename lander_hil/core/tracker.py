@@ -182,10 +182,11 @@ class LandingGuidance:
         if s.phase == GuidancePhase.LINE_UP and h < cfg.approach_height_m:
             h = min(cfg.approach_height_m, h + cfg.descent_speed_mps * dt)
         if s.phase == GuidancePhase.FINAL:
-            if err > 3.0 * r and height > 0.5 * FINAL_HEIGHT_M:
-                # the pad got away (a reversal): hover low and chase it before pushing down
-                h = min(FINAL_HEIGHT_M, h + FINAL_DESCENT_SPEED_MPS * dt)
-            elif err < 2.0 * r or height <= 0.5 * FINAL_HEIGHT_M:
+            if err > 3.0 * r:
+                # the pad got away (a reversal): lift off its surface (no friction holding the drone
+                # back, no grinding on the edge), hover low and chase it before pushing down again
+                h = min(FINAL_HEIGHT_M, max(h, 0.0) + FINAL_DESCENT_SPEED_MPS * dt)
+            elif err < 2.0 * r:
                 h = max(-FINAL_PUSH_M, h - FINAL_DESCENT_SPEED_MPS * dt)
         else:
             h = max(h, FINAL_HEIGHT_M * 0.5)
