@@ -165,10 +165,11 @@ def test_setpoint_watchdog_locks_the_drone_when_streaming_stops(sim):
     bounded(flight, 20, "watchdog flight")
 
 
-def test_params_and_logs_through_synclogger_across_reconnections(sim):
-    """Several connections one after another: each sees its own streams from a clean reset."""
+def test_params_and_logs_through_synclogger_across_reconnections(sim, tmp_path):
+    """Several connections one after another: each sees its own streams from a clean reset;
+    the later ones load both TOCs from cflib's cache (distinct CRCs, crtp.md §0.5)."""
     def session(i):
-        with SyncCrazyflie(sim.uri, cf=Crazyflie(rw_cache=None)) as scf:
+        with SyncCrazyflie(sim.uri, cf=Crazyflie(rw_cache=str(tmp_path))) as scf:
             cf = scf.cf
             cf.param.set_value("posCtlPid.xKp", str(1.0 + i))
             time.sleep(0.1)
@@ -185,9 +186,14 @@ def test_params_and_logs_through_synclogger_across_reconnections(sim):
                         break
             gaps = [b - a for a, b in zip(stamps, stamps[1:])]
             assert 15 <= sum(gaps) / len(gaps) <= 25          # ms, the firmware's stamps
+    item_requests = []
     for i in range(3):
+        before = sim.sim.crazyflie.stats.replies
         bounded(lambda: session(i), 15, f"session {i}")
+        item_requests.append(sim.sim.crazyflie.stats.replies - before)
     assert sim.sim.crtp.connections == 3
+    assert len(list(tmp_path.glob("*.json"))) == 2
+    assert item_requests[1] < item_requests[0] - 60          # no TOC items fetched from cache
     assert sim.call(lambda: sim.rig.firmware.get_param("posCtlPid.xKp")) == pytest.approx(3.0)
 
 
@@ -300,3 +306,18 @@ def test_lander_hil_sim_command_serves_cflib_and_stops_on_sigterm(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_emergency_stop_watchdog_through_cflib(sim):
+    """After one supervisor watchdog ping, silence for over 1 s emergency-stops (locks) the drone."""
+    def session():
+        with SyncCrazyflie(sim.uri, cf=Crazyflie(rw_cache=None)) as scf:
+            sup = scf.cf.supervisor
+            assert not sup.is_locked
+            for _ in range(5):
+                sup.send_emergency_stop_watchdog()
+                time.sleep(0.3)
+            assert not sup.is_locked
+            time.sleep(1.5)
+            return sup.is_locked
+    assert bounded(session, 15, "emergency-stop watchdog") is True
