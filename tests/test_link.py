@@ -232,3 +232,36 @@ def test_reset_estimator_reports_a_drone_that_gets_no_pose():
                     await link.reset_estimator(timeout_s=1.0)
         run(go())
     rig.close()
+
+
+def test_params_command_applies_a_file_and_dumps(sim, tmp_path, capsys):
+    from lander_hil.cli import main
+
+    good = tmp_path / "set.yaml"
+    good.write_text("params:\n  stabilizer.estimator: 2\n  posCtlPid.zKp: 2.5\n")
+    assert main(["params", "apply", str(good), "--uri", sim.uri]) == 0
+    out = capsys.readouterr().out
+    assert "posCtlPid.zKp = 2.5  (verified)" in out and "applied 2 parameters" in out
+    assert sim.rig.firmware.params["posCtlPid.zKp"] == 2.5
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("params:\n  posCtlPid.zkp: 2.5\n")
+    assert main(["params", "apply", str(bad), "--uri", sim.uri]) == 2
+    assert "did you mean posCtlPid.zKp" in capsys.readouterr().err
+
+    assert main(["params", "dump", "--uri", sim.uri]) == 0
+    dump = capsys.readouterr().out
+    assert "stabilizer.estimator: 2\n" in dump and "posCtlPid.zKp: 2.5\n" in dump
+
+
+def test_params_command_reports_an_unreachable_drone(capsys):
+    from lander_hil.cli import main
+
+    silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    silent.bind(("127.0.0.1", 0))
+    try:
+        rc = main(["params", "dump", "--uri", f"udp://127.0.0.1:{silent.getsockname()[1]}",
+                   "--timeout", "0.5"])
+    finally:
+        silent.close()
+    assert rc == 1 and "no complete answer" in capsys.readouterr().err
