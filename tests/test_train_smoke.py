@@ -1,0 +1,98 @@
+"""A short training run of each algorithm: checkpoints, resume, and an export that acts like the SB3 actor."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lander_hil.cli import main
+from lander_hil.policy.env import EnvConfig
+from lander_hil.policy.export import export_checkpoint
+from lander_hil.policy.model_file import load_policy
+from lander_hil.policy.train import TrainConfig, train
+
+pytestmark = [pytest.mark.slow, pytest.mark.filterwarnings("ignore:.*torch.jit.*:DeprecationWarning")]
+
+SMALL = {
+    "ppo": {"n_steps": 64, "batch_size": 64, "n_epochs": 1},
+    "sac": {"learning_starts": 50, "batch_size": 32, "train_freq": 8, "gradient_steps": 1},
+    "td3": {"learning_starts": 50, "buffer_size": 10_000},
+}
+
+
+def _run(tmp_path: Path, algo: str, steps: int, **kw) -> TrainConfig:
+    cfg = TrainConfig(algo=algo, steps=steps, envs=1, seed=3, out=tmp_path / algo, hyper=SMALL[algo],
+                      env=EnvConfig(scenarios=("spl", "lmpl")), checkpoint_every=100, eval_every=100,
+                      eval_episodes=1, progress_every_s=3600, command=f"test {algo}", **kw)
+    train(cfg)
+    return cfg
+
+
+def _same_actions(checkpoint: Path, policy_path: Path, algo: str) -> float:
+    from stable_baselines3 import PPO, SAC, TD3
+
+    model = {"td3": TD3, "sac": SAC, "ppo": PPO}[algo].load(checkpoint, device="cpu")
+    policy = load_policy(policy_path)
+    obs = np.random.default_rng(0).uniform(-1, 1, (64, 15)).astype(np.float32)
+    sb3, _ = model.predict(obs, deterministic=True)
+    ours = np.stack([policy.act(o) for o in obs])
+    return float(np.abs(sb3 - ours).max())
+
+
+def test_ppo_run_checkpoints_evaluates_resumes_and_exports(tmp_path: Path) -> None:
+    cfg = _run(tmp_path, "ppo", 200)
+    out = cfg.out
+    assert (out / "latest.zip").is_file() and list((out / "checkpoints").glob("step_*.zip"))
+    run = json.loads((out / "run.json").read_text())
+    assert run["algorithm"] == "ppo" and run["env"]["action_scale_m"] == 0.5
+    with open(out / "learning_curve.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert rows and {"spl_success", "lmpl_precision_m", "mean_success"} <= set(rows[0])
+
+    # resume continues the same run to a higher step count
+    more = TrainConfig(algo="ppo", steps=400, envs=1, seed=3, out=out, resume=True, hyper=SMALL["ppo"],
+                       checkpoint_every=10_000, eval_every=10_000, eval_episodes=1, progress_every_s=3600,
+                       command="test resume")
+    train(more)
+    from stable_baselines3 import PPO
+
+    assert PPO.load(out / "latest.zip", device="cpu").num_timesteps >= 400
+    run = json.loads((out / "run.json").read_text())
+    assert run["command"] == "test ppo" and run["resumed"][0]["command"] == "test resume"
+
+    model_pt = export_checkpoint(out / "latest.zip", tmp_path / "model.pt")
+    meta = load_policy(model_pt).metadata
+    assert meta.action_scale_m == 0.5 and meta.control_rate_hz == 25.0
+    assert meta.training.algorithm == "ppo" and meta.training.seed == 3 and meta.training.steps >= 400
+    assert meta.training.command == "test ppo"
+    assert _same_actions(out / "latest.zip", model_pt, "ppo") < 1e-5
+
+
+@pytest.mark.parametrize("algo", ["td3", "sac"])
+def test_off_policy_runs_export_the_same_actions(tmp_path: Path, algo: str) -> None:
+    cfg = _run(tmp_path, algo, 120)
+    assert (cfg.out / "replay_buffer.pkl").is_file()
+    model_pt = export_checkpoint(cfg.out / "latest.zip", tmp_path / f"{algo}.pt")
+    assert load_policy(model_pt).metadata.training.algorithm == algo
+    assert _same_actions(cfg.out / "latest.zip", model_pt, algo) < 1e-5
+
+
+def test_cli_refuses_to_overwrite_a_run_and_to_resume_nothing(tmp_path: Path, capsys) -> None:
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "latest.zip").write_bytes(b"x")
+    assert main(["train", "--out", str(tmp_path / "run"), "--steps", "10"]) == 2
+    assert "pass --resume" in capsys.readouterr().err
+    assert main(["train", "--out", str(tmp_path / "none"), "--steps", "10", "--resume"]) == 2
+    assert "no " in capsys.readouterr().err
+    assert main(["train", "--hyper", "[1]", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_export_cli_explains_a_non_checkpoint(tmp_path: Path, capsys) -> None:
+    bad = tmp_path / "x.zip"
+    bad.write_text("nope")
+    assert main(["export", str(bad), str(tmp_path / "m.pt")]) == 2
+    assert "not a stable-baselines3 checkpoint" in capsys.readouterr().err
