@@ -73,12 +73,14 @@ def _events(folder: Path, seen: int) -> tuple[list[dict[str, Any]], int]:
     return out, seen
 
 
-def fly(tmp: Path, *args: str, timeout_s: float = 120.0,
+def fly(tmp: Path, *args: str, timeout_s: float = 120.0, extra_path: Path | None = None,
         on_event: Callable[[dict[str, Any], subprocess.Popen, dict[str, Any]], None] | None = None) -> FlyRun:
     """Run `lander-hil fly --dry-run ARGS --log-dir tmp/logs`; `on_event(event, proc, meta)` sees every event."""
     logs = tmp / "logs"
     cmd = [sys.executable, "-m", "lander_hil", "fly", "--dry-run", "--log-dir", str(logs), *args]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    if extra_path is not None:  # e.g. tests/ for --controller fault_controllers:raising
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(extra_path), env.get("PYTHONPATH", "")) if p)
     out_path = tmp / "fly-output.txt"
     with open(out_path, "w") as out:
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=REPO, env=env)
