@@ -30,6 +30,7 @@ import logging
 import math
 import os
 import platform
+import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -339,6 +340,7 @@ def train(cfg: TrainConfig) -> Path:
     done = int(model.num_timesteps)
     remaining = cfg.steps - done
     callback = _RunCallback(cfg, venv, done)
+    previous_handler = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     try:
         if remaining > 0:
             log.info("training %s for %d more steps (%d envs) into %s", cfg.algo, remaining, cfg.envs, out)
@@ -349,9 +351,19 @@ def train(cfg: TrainConfig) -> Path:
     except KeyboardInterrupt:
         log.warning("interrupted at %d steps: saving a checkpoint to resume from", model.num_timesteps)
     finally:
+        signal.signal(signal.SIGTERM, previous_handler)
         path = save_checkpoint(model, cfg, venv)
-        venv.close()
+        log.info("saved %s at %d steps; continue with --resume", path, model.num_timesteps)
+        try:
+            venv.close()
+        except (EOFError, BrokenPipeError, ConnectionResetError):
+            pass  # env workers already gone (interrupted together with us)
     return path
+
+
+def _sigterm_as_interrupt(signum: int, frame: object) -> None:
+    """`kill PID` stops a run like Ctrl-C does: a checkpoint is saved before it exits."""
+    raise KeyboardInterrupt
 
 
 def _reward_from(doc: dict[str, Any]):
