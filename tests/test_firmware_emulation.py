@@ -136,8 +136,10 @@ def test_emergency_stop_locks_until_reboot(rig):
     Only a new FirmwareEmulator (a reboot) flies again."""
     fw = rig.firmware
     fw.emergency_stop(rig.t)
-    rig.advance(0.02)
-    assert fw.motors_cut and fw.locked
+    rig.advance(0.002)
+    assert fw.motors_cut  # at once
+    rig.advance(0.05)  # the supervisor runs at 25 Hz
+    assert fw.locked
     hold(rig, start_sp(rig), 0.1)
     assert fw.arm(rig.t, True) == (False, False)
     assert fw.motors_cut and fw.locked

@@ -2,7 +2,8 @@
 
     python tools/bench_world.py [--scenario cmpl] [--seconds 10] [--physics-hz 500]
 
-Three figures, same scene, one core, same run:
+Three figures, same scene, one core, same run (CPU time of this process, so that other load on a
+shared machine does not inflate them; the wall-clock figures are printed beside them):
   * bare pybullet: `stepSimulation` alone on the rig's own scene (drone + cube + floor);
   * SimRig.advance: physics + motor/aero model + firmware emulation + mocap + estimator feed,
     with a position setpoint streamed at 100 Hz (what a controller would send, at no cost);
@@ -37,10 +38,10 @@ def main() -> int:
     rig = SimRig(flight, args.seed, physics_hz=args.physics_hz)
     n = int(round(args.seconds * args.physics_hz))
     client = rig.world._client
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(n):
         pb.stepSimulation(physicsClientId=client)
-    bare_s = time.perf_counter() - t0
+    bare_wall, bare_s = time.perf_counter() - t0, time.process_time() - c0
     rig.close()
 
     rig = SimRig(flight, args.seed, physics_hz=args.physics_hz)
@@ -48,19 +49,21 @@ def main() -> int:
     yaw_deg = math.degrees(rig.start_yaw_rad)
     control_dt = 1.0 / flight.control_rate_hz
     steps = int(round(args.seconds / control_dt))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(steps):
         rig.firmware.command_position(rig.t, x, y, z, yaw_deg)
         rig.advance(control_dt)
-    rig_s = time.perf_counter() - t0
+    rig_wall, rig_s = time.perf_counter() - t0, time.process_time() - c0
     drift = math.dist(rig.world.drone_state().position, (x, y, z))
     rig.close()
 
-    print(f"scenario {flight.name}, {args.physics_hz:g} Hz physics, {args.seconds:g} s simulated, one core")
+    print(f"scenario {flight.name}, {args.physics_hz:g} Hz physics, {args.seconds:g} s simulated, one core "
+          f"(CPU time of this process; wall time in brackets, higher when the machine is shared)")
     print(f"  bare pybullet stepSimulation : {n / bare_s:10.0f} steps/s  {bare_s / n * 1e6:6.1f} us/step")
     print(f"  SimRig.advance (full rig)    : {n / rig_s:10.0f} steps/s  {rig_s / n * 1e6:6.1f} us/step")
     print(f"  our overhead per step        : {(rig_s - bare_s) / n * 1e6:6.1f} us")
-    print(f"  rig real-time factor         : {args.seconds / rig_s:6.1f}x")
+    print(f"  rig real-time factor         : {args.seconds / rig_s:6.1f}x  [wall {args.seconds / rig_wall:.1f}x, "
+          f"bare wall {bare_wall / n * 1e6:.1f} us/step]")
     print(f"  (hover check: {drift * 100:.1f} cm from the setpoint at the end)")
     return 0
 

@@ -81,6 +81,9 @@ IS_FLYING_HOLD_S = 2.0
 LANDED_RESET_S = 3.0
 
 PRIO_DISABLE, PRIO_HIGHLEVEL, PRIO_CRTP = 0, 1, 2
+#: Position ticks (100 Hz) per supervisor update (25 Hz, as the firmware's) and per battery update.
+SUPERVISOR_DIVIDER = 4
+BATTERY_DIVIDER = 10
 
 # estimator noise model
 ACC_BIAS_SIGMA_MPS2 = 0.05  # 5 mg residual after the firmware's level calibration
@@ -276,6 +279,7 @@ class FirmwareEmulator:
         self._acc_body_z_g = 1.0
 
         # timing
+        self._tick = 0
         self._now = 0.0
         self._next_pos_t: float | None = None
         self._next_att_t: float | None = None
@@ -453,7 +457,8 @@ class FirmwareEmulator:
         return ERRNO_OK
 
     def _hl_start(self, now: float, goal: tuple[float, float, float, float], duration_s: float, state: str) -> None:
-        if self._hl_state == "idle" and self._priority != PRIO_HIGHLEVEL or self._sp_mode == "none":
+        # from the last planner setpoint, or from the state estimate when the planner is idle
+        if self._hl_state == "idle":
             x, y, z = self._est_p
             start = (x, y, z, math.radians(self._att_deg[2]))
         else:
@@ -608,14 +613,6 @@ class FirmwareEmulator:
             ax = (vel[0] - pv[0]) / dt
             ay = (vel[1] - pv[1]) / dt
             az = (vel[2] - pv[2]) / dt
-        qx, qy, qz, qw = orn
-        bz_x = 2.0 * (qx * qz + qy * qw)
-        bz_y = 2.0 * (qy * qz - qx * qw)
-        bz_z = 1.0 - 2.0 * (qx * qx + qy * qy)
-        spec_x, spec_y, spec_z = ax, ay, az + GRAVITY_MPS2  # specific force, world frame
-        self._acc_body_z_g = (spec_x * bz_x + spec_y * bz_y + spec_z * bz_z) / GRAVITY_MPS2
-        free_fall = (abs(spec_x) < FREE_FALL_ACC_G * GRAVITY_MPS2 and abs(spec_y) < FREE_FALL_ACC_G * GRAVITY_MPS2
-                     and abs(spec_z) < FREE_FALL_ACC_G * GRAVITY_MPS2)
         if prm["kalman.resetEstimation"]:
             self._reset_estimate()
             prm["kalman.resetEstimation"] = 0
@@ -624,12 +621,18 @@ class FirmwareEmulator:
         self._predict(ax + b[0] + g(0.0, ACC_NOISE_MPS2), ay + b[1] + g(0.0, ACC_NOISE_MPS2),
                       az + b[2] + g(0.0, ACC_NOISE_MPS2), dt)
         self._yaw_err += self._gyro_bias_z_dps * dt
-        roll, pitch, yaw = euler_from_quat(orn)
-        self._true_yaw_deg = math.degrees(yaw)
 
-        # --- supervisor
-        self._supervise(now, free_fall)
-        self._battery(dt)
+        # --- supervisor at 25 Hz (as the firmware's), battery at 10 Hz
+        self._tick += 1
+        if self._tick % SUPERVISOR_DIVIDER == 0:
+            qx, qy, qz, qw = orn
+            spec_z = az + GRAVITY_MPS2  # specific force (world frame) on the accelerometer
+            self._acc_body_z_g = (ax * 2.0 * (qx * qz + qy * qw) + ay * 2.0 * (qy * qz - qx * qw)
+                                  + spec_z * (1.0 - 2.0 * (qx * qx + qy * qy))) / GRAVITY_MPS2
+            ff = FREE_FALL_ACC_G * GRAVITY_MPS2
+            self._supervise(now, abs(ax) < ff and abs(ay) < ff and abs(spec_z) < ff)
+        if self._tick % BATTERY_DIVIDER == 0:
+            self._battery(dt * BATTERY_DIVIDER)
 
         # --- commander: which setpoint
         est_p, est_v = self._est_p, self._est_v
@@ -737,7 +740,9 @@ class FirmwareEmulator:
         pitch = (1.5707963267948966 if sinp > 0 else -1.5707963267948966) if abs(sinp) >= 1.0 else _asin(sinp)
         roll_e = _atan2(r21, r22) * k + self._att_err_roll
         pitch_e = pitch * k + self._att_err_pitch
-        yaw_e = (_atan2(r10, r00) * k + self._yaw_err + 180.0) % 360.0 - 180.0
+        yaw_true = _atan2(r10, r00) * k
+        self._true_yaw_deg = yaw_true
+        yaw_e = (yaw_true + self._yaw_err + 180.0) % 360.0 - 180.0
         self._att_deg = (roll_e, pitch_e, yaw_e)
         thrust = self._thrust
         if thrust <= 0.0:
@@ -749,13 +754,53 @@ class FirmwareEmulator:
         gx = (r00 * wx + r10 * wy + r20 * wz) * k
         gy = (r01 * wx + r11 * wy + r21 * wz) * k
         gz = (r02 * wx + r12 * wy + r22 * wz) * k + self._gyro_bias_z_dps
-        att_des = self._att_des
-        roll_rate_des = self._pid_roll.update(att_des[0] - roll_e)
-        pitch_rate_des = self._pid_pitch.update(att_des[1] - pitch_e)
-        yaw_rate_des = self._pid_yaw.update((self._yaw_desired_deg - yaw_e + 180.0) % 360.0 - 180.0)
-        r_out = self._pid_roll_rate.update(roll_rate_des - gx)
-        p_out = self._pid_pitch_rate.update(pitch_rate_des - gy)
-        y_out = self._pid_yaw_rate.update(yaw_rate_des - gz)
+        # the six attitude/rate PIDs, unrolled (pid.c without filter or output limit: these have none)
+        dt = 1.0 / ATTITUDE_RATE_HZ
+        rdt = ATTITUDE_RATE_HZ
+        roll_des, pitch_des = self._att_des
+        yaw_des = self._yaw_desired_deg
+        pid = self._pid_roll
+        e = roll_des - roll_e
+        i = pid.integ + e * dt
+        lim = pid.i_limit
+        pid.integ = i = lim if i > lim else (-lim if i < -lim else i)
+        roll_rate_des = pid.kp * e + pid.kd * (e - pid.prev_error) * rdt + pid.ki * i + pid.kff * roll_des
+        pid.prev_error = e
+        pid = self._pid_pitch
+        e = pitch_des - pitch_e
+        i = pid.integ + e * dt
+        lim = pid.i_limit
+        pid.integ = i = lim if i > lim else (-lim if i < -lim else i)
+        pitch_rate_des = pid.kp * e + pid.kd * (e - pid.prev_error) * rdt + pid.ki * i + pid.kff * pitch_des
+        pid.prev_error = e
+        pid = self._pid_yaw
+        e = (yaw_des - yaw_e + 180.0) % 360.0 - 180.0
+        i = pid.integ + e * dt
+        lim = pid.i_limit
+        pid.integ = i = lim if i > lim else (-lim if i < -lim else i)
+        yaw_rate_des = pid.kp * e + pid.kd * (e - pid.prev_error) * rdt + pid.ki * i + pid.kff * yaw_des
+        pid.prev_error = e
+        pid = self._pid_roll_rate
+        e = roll_rate_des - gx
+        i = pid.integ + e * dt
+        lim = pid.i_limit
+        pid.integ = i = lim if i > lim else (-lim if i < -lim else i)
+        r_out = pid.kp * e + pid.kd * (e - pid.prev_error) * rdt + pid.ki * i + pid.kff * roll_rate_des
+        pid.prev_error = e
+        pid = self._pid_pitch_rate
+        e = pitch_rate_des - gy
+        i = pid.integ + e * dt
+        lim = pid.i_limit
+        pid.integ = i = lim if i > lim else (-lim if i < -lim else i)
+        p_out = pid.kp * e + pid.kd * (e - pid.prev_error) * rdt + pid.ki * i + pid.kff * pitch_rate_des
+        pid.prev_error = e
+        pid = self._pid_yaw_rate
+        e = yaw_rate_des - gz
+        i = pid.integ + e * dt
+        lim = pid.i_limit
+        pid.integ = i = lim if i > lim else (-lim if i < -lim else i)
+        y_out = pid.kp * e + pid.kd * (e - pid.prev_error) * rdt + pid.ki * i + pid.kff * yaw_rate_des
+        pid.prev_error = e
         lim = 32767.0
         r_out = lim if r_out > lim else (-lim if r_out < -lim else r_out)
         p_out = lim if p_out > lim else (-lim if p_out < -lim else p_out)

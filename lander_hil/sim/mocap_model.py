@@ -14,6 +14,8 @@ import math
 import random
 from collections import deque
 
+import numpy as np
+
 from lander_hil.config.flight import MocapConfig
 from lander_hil.core.types import MocapSample, Pose, Quat, Vec3
 from lander_hil.sim.world import RigidState
@@ -25,6 +27,10 @@ class SimulatedMocap:
     def __init__(self, cfg: MocapConfig, seed: int) -> None:
         self.cfg = cfg
         self._rng = random.Random(seed)
+        # standard normals drawn in blocks (numpy, seeded): ~20x cheaper per value than random.gauss
+        self._np_rng = np.random.default_rng(seed)
+        self._normals: list[float] = []
+        self._normal_i = 0
         self.period_s = 1.0 / cfg.rate_hz
         self.next_capture_t = 0.0
         self._frame = 0
@@ -34,20 +40,31 @@ class SimulatedMocap:
 
     def in_dropout(self, t: float) -> bool:
         """True inside a configured dropout window (s) of the drone body."""
-        return any(start <= t < start + dur for start, dur in self.cfg.dropouts)
+        for start, dur in self.cfg.dropouts:
+            if start <= t < start + dur:
+                return True
+        return False
+
+    def _six_normals(self) -> list[float]:
+        i = self._normal_i
+        if i + 6 > len(self._normals):
+            self._normals = self._np_rng.standard_normal(6 * 512).tolist()
+            i = 0
+        self._normal_i = i + 6
+        return self._normals[i:i + 6]
 
     def _measure(self, body: str, t: float, state_pos: tuple[float, float, float],
                  state_orn: tuple[float, float, float, float]) -> MocapSample:
         cfg = self.cfg
-        g = self._rng.gauss
         sp, so = cfg.position_noise_m, cfg.orientation_noise_rad
+        n1, n2, n3, n4, n5, n6 = self._six_normals()
         x, y, z = state_pos
         if sp > 0.0:
-            x += g(0.0, sp); y += g(0.0, sp); z += g(0.0, sp)
+            x += n1 * sp; y += n2 * sp; z += n3 * sp
         qx, qy, qz, qw = state_orn
         if so > 0.0:
             # q_noise = small rotation (ex, ey, ez) rad, applied in the world frame: q' = dq * q
-            ex, ey, ez = g(0.0, so) * 0.5, g(0.0, so) * 0.5, g(0.0, so) * 0.5
+            ex, ey, ez = n4 * so * 0.5, n5 * so * 0.5, n6 * so * 0.5
             dw = math.sqrt(max(0.0, 1.0 - ex * ex - ey * ey - ez * ez))
             qx, qy, qz, qw = (dw * qx + ex * qw + ey * qz - ez * qy,
                               dw * qy - ex * qz + ey * qw + ez * qx,

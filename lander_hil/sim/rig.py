@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Literal, Mapping
 
 from lander_hil.config.flight import FlightConfig
-from lander_hil.core.types import MocapSample, Vec3
+from lander_hil.core.types import IDENTITY_QUAT, MocapSample, Vec3
 from lander_hil.firmware.params import load_param_file
 from lander_hil.sim.firmware import FirmwareEmulator
 from lander_hil.sim.mocap_model import SimulatedMocap
@@ -91,6 +91,7 @@ class SimRig:
         feed = self.estimator_source == "mocap"
         drone_body = self.flight.mocap.drone_body
         to_est = self._to_estimator
+        half = world.pad_half_size_m
         out: list[MocapSample] = []
         steps = self._steps
         while steps < self._target_steps:
@@ -100,9 +101,9 @@ class SimRig:
             steps += 1
             t = steps * dt
             if t + 1e-9 >= mocap.next_capture_t:
-                pad = world.pad_state()
+                path = world.path
                 pos, orn, _, _ = world.drone_raw()
-                mocap.capture(t, pos, orn, pad.position, pad.orientation)
+                mocap.capture(t, pos, orn, (path.x, path.y, path.z + half), IDENTITY_QUAT)
             if mocap._pending and mocap._pending[0].received_at <= t + 1e-9:
                 for s in mocap.poll(t):
                     out.append(s)
