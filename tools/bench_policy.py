@@ -1,6 +1,10 @@
 """Inference latency of a policy file on one CPU thread: p50/p99/p99.9 of `LoadedPolicy.act`.
 
-    python tools/bench_policy.py [MODEL.pt] [--calls 20000]
+    python tools/bench_policy.py [MODEL.pt] [--calls 20000] [--env-steps 5000]
+
+With --env-steps N it also runs the training env (policy/env.py, all four scenarios, domain
+randomisation, random actions) for N steps in this one process and prints env steps/s and the
+simulated-time speed-up: the figure that sizes a training run.
 
 Without MODEL it exports a randomly initialised paper network (512-512-256-128, 3 outputs) to a
 temporary file, so the figure is the network's cost, not a trained model's.  Target: p99 <= 100 us.
@@ -45,6 +49,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("model", nargs="?", help="policy file (default: a fresh paper network)")
     ap.add_argument("--calls", type=int, default=20000)
+    ap.add_argument("--env-steps", type=int, default=0, help="also time the training env for this many steps")
     args = ap.parse_args()
     torch.set_num_threads(1)
     from lander_hil.policy.model_file import PolicyMetadata, TrainingInfo, load_policy, save_policy
@@ -54,7 +59,9 @@ def main() -> int:
         policy = load_policy(args.model)
     else:
         tmp = tempfile.mkdtemp()
-        meta = PolicyMetadata(action_scale_m=0.3, control_rate_hz=25.0,
+        from lander_hil.policy.env import DEFAULT_ACTION_SCALE_M, DEFAULT_POLICY_RATE_HZ
+
+        meta = PolicyMetadata(action_scale_m=DEFAULT_ACTION_SCALE_M, control_rate_hz=DEFAULT_POLICY_RATE_HZ,
                               training=TrainingInfo("none", "tools/bench_policy.py", 0, 0))
         policy = load_policy(save_policy(PolicyNetwork(), os.path.join(tmp, "bench.pt"), meta))
     obs = np.random.default_rng(0).uniform(-1, 1, 15).astype(np.float32)
@@ -76,7 +83,29 @@ def main() -> int:
         p50, p99, p999 = _percentiles(fn, args.calls)
         print(f"{name:36s} {p50:8.1f} {p99:8.1f} {p999:9.1f}")
     print("target: LoadedPolicy.act p99 <= 100 us on one CPU thread")
+    if args.env_steps > 0:
+        _bench_env(args.env_steps)
     return 0
+
+
+def _bench_env(steps: int) -> None:
+    from lander_hil.policy.env import LanderEnv
+
+    env = LanderEnv()
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    episodes, sim_s = 0, 0.0
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+        sim_s += env.step_dt
+        if term or trunc:
+            episodes += 1
+            env.reset()
+    wall = time.perf_counter() - t0
+    env.close()
+    print(f"training env: {steps} steps ({episodes} episodes ended) in {wall:.1f} s = {steps / wall:.0f} steps/s "
+          f"at {env.config.policy_rate_hz:g} Hz, {sim_s / wall:.0f}x real time, one process")
 
 
 if __name__ == "__main__":
