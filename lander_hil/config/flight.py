@@ -152,7 +152,7 @@ class SafetyConfig(_Section):
     battery_min_takeoff_v: float = Field(3.7, ge=3.0, le=4.3)
     battery_land_v: float = Field(3.3, ge=3.0, le=4.2)
     max_setpoint_speed_mps: float = Field(1.5, gt=0.0, le=5.0, description="setpoint rate limit")
-    link_lost_after_s: float = Field(0.5, gt=0.0, le=5.0)
+    link_lost_after_s: float = Field(0.3, gt=0.0, le=5.0, description="no packet from the drone for this long -> link lost (s); the loss is then reported within 0.5 s")
     land_descent_speed_mps: float = Field(0.4, gt=0.0, le=2.0,
                                           description="safety landing: setpoint descent speed (m/s)")
     controller_fault_hold_s: float = Field(0.5, gt=0.0, le=10.0,
