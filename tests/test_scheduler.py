@@ -123,3 +123,15 @@ def test_rolling_stats_memory_is_bounded() -> None:
         st.add(float(i))
     assert st.values().size == 1000 and st.count == 10_000 and st.max == 9999.0
     assert st.percentile(0) == 9000.0
+
+
+def test_drift_counts_missed_periods_and_removes_the_phase_lock_shift() -> None:
+    mon = TimingMonitor(0.01, "cf1", ("cf1", "pad"))
+    wakes = [0.0, 0.01, 0.02, 0.05, 0.06]  # two deadlines missed before 0.05
+    for i, w in enumerate(wakes):
+        mon.on_tick(deadline=w, woke_at=w, sent_at=w, missed=2 if i == 3 else 0)
+    assert mon.drift_s() == pytest.approx(0.0, abs=1e-12)
+    # a grid moved 0.3 ms later by the phase lock is not drift
+    mon.on_tick(deadline=0.0703, woke_at=0.0703, sent_at=0.0703)
+    assert mon.drift_s(phase_shift_s=0.0003) == pytest.approx(0.0, abs=1e-12)
+    assert mon.summary(0.0003)["drift_ms"] == pytest.approx(0.0, abs=1e-6)

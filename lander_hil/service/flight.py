@@ -545,9 +545,10 @@ class FlightService:
             outcome = pilot.outcome or state.value
         landed_on_pad = (state == MissionState.DONE and pilot.touchdown_where == "pad"
                          and not self._emergency and not self._link_lost)
+        shift = self.scheduler.phase_shift_total_s if self.scheduler else 0.0
         return FlightReport(outcome=outcome, exit_code=EXIT_LANDED if landed_on_pad else EXIT_FAILED,
                             final_state=state.value, log_dir=self.plan.log_dir, rrd_path=rrd,
-                            landing=landing, timing=self.timing.summary(), link_lost=self._link_lost,
+                            landing=landing, timing=self.timing.summary(shift), link_lost=self._link_lost,
                             emergency_stop=self._emergency, events=len(pilot.events))
 
     def _landing_metrics(self) -> dict[str, Any] | None:

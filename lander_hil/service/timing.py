@@ -84,6 +84,7 @@ class TimingMonitor:
         self.missed_cycles = 0
         self.ticks = 0
         self._last_wake: float | None = None
+        self._first_wake: float | None = None
         self._last_arrival: dict[str, float] = {}
         self._pending_drone_arrival: float | None = None
 
@@ -108,6 +109,8 @@ class TimingMonitor:
             if not missed:
                 self.jitter.add(abs(period - self.nominal_period_s))
         self._last_wake = woke_at
+        if self._first_wake is None:
+            self._first_wake = woke_at
         lateness = woke_at - deadline
         self.lateness.add(lateness)
         compute = sent_at - woke_at
@@ -119,7 +122,15 @@ class TimingMonitor:
             self._pending_drone_arrival = None
         return TickTiming(period, lateness, compute, latency, self.ages(sent_at))
 
-    def summary(self) -> dict[str, float | int]:
+    def drift_s(self, phase_shift_s: float = 0.0) -> float:
+        """How far the last tick is from where a perfect clock puts it (s), the phase lock's
+        deliberate shifts (`phase_shift_s`) taken out: ~0 for a schedule that does not drift."""
+        if self._first_wake is None or self._last_wake is None:
+            return math.nan
+        periods = self.ticks - 1 + self.missed_cycles
+        return (self._last_wake - self._first_wake) - periods * self.nominal_period_s - phase_shift_s
+
+    def summary(self, phase_shift_s: float = 0.0) -> dict[str, float | int]:
         """The figures printed at the end of a flight and stored in summary.json (ms)."""
         ms = 1e3
 
@@ -136,6 +147,9 @@ class TimingMonitor:
             "jitter_p50_ms": p(self.jitter, 50), "jitter_p99_ms": p(self.jitter, 99),
             "jitter_max_ms": round(self.jitter.max * ms, 3) if self.jitter.count else math.nan,
             "lateness_p99_ms": p(self.lateness, 99),
+            "span_s": round((self._last_wake or 0.0) - (self._first_wake or 0.0), 3),
+            "phase_shift_ms": round(phase_shift_s * ms, 3),
+            "drift_ms": round(self.drift_s(phase_shift_s) * ms, 3),
         }
 
 

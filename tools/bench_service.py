@@ -1,0 +1,154 @@
+#!/usr/bin/env python
+"""Timing figures of the flight service during dry-run flights (prints them; asserts nothing).
+
+    python tools/bench_service.py                      # one SPL tracker dry run: latency, jitter, missed
+    python tools/bench_service.py --flights 3          # three flights (seeds 0..2), figures per flight
+    python tools/bench_service.py --soak-minutes 10    # a 10-minute hover: drift and memory (RSS)
+
+Each flight is `lander-hil fly --dry-run` exactly as a user runs it (a subprocess that starts the
+simulator); the figures come from the flight's summary.json (service/timing.py defines them):
+
+* latency: a drone mocap datagram parsed by the VRPN client -> the position-setpoint datagram
+  handed to the kernel (cflib's UDP driver sends synchronously in the caller's thread);
+* jitter: |loop period - 10 ms|; missed: deadlines skipped by the scheduler;
+* drift (soak): where the last tick is against a perfect 100 Hz grid, the phase lock's deliberate
+  shifts taken out; phase shift: how far the lock moved the grid to follow the mocap's clock;
+* RSS of the flight process, sampled every 5 s.
+
+The soak flies `hover` below (holds 0.5 m above the pad, never lands) on a static pad with the
+flight's time cap set to the soak length, so the drone lands only when the soak ends.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+HOVER_HEIGHT_M = 0.5
+
+
+def hover(flight):  # noqa: ANN001, ANN201 - `--controller bench_service:hover`
+    """A controller that holds HOVER_HEIGHT_M above the pad for ever (soak tests)."""
+    from lander_hil.core.types import PositionSetpoint
+
+    class Hover:
+        name = "hover"
+
+        def reset(self) -> None:
+            pass
+
+        def command(self, now, drone, pad):  # noqa: ANN001, ANN202
+            p = pad.position
+            return PositionSetpoint(p[0], p[1], p[2] + HOVER_HEIGHT_M, 0.0)
+
+    return Hover()
+
+
+def _rss_kib(pid: int) -> int | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+def run_flight(workdir: Path, flight: str, controller: str, seed: int, timeout_s: float,
+               rss_every_s: float = 5.0) -> tuple[dict, list[tuple[float, int]], str]:
+    logs = workdir / f"logs-{seed}"
+    cmd = [sys.executable, "-m", "lander_hil", "fly", "--dry-run", "--flight", flight, "--controller", controller,
+           "--seed", str(seed), "--log-dir", str(logs)]
+    env = dict(os.environ, PYTHONUNBUFFERED="1",
+               PYTHONPATH=os.pathsep.join(p for p in (str(REPO / "tools"), os.environ.get("PYTHONPATH", "")) if p))
+    out_path = workdir / f"fly-{seed}.txt"
+    rss: list[tuple[float, int]] = []
+    with open(out_path, "w") as out:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=REPO, env=env)
+        t0 = time.monotonic()
+        next_sample = t0
+        try:
+            while proc.poll() is None:
+                now = time.monotonic()
+                if now - t0 > timeout_s:
+                    proc.send_signal(signal.SIGINT)
+                    proc.wait(60)
+                    break
+                if now >= next_sample:
+                    kib = _rss_kib(proc.pid)
+                    if kib:
+                        rss.append((now - t0, kib))
+                    next_sample += rss_every_s
+                    if rss and len(rss) % 12 == 0:
+                        print(f"  ... {now - t0:6.0f} s, RSS {kib / 1024:.1f} MiB", flush=True)
+                time.sleep(0.2)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    folders = [p for p in logs.iterdir() if (p / "summary.json").is_file()] if logs.is_dir() else []
+    if not folders:
+        raise SystemExit(f"no summary.json: the flight failed; output:\n{out_path.read_text()[-3000:]}")
+    return json.loads((folders[0] / "summary.json").read_text()), rss, out_path.read_text()
+
+
+def print_timing(label: str, s: dict) -> None:
+    t = s["timing"]
+    print(f"{label}: {s['outcome']}")
+    print(f"  mocap->setpoint latency  p50 {t['latency_p50_ms']:.3f} ms  p99 {t['latency_p99_ms']:.3f} ms  "
+          f"max {t['latency_max_ms']:.3f} ms   (target p99 <= 1 ms)")
+    print(f"  loop period jitter       p50 {t['jitter_p50_ms']:.3f} ms  p99 {t['jitter_p99_ms']:.3f} ms  "
+          f"max {t['jitter_max_ms']:.3f} ms   (target p99 <= 1 ms)")
+    print(f"  compute (tick->sent)     p50 {t['compute_p50_ms']:.3f} ms  p99 {t['compute_p99_ms']:.3f} ms")
+    print(f"  missed cycles            {t['missed_cycles']} of {t['ticks']} ticks over {t['span_s']:.1f} s")
+    print(f"  drift                    {t['drift_ms']:+.3f} ms (phase lock moved the grid {t['phase_shift_ms']:+.3f} ms)")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--flight", default="spl")
+    ap.add_argument("--controller", default="tracker")
+    ap.add_argument("--flights", type=int, default=1, help="dry-run flights to measure (seeds 0..N-1)")
+    ap.add_argument("--soak-minutes", type=float, default=0.0, help="run one hover flight this long instead")
+    args = ap.parse_args()
+    print(f"bench_service: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} "
+          "(other processes share these cores: figures include their interference)")
+    with tempfile.TemporaryDirectory(prefix="bench-service-") as tmp:
+        work = Path(tmp)
+        if args.soak_minutes > 0:
+            minutes = args.soak_minutes
+            if minutes * 60 > 600:
+                raise SystemExit("--soak-minutes is capped at 10 (the flight file's episode_s limit is 600 s)")
+            doc = yaml.safe_load((REPO / "flights" / "spl.yaml").read_text())
+            doc.update(name="soak", episode_s=minutes * 60)
+            flight = work / "soak.yaml"
+            flight.write_text(yaml.safe_dump(doc))
+            print(f"soak: hovering {minutes:g} min over a static pad ...", flush=True)
+            summary, rss, _ = run_flight(work, str(flight), "bench_service:hover", 0, minutes * 60 + 120)
+            print_timing(f"soak {minutes:g} min", summary)
+            if rss:
+                kib = [k for _, k in rss]
+                settled = [k for t, k in rss if t >= 30.0] or kib
+                print(f"  RSS of the flight process: start {kib[0] / 1024:.1f} MiB, after 30 s "
+                      f"{settled[0] / 1024:.1f} MiB, end {kib[-1] / 1024:.1f} MiB, max {max(kib) / 1024:.1f} MiB; "
+                      f"growth after 30 s {(settled[-1] - settled[0]) / 1024:+.1f} MiB "
+                      f"over {(rss[-1][0] - 30.0) / 60:.1f} min")
+            return 0
+        for seed in range(args.flights):
+            summary, _, _ = run_flight(work, args.flight, args.controller, seed, 120)
+            print_timing(f"flight {args.flight} seed {seed}", summary)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
