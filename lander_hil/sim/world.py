@@ -47,8 +47,12 @@ GROUND_EFFECT_MAX_H_M = 0.5
 FRICTION = 1.0
 PAD_MASS_KG = 1000.0
 _RPM_TO_RADPS = 2.0 * math.pi / 60.0
+#: Emptied headless physics clients kept for reuse within this process (see World.close).
+_POOL: list[int] = []
+_POOL_MAX = 4
 _apply_force, _apply_torque, _step_simulation = pb.applyExternalForce, pb.applyExternalTorque, pb.stepSimulation
 _get_pose, _get_velocity = pb.getBasePositionAndOrientation, pb.getBaseVelocity
+_reset_pose, _reset_velocity = pb.resetBasePositionAndOrientation, pb.resetBaseVelocity
 _WORLD_FRAME, _LINK_FRAME = pb.WORLD_FRAME, pb.LINK_FRAME
 assert MOTOR_YAW_SIGN == (-1.0, 1.0, -1.0, 1.0) and MOTOR_LAYOUT == ((1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)), \
     "World.step hard-codes the CF2 motor layout and spin directions"
@@ -80,7 +84,7 @@ class World:
         self.dt = 1.0 / self.physics_hz
         self.pad_half_size_m = flight.pad.size_m / 2.0
         self.gui = gui
-        self._client = pb.connect(pb.GUI if gui else pb.DIRECT)
+        self._client = _POOL.pop() if (_POOL and not gui) else pb.connect(pb.GUI if gui else pb.DIRECT)
         if self._client < 0:
             raise WorldError("pybullet could not open a physics client" + (" (GUI needs a display)" if gui else ""))
         m = self.model
@@ -237,16 +241,16 @@ class World:
                 fx += jet[0]; fy += jet[1]; fz += jet[2]
         c = self._client
         d = self.drone_id
-        _apply_force(d, -1, (fx, fy, fz), self._pos, _WORLD_FRAME, physicsClientId=c)
-        _apply_torque(d, -1, (tau_x, tau_y, tau_z), _LINK_FRAME, physicsClientId=c)
+        _apply_force(d, -1, (fx, fy, fz), self._pos, _WORLD_FRAME, c)  # client positional: cheaper
+        _apply_torque(d, -1, (tau_x, tau_y, tau_z), _LINK_FRAME, c)
         if self._pad_moves:
             self._move_pad()
         else:
             path.advance(self.dt)
-        _step_simulation(physicsClientId=c)
+        _step_simulation(c)
         self.t = self._step_count * self.dt
-        self._pos, self._orn = _get_pose(d, physicsClientId=c)
-        self._vel, self._avel = _get_velocity(d, physicsClientId=c)
+        self._pos, self._orn = _get_pose(d, c)
+        self._vel, self._avel = _get_velocity(d, c)
 
     def _move_pad(self) -> None:
         """Put the pad where the path is now, moving at the path's mean velocity over this step."""
@@ -255,10 +259,10 @@ class World:
         dt = self.dt
         p.advance(dt)
         c = self._client
-        pb.resetBasePositionAndOrientation(self.pad_id, (x0, y0, z0), (0.0, 0.0, 0.0, 1.0), physicsClientId=c)
+        _reset_pose(self.pad_id, (x0, y0, z0), (0.0, 0.0, 0.0, 1.0), c)
         # gravity is added to the velocity before the contact solve: pre-compensate it
-        pb.resetBaseVelocity(self.pad_id, ((p.x - x0) / dt, (p.y - y0) / dt, (p.z - z0) / dt + GRAVITY_MPS2 * dt),
-                             (0.0, 0.0, 0.0), physicsClientId=c)
+        _reset_velocity(self.pad_id, ((p.x - x0) / dt, (p.y - y0) / dt, (p.z - z0) / dt + GRAVITY_MPS2 * dt),
+                        (0.0, 0.0, 0.0), c)
 
     # ---------------------------------------------------------------- truth
     def drone_state(self) -> RigidState:
@@ -290,13 +294,18 @@ class World:
         return tuple(self.rpm)  # type: ignore[return-value]
 
     def close(self) -> None:
-        """Disconnect the physics client (idempotent)."""
+        """Release the physics client (idempotent).  A headless client is emptied and kept for the
+        next World in this process: connecting costs ~25 ms, as much as a few seconds of simulation."""
         if self._client >= 0:
+            c, self._client = self._client, -1
             try:
-                pb.disconnect(physicsClientId=self._client)
+                if not self.gui and len(_POOL) < _POOL_MAX:
+                    pb.resetSimulation(physicsClientId=c)
+                    _POOL.append(c)
+                else:
+                    pb.disconnect(physicsClientId=c)
             except pb.error:
                 pass
-            self._client = -1
 
     def __del__(self) -> None:  # a World dropped without close() must not leak its client
         try:
