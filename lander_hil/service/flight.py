@@ -181,7 +181,6 @@ class FlightService:
         self._phase_lock = False
         self._outcome = ""
         self._tel_last: dict[str, tuple[float, float]] = {}
-        self._tel_stamp: Any = None
         self._log_errors = 0
         self._mocap_error: str | None = None
         self._flying = False
@@ -492,15 +491,19 @@ class FlightService:
         except FlightSetupError as exc:
             self._outcome = f"not flown: {exc}"
             self._event(self._clock(), "preflight_failed", str(exc))
-        except Exception as exc:  # noqa: BLE001 - a bug in the shell: motors off, record it
-            log.exception("flight service failed")
-            self._outcome = f"service error: {type(exc).__name__}: {exc}"
-            if self.link is not None and self._flying and not self._link_lost:
-                try:
-                    self.link.send_stop()
-                except Exception:  # noqa: BLE001
-                    pass
-            self._event(self._clock(), "service_error", self._outcome + " (motors stopped)")
+        except Exception as exc:  # noqa: BLE001
+            if not self._flying:  # e.g. the mocap client refused to start: nothing was flown
+                self._outcome = f"not flown: {type(exc).__name__}: {exc}"
+                self._event(self._clock(), "preflight_failed", self._outcome)
+            else:  # a bug in the shell while flying: motors off, record it
+                log.exception("flight service failed")
+                self._outcome = f"service error: {type(exc).__name__}: {exc}"
+                if self.link is not None and not self._link_lost:
+                    try:
+                        self.link.send_stop()
+                    except Exception:  # noqa: BLE001
+                        pass
+                self._event(self._clock(), "service_error", self._outcome + " (motors stopped)")
         finally:
             for sig in handled:
                 loop.remove_signal_handler(sig)
