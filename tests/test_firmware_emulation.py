@@ -308,3 +308,17 @@ def test_non_finite_commands_are_refused():
         fw.command_position(0.0, math.nan, 0.0, 1.0, 0.0)
     with pytest.raises(FirmwareError, match="finite"):
         fw.external_pose(0.0, Vec3(0.0, math.inf, 0.0), Quat(0.0, 0.0, 0.0, 1.0))
+
+
+@pytest.mark.parametrize("physics_hz", [240.0, 1000.0])
+def test_firmware_loop_rates_do_not_depend_on_the_physics_rate(physics_hz):
+    """The firmware's 100 Hz / 500 Hz loops are gated on `now`, so the step response at 240 Hz
+    (the lowest accepted) and 1000 Hz physics matches the 500 Hz one within 2 cm at every 0.1 s."""
+    def response(hz: float) -> list[float]:
+        with SimRig(FlightConfig(), seed=2, physics_hz=hz) as r:
+            x, y, z, yaw = start_sp(r)
+            return hold(r, (x + 0.5, y, z, yaw), 3.0, every_s=0.1,
+                        probe=lambda rr: rr.world.drone_state().position.x - x)
+
+    ref, other = response(500.0), response(physics_hz)
+    assert max(abs(a - b) for a, b in zip(ref, other)) < 0.02

@@ -281,6 +281,9 @@ class FirmwareEmulator:
         # timing
         self._tick = 0
         self._now = 0.0
+        self._last_pos_now = -math.inf
+        self._last_att_now = -math.inf
+        self._att_dt = 1.0 / ATTITUDE_RATE_HZ
         self._next_pos_t: float | None = None
         self._next_att_t: float | None = None
 
@@ -587,7 +590,6 @@ class FirmwareEmulator:
         if self._next_pos_t is None:
             self._next_pos_t = now
             self._next_att_t = now
-        qx, qy, qz, qw = orn
         if now >= self._next_pos_t - 1e-9:
             self._next_pos_t += 1.0 / POSITION_RATE_HZ
             if self._next_pos_t < now:
@@ -595,32 +597,40 @@ class FirmwareEmulator:
             self._position_tick(now, pos, orn, vel)
         if now >= self._next_att_t - 1e-9:
             self._next_att_t += 1.0 / ATTITUDE_RATE_HZ
-            if self._next_att_t < now:
+            if self._next_att_t < now:  # physics slower than 500 Hz: one attitude step per physics step
                 self._next_att_t = now + 1.0 / ATTITUDE_RATE_HZ
+                self._att_dt = max(1.0 / ATTITUDE_RATE_HZ, now - self._last_att_now)
+            else:
+                self._att_dt = 1.0 / ATTITUDE_RATE_HZ
+            self._last_att_now = now
             self._attitude_tick(orn, avel)
         return self._motors
 
     def _position_tick(self, now: float, pos: tuple[float, float, float], orn: tuple[float, float, float, float],
                        vel: tuple[float, float, float]) -> None:
-        dt = 1.0 / POSITION_RATE_HZ
+        dt = 1.0 / POSITION_RATE_HZ  # the PIDs' fixed dt, as the firmware's
         prm = self._params
-        # --- IMU over the last 10 ms (mean acceleration from the truth) and estimator
+        # --- IMU over the time since the last tick (mean acceleration from the truth) and estimator
         pv = self._prev_truth_vel
         self._prev_truth_vel = vel
+        elapsed = now - self._last_pos_now
+        self._last_pos_now = now
+        if not 0.5 * dt < elapsed < 3.0 * dt:
+            elapsed = dt
         if pv is None:
             ax = ay = az = 0.0
         else:
-            ax = (vel[0] - pv[0]) / dt
-            ay = (vel[1] - pv[1]) / dt
-            az = (vel[2] - pv[2]) / dt
+            ax = (vel[0] - pv[0]) / elapsed
+            ay = (vel[1] - pv[1]) / elapsed
+            az = (vel[2] - pv[2]) / elapsed
         if prm["kalman.resetEstimation"]:
             self._reset_estimate()
             prm["kalman.resetEstimation"] = 0
         g = self._rng.gauss
         b = self._acc_bias
         self._predict(ax + b[0] + g(0.0, ACC_NOISE_MPS2), ay + b[1] + g(0.0, ACC_NOISE_MPS2),
-                      az + b[2] + g(0.0, ACC_NOISE_MPS2), dt)
-        self._yaw_err += self._gyro_bias_z_dps * dt
+                      az + b[2] + g(0.0, ACC_NOISE_MPS2), elapsed)
+        self._yaw_err += self._gyro_bias_z_dps * elapsed
 
         # --- supervisor at 25 Hz (as the firmware's), battery at 10 Hz
         self._tick += 1
@@ -755,8 +765,8 @@ class FirmwareEmulator:
         gy = (r01 * wx + r11 * wy + r21 * wz) * k
         gz = (r02 * wx + r12 * wy + r22 * wz) * k + self._gyro_bias_z_dps
         # the six attitude/rate PIDs, unrolled (pid.c without filter or output limit: these have none)
-        dt = 1.0 / ATTITUDE_RATE_HZ
-        rdt = ATTITUDE_RATE_HZ
+        dt = self._att_dt
+        rdt = 1.0 / dt
         roll_des, pitch_des = self._att_des
         yaw_des = self._yaw_desired_deg
         pid = self._pid_roll
