@@ -64,6 +64,24 @@ def test_position_step_settles_like_the_firmware_pid_cascade(rig):
     assert all(abs(dx - 0.5) < 0.03 for t, dx, _ in trace if t >= 3.0)
 
 
+def test_velocity_and_hover_setpoints_fly_as_commanded(rig):
+    """velocityWorld (type 8) makes the drone move at the commanded world velocity; hover
+    (type 10) holds the commanded height while moving at a body-frame velocity."""
+    fw = rig.firmware
+    for _ in range(150):
+        fw.command_velocity_world(rig.t, 0.3, -0.2, 0.0, 0.0)
+        rig.advance(0.01)
+    v = rig.world.drone_state().velocity
+    assert v.x == pytest.approx(0.3, abs=0.05) and v.y == pytest.approx(-0.2, abs=0.05) and abs(v.z) < 0.05
+    z_hold = rig.start_position.z - 0.2
+    for _ in range(250):
+        fw.command_hover(rig.t, 0.0, 0.0, 0.0, z_hold)
+        rig.advance(0.01)
+    s = rig.world.drone_state()
+    assert s.position.z == pytest.approx(z_hold, abs=0.03)
+    assert math.hypot(s.velocity.x, s.velocity.y) < 0.05
+
+
 def test_a_param_change_changes_the_response_at_once(rig):
     """posCtlPid.xKp halved mid-flight (set_param, as a firmware_params file or cflib would):
     the same step is slower, so the gain is live and named as the firmware's."""

@@ -102,11 +102,14 @@ def test_ground_effect_over_the_floor_and_over_the_pad(world):
     assert near_pad == pytest.approx(expected, rel=0.15)
 
 
-def test_drone_with_motors_cut_rides_along_on_a_moving_pad():
-    """A drone resting on the pad with its motors off moves with the pad (friction), including
-    through the linear path's reversals, and stays in contact with it: a landing that cut its
-    motors on a moving pad stays landed."""
-    f = flight(pad={"path": {"kind": "linear", "speed_mps": [0.46, 0.46], "direction_change_interval_s": [1.0, 1.0]}})
+@pytest.mark.parametrize("path", [
+    {"kind": "linear", "speed_mps": [0.46, 0.46], "direction_change_interval_s": [1.0, 1.0]},
+    {"kind": "complex3d", "speed_mps": [0.46, 0.46], "turn_rate_radps": [0.9, 0.9]}])
+def test_drone_with_motors_cut_rides_along_on_a_moving_pad(path):
+    """A drone resting on the pad with its motors off moves with the pad (friction), through the
+    linear path's reversals and the 3-D path's turns and vertical motion, and stays in contact
+    with it: a landing that cut its motors on a moving pad stays landed."""
+    f = flight(pad={"path": path})
     w = World(f, seed=3)
     try:
         pad = w.pad_state()
