@@ -79,19 +79,14 @@ class World:
         if not (math.isfinite(physics_hz) and physics_hz >= MIN_PHYSICS_HZ):
             raise WorldError(f"physics_hz must be at least {MIN_PHYSICS_HZ:g} Hz, got {physics_hz!r}")
         self.flight = flight
-        self.model: CrazyflieModel = load_model()
         self.physics_hz = float(physics_hz)
         self.dt = 1.0 / self.physics_hz
+        self.model = load_model()  # the setter derives the per-step constants
         self.pad_half_size_m = flight.pad.size_m / 2.0
         self.gui = gui
         self._client = _POOL.pop() if (_POOL and not gui) else pb.connect(pb.GUI if gui else pb.DIRECT)
         if self._client < 0:
             raise WorldError("pybullet could not open a physics client" + (" (GUI needs a display)" if gui else ""))
-        m = self.model
-        self._lag_alpha = 1.0 - math.exp(-self.dt / m.motor_tau_s)
-        self._props = tuple((sx * m.prop_offset_m, sy * m.prop_offset_m) for sx, sy in MOTOR_LAYOUT)
-        self._ge_clip = m.ground_effect_clip_m
-        self._ge_k = m.gnd_eff_coeff * (m.prop_radius_m / 4.0) ** 2
         self._steps_per_control = max(1, round(self.physics_hz / flight.control_rate_hz))
         self.t = 0.0
         self.reset(seed)
@@ -153,6 +148,20 @@ class World:
         self._read_drone()
 
     model_half_height_m = 0.0125  # half the collision cylinder's length (cf2x.urdf)
+
+    @property
+    def model(self) -> CrazyflieModel:
+        """The airframe constants in use (from the URDF; replaceable for domain randomisation:
+        the rotor model follows at the next step, mass/inertia must be changed in pybullet too)."""
+        return self._model
+
+    @model.setter
+    def model(self, m: CrazyflieModel) -> None:
+        self._model = m
+        self._lag_alpha = 1.0 - math.exp(-self.dt / m.motor_tau_s)
+        self._props = tuple((sx * m.prop_offset_m, sy * m.prop_offset_m) for sx, sy in MOTOR_LAYOUT)
+        self._ge_clip = m.ground_effect_clip_m
+        self._ge_k = m.gnd_eff_coeff * (m.prop_radius_m / 4.0) ** 2
 
     def surface_height(self, x: float, y: float) -> float:
         """Height (m) of the surface under (x, y): the pad's top face over the pad, else the floor."""
