@@ -34,15 +34,18 @@ Modelled after `bitcraze/crazyflie-firmware@2a18fc29` (crazyflie-facts.md §2.3,
   acceleration at both ends) trajectories; accepted only while no low-level stream owns the
   commander (crtp.md §5), EBUSY when flying is not allowed.  `commander.enHighLevel` is stored but,
   as in the current firmware, has no effect (crtp.md §3: deprecated).
-* Supervisor (crtp.md §7): auto-arm (CF2.1), Flying/Landed from motor activity, tumble check
+* Supervisor (crtp.md §7), updated at 25 Hz as the firmware's (so a lock shows up to 40 ms after
+  its cause; the motors stop at once): auto-arm (CF2.1), Flying/Landed from motor activity, tumble check
   (acc z < 0.5 g for 1 s or < -0.2 g for 0.1 s; free fall resets) → Crashed, motors off;
   emergency stop (packet, watchdog after first keep-alive 1 s, `stabilizer.stop` ≠ 0) → Locked
   until reboot (a new FirmwareEmulator); `supervisor.info` bitfield.
 * Battery: a 250 mAh LiPo; open-circuit voltage from state of charge, sag through 0.12 Ω
   internal resistance under a current that grows with the motor commands (≈ 2.1 A at hover,
-  ≈ 7 min of hover from full).
+  ≈ 7 min of hover from full), updated at 10 Hz; pm.state 3 (low power) after 5 s below 3.2 V.
+  Thrust does not depend on the battery voltage (the CF2.1 builds compensate it).
 
-Rates are gated on `now` (s), so any physics rate ≥ 500 Hz keeps the firmware's loop rates.
+Rates are gated on `now` (s), so any physics rate ≥ 500 Hz keeps the firmware's loop rates; a slower
+physics rate (≥ 240 Hz) runs the attitude loop once per physics step with that step as its dt.
 """
 
 from __future__ import annotations
