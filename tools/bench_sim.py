@@ -6,7 +6,13 @@ Prints, in one run on one core (500 Hz physics, 100 Hz control by default):
   (pybullet plus the world's own force model);
 * sim rig only: `SimRig.advance` with the firmware emulator and mocap, no ground station;
 * full loop: SimRig + Pilot (estimator, EKF-PID tracker, touchdown, safety) exactly as
-  `lander-hil eval` runs it, and what that costs per control tick.
+  `lander-hil eval` runs it, and what that costs per control tick;
+* the control core's cost per tick, part by part (us per 100 Hz tick): the mocap samples of the
+  full-loop episode are replayed through a fresh Pilot (sans-I/O, so it takes exactly the same
+  decisions) with a timer around each part -- estimator (samples in, estimates out), the tracker's
+  Kalman filter (filterpy), the landing guidance, the rest of the Pilot (mission, touchdown,
+  safety, events) -- and the runner's trace recording and the firmware commands are timed on the
+  rig.  Timers cost a little themselves; the un-instrumented replay total is printed beside them.
 
 Usage::
 
@@ -24,7 +30,9 @@ import pstats
 import time
 
 from lander_hil.config.flight import load_flight
-from lander_hil.evaluation.runner import run_episode_in_rig, make_controller
+from lander_hil.core.pilot import Pilot
+from lander_hil.evaluation import runner
+from lander_hil.evaluation.runner import TELEMETRY_EVERY, run_episode_in_rig, make_controller
 from lander_hil.sim.rig import SimRig
 
 
@@ -33,6 +41,128 @@ def _one_core() -> None:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     except (AttributeError, OSError):
         pass
+
+
+def _record_inputs(flight, seed: int, physics_hz: float) -> list[tuple[list, float, float | None]]:
+    """Fly one full-loop episode and keep what reached the Pilot: (samples, now, battery_v) per tick."""
+    rig = SimRig(flight, seed, physics_hz=physics_hz, airborne_start=True)
+    inputs: list[tuple[list, float, float | None]] = []
+    advance, log_value = rig.advance, rig.firmware.log_value
+
+    def recording_advance(duration_s: float):
+        samples = advance(duration_s)
+        inputs.append((samples, rig.t, None))
+        return samples
+
+    def recording_log_value(name: str) -> float:
+        v = log_value(name)
+        if name == "pm.vbat":
+            s, now, _ = inputs[-1]
+            inputs[-1] = (s, now, v)
+        return v
+
+    rig.advance, rig.firmware.log_value = recording_advance, recording_log_value  # type: ignore[method-assign]
+    run_episode_in_rig(rig, flight, make_controller("tracker", flight, None))
+    rig.close()
+    return inputs
+
+
+class _Timer:
+    """Wraps a bound method; adds the time spent in it to `total` (s)."""
+
+    def __init__(self, fn) -> None:
+        self.fn, self.total, self.calls = fn, 0.0, 0
+
+    def __call__(self, *a, **k):
+        t0 = time.perf_counter()
+        try:
+            return self.fn(*a, **k)
+        finally:
+            self.total += time.perf_counter() - t0
+            self.calls += 1
+
+
+def _replay(flight, inputs, *, timed: bool) -> dict[str, float]:
+    """Feed the recorded inputs to a fresh Pilot; seconds per part (or just the total)."""
+    ctl = make_controller("tracker", flight, None)
+    pilot = Pilot(flight, ctl, airborne_start=True)
+    timers: dict[str, _Timer] = {}
+    if timed:
+        est = pilot.estimator
+        timers["estimator"] = t_est = _Timer(est.on_mocap)
+        est.on_mocap = t_est  # type: ignore[method-assign]
+        timers["estimates"] = t_de = _Timer(est.drone_estimate)
+        est.drone_estimate = t_de  # type: ignore[method-assign]
+        t_pe = _Timer(est.pad_estimate)
+        est.pad_estimate = t_pe  # type: ignore[method-assign]
+        timers["pad estimate"] = t_pe
+        f = ctl.pad_filter
+        timers["filter update"] = t_fu = _Timer(f.update)
+        f.update = t_fu  # type: ignore[method-assign]
+        timers["filter predict"] = t_fp = _Timer(f.predict)
+        f.predict = t_fp  # type: ignore[method-assign]
+        timers["guidance"] = t_g = _Timer(ctl.guidance.setpoint)
+        ctl.guidance.setpoint = t_g  # type: ignore[method-assign]
+        timers["controller"] = t_c = _Timer(ctl.command)
+        ctl.command = t_c  # type: ignore[method-assign]
+    on_mocap, tick = pilot.on_mocap, pilot.tick
+    t_on = t_tick = 0.0
+    pc = time.perf_counter
+    t_start = pc()
+    for samples, now, battery_v in inputs:
+        t0 = pc()
+        for s in samples:
+            on_mocap(s)
+        t1 = pc()
+        if battery_v is not None:
+            pilot.on_telemetry(now, battery_v=battery_v)
+        tick(now)
+        t2 = pc()
+        t_on += t1 - t0
+        t_tick += t2 - t1
+        if pilot.state.finished:
+            break
+    total = pc() - t_start
+    if not timed:
+        return {"total": total}
+    est_in = timers["estimator"].total
+    estimates = timers["estimates"].total + timers["pad estimate"].total
+    ctl_total = timers["controller"].total
+    filt = timers["filter update"].total + timers["filter predict"].total
+    guid = timers["guidance"].total
+    return {"estimator": est_in + estimates, "estimator: samples in": est_in,
+            "estimator: estimates out": estimates, "tracker filter (filterpy)": filt,
+            "guidance + controller": ctl_total - filt,
+            "pilot (mission, touchdown, safety, events)": t_on - est_in + t_tick - estimates - ctl_total,
+            "total": t_on + t_tick}
+
+
+def _time_rig_side(flight, seed: int, physics_hz: float, ticks: int) -> dict[str, float]:
+    """Seconds for `ticks` trace records and firmware commands on a hovering rig (per-tick costs)."""
+    rig = SimRig(flight, seed, physics_hz=physics_hz, airborne_start=True)
+    rig.advance(0.1)
+    rec = runner.TraceRecorder(rig.world)
+    fw = rig.firmware
+    pc = time.perf_counter
+    best_rec = best_cmd = float("inf")
+    for _ in range(5):
+        t0 = pc()
+        for _ in range(ticks):
+            rec.record(rig.t, False)
+        best_rec = min(best_rec, pc() - t0)
+        t0 = pc()
+        for i in range(ticks):
+            fw.command_position(rig.t, 0.0, 0.0, 1.0, 0.0)
+            if i % TELEMETRY_EVERY == 0:
+                fw.log_value("pm.vbat")
+        best_cmd = min(best_cmd, pc() - t0)
+    # the trace's arrays once at the end of the episode
+    t0 = pc()
+    rec.trace([], None)
+    t_arrays = pc() - t0
+    rig.close()
+    return {"trace recording (+ arrays at the end)": best_rec + t_arrays,
+            "firmware commands (sim side)": best_cmd}
 
 
 def main() -> None:
@@ -86,6 +216,24 @@ def main() -> None:
     print(f"  SimRig (firmware + mocap): {best_rig:7.3f} s wall  {sim_s / best_rig:7.0f}x real time")
     print(f"  full loop (+ Pilot)      : {best_full:7.3f} s wall  {sim_s / best_full:7.0f}x real time  "
           f"(ground station {max(best_full - best_rig, 0.0) / ticks * 1e6:5.1f} us/tick)")
+
+    # the control core, part by part (replayed: same decisions, no simulator in the way)
+    inputs = _record_inputs(flight, args.seed, args.physics_hz)
+    n = len(inputs)
+    best_plain = min(_replay(flight, inputs, timed=False)["total"] for _ in range(max(args.repeat, 3)))
+    parts = min((_replay(flight, inputs, timed=True) for _ in range(max(args.repeat, 3))),
+                key=lambda d: d["total"])
+    rig_side = _time_rig_side(flight, args.seed, args.physics_hz, n)
+    print(f"  control core per tick (us, {n} ticks replayed, best of {max(args.repeat, 3)}):")
+    for name, sec in parts.items():
+        if name != "total":
+            print(f"    {name:44s} {sec / n * 1e6:6.1f}")
+    print(f"    {'core total (timed / un-instrumented)':44s} {parts['total'] / n * 1e6:6.1f} / "
+          f"{best_plain / n * 1e6:.1f}")
+    for name, sec in rig_side.items():
+        print(f"    {name:44s} {sec / n * 1e6:6.1f}")
+    print(f"    {'ground station (core + trace + commands)':44s} "
+          f"{(best_plain + sum(rig_side.values())) / n * 1e6:6.1f}")
     if args.profile:
         rig = SimRig(flight, args.seed, physics_hz=args.physics_hz, airborne_start=True)
         ctl = make_controller("tracker", flight, None)

@@ -28,7 +28,7 @@ from lander_hil.core.pilot import SETTLE_AFTER_CUT_S, Pilot
 from lander_hil.evaluation.judge import EpisodeTrace, LandingResult, WorldFacts, judge_episode
 
 __all__ = ["episode_seed", "make_controller", "run_episode_in_rig", "EpisodeRun", "EpisodeTask",
-           "run_episode_task", "run_tasks", "CONTROLLERS", "TRAJECTORY_EVERY"]
+           "run_episode_task", "run_tasks", "CONTROLLERS", "TRAJECTORY_EVERY", "TraceRecorder"]
 
 CONTROLLERS = ("tracker", "policy")
 #: Keep every n-th tick of the trajectories returned for plots (100 Hz -> 20 Hz).
@@ -71,31 +71,69 @@ class EpisodeRun:
     wall_s: float
 
 
+#: Contact with the pad is only asked of pybullet when the drone's centre is within this distance (m)
+#: of the pad's top face (vertically) or edges (horizontally): the airframe's collision cylinder has a
+#: 0.06 m radius, so beyond it there cannot be a contact point and the flag is False without the call.
+CONTACT_QUERY_MARGIN_M = 0.25
+
+
+class TraceRecorder:
+    """The simulation's truth at every control tick, for the judge (evaluation/judge.py).
+
+    One flat row of plain floats per tick (time, drone position, velocity, orientation, pad
+    top-face centre and velocity, motors-cut flag, pad contact), turned into the trace's arrays once
+    at the end: no per-tick objects beyond the row itself.
+    """
+
+    __slots__ = ("world", "_rows", "_half", "_margin")
+
+    def __init__(self, world: Any) -> None:
+        self.world = world
+        self._rows: list[tuple] = []
+        self._half = world.pad_half_size_m
+        self._margin = world.pad_half_size_m + CONTACT_QUERY_MARGIN_M
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def record(self, now: float, motors_off: bool) -> None:
+        world = self.world
+        pos, orn, vel, _ = world.drone_raw()
+        pad = world.pad_state()
+        pp, pv = pad.position, pad.velocity
+        m = self._margin
+        contact = (pos[2] - pp[2] < CONTACT_QUERY_MARGIN_M and abs(pos[0] - pp[0]) < m
+                   and abs(pos[1] - pp[1]) < m and world.drone_on_pad())
+        self._rows.append((now, pos[0], pos[1], pos[2], vel[0], vel[1], vel[2],
+                           orn[0], orn[1], orn[2], orn[3], pp[0], pp[1], pp[2], pv[0], pv[1], pv[2],
+                           motors_off, contact))
+
+    def trace(self, events: list[dict[str, Any]], mission_start: float | None) -> EpisodeTrace:
+        a = np.array(self._rows, dtype=float).reshape(-1, 19)
+        return EpisodeTrace(a[:, 0].copy(), a[:, 1:4].copy(), a[:, 4:7].copy(), a[:, 7:11].copy(),
+                            a[:, 11:14].copy(), a[:, 14:17].copy(), a[:, 17] > 0.5, a[:, 18] > 0.5,
+                            events, mission_start)
+
+
 def run_episode_in_rig(rig: Any, flight: FlightConfig, controller: Controller, *,
                        airborne_start: bool = True) -> EpisodeRun:
     """Fly one episode in lockstep in `rig` (a SimRig) and return its trace."""
     t_wall = time.perf_counter()
     pilot = Pilot(flight, controller, airborne_start=airborne_start)
-    fw, world = rig.firmware, rig.world
+    fw = rig.firmware
     period = 1.0 / flight.control_rate_hz
     t_end = flight.episode_s + SETTLE_AFTER_CUT_S + 2 * period
-    ts: list[float] = []
-    dpos: list[tuple[float, float, float]] = []
-    dvel: list[tuple[float, float, float]] = []
-    dq: list[tuple[float, float, float, float]] = []
-    ppos: list[tuple[float, float, float]] = []
-    pvel: list[tuple[float, float, float]] = []
-    cut: list[bool] = []
-    contact: list[bool] = []
+    recorder = TraceRecorder(rig.world)
+    on_mocap, tick, record = pilot.on_mocap, pilot.tick, recorder.record
     motors_off = False
     ticks = 0
     while not pilot.state.finished and rig.t < t_end:
         for sample in rig.advance(period):
-            pilot.on_mocap(sample)
+            on_mocap(sample)
         now = rig.t
         if ticks % TELEMETRY_EVERY == 0:
             pilot.on_telemetry(now, battery_v=fw.log_value("pm.vbat"))
-        decision = pilot.tick(now)
+        decision = tick(now)
         ticks += 1
         if decision.stop_motors:
             fw.command_stop(now)
@@ -103,15 +141,9 @@ def run_episode_in_rig(rig: Any, flight: FlightConfig, controller: Controller, *
         elif decision.setpoint is not None:
             sp = decision.setpoint
             fw.command_position(now, sp.x, sp.y, sp.z, math.degrees(sp.yaw))
-        d, p = world.drone_state(), world.pad_state()
-        ts.append(now)
-        dpos.append(d.position); dvel.append(d.velocity); dq.append(d.orientation)
-        ppos.append(p.position); pvel.append(p.velocity)
-        cut.append(motors_off)
-        contact.append(world.drone_on_pad())
-    trace = EpisodeTrace(np.array(ts), np.array(dpos), np.array(dvel), np.array(dq), np.array(ppos),
-                         np.array(pvel), np.array(cut, dtype=bool), np.array(contact, dtype=bool),
-                         [e.as_dict() for e in pilot.events], pilot.mission_start)
+        record(now, motors_off)
+    events = [e.as_dict() for e in pilot.events]
+    trace = recorder.trace(events, pilot.mission_start)
     return EpisodeRun(trace, trace.events, pilot.outcome, rig.t, ticks, time.perf_counter() - t_wall)
 
 
