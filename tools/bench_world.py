@@ -32,9 +32,28 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per measurement")
     ap.add_argument("--physics-hz", type=float, default=500.0)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=3, help="measurements; the best (least loaded) is shown")
     args = ap.parse_args()
     flight = load_flight(args.scenario)
+    runs = [measure(flight, args) for _ in range(max(1, args.repeat))]
+    bare_s, bare_wall = min(r[0] for r in runs), min(r[1] for r in runs)
+    rig_s, rig_wall = min(r[2] for r in runs), min(r[3] for r in runs)
+    drift = runs[-1][4]
+    n = int(round(args.seconds * args.physics_hz))
+    print(f"scenario {flight.name}, {args.physics_hz:g} Hz physics, {args.seconds:g} s simulated, one core, "
+          f"best of {len(runs)}")
+    print("  (CPU time of this process; wall-clock figures in brackets, higher when the machine is shared)")
+    print(f"  bare pybullet stepSimulation : {n / bare_s:10.0f} steps/s  {bare_s / n * 1e6:6.1f} us/step")
+    print(f"  SimRig.advance (full rig)    : {n / rig_s:10.0f} steps/s  {rig_s / n * 1e6:6.1f} us/step")
+    print(f"  our overhead per step        : {(rig_s - bare_s) / n * 1e6:6.1f} us")
+    print(f"  rig real-time factor         : {args.seconds / rig_s:6.1f}x  [wall {args.seconds / rig_wall:.1f}x, "
+          f"bare wall {bare_wall / n * 1e6:.1f} us/step]")
+    print(f"  (hover check: {drift * 100:.1f} cm from the setpoint at the end)")
+    return 0
 
+
+def measure(flight, args) -> tuple[float, float, float, float, float]:
+    """One measurement: (bare CPU s, bare wall s, rig CPU s, rig wall s, hover error m)."""
     rig = SimRig(flight, args.seed, physics_hz=args.physics_hz)
     n = int(round(args.seconds * args.physics_hz))
     client = rig.world._client
@@ -56,16 +75,7 @@ def main() -> int:
     rig_wall, rig_s = time.perf_counter() - t0, time.process_time() - c0
     drift = math.dist(rig.world.drone_state().position, (x, y, z))
     rig.close()
-
-    print(f"scenario {flight.name}, {args.physics_hz:g} Hz physics, {args.seconds:g} s simulated, one core "
-          f"(CPU time of this process; wall time in brackets, higher when the machine is shared)")
-    print(f"  bare pybullet stepSimulation : {n / bare_s:10.0f} steps/s  {bare_s / n * 1e6:6.1f} us/step")
-    print(f"  SimRig.advance (full rig)    : {n / rig_s:10.0f} steps/s  {rig_s / n * 1e6:6.1f} us/step")
-    print(f"  our overhead per step        : {(rig_s - bare_s) / n * 1e6:6.1f} us")
-    print(f"  rig real-time factor         : {args.seconds / rig_s:6.1f}x  [wall {args.seconds / rig_wall:.1f}x, "
-          f"bare wall {bare_wall / n * 1e6:.1f} us/step]")
-    print(f"  (hover check: {drift * 100:.1f} cm from the setpoint at the end)")
-    return 0
+    return bare_s, bare_wall, rig_s, rig_wall, drift
 
 
 if __name__ == "__main__":

@@ -54,6 +54,8 @@ import math
 import random
 from typing import Mapping
 
+import numpy as np
+
 from lander_hil.core.types import Quat, Vec3, euler_from_quat
 from lander_hil.firmware import params as fwparams
 from lander_hil.sim.crazyflie_model import GRAVITY_MPS2, load_model
@@ -235,6 +237,10 @@ class FirmwareEmulator:
             self._params.update(fwparams.check_set(params))
         rng = random.Random(seed)
         self._rng = rng
+        # IMU noise drawn in seeded blocks (numpy): far cheaper per value than random.gauss
+        self._np_rng = np.random.default_rng(rng.getrandbits(32))
+        self._normals: list[float] = []
+        self._normal_i = 0
         self.hover_thrust_pwm = load_model().hover_pwm  # for initialise_hovering's integrators
         dtp = 1.0 / POSITION_RATE_HZ
         dta = 1.0 / ATTITUDE_RATE_HZ
@@ -405,24 +411,24 @@ class FirmwareEmulator:
 
     def external_position(self, now: float, position: Vec3) -> None:
         """extpos: one position measurement (m) for the estimator, weight locSrv.extPosStdDev."""
-        x, y, z = (float(v) for v in position)
-        if not _finite(x, y, z):
+        x, y, z = position
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             raise FirmwareError(f"external position must be finite, got {tuple(position)}")
-        r = float(self._params["locSrv.extPosStdDev"]) ** 2
-        self._correct(x, y, z, r)
+        sd = self._params["locSrv.extPosStdDev"]
+        self._correct(x, y, z, sd * sd)
         self._locsrv = (x, y, z) + self._locsrv[3:]
 
     def external_pose(self, now: float, position: Vec3, orientation: Quat) -> None:
         """extpose: position (m) and orientation (x, y, z, w); the quaternion corrects the yaw."""
-        self.external_position(now, position)
-        qx, qy, qz, qw = (float(v) for v in orientation)
+        qx, qy, qz, qw = orientation
         n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
         if not (math.isfinite(n) and n > 1e-6):
             raise FirmwareError(f"external pose quaternion must be finite and non-zero, got {tuple(orientation)}")
-        yaw_meas = math.degrees(math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)))
-        err = _wrap_deg(yaw_meas - self._true_yaw_deg)
-        self._yaw_err += EXTPOSE_YAW_GAIN * _wrap_deg(err - self._yaw_err)
-        self._locsrv = self._locsrv[:3] + (qx / n, qy / n, qz / n, qw / n)
+        self.external_position(now, position)
+        yaw_meas = _atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)) * _RAD2DEG
+        err = (yaw_meas - self._true_yaw_deg + 180.0) % 360.0 - 180.0
+        self._yaw_err += EXTPOSE_YAW_GAIN * ((err - self._yaw_err + 180.0) % 360.0 - 180.0)
+        self._locsrv = (self._locsrv[0], self._locsrv[1], self._locsrv[2], qx / n, qy / n, qz / n, qw / n)
 
     def emergency_stop(self, now: float) -> None:
         """Supervisor emergency stop: motors off, Locked until reboot."""
@@ -551,15 +557,18 @@ class FirmwareEmulator:
         v[0] += ax * dt
         v[1] += ay * dt
         v[2] += az * dt
+        # covariance of (position, velocity) per axis group: F P F' + Q, F = [[1, dt], [0, 1]],
+        # Q from the acceleration process noise (the firmware's procNoiseAcc_xy / _z)
+        dt2 = dt * dt
         for cov, q in ((self._cov_xy, PROC_NOISE_ACC_XY), (self._cov_z, PROC_NOISE_ACC_Z)):
             pp, pv, vv = cov
-            qv = (q * dt) ** 2
-            cov[0] = pp + 2.0 * dt * pv + dt * dt * vv + qv * dt * dt * 0.25
+            qv = q * q * dt2
+            cov[0] = pp + 2.0 * dt * pv + dt2 * vv + qv * dt2 * 0.25
             cov[1] = pv + dt * vv + qv * dt * 0.5
             cov[2] = vv + qv
-        if (abs(p[0]) > KALMAN_MAX_POS_M or abs(p[1]) > KALMAN_MAX_POS_M or abs(p[2]) > KALMAN_MAX_POS_M
-                or abs(v[0]) > KALMAN_MAX_VEL_MPS or abs(v[1]) > KALMAN_MAX_VEL_MPS
-                or abs(v[2]) > KALMAN_MAX_VEL_MPS):
+        lim_p, lim_v = KALMAN_MAX_POS_M, KALMAN_MAX_VEL_MPS
+        if not (-lim_p < p[0] < lim_p and -lim_p < p[1] < lim_p and -lim_p < p[2] < lim_p
+                and -lim_v < v[0] < lim_v and -lim_v < v[1] < lim_v and -lim_v < v[2] < lim_v):
             self._reset_estimate()
 
     def _correct(self, x: float, y: float, z: float, r: float) -> None:
@@ -629,10 +638,14 @@ class FirmwareEmulator:
         if prm["kalman.resetEstimation"]:
             self._reset_estimate()
             prm["kalman.resetEstimation"] = 0
-        g = self._rng.gauss
+        i = self._normal_i
+        if i + 3 > len(self._normals):
+            self._normals = self._np_rng.normal(0.0, ACC_NOISE_MPS2, 3 * 1024).tolist()
+            i = 0
+        self._normal_i = i + 3
+        n = self._normals
         b = self._acc_bias
-        self._predict(ax + b[0] + g(0.0, ACC_NOISE_MPS2), ay + b[1] + g(0.0, ACC_NOISE_MPS2),
-                      az + b[2] + g(0.0, ACC_NOISE_MPS2), elapsed)
+        self._predict(ax + b[0] + n[i], ay + b[1] + n[i + 1], az + b[2] + n[i + 2], elapsed)
         self._yaw_err += self._gyro_bias_z_dps * elapsed
 
         # --- supervisor at 25 Hz (as the firmware's), battery at 10 Hz
