@@ -52,14 +52,34 @@ FINAL_DESCENT_SPEED_MPS = 0.25
 MAX_FILTER_GAP_S = 0.5
 
 
+#: Distinct time steps whose F and Q are kept (mocap stamps repeat a handful of dt values).
+_DT_CACHE_SIZE = 32
+
+
 class PadTracker:
-    """Constant-velocity Kalman filter on the pad's top-face centre (filterpy)."""
+    """Constant-velocity Kalman filter on the pad's top-face centre (filterpy).
+
+    The paper's filter is ``x = [p, v]`` (6 states), ``A = [[I, dt I], [0, I]]``, ``H = [I 0]``.
+    Its three axes never couple: A, H, the white-acceleration Q, R = sigma^2 I and the initial P
+    are all the same 2x2 (1x1 for H, R) block per axis, so the 6x6 covariance stays three identical
+    2x2 blocks.  It is run as exactly that: one filterpy `KalmanFilter` with the per-axis
+    ``A = [[1, dt], [0, 1]]``, ``H = [1 0]``, whose state holds the three axes as columns
+    (``x[0] = (px, py, pz)``, ``x[1] = (vx, vy, vz)``) and whose covariance P is the one shared
+    block.  Same numbers as the 6-state filter, at a third of the matrix work, and the innovation
+    covariance is 1x1, so its inverse is a reciprocal (`KalmanFilter.inv`).  F and Q are built
+    once per distinct time step and reused.
+    """
 
     def __init__(self, cfg: TrackerConfig) -> None:
         self.cfg = cfg
-        self._kf = KalmanFilter(dim_x=6, dim_z=3)
-        self._kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
-        self._kf.R = np.eye(3) * cfg.measurement_noise_m ** 2
+        kf = KalmanFilter(dim_x=2, dim_z=1)
+        kf.H = self._H = np.array([[1.0, 0.0]])
+        kf.R = np.array([[cfg.measurement_noise_m ** 2]])
+        kf.inv = np.reciprocal          # S is 1x1: its inverse is 1 / S
+        self._kf = kf
+        self._z = np.zeros((1, 3))      # measurement row (px, py, pz); filterpy copies it
+        self._fq: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._state: tuple[float, float, float, float, float, float] = (0.0,) * 6
         self._t: float | None = None
         self.updates = 0
 
@@ -73,22 +93,26 @@ class PadTracker:
 
     def _start(self, t: float, position: Vec3, velocity: Vec3 | None) -> None:
         kf = self._kf
-        kf.x = np.array([*position, *(velocity or (0.0, 0.0, 0.0))], dtype=float).reshape(6, 1)
-        kf.P = np.diag([self.cfg.measurement_noise_m ** 2] * 3 + [0.5 ** 2] * 3)
+        kf.x = np.array([position, velocity or (0.0, 0.0, 0.0)], dtype=float)
+        kf.P = np.diag([self.cfg.measurement_noise_m ** 2, 0.5 ** 2])
         self._t = t
+        self._keep_state()
 
-    def _set_dt(self, dt: float) -> None:
+    def _f_q(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """The paper's A with the real time step, and Q of a white-acceleration (piecewise) model."""
-        kf = self._kf
-        F = np.eye(6)
-        F[0, 3] = F[1, 4] = F[2, 5] = dt
-        kf.F = F
-        q = self.cfg.process_noise ** 2
-        q11, q12, q22 = q * dt ** 4 / 4.0, q * dt ** 3 / 2.0, q * dt ** 2
-        Q = np.zeros((6, 6))
-        for i in range(3):
-            Q[i, i], Q[i, i + 3], Q[i + 3, i], Q[i + 3, i + 3] = q11, q12, q12, q22
-        kf.Q = Q
+        fq = self._fq.get(dt)
+        if fq is None:
+            q = self.cfg.process_noise ** 2
+            q11, q12, q22 = q * dt ** 4 / 4.0, q * dt ** 3 / 2.0, q * dt ** 2
+            fq = (np.array([[1.0, dt], [0.0, 1.0]]), np.array([[q11, q12], [q12, q22]]))
+            if len(self._fq) >= _DT_CACHE_SIZE:
+                self._fq.clear()
+            self._fq[dt] = fq
+        return fq
+
+    def _keep_state(self) -> None:
+        (px, py, pz), (vx, vy, vz) = self._kf.x.tolist()
+        self._state = (px, py, pz, vx, vy, vz)
 
     def update(self, t: float, position: Vec3, velocity_hint: Vec3 | None = None) -> None:
         """Fuse one measured pad position taken at time `t` (s); older-or-equal stamps are ignored."""
@@ -99,21 +123,23 @@ class PadTracker:
         dt = t - self._t
         if dt <= 0.0:
             return
-        self._set_dt(dt)
-        self._kf.predict()
-        self._kf.update(np.asarray(position, dtype=float).reshape(3, 1))
+        F, Q = self._f_q(dt)
+        kf = self._kf
+        kf.predict(F=F, Q=Q)
+        z = self._z
+        z[0, 0], z[0, 1], z[0, 2] = position[0], position[1], position[2]
+        kf.update(z, H=self._H)
         self._t = t
         self.updates += 1
+        self._keep_state()
 
     def predict(self, t: float) -> tuple[Vec3, Vec3]:
         """Predicted pad position (m) and velocity (m/s) at time `t` (constant velocity)."""
         if self._t is None:
             raise RuntimeError("PadTracker.predict before the first pad measurement")
-        x = self._kf.x
+        px, py, pz, vx, vy, vz = self._state
         lead = t - self._t
-        v = Vec3(float(x[3, 0]), float(x[4, 0]), float(x[5, 0]))
-        return Vec3(float(x[0, 0]) + v[0] * lead, float(x[1, 0]) + v[1] * lead,
-                    float(x[2, 0]) + v[2] * lead), v
+        return Vec3(px + vx * lead, py + vy * lead, pz + vz * lead), Vec3(vx, vy, vz)
 
 
 class GuidancePhase:
