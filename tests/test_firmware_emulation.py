@@ -46,11 +46,12 @@ def start_sp(rig: SimRig) -> tuple[float, float, float, float]:
 
 
 def test_position_step_settles_like_the_firmware_pid_cascade(rig):
-    """A 0.5 m step in x with the default gains.  With kp = 2 /s and the 1 m/s (·1.1) velocity
-    limit the ideal first-order response has a 10-90 % rise time of ln 9 / 2 ≈ 1.1 s, shortened a
-    little by the velocity loop's lag and overshoot; the speed may never exceed 1.1 m/s; the
-    velocity integrator and the ~0.2 s attitude lag give a modest overshoot.  Asserted: rise time
-    0.4-1.3 s, peak speed ≤ 1.1 m/s, overshoot < 20 % (0.1 m), within 3 cm from 3 s on."""
+    """A 0.5 m step in x with the default gains.  With kp = 2 /s a perfect velocity loop would give
+    a first-order response with a 10-90 % rise time of ln 9 / 2 ≈ 1.1 s and a 1.0 m/s initial
+    demand (below the 1 m/s · 1.1 limit); the real velocity loop (kp 25 deg/(m/s), plus the attitude
+    and motor lags) makes the cascade an underdamped second-order one, which rises faster and
+    overshoots a little (measured: 0.5 s, 7-10 %, 0.88 m/s peak).  Asserted: rise time 0.4-1.3 s,
+    speed never above the 1.1 m/s limit, overshoot < 20 % (0.1 m), within 3 cm from 3 s on."""
     x, y, z, yaw = start_sp(rig)
     hold(rig, (x, y, z, yaw), 1.0)
     t0 = rig.t
