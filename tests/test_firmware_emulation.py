@@ -341,3 +341,16 @@ def test_firmware_loop_rates_do_not_depend_on_the_physics_rate(physics_hz):
 
     ref, other = response(500.0), response(physics_hz)
     assert max(abs(a - b) for a, b in zip(ref, other)) < 0.02
+
+
+def test_high_level_commands_are_refused_while_locked():
+    """After an emergency stop the high-level commander answers EBUSY (16): nothing can spin the
+    motors of a locked drone."""
+    fw = FirmwareEmulator(seed=0)
+    fw.emergency_stop(0.0)
+    for k in range(5):
+        fw.update(0.01 * k, LEVEL)
+    assert fw.locked
+    assert fw.hl_takeoff(0.05, 0.5, 1.0) == 16
+    fw.update(0.06, LEVEL)
+    assert fw.motors_cut

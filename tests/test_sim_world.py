@@ -251,3 +251,23 @@ def test_impeller_jet_is_strongest_at_the_core_and_gone_above_its_reach():
     assert jet.force(0.0, 0.0, cfg.reach_m / 2)[2] < core[2]
     assert jet.force(0.0, 0.0, cfg.reach_m + 0.01) is None
     assert jet.force(1.0, 0.0, 0.1) is None
+
+
+def test_reported_pad_state_is_where_the_physics_has_the_pad():
+    """pad_state() (what the mocap and the judge see) matches the cube pybullet collides with:
+    top-face centre = body centre + half the edge, velocity = its displacement per step."""
+    import pybullet as pb
+
+    f = flight(pad={"path": {"kind": "complex3d"}})
+    w = World(f, seed=5)
+    try:
+        for _ in range(700):
+            before = w.pad_state().position
+            w.step((0, 0, 0, 0))
+        after = w.pad_state()
+        body, _ = pb.getBasePositionAndOrientation(w.pad_id, physicsClientId=w._client)
+        assert math.dist(body, (after.position.x, after.position.y, after.position.z - w.pad_half_size_m)) < 1e-4
+        for got, a, b in zip(after.velocity, after.position, before):
+            assert got == pytest.approx((a - b) / w.dt, abs=0.01)
+    finally:
+        w.close()
