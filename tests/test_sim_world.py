@@ -6,7 +6,6 @@ Each test says what it asserts and why a user relies on it.  Sims are short (a f
 from __future__ import annotations
 
 import math
-import random
 
 import pytest
 
