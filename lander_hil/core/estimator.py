@@ -110,8 +110,21 @@ def rotation_vector_between(q_from: Quat, q_to: Quat) -> Vec3:
     return Vec3(qx * k, qy * k, qz * k)
 
 
+_new_tuple = tuple.__new__
+
+
+def _vec3(x: float, y: float, z: float) -> Vec3:
+    """Vec3(x, y, z) without the NamedTuple's Python-level __new__ (hot path)."""
+    return _new_tuple(Vec3, (x, y, z))
+
+
 class BodyEstimator:
-    """Sans-I/O estimator of one rigid body from its mocap poses (see the module docstring)."""
+    """Sans-I/O estimator of one rigid body from its mocap poses (see the module docstring).
+
+    Hot path (twice per mocap frame): the velocity and angular velocity are kept as plain floats;
+    the `Vec3`s an estimate carries are built once per accepted sample and shared by every
+    estimate until the next one.
+    """
 
     def __init__(self, *, window_s: float = 0.05, max_samples: int = 8, max_gap_s: float = 0.3,
                  max_speed_mps: float = 8.0, jump_confirm_samples: int = 3,
@@ -126,16 +139,21 @@ class BodyEstimator:
         self.velocity_smoothing_s = velocity_smoothing_s
         self._history: deque[Pose] = deque(maxlen=max_samples)
         self._pending_jump: list[Pose] = []
+        self.stats = EstimatorStats()
+        self.last_jump_m: float = 0.0
+        self._clear_rates()
+
+    def _clear_rates(self) -> None:
+        self._vx = self._vy = self._vz = 0.0
+        self._wx = self._wy = self._wz = 0.0
         self._velocity = ZERO3
         self._omega = ZERO3
         self._velocity_valid = False
-        self.stats = EstimatorStats()
-        self.last_jump_m: float = 0.0
 
     def reset(self) -> None:
         self._history.clear()
         self._pending_jump.clear()
-        self._velocity, self._omega, self._velocity_valid = ZERO3, ZERO3, False
+        self._clear_rates()
 
     @property
     def last_pose(self) -> Pose | None:
@@ -146,36 +164,41 @@ class BodyEstimator:
 
         Raises PoseRejected for a non-finite pose or a zero-norm quaternion.
         """
-        if not pose.is_finite() or not math.isfinite(pose.t):
+        p, q, t = pose.position, pose.orientation, pose.t
+        # a sum of finite numbers is finite unless it overflows: only then look value by value
+        if not math.isfinite(p[0] + p[1] + p[2] + q[0] + q[1] + q[2] + q[3] + t) and (
+                not pose.is_finite() or not math.isfinite(t)):
             self.stats.rejected += 1
             raise PoseRejected(f"non-finite pose at t={pose.t}: {pose.position} {pose.orientation}")
-        q = pose.orientation
         qn = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
         if qn < 1e-6:
             self.stats.rejected += 1
             raise PoseRejected(f"zero-norm quaternion at t={pose.t}: {tuple(q)}")
         if abs(qn - 1.0) > 1e-9:
-            pose = Pose(pose.t, pose.position, Quat(q[0] / qn, q[1] / qn, q[2] / qn, q[3] / qn))
-        last = self._history[-1] if self._history else None
-        if last is not None:
-            if pose.t == last.t:
+            pose = Pose(t, p, Quat(q[0] / qn, q[1] / qn, q[2] / qn, q[3] / qn))
+        hist = self._history
+        if hist:
+            last = hist[-1]
+            lt = last.t
+            if t == lt:
                 self.stats.duplicates += 1
                 return False
-            if pose.t < last.t:
+            if t < lt:
                 self.stats.out_of_order += 1
                 return False
-            dt = pose.t - last.t
+            dt = t - lt
             if dt > self.max_gap_s:
                 # After a long gap the old samples say nothing about the velocity now.
                 self.stats.gaps += 1
-                self._history.clear()
+                hist.clear()
                 self._pending_jump.clear()
-                self._velocity, self._omega, self._velocity_valid = ZERO3, ZERO3, False
+                self._clear_rates()
             else:
-                dist = math.dist(pose.position, last.position)
+                dist = math.dist(p, last.position)
                 if dist > self.max_speed_mps * dt + 0.02:
                     return self._held_jump(pose, dist)
-        self._pending_jump.clear()
+        if self._pending_jump:
+            self._pending_jump.clear()
         self._accept(pose)
         return True
 
@@ -195,7 +218,7 @@ class BodyEstimator:
             confirmed = list(pend)
             self._history.clear()
             pend.clear()
-            self._velocity, self._omega, self._velocity_valid = ZERO3, ZERO3, False
+            self._clear_rates()
             for p in confirmed:
                 self._accept(p)
             return True
@@ -208,50 +231,75 @@ class BodyEstimator:
         t_new = pose.t
         # samples inside the window (always keep at least the previous one)
         n = len(hist)
-        start = n - 1
-        while start > 0 and (t_new - hist[start - 1].t <= self.window_s or start == n - 1):
-            start -= 1
-        if start == n - 1:
+        if n < 2:
             return
-        pts = [hist[i] for i in range(start, n)]
+        window = self.window_s
+        start = n - 2
+        while start > 0 and t_new - hist[start - 1].t <= window:
+            start -= 1
+        pts = list(hist)[start:] if start else list(hist)
         m = len(pts)
-        tm = sum(p.t for p in pts) / m
+        tm = sum([p.t for p in pts]) / m
         stt = 0.0
         sx = sy = sz = 0.0
         for p in pts:
             dtp = p.t - tm
+            pp = p.position
             stt += dtp * dtp
-            sx += dtp * p.position[0]
-            sy += dtp * p.position[1]
-            sz += dtp * p.position[2]
+            sx += dtp * pp[0]
+            sy += dtp * pp[1]
+            sz += dtp * pp[2]
         if stt <= 0.0:
             return
-        v_raw = Vec3(sx / stt, sy / stt, sz / stt)
+        vrx, vry, vrz = sx / stt, sy / stt, sz / stt
+        # angular velocity: rotation from the window's first orientation to this one, over the span
         first = pts[0]
         span = t_new - first.t
-        rv = rotation_vector_between(first.orientation, pose.orientation)
-        w_raw = Vec3(rv[0] / span, rv[1] / span, rv[2] / span)
+        ax, ay, az, aw = pose.orientation
+        bx, by, bz, bw = first.orientation          # q_to * conj(q_from), see _quat_mul
+        bx, by, bz = -bx, -by, -bz
+        qx = aw * bx + ax * bw + ay * bz - az * by
+        qy = aw * by - ax * bz + ay * bw + az * bx
+        qz = aw * bz + ax * by - ay * bx + az * bw
+        qw = aw * bw - ax * bx - ay * by - az * bz
+        if qw < 0.0:  # q and -q are the same rotation: take the short way round
+            qx, qy, qz, qw = -qx, -qy, -qz, -qw
+        sn = math.sqrt(qx * qx + qy * qy + qz * qz)
+        if sn < 1e-12:
+            wrx = wry = wrz = 0.0 / span
+        else:
+            k = 2.0 * math.atan2(sn, qw) / sn
+            wrx, wry, wrz = qx * k / span, qy * k / span, qz * k / span
         if not self._velocity_valid:
-            self._velocity, self._omega, self._velocity_valid = v_raw, w_raw, True
-            return
-        dt = t_new - hist[-2].t
-        a = dt / (dt + self.velocity_smoothing_s) if self.velocity_smoothing_s > 0 else 1.0
-        v, w = self._velocity, self._omega
-        self._velocity = Vec3(v[0] + a * (v_raw[0] - v[0]), v[1] + a * (v_raw[1] - v[1]),
-                              v[2] + a * (v_raw[2] - v[2]))
-        self._omega = Vec3(w[0] + a * (w_raw[0] - w[0]), w[1] + a * (w_raw[1] - w[1]),
-                           w[2] + a * (w_raw[2] - w[2]))
+            vx, vy, vz, wx, wy, wz = vrx, vry, vrz, wrx, wry, wrz
+            self._velocity_valid = True
+        else:
+            dt = t_new - hist[-2].t
+            a = dt / (dt + self.velocity_smoothing_s) if self.velocity_smoothing_s > 0 else 1.0
+            vx, vy, vz = self._vx, self._vy, self._vz
+            wx, wy, wz = self._wx, self._wy, self._wz
+            vx, vy, vz = vx + a * (vrx - vx), vy + a * (vry - vy), vz + a * (vrz - vz)
+            wx, wy, wz = wx + a * (wrx - wx), wy + a * (wry - wy), wz + a * (wrz - wz)
+        self._vx, self._vy, self._vz = vx, vy, vz
+        self._wx, self._wy, self._wz = wx, wy, wz
+        self._velocity = _vec3(vx, vy, vz)
+        self._omega = _vec3(wx, wy, wz)
 
     def estimate(self, now: float, kind: type[BodyEstimate] = BodyEstimate) -> BodyEstimate | None:
         """The state at `now` (position extrapolated by the velocity), or None before any pose."""
         if not self._history:
             return None
         last = self._history[-1]
-        lead = min(max(now - last.t, 0.0), self.max_extrapolation_s)
-        v = self._velocity
+        lt = last.t
         p = last.position
-        pos = Vec3(p[0] + v[0] * lead, p[1] + v[1] * lead, p[2] + v[2] * lead) if lead > 0 else p
-        return kind(now, pos, last.orientation, v, self._omega, last.t, self._velocity_valid, p)
+        lead = now - lt
+        if lead > 0.0:
+            if lead > self.max_extrapolation_s:
+                lead = self.max_extrapolation_s
+            pos = _vec3(p[0] + self._vx * lead, p[1] + self._vy * lead, p[2] + self._vz * lead)
+        else:
+            pos = p
+        return kind(now, pos, last.orientation, self._velocity, self._omega, lt, self._velocity_valid, p)
 
 
 class StateEstimator:
