@@ -137,37 +137,54 @@ def _algo_class(algo: str):
 
 
 # ---------------------------------------------------------------------- evaluation
-def evaluate(model, env_config: EnvConfig, episodes_per_scenario: int, seed: int = 10_000) -> dict[str, dict[str, float]]:
-    """Deterministic policy on the shipped scenarios (no randomisation): success rate and precision.
+class SB3Policy:
+    """An SB3 model seen as a LoadedPolicy (act + metadata), for the eval runner's PolicyController."""
 
-    Same Pilot, touchdown detector and judge as `lander-hil eval` (the env runs them); fixed
-    episode seeds, so two evaluations of the same weights agree.
+    def __init__(self, model, env_config: EnvConfig) -> None:
+        from types import SimpleNamespace
+
+        from lander_hil.core.observation import OBSERVATION_LAYOUT
+
+        self.model = model
+        self.metadata = SimpleNamespace(action_scale_m=env_config.action_scale_m,
+                                        control_rate_hz=env_config.policy_rate_hz,
+                                        observation_layout=OBSERVATION_LAYOUT)
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        action, _ = self.model.predict(observation, deterministic=True)
+        return np.asarray(action, dtype=np.float64)
+
+
+def evaluate(model, env_config: EnvConfig, episodes_per_scenario: int, seed: int = 10_000) -> dict[str, dict[str, float]]:
+    """The deterministic policy on the shipped scenarios through `lander-hil eval`'s own runner.
+
+    Same episode seeds (`evaluation.runner.episode_seed(seed, scenario, trial)`), rig, Pilot loop
+    and judge as `lander-hil eval --controller policy --seed SEED`, so the learning curve's numbers
+    are eval numbers (on `episodes_per_scenario` trials).
     """
-    eval_cfg = EnvConfig(**{**env_config.as_dict(), "randomise": False, "reward": env_config.reward,
-                            "scenarios": tuple(env_config.scenarios)})
-    env = LanderEnv(eval_cfg)
+    from lander_hil.config.flight import load_flight
+    from lander_hil.core.controllers import PolicyController
+    from lander_hil.evaluation.judge import WorldFacts, judge_episode
+    from lander_hil.evaluation.runner import episode_seed, run_episode_in_rig
+    from lander_hil.sim.rig import SimRig
+
+    policy = SB3Policy(model, env_config)
     out: dict[str, dict[str, float]] = {}
-    try:
-        for scenario in eval_cfg.scenarios:
-            wins, precisions, returns = 0, [], []
-            for i in range(episodes_per_scenario):
-                obs, _ = env.reset(seed=seed + i, options={"scenario": scenario, "episode_seed": seed + i})
-                done, total = False, 0.0
-                info: dict[str, Any] = {}
-                while not done:
-                    action, _ = model.predict(obs, deterministic=True)
-                    obs, r, term, trunc, info = env.step(action)
-                    total += r
-                    done = term or trunc
-                returns.append(total)
-                if info.get("is_success"):
-                    wins += 1
-                    precisions.append(info["precision_m"])
-            out[scenario] = {"success_rate": wins / episodes_per_scenario,
-                             "precision_mean_m": float(np.mean(precisions)) if precisions else math.nan,
-                             "return_mean": float(np.mean(returns))}
-    finally:
-        env.close()
+    for scenario in env_config.scenarios:
+        flight = load_flight(scenario)
+        wins, precisions = 0, []
+        for trial in range(episodes_per_scenario):
+            rig = SimRig(flight, episode_seed(seed, scenario, trial), airborne_start=True)
+            try:
+                run = run_episode_in_rig(rig, flight, PolicyController(policy))
+                result = judge_episode(run.trace, WorldFacts(rig.world.pad_half_size_m, flight.episode_s))
+            finally:
+                rig.close()
+            if result.success:
+                wins += 1
+                precisions.append(result.precision_m)
+        out[scenario] = {"success_rate": wins / episodes_per_scenario,
+                         "precision_mean_m": float(np.mean(precisions)) if precisions else math.nan}
     return out
 
 
@@ -219,7 +236,6 @@ class _RunCallback:
                 for s, m in res.items():
                     row[f"{s}_success"] = m["success_rate"]
                     row[f"{s}_precision_m"] = None if math.isnan(m["precision_mean_m"]) else round(m["precision_mean_m"], 4)
-                    row[f"{s}_return"] = round(m["return_mean"], 2)
                 succ = float(np.mean([m["success_rate"] for m in res.values()]))
                 prec = [m["precision_mean_m"] for m in res.values() if not math.isnan(m["precision_mean_m"])]
                 row["mean_success"] = round(succ, 3)
