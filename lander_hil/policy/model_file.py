@@ -38,13 +38,15 @@ import numpy as np
 
 from lander_hil.core.observation import OBSERVATION_BOUNDS, OBSERVATION_LAYOUT
 
-__all__ = ["FORMAT_VERSION", "METADATA_NAME", "PolicyFileError", "TrainingInfo", "PolicyMetadata",
+__all__ = ["FORMAT_VERSION", "METADATA_NAME", "SHIPPED_MODEL_PATH", "PolicyFileError", "TrainingInfo", "PolicyMetadata",
            "LoadedPolicy", "load_policy", "save_policy"]
 
 #: Version of the policy-file contract written and accepted by this code.
 FORMAT_VERSION = 1
 #: Name of the metadata entry in the TorchScript archive's extra files.
 METADATA_NAME = "lander_hil_policy.json"
+#: The trained policy shipped in the package (`lander-hil fly --policy` without a file uses it).
+SHIPPED_MODEL_PATH = Path(__file__).resolve().parents[1] / "data" / "model.pt"
 #: Largest |difference| tolerated between the numpy path and the TorchScript graph on probes.
 _PROBE_TOLERANCE = 1e-4
 #: Relative tolerance when comparing the file's observation bounds with this code's.
