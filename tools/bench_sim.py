@@ -67,6 +67,10 @@ def _record_inputs(flight, seed: int, physics_hz: float) -> list[tuple[list, flo
     return inputs
 
 
+#: Per-part timers read the thread's CPU clock: preemption by other processes does not count.
+_cpu = time.thread_time
+
+
 class _Timer:
     """Wraps a bound method; adds the time spent in it to `total` (s)."""
 
@@ -74,11 +78,11 @@ class _Timer:
         self.fn, self.total, self.calls = fn, 0.0, 0
 
     def __call__(self, *a, **k):
-        t0 = time.perf_counter()
+        t0 = _cpu()
         try:
             return self.fn(*a, **k)
         finally:
-            self.total += time.perf_counter() - t0
+            self.total += _cpu() - t0
             self.calls += 1
 
 
@@ -89,8 +93,10 @@ def _replay(flight, inputs, *, timed: bool) -> dict[str, float]:
     timers: dict[str, _Timer] = {}
     if timed:
         est = pilot.estimator
-        timers["estimator"] = t_est = _Timer(est.on_mocap)
-        est.on_mocap = t_est  # type: ignore[method-assign]
+        timers["estimator"] = t_est = _Timer(est.drone.add)
+        est.drone.add = t_est  # type: ignore[method-assign]
+        timers["pad samples"] = t_pad = _Timer(est.pad.add)
+        est.pad.add = t_pad  # type: ignore[method-assign]
         timers["estimates"] = t_de = _Timer(est.drone_estimate)
         est.drone_estimate = t_de  # type: ignore[method-assign]
         t_pe = _Timer(est.pad_estimate)
@@ -107,7 +113,7 @@ def _replay(flight, inputs, *, timed: bool) -> dict[str, float]:
         ctl.command = t_c  # type: ignore[method-assign]
     on_mocap, tick = pilot.on_mocap, pilot.tick
     t_on = t_tick = 0.0
-    pc = time.perf_counter
+    pc = _cpu
     t_start = pc()
     for samples, now, battery_v in inputs:
         t0 = pc()
@@ -125,7 +131,7 @@ def _replay(flight, inputs, *, timed: bool) -> dict[str, float]:
     total = pc() - t_start
     if not timed:
         return {"total": total}
-    est_in = timers["estimator"].total
+    est_in = timers["estimator"].total + timers["pad samples"].total
     estimates = timers["estimates"].total + timers["pad estimate"].total
     ctl_total = timers["controller"].total
     filt = timers["filter update"].total + timers["filter predict"].total
@@ -143,7 +149,7 @@ def _time_rig_side(flight, seed: int, physics_hz: float, ticks: int) -> dict[str
     rig.advance(0.1)
     rec = runner.TraceRecorder(rig.world)
     fw = rig.firmware
-    pc = time.perf_counter
+    pc = _cpu
     best_rec = best_cmd = float("inf")
     for _ in range(5):
         t0 = pc()
@@ -169,7 +175,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", default="lmpl")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--repeat", type=int, default=3, help="episodes per measurement (best is kept)")
+    ap.add_argument("--repeat", type=int, default=5, help="episodes per measurement (best is kept)")
     ap.add_argument("--physics-hz", type=float, default=500.0)
     ap.add_argument("--profile", action="store_true")
     args = ap.parse_args()
@@ -177,45 +183,50 @@ def main() -> None:
     flight = load_flight(args.scenario)
 
     # full loop first: it tells us how long an episode is in simulated time
-    best_full, sim_s, ticks = float("inf"), 0.0, 0
+    wall, cpu = time.perf_counter, time.thread_time
+    best_full, cpu_full, sim_s, ticks = float("inf"), float("inf"), 0.0, 0
     for r in range(args.repeat):
         rig = SimRig(flight, args.seed, physics_hz=args.physics_hz, airborne_start=True)
-        t0 = time.perf_counter()
+        t0, c0 = wall(), cpu()
         ep = run_episode_in_rig(rig, flight, make_controller("tracker", flight, None))
-        dt = time.perf_counter() - t0
+        dt, dc = wall() - t0, cpu() - c0
         rig.close()
+        cpu_full = min(cpu_full, dc)
         if dt < best_full:
             best_full, sim_s, ticks = dt, ep.sim_time_s, ep.ticks
     steps = int(round(sim_s * args.physics_hz))
 
-    best_rig = float("inf")
+    best_rig = cpu_rig = float("inf")
     for _ in range(args.repeat):
         rig = SimRig(flight, args.seed, physics_hz=args.physics_hz, airborne_start=True)
-        t0 = time.perf_counter()
+        t0, c0 = wall(), cpu()
         for _ in range(ticks):
             rig.advance(1.0 / flight.control_rate_hz)
-        best_rig = min(best_rig, time.perf_counter() - t0)
+        best_rig, cpu_rig = min(best_rig, wall() - t0), min(cpu_rig, cpu() - c0)
         rig.close()
 
-    best_bare = float("inf")
+    best_bare = cpu_bare = float("inf")
     for _ in range(args.repeat):
         rig = SimRig(flight, args.seed, physics_hz=args.physics_hz, airborne_start=True)
         world = rig.world
         hover = rig.firmware.update(0.0, world.drone_state())
-        t0 = time.perf_counter()
+        t0, c0 = wall(), cpu()
         for _ in range(steps):
             world.step(hover)
-        best_bare = min(best_bare, time.perf_counter() - t0)
+        best_bare, cpu_bare = min(best_bare, wall() - t0), min(cpu_bare, cpu() - c0)
         rig.close()
 
     print(f"scenario {flight.name}, seed {args.seed}: one episode of {sim_s:.2f} s simulated, "
           f"{steps} physics steps at {args.physics_hz:g} Hz, {ticks} control ticks at "
-          f"{flight.control_rate_hz:g} Hz, one core, best of {args.repeat}")
-    print(f"  bare pybullet World.step : {best_bare:7.3f} s wall  {sim_s / best_bare:7.0f}x real time  "
-          f"({best_bare / steps * 1e6:5.1f} us/step)")
-    print(f"  SimRig (firmware + mocap): {best_rig:7.3f} s wall  {sim_s / best_rig:7.0f}x real time")
-    print(f"  full loop (+ Pilot)      : {best_full:7.3f} s wall  {sim_s / best_full:7.0f}x real time  "
-          f"(ground station {max(best_full - best_rig, 0.0) / ticks * 1e6:5.1f} us/tick)")
+          f"{flight.control_rate_hz:g} Hz, one core, best of {args.repeat}; real-time factors from "
+          "wall time and from CPU time (the latter is steadier on a shared machine)")
+    print(f"  bare pybullet World.step : {best_bare:7.3f} s wall  {sim_s / best_bare:5.0f}x real time "
+          f"({sim_s / cpu_bare:4.0f}x CPU)  ({cpu_bare / steps * 1e6:5.1f} us CPU/step)")
+    print(f"  SimRig (firmware + mocap): {best_rig:7.3f} s wall  {sim_s / best_rig:5.0f}x real time "
+          f"({sim_s / cpu_rig:4.0f}x CPU)  ({cpu_rig / ticks * 1e6:5.1f} us CPU/tick)")
+    print(f"  full loop (+ Pilot)      : {best_full:7.3f} s wall  {sim_s / best_full:5.0f}x real time "
+          f"({sim_s / cpu_full:4.0f}x CPU)  (ground station "
+          f"{max(cpu_full - cpu_rig, 0.0) / ticks * 1e6:5.1f} us CPU/tick)")
 
     # the control core, part by part (replayed: same decisions, no simulator in the way)
     inputs = _record_inputs(flight, args.seed, args.physics_hz)
@@ -224,7 +235,7 @@ def main() -> None:
     parts = min((_replay(flight, inputs, timed=True) for _ in range(max(args.repeat, 3))),
                 key=lambda d: d["total"])
     rig_side = _time_rig_side(flight, args.seed, args.physics_hz, n)
-    print(f"  control core per tick (us, {n} ticks replayed, best of {max(args.repeat, 3)}):")
+    print(f"  control core per tick (us CPU, {n} ticks replayed, best of {max(args.repeat, 3)}):")
     for name, sec in parts.items():
         if name != "total":
             print(f"    {name:44s} {sec / n * 1e6:6.1f}")

@@ -51,6 +51,14 @@ RATE_WINDOW_S = 0.5
 #: Least time (s) between two events of the same noisy kind (rejected poses, jumps).
 NOISY_EVENT_PERIOD_S = 1.0
 
+# Enum members are singletons: the hot path compares them by identity (`is`), module aliases
+# save the class attribute look-ups.
+_PREFLIGHT, _TAKEOFF, _APPROACH, _DESCEND = (MissionState.PREFLIGHT, MissionState.TAKEOFF,
+                                             MissionState.APPROACH, MissionState.DESCEND)
+_HOLD, _LANDING_SAFE, _TOUCHDOWN = MissionState.HOLD, MissionState.LANDING_SAFE, MissionState.TOUCHDOWN
+_DONE, _ABORTED = MissionState.DONE, MissionState.ABORTED
+_V_OK, _V_HOLD, _V_LAND, _V_CUT = MocapVerdict.OK, MocapVerdict.HOLD, MocapVerdict.LAND, MocapVerdict.CUT
+
 _ACTIVE = (MissionState.TAKEOFF, MissionState.APPROACH, MissionState.DESCEND, MissionState.HOLD,
            MissionState.LANDING_SAFE)
 
@@ -115,10 +123,12 @@ class Pilot:
         arrivals = self._arrivals.get(sample.body)
         if arrivals is None:
             return
-        est = self.estimator.drone if sample.body == self.estimator.drone_body else self.estimator.pad
+        estimator = self.estimator
+        # the same routing as StateEstimator.on_mocap (both bodies are known here)
+        est = estimator.drone if sample.body == estimator.drone_body else estimator.pad
         jumps = est.stats.jumps
         try:
-            used = self.estimator.on_mocap(sample)
+            used = est.add(sample.pose)
         except PoseRejected as exc:
             self._noisy(sample.received_at, "pose_rejected", f"{sample.body}: {exc}",
                         body=sample.body, count=est.stats.rejected)
@@ -128,8 +138,10 @@ class Pilot:
                         f"{sample.body}: implausible jump of {est.last_jump_m:.2f} m held back",
                         body=sample.body, jump_m=est.last_jump_m, count=est.stats.jumps)
         if used:
-            arrivals.append(sample.pose.t)
-            while arrivals and arrivals[0] < sample.pose.t - RATE_WINDOW_S:
+            t = sample.pose.t
+            arrivals.append(t)
+            oldest = t - RATE_WINDOW_S
+            while arrivals and arrivals[0] < oldest:
                 arrivals.popleft()
 
     def on_telemetry(self, now: float, *, battery_v: float | None = None, link_ok: bool = True) -> None:
@@ -137,7 +149,7 @@ class Pilot:
         if battery_v is not None:
             self._battery_known = True
             if self.battery.update(now, battery_v) and self.state in _ACTIVE \
-                    and self.state != MissionState.LANDING_SAFE:
+                    and self.state is not _LANDING_SAFE:
                 self._start_landing(now, f"battery low: {battery_v:.2f} V below "
                                          f"{self.safety.battery_land_v:.2f} V", "battery_low")
         if not link_ok and not self.link_lost:
@@ -149,10 +161,10 @@ class Pilot:
 
     def request_land(self, now: float, reason: str) -> None:
         """Operator (Ctrl-C) or service asks for a landing now."""
-        if self.state == MissionState.PREFLIGHT:
+        if self.state is _PREFLIGHT:
             self._finish(now, MissionState.ABORTED, f"landing requested before takeoff: {reason}",
                          "aborted")
-        elif self.state in _ACTIVE and self.state != MissionState.LANDING_SAFE:
+        elif self.state in _ACTIVE and self.state is not _LANDING_SAFE:
             self._start_landing(now, f"landing requested: {reason}", "land_requested")
 
     # ------------------------------------------------------------------ helpers
@@ -235,32 +247,32 @@ class Pilot:
         self.drone = self.estimator.drone_estimate(now)
         self.pad = self.estimator.pad_estimate(now)
         setpoint = self._decide(now)
-        stop = self.state in (MissionState.TOUCHDOWN, MissionState.DONE) or (
-            self.state == MissionState.ABORTED and self.mission_start is not None)
+        st = self.state
+        stop = st is _TOUCHDOWN or st is _DONE or (st is _ABORTED and self.mission_start is not None)
         if stop:
             setpoint = None
         if setpoint is not None:
             self.last_setpoint = setpoint
         events, self._pending = self._pending, []
-        return Decision(setpoint, stop, events, self.state)
+        return Decision(setpoint, stop, events, st)
 
     def _decide(self, now: float) -> PositionSetpoint | None:
         st = self.state
-        if st.finished:
+        if st is _DONE or st is _ABORTED:
             return None
-        if st == MissionState.TOUCHDOWN:
+        if st is _TOUCHDOWN:
             if self.touchdown_at is not None and now - self.touchdown_at >= SETTLE_AFTER_CUT_S:
                 done = self.touchdown_where is not None
                 self._finish(now, MissionState.DONE if done else MissionState.ABORTED,
                              "motors off, settled", self.outcome or "landed")
             return None
-        if st == MissionState.PREFLIGHT:
+        if st is _PREFLIGHT:
             return self._preflight(now)
 
         d = self.drone
         age = d.age(now) if d is not None else None
         verdict = mocap_verdict(age, self.safety)
-        if verdict == MocapVerdict.CUT:
+        if verdict is _V_CUT:
             self.outcome = "motors cut: no drone mocap"
             self._emit(now, "mocap_lost", f"no drone pose for {age if age is not None else math.inf:.2f} s "
                        f"(> {self.safety.mocap_cut_after_s} s): motors off", age_s=age)
@@ -269,21 +281,21 @@ class Pilot:
             return None
         # time cap
         if self.mission_start is not None and now - self.mission_start > self.flight.episode_s \
-                and st != MissionState.LANDING_SAFE:
+                and st is not _LANDING_SAFE:
             self._start_landing(now, f"time cap of {self.flight.episode_s:g} s reached", "timeout")
             st = self.state
-        if verdict == MocapVerdict.LAND and st != MissionState.LANDING_SAFE:
+        if verdict is _V_LAND and st is not _LANDING_SAFE:
             self._start_landing(now, f"no drone pose for {age:.2f} s (> {self.safety.mocap_land_after_s} s): "
                                      "landing on the onboard estimate", "mocap_stale_land")
             st = self.state
-        if d is not None and verdict == MocapVerdict.OK and st != MissionState.LANDING_SAFE \
+        if d is not None and verdict is _V_OK and st is not _LANDING_SAFE \
                 and not inside_volume(d.position, self.flight.volume):
             self._start_landing(now, f"drone at {tuple(round(v, 2) for v in d.position)} is outside "
                                      "the flight volume", "outside_volume")
             st = self.state
 
-        if st == MissionState.LANDING_SAFE:
-            if verdict == MocapVerdict.OK:
+        if st is _LANDING_SAFE:
+            if verdict is _V_OK:
                 where = self._touchdown_check(now)
                 if where:
                     self.outcome = self.outcome or f"safety landing on the {where}"
@@ -294,16 +306,16 @@ class Pilot:
                                   self._yaw)
             return self._shape(now, sp)
 
-        if verdict == MocapVerdict.HOLD:
-            if st != MissionState.HOLD:
-                self._resume_state = st if st != MissionState.HOLD else self._resume_state
+        if verdict is _V_HOLD:
+            if st is not _HOLD:
+                self._resume_state = st if st is not _HOLD else self._resume_state
                 self._hold_since = now
                 self._hold_for_fault = False
                 self._emit(now, "mocap_stale_hold", f"no drone pose for {age:.2f} s: holding position",
                            age_s=age)
                 self._set_state(now, MissionState.HOLD, "drone mocap stale")
             return self._hold_setpoint()
-        if st == MissionState.HOLD:
+        if st is _HOLD:
             if self._hold_for_fault:
                 if now - (self._hold_since or now) >= self.safety.controller_fault_hold_s:
                     self._start_landing(now, "controller fault: landing after holding", "fault_land")
@@ -312,7 +324,7 @@ class Pilot:
             self._set_state(now, self._resume_state, "drone mocap back")
             st = self.state
 
-        if st == MissionState.TAKEOFF:
+        if st is _TAKEOFF:
             return self._takeoff(now)
         return self._fly(now)
 
@@ -398,11 +410,11 @@ class Pilot:
         rx, ry = d.position[0] - p.position[0], d.position[1] - p.position[1]
         horiz = math.hypot(rx, ry)
         h = d.position[2] - p.position[2]
-        if self.state == MissionState.APPROACH and horiz < self.pad_half_size_m \
+        if self.state is _APPROACH and horiz < self.pad_half_size_m \
                 and h < self.approach_height_m + 0.05:
             self._set_state(now, MissionState.DESCEND, "over the pad, below the approach height",
                             offset_m=round(horiz, 3), height_m=round(h, 3))
-        elif self.state == MissionState.DESCEND and (horiz > self.pad_half_size_m + 0.1
+        elif self.state is _DESCEND and (horiz > self.pad_half_size_m + 0.1
                                                      or h > self.approach_height_m + 0.15):
             self._set_state(now, MissionState.APPROACH, "off the pad again", offset_m=round(horiz, 3),
                             height_m=round(h, 3))

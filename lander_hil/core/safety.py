@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import enum
 import math
+from math import isfinite, sqrt
 
 from lander_hil.config.flight import SafetyConfig, VolumeConfig
 from lander_hil.core.types import PositionSetpoint, Vec3
@@ -48,8 +49,10 @@ def mocap_verdict(age_s: float | None, cfg: SafetyConfig) -> MocapVerdict:
 def inside_volume(position: Vec3 | tuple[float, float, float], volume: VolumeConfig,
                   margin_m: float = 0.0) -> bool:
     """True if `position` lies within the flight volume grown by `margin_m` on every side."""
-    return all(lo - margin_m <= p <= hi + margin_m
-               for p, lo, hi in zip(position, volume.min_m, volume.max_m))
+    (x0, y0, z0), (x1, y1, z1) = volume.min_m, volume.max_m
+    x, y, z = position
+    return (x0 - margin_m <= x <= x1 + margin_m and y0 - margin_m <= y <= y1 + margin_m
+            and z0 - margin_m <= z <= z1 + margin_m)
 
 
 class SetpointShaper:
@@ -76,24 +79,34 @@ class SetpointShaper:
 
     def shape(self, now: float, sp: PositionSetpoint, reference: Vec3) -> PositionSetpoint:
         """The setpoint to send; raises ValueError for a non-finite setpoint (nothing is sent)."""
-        if not all(math.isfinite(v) for v in (sp.x, sp.y, sp.z, sp.yaw)):
+        x, y, z, yaw = sp.x, sp.y, sp.z, sp.yaw
+        if not (isfinite(x) and isfinite(y) and isfinite(z) and isfinite(yaw)):
             raise ValueError(f"non-finite setpoint ({sp.x}, {sp.y}, {sp.z}, yaw {sp.yaw})")
-        lo, hi = self.volume.min_m, self.volume.max_m
-        target = [min(max(v, a), b) for v, a, b in zip((sp.x, sp.y, sp.z), lo, hi)]
-        if target != [sp.x, sp.y, sp.z]:
+        (lx, ly, lz), (hx, hy, hz) = self.volume.min_m, self.volume.max_m
+        # clamp (the same as min(max(v, lo), hi))
+        tx = lx if lx > x else x
+        tx = hx if hx < tx else tx
+        ty = ly if ly > y else y
+        ty = hy if hy < ty else ty
+        tz = lz if lz > z else z
+        tz = hz if hz < tz else tz
+        if tx != x or ty != y or tz != z:
             self.clamped += 1
         prev = self._last
-        start = (prev.x, prev.y, prev.z) if prev is not None else tuple(
-            min(max(v, a), b) for v, a, b in zip(reference, lo, hi))
+        if prev is not None:
+            sx, sy, sz = prev.x, prev.y, prev.z
+        else:
+            rx, ry, rz = reference
+            sx, sy, sz = min(max(rx, lx), hx), min(max(ry, ly), hy), min(max(rz, lz), hz)
         dt = 0.01 if self._last_t is None else max(now - self._last_t, 0.0)
         step = self.max_speed_mps * dt
-        d = [t - s for t, s in zip(target, start)]
-        dist = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        dx, dy, dz = tx - sx, ty - sy, tz - sz
+        dist = sqrt(dx * dx + dy * dy + dz * dz)
         if dist > step:
             k = step / dist
-            target = [s + k * di for s, di in zip(start, d)]
+            tx, ty, tz = sx + k * dx, sy + k * dy, sz + k * dz
             self.rate_limited += 1
-        out = PositionSetpoint(target[0], target[1], target[2], sp.yaw)
+        out = PositionSetpoint(tx, ty, tz, yaw)
         self._last, self._last_t = out, now
         return out
 
