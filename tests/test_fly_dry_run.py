@@ -4,6 +4,7 @@ an exported policy file must load, fly and be judged."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -50,10 +51,11 @@ def test_spl_with_the_tracker_lands_and_leaves_a_complete_log_and_recording(tmp_
 def test_lmpl_moving_pad_with_the_tracker_lands(tmp_path: Path) -> None:
     run = fly(tmp_path, "--flight", "lmpl", "--controller", "tracker", "--seed", "1")
     _assert_landed(run)
-    pad_x = run.log.column("mocap", "x", where={"body": "pad"})
-    pad_y = run.log.column("mocap", "y", where={"body": "pad"})
-    moved = max(abs(pad_x[-1] - pad_x[0]), abs(pad_y[-1] - pad_y[0]))
-    assert moved > 0.3, "the pad should have moved during an LMPL flight"
+    # the pad really moved (LMPL: 0.2-0.46 m/s with reversals): its path at 10 Hz is long
+    xs = run.log.column("mocap", "x", where={"body": "pad"})[::10]
+    ys = run.log.column("mocap", "y", where={"body": "pad"})[::10]
+    path_m = sum(math.hypot(x1 - x0, y1 - y0) for x0, y0, x1, y1 in zip(xs, ys, xs[1:], ys[1:]))
+    assert path_m > 0.1 * run.log.summary["landing"]["time_to_land_s"], path_m
 
 
 def test_an_exported_policy_file_loads_flies_and_is_judged(tmp_path: Path) -> None:
