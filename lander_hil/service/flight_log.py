@@ -4,11 +4,13 @@ A flight log is one folder (by default `flight_logs/<YYYYmmdd-HHMMSS>-<flight na
 
     meta.json         written first: flight name, command line, software versions, clock origin
     mocap.csv         t, body, x, y, z, qx, qy, qz, qw, received_at, source_time
-    estimate.csv      t, then the drone/pad estimate fields (position m, velocity m/s, ...)
+    estimate.csv      t, drone_/pad_ x y z (m), vx vy vz (m/s), wx wy wz (rad/s), age_s, then
+                      drone_qx..qw, state (mission state), cut (1 = motors off), one row a tick
     observation.csv   t, o0 .. o14   (the normalised observation the controller saw)
     action.csv        t, a0 .. a2    (policy output in [-1, 1]; the tracker logs its velocity command)
     setpoint.csv      t, x, y, z, yaw, stop     (what went to the drone: m, rad, 1 = motors off)
-    telemetry.csv     t, name, value            (onboard log values: pm.vbat, stateEstimate.x, ...)
+    telemetry.csv     t, name, value            (onboard values: battery_v, position.x, supervisor_info ...,
+                                                 a row when a value changes, at most 10 Hz each)
     timing.csv        t, period_s, latency_s, compute_s, drone_age_s, pad_age_s
     events.jsonl      one JSON object a line: {"t", "kind", "reason", "data"} (every decision)
     summary.json      written at the end: outcome, landing metrics, timing figures
