@@ -97,10 +97,10 @@ def _replay(flight, inputs, *, timed: bool) -> dict[str, float]:
         est.drone.add = t_est  # type: ignore[method-assign]
         timers["pad samples"] = t_pad = _Timer(est.pad.add)
         est.pad.add = t_pad  # type: ignore[method-assign]
-        timers["estimates"] = t_de = _Timer(est.drone_estimate)
-        est.drone_estimate = t_de  # type: ignore[method-assign]
-        t_pe = _Timer(est.pad_estimate)
-        est.pad_estimate = t_pe  # type: ignore[method-assign]
+        timers["estimates"] = t_de = _Timer(est.drone.estimate)
+        est.drone.estimate = t_de  # type: ignore[method-assign]
+        t_pe = _Timer(est.pad.estimate)
+        est.pad.estimate = t_pe  # type: ignore[method-assign]
         timers["pad estimate"] = t_pe
         f = ctl.pad_filter
         timers["filter update"] = t_fu = _Timer(f.update)

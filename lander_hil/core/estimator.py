@@ -282,8 +282,8 @@ class BodyEstimator:
             wx, wy, wz = wx + a * (wrx - wx), wy + a * (wry - wy), wz + a * (wrz - wz)
         self._vx, self._vy, self._vz = vx, vy, vz
         self._wx, self._wy, self._wz = wx, wy, wz
-        self._velocity = _vec3(vx, vy, vz)
-        self._omega = _vec3(wx, wy, wz)
+        self._velocity = _new_tuple(Vec3, (vx, vy, vz))
+        self._omega = _new_tuple(Vec3, (wx, wy, wz))
 
     def estimate(self, now: float, kind: type[BodyEstimate] = BodyEstimate) -> BodyEstimate | None:
         """The state at `now` (position extrapolated by the velocity), or None before any pose."""
@@ -296,7 +296,7 @@ class BodyEstimator:
         if lead > 0.0:
             if lead > self.max_extrapolation_s:
                 lead = self.max_extrapolation_s
-            pos = _vec3(p[0] + self._vx * lead, p[1] + self._vy * lead, p[2] + self._vz * lead)
+            pos = _new_tuple(Vec3, (p[0] + self._vx * lead, p[1] + self._vy * lead, p[2] + self._vz * lead))
         else:
             pos = p
         return kind(now, pos, last.orientation, self._velocity, self._omega, lt, self._velocity_valid, p)

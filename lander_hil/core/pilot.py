@@ -225,7 +225,7 @@ class Pilot:
         d, p = self.drone, self.pad
         where = None
         if d is not None:
-            pad_fresh = p is not None and p.age(now) <= self.safety.mocap_land_after_s
+            pad_fresh = p is not None and now - p.sample_t <= self.safety.mocap_land_after_s
             if pad_fresh:
                 rx, ry = d.position[0] - p.position[0], d.position[1] - p.position[1]
                 h = d.position[2] - p.position[2]
@@ -244,8 +244,9 @@ class Pilot:
         """Decide what to send now (call once per control period)."""
         if self._first_tick is None:
             self._first_tick = now
-        self.drone = self.estimator.drone_estimate(now)
-        self.pad = self.estimator.pad_estimate(now)
+        est = self.estimator      # StateEstimator.drone_estimate / pad_estimate, one call less
+        self.drone = est.drone.estimate(now, DroneEstimate)  # type: ignore[assignment]
+        self.pad = est.pad.estimate(now, PadEstimate)  # type: ignore[assignment]
         setpoint = self._decide(now)
         st = self.state
         stop = st is _TOUCHDOWN or st is _DONE or (st is _ABORTED and self.mission_start is not None)
@@ -270,7 +271,7 @@ class Pilot:
             return self._preflight(now)
 
         d = self.drone
-        age = d.age(now) if d is not None else None
+        age = now - d.sample_t if d is not None else None
         verdict = mocap_verdict(age, self.safety)
         if verdict is _V_CUT:
             self.outcome = "motors cut: no drone mocap"
@@ -398,7 +399,7 @@ class Pilot:
             self.outcome = "landed on the pad" if where == "pad" else "missed the pad: on the floor"
             self._cut(now, where, f"touchdown on the {where}: motors off")
             return None
-        pad_age = p.age(now) if p is not None else math.inf
+        pad_age = now - p.sample_t if p is not None else math.inf
         if p is None or pad_age > self.safety.mocap_cut_after_s:
             self._start_landing(now, f"no pad pose for {pad_age:.2f} s: landing where the drone is",
                                 "pad_lost")

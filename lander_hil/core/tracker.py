@@ -52,6 +52,8 @@ FINAL_DESCENT_SPEED_MPS = 0.25
 MAX_FILTER_GAP_S = 0.5
 
 
+_new_tuple = tuple.__new__   # Vec3 without the NamedTuple's Python-level __new__ (hot path)
+
 #: Distinct time steps whose F and Q are kept (mocap stamps repeat a handful of dt values).
 _DT_CACHE_SIZE = 32
 
@@ -139,7 +141,8 @@ class PadTracker:
             raise RuntimeError("PadTracker.predict before the first pad measurement")
         px, py, pz, vx, vy, vz = self._state
         lead = t - self._t
-        return Vec3(px + vx * lead, py + vy * lead, pz + vz * lead), Vec3(vx, vy, vz)
+        return (_new_tuple(Vec3, (px + vx * lead, py + vy * lead, pz + vz * lead)),
+                _new_tuple(Vec3, (vx, vy, vz)))
 
 
 class GuidancePhase:

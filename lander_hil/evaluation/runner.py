@@ -80,17 +80,16 @@ CONTACT_QUERY_MARGIN_M = 0.25
 class TraceRecorder:
     """The simulation's truth at every control tick, for the judge (evaluation/judge.py).
 
-    One flat row of plain floats per tick (time, drone position, velocity, orientation, pad
-    top-face centre and velocity, motors-cut flag, pad contact), turned into the trace's arrays once
-    at the end: no per-tick objects beyond the row itself.
+    Per tick it keeps one row of what the world already holds (the drone's raw pose and velocity
+    tuples, the pad's state, the motors-cut and contact flags) and builds the trace's arrays once
+    at the end: no per-tick arrays or conversions.
     """
 
-    __slots__ = ("world", "_rows", "_half", "_margin")
+    __slots__ = ("world", "_rows", "_margin")
 
     def __init__(self, world: Any) -> None:
         self.world = world
         self._rows: list[tuple] = []
-        self._half = world.pad_half_size_m
         self._margin = world.pad_half_size_m + CONTACT_QUERY_MARGIN_M
 
     def __len__(self) -> int:
@@ -100,19 +99,22 @@ class TraceRecorder:
         world = self.world
         pos, orn, vel, _ = world.drone_raw()
         pad = world.pad_state()
-        pp, pv = pad.position, pad.velocity
+        pp = pad.position
         m = self._margin
         contact = (pos[2] - pp[2] < CONTACT_QUERY_MARGIN_M and abs(pos[0] - pp[0]) < m
                    and abs(pos[1] - pp[1]) < m and world.drone_on_pad())
-        self._rows.append((now, pos[0], pos[1], pos[2], vel[0], vel[1], vel[2],
-                           orn[0], orn[1], orn[2], orn[3], pp[0], pp[1], pp[2], pv[0], pv[1], pv[2],
-                           motors_off, contact))
+        self._rows.append((now, pos, vel, orn, pp, pad.velocity, motors_off, contact))
 
     def trace(self, events: list[dict[str, Any]], mission_start: float | None) -> EpisodeTrace:
-        a = np.array(self._rows, dtype=float).reshape(-1, 19)
-        return EpisodeTrace(a[:, 0].copy(), a[:, 1:4].copy(), a[:, 4:7].copy(), a[:, 7:11].copy(),
-                            a[:, 11:14].copy(), a[:, 14:17].copy(), a[:, 17] > 0.5, a[:, 18] > 0.5,
-                            events, mission_start)
+        rows = self._rows
+        t, dpos, dvel, dq, ppos, pvel, cut, contact = zip(*rows) if rows else ((),) * 8
+
+        def arr(col: tuple, width: int) -> np.ndarray:
+            return np.array(col, dtype=float).reshape(-1, width)
+
+        return EpisodeTrace(np.array(t, dtype=float), arr(dpos, 3), arr(dvel, 3), arr(dq, 4),
+                            arr(ppos, 3), arr(pvel, 3), np.array(cut, dtype=bool),
+                            np.array(contact, dtype=bool), events, mission_start)
 
 
 def run_episode_in_rig(rig: Any, flight: FlightConfig, controller: Controller, *,
