@@ -94,10 +94,15 @@ def test_rewards_stay_in_minus_one_one_per_step() -> None:
 
 
 def test_terminal_rewards_pay_landing_by_precision_and_punish_failure() -> None:
-    centre = terminal_reward("landed", precision_m=0.0, pad_half_size_m=HALF)
-    edge = terminal_reward("landed", precision_m=HALF, pad_half_size_m=HALF)
-    assert centre == P.landed_bonus and edge == pytest.approx(P.landed_bonus / 2)
-    assert terminal_reward("landed", precision_m=0.05, pad_half_size_m=HALF) > edge
+    by_precision = [terminal_reward("landed", precision_m=r, pad_half_size_m=HALF)
+                    for r in (0.0, 0.05, 0.10, 0.15, HALF)]
+    assert by_precision[0] == P.landed_bonus
+    assert by_precision == sorted(by_precision, reverse=True)
+    # steep where it matters: 5 cm better between 0.05 and 0.10 m is worth more than 10 reward
+    assert by_precision[1] - by_precision[2] > 10.0
+    assert by_precision[-1] > P.landed_bonus_min > 0.0
+    linear = RewardParams(landed_bonus=50.0, landing_bonus_shape="linear")
+    assert terminal_reward("landed", precision_m=HALF, pad_half_size_m=HALF, params=linear) == pytest.approx(25.0)
     assert terminal_reward("failed", pad_half_size_m=HALF) == -P.failure_penalty
     assert terminal_reward("timeout", pad_half_size_m=HALF) == 0.0
     # crashing must never be a cheaper way out than hovering far away for a discount horizon

@@ -71,6 +71,15 @@ def test_ppo_run_checkpoints_evaluates_resumes_and_exports(tmp_path: Path) -> No
     assert meta.training.command == "test ppo"
     assert _same_actions(out / "latest.zip", model_pt, "ppo") < 1e-5
 
+    # a fine-tune starts from those weights and its policy file counts the steps of both runs
+    fine = TrainConfig(algo="ppo", steps=128, envs=1, seed=4, out=tmp_path / "fine", init_from=out / "latest.zip",
+                       hyper=SMALL["ppo"], checkpoint_every=10_000, eval_every=10_000, eval_episodes=1,
+                       progress_every_s=3600, command="test fine")
+    train(fine)
+    fine_meta = load_policy(export_checkpoint(fine.out / "latest.zip", tmp_path / "fine.pt")).metadata
+    assert fine_meta.training.steps >= 400 + 128
+    assert "fine-tuned" in fine_meta.training.notes and "test ppo" in fine_meta.training.notes
+
 
 @pytest.mark.parametrize("algo", ["td3", "sac"])
 def test_off_policy_runs_export_the_same_actions(tmp_path: Path, algo: str) -> None:

@@ -21,6 +21,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/<algo>)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from latest.zip")
+    parser.add_argument("--init-from", type=Path, default=None,
+                        help="start this new run from a checkpoint's weights (fine-tuning, e.g. a new reward)")
     parser.add_argument("--checkpoint-every", type=int, default=200_000, help="steps between checkpoints")
     parser.add_argument("--eval-every", type=int, default=250_000, help="steps between evaluations")
     parser.add_argument("--eval-episodes", type=int, default=10, help="evaluation episodes per scenario")
@@ -35,6 +37,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from lander_hil.policy.env import EnvConfig
+    from lander_hil.policy.model_file import PolicyFileError
     from lander_hil.policy.train import TrainConfig, train
 
     try:
@@ -52,12 +55,12 @@ def run(args: argparse.Namespace) -> int:
     try:
         env = EnvConfig(**env_kwargs)
         cfg = TrainConfig(algo=args.algo, steps=args.steps, envs=args.envs, seed=args.seed,
-                          out=args.out or Path("runs") / args.algo, resume=args.resume,
+                          out=args.out or Path("runs") / args.algo, resume=args.resume, init_from=args.init_from,
                           checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
                           eval_episodes=args.eval_episodes, progress_every_s=args.progress_every,
                           hyper=hyper, env=env, command="lander-hil " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
         path = train(cfg)
-    except (ValueError, FileExistsError, FileNotFoundError) as exc:
+    except (ValueError, FileExistsError, FileNotFoundError, PolicyFileError) as exc:
         raise UserError(str(exc)) from None
     print(f"checkpoint: {path}\nexport it with: lander-hil export {path} model.pt")
     return 0

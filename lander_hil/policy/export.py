@@ -161,10 +161,16 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, run_file: str 
         raise ExportError(f"no {RUN_FILE} next to {checkpoint} says which action scale and policy rate the "
                           "policy was trained with; pass --action-scale-m and --control-rate-hz")
     seed = run.get("seed", facts["seed"])
+    init = run.get("init_from") or {}
+    steps = facts["steps"] + int(init.get("steps", 0))
+    auto_notes = f"exported from {checkpoint.name}"
+    if init:
+        auto_notes += (f"; fine-tuned for {facts['steps']} steps from {init.get('checkpoint')} "
+                       f"({init.get('steps')} steps, trained by: {init.get('command')})")
     training = TrainingInfo(algorithm=run.get("algorithm", facts["algorithm"]),
                             command=run.get("command", f"(checkpoint {checkpoint.name})"),
-                            seed=int(seed) if seed is not None else -1, steps=facts["steps"],
-                            notes=notes or f"exported from {checkpoint.name}")
+                            seed=int(seed) if seed is not None else -1, steps=steps,
+                            notes=(notes + "; " if notes else "") + auto_notes)
     meta = PolicyMetadata(action_scale_m=float(scale), control_rate_hz=float(rate), training=training,
                           hidden_sizes=tuple(facts["hidden_sizes"]),
                           output_bound=_ACTOR_PREFIXES[facts["algorithm"]][2])

@@ -25,17 +25,23 @@ distance to the target".  Our reading, with every constant in `RewardParams`:
 
 * Terminal rewards (the paper does not give any; without them a per-step reward <= 0 teaches the
   agent to end episodes early by crashing, and nothing pays for actually landing):
-  a landing judged successful pays ``landed_bonus * (1 - 0.5 * min(1, rho / half_size))``
-  (full at the centre, half at the edge); a crash, a miss, leaving the flight volume or cutting
-  the motors off the pad costs ``failure_penalty``.  Running out of time (20 s) costs nothing more.
+  a landing judged successful pays, by its precision rho (m),
+  ``landed_bonus_min + (landed_bonus - landed_bonus_min) * exp(-rho / landing_precision_scale_m)``
+  (70 at the centre, 50 at 5 cm, 31 at 15 cm, 24 at the edge: steep where the paper's precision
+  figures are, 0.05-0.14 m); a crash, a miss, leaving the flight volume or cutting the motors off
+  the pad costs ``failure_penalty``.  Running out of time (20 s) costs nothing more.
+  (``landing_bonus_shape="linear"``: the first version, ``landed_bonus * (1 - 0.5 * min(1, rho /
+  half_size))``, kept so that runs trained with it resume unchanged.)
 
 Why these numbers: zeta = 1 m^-2 with gamma = -2 makes the reward continuous at R = 2 m
 (tanh(-U(2 m)) = tanh(-2)); alpha = 0.5 s/m lets closing at 1 m/s cancel the pull at 1 m; beta = 1
 is as strong as the pull from 1.4 m away; the speed allowance (0.3 m/s + 0.7 /s * R) lets the drone
 arrive at 0.3-0.35 m/s relative.  The failure penalty (100) is at least what any state can cost
 over a 0.99 discount's horizon (per-step rewards >= -1, sum of 0.99**k = 100), so crashing is never
-a way out of an expensive state; the landing bonus (50 at the centre, 25 at the edge) makes landing
-beat hovering at the target (which costs ~0 per step) and pays for precision.
+a way out of an expensive state; any landing bonus (>= 20) makes landing beat hovering at the
+target (which costs ~0 per step), and its steep part pays for precision: the first run, with the
+linear bonus (50 -> 25 over the whole pad), landed in 100 % of trials after 250k steps but only
+0.08-0.17 m from the centre.
 """
 
 from __future__ import annotations
@@ -63,15 +69,23 @@ class RewardParams:
     delta_s_per_m: float = 1.0           # weight of the excess relative speed
     v_allow0_mps: float = 0.3            # relative speed allowed at the target
     v_allow_per_m: float = 0.7           # extra allowed relative speed per metre of distance (1/s)
-    landed_bonus: float = 50.0
+    landed_bonus: float = 70.0           # a landing at the pad centre
+    landed_bonus_min: float = 20.0       # ... far from it (the limit of the exponential)
+    landing_precision_scale_m: float = 0.1
+    landing_bonus_shape: Literal["exp", "linear"] = "exp"
     failure_penalty: float = 100.0
 
     def __post_init__(self) -> None:
         for name in ("far_distance_m", "near_distance_m", "zeta_per_m2", "below_height_m",
-                     "v_allow0_mps", "landed_bonus", "failure_penalty"):
+                     "v_allow0_mps", "landed_bonus", "landed_bonus_min", "landing_precision_scale_m",
+                     "failure_penalty"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"RewardParams.{name} must be a positive number, got {v!r}")
+        if self.landing_bonus_shape not in ("exp", "linear"):
+            raise ValueError(f"RewardParams.landing_bonus_shape must be 'exp' or 'linear', got {self.landing_bonus_shape!r}")
+        if self.landed_bonus_min > self.landed_bonus:
+            raise ValueError("RewardParams.landed_bonus_min must not exceed landed_bonus")
         if self.near_distance_m >= self.far_distance_m:
             raise ValueError("RewardParams.near_distance_m must be below far_distance_m")
 
@@ -145,7 +159,10 @@ def terminal_reward(outcome: Outcome, *, precision_m: float | None = None, pad_h
     if outcome == "landed":
         if precision_m is None or not math.isfinite(precision_m) or precision_m < 0:
             raise ValueError(f"a landing needs its precision (m, >= 0), got {precision_m!r}")
-        return params.landed_bonus * (1.0 - 0.5 * min(1.0, precision_m / pad_half_size_m))
+        if params.landing_bonus_shape == "linear":
+            return params.landed_bonus * (1.0 - 0.5 * min(1.0, precision_m / pad_half_size_m))
+        spread = params.landed_bonus - params.landed_bonus_min
+        return params.landed_bonus_min + spread * math.exp(-precision_m / params.landing_precision_scale_m)
     if outcome == "failed":
         return -params.failure_penalty
     if outcome == "timeout":

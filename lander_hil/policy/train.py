@@ -58,6 +58,7 @@ class TrainConfig:
     seed: int = 0
     out: Path = Path("runs/ppo")
     resume: bool = False
+    init_from: Path | None = None     # start a new run from these weights (fine-tuning)
     checkpoint_every: int = 200_000
     eval_every: int = 250_000
     eval_episodes: int = 10           # per scenario
@@ -288,13 +289,31 @@ def save_checkpoint(model, cfg: TrainConfig, venv, tag: str | None = None) -> Pa
     return out / "latest.zip"
 
 
-def _write_run_file(cfg: TrainConfig, hyper: dict[str, Any]) -> None:
+def _check_init_from(cfg: TrainConfig) -> dict[str, Any]:
+    """The checkpoint to fine-tune from: same algorithm, and what it was (steps, its run's command)."""
+    from lander_hil.policy.export import find_run_file, network_from_checkpoint
+
+    path = Path(cfg.init_from)  # type: ignore[arg-type]
+    _, facts = network_from_checkpoint(path)
+    if facts["algorithm"] != cfg.algo:
+        raise ValueError(f"--init-from {path} holds a {facts['algorithm']} policy, not {cfg.algo}")
+    info: dict[str, Any] = {"checkpoint": str(path), "steps": facts["steps"]}
+    rf = find_run_file(path)
+    if rf is not None:
+        old = json.loads(rf.read_text())
+        info["command"] = old.get("command")
+        info["steps"] += int(old.get("init_from", {}).get("steps", 0))   # chains of fine-tunes
+    return info
+
+
+def _write_run_file(cfg: TrainConfig, hyper: dict[str, Any], init_info: dict[str, Any] | None = None) -> None:
     import stable_baselines3
     import torch
 
     env = cfg.env.as_dict()
     doc = {"algorithm": cfg.algo, "command": cfg.command, "seed": cfg.seed, "steps_target": cfg.steps,
            "envs": cfg.envs, "hyperparameters": hyper, "env": env,
+           **({"init_from": init_info} if init_info else {}),
            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
            "versions": {"python": platform.python_version(), "torch": torch.__version__,
                         "stable_baselines3": stable_baselines3.__version__}}
@@ -305,6 +324,8 @@ def _write_run_file(cfg: TrainConfig, hyper: dict[str, Any]) -> None:
                                                      "steps_target": cfg.steps}]
         doc["started"] = old.get("started", doc["started"])
         doc["command"] = old.get("command", cfg.command)
+        if "init_from" in old:
+            doc["init_from"] = old["init_from"]
     path.write_text(json.dumps(doc, indent=2, default=str))
 
 
@@ -321,6 +342,9 @@ def train(cfg: TrainConfig) -> Path:
                               "or choose another --out")
     if cfg.resume and not latest.exists():
         raise FileNotFoundError(f"--resume: no {latest} to resume from")
+    if cfg.init_from is not None and cfg.resume:
+        raise ValueError("--init-from starts a new run; --resume continues one: use one of them")
+    init_info = _check_init_from(cfg) if cfg.init_from is not None else None
     out.mkdir(parents=True, exist_ok=True)
     (out / "monitor").mkdir(exist_ok=True)
     hyper = default_hyperparameters(cfg.algo, cfg.envs)
@@ -338,7 +362,7 @@ def train(cfg: TrainConfig) -> Path:
                                "mocap_latency_s": tuple(old["env"]["mocap_latency_s"]),
                                "mocap_drop_probability": tuple(old["env"]["mocap_drop_probability"]),
                                "reward": _reward_from(old["env"]["reward"])})
-    _write_run_file(cfg, hyper)
+    _write_run_file(cfg, hyper, init_info)
     monitor_dir = out / "monitor"
     venv = _build_vec_env(cfg, monitor_dir)
     if cfg.algo == "ppo" and hyper.get("normalize_reward"):
@@ -353,6 +377,9 @@ def train(cfg: TrainConfig) -> Path:
         log.info("resuming %s at %d steps from %s", cfg.algo, model.num_timesteps, latest)
     else:
         model = _build_model(cfg, venv, hyper)
+        if cfg.init_from is not None:
+            model.set_parameters(str(cfg.init_from), exact_match=True, device="cpu")
+            log.info("initialised from %s (%d steps)", cfg.init_from, init_info["steps"])
     done = int(model.num_timesteps)
     remaining = cfg.steps - done
     callback = _RunCallback(cfg, venv, done)
@@ -383,6 +410,9 @@ def _sigterm_as_interrupt(signum: int, frame: object) -> None:
 
 
 def _reward_from(doc: dict[str, Any]):
+    """RewardParams of a run.json; a run from before the exponential landing bonus keeps its linear one."""
     from lander_hil.policy.reward import RewardParams
 
+    doc = dict(doc)
+    doc.setdefault("landing_bonus_shape", "linear")
     return RewardParams(**doc)
