@@ -27,8 +27,8 @@ distance to the target".  Our reading, with every constant in `RewardParams`:
   agent to end episodes early by crashing, and nothing pays for actually landing):
   a landing judged successful pays, by its precision rho (m),
   ``landed_bonus_min + (landed_bonus - landed_bonus_min) * exp(-rho / landing_precision_scale_m)``
-  (70 at the centre, 50 at 5 cm, 31 at 15 cm, 24 at the edge: steep where the paper's precision
-  figures are, 0.05-0.14 m); a crash, a miss, leaving the flight volume or cutting the motors off
+  (70 at the centre, 61 at 1 cm, 38 at 5 cm, 27 at 10 cm, 20 at the edge: steep over the first
+  centimetres, where the EKF-PID tracker lands, 0.01-0.06 m, and the paper's 0.05-0.14 m); a crash, a miss, leaving the flight volume or cutting the motors off
   the pad costs ``failure_penalty``.  Running out of time (20 s) costs nothing more.
   (``landing_bonus_shape="linear"``: the first version, ``landed_bonus * (1 - 0.5 * min(1, rho /
   half_size))``, kept so that runs trained with it resume unchanged.)
@@ -41,7 +41,7 @@ over a 0.99 discount's horizon (per-step rewards >= -1, sum of 0.99**k = 100), s
 a way out of an expensive state; any landing bonus (>= 20) makes landing beat hovering at the
 target (which costs ~0 per step), and its steep part pays for precision: the first run, with the
 linear bonus (50 -> 25 over the whole pad), landed in 100 % of trials after 250k steps but only
-0.08-0.17 m from the centre.
+0.08-0.17 m from the centre (the tracker: 0.01-0.06 m).
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ class RewardParams:
     v_allow_per_m: float = 0.7           # extra allowed relative speed per metre of distance (1/s)
     landed_bonus: float = 70.0           # a landing at the pad centre
     landed_bonus_min: float = 20.0       # ... far from it (the limit of the exponential)
-    landing_precision_scale_m: float = 0.1
+    landing_precision_scale_m: float = 0.05
     landing_bonus_shape: Literal["exp", "linear"] = "exp"
     failure_penalty: float = 100.0
 
