@@ -98,6 +98,11 @@ class Pilot:
         self._landing_started = 0.0
         self._yaw = 0.0
         self._arrivals = {flight.mocap.drone_body: deque(), flight.mocap.pad_body: deque()}
+        # body name -> (its estimator, its arrival times); the drone wins if both names are equal,
+        # as in StateEstimator.on_mocap
+        self._route = {flight.mocap.pad_body: (self.estimator.pad, self._arrivals[flight.mocap.pad_body]),
+                       flight.mocap.drone_body: (self.estimator.drone,
+                                                 self._arrivals[flight.mocap.drone_body])}
         self._noisy_last: dict[str, float] = {}
         self._battery_known = False
         self.link_lost = False
@@ -120,20 +125,19 @@ class Pilot:
 
     def on_mocap(self, sample: MocapSample) -> None:
         """Feed one mocap sample (any body; unknown bodies are ignored)."""
-        arrivals = self._arrivals.get(sample.body)
-        if arrivals is None:
+        route = self._route.get(sample.body)
+        if route is None:
             return
-        estimator = self.estimator
-        # the same routing as StateEstimator.on_mocap (both bodies are known here)
-        est = estimator.drone if sample.body == estimator.drone_body else estimator.pad
-        jumps = est.stats.jumps
+        est, arrivals = route        # the same routing as StateEstimator.on_mocap
+        stats = est.stats
+        jumps = stats.jumps
         try:
             used = est.add(sample.pose)
         except PoseRejected as exc:
             self._noisy(sample.received_at, "pose_rejected", f"{sample.body}: {exc}",
                         body=sample.body, count=est.stats.rejected)
             return
-        if est.stats.jumps != jumps:
+        if stats.jumps != jumps:
             self._noisy(sample.received_at, "pose_jump",
                         f"{sample.body}: implausible jump of {est.last_jump_m:.2f} m held back",
                         body=sample.body, jump_m=est.last_jump_m, count=est.stats.jumps)
@@ -225,16 +229,19 @@ class Pilot:
         d, p = self.drone, self.pad
         where = None
         if d is not None:
+            dx, dy, dz = d.position
+            dvz = d.velocity[2]
             pad_fresh = p is not None and now - p.sample_t <= self.safety.mocap_land_after_s
             if pad_fresh:
-                rx, ry = d.position[0] - p.position[0], d.position[1] - p.position[1]
-                h = d.position[2] - p.position[2]
+                px, py, pz = p.position
+                rx, ry = dx - px, dy - py
+                h = dz - pz
                 inner = self.pad_half_size_m - TOUCHDOWN_EDGE_MARGIN_M
                 if (abs(rx) <= inner and abs(ry) <= inner and -0.05 < h < self.touchdown_height_m
-                        and abs(d.velocity[2] - p.velocity[2]) < TOUCHDOWN_MAX_REL_VZ_MPS):
+                        and abs(dvz - p.velocity[2]) < TOUCHDOWN_MAX_REL_VZ_MPS):
                     where = "pad"
-            if where is None and d.position[2] < max(self.touchdown_height_m, FLOOR_DETECT_HEIGHT_M) \
-                    and abs(d.velocity[2]) < TOUCHDOWN_MAX_REL_VZ_MPS:
+            if where is None and dz < max(self.touchdown_height_m, FLOOR_DETECT_HEIGHT_M) \
+                    and abs(dvz) < TOUCHDOWN_MAX_REL_VZ_MPS:
                 where = "floor"
         self._touch_count = self._touch_count + 1 if where else 0
         return where if self._touch_count >= TOUCHDOWN_CONFIRM_TICKS else None
@@ -408,9 +415,9 @@ class Pilot:
             self._noisy(now, "pad_stale_hold", f"no pad pose for {pad_age:.2f} s: holding")
             return self._hold_setpoint()
         # geometry label: approach vs descend (for the log; control is the controller's)
-        rx, ry = d.position[0] - p.position[0], d.position[1] - p.position[1]
-        horiz = math.hypot(rx, ry)
-        h = d.position[2] - p.position[2]
+        (dx, dy, dz), (px, py, pz) = d.position, p.position
+        horiz = math.hypot(dx - px, dy - py)
+        h = dz - pz
         if self.state is _APPROACH and horiz < self.pad_half_size_m \
                 and h < self.approach_height_m + 0.05:
             self._set_state(now, MissionState.DESCEND, "over the pad, below the approach height",

@@ -24,6 +24,7 @@ import numpy as np
 
 from lander_hil.config.flight import FlightConfig
 from lander_hil.core.controllers import Controller, PolicyController, TrackerController
+from lander_hil.core.events import MissionState
 from lander_hil.core.pilot import SETTLE_AFTER_CUT_S, Pilot
 from lander_hil.evaluation.judge import EpisodeTrace, LandingResult, WorldFacts, judge_episode
 
@@ -129,7 +130,8 @@ def run_episode_in_rig(rig: Any, flight: FlightConfig, controller: Controller, *
     on_mocap, tick, record = pilot.on_mocap, pilot.tick, recorder.record
     motors_off = False
     ticks = 0
-    while not pilot.state.finished and rig.t < t_end:
+    finished = (MissionState.DONE, MissionState.ABORTED)   # MissionState.finished, by identity
+    while pilot.state not in finished and rig.t < t_end:
         for sample in rig.advance(period):
             on_mocap(sample)
         now = rig.t
