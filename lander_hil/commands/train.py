@@ -17,7 +17,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--algo", choices=("td3", "sac", "ppo"), default="ppo",
                         help="td3: the paper's settings (slow here, ~80 steps/s); ppo: the default (fast)")
     parser.add_argument("--steps", type=int, default=10_000_000, help="total env steps of the run")
-    parser.add_argument("--envs", type=int, default=4, help="parallel env processes")
+    parser.add_argument("--envs", type=int, default=None,
+                        help="parallel env processes (default: 1 for td3 = the paper's one gradient step per "
+                             "env step, 4 for sac and ppo)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/<algo>)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from latest.zip")
@@ -54,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
         env_kwargs["policy_rate_hz"] = args.policy_rate_hz
     try:
         env = EnvConfig(**env_kwargs)
-        cfg = TrainConfig(algo=args.algo, steps=args.steps, envs=args.envs, seed=args.seed,
+        cfg = TrainConfig(algo=args.algo, steps=args.steps,
+                          envs=args.envs if args.envs is not None else (1 if args.algo == "td3" else 4), seed=args.seed,
                           out=args.out or Path("runs") / args.algo, resume=args.resume, init_from=args.init_from,
                           checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
                           eval_episodes=args.eval_episodes, progress_every_s=args.progress_every,
