@@ -6,17 +6,23 @@ Prints, in one run on one core (500 Hz physics, 100 Hz control by default):
   (pybullet plus the world's own force model);
 * sim rig only: `SimRig.advance` with the firmware emulator and mocap, no ground station;
 * full loop: SimRig + Pilot (estimator, EKF-PID tracker, touchdown, safety) exactly as
-  `lander-hil eval` runs it, and what that costs per control tick;
+  `lander-hil eval` runs it, and what that costs per control tick; then the same loop with a timer
+  around `SimRig.advance`, splitting each tick into the simulator's share (higher than the rig
+  alone: the two share the CPU caches) and the ground station's, against the 60x budget;
 * the control core's cost per tick, part by part (us per 100 Hz tick): the mocap samples of the
   full-loop episode are replayed through a fresh Pilot (sans-I/O, so it takes exactly the same
   decisions) with a timer around each part -- estimator (samples in, estimates out), the tracker's
   Kalman filter (filterpy), the landing guidance, the rest of the Pilot (mission, touchdown,
   safety, events) -- and the runner's trace recording and the firmware commands are timed on the
   rig.  Timers cost a little themselves; the un-instrumented replay total is printed beside them.
+  A replay runs with warm caches, so its parts add up to less than the loop's ground station.
+
+Real-time factors are given from wall time and from the thread's CPU time; on a shared machine
+the CPU figures are the steadier ones (per-part figures are CPU time only).
 
 Usage::
 
-    python tools/bench_sim.py [--scenario lmpl] [--seed 0] [--repeat 3] [--profile]
+    python tools/bench_sim.py [--scenario lmpl] [--seed 0] [--repeat 5] [--profile]
 
 `--profile` runs the full loop under cProfile and prints where the time goes.
 """
@@ -196,6 +202,20 @@ def main() -> None:
             best_full, sim_s, ticks = dt, ep.sim_time_s, ep.ticks
     steps = int(round(sim_s * args.physics_hz))
 
+    # the same loop again with a CPU timer around rig.advance: what the simulator costs inside the
+    # loop (more than alone: the two share the caches) and what the rest (ground station) costs
+    split_sim = split_rest = float("inf")
+    for _ in range(args.repeat):
+        rig = SimRig(flight, args.seed, physics_hz=args.physics_hz, airborne_start=True)
+        timed_advance = _Timer(rig.advance)
+        rig.advance = timed_advance  # type: ignore[method-assign]
+        c0 = cpu()
+        ep = run_episode_in_rig(rig, flight, make_controller("tracker", flight, None))
+        dc = cpu() - c0
+        rig.close()
+        if dc - timed_advance.total < split_rest:
+            split_sim, split_rest = timed_advance.total / ep.ticks, (dc - timed_advance.total) / ep.ticks
+
     best_rig = cpu_rig = float("inf")
     for _ in range(args.repeat):
         rig = SimRig(flight, args.seed, physics_hz=args.physics_hz, airborne_start=True)
@@ -225,8 +245,12 @@ def main() -> None:
     print(f"  SimRig (firmware + mocap): {best_rig:7.3f} s wall  {sim_s / best_rig:5.0f}x real time "
           f"({sim_s / cpu_rig:4.0f}x CPU)  ({cpu_rig / ticks * 1e6:5.1f} us CPU/tick)")
     print(f"  full loop (+ Pilot)      : {best_full:7.3f} s wall  {sim_s / best_full:5.0f}x real time "
-          f"({sim_s / cpu_full:4.0f}x CPU)  (ground station "
-          f"{max(cpu_full - cpu_rig, 0.0) / ticks * 1e6:5.1f} us CPU/tick)")
+          f"({sim_s / cpu_full:4.0f}x CPU)  ({cpu_full / ticks * 1e6:5.1f} us CPU/tick)")
+    period_us = 1e6 / flight.control_rate_hz
+    print(f"    in the loop: simulator {split_sim * 1e6:5.1f} us CPU/tick, ground station (Pilot, "
+          f"trace, commands) {split_rest * 1e6:5.1f} us CPU/tick; 60x real time needs <= "
+          f"{period_us / 60:5.1f} us/tick in all, so <= {period_us / 60 - split_sim * 1e6:5.1f} us "
+          "for the ground station with this simulator")
 
     # the control core, part by part (replayed: same decisions, no simulator in the way)
     inputs = _record_inputs(flight, args.seed, args.physics_hz)

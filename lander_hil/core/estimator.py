@@ -110,12 +110,9 @@ def rotation_vector_between(q_from: Quat, q_to: Quat) -> Vec3:
     return Vec3(qx * k, qy * k, qz * k)
 
 
+#: Vec3(x, y, z) as ``_new_tuple(Vec3, (x, y, z))``: without the NamedTuple's Python-level
+#: __new__ (hot path; the same object).
 _new_tuple = tuple.__new__
-
-
-def _vec3(x: float, y: float, z: float) -> Vec3:
-    """Vec3(x, y, z) without the NamedTuple's Python-level __new__ (hot path)."""
-    return _new_tuple(Vec3, (x, y, z))
 
 
 class BodyEstimator:
