@@ -153,11 +153,11 @@ def _time_rig_side(flight, seed: int, physics_hz: float, ticks: int) -> dict[str
     """Seconds for `ticks` trace records and firmware commands on a hovering rig (per-tick costs)."""
     rig = SimRig(flight, seed, physics_hz=physics_hz, airborne_start=True)
     rig.advance(0.1)
-    rec = runner.TraceRecorder(rig.world)
     fw = rig.firmware
     pc = _cpu
     best_rec = best_cmd = float("inf")
     for _ in range(5):
+        rec = runner.TraceRecorder(rig.world)
         t0 = pc()
         for _ in range(ticks):
             rec.record(rig.t, False)
@@ -168,7 +168,7 @@ def _time_rig_side(flight, seed: int, physics_hz: float, ticks: int) -> dict[str
             if i % TELEMETRY_EVERY == 0:
                 fw.log_value("pm.vbat")
         best_cmd = min(best_cmd, pc() - t0)
-    # the trace's arrays once at the end of the episode
+    # the trace's arrays once at the end of the episode (one episode's rows)
     t0 = pc()
     rec.trace([], None)
     t_arrays = pc() - t0
