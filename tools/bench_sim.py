@@ -213,7 +213,7 @@ def main() -> None:
         ep = run_episode_in_rig(rig, flight, make_controller("tracker", flight, None))
         dc = cpu() - c0
         rig.close()
-        if dc - timed_advance.total < split_rest:
+        if dc / ep.ticks < split_sim + split_rest:   # the least-disturbed run, both parts from it
             split_sim, split_rest = timed_advance.total / ep.ticks, (dc - timed_advance.total) / ep.ticks
 
     best_rig = cpu_rig = float("inf")
