@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from math import atan2, isfinite, sqrt
+from math import dist as _dist
 from dataclasses import dataclass
 
 from lander_hil.core.types import (IDENTITY_QUAT, MocapSample, Pose, PoseRejected, Quat, Vec3,
@@ -163,11 +165,11 @@ class BodyEstimator:
         """
         p, q, t = pose.position, pose.orientation, pose.t
         # a sum of finite numbers is finite unless it overflows: only then look value by value
-        if not math.isfinite(p[0] + p[1] + p[2] + q[0] + q[1] + q[2] + q[3] + t) and (
-                not pose.is_finite() or not math.isfinite(t)):
+        if not isfinite(p[0] + p[1] + p[2] + q[0] + q[1] + q[2] + q[3] + t) and (
+                not pose.is_finite() or not isfinite(t)):
             self.stats.rejected += 1
             raise PoseRejected(f"non-finite pose at t={pose.t}: {pose.position} {pose.orientation}")
-        qn = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        qn = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
         if qn < 1e-6:
             self.stats.rejected += 1
             raise PoseRejected(f"zero-norm quaternion at t={pose.t}: {tuple(q)}")
@@ -191,7 +193,7 @@ class BodyEstimator:
                 self._pending_jump.clear()
                 self._clear_rates()
             else:
-                dist = math.dist(p, last.position)
+                dist = _dist(p, last.position)
                 if dist > self.max_speed_mps * dt + 0.02:
                     return self._held_jump(pose, dist)
         if self._pending_jump:
@@ -261,11 +263,11 @@ class BodyEstimator:
         qw = aw * bw - ax * bx - ay * by - az * bz
         if qw < 0.0:  # q and -q are the same rotation: take the short way round
             qx, qy, qz, qw = -qx, -qy, -qz, -qw
-        sn = math.sqrt(qx * qx + qy * qy + qz * qz)
+        sn = sqrt(qx * qx + qy * qy + qz * qz)
         if sn < 1e-12:
             wrx = wry = wrz = 0.0 / span
         else:
-            k = 2.0 * math.atan2(sn, qw) / sn
+            k = 2.0 * atan2(sn, qw) / sn
             wrx, wry, wrz = qx * k / span, qy * k / span, qz * k / span
         if not self._velocity_valid:
             vx, vy, vz, wx, wy, wz = vrx, vry, vrz, wrx, wry, wrz

@@ -35,15 +35,18 @@ class MocapVerdict(str, enum.Enum):
     CUT = "cut"
 
 
+_OK, _HOLD, _LAND, _CUT = MocapVerdict.OK, MocapVerdict.HOLD, MocapVerdict.LAND, MocapVerdict.CUT
+
+
 def mocap_verdict(age_s: float | None, cfg: SafetyConfig) -> MocapVerdict:
     """What the age (s) of the drone's newest mocap pose calls for; None = never seen (CUT)."""
-    if age_s is None or not math.isfinite(age_s) or age_s > cfg.mocap_cut_after_s:
-        return MocapVerdict.CUT
+    if age_s is None or not isfinite(age_s) or age_s > cfg.mocap_cut_after_s:
+        return _CUT
     if age_s > cfg.mocap_land_after_s:
-        return MocapVerdict.LAND
+        return _LAND
     if age_s > cfg.mocap_hold_after_s:
-        return MocapVerdict.HOLD
-    return MocapVerdict.OK
+        return _HOLD
+    return _OK
 
 
 def inside_volume(position: Vec3 | tuple[float, float, float], volume: VolumeConfig,

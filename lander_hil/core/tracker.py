@@ -133,7 +133,8 @@ class PadTracker:
         kf.update(z, H=self._H)
         self._t = t
         self.updates += 1
-        self._keep_state()
+        (px, py, pz), (vx, vy, vz) = kf.x.tolist()      # _keep_state, inlined (hot path)
+        self._state = (px, py, pz, vx, vy, vz)
 
     def predict(self, t: float) -> tuple[Vec3, Vec3]:
         """Predicted pad position (m) and velocity (m/s) at time `t` (constant velocity)."""
@@ -183,12 +184,13 @@ class LandingGuidance:
         lead = cfg.lead_time_s
         ff = 1.0 / self.position_kp
         # where the pad will be, plus the onboard loop's lag compensation
-        px = pad_position[0] + pad_velocity[0] * lead
-        py = pad_position[1] + pad_velocity[1] * lead
-        pz = pad_position[2] + pad_velocity[2] * lead
-        ex, ey = px - drone.position[0], py - drone.position[1]
-        err = math.hypot(ex, ey)
-        height = drone.position[2] - pad_position[2]
+        (ppx, ppy, ppz), (pvx, pvy, pvz) = pad_position, pad_velocity
+        px = ppx + pvx * lead
+        py = ppy + pvy * lead
+        pz = ppz + pvz * lead
+        dx, dy, dz = drone.position
+        err = math.hypot(px - dx, py - dy)
+        height = dz - ppz
         if s.height_sp_m is None:
             s.height_sp_m = max(min(height, 2.0 * cfg.approach_height_m + 1.0), cfg.approach_height_m)
         r = cfg.capture_radius_m
@@ -220,5 +222,4 @@ class LandingGuidance:
         else:
             h = max(h, FINAL_HEIGHT_M * 0.5)
         s.height_sp_m = h
-        return PositionSetpoint(px + pad_velocity[0] * ff, py + pad_velocity[1] * ff,
-                                pz + pad_velocity[2] * ff + h, yaw_rad)
+        return PositionSetpoint(px + pvx * ff, py + pvy * ff, pz + pvz * ff + h, yaw_rad)
