@@ -145,8 +145,7 @@ def main() -> int:
                       f"over {(rss[-1][0] - 30.0) / 60:.1f} min")
                 half = [k for t, k in rss if t >= rss[-1][0] / 2]
                 print(f"  RSS growth over the second half of the soak: {(half[-1] - half[0]) / 1024:+.1f} MiB "
-                      f"(rerun's and the allocator's warm-up settle within minutes; the judge's trace "
-                      f"grows ~0.9 MiB/min up to the 600 s time cap)")
+                      f"(of it, the judge's trace: ~0.9 MiB/min, bounded by the 600 s time cap)")
             return 0
         for seed in range(args.flights):
             summary, _, _ = run_flight(work, args.flight, args.controller, seed, 120)
