@@ -31,9 +31,6 @@ def _after_state(state: str, action):  # noqa: ANN001, ANN202
     return hook
 
 
-@pytest.mark.xfail(strict=False, reason="the simulator's VRPN server re-sends the last drone pose during a "
-                   "mocap dropout (RealTimeSimulator._latest_poses), so the ground station never sees the "
-                   "mocap go stale; needs the sim to publish only fresh poses")
 def test_mocap_lost_holds_then_lands_then_cuts_the_motors(tmp_path: Path) -> None:
     # the drone's pose vanishes 4.5 s into the simulation for 6 s: longer than every threshold
     flight = write_flight(tmp_path, "dropout", mocap={"dropouts": [[4.5, 6.0]]})

@@ -115,11 +115,20 @@ class RealTimeSimulator:
         self.crazyflie = SimulatedCrazyflie(rig.firmware)
         self.crtp = CrtpUdpServer(self.crazyflie, lambda: self.rig.t, host=host, port=crtp_port,
                                   announce=self._announce)
-        self._latest_poses: dict[str, Pose] = {}
-        self.vrpn = vrpn_factory(lambda: dict(self._latest_poses)) if vrpn_factory else None
+        self._new_poses: dict[str, Pose] = {}
+        self.vrpn = vrpn_factory(self._take_new_poses) if vrpn_factory else None
         self._stop = asyncio.Event()
         self.behind_events = 0
         self.after_advance: list[Callable[[], None]] = []     # hooks for benchmarks
+
+    def _take_new_poses(self) -> dict[str, Pose]:
+        """The poses captured since the last VRPN cycle, each body's newest, then forgotten.
+
+        A real mocap system sends nothing for a body it cannot see; re-sending the last pose would
+        hide a dropout from the ground station (it would fly on a frozen, "fresh" pose).
+        """
+        fresh, self._new_poses = self._new_poses, {}
+        return fresh
 
     async def start(self) -> None:
         await self.crtp.start()
@@ -149,7 +158,7 @@ class RealTimeSimulator:
                 steps = int(min(lag, self.MAX_CATCH_UP_S) / dt + 1e-9)
                 if steps > 0:
                     for sample in self.rig.advance(steps * dt):
-                        self._latest_poses[sample.body] = sample.pose
+                        self._new_poses[sample.body] = sample.pose
                     for hook in self.after_advance:
                         hook()
                 self.crtp.flush_logs()
