@@ -106,7 +106,10 @@ def test_terminal_rewards_pay_landing_by_precision_and_punish_failure() -> None:
     assert terminal_reward("failed", pad_half_size_m=HALF) == -P.failure_penalty
     assert terminal_reward("timeout", pad_half_size_m=HALF) == 0.0
     # crashing must never be a cheaper way out than hovering far away for a discount horizon
-    assert P.failure_penalty >= 1.0 / (1.0 - 0.99)
+    from lander_hil.policy.train import default_hyperparameters
+
+    for algo in ("ppo", "sac", "td3"):
+        assert P.failure_penalty >= 1.0 / (1.0 - default_hyperparameters(algo, 4)["gamma"])
 
 
 def test_bad_input_names_the_problem() -> None:

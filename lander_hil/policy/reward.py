@@ -36,9 +36,9 @@ distance to the target".  Our reading, with every constant in `RewardParams`:
 Why these numbers: zeta = 1 m^-2 with gamma = -2 makes the reward continuous at R = 2 m
 (tanh(-U(2 m)) = tanh(-2)); alpha = 0.5 s/m lets closing at 1 m/s cancel the pull at 1 m; beta = 1
 is as strong as the pull from 1.4 m away; the speed allowance (0.3 m/s + 0.7 /s * R) lets the drone
-arrive at 0.3-0.35 m/s relative.  The failure penalty (100) is at least what any state can cost
-over a 0.99 discount's horizon (per-step rewards >= -1, sum of 0.99**k = 100), so crashing is never
-a way out of an expensive state; any landing bonus (>= 20) makes landing beat hovering at the
+arrive at 0.3-0.35 m/s relative.  The failure penalty (200) is at least what any state can cost
+over the discount's horizon (per-step rewards >= -1; PPO's 0.995 per 40 ms step: sum of 0.995**k =
+200), so crashing is never a way out of an expensive state; any landing bonus (>= 20) makes landing beat hovering at the
 target (which costs ~0 per step), and its steep part pays for precision: the first run, with the
 linear bonus (50 -> 25 over the whole pad), landed in 100 % of trials after 250k steps but only
 0.08-0.17 m from the centre (the tracker: 0.01-0.06 m).
@@ -73,7 +73,7 @@ class RewardParams:
     landed_bonus_min: float = 20.0       # ... far from it (the limit of the exponential)
     landing_precision_scale_m: float = 0.05
     landing_bonus_shape: Literal["exp", "linear"] = "exp"
-    failure_penalty: float = 100.0
+    failure_penalty: float = 200.0
 
     def __post_init__(self) -> None:
         for name in ("far_distance_m", "near_distance_m", "zeta_per_m2", "below_height_m",

@@ -19,7 +19,10 @@ Why the PPO settings: the actor is the paper's network (exported); the critic is
 (256-256) because it is never exported and its size costs update time; 5 epochs over 2048-sample
 rollouts; the reward is normalised (VecNormalize, reward only: the observation is already the
 paper's normalised one, and must stay exactly that for the exported policy); initial action
-std 0.37 (log std -1), i.e. setpoint noise of about +-0.18 m at the 0.5 m action scale.
+std 0.37 (log std -1), i.e. setpoint noise of about +-0.18 m at the 0.5 m action scale; discount
+0.995 per 40 ms step (a 8 s horizon): at 0.99 a second's delay costs 22 % of the landing bonus, and
+the first runs landed in 2 s but 2-5 cm off the centre, less precisely than the tracker, which
+takes 3.5 s.
 """
 
 from __future__ import annotations
@@ -87,7 +90,7 @@ def default_hyperparameters(algo: str, n_envs: int) -> dict[str, Any]:
         return {"learning_rate": 3e-4, "buffer_size": 1_000_000, "learning_starts": 10_000, "batch_size": 256,
                 "gamma": 0.99, "train_freq": 8, "gradient_steps": 2, "net_arch": PAPER_NET}
     return {"learning_rate": 3e-4, "n_steps": max(64, 2048 // n_envs), "batch_size": 256, "n_epochs": 5,
-            "gamma": 0.99, "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0, "max_grad_norm": 0.5,
+            "gamma": 0.995, "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0, "max_grad_norm": 0.5,
             "log_std_init": -1.0, "net_arch": {"pi": PAPER_NET, "vf": [256, 256]}, "normalize_reward": True}
 
 
