@@ -99,12 +99,11 @@ class TraceRecorder:
     def record(self, now: float, motors_off: bool) -> None:
         world = self.world
         pos, orn, vel, _ = world.drone_raw()
-        pad = world.pad_state()
-        pp = pad.position
+        pp, pv = world.pad_raw()
         m = self._margin
         contact = (pos[2] - pp[2] < CONTACT_QUERY_MARGIN_M and abs(pos[0] - pp[0]) < m
                    and abs(pos[1] - pp[1]) < m and world.drone_on_pad())
-        self._rows.append((now, pos, vel, orn, pp, pad.velocity, motors_off, contact))
+        self._rows.append((now, pos, vel, orn, pp, pv, motors_off, contact))
 
     def trace(self, events: list[dict[str, Any]], mission_start: float | None) -> EpisodeTrace:
         rows = self._rows

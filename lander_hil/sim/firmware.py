@@ -118,6 +118,8 @@ LIPO_OCV = ((0.0, 3.0), (0.05, 3.45), (0.15, 3.62), (0.3, 3.72), (0.5, 3.82), (0
 
 
 _RAD2DEG = 180.0 / math.pi
+_POSITION_PERIOD_S = 1.0 / POSITION_RATE_HZ
+_ATTITUDE_PERIOD_S = 1.0 / ATTITUDE_RATE_HZ
 _atan2, _asin = math.atan2, math.asin
 
 
@@ -576,10 +578,12 @@ class FirmwareEmulator:
         pp, pv, vv = self._cov_xy
         s = pp + r
         kp, kv = pp / s, pv / s
-        for i, m in ((0, x), (1, y)):
-            innov = m - p[i]
-            p[i] += kp * innov
-            v[i] += kv * innov
+        innov = x - p[0]
+        p[0] += kp * innov
+        v[0] += kv * innov
+        innov = y - p[1]
+        p[1] += kp * innov
+        v[1] += kv * innov
         self._cov_xy = [(1.0 - kp) * pp, (1.0 - kp) * pv, vv - kv * pv]
         pp, pv, vv = self._cov_z
         s = pp + r
@@ -599,21 +603,23 @@ class FirmwareEmulator:
                    vel: tuple[float, float, float], avel: tuple[float, float, float]) -> tuple[int, int, int, int]:
         """`update` with plain tuples (the rig's hot path: no RigidState built per step)."""
         self._now = now
-        if self._next_pos_t is None:
-            self._next_pos_t = now
+        next_pos_t = self._next_pos_t
+        if next_pos_t is None:
+            next_pos_t = self._next_pos_t = now
             self._next_att_t = now
-        if now >= self._next_pos_t - 1e-9:
-            self._next_pos_t += 1.0 / POSITION_RATE_HZ
-            if self._next_pos_t < now:
-                self._next_pos_t = now + 1.0 / POSITION_RATE_HZ
+        if now >= next_pos_t - 1e-9:
+            next_pos_t += _POSITION_PERIOD_S
+            self._next_pos_t = now + _POSITION_PERIOD_S if next_pos_t < now else next_pos_t
             self._position_tick(now, pos, orn, vel)
-        if now >= self._next_att_t - 1e-9:
-            self._next_att_t += 1.0 / ATTITUDE_RATE_HZ
-            if self._next_att_t < now:  # physics slower than 500 Hz: one attitude step per physics step
-                self._next_att_t = now + 1.0 / ATTITUDE_RATE_HZ
-                self._att_dt = max(1.0 / ATTITUDE_RATE_HZ, now - self._last_att_now)
+        next_att_t = self._next_att_t
+        if now >= next_att_t - 1e-9:
+            next_att_t += _ATTITUDE_PERIOD_S
+            if next_att_t < now:  # physics slower than 500 Hz: one attitude step per physics step
+                self._next_att_t = now + _ATTITUDE_PERIOD_S
+                self._att_dt = max(_ATTITUDE_PERIOD_S, now - self._last_att_now)
             else:
-                self._att_dt = 1.0 / ATTITUDE_RATE_HZ
+                self._next_att_t = next_att_t
+                self._att_dt = _ATTITUDE_PERIOD_S
             self._last_att_now = now
             self._attitude_tick(orn, avel)
         return self._motors

@@ -20,6 +20,8 @@ from lander_hil.config.flight import MocapConfig
 from lander_hil.core.types import MocapSample, Pose, Quat, Vec3
 from lander_hil.sim.world import RigidState
 
+_new_tuple = tuple.__new__   # Vec3 / Quat without the NamedTuple's Python-level __new__ (hot path)
+
 
 class SimulatedMocap:
     """Captures poses at the mocap rate; `poll(now)` returns those whose latency has elapsed."""
@@ -45,19 +47,17 @@ class SimulatedMocap:
                 return True
         return False
 
-    def _six_normals(self) -> list[float]:
-        i = self._normal_i
-        if i + 6 > len(self._normals):
-            self._normals = self._np_rng.standard_normal(6 * 512).tolist()
-            i = 0
-        self._normal_i = i + 6
-        return self._normals[i:i + 6]
-
     def _measure(self, body: str, t: float, state_pos: tuple[float, float, float],
                  state_orn: tuple[float, float, float, float]) -> MocapSample:
         cfg = self.cfg
         sp, so = cfg.position_noise_m, cfg.orientation_noise_rad
-        n1, n2, n3, n4, n5, n6 = self._six_normals()
+        i = self._normal_i
+        normals = self._normals
+        if i + 6 > len(normals):
+            normals = self._normals = self._np_rng.standard_normal(6 * 512).tolist()
+            i = 0
+        self._normal_i = i + 6
+        n1, n2, n3, n4, n5, n6 = normals[i:i + 6]
         x, y, z = state_pos
         if sp > 0.0:
             x += n1 * sp; y += n2 * sp; z += n3 * sp
@@ -72,7 +72,8 @@ class SimulatedMocap:
                               dw * qw - ex * qx - ey * qy - ez * qz)
             n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
             qx, qy, qz, qw = qx / n, qy / n, qz / n, qw / n
-        return MocapSample(body, Pose(t, Vec3(x, y, z), Quat(qx, qy, qz, qw)), t + cfg.latency_s)
+        return MocapSample(body, Pose(t, _new_tuple(Vec3, (x, y, z)), _new_tuple(Quat, (qx, qy, qz, qw))),
+                           t + cfg.latency_s)
 
     def observe(self, now: float, drone: RigidState, pad: RigidState) -> None:
         """Offer the true states at time `now` (s); a frame is captured when one is due."""
@@ -91,7 +92,7 @@ class SimulatedMocap:
         self.frames_captured += 1
         cfg = self.cfg
         rnd = self._rng.random
-        if not self.in_dropout(now) and not (cfg.drop_probability and rnd() < cfg.drop_probability):
+        if not (cfg.dropouts and self.in_dropout(now)) and not (cfg.drop_probability and rnd() < cfg.drop_probability):
             self._pending.append(self._measure(cfg.drone_body, now, drone_pos, drone_orn))
         else:
             self.frames_dropped += 1

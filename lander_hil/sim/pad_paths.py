@@ -76,6 +76,9 @@ class PadPath:
                 f"pad.path: vertical_amplitude_m {self._amp:g} m with a period of {self._period:g} s gives "
                 f"{self._amp * 2 * math.pi / self._period:.2f} m/s vertically, above the paper's "
                 f"{PAD_SPEED_LIMIT_MPS} m/s; lower the amplitude or lengthen vertical_period_s")
+        #: how far out (m) the centre may head before it turns or brakes back
+        self._limit = half - EDGE_MARGIN_M * (0.2 if self.kind == "linear" else 1.0)
+        self._line_cos_sin: tuple[float, float, float] | None = None  # (heading, cos, sin) of a linear path
         self._set_velocity()
         if self._amp:
             self.z = self._z0 + self._amp * math.sin(self._phase)
@@ -96,39 +99,48 @@ class PadPath:
                 or (self.y > limit and self.vy > 0) or (self.y < -limit and self.vy < 0))
 
     def advance(self, dt: float) -> None:
-        """Move the pad by one time step `dt` (s)."""
+        """Move the pad by one time step `dt` (s).  Hot path (once per physics step): the constant
+        parts (area limit, the linear path's direction cosines) are computed once."""
         kind = self.kind
+        t = self.t + dt
+        self.t = t
         if kind == "static":
-            self.t += dt
             return
-        self.t += dt
-        limit = self.cfg.area_half_width_m - EDGE_MARGIN_M * (0.2 if kind == "linear" else 1.0)
+        limit = self._limit
         if kind == "linear":
-            if self.t >= self._next_change:
+            if t >= self._next_change:
                 self._line_dir = -self._line_dir
-                self._next_change = self.t + _uniform(self._rng, self.cfg.direction_change_interval_s)
-            elif self._heading_out(limit) and self._line_v * self._line_dir > 0:
+                self._next_change = t + _uniform(self._rng, self.cfg.direction_change_interval_s)
+            elif self._line_v * self._line_dir > 0 and self._heading_out(limit):
                 self._line_dir = -self._line_dir
             target = self._line_dir * self.speed
             dv = REVERSAL_ACCEL_MPS2 * dt
-            self._line_v = min(target, self._line_v + dv) if self._line_v < target else max(target, self._line_v - dv)
+            v = self._line_v
+            v = self._line_v = min(target, v + dv) if v < target else max(target, v - dv)
+            cs = self._line_cos_sin
+            if cs is None or cs[0] != self.heading:
+                cs = self._line_cos_sin = (self.heading, math.cos(self.heading), math.sin(self.heading))
+            self.vx = vx = v * cs[1]
+            self.vy = vy = v * cs[2]
+            self.x += vx * dt
+            self.y += vy * dt
+            return
+        if t >= self._next_change:
+            self.turn_rate = _uniform(self._rng, self.cfg.turn_rate_radps) * self._rng.choice((-1.0, 1.0))
+            self._next_change = t + _uniform(self._rng, self.cfg.direction_change_interval_s)
+        rate = self.turn_rate
+        if self._heading_out(limit):
+            if self._steer_sign == 0.0:  # choose once per manoeuvre: no chattering
+                to_centre = math.atan2(-self.y, -self.x)
+                err = (to_centre - self.heading + math.pi) % (2.0 * math.pi) - math.pi
+                self._steer_sign = 1.0 if err >= 0.0 else -1.0
+            rate = self._steer_sign * max(abs(self.turn_rate), self.speed / EDGE_TURN_RADIUS_M)
         else:
-            if self.t >= self._next_change:
-                self.turn_rate = _uniform(self._rng, self.cfg.turn_rate_radps) * self._rng.choice((-1.0, 1.0))
-                self._next_change = self.t + _uniform(self._rng, self.cfg.direction_change_interval_s)
-            rate = self.turn_rate
-            if self._heading_out(limit):
-                if self._steer_sign == 0.0:  # choose once per manoeuvre: no chattering
-                    to_centre = math.atan2(-self.y, -self.x)
-                    err = (to_centre - self.heading + math.pi) % (2.0 * math.pi) - math.pi
-                    self._steer_sign = 1.0 if err >= 0.0 else -1.0
-                rate = self._steer_sign * max(abs(self.turn_rate), self.speed / EDGE_TURN_RADIUS_M)
-            else:
-                self._steer_sign = 0.0
-            self.heading += rate * dt
+            self._steer_sign = 0.0
+        self.heading += rate * dt
         self._set_velocity()
         self.x += self.vx * dt
         self.y += self.vy * dt
         if self._amp:
             w = 2.0 * math.pi / self._period
-            self.z = self._z0 + self._amp * math.sin(w * self.t + self._phase)
+            self.z = self._z0 + self._amp * math.sin(w * t + self._phase)

@@ -91,20 +91,26 @@ class SimRig:
         feed = self.estimator_source == "mocap"
         drone_body = self.flight.mocap.drone_body
         to_est = self._to_estimator
+        pending = mocap._pending
         half = world.pad_half_size_m
         out: list[MocapSample] = []
-        steps = self._steps
-        while steps < self._target_steps:
-            t = steps * dt
-            pos, orn, vel, avel = world.drone_raw()
-            world.step(fw.update_raw(t, pos, orn, vel, avel))
+        steps, target = self._steps, self._target_steps
+        update, step = fw.update_raw, world.step
+        # Per physics step only the firmware and the world run; the mocap's capture, its deliveries
+        # and the link's deliveries to the estimator are all "due at time T" events, so the loop
+        # waits for the earliest of them (the same steps as testing each one every step).
+        next_event = self._next_event()
+        while steps < target:
+            # the world's cached truth (World.drone_raw's tuples, read without the call: hot path)
+            step(update(steps * dt, world._pos, world._orn, world._vel, world._avel))
             steps += 1
             t = steps * dt
+            if t + 1e-9 < next_event:
+                continue
             if t + 1e-9 >= mocap.next_capture_t:
                 path = world.path
-                pos, orn, _, _ = world.drone_raw()
-                mocap.capture(t, pos, orn, (path.x, path.y, path.z + half), IDENTITY_QUAT)
-            if mocap._pending and mocap._pending[0].received_at <= t + 1e-9:
+                mocap.capture(t, world._pos, world._orn, (path.x, path.y, path.z + half), IDENTITY_QUAT)
+            if pending and pending[0].received_at <= t + 1e-9:
                 for s in mocap.poll(t):
                     out.append(s)
                     if feed and s.body == drone_body:
@@ -112,9 +118,20 @@ class SimRig:
             while to_est and to_est[0][0] <= t + 1e-9:
                 _, s = to_est.popleft()
                 fw.external_pose(t, s.pose.position, s.pose.orientation)
+            next_event = self._next_event()
         self._steps = steps
         self.t = steps * dt
         return out
+
+    def _next_event(self) -> float:
+        """Sim time (s) of the next mocap capture, mocap delivery or estimator delivery."""
+        t = self.mocap.next_capture_t
+        pending = self.mocap._pending
+        if pending and pending[0].received_at < t:
+            t = pending[0].received_at
+        if self._to_estimator and self._to_estimator[0][0] < t:
+            t = self._to_estimator[0][0]
+        return t
 
     def close(self) -> None:
         self.world.close()

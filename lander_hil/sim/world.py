@@ -54,6 +54,7 @@ _apply_force, _apply_torque, _step_simulation = pb.applyExternalForce, pb.applyE
 _get_pose, _get_velocity = pb.getBasePositionAndOrientation, pb.getBaseVelocity
 _reset_pose, _reset_velocity = pb.resetBasePositionAndOrientation, pb.resetBaseVelocity
 _WORLD_FRAME, _LINK_FRAME = pb.WORLD_FRAME, pb.LINK_FRAME
+_NO_ROTATION, _ZERO3 = (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0)
 assert MOTOR_YAW_SIGN == (-1.0, 1.0, -1.0, 1.0) and MOTOR_LAYOUT == ((1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)), \
     "World.step hard-codes the CF2 motor layout and spin directions"
 
@@ -81,6 +82,7 @@ class World:
         self.flight = flight
         self.physics_hz = float(physics_hz)
         self.dt = 1.0 / self.physics_hz
+        self._g_dt = GRAVITY_MPS2 * self.dt  # the pad's gravity pre-compensation per step (m/s)
         self.model = load_model()  # the setter derives the per-step constants
         self.pad_half_size_m = flight.pad.size_m / 2.0
         self.gui = gui
@@ -162,6 +164,9 @@ class World:
         self._props = tuple((sx * m.prop_offset_m, sy * m.prop_offset_m) for sx, sy in MOTOR_LAYOUT)
         self._ge_clip = m.ground_effect_clip_m
         self._ge_k = m.gnd_eff_coeff * (m.prop_radius_m / 4.0) ** 2
+        # everything `step` reads from the model, in one tuple (one attribute load per step)
+        self._step_consts = (self._lag_alpha, m.pwm_to_rpm_a, m.pwm_to_rpm_b, m.kf, m.km, m.prop_offset_m,
+                             m.drag_coeff_xy, m.drag_coeff_z, self._ge_clip, self._ge_k)
 
     def surface_height(self, x: float, y: float) -> float:
         """Height (m) of the surface under (x, y): the pad's top face over the pad, else the floor."""
@@ -185,20 +190,23 @@ class World:
     # ---------------------------------------------------------------- stepping
     def step(self, motor_pwm: tuple[int, int, int, int]) -> None:
         """Advance one physics step with the four 16-bit motor commands (M1..M4)."""
-        m = self.model
-        if self._step_count % self._steps_per_control == 0:
+        # hot path (500 Hz): plain floats, the model's constants unpacked from one tuple, the
+        # per-prop ground effect and the pad's motion unrolled inline (same arithmetic, same numbers)
+        n = self._step_count
+        if n % self._steps_per_control == 0:
             self.wind_force_n = self.wind.control_step()
             self.impeller.control_step(self.dt * self._steps_per_control)
-        self._step_count += 1
-        # motor lag: first order on rpm, exact discretisation (hot path: unrolled, plain floats)
-        a = self._lag_alpha
-        ra, rb = m.pwm_to_rpm_a, m.pwm_to_rpm_b
+        n += 1
+        self._step_count = n
+        a, ra, rb, kf, km, o, cdxy, cdz, ge_clip, ge_k = self._step_consts
+        # motor lag: first order on rpm, exact discretisation
         rpm = self.rpm
         p1, p2, p3, p4 = motor_pwm
-        w1 = rpm[0] + ((ra * p1 + rb if p1 > 0 else 0.0) - rpm[0]) * a
-        w2 = rpm[1] + ((ra * p2 + rb if p2 > 0 else 0.0) - rpm[1]) * a
-        w3 = rpm[2] + ((ra * p3 + rb if p3 > 0 else 0.0) - rpm[2]) * a
-        w4 = rpm[3] + ((ra * p4 + rb if p4 > 0 else 0.0) - rpm[3]) * a
+        w1, w2, w3, w4 = rpm
+        w1 = w1 + ((ra * p1 + rb if p1 > 0 else 0.0) - w1) * a
+        w2 = w2 + ((ra * p2 + rb if p2 > 0 else 0.0) - w2) * a
+        w3 = w3 + ((ra * p3 + rb if p3 > 0 else 0.0) - w3) * a
+        w4 = w4 + ((ra * p4 + rb if p4 > 0 else 0.0) - w4) * a
         rpm[0] = w1; rpm[1] = w2; rpm[2] = w3; rpm[3] = w4
         s1 = w1 * w1; s2 = w2 * w2; s3 = w3 * w3; s4 = w4 * w4
         # rotation matrix (body -> world) from the cached quaternion
@@ -206,72 +214,82 @@ class World:
         r00 = 1.0 - 2.0 * (qy * qy + qz * qz); r01 = 2.0 * (qx * qy - qz * qw); r02 = 2.0 * (qx * qz + qy * qw)
         r10 = 2.0 * (qx * qy + qz * qw); r11 = 1.0 - 2.0 * (qx * qx + qz * qz); r12 = 2.0 * (qy * qz - qx * qw)
         r20 = 2.0 * (qx * qz - qy * qw); r21 = 2.0 * (qy * qz + qx * qw); r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        px, py, pz = self._pos
-        kf = m.kf
+        pos = self._pos
+        px, py, pz = pos
         t1 = kf * s1; t2 = kf * s2; t3 = kf * s3; t4 = kf * s4
         path = self.path
         half = self.pad_half_size_m
-        pad_top = path.z + half
-        # ground effect under each prop (pad top or floor), only near a surface and upright
+        pad_x, pad_y, pad_z = path.x, path.y, path.z
+        pad_top = pad_z + half
+        # ground effect under each prop (pad top or floor), only near a surface and upright; props
+        # at (±o, ±o) in the body frame (MOTOR_LAYOUT): M1 (+, -), M2 (-, -), M3 (-, +), M4 (+, +)
         if r22 > 0.0 and (pz < GROUND_EFFECT_MAX_H_M or pz - pad_top < GROUND_EFFECT_MAX_H_M):
-            ge = []
-            for bx, by in self._props:
-                wx = px + r00 * bx + r01 * by
-                wy = py + r10 * bx + r11 * by
-                h = pz + r20 * bx + r21 * by
-                if abs(wx - path.x) <= half and abs(wy - path.y) <= half:
-                    h -= pad_top
-                if h >= GROUND_EFFECT_MAX_H_M:
-                    ge.append(1.0)
-                else:
-                    if h < self._ge_clip:
-                        h = self._ge_clip
-                    ge.append(1.0 + self._ge_k / (h * h))
-            t1 *= ge[0]; t2 *= ge[1]; t3 *= ge[2]; t4 *= ge[3]
+            a00 = r00 * o; a01 = r01 * o; a10 = r10 * o; a11 = r11 * o; a20 = r20 * o; a21 = r21 * o
+            h = pz + a20 - a21  # M1
+            if abs(px + a00 - a01 - pad_x) <= half and abs(py + a10 - a11 - pad_y) <= half:
+                h -= pad_top
+            if h < GROUND_EFFECT_MAX_H_M:
+                if h < ge_clip:
+                    h = ge_clip
+                t1 *= 1.0 + ge_k / (h * h)
+            h = pz - a20 - a21  # M2
+            if abs(px - a00 - a01 - pad_x) <= half and abs(py - a10 - a11 - pad_y) <= half:
+                h -= pad_top
+            if h < GROUND_EFFECT_MAX_H_M:
+                if h < ge_clip:
+                    h = ge_clip
+                t2 *= 1.0 + ge_k / (h * h)
+            h = pz - a20 + a21  # M3
+            if abs(px - a00 + a01 - pad_x) <= half and abs(py - a10 + a11 - pad_y) <= half:
+                h -= pad_top
+            if h < GROUND_EFFECT_MAX_H_M:
+                if h < ge_clip:
+                    h = ge_clip
+                t3 *= 1.0 + ge_k / (h * h)
+            h = pz + a20 + a21  # M4
+            if abs(px + a00 + a01 - pad_x) <= half and abs(py + a10 + a11 - pad_y) <= half:
+                h -= pad_top
+            if h < GROUND_EFFECT_MAX_H_M:
+                if h < ge_clip:
+                    h = ge_clip
+                t4 *= 1.0 + ge_k / (h * h)
         thrust = t1 + t2 + t3 + t4
-        o = m.prop_offset_m
         tau_x = o * (-t1 - t2 + t3 + t4)
         tau_y = o * (-t1 + t2 + t3 - t4)
-        tau_z = m.km * (-s1 + s2 - s3 + s4)  # MOTOR_YAW_SIGN: M1, M3 CCW (-z); M2, M4 CW (+z)
+        tau_z = km * (-s1 + s2 - s3 + s4)  # MOTOR_YAW_SIGN: M1, M3 CCW (-z); M2, M4 CW (+z)
         # rotor drag in the body frame, proportional to the summed rotor speed (rad/s)
         vx, vy, vz = self._vel
         omega_sum = (w1 + w2 + w3 + w4) * _RPM_TO_RADPS
-        cxy = -m.drag_coeff_xy * omega_sum
+        cxy = -cdxy * omega_sum
         fbx = cxy * (r00 * vx + r10 * vy + r20 * vz)
         fby = cxy * (r01 * vx + r11 * vy + r21 * vz)
-        fbz = thrust - m.drag_coeff_z * omega_sum * (r02 * vx + r12 * vy + r22 * vz)
+        fbz = thrust - cdz * omega_sum * (r02 * vx + r12 * vy + r22 * vz)
         wfx, wfy, wfz = self.wind_force_n
         fx = r00 * fbx + r01 * fby + r02 * fbz + wfx
         fy = r10 * fbx + r11 * fby + r12 * fbz + wfy
         fz = r20 * fbx + r21 * fby + r22 * fbz + wfz
-        if self.impeller.enabled:
-            jet = self.impeller.force(px - path.x, py - path.y, pz - pad_top)
+        imp = self.impeller
+        if imp.enabled:
+            jet = imp.force(px - pad_x, py - pad_y, pz - pad_top)
             if jet is not None:
                 fx += jet[0]; fy += jet[1]; fz += jet[2]
         c = self._client
         d = self.drone_id
-        _apply_force(d, -1, (fx, fy, fz), self._pos, _WORLD_FRAME, c)  # client positional: cheaper
+        _apply_force(d, -1, (fx, fy, fz), pos, _WORLD_FRAME, c)  # client positional: cheaper
         _apply_torque(d, -1, (tau_x, tau_y, tau_z), _LINK_FRAME, c)
+        dt = self.dt
+        path.advance(dt)
         if self._pad_moves:
-            self._move_pad()
-        else:
-            path.advance(self.dt)
+            # the pad where the path was, moving at the path's mean velocity over this step; gravity
+            # is added to the velocity before the contact solve: pre-compensated
+            pad = self.pad_id
+            _reset_pose(pad, (pad_x, pad_y, pad_z), _NO_ROTATION, c)
+            _reset_velocity(pad, ((path.x - pad_x) / dt, (path.y - pad_y) / dt, (path.z - pad_z) / dt + self._g_dt),
+                            _ZERO3, c)
         _step_simulation(c)
-        self.t = self._step_count * self.dt
+        self.t = n * dt
         self._pos, self._orn = _get_pose(d, c)
         self._vel, self._avel = _get_velocity(d, c)
-
-    def _move_pad(self) -> None:
-        """Put the pad where the path is now, moving at the path's mean velocity over this step."""
-        p = self.path
-        x0, y0, z0 = p.x, p.y, p.z
-        dt = self.dt
-        p.advance(dt)
-        c = self._client
-        _reset_pose(self.pad_id, (x0, y0, z0), (0.0, 0.0, 0.0, 1.0), c)
-        # gravity is added to the velocity before the contact solve: pre-compensate it
-        _reset_velocity(self.pad_id, ((p.x - x0) / dt, (p.y - y0) / dt, (p.z - z0) / dt + GRAVITY_MPS2 * dt),
-                        (0.0, 0.0, 0.0), c)
 
     # ---------------------------------------------------------------- truth
     def drone_state(self) -> RigidState:
@@ -288,6 +306,11 @@ class World:
         p = self.path
         return RigidState(Vec3(p.x, p.y, p.z + self.pad_half_size_m), IDENTITY_QUAT,
                           Vec3(p.vx, p.vy, p.vz), Vec3(0.0, 0.0, 0.0))
+
+    def pad_raw(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """`pad_state` as plain tuples (top-face centre position, velocity): the hot path."""
+        p = self.path
+        return (p.x, p.y, p.z + self.pad_half_size_m), (p.vx, p.vy, p.vz)
 
     def drone_on_pad(self) -> bool:
         """True when the drone touches the pad (any contact point after the last step)."""
