@@ -24,7 +24,9 @@ as `PolicyController` does in flight).  Episodes last the flight's `episode_s` (
 Domain randomisation per episode (when `EnvConfig.randomise`): the scenario (pad path kind) from
 `scenarios`, the flight's seeded pad path, start pose and the paper's wind (by the episode seed),
 drone mass and rotor thrust constant (kf) within +-`mass_spread` / +-`kf_spread`, mocap position
-noise, latency and frame drops within the configured ranges.
+noise, latency and frame drops within the configured ranges, and the drone's motion at hand-over
+(it flies towards a setpoint up to `start_offset_m` away for up to 0.6 s before the first decision:
+in a real flight the policy takes over straight from the takeoff climb).
 
 Episode ends: `terminated` when the Pilot has cut the motors and the drone has settled (landed or
 not: judged), when the drone crashed (tilt over the judge's crash angle, or hit the floor), or
@@ -78,6 +80,11 @@ class EnvConfig:
     mocap_noise_m: tuple[float, float] = (0.0002, 0.002)
     mocap_latency_s: tuple[float, float] = (0.0, 0.02)
     mocap_drop_probability: tuple[float, float] = (0.0, 0.02)
+    #: Before the policy takes over, the drone flies towards a setpoint up to this far (m, per axis)
+    #: from its start for a random time in `start_manoeuvre_s`, so first decisions see moving drones
+    #: too (a flight hands over right after the takeoff climb, at about +0.5 m/s).
+    start_offset_m: float = 0.3
+    start_manoeuvre_s: tuple[float, float] = (0.0, 0.6)
     reward: RewardParams = field(default_factory=RewardParams)
 
     def __post_init__(self) -> None:
@@ -91,7 +98,9 @@ class EnvConfig:
         for name in ("mass_spread", "kf_spread"):
             if not 0.0 <= getattr(self, name) < 0.5:
                 raise ValueError(f"{name} must be in [0, 0.5), got {getattr(self, name)!r}")
-        for name in ("mocap_noise_m", "mocap_latency_s", "mocap_drop_probability"):
+        if not (math.isfinite(self.start_offset_m) and 0.0 <= self.start_offset_m <= 1.0):
+            raise ValueError(f"start_offset_m must be in [0, 1] m, got {self.start_offset_m!r}")
+        for name in ("mocap_noise_m", "mocap_latency_s", "mocap_drop_probability", "start_manoeuvre_s"):
             lo, hi = getattr(self, name)
             if not (0.0 <= lo <= hi):
                 raise ValueError(f"{name} must be [low, high] with 0 <= low <= high, got {[lo, hi]}")
@@ -224,12 +233,18 @@ class LanderEnv(gym.Env):
         self.pilot = Pilot(self.flight, controller, airborne_start=True)
         self._slot.action = np.zeros(3)
         self._trace = _Trace()
-        # hover at the start pose while the mocap fills the estimators
+        # hover at the start pose while the mocap fills the estimators (randomised: fly towards a
+        # nearby setpoint for a while first, so the policy takes over a moving drone)
         rig = self.rig
         start = rig.world.drone_state().position
         yaw_deg = math.degrees(rig.start_yaw_rad)
-        while rig.t < WARMUP_S - 1e-9:
-            rig.firmware.command_position(rig.t, start[0], start[1], start[2], yaw_deg)
+        target, warmup = start, WARMUP_S
+        if self.config.randomise and self.config.start_offset_m > 0:
+            off = ep_rng.uniform(-self.config.start_offset_m, self.config.start_offset_m, 3)
+            target = (start[0] + off[0], start[1] + off[1], start[2] + off[2])
+            warmup = max(WARMUP_S, float(ep_rng.uniform(*self.config.start_manoeuvre_s)))
+        while rig.t < warmup - 1e-9:
+            rig.firmware.command_position(rig.t, target[0], target[1], target[2], yaw_deg)
             self._feed(rig.advance(self.control_dt))
         self._t = rig.t
         self._prev_distance = None

@@ -360,11 +360,7 @@ def train(cfg: TrainConfig) -> Path:
         if old.get("algorithm") != cfg.algo:
             raise ValueError(f"{out} was trained with {old.get('algorithm')}, not {cfg.algo}")
         hyper = old["hyperparameters"]
-        cfg.env = EnvConfig(**{**old["env"], "scenarios": tuple(old["env"]["scenarios"]),
-                               "mocap_noise_m": tuple(old["env"]["mocap_noise_m"]),
-                               "mocap_latency_s": tuple(old["env"]["mocap_latency_s"]),
-                               "mocap_drop_probability": tuple(old["env"]["mocap_drop_probability"]),
-                               "reward": _reward_from(old["env"]["reward"])})
+        cfg.env = _env_from(old["env"])
     _write_run_file(cfg, hyper, init_info)
     monitor_dir = out / "monitor"
     venv = _build_vec_env(cfg, monitor_dir)
@@ -410,6 +406,17 @@ def train(cfg: TrainConfig) -> Path:
 def _sigterm_as_interrupt(signum: int, frame: object) -> None:
     """`kill PID` stops a run like Ctrl-C does: a checkpoint is saved before it exits."""
     raise KeyboardInterrupt
+
+
+def _env_from(doc: dict[str, Any]) -> EnvConfig:
+    """EnvConfig of a run.json; settings added since that run was started keep their old behaviour."""
+    doc = dict(doc)
+    doc.setdefault("start_offset_m", 0.0)          # before the randomised hand-over
+    for key in ("scenarios", "mocap_noise_m", "mocap_latency_s", "mocap_drop_probability", "start_manoeuvre_s"):
+        if key in doc:
+            doc[key] = tuple(doc[key])
+    doc["reward"] = _reward_from(doc["reward"])
+    return EnvConfig(**doc)
 
 
 def _reward_from(doc: dict[str, Any]):
