@@ -155,3 +155,18 @@ def test_graph_that_is_not_the_plain_mlp_still_runs_its_own_graph(tmp_path: Path
     assert not policy.uses_fast_path
     obs = np.full(15, 0.5, dtype=np.float32)
     np.testing.assert_allclose(policy.act(obs), net(torch.from_numpy(obs)[None]).detach().numpy()[0], atol=1e-5)
+
+
+def test_shipped_policy_loads_and_steers_towards_the_pad() -> None:
+    from lander_hil.policy.model_file import SHIPPED_MODEL_PATH
+
+    policy = load_policy(SHIPPED_MODEL_PATH)
+    t = policy.metadata.training
+    assert t.command.startswith("lander-hil train") and t.steps > 0 and t.algorithm in ("td3", "sac", "ppo")
+    for axis in (0, 1):
+        for sign in (1.0, -1.0):
+            obs = np.zeros(15, dtype=np.float32)
+            obs[9 + axis] = sign * 0.5 / OBSERVATION_BOUNDS[9 + axis]   # pad 0.5 m away on this axis
+            obs[11] = -0.5 / OBSERVATION_BOUNDS[11]                       # and 0.5 m below
+            action = policy.act(obs)
+            assert np.sign(action[axis]) == sign, (axis, sign, action)
