@@ -184,6 +184,8 @@ class LanderEnv(gym.Env):
         self._t = 0.0
         self._prev_distance: float | None = None
         self._done = True
+        self._result = None          # the judge's LandingResult once an episode has been judged
+        self.airframe: dict[str, float] = {}
 
     # ------------------------------------------------------------------ episode set-up
     def _episode_flight(self, rng: np.random.Generator, scenario: str) -> FlightConfig:
