@@ -9,7 +9,7 @@ torque (body frame) that sum everything: rotor thrust kf·rpm², ground effect, 
 and the impeller; yaw torque is ±km·rpm² per rotor (layout and spin directions in
 crazyflie_model.py).  Motor speeds follow the commanded PWM through a first-order lag.  The drone
 state is read once after each `stepSimulation` and cached, so one step costs five pybullet calls
-for the drone plus two for the pad.
+for the drone (force, torque, step, pose, velocity) plus one for a moving pad (1.2 on average).
 
 Ground effect (gym-pybullet-drones' model): each prop's thrust is raised by
 `gnd_eff_coeff · (r_prop / 4h)²`, h = the prop's height above the surface under it (the pad's top
@@ -17,11 +17,13 @@ face when the prop is over the pad, the floor otherwise), clipped below at the m
 (≈ 3.8 cm) and ignored above `GROUND_EFFECT_MAX_H_M` (< 0.2 % there) or when the drone is upside
 down.
 
-The pad is a heavy (1 t) dynamic box, not a static one: its position AND velocity are set every
-step from the path (`pad_paths.py`), so the contact solver sees a moving surface and friction
-carries a drone resting on it (a static body moved by teleporting would slide away under it).
-Its gravity drop over one step is pre-compensated, it does not rotate, and it does not collide
-with the floor (CTL moves it vertically).
+The pad is a heavy (1 t) dynamic box, not a static one: its velocity is set every step from the
+path (`pad_paths.py`: the path's displacement over that step), so the contact solver sees a moving
+surface and friction carries a drone resting on it (a static body moved by teleporting would slide
+away under it).  pybullet's integration of that velocity puts the cube where the path is at the end
+of the step; its pose is also set from the path once per control step, which bounds what a landing
+drone's push can move it (measured: < 1e-7 m).  Its gravity drop over one step is pre-compensated,
+it does not rotate, and it does not collide with the floor (CTL moves it vertically).
 """
 
 from __future__ import annotations
@@ -190,10 +192,12 @@ class World:
     # ---------------------------------------------------------------- stepping
     def step(self, motor_pwm: tuple[int, int, int, int]) -> None:
         """Advance one physics step with the four 16-bit motor commands (M1..M4)."""
-        # hot path (500 Hz): plain floats, the model's constants unpacked from one tuple, the
-        # per-prop ground effect and the pad's motion unrolled inline (same arithmetic, same numbers)
+        # hot path (500 Hz): plain floats, the model's constants unpacked from one tuple, the rest
+        # of the rotation matrix only where the ground effect needs it, the per-prop ground effect
+        # and the pad's motion unrolled inline
         n = self._step_count
-        if n % self._steps_per_control == 0:
+        control_step = n % self._steps_per_control == 0
+        if control_step:
             self.wind_force_n = self.wind.control_step()
             self.impeller.control_step(self.dt * self._steps_per_control)
         n += 1
@@ -209,11 +213,9 @@ class World:
         w4 = w4 + ((ra * p4 + rb if p4 > 0 else 0.0) - w4) * a
         rpm[0] = w1; rpm[1] = w2; rpm[2] = w3; rpm[3] = w4
         s1 = w1 * w1; s2 = w2 * w2; s3 = w3 * w3; s4 = w4 * w4
-        # rotation matrix (body -> world) from the cached quaternion
+        # the body z axis in the world (third column of the rotation matrix), from the cached quaternion
         qx, qy, qz, qw = self._orn
-        r00 = 1.0 - 2.0 * (qy * qy + qz * qz); r01 = 2.0 * (qx * qy - qz * qw); r02 = 2.0 * (qx * qz + qy * qw)
-        r10 = 2.0 * (qx * qy + qz * qw); r11 = 1.0 - 2.0 * (qx * qx + qz * qz); r12 = 2.0 * (qy * qz - qx * qw)
-        r20 = 2.0 * (qx * qz - qy * qw); r21 = 2.0 * (qy * qz + qx * qw); r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        r02 = 2.0 * (qx * qz + qy * qw); r12 = 2.0 * (qy * qz - qx * qw); r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
         pos = self._pos
         px, py, pz = pos
         t1 = kf * s1; t2 = kf * s2; t3 = kf * s3; t4 = kf * s4
@@ -224,7 +226,10 @@ class World:
         # ground effect under each prop (pad top or floor), only near a surface and upright; props
         # at (±o, ±o) in the body frame (MOTOR_LAYOUT): M1 (+, -), M2 (-, -), M3 (-, +), M4 (+, +)
         if r22 > 0.0 and (pz < GROUND_EFFECT_MAX_H_M or pz - pad_top < GROUND_EFFECT_MAX_H_M):
-            a00 = r00 * o; a01 = r01 * o; a10 = r10 * o; a11 = r11 * o; a20 = r20 * o; a21 = r21 * o
+            # the rest of the rotation matrix (body -> world), scaled by the prop offset
+            a00 = (1.0 - 2.0 * (qy * qy + qz * qz)) * o; a01 = 2.0 * (qx * qy - qz * qw) * o
+            a10 = 2.0 * (qx * qy + qz * qw) * o; a11 = (1.0 - 2.0 * (qx * qx + qz * qz)) * o
+            a20 = 2.0 * (qx * qz - qy * qw) * o; a21 = 2.0 * (qy * qz + qx * qw) * o
             h = pz + a20 - a21  # M1
             if abs(px + a00 - a01 - pad_x) <= half and abs(py + a10 - a11 - pad_y) <= half:
                 h -= pad_top
@@ -257,17 +262,17 @@ class World:
         tau_x = o * (-t1 - t2 + t3 + t4)
         tau_y = o * (-t1 + t2 + t3 - t4)
         tau_z = km * (-s1 + s2 - s3 + s4)  # MOTOR_YAW_SIGN: M1, M3 CCW (-z); M2, M4 CW (+z)
-        # rotor drag in the body frame, proportional to the summed rotor speed (rad/s)
+        # thrust along the body z axis, rotor drag proportional to the summed rotor speed (rad/s):
+        # F_body = (cxy v_bx, cxy v_by, thrust + cz v_bz) with v_b = R^T v, cxy = -cd_xy omega,
+        # cz = -cd_z omega; in the world R F_body = cxy v + (thrust + (cz - cxy) v_bz) z_body
         vx, vy, vz = self._vel
         omega_sum = (w1 + w2 + w3 + w4) * _RPM_TO_RADPS
         cxy = -cdxy * omega_sum
-        fbx = cxy * (r00 * vx + r10 * vy + r20 * vz)
-        fby = cxy * (r01 * vx + r11 * vy + r21 * vz)
-        fbz = thrust - cdz * omega_sum * (r02 * vx + r12 * vy + r22 * vz)
+        along = thrust + (cdxy - cdz) * omega_sum * (r02 * vx + r12 * vy + r22 * vz)
         wfx, wfy, wfz = self.wind_force_n
-        fx = r00 * fbx + r01 * fby + r02 * fbz + wfx
-        fy = r10 * fbx + r11 * fby + r12 * fbz + wfy
-        fz = r20 * fbx + r21 * fby + r22 * fbz + wfz
+        fx = cxy * vx + along * r02 + wfx
+        fy = cxy * vy + along * r12 + wfy
+        fz = cxy * vz + along * r22 + wfz
         imp = self.impeller
         if imp.enabled:
             jet = imp.force(px - pad_x, py - pad_y, pz - pad_top)
@@ -280,10 +285,12 @@ class World:
         dt = self.dt
         path.advance(dt)
         if self._pad_moves:
-            # the pad where the path was, moving at the path's mean velocity over this step; gravity
-            # is added to the velocity before the contact solve: pre-compensated
+            # the pad moving at the path's mean velocity over this step (gravity is added to the
+            # velocity before the contact solve: pre-compensated), so pybullet's integration puts it
+            # where the path is next; its pose is put back on the path once per control step
             pad = self.pad_id
-            _reset_pose(pad, (pad_x, pad_y, pad_z), _NO_ROTATION, c)
+            if control_step:
+                _reset_pose(pad, (pad_x, pad_y, pad_z), _NO_ROTATION, c)
             _reset_velocity(pad, ((path.x - pad_x) / dt, (path.y - pad_y) / dt, (path.z - pad_z) / dt + self._g_dt),
                             _ZERO3, c)
         _step_simulation(c)
