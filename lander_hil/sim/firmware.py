@@ -120,6 +120,8 @@ LIPO_OCV = ((0.0, 3.0), (0.05, 3.45), (0.15, 3.62), (0.3, 3.72), (0.5, 3.82), (0
 _RAD2DEG = 180.0 / math.pi
 _POSITION_PERIOD_S = 1.0 / POSITION_RATE_HZ
 _ATTITUDE_PERIOD_S = 1.0 / ATTITUDE_RATE_HZ
+_PROC_NOISE_ACC_XY_SQ = PROC_NOISE_ACC_XY * PROC_NOISE_ACC_XY
+_PROC_NOISE_ACC_Z_SQ = PROC_NOISE_ACC_Z * PROC_NOISE_ACC_Z
 _atan2, _asin = math.atan2, math.asin
 
 
@@ -562,12 +564,18 @@ class FirmwareEmulator:
         # covariance of (position, velocity) per axis group: F P F' + Q, F = [[1, dt], [0, 1]],
         # Q from the acceleration process noise (the firmware's procNoiseAcc_xy / _z)
         dt2 = dt * dt
-        for cov, q in ((self._cov_xy, PROC_NOISE_ACC_XY), (self._cov_z, PROC_NOISE_ACC_Z)):
-            pp, pv, vv = cov
-            qv = q * q * dt2
-            cov[0] = pp + 2.0 * dt * pv + dt2 * vv + qv * dt2 * 0.25
-            cov[1] = pv + dt * vv + qv * dt * 0.5
-            cov[2] = vv + qv
+        cov = self._cov_xy  # (unrolled over the two axis groups: hot path)
+        pp, pv, vv = cov
+        qv = _PROC_NOISE_ACC_XY_SQ * dt2
+        cov[0] = pp + 2.0 * dt * pv + dt2 * vv + qv * dt2 * 0.25
+        cov[1] = pv + dt * vv + qv * dt * 0.5
+        cov[2] = vv + qv
+        cov = self._cov_z
+        pp, pv, vv = cov
+        qv = _PROC_NOISE_ACC_Z_SQ * dt2
+        cov[0] = pp + 2.0 * dt * pv + dt2 * vv + qv * dt2 * 0.25
+        cov[1] = pv + dt * vv + qv * dt * 0.5
+        cov[2] = vv + qv
         lim_p, lim_v = KALMAN_MAX_POS_M, KALMAN_MAX_VEL_MPS
         if not (-lim_p < p[0] < lim_p and -lim_p < p[1] < lim_p and -lim_p < p[2] < lim_p
                 and -lim_v < v[0] < lim_v and -lim_v < v[1] < lim_v and -lim_v < v[2] < lim_v):

@@ -10,6 +10,7 @@ time, `received_at` = capture time + latency.  Deterministic for a seed.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 from collections import deque
@@ -21,6 +22,37 @@ from lander_hil.core.types import MocapSample, Pose, Quat, Vec3
 from lander_hil.sim.world import RigidState
 
 _new_tuple = tuple.__new__   # Vec3 / Quat without the NamedTuple's Python-level __new__ (hot path)
+_new_object = object.__new__
+
+
+def _slot_setters(cls: type, names: tuple[str, ...]) -> tuple:
+    """The slot setters of a frozen slotted dataclass, in field order: built this way a sample costs
+    half of what the frozen __init__ (object.__setattr__ per field) does.  Checked against the
+    class's fields, so a field added in core/types.py fails here at import, not silently later."""
+    fields = tuple(f.name for f in dataclasses.fields(cls))
+    if fields != names:
+        raise ImportError(f"{cls.__name__} fields are {fields}, mocap_model builds {names}")
+    return tuple(getattr(cls, n).__set__ for n in names)
+
+
+_POSE_SET = _slot_setters(Pose, ("t", "position", "orientation"))
+_SAMPLE_SET = _slot_setters(MocapSample, ("body", "pose", "received_at", "source_time"))
+
+
+def _sample(body: str, t: float, position: Vec3, orientation: Quat, received_at: float) -> MocapSample:
+    """MocapSample(body, Pose(t, position, orientation), received_at), built through the slots."""
+    set_t, set_position, set_orientation = _POSE_SET
+    pose = _new_object(Pose)
+    set_t(pose, t)
+    set_position(pose, position)
+    set_orientation(pose, orientation)
+    set_body, set_pose, set_received, set_source_time = _SAMPLE_SET
+    sample = _new_object(MocapSample)
+    set_body(sample, body)
+    set_pose(sample, pose)
+    set_received(sample, received_at)
+    set_source_time(sample, None)
+    return sample
 
 
 class SimulatedMocap:
@@ -66,14 +98,16 @@ class SimulatedMocap:
             # q_noise = small rotation (ex, ey, ez) rad, applied in the world frame: q' = dq * q
             ex, ey, ez = n4 * so * 0.5, n5 * so * 0.5, n6 * so * 0.5
             dw = math.sqrt(max(0.0, 1.0 - ex * ex - ey * ey - ez * ez))
-            qx, qy, qz, qw = (dw * qx + ex * qw + ey * qz - ez * qy,
-                              dw * qy - ex * qz + ey * qw + ez * qx,
-                              dw * qz + ex * qy - ey * qx + ez * qw,
-                              dw * qw - ex * qx - ey * qy - ez * qz)
+            if qx == 0.0 and qy == 0.0 and qz == 0.0 and qw == 1.0:
+                qx, qy, qz, qw = ex, ey, ez, dw  # dq * identity (the pad's pose), the same numbers
+            else:
+                qx, qy, qz, qw = (dw * qx + ex * qw + ey * qz - ez * qy,
+                                  dw * qy - ex * qz + ey * qw + ez * qx,
+                                  dw * qz + ex * qy - ey * qx + ez * qw,
+                                  dw * qw - ex * qx - ey * qy - ez * qz)
             n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
             qx, qy, qz, qw = qx / n, qy / n, qz / n, qw / n
-        return MocapSample(body, Pose(t, _new_tuple(Vec3, (x, y, z)), _new_tuple(Quat, (qx, qy, qz, qw))),
-                           t + cfg.latency_s)
+        return _sample(body, t, _new_tuple(Vec3, (x, y, z)), _new_tuple(Quat, (qx, qy, qz, qw)), t + cfg.latency_s)
 
     def observe(self, now: float, drone: RigidState, pad: RigidState) -> None:
         """Offer the true states at time `now` (s); a frame is captured when one is due."""
