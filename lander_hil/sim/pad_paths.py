@@ -79,6 +79,8 @@ class PadPath:
         #: how far out (m) the centre may head before it turns or brakes back
         self._limit = half - EDGE_MARGIN_M * (0.2 if self.kind == "linear" else 1.0)
         self._line_cos_sin: tuple[float, float, float] | None = None  # (heading, cos, sin) of a linear path
+        self._w = 2.0 * math.pi / self._period  # vertical angular rate (rad/s), complex3d
+        self._amp_w = self._amp * self._w
         self._set_velocity()
         if self._amp:
             self.z = self._z0 + self._amp * math.sin(self._phase)
@@ -100,18 +102,22 @@ class PadPath:
 
     def advance(self, dt: float) -> None:
         """Move the pad by one time step `dt` (s).  Hot path (once per physics step): the constant
-        parts (area limit, the linear path's direction cosines) are computed once."""
+        parts (area limit, the linear path's direction cosines, the vertical angular rate) are
+        computed once, `_heading_out` and `_set_velocity` are inlined (the same arithmetic)."""
         kind = self.kind
         t = self.t + dt
         self.t = t
         if kind == "static":
             return
         limit = self._limit
+        x, y, vx, vy = self.x, self.y, self.vx, self.vy
+        heading_out = ((x > limit and vx > 0) or (x < -limit and vx < 0)
+                       or (y > limit and vy > 0) or (y < -limit and vy < 0))
         if kind == "linear":
             if t >= self._next_change:
                 self._line_dir = -self._line_dir
                 self._next_change = t + _uniform(self._rng, self.cfg.direction_change_interval_s)
-            elif self._line_v * self._line_dir > 0 and self._heading_out(limit):
+            elif heading_out and self._line_v * self._line_dir > 0:
                 self._line_dir = -self._line_dir
             target = self._line_dir * self.speed
             dv = REVERSAL_ACCEL_MPS2 * dt
@@ -122,25 +128,29 @@ class PadPath:
                 cs = self._line_cos_sin = (self.heading, math.cos(self.heading), math.sin(self.heading))
             self.vx = vx = v * cs[1]
             self.vy = vy = v * cs[2]
-            self.x += vx * dt
-            self.y += vy * dt
+            self.x = x + vx * dt
+            self.y = y + vy * dt
             return
         if t >= self._next_change:
             self.turn_rate = _uniform(self._rng, self.cfg.turn_rate_radps) * self._rng.choice((-1.0, 1.0))
             self._next_change = t + _uniform(self._rng, self.cfg.direction_change_interval_s)
         rate = self.turn_rate
-        if self._heading_out(limit):
+        if heading_out:
             if self._steer_sign == 0.0:  # choose once per manoeuvre: no chattering
-                to_centre = math.atan2(-self.y, -self.x)
+                to_centre = math.atan2(-y, -x)
                 err = (to_centre - self.heading + math.pi) % (2.0 * math.pi) - math.pi
                 self._steer_sign = 1.0 if err >= 0.0 else -1.0
             rate = self._steer_sign * max(abs(self.turn_rate), self.speed / EDGE_TURN_RADIUS_M)
         else:
             self._steer_sign = 0.0
-        self.heading += rate * dt
-        self._set_velocity()
-        self.x += self.vx * dt
-        self.y += self.vy * dt
+        heading = self.heading = self.heading + rate * dt
+        speed = self.speed
+        self.vx = vx = speed * math.cos(heading)
+        self.vy = vy = speed * math.sin(heading)
+        self.x = x + vx * dt
+        self.y = y + vy * dt
         if self._amp:
-            w = 2.0 * math.pi / self._period
-            self.z = self._z0 + self._amp * math.sin(w * t + self._phase)
+            w = self._w
+            phase = w * t + self._phase
+            self.vz = self._amp_w * math.cos(phase)
+            self.z = self._z0 + self._amp * math.sin(phase)

@@ -71,6 +71,8 @@ class Impeller:
         self._u = [0.0, 0.0, 0.0]
         self._inv_2rc2 = 1.0 / (2.0 * cfg.core_radius_m ** 2)
         self._r_max2 = (4.0 * cfg.core_radius_m) ** 2
+        self._reach_m = cfg.reach_m
+        self._peak_n = cfg.peak_force_n
 
     def control_step(self, dt: float) -> None:
         """Advance the OU turbulence by `dt` (s), exactly discretised."""
@@ -87,14 +89,14 @@ class Impeller:
 
     def force(self, dx: float, dy: float, h: float) -> tuple[float, float, float] | None:
         """World force (N) on a drone at (dx, dy) from the pad centre, h above its top; None if none."""
-        cfg = self.cfg
-        if h <= 0.0 or h >= cfg.reach_m:
+        reach = self._reach_m
+        if h <= 0.0 or h >= reach:
             return None
         r2 = dx * dx + dy * dy
         if r2 > self._r_max2:
             return None
-        decay = 1.0 - h / cfg.reach_m
-        mag = cfg.peak_force_n * math.exp(-r2 * self._inv_2rc2) * decay * decay
-        u = self._u
+        decay = 1.0 - h / reach
+        mag = self._peak_n * math.exp(-r2 * self._inv_2rc2) * decay * decay
+        u0, u1, u2 = self._u
         k = IMPELLER_TURBULENCE
-        return (mag * k * u[0], mag * k * u[1], mag * (1.0 + k * u[2]))
+        return (mag * k * u0, mag * k * u1, mag * (1.0 + k * u2))
