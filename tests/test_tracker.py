@@ -11,7 +11,7 @@ from lander_hil.config.flight import TrackerConfig
 from lander_hil.core.controllers import ControllerError, PolicyController, TrackerController
 from lander_hil.core.estimator import DroneEstimate, PadEstimate
 from lander_hil.core.observation import OBSERVATION_LAYOUT
-from lander_hil.core.tracker import DEFAULT_POSITION_KP, PadTracker
+from lander_hil.core.tracker import DEFAULT_POSITION_KP, FINAL_HEIGHT_M, FINAL_HOLD_HEIGHT_M, PadTracker
 from lander_hil.core.types import IDENTITY_QUAT, Vec3
 
 Z3 = Vec3(0.0, 0.0, 0.0)
@@ -72,6 +72,34 @@ def test_no_descent_until_lined_up_then_descends_and_pushes_into_the_pad():
         zs.append(sp.z)
     assert ctl.phase == "final"
     assert min(zs) < 0.5          # final setpoint below the pad top: pushes through ground effect
+
+
+def test_final_descent_backs_up_when_the_pad_reverses_under_the_drone_then_lands_centred():
+    """A pad that reverses while the drone is a few cm above it must not get a touchdown far off
+    its centre: as soon as the drone's relative velocity predicts an off-centre touchdown the
+    setpoint climbs back to the hold height (the Pilot cuts only below the touchdown height); once
+    the drone is back over the centre, matching the pad's velocity, the descent resumes."""
+    cfg = TrackerConfig(lead_time_s=0.0)
+    ctl = TrackerController(cfg)
+    top, v = 0.5, 0.4
+    t, x, z = 0.0, 0.0, top + FINAL_HEIGHT_M * 0.5
+    for _ in range(200):                     # following the pad, low: the final phase, pushing down
+        t += 0.01
+        x += v * 0.01
+        sp = ctl.command(t, _drone(t, (x, 0.0, z), (v, 0, 0)), _pad(t, (x, 0.0, top), (v, 0, 0)))
+    assert ctl.phase == "final" and sp.z < top
+    px = x
+    for _ in range(20):                      # the pad reverses; the drone still flies at +v
+        t += 0.01
+        px -= v * 0.01
+        x += v * 0.01
+        sp = ctl.command(t, _drone(t, (x, 0.0, z), (v, 0, 0)), _pad(t, (px, 0.0, top), (-v, 0, 0)))
+    assert sp.z - top >= FINAL_HOLD_HEIGHT_M - 1e-9      # backed up: no touchdown here
+    for _ in range(100):                     # caught up: over the centre at the pad's velocity
+        t += 0.01
+        px -= v * 0.01
+        sp = ctl.command(t, _drone(t, (px, 0.0, z), (-v, 0, 0)), _pad(t, (px, 0.0, top), (-v, 0, 0)))
+    assert sp.z < top                        # descending into the pad again
 
 
 class FakePolicy:

@@ -20,6 +20,13 @@ that does what a careful engineer would:
    setpoint goes `FINAL_PUSH_M` *below* the pad top so that the onboard PID keeps pushing down
    through the ground-effect cushion (which otherwise makes the drone float just above the pad)
    until the touchdown detector cuts the motors.
+5. **No touchdown on a pad that is leaving**: in the final phase the drone-to-pad relative velocity
+   is extrapolated `TOUCHDOWN_HORIZON_S` ahead; when that predicted touchdown point is more than
+   twice `capture_radius_m` off the pad centre (a sudden reversal right under the drone), the
+   setpoint backs up to `FINAL_HOLD_HEIGHT_M`, well above the touchdown height, so the motors are
+   not cut off-centre; the drone chases, re-centres (within `capture_radius_m`, predicted and now)
+   and descends again.  (Holding only a few cm up is not enough: the hard braking tilt costs lift
+   and the drone sinks onto the pad anyway.)
 
 `PadTracker` and `LandingGuidance` are sans-I/O: they take measurements with their times.
 """
@@ -38,7 +45,7 @@ from lander_hil.core.types import PositionSetpoint, Vec3
 from lander_hil.firmware.params import PARAMS
 
 __all__ = ["PadTracker", "LandingGuidance", "GuidancePhase", "FINAL_HEIGHT_M", "FINAL_PUSH_M",
-           "DEFAULT_POSITION_KP"]
+           "FINAL_HOLD_HEIGHT_M", "TOUCHDOWN_HORIZON_S", "DEFAULT_POSITION_KP"]
 
 #: The onboard position-loop gain the feed-forward compensates (firmware default, params table).
 DEFAULT_POSITION_KP = float(PARAMS["posCtlPid.xKp"].default)
@@ -48,6 +55,13 @@ FINAL_HEIGHT_M = 0.10
 FINAL_PUSH_M = 0.06
 #: Slower descent (m/s) in the final phase: the ground cushion and a soft touchdown.
 FINAL_DESCENT_SPEED_MPS = 0.25
+#: Final phase: the drone-to-pad relative velocity is extrapolated this far (s) to predict where it
+#: would touch down (the last few cm in the ground-effect cushion plus the touchdown confirmation).
+TOUCHDOWN_HORIZON_S = 0.3
+#: Height above the pad top (m) the final phase backs up to while that prediction is off-centre
+#: (where the final phase starts): far enough above the touchdown height that the braking tilt of
+#: the chase does not sink the drone onto the pad (at 0.06 m it did).
+FINAL_HOLD_HEIGHT_M = FINAL_HEIGHT_M
 #: Largest time step (s) the filter predicts over in one go; beyond it, it is re-initialised.
 MAX_FILTER_GAP_S = 0.5
 
@@ -157,6 +171,7 @@ class _GuidanceState:
     height_sp_m: float | None = None     # commanded height above the pad top (m)
     t_last: float | None = None
     phase: str = GuidancePhase.LINE_UP
+    holding: bool = False                # final phase: held above the touchdown height (off-centre)
 
 
 class LandingGuidance:
@@ -213,7 +228,23 @@ class LandingGuidance:
         if s.phase == GuidancePhase.LINE_UP and h < cfg.approach_height_m:
             h = min(cfg.approach_height_m, h + cfg.descent_speed_mps * dt)
         if s.phase == GuidancePhase.FINAL:
-            if err > 3.0 * r:
+            # where the drone would touch down relative to the pad if it kept its relative velocity
+            # for TOUCHDOWN_HORIZON_S: a pad that reverses (or turns) under a drone a few cm above it
+            # shows up here well before the offset itself grows
+            miss = err
+            if drone.velocity_valid:
+                (dvx, dvy, _), T = drone.velocity, TOUCHDOWN_HORIZON_S
+                miss = math.hypot(dx + (dvx - pvx) * T - ppx, dy + (dvy - pvy) * T - ppy)
+            if s.holding:
+                if miss < r and err < r:
+                    s.holding = False                      # re-centred: resume the final descent
+            elif miss > 2.0 * r:
+                s.holding = True
+            if s.holding:
+                # don't touch down off-centre on a pad moving away: back up above the touchdown
+                # height at once (a cut needs the drone below it), chase and re-centre, then descend
+                h = max(h, FINAL_HOLD_HEIGHT_M)
+            elif err > 3.0 * r:
                 # the pad got away (a reversal): lift off its surface (no friction holding the drone
                 # back, no grinding on the edge), hover low and chase it before pushing down again
                 h = min(FINAL_HEIGHT_M, max(h, 0.0) + FINAL_DESCENT_SPEED_MPS * dt)
