@@ -243,6 +243,7 @@ class _RunCallback:
                 succ = float(np.mean([m["success_rate"] for m in res.values()]))
                 prec = [m["precision_mean_m"] for m in res.values() if not math.isnan(m["precision_mean_m"])]
                 row["mean_success"] = round(succ, 3)
+                row["trials_per_scenario"] = cfg.eval_episodes
                 _append_csv(cfg.out / "learning_curve.csv", row)
                 log.info("eval at %d steps (%.0f s): %s", n, time.monotonic() - t,
                          ", ".join(f"{s} {100 * m['success_rate']:.0f}%" +
@@ -266,12 +267,25 @@ def _read_best(out: Path) -> list[float] | None:
 
 
 def _append_csv(path: Path, row: dict[str, Any]) -> None:
-    new = not path.exists()
-    with open(path, "a", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(row))
-        if new:
+    """Append a row; if it brings new columns (a resumed run with other settings), rewrite the header."""
+    rows: list[dict[str, Any]] = []
+    fields = list(row)
+    if path.exists():
+        with open(path, newline="") as fh:
+            reader = csv.DictReader(fh)
+            old_fields = list(reader.fieldnames or [])
+            if set(fields) - set(old_fields):
+                rows = list(reader)
+                fields = old_fields + [f for f in fields if f not in old_fields]
+            else:
+                fields = old_fields
+    if rows or not path.exists():
+        with open(path, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=fields)
             w.writeheader()
-        w.writerow(row)
+            w.writerows(rows)
+    with open(path, "a", newline="") as fh:
+        csv.DictWriter(fh, fieldnames=fields).writerow(row)
 
 
 def save_checkpoint(model, cfg: TrainConfig, venv, tag: str | None = None) -> Path:
