@@ -26,7 +26,8 @@ that does what a careful engineer would:
    setpoint backs up to `FINAL_HOLD_HEIGHT_M`, well above the touchdown height, so the motors are
    not cut off-centre; the drone chases, re-centres (within `capture_radius_m`, predicted and now)
    and descends again.  (Holding only a few cm up is not enough: the hard braking tilt costs lift
-   and the drone sinks onto the pad anyway.)
+   and the drone sinks onto the pad anyway.  Vetoing the Pilot's cut instead was worse: a drone
+   dragged over the pad's surface with its motors on can flip.)
 
 `PadTracker` and `LandingGuidance` are sans-I/O: they take measurements with their times.
 """
@@ -56,12 +57,13 @@ FINAL_PUSH_M = 0.06
 #: Slower descent (m/s) in the final phase: the ground cushion and a soft touchdown.
 FINAL_DESCENT_SPEED_MPS = 0.25
 #: Final phase: the drone-to-pad relative velocity is extrapolated this far (s) to predict where it
-#: would touch down (the last few cm in the ground-effect cushion plus the touchdown confirmation).
-TOUCHDOWN_HORIZON_S = 0.3
-#: Height above the pad top (m) the final phase backs up to while that prediction is off-centre
-#: (where the final phase starts): far enough above the touchdown height that the braking tilt of
-#: the chase does not sink the drone onto the pad (at 0.06 m it did).
-FINAL_HOLD_HEIGHT_M = FINAL_HEIGHT_M
+#: would touch down (the last cm in the ground-effect cushion, the touchdown confirmation, and the
+#: time the onboard loops take to turn the drone round: 0.3 s reacted too late in 1 % of LMPL).
+TOUCHDOWN_HORIZON_S = 0.5
+#: Height above the pad top (m) the final phase backs up to while that prediction is off-centre:
+#: far enough above the touchdown height that the z loop climbs through the braking tilt of the
+#: chase instead of sinking onto the pad (at 0.06 m it sank; 0.10 m still let 1 % of LMPL through).
+FINAL_HOLD_HEIGHT_M = 0.15
 #: Largest time step (s) the filter predicts over in one go; beyond it, it is re-initialised.
 MAX_FILTER_GAP_S = 0.5
 
