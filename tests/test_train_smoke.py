@@ -100,6 +100,17 @@ def test_cli_refuses_to_overwrite_a_run_and_to_resume_nothing(tmp_path: Path, ca
     assert main(["train", "--hyper", "[1]", "--out", str(tmp_path / "x")]) == 2
 
 
+def test_a_run_folder_in_use_is_refused(tmp_path: Path) -> None:
+    from lander_hil.policy.train import _lock_run_folder
+
+    held = _lock_run_folder(tmp_path)
+    try:
+        with pytest.raises(FileExistsError, match="being trained by pid"):
+            train(TrainConfig(algo="ppo", steps=10, envs=1, out=tmp_path))
+    finally:
+        held.close()
+
+
 def test_export_cli_explains_a_non_checkpoint(tmp_path: Path, capsys) -> None:
     bad = tmp_path / "x.zip"
     bad.write_text("nope")

@@ -363,6 +363,7 @@ def train(cfg: TrainConfig) -> Path:
         raise ValueError("--init-from starts a new run; --resume continues one: use one of them")
     init_info = _check_init_from(cfg) if cfg.init_from is not None else None
     out.mkdir(parents=True, exist_ok=True)
+    lock = _lock_run_folder(out)  # noqa: F841 - held (open) until this function returns
     (out / "monitor").mkdir(exist_ok=True)
     hyper = default_hyperparameters(cfg.algo, cfg.envs)
     unknown = set(cfg.hyper) - set(hyper)
@@ -415,6 +416,27 @@ def train(cfg: TrainConfig) -> Path:
         except (EOFError, BrokenPipeError, ConnectionResetError):
             pass  # env workers already gone (interrupted together with us)
     return path
+
+
+def _lock_run_folder(out: Path):
+    """An exclusive lock on out/.lock: two processes training into one folder would overwrite each
+    other's checkpoints.  Released when the returned file object is closed (or the process dies)."""
+    import fcntl
+
+    fh = open(out / ".lock", "a+")
+    try:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.seek(0)
+        holder = fh.read().strip() or "another process"
+        fh.close()
+        raise FileExistsError(f"{out} is being trained by {holder}; stop it first (kill -INT PID saves a "
+                              "checkpoint), then --resume") from None
+    fh.seek(0)
+    fh.truncate()
+    fh.write(f"pid {os.getpid()}\n")
+    fh.flush()
+    return fh
 
 
 def _sigterm_as_interrupt(signum: int, frame: object) -> None:
