@@ -413,14 +413,18 @@ class FirmwareEmulator:
             x, y, z, yaw = self._target
             self._hl_last = (x, y, z, yaw)
 
-    def external_position(self, now: float, position: Vec3) -> None:
-        """extpos: one position measurement (m) for the estimator, weight locSrv.extPosStdDev."""
+    def _fuse_position(self, position: Vec3) -> tuple[float, float, float]:
+        """One position measurement (m) into the estimator, weight locSrv.extPosStdDev."""
         x, y, z = position
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             raise FirmwareError(f"external position must be finite, got {tuple(position)}")
         sd = self._params["locSrv.extPosStdDev"]
         self._correct(x, y, z, sd * sd)
-        self._locsrv = (x, y, z) + self._locsrv[3:]
+        return x, y, z
+
+    def external_position(self, now: float, position: Vec3) -> None:
+        """extpos: one position measurement (m) for the estimator, weight locSrv.extPosStdDev."""
+        self._locsrv = self._fuse_position(position) + self._locsrv[3:]
 
     def external_pose(self, now: float, position: Vec3, orientation: Quat) -> None:
         """extpose: position (m) and orientation (x, y, z, w); the quaternion corrects the yaw."""
@@ -428,11 +432,11 @@ class FirmwareEmulator:
         n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
         if not (math.isfinite(n) and n > 1e-6):
             raise FirmwareError(f"external pose quaternion must be finite and non-zero, got {tuple(orientation)}")
-        self.external_position(now, position)
+        x, y, z = self._fuse_position(position)
         yaw_meas = _atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)) * _RAD2DEG
         err = (yaw_meas - self._true_yaw_deg + 180.0) % 360.0 - 180.0
         self._yaw_err += EXTPOSE_YAW_GAIN * ((err - self._yaw_err + 180.0) % 360.0 - 180.0)
-        self._locsrv = (self._locsrv[0], self._locsrv[1], self._locsrv[2], qx / n, qy / n, qz / n, qw / n)
+        self._locsrv = (x, y, z, qx / n, qy / n, qz / n, qw / n)
 
     def emergency_stop(self, now: float) -> None:
         """Supervisor emergency stop: motors off, Locked until reboot."""
