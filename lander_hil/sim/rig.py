@@ -118,7 +118,11 @@ class SimRig:
             while to_est and to_est[0][0] <= t + 1e-9:
                 _, s = to_est.popleft()
                 fw.external_pose(t, s.pose.position, s.pose.orientation)
-            next_event = self._next_event()
+            next_event = mocap.next_capture_t       # self._next_event(), inlined
+            if pending and pending[0].received_at < next_event:
+                next_event = pending[0].received_at
+            if to_est and to_est[0][0] < next_event:
+                next_event = to_est[0][0]
         self._steps = steps
         self.t = steps * dt
         return out
