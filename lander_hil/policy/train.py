@@ -306,6 +306,21 @@ def save_checkpoint(model, cfg: TrainConfig, venv, tag: str | None = None) -> Pa
     return out / "latest.zip"
 
 
+def _git_state() -> str:
+    """The checkout's commit (and '+dirty' with local changes), so a run can be reproduced; '' outside git."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "lander_hil"],
+                               capture_output=True, text=True, timeout=5, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return head + ("+dirty" if dirty else "")
+
+
 def _check_init_from(cfg: TrainConfig) -> dict[str, Any]:
     """The checkpoint to fine-tune from: same algorithm, and what it was (steps, its run's command)."""
     from lander_hil.policy.export import find_run_file, network_from_checkpoint
@@ -319,7 +334,10 @@ def _check_init_from(cfg: TrainConfig) -> dict[str, Any]:
     if rf is not None:
         old = json.loads(rf.read_text())
         info["command"] = old.get("command")
-        info["steps"] += int(old.get("init_from", {}).get("steps", 0))   # chains of fine-tunes
+        info["code"] = old.get("code", "")
+        if old.get("init_from"):
+            info["from"] = old["init_from"]                               # the whole chain of fine-tunes
+        info["steps"] += int(old.get("init_from", {}).get("steps", 0))
     return info
 
 
@@ -331,7 +349,7 @@ def _write_run_file(cfg: TrainConfig, hyper: dict[str, Any], init_info: dict[str
     doc = {"algorithm": cfg.algo, "command": cfg.command, "seed": cfg.seed, "steps_target": cfg.steps,
            "envs": cfg.envs, "hyperparameters": hyper, "env": env,
            **({"init_from": init_info} if init_info else {}),
-           "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+           "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "code": _git_state(),
            "versions": {"python": platform.python_version(), "torch": torch.__version__,
                         "stable_baselines3": stable_baselines3.__version__}}
     path = cfg.out / "run.json"
