@@ -101,7 +101,8 @@ def _make_env(config: EnvConfig, rank: int, seed: int, monitor_dir: Path | None)
         env = LanderEnv(config)
         env.reset(seed=seed + 1000 * rank)
         filename = str(monitor_dir / f"env{rank}") if monitor_dir is not None else None
-        return Monitor(env, filename=filename, info_keywords=("is_success", "scenario"))
+        # append: a resumed run keeps the episodes of its earlier sessions
+        return Monitor(env, filename=filename, info_keywords=("is_success", "scenario"), override_existing=False)
     return thunk
 
 
