@@ -98,6 +98,8 @@ def test_cli_refuses_to_overwrite_a_run_and_to_resume_nothing(tmp_path: Path, ca
     assert main(["train", "--out", str(tmp_path / "none"), "--steps", "10", "--resume"]) == 2
     assert "no " in capsys.readouterr().err
     assert main(["train", "--hyper", "[1]", "--out", str(tmp_path / "x")]) == 2
+    assert main(["train", "--reward", '{"landing_precison": 1}', "--out", str(tmp_path / "x")]) == 2
+    assert "unknown reward constant" in capsys.readouterr().err
 
 
 def test_a_run_folder_in_use_is_refused(tmp_path: Path) -> None:

@@ -33,6 +33,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--action-scale-m", type=float, default=None, help="action scale (m), default 0.5")
     parser.add_argument("--policy-rate-hz", type=float, default=None, help="policy rate (Hz), default 25")
     parser.add_argument("--no-randomise", action="store_true", help="no domain randomisation")
+    parser.add_argument("--reward", default="{}",
+                        help='JSON overrides of the reward constants (policy/reward.py RewardParams), '
+                             'e.g. \'{"landing_precision_scale_m": 0.02}\'')
     parser.add_argument("--hyper", default="{}",
                         help='JSON overrides of the algorithm\'s hyperparameters, e.g. \'{"learning_rate": 1e-4}\'')
 
@@ -48,7 +51,22 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("--hyper must be a JSON object")
     except ValueError as exc:
         raise UserError(f"--hyper: {exc}") from None
-    env_kwargs = {"scenarios": tuple(s.strip().lower() for s in args.scenarios.split(",") if s.strip()),
+    import dataclasses
+
+    from lander_hil.policy.reward import RewardParams
+
+    try:
+        reward_over = json.loads(args.reward)
+        if not isinstance(reward_over, dict):
+            raise ValueError("--reward must be a JSON object")
+        known = {f.name for f in dataclasses.fields(RewardParams)}
+        unknown = sorted(set(reward_over) - known)
+        if unknown:
+            raise ValueError(f"unknown reward constant(s) {unknown}; known: {sorted(known)}")
+        reward = RewardParams(**reward_over)
+    except (ValueError, TypeError) as exc:
+        raise UserError(f"--reward: {exc}") from None
+    env_kwargs: dict = {"reward": reward, "scenarios": tuple(s.strip().lower() for s in args.scenarios.split(",") if s.strip()),
                   "randomise": not args.no_randomise}
     if args.action_scale_m is not None:
         env_kwargs["action_scale_m"] = args.action_scale_m
