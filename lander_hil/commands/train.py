@@ -15,7 +15,7 @@ HELP = "train the landing policy with stable-baselines3 (td3 with the paper's se
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--algo", choices=("td3", "sac", "ppo"), default="ppo",
-                        help="td3: the paper's settings (slow here, ~80 steps/s); ppo: the default (fast)")
+                        help="td3: the paper's settings (update-bound: 20-80 steps/s on 2 cores); ppo: the default (300-650 steps/s with 4 envs)")
     parser.add_argument("--steps", type=int, default=10_000_000, help="total env steps of the run")
     parser.add_argument("--envs", type=int, default=None,
                         help="parallel env processes (default: 1 for td3 = the paper's one gradient step per "
@@ -27,7 +27,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="start this new run from a checkpoint's weights (fine-tuning, e.g. a new reward)")
     parser.add_argument("--checkpoint-every", type=int, default=200_000, help="steps between checkpoints")
     parser.add_argument("--eval-every", type=int, default=250_000, help="steps between evaluations")
-    parser.add_argument("--eval-episodes", type=int, default=10, help="evaluation episodes per scenario")
+    parser.add_argument("--eval-episodes", type=int, default=50, help="evaluation episodes per scenario")
     parser.add_argument("--progress-every", type=float, default=30.0, help="seconds between progress lines")
     parser.add_argument("--scenarios", default="spl,lmpl,cmpl,ctl", help="scenarios to train on")
     parser.add_argument("--action-scale-m", type=float, default=None, help="action scale (m), default 0.5")

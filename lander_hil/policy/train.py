@@ -64,7 +64,7 @@ class TrainConfig:
     init_from: Path | None = None     # start a new run from these weights (fine-tuning)
     checkpoint_every: int = 200_000
     eval_every: int = 250_000
-    eval_episodes: int = 10           # per scenario
+    eval_episodes: int = 50           # per scenario
     progress_every_s: float = 30.0
     hyper: dict[str, Any] = field(default_factory=dict)   # overrides of the algorithm defaults
     env: EnvConfig = field(default_factory=EnvConfig)
