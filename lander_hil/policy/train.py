@@ -11,9 +11,11 @@ A run lives in one folder (``runs/NAME``)::
     progress.csv             steps, steps/s, recent episode return / success, every few seconds
     monitor/                 SB3 Monitor files: one line per training episode
 
-Budget (2-core machine, see README): SB3 TD3 with the paper's network is update-bound at about
-80 env steps/s; PPO with several envs runs an order of magnitude faster, so PPO is the default
-here and TD3 keeps the paper's settings for whoever has the time (or a GPU).
+Budget (measured on the shared 2-core machine): the env alone runs ~1,100 steps/s in one process
+(`python tools/bench_policy.py --env-steps 3000`, 45x real time at 25 Hz); SB3 TD3 with the
+paper's settings is update-bound at 20-80 steps/s (5M steps: 17-70 h); PPO with 4 env processes
+trains at 300-650 steps/s and landed in 100 % of evaluation trials after 250k steps (~10 min), so
+PPO is the default here and TD3 keeps the paper's settings for whoever has the time (or a GPU).
 
 Why the PPO settings: the actor is the paper's network (exported); the critic is smaller
 (256-256) because it is never exported and its size costs update time; 5 epochs over 2048-sample
