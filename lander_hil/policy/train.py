@@ -427,16 +427,34 @@ def train(cfg: TrainConfig) -> Path:
         else:
             log.info("%s already has %d >= %d steps: nothing to train", out, done, cfg.steps)
     except KeyboardInterrupt:
+        interrupted = True
         log.warning("interrupted at %d steps: saving a checkpoint to resume from", model.num_timesteps)
+    else:
+        interrupted = False
     finally:
         signal.signal(signal.SIGTERM, previous_handler)
         path = save_checkpoint(model, cfg, venv)
         log.info("saved %s at %d steps; continue with --resume", path, model.num_timesteps)
-        try:
-            venv.close()
-        except (EOFError, BrokenPipeError, ConnectionResetError):
-            pass  # env workers already gone (interrupted together with us)
+    _close_envs(venv, interrupted)
     return path
+
+
+def _close_envs(venv, interrupted: bool) -> None:
+    """Close the env workers.  After an interrupt the pipes may be mid-exchange (a close() would then
+    wait for answers that never come), so the worker processes are terminated instead."""
+    inner = venv.venv if hasattr(venv, "venv") else venv       # under VecNormalize
+    processes = getattr(inner, "processes", None)
+    if interrupted and processes:
+        for proc in processes:
+            proc.terminate()
+        for proc in processes:
+            proc.join(timeout=5)
+        inner.closed = True
+        return
+    try:
+        venv.close()
+    except (EOFError, BrokenPipeError, ConnectionResetError):
+        pass  # env workers already gone
 
 
 def _lock_run_folder(out: Path):
@@ -461,7 +479,8 @@ def _lock_run_folder(out: Path):
 
 
 def _sigterm_as_interrupt(signum: int, frame: object) -> None:
-    """`kill PID` stops a run like Ctrl-C does: a checkpoint is saved before it exits."""
+    """`kill PID` stops a run like Ctrl-C does: a checkpoint is saved before it exits.  (A process
+    started in the background by a non-interactive shell ignores SIGINT: use plain `kill`.)"""
     raise KeyboardInterrupt
 
 
