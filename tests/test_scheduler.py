@@ -135,3 +135,68 @@ def test_drift_counts_missed_periods_and_removes_the_phase_lock_shift() -> None:
     mon.on_tick(deadline=0.0703, woke_at=0.0703, sent_at=0.0703)
     assert mon.drift_s(phase_shift_s=0.0003) == pytest.approx(0.0, abs=1e-12)
     assert mon.summary(0.0003)["drift_ms"] == pytest.approx(0.0, abs=1e-6)
+
+
+def _grid_phase(sched: FixedRateScheduler, frame_phase: float) -> float:
+    """Where the grid's ticks fall after the source's nominal frame times (s)."""
+    return (sched.deadline(10_000) - frame_phase) % 0.01
+
+
+def test_phase_lock_follows_a_steady_mocap_clock_with_an_offset() -> None:
+    """A real mocap's 100 Hz runs on its own crystal (here 300 ppm slow): the ticks stay just after it."""
+    sched = FixedRateScheduler(100.0, start=0.0, lock_lag_s=0.0003)
+    rng = random.Random(5)
+    period = 0.01 * (1 + 300e-6)
+    for k in range(3000):
+        sched.lock_to(0.0061 + k * period + rng.gauss(0.0, 30e-6))
+    assert sched.locked and sched.lock_losses == 0
+    nominal_next = 0.0061 + 3000 * period
+    lead = (sched.deadline(round((nominal_next - sched.origin) / 0.01)) - nominal_next)
+    assert lead == pytest.approx(0.0003, abs=6e-5)
+
+
+def test_phase_lock_ignores_late_frames_of_a_jittery_source() -> None:
+    """84 % of frames on time, 16 % delayed 1-9 ms by a loaded sender: the late ones do not drag the grid."""
+    sched = FixedRateScheduler(100.0, start=0.0, lock_lag_s=0.0003)
+    rng = random.Random(7)
+    phases, errors = [], []
+    for k in range(4000):
+        late = rng.random() < 0.16
+        arrival = 0.0042 + k * 0.01 + (rng.uniform(0.001, 0.009) if late else rng.gauss(0.0, 50e-6))
+        errors.append((late, sched.lock_to(arrival)))
+        if k > 500:
+            phases.append(_grid_phase(sched, 0.0042))
+    assert sched.locked
+    # the grid holds still: every tick within 0.15 ms of 0.3 ms after the on-time frames
+    # (a lock that follows every frame wanders 0.07..0.58 ms here)
+    assert min(phases) > 0.00015 and max(phases) < 0.00045
+    # on-time frames are on the lock; late ones are told apart
+    tail = errors[1000:]
+    assert all(sched.on_lock(e) for late, e in tail if not late)
+    assert sum(sched.on_lock(e) for late, e in tail if late) < 0.05 * len(tail)
+
+
+def test_phase_lock_reacquires_when_the_mocap_phase_jumps() -> None:
+    sched = FixedRateScheduler(100.0, start=0.0, lock_lag_s=0.0003)
+    for k in range(500):
+        sched.lock_to(0.002 + k * 0.01)
+    assert sched.locked
+    for k in range(500, 2000):  # the mocap restarted: its frames now come 4 ms later in the period
+        sched.lock_to(0.006 + k * 0.01)
+    assert sched.locked and sched.lock_losses == 1
+    assert _grid_phase(sched, 0.006) == pytest.approx(0.0003, abs=2e-5)
+
+
+def test_latency_is_reported_for_frames_on_and_off_the_lock() -> None:
+    mon = TimingMonitor(0.01, "cf1", ("cf1", "pad"))
+    t = 1.0
+    for k in range(100):
+        late = k % 10 == 0  # one frame in ten missed its tick and waited for the next one
+        mon.on_mocap("cf1", t + k * 0.01 - (0.0098 if late else 0.0004), on_lock=not late)
+        mon.on_tick(deadline=t + k * 0.01, woke_at=t + k * 0.01, sent_at=t + k * 0.01 + 0.0001)
+    s = mon.summary()
+    assert s["latency_on_lock_p99_ms"] == pytest.approx(0.5)
+    assert s["latency_off_lock_p50_ms"] == pytest.approx(9.9)
+    assert s["frames_off_lock_pct"] == pytest.approx(10.0)
+    assert s["latency_p99_ms"] > 9.0          # the overall figure includes the late frames
+    assert "10.0 % came off it" in format_timing(s)

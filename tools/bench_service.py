@@ -10,6 +10,8 @@ simulator); the figures come from the flight's summary.json (service/timing.py d
 
 * latency: a drone mocap datagram parsed by the VRPN client -> the position-setpoint datagram
   handed to the kernel (cflib's UDP driver sends synchronously in the caller's thread);
+* on / off the lock: the latency of frames that arrived on the scheduler's phase lock (the service's
+  own scheduling) and the share that came early or late against the mocap clock (the source's jitter);
 * jitter: |loop period - 10 ms|; missed: deadlines skipped by the scheduler;
 * drift (soak): where the last tick is against a perfect 100 Hz grid, the phase lock's deliberate
   shifts taken out; phase shift: how far the lock moved the grid to follow the mocap's clock;
@@ -107,6 +109,9 @@ def print_timing(label: str, s: dict) -> None:
     print(f"{label}: {s['outcome']}")
     print(f"  mocap->setpoint latency  p50 {t['latency_p50_ms']:.3f} ms  p99 {t['latency_p99_ms']:.3f} ms  "
           f"max {t['latency_max_ms']:.3f} ms   (target p99 <= 1 ms)")
+    if t.get("frames_off_lock_pct") is not None:
+        print(f"    frames on the phase lock p50 {t['latency_on_lock_p50_ms']:.3f} ms  p99 {t['latency_on_lock_p99_ms']:.3f} ms;"
+              f"  off it (early/late: the source's jitter) {t['frames_off_lock_pct']:.1f} %, p50 {t['latency_off_lock_p50_ms']:.3f} ms")
     print(f"  loop period jitter       p50 {t['jitter_p50_ms']:.3f} ms  p99 {t['jitter_p99_ms']:.3f} ms  "
           f"max {t['jitter_max_ms']:.3f} ms   (target p99 <= 1 ms)")
     print(f"  compute (tick->sent)     p50 {t['compute_p50_ms']:.3f} ms  p99 {t['compute_p99_ms']:.3f} ms")

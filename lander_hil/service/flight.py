@@ -32,6 +32,7 @@ from typing import Any, Callable, Mapping
 from lander_hil.config.flight import FlightConfig
 from lander_hil.core.events import Decision, MissionState
 from lander_hil.service.flight_log import RRD_FILE, FlightLogWriter
+from lander_hil.service.memory_probe import MemoryProbe
 from lander_hil.service.scheduler import FixedRateScheduler
 from lander_hil.service.timing import TimingMonitor, format_timing
 
@@ -240,13 +241,16 @@ class FlightService:
         try:
             async for sample in source:
                 self.pilot.on_mocap(sample)
-                self.timing.on_mocap(sample.body, sample.received_at)
                 pose = sample.pose
+                on_lock = None
                 if sample.body == drone:
                     if self.link is not None and not self._emergency and not self._link_lost:
                         self.link.send_extpose(pose.position, pose.orientation)
                     if self._phase_lock and self.scheduler is not None:
-                        self.scheduler.lock_to(sample.received_at)
+                        sched = self.scheduler
+                        error = sched.lock_to(sample.received_at)
+                        on_lock = sched.locked and sched.on_lock(error)   # not locked yet: off it
+                self.timing.on_mocap(sample.body, sample.received_at, on_lock=on_lock)
                 if sample.body in self._seen:
                     self._seen[sample.body] += 1
                 if self._flying:
@@ -404,6 +408,7 @@ class FlightService:
         sched = self.scheduler
         assert sched is not None and self.flog is not None
         self._flying = True
+        probe = MemoryProbe.from_env(self.plan.log_dir)   # off unless LANDER_HIL_MEMPROBE is set
         while True:
             tick = await sched.next_tick()
             now = tick.woke_at
@@ -427,6 +432,8 @@ class FlightService:
             self._trace_row(now, decision.stop_motors)
             self._guard(self._record_tick, now, decision, tt)
             self.flog.flush_if_due(sent_at)
+            if probe is not None:
+                probe.poll(sent_at)
             if self._link_lost:
                 self._outcome = "radio link lost"
                 self._event(self._clock(), "flight_ended", "radio link lost: the firmware watchdog "

@@ -15,6 +15,15 @@ moves the grid's phase, by at most `MAX_PHASE_STEP_S` per frame, so that ticks f
 `lock_lag_s` after each drone frame arrives; the setpoint then carries a frame that is a fraction
 of a millisecond old instead of up to a whole period.  The period stays fixed; only the phase
 follows the mocap, and without frames the grid simply keeps its last phase.
+
+The lock does not chase arrival noise: once `LOCK_ACQUIRE_FRAMES` frames in a row fell within
+`LOCK_WINDOW_S` of the lock point the grid is *locked*, and from then on a frame further off than
+that (a frame delayed by a loaded sender or network) does not move the grid at all; it is only
+counted.  A steady 100 Hz mocap (clock offsets of hundreds of ppm, tens of microseconds of jitter)
+is followed to within a few microseconds.  If most frames fall outside the window for a while
+(`outlier_share` above `LOCK_LOST_SHARE`), the mocap's phase really moved (it was restarted) and
+the lock re-acquires.  `lock_to` returns the frame's phase error so the owner can tell frames on
+the lock from late ones (the timing figures report them apart).
 """
 
 from __future__ import annotations
@@ -31,6 +40,15 @@ SPIN_MARGIN_S = 0.0015
 MAX_PHASE_STEP_S = 0.0001
 #: Fraction of the phase error corrected per frame.
 PHASE_GAIN = 0.1
+#: A frame within this of the lock point is "on the lock" and steers the grid; once locked, one
+#: further off is arrival jitter and is ignored (s).
+LOCK_WINDOW_S = 0.001
+#: Consecutive frames within the window that make the lock (0.2 s at 100 Hz).
+LOCK_ACQUIRE_FRAMES = 20
+#: Share of recent frames off the window (exponential average over ~LOCK_SHARE_FRAMES frames)
+#: above which the lock is declared lost and re-acquired.
+LOCK_LOST_SHARE = 0.6
+LOCK_SHARE_FRAMES = 100
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,6 +79,11 @@ class FixedRateScheduler:
         self.missed_total = 0
         self.lock_lag_s = lock_lag_s
         self.phase_shift_total_s = 0.0
+        self.locked = False
+        self.outlier_share = 0.0          # recent share of frames off the lock window
+        self.frames_off_lock = 0          # frames ignored while locked
+        self.lock_losses = 0
+        self._inliers_in_row = 0
 
     def deadline(self, index: int) -> float:
         return self.origin + index * self.period_s
@@ -90,13 +113,37 @@ class FixedRateScheduler:
         self.missed_total += missed
         return Tick(index, self.deadline(index), woke, missed)
 
+    def on_lock(self, error: float) -> bool:
+        """A frame with this `lock_to` error arrived within LOCK_WINDOW_S before its tick's lock
+        point and no later than the tick's deadline: it makes the tick with a short wait."""
+        return -LOCK_WINDOW_S <= error <= self.lock_lag_s
+
     def lock_to(self, arrival: float) -> float:
-        """Nudge the grid so ticks fall `lock_lag_s` after frames arriving like this one; returns the step (s)."""
+        """Steer the grid so ticks fall `lock_lag_s` after frames arriving like this one.
+
+        Returns the frame's phase error (s): its arrival + `lock_lag_s` minus the nearest deadline,
+        in (-period/2, period/2]; 0 for a frame exactly on the lock, > lock_lag_s for one that
+        arrived after the tick it was meant for.
+        """
         target = arrival + self.lock_lag_s
-        # phase error in (-period/2, period/2]: how far the nearest deadline is after the target
         k = round((target - self.origin) / self.period_s)
         error = target - self.deadline(k)
+        inside = abs(error) <= LOCK_WINDOW_S
+        a = 1.0 / LOCK_SHARE_FRAMES
+        self.outlier_share += a * ((0.0 if inside else 1.0) - self.outlier_share)
+        if self.locked:
+            if not inside:
+                self.frames_off_lock += 1
+                if self.outlier_share > LOCK_LOST_SHARE:
+                    self.locked, self._inliers_in_row = False, 0
+                    self.lock_losses += 1
+                return error
+        else:
+            self._inliers_in_row = self._inliers_in_row + 1 if inside else 0
+            if self._inliers_in_row >= LOCK_ACQUIRE_FRAMES:
+                self.locked = True
+                self.outlier_share = 0.0
         step = max(-MAX_PHASE_STEP_S, min(MAX_PHASE_STEP_S, PHASE_GAIN * error))
         self.origin += step
         self.phase_shift_total_s += step
-        return step
+        return error

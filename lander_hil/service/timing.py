@@ -8,6 +8,13 @@ Definitions (all on `time.monotonic()`, seconds; printed in ms):
 * **compute**: from the tick's wake-up to the setpoint handed to the link (Pilot + link call).
 * **period**: between consecutive tick wake-ups; **jitter** is |period - nominal|; **lateness** is
   wake-up minus the tick's absolute deadline.
+* **on the lock / off the lock** (a phase-locked flight only): a drone frame is *on the lock* when
+  it arrived within the scheduler's lock window before the point the ticks are locked to and no
+  later than its tick's deadline (`FixedRateScheduler.on_lock`); its latency shows the service's
+  own scheduling.  A frame *off the lock* came early or late against the mocap's steady clock
+  (a jittery source: a loaded sender, the network) and waits for the next tick, up to a period.
+  A high overall p99 with a low on-the-lock p99 and many frames off the lock is the source's
+  jitter, not the service.
 * **missed cycles**: deadlines the scheduler skipped because the loop was over a period late.
 * **age** of a body: now minus the arrival of its newest sample.
 
@@ -77,6 +84,8 @@ class TimingMonitor:
         self.drone_body = drone_body
         self.bodies = bodies
         self.latency = RollingStats()
+        self.latency_on_lock = RollingStats()
+        self.latency_off_lock = RollingStats()
         self.compute = RollingStats()
         self.period = RollingStats()
         self.jitter = RollingStats()
@@ -87,12 +96,15 @@ class TimingMonitor:
         self._first_wake: float | None = None
         self._last_arrival: dict[str, float] = {}
         self._pending_drone_arrival: float | None = None
+        self._pending_on_lock: bool | None = None
 
-    def on_mocap(self, body: str, received_at: float) -> None:
-        """A sample reached the Pilot (call after Pilot.on_mocap)."""
+    def on_mocap(self, body: str, received_at: float, *, on_lock: bool | None = None) -> None:
+        """A sample reached the Pilot (call after Pilot.on_mocap); `on_lock` for a phase-locked
+        drone frame: whether it arrived on the lock (see the module docstring), else None."""
         self._last_arrival[body] = received_at
         if body == self.drone_body:
             self._pending_drone_arrival = received_at
+            self._pending_on_lock = on_lock
 
     def ages(self, now: float) -> dict[str, float | None]:
         return {b: (now - self._last_arrival[b]) if b in self._last_arrival else None for b in self.bodies}
@@ -119,6 +131,8 @@ class TimingMonitor:
         if setpoint_sent and self._pending_drone_arrival is not None:
             latency = sent_at - self._pending_drone_arrival
             self.latency.add(latency)
+            if self._pending_on_lock is not None:
+                (self.latency_on_lock if self._pending_on_lock else self.latency_off_lock).add(latency)
             self._pending_drone_arrival = None
         return TickTiming(period, lateness, compute, latency, self.ages(sent_at))
 
@@ -137,11 +151,16 @@ class TimingMonitor:
         def p(stats: RollingStats, q: float) -> float:
             return round(stats.percentile(q) * ms, 3)
 
+        locked = self.latency_on_lock.count + self.latency_off_lock.count
         return {
             "ticks": self.ticks,
             "missed_cycles": self.missed_cycles,
             "latency_p50_ms": p(self.latency, 50), "latency_p99_ms": p(self.latency, 99),
             "latency_max_ms": round(self.latency.max * ms, 3) if self.latency.count else math.nan,
+            "latency_on_lock_p50_ms": p(self.latency_on_lock, 50),
+            "latency_on_lock_p99_ms": p(self.latency_on_lock, 99),
+            "latency_off_lock_p50_ms": p(self.latency_off_lock, 50),
+            "frames_off_lock_pct": round(100.0 * self.latency_off_lock.count / locked, 2) if locked else math.nan,
             "compute_p50_ms": p(self.compute, 50), "compute_p99_ms": p(self.compute, 99),
             "period_mean_ms": round(self.period.mean() * ms, 4),
             "jitter_p50_ms": p(self.jitter, 50), "jitter_p99_ms": p(self.jitter, 99),
@@ -156,6 +175,10 @@ class TimingMonitor:
 def format_timing(summary: Mapping[str, float | int]) -> str:
     """The timing block printed at the end of a flight, for a person at the bench."""
     s = summary
-    return (f"timing: mocap->setpoint latency p50 {s['latency_p50_ms']:.3f} ms, p99 {s['latency_p99_ms']:.3f} ms; "
+    lock = ""
+    if isinstance(s.get("frames_off_lock_pct"), (int, float)) and math.isfinite(s["frames_off_lock_pct"]):
+        lock = (f" (frames on the phase lock: p99 {s['latency_on_lock_p99_ms']:.3f} ms; "
+                f"{s['frames_off_lock_pct']:.1f} % came off it, early or late, p50 {s['latency_off_lock_p50_ms']:.3f} ms)")
+    return (f"timing: mocap->setpoint latency p50 {s['latency_p50_ms']:.3f} ms, p99 {s['latency_p99_ms']:.3f} ms{lock}; "
             f"loop period {s['period_mean_ms']:.3f} ms, jitter p99 {s['jitter_p99_ms']:.3f} ms; "
             f"compute p99 {s['compute_p99_ms']:.3f} ms; missed cycles {s['missed_cycles']} of {s['ticks']}")

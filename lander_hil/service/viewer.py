@@ -41,6 +41,12 @@ TRAIL_S = 30.0
 TRAIL_RATE_HZ = 10.0
 #: The 3-D scene is updated at most this often (Hz); the log keeps every sample.
 SCENE_RATE_HZ = 50.0
+#: How often rerun's chunk batcher cuts chunks when only a file is written (s).  Every cut makes one
+#: chunk per entity (about 30 entities log continuously); rerun's default (0.2 s) makes ~150 chunks/s,
+#: a larger and slower recording.  With a live viewer (`spawn=True`) rerun's own default is kept so
+#: the view stays live.  A process killed outright loses at most this much of the .rrd (the flight
+#: log's CSVs are the durable record, flushed every 0.25 s).
+FILE_FLUSH_TICK_S = 1.0
 #: Crazyflie 2.x frame, motor to motor (m): the drawn body size.
 DRONE_SIZE_M = (0.092, 0.092, 0.03)
 
@@ -72,7 +78,13 @@ class FlightViewer:
 
         self._rr = rr
         self.rrd_path = Path(rrd_path) if rrd_path is not None else None
-        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+        # Memory: rerun's FileSink by default keeps metadata of every chunk it writes in memory until
+        # the stream closes (for the .rrd footer's chunk manifest): RSS then grows for the whole
+        # flight, ~13 MiB/min here (see tools/bench_service.py --soak-minutes).  The recording is
+        # read start to end (replay, tests, the viewer), so it is written without a footer
+        # (`rerun rrd optimize` can add one), and in fewer, larger chunks.
+        batcher = None if spawn else rr.ChunkBatcherConfig(flush_tick=FILE_FLUSH_TICK_S)
+        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id, batcher_config=batcher)
         sinks: list[Any] = []
         if spawn:
             # Spawns `rerun` as a detached process; it keeps running after the flight ends.
@@ -80,7 +92,7 @@ class FlightViewer:
             sinks.append(rr.GrpcSink())
         if self.rrd_path is not None:
             self.rrd_path.parent.mkdir(parents=True, exist_ok=True)
-            sinks.append(rr.FileSink(str(self.rrd_path)))
+            sinks.append(rr.FileSink(str(self.rrd_path), write_footer=False))
         if sinks:
             self.rec.set_sinks(*sinks, default_blueprint=self._blueprint())
         self.rec.send_recording_name(recording_name)
