@@ -112,6 +112,8 @@ def print_timing(label: str, s: dict) -> None:
     if t.get("frames_off_lock_pct") is not None:
         print(f"    frames on the phase lock p50 {t['latency_on_lock_p50_ms']:.3f} ms  p99 {t['latency_on_lock_p99_ms']:.3f} ms;"
               f"  off it (early/late: the source's jitter) {t['frames_off_lock_pct']:.1f} %, p50 {t['latency_off_lock_p50_ms']:.3f} ms")
+        print(f"    phase lock: locked at the end {t.get('phase_locked_at_end')}, lost {t.get('phase_lock_losses')} times, "
+              f"{t.get('frames_ignored_by_lock')} frames ignored as jitter")
     print(f"  loop period jitter       p50 {t['jitter_p50_ms']:.3f} ms  p99 {t['jitter_p99_ms']:.3f} ms  "
           f"max {t['jitter_max_ms']:.3f} ms   (target p99 <= 1 ms)")
     print(f"  compute (tick->sent)     p50 {t['compute_p50_ms']:.3f} ms  p99 {t['compute_p99_ms']:.3f} ms")
@@ -150,7 +152,7 @@ def main() -> int:
                       f"over {(rss[-1][0] - 30.0) / 60:.1f} min")
                 half = [k for t, k in rss if t >= rss[-1][0] / 2]
                 print(f"  RSS growth over the second half of the soak: {(half[-1] - half[0]) / 1024:+.1f} MiB "
-                      f"(of it, the judge's trace: ~0.9 MiB/min, bounded by the 600 s time cap)")
+                      f"(of it, the judge's trace: 0.82 MiB/min, bounded by the 600 s time cap)")
             return 0
         for seed in range(args.flights):
             summary, _, _ = run_flight(work, args.flight, args.controller, seed, 120)

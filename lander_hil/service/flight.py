@@ -51,6 +51,10 @@ PHASE_LOCK_RATE_TOLERANCE = 0.05
 EXIT_LANDED, EXIT_FAILED = 0, 1
 
 #: One row of the judge's trace per tick: time, drone pose/velocity, pad position/velocity, cut.
+#: It is the only thing kept for the end-of-flight judge that grows with the flight: 18 doubles =
+#: 144 bytes a tick, 0.82 MiB a minute at 100 Hz, bounded by the flight's time cap (episode_s,
+#: at most 600 s: 8.2 MiB, plus the landing after it).  The timing figures are bounded rings
+#: (service/timing.py); the Pilot's events are one per decision, not per tick.
 TRACE_FIELDS = ("t", "dx", "dy", "dz", "dqx", "dqy", "dqz", "dqw", "dvx", "dvy", "dvz",
                 "px", "py", "pz", "pvx", "pvy", "pvz", "cut")
 
@@ -249,7 +253,7 @@ class FlightService:
                     if self._phase_lock and self.scheduler is not None:
                         sched = self.scheduler
                         error = sched.lock_to(sample.received_at)
-                        on_lock = sched.locked and sched.on_lock(error)   # not locked yet: off it
+                        on_lock = sched.on_lock(error)
                 self.timing.on_mocap(sample.body, sample.received_at, on_lock=on_lock)
                 if sample.body in self._seen:
                     self._seen[sample.body] += 1
@@ -558,8 +562,16 @@ class FlightService:
         shift = self.scheduler.phase_shift_total_s if self.scheduler else 0.0
         return FlightReport(outcome=outcome, exit_code=EXIT_LANDED if landed_on_pad else EXIT_FAILED,
                             final_state=state.value, log_dir=self.plan.log_dir, rrd_path=rrd,
-                            landing=landing, timing=self.timing.summary(shift), link_lost=self._link_lost,
+                            landing=landing, timing=self._timing_summary(shift), link_lost=self._link_lost,
                             emergency_stop=self._emergency, events=len(pilot.events))
+
+    def _timing_summary(self, shift: float) -> dict[str, Any]:
+        t = dict(self.timing.summary(shift))
+        sched = self.scheduler
+        if self._phase_lock and sched is not None:
+            t.update(phase_locked_at_end=sched.locked, phase_lock_losses=sched.lock_losses,
+                     frames_ignored_by_lock=sched.frames_off_lock)
+        return t
 
     def _landing_metrics(self) -> dict[str, Any] | None:
         """The eval metrics (evaluation/judge.py) from what the mocap saw during the flight."""
