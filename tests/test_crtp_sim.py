@@ -321,3 +321,55 @@ def test_emergency_stop_watchdog_through_cflib(sim):
             time.sleep(1.5)
             return sup.is_locked
     assert bounded(session, 15, "emergency-stop watchdog") is True
+
+
+def test_simulator_publishes_each_mocap_frame_on_the_rigs_clock():
+    """With an externally-driven VRPN server, frames go out when the rig produces them: steady at
+    the mocap rate, each at its wall time (capture + latency on the rig's clock), none skipped."""
+    from lander_hil.sim.crtp_server import RealTimeSimulator
+
+    flight = load_flight("spl")
+    period = 1.0 / flight.mocap.rate_hz
+
+    class Recorder:
+        rate_hz = None
+
+        def __init__(self, bodies):
+            self.bodies, self.sent = bodies, []
+
+        async def start(self):
+            pass
+
+        async def close(self):
+            pass
+
+        def publish(self, poses=None):
+            self.sent.append((time.monotonic(), rig.t, dict(self.bodies() if poses is None else poses)))
+
+    recorders = []
+
+    def factory(bodies):
+        recorders.append(Recorder(bodies))
+        return recorders[-1]
+
+    async def main():
+        sim = RealTimeSimulator(rig, crtp_port=0, vrpn_factory=factory)
+        await sim.start()
+        task = asyncio.create_task(sim.run())
+        await asyncio.sleep(1.5)
+        sim.stop()
+        await task
+        return sim
+
+    with SimRig(flight, 0, airborne_start=False, estimator_source="extpose") as rig:
+        sim = asyncio.run(main())
+    sent = recorders[0].sent
+    assert sim.frames_published == len(sent) >= 100
+    assert all(set(p) == {flight.mocap.drone_body, flight.mocap.pad_body} for _, _, p in sent[1:])
+    sim_times = [t for _, t, _ in sent[1:]]
+    steps = [b - a for a, b in zip(sim_times, sim_times[1:])]
+    assert all(abs(s - period) < 1e-6 for s in steps), steps        # every frame, one a period
+    # wall time of each publish against its sim time: constant to well under a millisecond
+    offsets = sorted(w - t for w, t, _ in sent[1:])
+    spread = offsets[int(0.9 * len(offsets))] - offsets[len(offsets) // 2]
+    assert spread < 0.001, spread

@@ -205,3 +205,37 @@ def test_unreachable_server_keeps_retrying_without_raising() -> None:
             assert not source.connected.is_set()
             assert source.stats()["cf1"].age_s == math.inf
     run(main())
+
+
+def test_externally_driven_server_sends_each_publish_at_once_and_has_no_timer() -> None:
+    """rate_hz=None: no cycles of its own; each publish() reaches the client straight away."""
+    async def main() -> None:
+        bodies = Bodies()
+        async with VrpnServer(bodies, port=0, rate_hz=None) as server:
+            assert server._task is None
+            async with open_mocap(f"vrpn://127.0.0.1:{server.port}", ["cf1", "pad"]) as source:
+                await wait_connected(source)
+                await asyncio.sleep(0.1)
+                assert server.cycles == 0               # nothing is sent unless published
+                it = source.__aiter__()
+                gaps = []
+                for _ in range(20):
+                    sent = time.monotonic()
+                    server.publish({"cf1": bodies()["cf1"]})
+                    sample = await asyncio.wait_for(it.__anext__(), 2.0)
+                    assert sample.body == "cf1"
+                    gaps.append(time.monotonic() - sent)
+                    await asyncio.sleep(0.01)
+                assert server.cycles == 20
+                assert sorted(gaps)[10] < 0.005         # sent on the call, not on a later timer
+                server.publish()                        # default: bodies() -> both trackers
+                got = {(await asyncio.wait_for(it.__anext__(), 2.0)).body for _ in range(2)}
+                assert got == {"cf1", "pad"}
+    run(main())
+
+
+def test_externally_driven_server_rejects_bad_rates_but_accepts_none() -> None:
+    VrpnServer(Bodies(), rate_hz=None)
+    for bad in (0.0, -1.0, float("nan"), 5000.0):
+        with pytest.raises(ValueError):
+            VrpnServer(Bodies(), rate_hz=bad)

@@ -52,9 +52,10 @@ async def _serve(args: argparse.Namespace, flight) -> None:
             names = {flight.mocap.drone_body, flight.mocap.pad_body}
 
             def vrpn_factory(poses):
+                # rate_hz=None: no timer of its own; the simulator publishes each mocap frame
+                # when the rig produces it, on the rig's clock (flight.mocap.rate_hz)
                 return VrpnServer(lambda: {k: v for k, v in poses().items() if k in names},
-                                  host=args.host, port=args.vrpn_port,
-                                  rate_hz=flight.mocap.rate_hz)
+                                  host=args.host, port=args.vrpn_port, rate_hz=None)
     sim = RealTimeSimulator(rig, host=args.host, crtp_port=args.port,
                             announce=lambda line: print(line, flush=True),
                             vrpn_factory=vrpn_factory)

@@ -14,6 +14,10 @@ What a stock VRPN 07.xx client expects (reference §3, §8), and what this does:
 
 Each cycle calls `bodies()` once and sends every body's Pos_Quat, header-stamped with the wall
 clock, batched into one datagram (<= 1472 bytes) per client.
+
+Two ways to drive the cycles: a timer of the server's own at `rate_hz`, or (`rate_hz=None`) the
+caller, who calls `publish()` the moment a frame exists -- as a real Vicon/OptiTrack sends each
+frame when it is captured, on the capture clock rather than on a second, unsynchronised one.
 """
 
 from __future__ import annotations
@@ -135,13 +139,14 @@ class _Ignore(asyncio.DatagramProtocol):
 class VrpnServer:
     """Serve `bodies()` (name -> Pose, called once per cycle) as VRPN trackers at `rate_hz`.
 
-    `port=0` picks a free port (see `.port` after `start()`).
+    `rate_hz=None`: no timer; each `publish()` call is a cycle (externally driven, e.g. by the
+    simulator at each mocap frame).  `port=0` picks a free port (see `.port` after `start()`).
     """
 
     def __init__(self, bodies: Callable[[], Mapping[str, Pose]], host: str = "127.0.0.1",
-                 port: int = wire.DEFAULT_PORT, rate_hz: float = 100.0) -> None:
-        if not (math.isfinite(rate_hz) and 0 < rate_hz <= 2000):
-            raise ValueError(f"VRPN server rate_hz must be in (0, 2000], got {rate_hz}")
+                 port: int = wire.DEFAULT_PORT, rate_hz: float | None = 100.0) -> None:
+        if rate_hz is not None and not (math.isfinite(rate_hz) and 0 < rate_hz <= 2000):
+            raise ValueError(f"VRPN server rate_hz must be in (0, 2000] or None, got {rate_hz}")
         self._bodies = bodies
         self.host = host
         self.port = port
@@ -175,9 +180,11 @@ class VrpnServer:
         self.port = self._tcp.sockets[0].getsockname()[1]
         self._udp, _ = await loop.create_datagram_endpoint(
             lambda: _LobListener(self), local_addr=(self.host, self.port), family=socket.AF_INET)
-        self._task = asyncio.create_task(self._publish(), name="vrpn server publish")
-        log.info("VRPN server on %s:%d (TCP and UDP), %.0f Hz, bodies %s", self.host, self.port,
-                 self.rate_hz, ", ".join(self._names) or "(none yet)")
+        if self.rate_hz is not None:
+            self._task = asyncio.create_task(self._publish(), name="vrpn server publish")
+        log.info("VRPN server on %s:%d (TCP and UDP), %s, bodies %s", self.host, self.port,
+                 f"{self.rate_hz:.0f} Hz" if self.rate_hz is not None else "driven by publish()",
+                 ", ".join(self._names) or "(none yet)")
 
     async def close(self) -> None:
         if self._task is not None:
@@ -249,29 +256,47 @@ class VrpnServer:
         except Exception as exc:  # the simulator's problem must not kill the server
             log.error("VRPN server: bodies() failed: %s", exc)
             return {}
+        self._register_names(poses)
+        return poses
+
+    def _register_names(self, poses: Mapping[str, Pose]) -> None:
         for name in poses:
             if name not in self._names:
                 wire.encode_name(name)  # a name VRPN cannot carry is a programming error: say so
                 self._names.append(name)
-        return poses
+
+    def publish(self, poses: Mapping[str, Pose] | None = None) -> None:
+        """One cycle now: send `poses` (default: `bodies()`) to every open client at once.
+
+        The externally-driven mode's entry point (`rate_hz=None`); harmless in timer mode too (an
+        extra cycle).  Call it on the event loop's thread.
+        """
+        if poses is None:
+            poses = self._poll_names()
+        else:
+            self._register_names(poses)
+        self._send_cycle(poses)
+
+    def _send_cycle(self, poses: Mapping[str, Pose]) -> None:
+        now = time.time()
+        if self.on_cycle is not None:
+            self.on_cycle(now)
+        for client in list(self._clients):
+            ep = client.endpoint
+            if ep.state is not State.OPEN:
+                continue
+            for name, pose in poses.items():
+                ep.send_tracker_pose(now, name, 0, tuple(pose.position), tuple(pose.orientation))
+            client.flush()
+        self.cycles += 1
 
     async def _publish(self) -> None:
         loop = asyncio.get_running_loop()
+        assert self.rate_hz is not None
         period = 1.0 / self.rate_hz
         next_at = loop.time()
         while True:
-            poses = self._poll_names()
-            now = time.time()
-            if self.on_cycle is not None:
-                self.on_cycle(now)
-            for client in list(self._clients):
-                ep = client.endpoint
-                if ep.state is not State.OPEN:
-                    continue
-                for name, pose in poses.items():
-                    ep.send_tracker_pose(now, name, 0, tuple(pose.position), tuple(pose.orientation))
-                client.flush()
-            self.cycles += 1
+            self._send_cycle(self._poll_names())
             next_at += period
             delay = next_at - loop.time()
             if delay < -period:  # fell behind (suspended, overloaded): do not burst to catch up

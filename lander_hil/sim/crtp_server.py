@@ -3,14 +3,18 @@
 `CrtpUdpServer` feeds datagrams to the sans-I/O `SimulatedCrazyflie` and sends its replies from
 the bound socket to the client's latest address (cflib's socket is `connect()`ed and drops
 anything else, crtp.md §0.2).  `RealTimeSimulator` advances a `SimRig` by the wall-clock time
-elapsed, in slices of a few ms, and streams due log blocks after each slice.  Everything runs on
-one event loop thread, so the rig is never touched from two threads.
+elapsed, in slices of a few ms, and streams due log blocks after each slice.  With an
+externally-driven VRPN server (`rate_hz=None`) it also wakes at the wall time at which the rig's
+next mocap frame becomes available (capture + latency), advances exactly to it and publishes the
+frame at that wall time, so frames leave on the rig's mocap clock, as a real mocap system sends them.
+Everything runs on one event loop thread, so the rig is never touched from two threads.
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import time
 from typing import Any, Callable, Mapping
 
@@ -105,6 +109,9 @@ class RealTimeSimulator:
     SLICE_S = 0.003          # wall time between rig advances
     MAX_CATCH_UP_S = 0.05    # at most this much sim time per slice; beyond, real time is dropped
     BEHIND_WARN_S = 0.1
+    #: Wake this long (s) before a mocap frame is due, compute it, and hold it until its wall time
+    #: with a short spin (asyncio's selector rounds timeouts up to whole ms: up to 1 ms of jitter).
+    PRECISE_WAKE_S = 0.0015
 
     def __init__(self, rig: Any, *, host: str = "127.0.0.1", crtp_port: int = DEFAULT_CRTP_PORT,
                  announce: Callable[[str], None] | None = None,
@@ -117,6 +124,10 @@ class RealTimeSimulator:
                                   announce=self._announce)
         self._new_poses: dict[str, Pose] = {}
         self.vrpn = vrpn_factory(self._take_new_poses) if vrpn_factory else None
+        #: The VRPN server sends on our frames (rate_hz=None) rather than on its own timer.
+        self._vrpn_driven = (self.vrpn is not None and getattr(self.vrpn, "rate_hz", 0.0) is None
+                             and callable(getattr(self.vrpn, "publish", None)))
+        self.frames_published = 0
         self._stop = asyncio.Event()
         self.behind_events = 0
         self.after_advance: list[Callable[[], None]] = []     # hooks for benchmarks
@@ -138,11 +149,34 @@ class RealTimeSimulator:
     def stop(self) -> None:
         self._stop.set()
 
+    def _next_frame_t(self) -> float | None:
+        """Sim time (s) at which the rig's next mocap sample becomes available, if known.
+
+        The earliest captured-but-undelivered sample's `received_at`, else the next capture plus
+        the mocap latency.
+        """
+        mocap = getattr(self.rig, "mocap", None)
+        if mocap is None:
+            return None
+        pending = getattr(mocap, "_pending", None)
+        if pending:
+            return float(pending[0].received_at)
+        next_capture = getattr(mocap, "next_capture_t", None)
+        if next_capture is None:
+            return None
+        latency = float(getattr(getattr(mocap, "cfg", None), "latency_s", 0.0) or 0.0)
+        return float(next_capture) + latency
+
     async def run(self) -> None:
-        """Advance the rig with the wall clock until stop(); serve CRTP meanwhile."""
+        """Advance the rig with the wall clock until stop(); serve CRTP meanwhile.
+
+        With an externally-driven VRPN server, each mocap frame is computed just before its wall
+        time (at most `PRECISE_WAKE_S` ahead), held, and published at that wall time exactly.
+        """
         dt = float(getattr(self.rig.world, "dt", 0.002))
         wall0, sim0 = time.monotonic(), self.rig.t
         last_warn = -1e9
+        max_steps = int(self.MAX_CATCH_UP_S / dt + 1e-9)
         try:
             while not self._stop.is_set():
                 lag = sim0 + (time.monotonic() - wall0) - self.rig.t
@@ -156,16 +190,52 @@ class RealTimeSimulator:
                     wall0, sim0 = time.monotonic(), self.rig.t
                     lag = dt
                 steps = int(min(lag, self.MAX_CATCH_UP_S) / dt + 1e-9)
+                release_at: float | None = None
+                if self._vrpn_driven:
+                    frame = self._next_frame(dt, wall0, sim0)
+                    if frame is not None and frame[1] - time.monotonic() <= self.PRECISE_WAKE_S \
+                            and steps < frame[0] <= max_steps:
+                        steps, release_at = frame[0], frame[1]   # run ahead to the frame, hold it
                 if steps > 0:
-                    for sample in self.rig.advance(steps * dt):
+                    samples = self.rig.advance(steps * dt)
+                    for sample in samples:
                         self._new_poses[sample.body] = sample.pose
+                    if samples and self._vrpn_driven and self.vrpn is not None:
+                        if release_at is not None:
+                            # spin, do not sleep: the selector rounds timeouts up to whole ms,
+                            # and a sleeper on busy cores wakes up to ms late; this is at most
+                            # PRECISE_WAKE_S per frame, when no CRTP traffic is due
+                            while time.monotonic() < release_at:
+                                pass
+                        self.vrpn.publish()     # bodies() = the frame(s) that just emerged
+                        self.frames_published += 1
                     for hook in self.after_advance:
                         hook()
                 self.crtp.flush_logs()
                 self.crtp.check_client()
-                await asyncio.sleep(self.SLICE_S)
+                await asyncio.sleep(self._sleep_s(dt, wall0, sim0))
         finally:
             await self.close()
+
+    def _next_frame(self, dt: float, wall0: float, sim0: float) -> tuple[int, float] | None:
+        """(physics steps from now, wall time) at which the rig's next mocap sample emerges."""
+        frame_t = self._next_frame_t()
+        if frame_t is None or not math.isfinite(frame_t):
+            return None
+        # the rig delivers a sample at the first whole step at or after its received_at
+        t = self.rig.t
+        frame_steps = max(1, math.ceil((frame_t - t) / dt - 1e-6))
+        return frame_steps, wall0 + (t + frame_steps * dt - sim0)
+
+    def _sleep_s(self, dt: float, wall0: float, sim0: float) -> float:
+        """Wall time to sleep on the event loop: a slice, or less when the next mocap frame is due
+        (to wake `PRECISE_WAKE_S` before it, compute it and release it on time)."""
+        if not self._vrpn_driven:
+            return self.SLICE_S
+        frame = self._next_frame(dt, wall0, sim0)
+        if frame is None:
+            return self.SLICE_S
+        return min(self.SLICE_S, max(0.0, frame[1] - time.monotonic() - self.PRECISE_WAKE_S))
 
     async def close(self) -> None:
         await self.crtp.close()
