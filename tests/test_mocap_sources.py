@@ -78,10 +78,14 @@ def test_udp_frame_round_trip() -> None:
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=400))
 def test_udp_decoder_rejects_garbage_with_frame_error_only(data: bytes) -> None:
+    # any other exception fails the test; what does decode must be a well-formed frame
     try:
-        decode_frame(data)
+        stamp, bodies = decode_frame(data)
     except FrameError:
-        pass
+        return
+    assert stamp is None or isinstance(stamp, float)
+    assert bodies and all(isinstance(name, str) and len(pos) == 3 and len(quat) == 4
+                          for name, pos, quat in bodies)
 
 
 @settings(max_examples=100, deadline=None)
