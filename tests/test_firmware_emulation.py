@@ -310,6 +310,25 @@ def test_battery_starts_near_4_1_volts_and_sags_under_load(rig):
     assert rig.firmware.log_value("pm.state") == 0
 
 
+def test_a_larger_simulated_battery_discharges_more_slowly():
+    """drone.sim_battery_capacity_mah sets the simulated pack (for long soaks): over the same hover,
+    a 1000 mAh pack loses much less voltage than a 250 mAh one (not exactly a quarter: the
+    sag under load varies with the hover current)."""
+    drops = {}
+    for mah in (250.0, 1000.0):
+        flight = FlightConfig.model_validate({"drone": {"sim_battery_capacity_mah": mah}})
+        r = SimRig(flight, seed=11)
+        try:
+            hold(r, start_sp(r), 1.0)
+            v1 = r.firmware.log_value("pm.vbat")
+            hold(r, start_sp(r), 4.0)
+            drops[mah] = v1 - r.firmware.log_value("pm.vbat")
+        finally:
+            r.close()
+    assert drops[250.0] > 0.0
+    assert 0.0 < drops[1000.0] < 0.5 * drops[250.0]
+
+
 def test_initialise_hovering_starts_converged_at_the_true_pose(rig):
     """The eval/training start: hovering in place, estimate converged, no transient: after 1 s
     without any command other than the initial setpoint the drone is within 2 cm of its start."""

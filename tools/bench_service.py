@@ -18,7 +18,8 @@ simulator); the figures come from the flight's summary.json (service/timing.py d
 * RSS of the flight process, sampled every 5 s.
 
 The soak flies `hover` below (holds 0.5 m above the pad, never lands) on a static pad with the
-flight's time cap set to the soak length, so the drone lands only when the soak ends.
+flight's time cap set to the soak length, so the drone lands only when the soak ends; the simulated
+battery gets 1000 mAh (`drone.sim_battery_capacity_mah`), since a real 250 mAh one hovers ~7 min.
 """
 
 from __future__ import annotations
@@ -138,11 +139,15 @@ def main() -> int:
                 raise SystemExit("--soak-minutes is capped at 10 (the flight file's episode_s limit is 600 s)")
             doc = yaml.safe_load((REPO / "flights" / "spl.yaml").read_text())
             doc.update(name="soak", episode_s=minutes * 60)
+            # a CF2.1's 250 mAh battery hovers ~7 min: give the simulated drone enough for the soak
+            doc.setdefault("drone", {})["sim_battery_capacity_mah"] = 1000.0
             flight = work / "soak.yaml"
             flight.write_text(yaml.safe_dump(doc))
             print(f"soak: hovering {minutes:g} min over a static pad ...", flush=True)
-            summary, rss, _ = run_flight(work, str(flight), "bench_service:hover", 0, minutes * 60 + 120)
+            summary, rss, output = run_flight(work, str(flight), "bench_service:hover", 0, minutes * 60 + 120)
             print_timing(f"soak {minutes:g} min", summary)
+            decisions = [ln for ln in output.splitlines() if ln.startswith("[") and "] state:" not in ln]
+            print("  last decisions of the flight:\n    " + "\n    ".join(decisions[-4:]))
             if rss:
                 kib = [k for _, k in rss]
                 settled = [k for t, k in rss if t >= 30.0] or kib

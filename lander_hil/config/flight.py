@@ -89,6 +89,10 @@ class DroneStartConfig(_Section):
     yaw_rad: Range = (-0.3, 0.3)
     start_airborne: bool = Field(
         True, description="eval/training start hovering at the start pose; flights take off from it")
+    sim_battery_capacity_mah: float = Field(
+        250.0, gt=10.0, le=100000.0,
+        description="simulated drone only: battery capacity (mAh). A CF2.1's 250 mAh LiPo hovers "
+                    "about 7 min; raise it for long soak tests")
 
     @field_validator("height_above_pad_m", "horizontal_distance_m", "yaw_rad")
     @classmethod

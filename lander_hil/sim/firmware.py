@@ -235,7 +235,8 @@ class FirmwareEmulator:
         **{f"locSrv.{n}": "float" for n in ("x", "y", "z", "qx", "qy", "qz", "qw")},
     }
 
-    def __init__(self, params: Mapping[str, float] | None = None, seed: int = 0) -> None:
+    def __init__(self, params: Mapping[str, float] | None = None, seed: int = 0, *,
+                 battery_capacity_ah: float = BATTERY_CAPACITY_AH) -> None:
         self._params: dict[str, float | int] = fwparams.defaults()
         if params:
             self._params.update(fwparams.check_set(params))
@@ -337,6 +338,7 @@ class FirmwareEmulator:
         self._locsrv = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 
         # battery
+        self._battery_capacity_ah = float(battery_capacity_ah)
         self._soc = BATTERY_START_SOC
         self._vbat = self._ocv(self._soc) - BATTERY_R_OHM * BATTERY_IDLE_A
         self._low_since: float | None = None
@@ -946,7 +948,7 @@ class FirmwareEmulator:
         m = self._motors
         duty = sum((mi / UINT16_MAX) ** 1.5 for mi in m) / 4.0
         current = BATTERY_IDLE_A + BATTERY_MOTOR_FULL_A * duty
-        self._soc = max(0.0, self._soc - current * dt / 3600.0 / BATTERY_CAPACITY_AH)
+        self._soc = max(0.0, self._soc - current * dt / 3600.0 / self._battery_capacity_ah)
         self._vbat = self._ocv(self._soc) - BATTERY_R_OHM * current
         if self._vbat < BATTERY_LOW_V:
             self._low_since = self._now if self._low_since is None else self._low_since

@@ -65,7 +65,8 @@ class SimRig:
         seeds = random.Random(seed)
         world_seed, fw_seed, mocap_seed, start_seed = (seeds.getrandbits(32) for _ in range(4))
         self.world = World(flight, world_seed, physics_hz=physics_hz, gui=gui)
-        self.firmware = FirmwareEmulator(firmware_params, seed=fw_seed)
+        self.firmware = FirmwareEmulator(firmware_params, seed=fw_seed,
+                                         battery_capacity_ah=flight.drone.sim_battery_capacity_mah / 1000.0)
         self.mocap = SimulatedMocap(flight.mocap, mocap_seed)
         self.start_position, self.start_yaw_rad = draw_start_pose(flight, start_seed)
         x, y, z = self.start_position
