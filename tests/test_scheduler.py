@@ -200,3 +200,74 @@ def test_latency_is_reported_for_frames_on_and_off_the_lock() -> None:
     assert s["frames_off_lock_pct"] == pytest.approx(10.0)
     assert s["latency_p99_ms"] > 9.0          # the overall figure includes the late frames
     assert "10.0 % came off it" in format_timing(s)
+
+
+def test_frame_trigger_runs_each_tick_on_its_frame_and_keeps_the_grid_without_one() -> None:
+    """Sans-I/O: a frame in its window starts the tick at once; no frame, the tick runs at the
+    window's end; a frame too late for the tick before does not start the next one early."""
+    from lander_hil.service.scheduler import TRIGGER_GRACE_S
+
+    sched = FixedRateScheduler(100.0, start=0.0, lock_lag_s=0.0003, frame_trigger=True)
+    opens, closes = sched.trigger_window(5)
+    lock_point = sched.deadline(5) - 0.0003
+    assert opens < lock_point < closes and closes - lock_point == pytest.approx(TRIGGER_GRACE_S)
+    # nothing yet: wait, at most to the window's end
+    assert sched.ready(5, lock_point - 0.001) == (False, closes)
+    # the frame arrives 0.4 ms late: the tick runs now, not at a deadline
+    sched.frame_arrived(lock_point + 0.0004)
+    assert sched.ready(5, lock_point + 0.00041)[0]
+    # tick 6: the frame before its window (the late one above) does not start it ...
+    assert not sched.ready(6, sched.trigger_window(6)[0] + 1e-4)[0]
+    # ... and without a new frame it runs at the end of its window
+    assert sched.ready(6, sched.trigger_window(6)[1])[0]
+
+
+def test_frame_trigger_on_a_real_event_loop_ticks_on_frames_then_on_the_grid() -> None:
+    """Frames every 10 ms make ticks within a fraction of a ms of each frame; when the frames stop
+    the loop keeps ticking at 100 Hz (the Pilot, not the scheduler, acts on stale mocap)."""
+    sched = FixedRateScheduler(100.0, frame_trigger=True)
+    frames: list[float] = []
+
+    async def mocap(n: int) -> None:
+        loop = asyncio.get_running_loop()
+        t0 = time.monotonic() + 0.0043           # an arbitrary phase against the grid
+        for k in range(n):
+            await asyncio.sleep(max(0.0, t0 + k * 0.01 - time.monotonic()))
+            arrival = time.monotonic()
+            frames.append(arrival)
+            sched.lock_to(arrival)
+            sched.frame_arrived(arrival)
+        assert loop.is_running()
+
+    async def go() -> list:
+        task = asyncio.create_task(mocap(150))
+        ticks = [await sched.next_tick() for _ in range(200)]   # the last 50 have no frames
+        await task
+        return ticks
+
+    ticks = run(go())
+    by_frame = ticks[30:140]                       # after the lock settled, before frames stop
+    waits = []
+    for t in by_frame:
+        before = [f for f in frames if f <= t.woke_at]
+        waits.append(t.woke_at - before[-1])
+    waits.sort()
+    assert waits[len(waits) // 2] < 0.0005        # a tick runs right after its frame
+    assert sched.ticks_by_frame >= 140 and sched.ticks_without_frame >= 45
+    # without frames: still one tick per period on the grid, none skipped
+    tail = ticks[160:]
+    periods = [b.woke_at - a.woke_at for a, b in zip(tail, tail[1:])]
+    assert sum(periods) / len(periods) == pytest.approx(0.01, abs=0.0005)
+    assert [t.index for t in tail] == list(range(tail[0].index, tail[0].index + len(tail)))
+
+
+def test_resume_keeps_the_lock_and_does_not_count_preflight_as_missed() -> None:
+    sched = FixedRateScheduler(100.0, start=0.0, lock_lag_s=0.0003)
+    for k in range(50):
+        sched.lock_to(0.0042 + k * 0.01)
+    assert sched.locked
+    phase = _grid_phase(sched, 0.0042)
+    sched.resume(now=3.0)                           # takeoff 2.5 s after the last frame
+    assert sched.next_deadline > 3.0 and sched.next_deadline - 3.0 <= 0.01
+    assert sched.missed_total == 0 and sched.phase_shift_total_s == 0.0
+    assert sched.locked and _grid_phase(sched, 0.0042) == pytest.approx(phase)

@@ -106,7 +106,8 @@ def run_flight(workdir: Path, flight: str, controller: str, seed: int, timeout_s
 
 
 def print_timing(label: str, s: dict) -> None:
-    t = s["timing"]
+    # a figure with no values (no frame came off the lock) is null in summary.json
+    t = {k: (float("nan") if v is None else v) for k, v in s["timing"].items()}
     print(f"{label}: {s['outcome']}")
     print(f"  mocap->setpoint latency  p50 {t['latency_p50_ms']:.3f} ms  p99 {t['latency_p99_ms']:.3f} ms  "
           f"max {t['latency_max_ms']:.3f} ms   (target p99 <= 1 ms)")
@@ -118,6 +119,9 @@ def print_timing(label: str, s: dict) -> None:
     print(f"  loop period jitter       p50 {t['jitter_p50_ms']:.3f} ms  p99 {t['jitter_p99_ms']:.3f} ms  "
           f"max {t['jitter_max_ms']:.3f} ms   (target p99 <= 1 ms)")
     print(f"  compute (tick->sent)     p50 {t['compute_p50_ms']:.3f} ms  p99 {t['compute_p99_ms']:.3f} ms")
+    if "ticks_run_by_frame" in t:
+        print(f"  ticks run on their frame {t['ticks_run_by_frame']}, without one (frame late or missing) "
+              f"{t['ticks_without_frame']}")
     print(f"  missed cycles            {t['missed_cycles']} of {t['ticks']} ticks over {t['span_s']:.1f} s")
     print(f"  drift                    {t['drift_ms']:+.3f} ms (phase lock moved the grid {t['phase_shift_ms']:+.3f} ms)")
 

@@ -44,9 +44,12 @@ MOCAP_WAIT_S = 5.0
 FINAL_STOPS = 5
 #: Telemetry log rows are written at most this often per value (s).
 TELEMETRY_LOG_PERIOD_S = 0.1
-#: Phase-lock the schedule to the drone's mocap frames when their rate is within this fraction
-#: of the control rate (a 100 Hz mocap and a 100 Hz loop).
-PHASE_LOCK_RATE_TOLERANCE = 0.05
+#: Phase-lock the schedule to the drone's mocap frames (and run each tick on its frame) when the
+#: mocap's rate is within this fraction of the control rate: a 100 Hz mocap and a 100 Hz loop.
+#: Half the lock's largest slew (scheduler.MAX_PHASE_STEP_S per period, 1 %), so the lock keeps
+#: up with any mocap clock this close; a real system's crystal is within ~0.01 %.  A mocap at
+#: another rate (120, 240 Hz) runs the loop on its own fixed grid instead.
+PHASE_LOCK_RATE_TOLERANCE = 0.005
 
 EXIT_LANDED, EXIT_FAILED = 0, 1
 
@@ -240,8 +243,6 @@ class FlightService:
     async def _pump_mocap(self, source: Any) -> None:
         """Every sample: Pilot, timing, extpose to the drone, then log."""
         drone = self.drone_body
-        rate = self.flight.mocap.rate_hz
-        self._phase_lock = abs(rate - self.flight.control_rate_hz) <= PHASE_LOCK_RATE_TOLERANCE * self.flight.control_rate_hz
         try:
             async for sample in source:
                 self.pilot.on_mocap(sample)
@@ -255,6 +256,8 @@ class FlightService:
                         error = sched.lock_to(sample.received_at)
                         on_lock = sched.on_lock(error)
                 self.timing.on_mocap(sample.body, sample.received_at, on_lock=on_lock)
+                if on_lock is not None and self.scheduler is not None:
+                    self.scheduler.frame_arrived(sample.received_at)   # its tick runs on it
                 if sample.body in self._seen:
                     self._seen[sample.body] += 1
                 if self._flying:
@@ -328,6 +331,10 @@ class FlightService:
         self.pilot.on_telemetry(now, battery_v=battery, link_ok=not lost)
         if lost and not self._link_lost:
             self._link_lost = True
+
+    def _log_telemetry_now(self, now: float) -> None:
+        """Telemetry rows, after the tick's datagram has gone (writing them is not latency)."""
+        tel = getattr(self.link, "telemetry", None)
         if self.flog is not None and tel is not None:
             self._guard(self._log_telemetry, now, tel)
 
@@ -434,6 +441,7 @@ class FlightService:
             tt = self.timing.on_tick(deadline=tick.deadline, woke_at=tick.woke_at, sent_at=sent_at,
                                      missed=tick.missed, setpoint_sent=sp is not None and not self._link_lost)
             self._trace_row(now, decision.stop_motors)
+            self._log_telemetry_now(now)
             self._guard(self._record_tick, now, decision, tt)
             self.flog.flush_if_due(sent_at)
             if probe is not None:
@@ -483,7 +491,10 @@ class FlightService:
                 handled.append(sig)
             except (NotImplementedError, RuntimeError, ValueError):
                 pass
-        self.scheduler = FixedRateScheduler(self.flight.control_rate_hz, clock=self._clock)
+        rate = self.flight.mocap.rate_hz
+        self._phase_lock = abs(rate - self.flight.control_rate_hz) <= PHASE_LOCK_RATE_TOLERANCE * self.flight.control_rate_hz
+        self.scheduler = FixedRateScheduler(self.flight.control_rate_hz, clock=self._clock,
+                                            frame_trigger=self._phase_lock)
         pump: asyncio.Task[None] | None = None
         source = None
         try:
@@ -497,7 +508,7 @@ class FlightService:
                 if self._signals == 0:
                     raise
                 raise FlightSetupError("stopped by the operator before takeoff") from None
-            self.scheduler = FixedRateScheduler(self.flight.control_rate_hz, clock=self._clock)
+            self.scheduler.resume()   # the phase lock made in preflight carries on
             await self._control_loop()
         except FlightSetupError as exc:
             self._outcome = f"not flown: {exc}"
@@ -570,7 +581,8 @@ class FlightService:
         sched = self.scheduler
         if self._phase_lock and sched is not None:
             t.update(phase_locked_at_end=sched.locked, phase_lock_losses=sched.lock_losses,
-                     frames_ignored_by_lock=sched.frames_off_lock)
+                     frames_ignored_by_lock=sched.frames_off_lock,
+                     ticks_run_by_frame=sched.ticks_by_frame, ticks_without_frame=sched.ticks_without_frame)
         return t
 
     def _landing_metrics(self) -> dict[str, Any] | None:

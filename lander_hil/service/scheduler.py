@@ -24,6 +24,16 @@ is followed to within a few microseconds.  If most frames fall outside the windo
 (`outlier_share` above `LOCK_LOST_SHARE`), the mocap's phase really moved (it was restarted) and
 the lock re-acquires.  `lock_to` returns the frame's phase error so the owner can tell frames on
 the lock from late ones (the timing figures report them apart).
+
+Frame trigger (with the phase lock): waiting for a deadline after the frame is due costs that
+wait in latency, and a frame a little late against the grid would wait a whole period.  With
+`frame_trigger` on, the owner calls `frame_arrived()` once the Pilot has the drone's sample, and
+the tick runs at once when the frame falls in its window: from `TRIGGER_EARLY_S` before the lock
+point to `TRIGGER_GRACE_S` after it.  A tick whose frame has not come by then runs without it,
+on the grid, so the loop keeps its 100 Hz when the mocap stalls; a frame that came before the
+window (too late for the tick before) is used by this tick but does not start it.  Ticks still follow the grid (one per period, deadlines
+skipped when over a period behind); only where inside the window each one runs moves with the
+frames.  The wait uses no busy loop: the mocap datagram itself wakes the event loop.
 """
 
 from __future__ import annotations
@@ -49,6 +59,11 @@ LOCK_ACQUIRE_FRAMES = 20
 #: above which the lock is declared lost and re-acquired.
 LOCK_LOST_SHARE = 0.6
 LOCK_SHARE_FRAMES = 100
+#: Frame trigger window around the lock point (s): a drone frame arriving from TRIGGER_EARLY_S
+#: before to TRIGGER_GRACE_S after where frames are expected runs its tick at once; a tick whose
+#: frame has not come TRIGGER_GRACE_S after the lock point runs without it.
+TRIGGER_EARLY_S = 0.002
+TRIGGER_GRACE_S = 0.002
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,7 +82,8 @@ class FixedRateScheduler:
     def __init__(self, rate_hz: float, *, start: float | None = None,
                  clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
-                 spin_margin_s: float = SPIN_MARGIN_S, lock_lag_s: float = 0.0003) -> None:
+                 spin_margin_s: float = SPIN_MARGIN_S, lock_lag_s: float = 0.0003,
+                 frame_trigger: bool = False) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"scheduler rate must be a positive number of Hz, got {rate_hz!r}")
         self.period_s = 1.0 / rate_hz
@@ -84,6 +100,12 @@ class FixedRateScheduler:
         self.frames_off_lock = 0          # frames ignored while locked
         self.lock_losses = 0
         self._inliers_in_row = 0
+        self._frames_seen = 0
+        self.frame_trigger = frame_trigger
+        self._frame_at: float | None = None  # arrival of the drone frame not yet ticked on
+        self._waiter: asyncio.Future[None] | None = None
+        self.ticks_by_frame = 0            # ticks a frame ran (frame trigger)
+        self.ticks_without_frame = 0       # ticks that waited out the grace without a frame
 
     def deadline(self, index: int) -> float:
         return self.origin + index * self.period_s
@@ -91,6 +113,44 @@ class FixedRateScheduler:
     @property
     def next_deadline(self) -> float:
         return self.deadline(self._next_index)
+
+    def resume(self, now: float | None = None) -> None:
+        """Start ticking from the next deadline after `now`, keeping the grid's phase (and lock):
+        the time spent before (preflight) is neither missed cycles nor a phase shift."""
+        now = self._clock() if now is None else now
+        self._next_index = max(self._next_index, math.floor((now - self.origin) / self.period_s) + 1)
+        self.phase_shift_total_s = 0.0
+        self._frame_at = None
+
+    def frame_arrived(self, arrival: float) -> None:
+        """The drone's mocap frame that arrived at `arrival` has reached the Pilot (frame
+        trigger): wake the tick if the frame is in its window."""
+        self._frame_at = arrival
+        w = self._waiter
+        if w is not None and not w.done():
+            w.set_result(None)
+
+    def trigger_window(self, index: int) -> tuple[float, float]:
+        """(opens, closes) on the clock: the frame-trigger window of tick `index` (s)."""
+        lock_point = self.deadline(index) - self.lock_lag_s
+        return lock_point - TRIGGER_EARLY_S, lock_point + TRIGGER_GRACE_S
+
+    def ready(self, index: int, now: float) -> tuple[bool, float]:
+        """Frame trigger, sans-I/O: may tick `index` run at `now`?  If not, until when to wait
+        for a frame before asking again (s, on the clock).
+
+        Only a frame that arrived inside the window starts the tick: a late frame of the tick
+        before (which ran without it) is used by this tick but does not start it early, or the
+        next on-time frame would find its tick gone and wait a whole period.
+        """
+        opens, closes = self.trigger_window(index)
+        if now >= closes or self._frame_in_window(index):
+            return True, now
+        return False, closes
+
+    def _frame_in_window(self, index: int) -> bool:
+        at = self._frame_at
+        return at is not None and at >= self.trigger_window(index)[0]
 
     async def next_tick(self) -> Tick:
         """Wait for the next deadline (skipping any already more than a period in the past)."""
@@ -102,20 +162,48 @@ class FixedRateScheduler:
         if behind >= 1:
             missed = behind
             index += behind
-        deadline = self.deadline(index)
-        wait = deadline - now - self.spin_margin_s
-        if wait > 0:
-            await self._sleep(wait)
-        while self._clock() < self.deadline(index):  # the deadline may move (phase lock)
-            await self._sleep(0)
+        if self.frame_trigger:
+            by_frame = await self._wait_for_frame(index)
+            if by_frame:
+                self.ticks_by_frame += 1
+            else:
+                self.ticks_without_frame += 1
+        else:
+            deadline = self.deadline(index)
+            wait = deadline - now - self.spin_margin_s
+            if wait > 0:
+                await self._sleep(wait)
+            while self._clock() < self.deadline(index):  # the deadline may move (phase lock)
+                await self._sleep(0)
         woke = self._clock()
         self._next_index = index + 1
         self.missed_total += missed
+        self._frame_at = None
         return Tick(index, self.deadline(index), woke, missed)
 
+    async def _wait_for_frame(self, index: int) -> bool:
+        """Sleep on the event loop until tick `index` may run; True if a frame started it."""
+        loop = asyncio.get_running_loop()
+        while True:
+            now = self._clock()
+            go, until = self.ready(index, now)   # the window moves with the phase lock
+            if go:
+                return self._frame_in_window(index)
+            waiter = loop.create_future()
+            self._waiter = waiter
+            timer = loop.call_later(max(0.0, until - now), _resolve, waiter)
+            try:
+                await waiter
+            finally:
+                timer.cancel()
+                self._waiter = None
+
     def on_lock(self, error: float) -> bool:
-        """A frame with this `lock_to` error arrived within LOCK_WINDOW_S before its tick's lock
-        point and no later than the tick's deadline: it makes the tick with a short wait."""
+        """A frame with this `lock_to` error is on time for its tick: inside the trigger window
+        (frame trigger), else within LOCK_WINDOW_S before the lock point and no later than the
+        tick's deadline.  A frame off the lock waits for a later tick."""
+        if self.frame_trigger:
+            return -TRIGGER_EARLY_S <= error <= TRIGGER_GRACE_S
         return -LOCK_WINDOW_S <= error <= self.lock_lag_s
 
     def lock_to(self, arrival: float) -> float:
@@ -128,6 +216,13 @@ class FixedRateScheduler:
         target = arrival + self.lock_lag_s
         k = round((target - self.origin) / self.period_s)
         error = target - self.deadline(k)
+        if not self._frames_seen:
+            # the first frame sets the phase at once (slewing from an arbitrary phase takes ~0.5 s)
+            self._frames_seen = 1
+            self.origin += error
+            self.phase_shift_total_s += error
+            return 0.0
+        self._frames_seen += 1
         inside = abs(error) <= LOCK_WINDOW_S
         a = 1.0 / LOCK_SHARE_FRAMES
         self.outlier_share += a * ((0.0 if inside else 1.0) - self.outlier_share)
@@ -147,3 +242,8 @@ class FixedRateScheduler:
         self.origin += step
         self.phase_shift_total_s += step
         return error
+
+
+def _resolve(waiter: "asyncio.Future[None]") -> None:
+    if not waiter.done():
+        waiter.set_result(None)

@@ -103,6 +103,26 @@ class CrtpUdpServer(asyncio.DatagramProtocol):
             self.client = None
 
 
+#: The kernel's sleep wakes ~0.1-0.25 ms late here (timer slack, scheduling): sleep until this
+#: long before a frame's wall time, then spin the rest (s).
+SPIN_TAIL_S = 0.0003
+
+
+def _hold_until(t: float) -> None:
+    """Block until monotonic time `t` precisely without burning a core for the whole wait.
+
+    asyncio's selector rounds timeouts up to whole ms, so the event loop cannot release a frame
+    on time; a thread sleep is precise to a few hundred us, and spinning only that tail keeps the
+    CPU free for the flight service on a small machine (a 1.5 ms spin per frame on both sides
+    made the two processes deschedule each other).
+    """
+    rest = t - time.monotonic() - SPIN_TAIL_S
+    if rest > 0:
+        time.sleep(rest)
+    while time.monotonic() < t:
+        pass
+
+
 class RealTimeSimulator:
     """A SimRig in real time, served over CRTP (and VRPN when a server factory is given)."""
 
@@ -202,11 +222,7 @@ class RealTimeSimulator:
                         self._new_poses[sample.body] = sample.pose
                     if samples and self._vrpn_driven and self.vrpn is not None:
                         if release_at is not None:
-                            # spin, do not sleep: the selector rounds timeouts up to whole ms,
-                            # and a sleeper on busy cores wakes up to ms late; this is at most
-                            # PRECISE_WAKE_S per frame, when no CRTP traffic is due
-                            while time.monotonic() < release_at:
-                                pass
+                            _hold_until(release_at)
                         self.vrpn.publish()     # bodies() = the frame(s) that just emerged
                         self.frames_published += 1
                     for hook in self.after_advance:
