@@ -271,3 +271,17 @@ def test_resume_keeps_the_lock_and_does_not_count_preflight_as_missed() -> None:
     assert sched.next_deadline > 3.0 and sched.next_deadline - 3.0 <= 0.01
     assert sched.missed_total == 0 and sched.phase_shift_total_s == 0.0
     assert sched.locked and _grid_phase(sched, 0.0042) == pytest.approx(phase)
+
+
+def test_phase_lock_jumps_to_a_restarted_mocap_within_ten_frames() -> None:
+    """A source whose clock restarted (its frames all 4 ms later now) is followed after
+    PHASE_JUMP_FRAMES frames, not after a second of ticks without their frames."""
+    from lander_hil.service.scheduler import PHASE_JUMP_FRAMES
+
+    sched = FixedRateScheduler(100.0, start=0.0, lock_lag_s=0.0003, frame_trigger=True)
+    for k in range(100):
+        sched.lock_to(0.002 + k * 0.01)
+    errors = [sched.lock_to(0.006 + k * 0.01) for k in range(100, 100 + PHASE_JUMP_FRAMES + 2)]
+    assert all(not sched.on_lock(e) for e in errors[:PHASE_JUMP_FRAMES - 1])
+    assert all(sched.on_lock(e) for e in errors[PHASE_JUMP_FRAMES:])
+    assert sched.lock_losses == 1

@@ -102,7 +102,63 @@ def run_flight(workdir: Path, flight: str, controller: str, seed: int, timeout_s
     folders = [p for p in logs.iterdir() if (p / "summary.json").is_file()] if logs.is_dir() else []
     if not folders:
         raise SystemExit(f"no summary.json: the flight failed; output:\n{out_path.read_text()[-3000:]}")
-    return json.loads((folders[0] / "summary.json").read_text()), rss, out_path.read_text()
+    summary = json.loads((folders[0] / "summary.json").read_text())
+    summary["end_to_end"] = end_to_end_latency(folders[0])
+    sim_log = folders[0] / "sim.log"
+    if sim_log.is_file():   # the simulator's own account: did it keep real time?
+        ends = [ln for ln in sim_log.read_text().splitlines() if "fall-behind events" in ln]
+        summary["simulator"] = ends[-1].split(";")[-1].strip() if ends else "no end line"
+    return summary, rss, out_path.read_text()
+
+
+def end_to_end_latency(log: Path) -> dict | None:
+    """Mocap datagram *sent* by the simulator -> setpoint handed to the kernel, per tick (ms).
+
+    The service's own latency starts when its VRPN client parses the datagram, so time the frame
+    spent waiting for a busy or descheduled service process is not in it.  In a dry run the
+    simulator stamps each VRPN frame with this machine's wall clock as it sends it (the VRPN
+    message time, `source_time` in mocap.csv), so the flight log gives the whole path: for each
+    tick with a latency, its frame is the drone row received at sent - latency; sent is on the
+    monotonic clock, mapped to the wall clock by meta.json's `wall_minus_monotonic_s`.
+    """
+    import csv
+    import numpy as np
+
+    meta = json.loads((log / "meta.json").read_text())
+    mono_to_wall = float(meta.get("wall_minus_monotonic_s",
+                                  float(meta["started_at"]) - float(meta["t0_monotonic_s"])))
+    t0 = float(meta["t0_monotonic_s"])
+    drone = (meta.get("bodies") or {}).get("drone", "cf1")
+    arrivals, sends = [], []
+    with open(log / "mocap.csv", newline="") as fh:
+        for row in csv.DictReader(fh):
+            if row["body"] == drone and row["source_time"]:
+                arrivals.append(float(row["received_at"]))
+                sends.append(float(row["source_time"]))
+    if not arrivals:
+        return None
+    order = np.argsort(arrivals)
+    arr, snd = np.array(arrivals)[order], np.array(sends)[order]
+    e2e, queued = [], []
+    with open(log / "timing.csv", newline="") as fh:
+        for row in csv.DictReader(fh):
+            if not row["latency_s"]:
+                continue
+            handed = float(row["t"]) + float(row["compute_s"])
+            arrival = handed - float(row["latency_s"])
+            i = int(np.clip(np.searchsorted(arr, arrival), 1, arr.size - 1))
+            i = i if abs(arr[i] - arrival) < abs(arr[i - 1] - arrival) else i - 1
+            if abs(arr[i] - arrival) > 5e-6:     # the log rounds times to 1 us
+                continue
+            sent = snd[i]
+            e2e.append((handed + t0 + mono_to_wall) - sent)
+            queued.append((arrival + t0 + mono_to_wall) - sent)
+    if not e2e:
+        return None
+    v, q = np.array(e2e) * 1e3, np.array(queued) * 1e3
+    return {"n": int(v.size), "p50_ms": float(np.percentile(v, 50)), "p99_ms": float(np.percentile(v, 99)),
+            "max_ms": float(v.max()), "to_parse_p50_ms": float(np.percentile(q, 50)),
+            "to_parse_p99_ms": float(np.percentile(q, 99))}
 
 
 def print_timing(label: str, s: dict) -> None:
@@ -116,6 +172,11 @@ def print_timing(label: str, s: dict) -> None:
               f"  off it (early/late: the source's jitter) {t['frames_off_lock_pct']:.1f} %, p50 {t['latency_off_lock_p50_ms']:.3f} ms")
         print(f"    phase lock: locked at the end {t.get('phase_locked_at_end')}, lost {t.get('phase_lock_losses')} times, "
               f"{t.get('frames_ignored_by_lock')} frames ignored as jitter")
+    e2e = s.get("end_to_end")
+    if e2e:
+        print(f"  end to end (sim sent -> setpoint handed to the kernel) p50 {e2e['p50_ms']:.3f} ms  "
+              f"p99 {e2e['p99_ms']:.3f} ms  max {e2e['max_ms']:.3f} ms  ({e2e['n']} ticks; of it, sent -> "
+              f"parsed p50 {e2e['to_parse_p50_ms']:.3f} ms  p99 {e2e['to_parse_p99_ms']:.3f} ms)")
     print(f"  loop period jitter       p50 {t['jitter_p50_ms']:.3f} ms  p99 {t['jitter_p99_ms']:.3f} ms  "
           f"max {t['jitter_max_ms']:.3f} ms   (target p99 <= 1 ms)")
     print(f"  compute (tick->sent)     p50 {t['compute_p50_ms']:.3f} ms  p99 {t['compute_p99_ms']:.3f} ms")
@@ -124,6 +185,8 @@ def print_timing(label: str, s: dict) -> None:
               f"{t['ticks_without_frame']}")
     print(f"  missed cycles            {t['missed_cycles']} of {t['ticks']} ticks over {t['span_s']:.1f} s")
     print(f"  drift                    {t['drift_ms']:+.3f} ms (phase lock moved the grid {t['phase_shift_ms']:+.3f} ms)")
+    if "simulator" in s:
+        print(f"  simulator                {s['simulator']}")
 
 
 def main() -> int:

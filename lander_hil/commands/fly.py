@@ -188,6 +188,10 @@ def prepare(args: argparse.Namespace) -> dict[str, Any]:
             "log_dir": new_log_dir(root, flight.name or flight_path.stem), "rrd": rrd}
 
 
+#: The GIL switch interval while flying (s); see run().
+GIL_SWITCH_INTERVAL_S = 0.0005
+
+
 async def _fly(args: argparse.Namespace, ready: dict[str, Any]) -> int:
     from lander_hil.service.dry_run import SimulatorError, SimulatorProcess
     from lander_hil.service.flight import FlightPlan, FlightService, format_report
@@ -230,4 +234,7 @@ def run(args: argparse.Namespace) -> int:
         logging.getLogger("cflib").setLevel(logging.WARNING)  # its INFO lines drown the flight's events
     ready = prepare(args)
     print(f"flight {ready['flight'].name!r} with {ready['label']}; log {ready['log_dir']}", flush=True)
+    # cflib's receive threads and the control loop share the GIL; a thread holding it keeps the
+    # loop waiting up to the switch interval (5 ms by default) when a mocap frame arrives
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     return asyncio.run(_fly(args, ready))

@@ -29,7 +29,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eval-every", type=int, default=250_000, help="steps between evaluations")
     parser.add_argument("--eval-episodes", type=int, default=50, help="evaluation episodes per scenario")
     parser.add_argument("--progress-every", type=float, default=30.0, help="seconds between progress lines")
-    parser.add_argument("--scenarios", default="spl,lmpl,cmpl,ctl", help="scenarios to train on")
+    parser.add_argument("--scenarios", default="spl,lmpl,cmpl,ctl", help="scenarios to train on, drawn uniformly per episode; repeat one to draw it more often (lmpl,lmpl,spl,cmpl,ctl)")
     parser.add_argument("--action-scale-m", type=float, default=None, help="action scale (m), default 0.5")
     parser.add_argument("--policy-rate-hz", type=float, default=None, help="policy rate (Hz), default 25")
     parser.add_argument("--no-randomise", action="store_true", help="no domain randomisation")

@@ -131,10 +131,9 @@ class VrpnSource(MocapSource):
             raise MocapError(f"cannot resolve VRPN host {self.host!r}: {exc.strerror}") from None
         return infos[0][4][0]
 
-    def _handle(self, events: list[Event]) -> None:
-        """Turn endpoint events into samples and log lines."""
-        received_at = time.monotonic()
-        wall = time.time()
+    def _handle(self, events: list[Event], received_at: float, wall: float) -> None:
+        """Turn endpoint events into samples and log lines; `received_at` (monotonic) and `wall`
+        are when the bytes came off the socket, before decoding (latency starts there)."""
         for ev in events:
             if isinstance(ev, TrackerPose):
                 if ev.sensor == 0:
@@ -164,8 +163,9 @@ class VrpnSource(MocapSource):
 
         def on_tcp(data: bytes) -> bytes:
             assert endpoint is not None
-            events = endpoint.receive_tcp(data, time.time())
-            self._handle(events)
+            received_at, wall = time.monotonic(), time.time()
+            events = endpoint.receive_tcp(data, wall)
+            self._handle(events, received_at, wall)
             if any(isinstance(e, PeerCookie) for e in events):
                 self.connected.set()
             out = endpoint.data_to_send()
@@ -183,7 +183,8 @@ class VrpnSource(MocapSource):
             if addr[0] != server_ip or endpoint is None:
                 self.dropped_foreign += 1
                 return
-            self._handle(endpoint.receive_udp(data, time.time()))
+            received_at, wall = time.monotonic(), time.time()
+            self._handle(endpoint.receive_udp(data, wall), received_at, wall)
 
         try:
             if self.tcp_only:

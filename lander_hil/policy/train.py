@@ -177,7 +177,7 @@ def evaluate(model, env_config: EnvConfig, episodes_per_scenario: int, seed: int
 
     policy = SB3Policy(model, env_config)
     out: dict[str, dict[str, float]] = {}
-    for scenario in env_config.scenarios:
+    for scenario in dict.fromkeys(env_config.scenarios):   # a repeated one (weighting) once
         flight = load_flight(scenario)
         wins, precisions = 0, []
         for trial in range(episodes_per_scenario):

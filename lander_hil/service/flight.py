@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import gc
 from array import array
 import logging
 import math
@@ -508,8 +509,15 @@ class FlightService:
                 if self._signals == 0:
                     raise
                 raise FlightSetupError("stopped by the operator before takeoff") from None
+            # A full garbage collection walks every object torch, cflib and rerun made (~200,000,
+            # 60 ms here): collect once now, then freeze them so none lands in the flight.
+            gc.collect()
+            gc.freeze()
             self.scheduler.resume()   # the phase lock made in preflight carries on
-            await self._control_loop()
+            try:
+                await self._control_loop()
+            finally:
+                gc.unfreeze()
         except FlightSetupError as exc:
             self._outcome = f"not flown: {exc}"
             self._event(self._clock(), "preflight_failed", str(exc))

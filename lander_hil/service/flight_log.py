@@ -18,7 +18,7 @@ A flight log is one folder (by default `flight_logs/<YYYYmmdd-HHMMSS>-<flight na
 
 Times: `t` is seconds since the log was opened, on the monotonic clock; `meta.json` holds that
 origin as `t0_monotonic_s` (and the wall clock `started_at`), so every row maps back to
-`time.monotonic()`.  `received_at` in mocap.csv is on the same relative scale; `source_time` is the
+`time.monotonic()`; `wall_minus_monotonic_s` maps it onto the wall clock (`time.time()`).  `received_at` in mocap.csv is on the same relative scale; `source_time` is the
 mocap system's own stamp (its clock, blank when it has none).
 
 Durability: rows are buffered and flushed to the OS at least every `FLUSH_INTERVAL_S` (the owner
@@ -109,6 +109,19 @@ def new_log_dir(root: str | Path, flight_name: str, wall_time: float | None = No
     return path
 
 
+def _wall_minus_monotonic() -> float:
+    """time.time() - time.monotonic(), read together (the closest of a few tries, ~1 us): maps
+    the log's monotonic times onto the wall clock that mocap systems stamp their frames with."""
+    best, offset = math.inf, 0.0
+    for _ in range(5):
+        a = time.monotonic()
+        w = time.time()
+        b = time.monotonic()
+        if b - a < best:
+            best, offset = b - a, w - (a + b) / 2
+    return offset
+
+
 class FlightLogWriter:
     """Appends rows to the flight log folder; never blocks the control loop for long.
 
@@ -133,6 +146,7 @@ class FlightLogWriter:
         self.rows_written = 0
         full_meta = {"format": "lander-hil flight log", "format_version": 1,
                      "t0_monotonic_s": self.t0, "started_at": time.time(),
+                     "wall_minus_monotonic_s": _wall_minus_monotonic(),
                      "streams": {k: list(v) for k, v in STREAM_COLUMNS.items()}, **dict(meta)}
         (self.folder / META_FILE).write_text(dumps(full_meta) + "\n", encoding="utf-8")
         self._events = open(self.folder / EVENTS_FILE, "a", encoding="utf-8", buffering=1 << 16)

@@ -59,6 +59,10 @@ LOCK_ACQUIRE_FRAMES = 20
 #: above which the lock is declared lost and re-acquired.
 LOCK_LOST_SHARE = 0.6
 LOCK_SHARE_FRAMES = 100
+#: This many frames in a row off the lock, all at the same phase (within LOCK_WINDOW_S of each
+#: other), mean the source's phase jumped (a mocap or simulator restarted its clock): the grid
+#: jumps to it at once instead of slewing there for a second with every tick off its frame.
+PHASE_JUMP_FRAMES = 8
 #: Frame trigger window around the lock point (s): a drone frame arriving from TRIGGER_EARLY_S
 #: before to TRIGGER_GRACE_S after where frames are expected runs its tick at once; a tick whose
 #: frame has not come TRIGGER_GRACE_S after the lock point runs without it.
@@ -101,6 +105,7 @@ class FixedRateScheduler:
         self.lock_losses = 0
         self._inliers_in_row = 0
         self._frames_seen = 0
+        self._off_errors: list[float] = []  # phase errors of the frames off the lock, in a row
         self.frame_trigger = frame_trigger
         self._frame_at: float | None = None  # arrival of the drone frame not yet ticked on
         self._waiter: asyncio.Future[None] | None = None
@@ -226,6 +231,17 @@ class FixedRateScheduler:
         inside = abs(error) <= LOCK_WINDOW_S
         a = 1.0 / LOCK_SHARE_FRAMES
         self.outlier_share += a * ((0.0 if inside else 1.0) - self.outlier_share)
+        self._off_errors = [] if inside else [*self._off_errors[-(PHASE_JUMP_FRAMES - 1):], error]
+        if len(self._off_errors) == PHASE_JUMP_FRAMES and \
+                max(self._off_errors) - min(self._off_errors) <= LOCK_WINDOW_S:
+            jump = sorted(self._off_errors)[PHASE_JUMP_FRAMES // 2]
+            self.origin += jump
+            self.phase_shift_total_s += jump
+            self._off_errors = []
+            if self.locked:
+                self.lock_losses += 1
+            self.locked, self._inliers_in_row = False, 0
+            return error
         if self.locked:
             if not inside:
                 self.frames_off_lock += 1

@@ -40,7 +40,12 @@ TIMELINE = "flight_time"
 TRAIL_S = 30.0
 TRAIL_RATE_HZ = 10.0
 #: The 3-D scene is updated at most this often (Hz); the log keeps every sample.
-SCENE_RATE_HZ = 50.0
+SCENE_RATE_HZ = 30.0
+#: Time series are buffered and sent to rerun as columns, one series each SERIES_SEND_EVERY_S of
+#: log time (round robin): a `send_columns` of a series' recent rows costs ~0.1 ms where one `log`
+#: per value and tick cost ~30 us each, ~0.5 ms a tick on the control loop's thread.  With ~15
+#: series the live view lags ~0.15 s.
+SERIES_SEND_EVERY_S = 0.01
 #: How often rerun's chunk batcher cuts chunks when only a file is written (s).  Every cut makes one
 #: chunk per entity (about 30 entities log continuously); rerun's default (0.2 s) makes ~150 chunks/s,
 #: a larger and slower recording.  With a live viewer (`spawn=True`) rerun's own default is kept so
@@ -101,6 +106,10 @@ class FlightViewer:
         self._scene_last_t: dict[str, float] = {}
         self._last_drone: tuple[float, float, float] | None = None
         self._named: set[str] = set()
+        self._t = 0.0
+        self._series: dict[str, tuple[list[float], list[list[float]]]] = {}
+        self._series_order: deque[str] = deque()
+        self._series_sent_t = -1e9
         self._closed = False
 
     # -------------------------------------------------------------------------------- static
@@ -140,6 +149,10 @@ class FlightViewer:
 
     # ------------------------------------------------------------------------------- dynamic
     def _time(self, t: float) -> None:
+        self._t = t
+        if t - self._series_sent_t >= SERIES_SEND_EVERY_S:
+            self._series_sent_t = t
+            self._send_one_series()
         self.rec.set_time(TIMELINE, duration=t)
 
     def pose(self, t: float, which: str, position: Sequence[float], orientation: Sequence[float]) -> None:
@@ -160,8 +173,11 @@ class FlightViewer:
             trail = self._trail.setdefault(which, deque(maxlen=int(TRAIL_S * TRAIL_RATE_HZ)))
             trail.append((float(position[0]), float(position[1]), float(position[2])))
             if len(trail) >= 2:
+                import numpy as np   # a (n, 3) array converts ~20x faster than n tuples
+
                 self.rec.log(f"world/trajectory/{which}",
-                             rr.LineStrips3D([list(trail)], colors=[_COLOURS[which]], radii=[0.004]))
+                             rr.LineStrips3D([np.asarray(trail, dtype=np.float32)], colors=[_COLOURS[which]],
+                                             radii=[0.004]))
 
     def setpoint(self, t: float, x: float, y: float, z: float, yaw: float = 0.0, stop: bool = False) -> None:
         rr = self._rr
@@ -178,18 +194,58 @@ class FlightViewer:
 
     def _scalars(self, prefix: str, values: dict[str, float | None]) -> None:
         """One entity per value (for series that come and go independently)."""
-        rr = self._rr
         for name, v in values.items():
             if v is not None:
-                self.rec.log(f"{prefix}/{name}", rr.Scalars(float(v)))
+                self._buffer(f"{prefix}/{name}", (float(v),))
 
     def _batch(self, entity: str, names: Sequence[str], values: Sequence[float]) -> None:
         """Several series in one entity and one call; names are sent once (static)."""
-        rr = self._rr
         if entity not in self._named:
             self._named.add(entity)
-            self.rec.log(entity, rr.SeriesLines(names=list(names)), static=True)
-        self.rec.log(entity, rr.Scalars([float(v) for v in values]))
+            self.rec.log(entity, self._rr.SeriesLines(names=list(names)), static=True)
+        self._buffer(entity, [float(v) for v in values])
+
+    def _buffer(self, entity: str, values: Sequence[float]) -> None:
+        """Keep one row of a series at the current time; send the buffers when they are due."""
+        buf = self._series.get(entity)
+        if buf is None:
+            buf = self._series[entity] = ([], [])
+            self._series_order.append(entity)
+        buf[0].append(self._t)
+        buf[1].append(list(values))
+
+    def _send_one_series(self) -> None:
+        if self._series_order:
+            entity = self._series_order[0]
+            self._series_order.rotate(-1)
+            self._send_series(entity)
+
+    def _send_series(self, entity: str) -> None:
+        import numpy as np
+
+        rr = self._rr
+        ts, rows = self._series[entity]
+        if not ts:
+            return
+        width = len(rows[0])
+        if any(len(r) != width for r in rows):      # a series changed width: row by row
+            for t, r in zip(ts, rows):
+                self.rec.set_time(TIMELINE, duration=t)
+                self.rec.log(entity, rr.Scalars(r))
+            self.rec.set_time(TIMELINE, duration=self._t)
+        else:
+            # timedelta64 nanoseconds: a list of float seconds costs ~50x more to convert
+            when = (np.asarray(ts, dtype=np.float64) * 1e9).astype("timedelta64[ns]")
+            flat = np.asarray(rows, dtype=np.float64).reshape(-1)
+            self.rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=when)],
+                                  columns=rr.Scalars.columns(scalars=flat).partition([width] * len(ts)))
+        ts.clear()
+        rows.clear()
+
+    def flush_series(self) -> None:
+        """Send every buffered series row to rerun now."""
+        for entity in list(self._series):
+            self._send_series(entity)
 
     def vector(self, t: float, kind: str, values: Iterable[float], prefix: str) -> None:
         """An observation (kind='observation', prefix 'o') or action (kind='action', prefix 'a')."""
@@ -229,6 +285,7 @@ class FlightViewer:
             return
         self._closed = True
         try:
+            self.flush_series()
             self.rec.flush()
         finally:
             self.rec.disconnect()
