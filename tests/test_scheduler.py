@@ -285,3 +285,20 @@ def test_phase_lock_jumps_to_a_restarted_mocap_within_ten_frames() -> None:
     assert all(not sched.on_lock(e) for e in errors[:PHASE_JUMP_FRAMES - 1])
     assert all(sched.on_lock(e) for e in errors[PHASE_JUMP_FRAMES:])
     assert sched.lock_losses == 1
+
+
+def test_drift_over_a_long_flight_is_not_moved_by_one_late_last_tick() -> None:
+    mon = TimingMonitor(0.01, "cf1", ("cf1", "pad"))
+    rng = random.Random(2)
+    for k in range(1000):
+        w = 5.0 + k * 0.01 + rng.uniform(0, 2e-4)
+        if k == 999:
+            w += 0.0017          # the last tick waited out the frame grace
+        mon.on_tick(deadline=w, woke_at=w, sent_at=w)
+    assert abs(mon.drift_s()) < 5e-5
+    # a grid that really runs slow (100 ppm) is drift
+    slow = TimingMonitor(0.01, "cf1", ("cf1", "pad"))
+    for k in range(1000):
+        w = 5.0 + k * 0.01 * (1 + 1e-4)
+        slow.on_tick(deadline=w, woke_at=w, sent_at=w)
+    assert slow.drift_s() == pytest.approx(9e-4, rel=0.05)

@@ -9,7 +9,9 @@ simulated-time speed-up: the figure that sizes a training run.
 Without MODEL it exports a randomly initialised paper network (512-512-256-128, 3 outputs) to a
 temporary file, so the figure is the network's cost, not a trained model's.  Target: p99 <= 100 us.
 It also times the TorchScript graph itself and a pure-Python loop of similar length: on a shared
-or virtual machine the loop's own p99/p50 ratio shows how much of the tail is the machine.
+or virtual machine the loop's own p99/p50 ratio shows how much of the tail is the machine; and
+`act` with the caches flushed before each call (EVICT_BYTES): the network's 1.7 MB of weights
+then come from memory, which is what a flight sees between two policy steps.
 """
 
 from __future__ import annotations
@@ -28,7 +30,13 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 
-def _percentiles(fn, calls: int) -> tuple[float, float, float]:
+#: Bytes touched before each "cold" call: more than this VM's caches hold, so the weights
+#: (1.7 MB of float32 for the paper's network) come from memory, as after 40 ms of other work
+#: between two 25 Hz policy steps in a flight.
+EVICT_BYTES = 64 << 20
+
+
+def _percentiles(fn, calls: int, before=None) -> tuple[float, float, float]:
     for _ in range(min(1000, calls)):
         fn()
     samples = np.empty(calls)
@@ -36,6 +44,8 @@ def _percentiles(fn, calls: int) -> tuple[float, float, float]:
     gc.disable()
     try:
         for i in range(calls):
+            if before is not None:
+                before()
             t0 = clock()
             fn()
             samples[i] = clock() - t0
@@ -82,6 +92,15 @@ def main() -> int:
     for name, fn in rows:
         p50, p99, p999 = _percentiles(fn, args.calls)
         print(f"{name:36s} {p50:8.1f} {p99:8.1f} {p999:9.1f}")
+    evict = np.ones(EVICT_BYTES // 8)
+
+    def flush_caches() -> None:
+        evict.sum()   # reads every cache line of the buffer
+
+    cold_calls = max(200, args.calls // 20)
+    p50, p99, p999 = _percentiles(lambda: policy.act(obs), cold_calls, before=flush_caches)
+    print(f"{'LoadedPolicy.act, caches flushed':36s} {p50:8.1f} {p99:8.1f} {p999:9.1f}   "
+          f"({cold_calls} calls; weights read from memory)")
     print("target: LoadedPolicy.act p99 <= 100 us on one CPU thread")
     if args.env_steps > 0:
         _bench_env(args.env_steps)

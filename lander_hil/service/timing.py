@@ -25,6 +25,7 @@ Memory is bounded: each figure keeps its last `RollingStats.capacity` values (ab
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Mapping
 
@@ -32,6 +33,9 @@ import numpy as np
 
 #: Values kept per figure for percentiles (2**17 = 22 min at 100 Hz, 1 MiB per figure).
 DEFAULT_CAPACITY = 1 << 17
+#: Ticks at each end of a flight whose median offset from the ideal grid measures drift: one
+#: tick that ran late (a frame that came late) is jitter, not drift.
+DRIFT_WINDOW = 100
 
 
 class RollingStats:
@@ -97,6 +101,8 @@ class TimingMonitor:
         self._last_arrival: dict[str, float] = {}
         self._pending_drone_arrival: float | None = None
         self._pending_on_lock: bool | None = None
+        self._first_offsets: list[float] = []          # wake - grid of the first DRIFT_WINDOW ticks
+        self._last_offsets: deque[float] = deque(maxlen=DRIFT_WINDOW)
 
     def on_mocap(self, body: str, received_at: float, *, on_lock: bool | None = None) -> None:
         """A sample reached the Pilot (call after Pilot.on_mocap); `on_lock` for a phase-locked
@@ -123,6 +129,10 @@ class TimingMonitor:
         self._last_wake = woke_at
         if self._first_wake is None:
             self._first_wake = woke_at
+        offset = (woke_at - self._first_wake) - (self.ticks - 1 + self.missed_cycles) * self.nominal_period_s
+        if len(self._first_offsets) < DRIFT_WINDOW:
+            self._first_offsets.append(offset)
+        self._last_offsets.append(offset)
         lateness = woke_at - deadline
         self.lateness.add(lateness)
         compute = sent_at - woke_at
@@ -137,10 +147,16 @@ class TimingMonitor:
         return TickTiming(period, lateness, compute, latency, self.ages(sent_at))
 
     def drift_s(self, phase_shift_s: float = 0.0) -> float:
-        """How far the last tick is from where a perfect clock puts it (s), the phase lock's
-        deliberate shifts (`phase_shift_s`) taken out: ~0 for a schedule that does not drift."""
+        """How far the last ticks are from where a perfect clock puts them (s), the phase lock's
+        deliberate shifts (`phase_shift_s`) taken out: ~0 for a schedule that does not drift.
+
+        With 2 * DRIFT_WINDOW ticks or more: the median offset of the last DRIFT_WINDOW ticks
+        minus that of the first; before, the last tick against the first."""
         if self._first_wake is None or self._last_wake is None:
             return math.nan
+        if self.ticks >= 2 * DRIFT_WINDOW:
+            return (float(np.median(self._last_offsets)) - float(np.median(self._first_offsets))
+                    - phase_shift_s)
         periods = self.ticks - 1 + self.missed_cycles
         return (self._last_wake - self._first_wake) - periods * self.nominal_period_s - phase_shift_s
 
