@@ -270,3 +270,29 @@ def test_reported_pad_state_is_where_the_physics_has_the_pad():
             assert got == pytest.approx((a - b) / w.dt, abs=0.01)
     finally:
         w.close()
+
+
+def test_a_heavier_drone_hovers_at_higher_rpm_and_a_stronger_rotor_at_lower():
+    """Domain randomisation's airframe scaling reaches the physics: hovering at the same spot
+    the firmware PID needs rpm ~ sqrt(mass / kf), as for a real drone that is not told."""
+    def hover_rpm(mass_factor: float, kf_factor: float) -> float:
+        with SimRig(flight(), seed=4) as rig:
+            rig.world.scale_airframe(mass_factor=mass_factor, kf_factor=kf_factor)
+            x, y, z = rig.start_position
+            rpms = []
+            for k in range(300):
+                rig.firmware.command_position(rig.t, x, y, z, math.degrees(rig.start_yaw_rad))
+                rig.advance(0.01)
+                if k >= 150:
+                    rpms.append(sum(rig.world.motor_rpm) / 4)
+            return sum(rpms) / len(rpms)
+
+    nominal = hover_rpm(1.0, 1.0)
+    assert hover_rpm(1.1, 1.0) / nominal == pytest.approx(math.sqrt(1.1), rel=0.01)
+    assert hover_rpm(1.0, 1.05) / nominal == pytest.approx(math.sqrt(1 / 1.05), rel=0.01)
+    w = World(FlightConfig(), seed=1)
+    try:
+        with pytest.raises(ValueError, match="mass_factor"):
+            w.scale_airframe(mass_factor=float("nan"))
+    finally:
+        w.close()

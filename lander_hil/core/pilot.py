@@ -371,7 +371,7 @@ class Pilot:
             if waited >= self.safety.preflight_timeout_s:
                 self._finish(now, MissionState.ABORTED, "preflight failed: " + "; ".join(problems),
                              "preflight failed")
-                self._emit(now, "preflight_failed", "; ".join(problems), problems=problems)
+                self._emit(now, "preflight_failed", "; ".join(problems), problems=problems, stage="checks")
             return None
         assert d is not None and p is not None
         self._yaw = euler_from_quat(d.orientation)[2]

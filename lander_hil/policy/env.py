@@ -201,16 +201,10 @@ class LanderEnv(gym.Env):
 
     def _randomise_airframe(self, rig: SimRig, rng: np.random.Generator) -> dict[str, float]:
         """Scale the drone's mass (pybullet body) and thrust constant (the world's rotor model)."""
-        import pybullet as pb
-
         cfg = self.config
-        world = rig.world
         mass_factor = float(rng.uniform(1 - cfg.mass_spread, 1 + cfg.mass_spread))
         kf_factor = float(rng.uniform(1 - cfg.kf_spread, 1 + cfg.kf_spread))
-        model = world.model
-        pb.changeDynamics(world.drone_id, -1, mass=model.mass_kg * mass_factor,
-                          physicsClientId=world._client)  # noqa: SLF001 - the world has no mass setter
-        world.model = dataclasses.replace(model, kf=model.kf * kf_factor)
+        rig.world.scale_airframe(mass_factor=mass_factor, kf_factor=kf_factor)
         return {"mass_factor": mass_factor, "kf_factor": kf_factor}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None

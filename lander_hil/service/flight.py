@@ -520,11 +520,12 @@ class FlightService:
                 gc.unfreeze()
         except FlightSetupError as exc:
             self._outcome = f"not flown: {exc}"
-            self._event(self._clock(), "preflight_failed", str(exc))
+            # the same kind as the Pilot's failed checks (battery, rates, volume); stage tells them apart
+            self._event(self._clock(), "preflight_failed", str(exc), {"stage": "setup"})
         except Exception as exc:  # noqa: BLE001
             if not self._flying:  # e.g. the mocap client refused to start: nothing was flown
                 self._outcome = f"not flown: {type(exc).__name__}: {exc}"
-                self._event(self._clock(), "preflight_failed", self._outcome)
+                self._event(self._clock(), "preflight_failed", self._outcome, {"stage": "setup"})
             else:  # a bug in the shell while flying: motors off, record it
                 log.exception("flight service failed")
                 self._outcome = f"service error: {type(exc).__name__}: {exc}"

@@ -130,8 +130,9 @@ class RealTimeSimulator:
     MAX_CATCH_UP_S = 0.05    # at most this much sim time per slice; beyond, real time is dropped
     BEHIND_WARN_S = 0.1
     #: Wake this long (s) before a mocap frame is due, compute it, and hold it until its wall time
-    #: with a short spin (asyncio's selector rounds timeouts up to whole ms: up to 1 ms of jitter).
-    PRECISE_WAKE_S = 0.0015
+    #: (asyncio's selector rounds timeouts up to whole ms, and a wake-up on a busy machine is late
+    #: by a few hundred us more: with 1.5 ms, ~1 % of frames went out late).
+    PRECISE_WAKE_S = 0.0025
 
     def __init__(self, rig: Any, *, host: str = "127.0.0.1", crtp_port: int = DEFAULT_CRTP_PORT,
                  announce: Callable[[str], None] | None = None,

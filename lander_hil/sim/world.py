@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import random
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import pybullet as pb
 
@@ -326,6 +326,17 @@ class World:
     def drone_on_floor(self) -> bool:
         """True when the drone touches the floor."""
         return bool(pb.getContactPoints(self.drone_id, self.floor_id, physicsClientId=self._client))
+
+    def scale_airframe(self, *, mass_factor: float = 1.0, kf_factor: float = 1.0) -> None:
+        """Make this drone heavier/lighter and its rotors stronger/weaker than the published CF2
+        (domain randomisation): the pybullet body's mass and the rotor model's thrust constant.
+        The firmware emulation is not told, as a real drone's controller is not."""
+        for name, f in (("mass_factor", mass_factor), ("kf_factor", kf_factor)):
+            if not (math.isfinite(f) and 0.5 <= f <= 2.0):
+                raise ValueError(f"{name} must be between 0.5 and 2, got {f!r}")
+        model = self.model
+        pb.changeDynamics(self.drone_id, -1, mass=model.mass_kg * mass_factor, physicsClientId=self._client)
+        self.model = replace(model, kf=model.kf * kf_factor)
 
     @property
     def motor_rpm(self) -> tuple[float, float, float, float]:
