@@ -56,15 +56,20 @@ def test_hover_at_the_published_hover_rpm():
     speed (14 468 rpm for m = 0.027 kg) within 2 %: the thrust model, the PWM→rpm map and the
     thrust base + integrator of the firmware agree."""
     with SimRig(flight(), seed=4) as rig:
-        x, y, z = rig.start_position
-        rpms = []
-        for k in range(300):
-            rig.firmware.command_position(rig.t, x, y, z, math.degrees(rig.start_yaw_rad))
-            rig.advance(0.01)
-            if k >= 100:
-                rpms.append(sum(rig.world.motor_rpm) / 4)
-        assert sum(rpms) / len(rpms) == pytest.approx(14468, rel=0.02)
-        assert math.dist(rig.world.drone_state().position, (x, y, z)) < 0.05
+        assert _hover_rpm(rig) == pytest.approx(14468, rel=0.02)
+        assert math.dist(rig.world.drone_state().position, rig.start_position) < 0.05
+
+
+def _hover_rpm(rig: SimRig, settle_steps: int = 100) -> float:
+    """Mean rotor speed (rpm) holding the start position for 3 s with the firmware PID."""
+    x, y, z = rig.start_position
+    rpms = []
+    for k in range(300):
+        rig.firmware.command_position(rig.t, x, y, z, math.degrees(rig.start_yaw_rad))
+        rig.advance(0.01)
+        if k >= settle_steps:
+            rpms.append(sum(rig.world.motor_rpm) / 4)
+    return sum(rpms) / len(rpms)
 
 
 def test_motor_lag_is_first_order_with_the_documented_tau(world):
@@ -278,14 +283,7 @@ def test_a_heavier_drone_hovers_at_higher_rpm_and_a_stronger_rotor_at_lower():
     def hover_rpm(mass_factor: float, kf_factor: float) -> float:
         with SimRig(flight(), seed=4) as rig:
             rig.world.scale_airframe(mass_factor=mass_factor, kf_factor=kf_factor)
-            x, y, z = rig.start_position
-            rpms = []
-            for k in range(300):
-                rig.firmware.command_position(rig.t, x, y, z, math.degrees(rig.start_yaw_rad))
-                rig.advance(0.01)
-                if k >= 150:
-                    rpms.append(sum(rig.world.motor_rpm) / 4)
-            return sum(rpms) / len(rpms)
+            return _hover_rpm(rig, settle_steps=150)
 
     nominal = hover_rpm(1.0, 1.0)
     assert hover_rpm(1.1, 1.0) / nominal == pytest.approx(math.sqrt(1.1), rel=0.01)
