@@ -302,3 +302,13 @@ def test_drift_over_a_long_flight_is_not_moved_by_one_late_last_tick() -> None:
         w = 5.0 + k * 0.01 * (1 + 1e-4)
         slow.on_tick(deadline=w, woke_at=w, sent_at=w)
     assert slow.drift_s() == pytest.approx(9e-4, rel=0.05)
+
+
+def test_timing_line_has_no_nan_when_every_frame_was_on_the_lock() -> None:
+    mon = TimingMonitor(0.01, "cf1", ("cf1", "pad"))
+    for k in range(10):
+        t = 1.0 + k * 0.01
+        mon.on_mocap("cf1", t, on_lock=True)
+        mon.on_tick(deadline=t, woke_at=t, sent_at=t + 0.0002)
+    line = format_timing(mon.summary())
+    assert "0.0 % came off it" in line and "nan" not in line

@@ -193,8 +193,10 @@ def format_timing(summary: Mapping[str, float | int]) -> str:
     s = summary
     lock = ""
     if isinstance(s.get("frames_off_lock_pct"), (int, float)) and math.isfinite(s["frames_off_lock_pct"]):
+        off = s["latency_off_lock_p50_ms"]
+        off_p50 = f", p50 {off:.3f} ms" if isinstance(off, (int, float)) and math.isfinite(off) else ""
         lock = (f" (frames on the phase lock: p99 {s['latency_on_lock_p99_ms']:.3f} ms; "
-                f"{s['frames_off_lock_pct']:.1f} % came off it, early or late, p50 {s['latency_off_lock_p50_ms']:.3f} ms)")
+                f"{s['frames_off_lock_pct']:.1f} % came off it, early or late{off_p50})")
     return (f"timing: mocap->setpoint latency p50 {s['latency_p50_ms']:.3f} ms, p99 {s['latency_p99_ms']:.3f} ms{lock}; "
             f"loop period {s['period_mean_ms']:.3f} ms, jitter p99 {s['jitter_p99_ms']:.3f} ms; "
             f"compute p99 {s['compute_p99_ms']:.3f} ms; missed cycles {s['missed_cycles']} of {s['ticks']}")
