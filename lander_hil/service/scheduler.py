@@ -31,9 +31,10 @@ wait in latency, and a frame a little late against the grid would wait a whole p
 the tick runs at once when the frame falls in its window: from `TRIGGER_EARLY_S` before the lock
 point to `TRIGGER_GRACE_S` after it.  A tick whose frame has not come by then runs without it,
 on the grid, so the loop keeps its 100 Hz when the mocap stalls; a frame that came before the
-window (too late for the tick before) is used by this tick but does not start it.  Ticks still follow the grid (one per period, deadlines
-skipped when over a period behind); only where inside the window each one runs moves with the
-frames.  The wait uses no busy loop: the mocap datagram itself wakes the event loop.
+window (too late for the tick before) is used by this tick but does not start it.  Ticks still
+follow the grid (one per period, deadlines skipped when over a period behind); only where inside
+the window each one runs moves with the frames.  The wait uses no busy loop: the mocap datagram
+itself wakes the event loop.
 """
 
 from __future__ import annotations
