@@ -9,10 +9,10 @@ Definitions (all on `time.monotonic()`, seconds; printed in ms):
 * **period**: between consecutive tick wake-ups; **jitter** is |period - nominal|; **lateness** is
   wake-up minus the tick's absolute deadline.
 * **on the lock / off the lock** (a phase-locked flight only): a drone frame is *on the lock* when
-  it arrived within the scheduler's lock window before the point the ticks are locked to and no
-  later than its tick's deadline (`FixedRateScheduler.on_lock`); its latency shows the service's
-  own scheduling.  A frame *off the lock* came early or late against the mocap's steady clock
-  (a jittery source: a loaded sender, the network) and waits for the next tick, up to a period.
+  it arrived inside its tick's window (`FixedRateScheduler.on_lock`: with the frame trigger,
+  2 ms either side of where frames are expected; the tick then runs on it at once); its latency
+  shows the service's own work.  A frame *off the lock* came early or late against the mocap's
+  steady clock (a jittery source: a loaded sender, the network) and waits for a later tick.
   A high overall p99 with a low on-the-lock p99 and many frames off the lock is the source's
   jitter, not the service.
 * **missed cycles**: deadlines the scheduler skipped because the loop was over a period late.

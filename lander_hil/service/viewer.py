@@ -32,6 +32,8 @@ from collections import deque
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
+import numpy as np
+
 log = logging.getLogger(__name__)
 
 APPLICATION_ID = "lander-hil"
@@ -173,8 +175,7 @@ class FlightViewer:
             trail = self._trail.setdefault(which, deque(maxlen=int(TRAIL_S * TRAIL_RATE_HZ)))
             trail.append((float(position[0]), float(position[1]), float(position[2])))
             if len(trail) >= 2:
-                import numpy as np   # a (n, 3) array converts ~20x faster than n tuples
-
+                # a (n, 3) array converts ~20x faster than n tuples
                 self.rec.log(f"world/trajectory/{which}",
                              rr.LineStrips3D([np.asarray(trail, dtype=np.float32)], colors=[_COLOURS[which]],
                                              radii=[0.004]))
@@ -221,8 +222,6 @@ class FlightViewer:
             self._send_series(entity)
 
     def _send_series(self, entity: str) -> None:
-        import numpy as np
-
         rr = self._rr
         ts, rows = self._series[entity]
         if not ts:
