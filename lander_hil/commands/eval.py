@@ -30,6 +30,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plots", type=int, default=PLOTS_PER_SCENARIO,
                         help=f"trajectory plots per scenario (default: {PLOTS_PER_SCENARIO})")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _configure_cluster(parser)
+
+
+def _configure_cluster(parser: argparse.ArgumentParser) -> None:
+    """--ray: episodes as tasks on a Ray cluster instead of --workers (lander_hil/cluster)."""
+    group = parser.add_argument_group("Ray cluster (pip install 'lander-hil[cluster]')")
+    group.add_argument("--ray", metavar="ADDRESS", default=None,
+                       help="run the episodes on a Ray cluster, one task per episode, as many at once as it has "
+                            "CPUs: auto (a running cluster), local (start one here) or HOST:PORT; same "
+                            "numbers as --workers for the same seed")
+    group.add_argument("--ray-retries", type=int, default=None, metavar="N",
+                       help="times Ray retries an episode lost with its worker or node (default: 3)")
 
 
 def _load_scenarios(spec: str):
@@ -52,7 +64,7 @@ def _load_scenarios(spec: str):
 
 
 def run(args: argparse.Namespace) -> int:
-    from lander_hil.evaluation.runner import CONTROLLERS, EpisodeTask, make_controller, run_tasks
+    from lander_hil.evaluation.runner import CONTROLLERS, EpisodeTask, make_controller
 
     if args.controller not in CONTROLLERS:
         raise UserError(f"unknown controller {args.controller!r}; choose one of: {', '.join(CONTROLLERS)}")
@@ -60,6 +72,16 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--trials must be at least 1, got {args.trials}")
     if args.workers < 1:
         raise UserError(f"--workers must be at least 1, got {args.workers}")
+    if args.ray is not None and args.workers > 1:
+        raise UserError("--ray and --workers both say where the episodes run: give one of them")
+    if args.ray_retries is not None and (args.ray is None or args.ray_retries < 0):
+        raise UserError("--ray-retries needs --ray and a count of at least 0")
+    if args.ray is not None:
+        from lander_hil.cluster import ClusterError, require_ray
+        try:
+            require_ray()
+        except ClusterError as exc:
+            raise UserError(str(exc)) from None
     flights = _load_scenarios(args.scenarios)
     policy_path = None
     if args.controller == "policy":
@@ -88,7 +110,30 @@ def run(args: argparse.Namespace) -> int:
                          keep_trajectory=trial < args.plots)
              for name, flight in flights.items() for trial in range(args.trials)]
     workers = min(args.workers, len(tasks), os.cpu_count() or 1) if args.workers > 1 else 1
+    if args.ray is not None:
+        return _run_on_ray(args, flights, tasks, out)
+    from lander_hil.evaluation.runner import ProcessBackend
+    return _dispatch(args, flights, tasks, ProcessBackend(workers), out)
+
+
+def _run_on_ray(args: argparse.Namespace, flights, tasks, out: Path) -> int:
+    from lander_hil.cluster import ClusterError, connect
+    from lander_hil.cluster.episodes import DEFAULT_RETRIES, RayBackend
+
+    try:
+        with connect(args.ray) as cluster:
+            backend = RayBackend(cluster.cpus, cluster.description,
+                                 DEFAULT_RETRIES if args.ray_retries is None else args.ray_retries)
+            return _dispatch(args, flights, tasks, backend, out)
+    except ClusterError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _dispatch(args: argparse.Namespace, flights, tasks, backend, out: Path) -> int:
+    """Fly the tasks on `backend` (local workers or Ray) with a progress bar; write the outputs."""
     from tqdm import tqdm
+
+    from lander_hil.evaluation.runner import run_episodes
 
     bar = tqdm(total=len(tasks), unit="ep", desc=f"eval {args.controller}", disable=args.no_progress,
                file=sys.stderr)
@@ -101,14 +146,23 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     try:
-        episodes = run_tasks(tasks, workers, on_done=done)
+        ran = run_episodes(tasks, backend, on_done=done)
     finally:
         bar.close()
     wall = time.perf_counter() - t0
-    return _write_outputs(args, flights, episodes, wall, workers, out)
+    rc = _write_outputs(args, flights, ran.results, wall, backend, out, ran.missing)
+    if ran.missing:
+        listed = ", ".join(f"{m.scenario}#{m.trial}" for m in ran.missing[:20])
+        more = f" and {len(ran.missing) - 20} more" if len(ran.missing) > 20 else ""
+        reasons = sorted({m.reason for m in ran.missing})
+        print(f"lander-hil eval: {len(ran.missing)} of {len(tasks)} episodes are missing (their tasks were lost "
+              f"past the retries): {listed}{more}; reason: {'; '.join(reasons[:3])}. The tables above are "
+              f"over the {len(ran.results)} that came back; results.json lists the missing ones.", file=sys.stderr)
+        return 1
+    return rc
 
 
-def _write_outputs(args, flights, episodes, wall, workers, out: Path) -> int:
+def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()) -> int:
     from lander_hil.evaluation.plots import plot_trajectory
     from lander_hil.evaluation.report import format_tables, markdown_report, summarise_scenario
 
@@ -119,8 +173,9 @@ def _write_outputs(args, flights, episodes, wall, workers, out: Path) -> int:
         if len(sys.argv) > 1 and sys.argv[1] == "eval" else "lander-hil eval"
     meta = {"command": command, "controller": args.controller, "policy": args.policy,
             "scenarios": {n: f.model_dump(mode="json") for n, f in flights.items()},
-            "trials": args.trials, "seed": args.seed, "workers": workers, "wall_s": wall,
-            "simulated_s": sim_s}
+            "trials": args.trials, "seed": args.seed, "workers": backend.slots, "ran_on": backend.description,
+            "wall_s": wall, "simulated_s": sim_s,
+            "missing": [{"scenario": m.scenario, "trial": m.trial, "reason": m.reason} for m in missing]}
     plots = []
     for e in episodes:
         traj = e.pop("trajectory", None)
@@ -136,6 +191,6 @@ def _write_outputs(args, flights, episodes, wall, workers, out: Path) -> int:
     (out / "results.md").write_text(markdown_report(summary, label, meta), encoding="utf-8")
     print(format_tables(summary, label))
     print(f"\n{len(episodes)} episodes, {sim_s:.0f} s simulated in {wall:.1f} s wall "
-          f"({workers} worker{'s' if workers > 1 else ''}); results in {out}/results.json, "
+          f"({backend.description}); results in {out}/results.json, "
           f"{out}/results.md, {len(plots)} plots in {out}/plots/")
     return 0

@@ -6,8 +6,9 @@ setpoint goes to `rig.firmware.command_position`, a stop to `rig.firmware.comman
 sleeping, no sockets.  The trace for the judge is the simulation's truth at every tick.
 
 Episodes are independent and seeded from (seed, scenario, trial) only, so the same seed gives the
-same numbers whatever the number of workers or the order they finish in.  Each worker process
-builds its own pybullet World (a pybullet client cannot cross a process boundary).
+same numbers whatever the number of workers, the backend (local processes or a Ray cluster:
+`EpisodeBackend`, `lander_hil/cluster/`) or the order they finish in.  Each worker process builds
+its own pybullet World (a pybullet client cannot cross a process boundary).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import time
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Iterator, Protocol
 
 import numpy as np
 
@@ -29,7 +30,8 @@ from lander_hil.core.pilot import SETTLE_AFTER_CUT_S, Pilot
 from lander_hil.evaluation.judge import EpisodeTrace, LandingResult, WorldFacts, judge_episode
 
 __all__ = ["episode_seed", "make_controller", "run_episode_in_rig", "EpisodeRun", "EpisodeTask",
-           "run_episode_task", "run_tasks", "CONTROLLERS", "TRAJECTORY_EVERY", "TraceRecorder"]
+           "run_episode_task", "run_tasks", "run_episodes", "EpisodeBackend", "ProcessBackend",
+           "MissingEpisode", "EpisodeResults", "CONTROLLERS", "TRAJECTORY_EVERY", "TraceRecorder"]
 
 CONTROLLERS = ("tracker", "policy")
 #: Keep every n-th tick of the trajectories returned for plots (100 Hz -> 20 Hz).
@@ -161,6 +163,9 @@ class EpisodeTask:
     controller: str
     policy_path: str | None
     keep_trajectory: bool
+    #: The flight's firmware_params set as values, resolved where the flight file was read (None: the
+    #: rig resolves `flight.firmware_params` itself); lets a remote worker fly without the checkout.
+    firmware_params: dict[str, float | int] | None = None
 
 
 def run_episode_task(task: EpisodeTask) -> dict[str, Any]:
@@ -169,7 +174,7 @@ def run_episode_task(task: EpisodeTask) -> dict[str, Any]:
 
     seed = episode_seed(task.seed, task.scenario, task.trial)
     controller = make_controller(task.controller, task.flight, task.policy_path)
-    rig = SimRig(task.flight, seed, airborne_start=True)
+    rig = SimRig(task.flight, seed, airborne_start=True, firmware_params=task.firmware_params)
     try:
         run = run_episode_in_rig(rig, task.flight, controller)
         facts = WorldFacts(pad_half_size_m=rig.world.pad_half_size_m, episode_s=task.flight.episode_s)
@@ -191,23 +196,78 @@ def run_episode_task(task: EpisodeTask) -> dict[str, Any]:
     return out
 
 
+@dataclass(frozen=True)
+class MissingEpisode:
+    """An episode whose task never returned a result (its worker or node was lost past the retries)."""
+
+    scenario: str
+    trial: int
+    reason: str
+
+
+@dataclass
+class EpisodeResults:
+    """What a dispatch gave back: the results in task order, and the episodes that are missing."""
+
+    results: list[dict[str, Any]]
+    missing: list[MissingEpisode]
+
+
+class EpisodeBackend(Protocol):
+    """Where episode tasks run.  Both backends (local processes, a Ray cluster) run the same
+    `run_episode_task` on the same `EpisodeTask`, so the spec, not the backend, decides the numbers."""
+
+    #: How many episodes run at once (for the report line).
+    slots: int
+    #: e.g. "2 workers", "Ray cluster 127.0.0.1:6379 (2 CPUs)".
+    description: str
+
+    def run_unordered(self, tasks: list[EpisodeTask]) -> Iterator[tuple[int, dict[str, Any] | MissingEpisode]]:
+        """Yield (index into `tasks`, its result or why it is missing) as each one finishes."""
+        ...
+
+
+class ProcessBackend:
+    """Episodes in this process (`workers` = 1) or in a pool of spawned worker processes."""
+
+    def __init__(self, workers: int) -> None:
+        self.slots = max(1, int(workers))
+        self.description = f"{self.slots} worker{'s' if self.slots > 1 else ''}"
+
+    def run_unordered(self, tasks: list[EpisodeTask]) -> Iterator[tuple[int, dict[str, Any] | MissingEpisode]]:
+        if self.slots <= 1:
+            for i, task in enumerate(tasks):
+                yield i, run_episode_task(task)
+            return
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(processes=self.slots) as pool:
+            yield from pool.imap_unordered(_indexed_episode_task, list(enumerate(tasks)), chunksize=1)
+
+
+def _indexed_episode_task(item: tuple[int, EpisodeTask]) -> tuple[int, dict[str, Any]]:
+    index, task = item
+    return index, run_episode_task(task)
+
+
+def run_episodes(tasks: list[EpisodeTask], backend: EpisodeBackend,
+                 on_done: Callable[[dict[str, Any]], None] | None = None) -> EpisodeResults:
+    """Run the tasks on `backend`; results in task order whatever order they finish in."""
+    by_index: dict[int, dict[str, Any]] = {}
+    missing: dict[int, MissingEpisode] = {}
+    for index, outcome in backend.run_unordered(tasks):
+        if isinstance(outcome, MissingEpisode):
+            missing[index] = outcome
+            continue
+        by_index[index] = outcome
+        if on_done:
+            on_done(outcome)
+    for index, task in enumerate(tasks):     # a backend that silently dropped one still says so
+        if index not in by_index and index not in missing:
+            missing[index] = MissingEpisode(task.scenario, task.trial, "no result came back")
+    return EpisodeResults([by_index[i] for i in sorted(by_index)], [missing[i] for i in sorted(missing)])
+
+
 def run_tasks(tasks: list[EpisodeTask], workers: int,
               on_done: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
     """Run the tasks over `workers` processes (1: in this process); results in task order."""
-    results: list[dict[str, Any]] = []
-    if workers <= 1:
-        for task in tasks:
-            r = run_episode_task(task)
-            results.append(r)
-            if on_done:
-                on_done(r)
-    else:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(processes=workers) as pool:
-            for r in pool.imap_unordered(run_episode_task, tasks, chunksize=1):
-                results.append(r)
-                if on_done:
-                    on_done(r)
-    order = {(t.scenario, t.trial): i for i, t in enumerate(tasks)}
-    results.sort(key=lambda r: order[(r["scenario"], r["trial"])])
-    return results
+    return run_episodes(tasks, ProcessBackend(workers), on_done).results

@@ -1,0 +1,106 @@
+"""Running evaluation grids and training sweeps on a Ray cluster (optional: `pip install lander-hil[cluster]`).
+
+What crosses the network to the cluster, and nothing else:
+
+* the job's code: the `lander_hil` package with the shipped `flights/` and `firmware_params/`
+  folders, staged into a small folder and sent as the job's Ray `runtime_env` `working_dir`
+  (about 3 MB, cached by the cluster by content), so every worker runs exactly the driver's code,
+  never a checkout (no .git, runs/, out/).  The heavy dependencies (torch, pybullet, filterpy,
+  stable-baselines3, ray itself) must already be installed on every node, at the driver's versions
+  (`pip install lander-hil[cluster,train]` on the cluster image).
+* eval: each flight file's validated content (as data, once per scenario), its firmware
+  parameter set as values, and the policy file's bytes (once per job, through the object store);
+* sweep: each trial's settings; the trials write their run folders straight into the sweep
+  folder, which must be on storage that every node mounts (checked by each trial).
+
+`address`: ``auto`` (a running cluster: RAY_ADDRESS or the one started on this machine with
+``ray start``), ``local`` (start a one-machine cluster for this command), or a cluster's address
+(``HOST:6379``, or ``ray://HOST:10001`` for Ray Client).
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import tempfile
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+#: The exact Ray release the `cluster` extra pins (pyproject.toml); the hint names it.
+RAY_VERSION = "2.60.0"
+INSTALL_HINT = f"pip install 'lander-hil[cluster]' (Ray {RAY_VERSION})"
+#: The package folder and the checkout folders the package reads by path (FLIGHTS_DIR, FIRMWARE_PARAMS_DIR).
+PACKAGE_DIR = Path(__file__).resolve().parents[1]
+SHIPPED_FOLDERS = ("flights", "firmware_params")
+#: Never shipped: byte-code caches.
+SHIP_EXCLUDES = ["**/__pycache__", "**/*.pyc"]
+
+
+class ClusterError(Exception):
+    """Ray missing, or no cluster at the address: the message says what to do (exit 2)."""
+
+
+def require_ray() -> Any:
+    """The `ray` module, or ClusterError saying how to install it."""
+    try:
+        import ray
+    except ImportError:
+        raise ClusterError(f"Ray is not installed; install it with {INSTALL_HINT}") from None
+    return ray
+
+
+@dataclass(frozen=True)
+class ClusterInfo:
+    """The cluster this command is connected to."""
+
+    address: str          # as given (auto, local, HOST:PORT)
+    cpus: int             # CPUs in the cluster when connected
+    nodes: int
+
+    @property
+    def description(self) -> str:
+        return f"Ray cluster {self.address} ({self.cpus} CPUs on {self.nodes} node{'s' if self.nodes != 1 else ''})"
+
+
+def stage_job_code(into: Path) -> Path:
+    """Copy the package and the folders it reads by path into `into` (the job's working_dir)."""
+    root = PACKAGE_DIR.parent
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
+    shutil.copytree(PACKAGE_DIR, into / PACKAGE_DIR.name, ignore=ignore)
+    for name in SHIPPED_FOLDERS:
+        if (root / name).is_dir():
+            shutil.copytree(root / name, into / name, ignore=ignore)
+    return into
+
+
+@contextmanager
+def connect(address: str) -> Iterator[ClusterInfo]:
+    """Connect this process to the cluster at `address` for the duration of the block.
+
+    A `local` cluster is started for the block and stopped after it; a running cluster is only
+    disconnected from (its other jobs go on).  Raises ClusterError with the reason."""
+    ray = require_ray()
+    if not address:
+        raise ClusterError("--ray needs an address: auto, local, or HOST:PORT")
+    with tempfile.TemporaryDirectory(prefix="lander-hil-job-") as tmp:
+        runtime_env = {"working_dir": str(stage_job_code(Path(tmp))), "excludes": SHIP_EXCLUDES}
+        kwargs: dict[str, Any] = {"runtime_env": runtime_env, "logging_level": logging.WARNING,
+                                  "log_to_driver": True}
+        if address == "local":
+            kwargs.update(address="local", include_dashboard=False)
+        else:
+            kwargs["address"] = address
+        try:
+            ray.init(**kwargs)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            hint = (" (start one with `ray start --head`, or use --ray local)" if address == "auto" else "")
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ClusterError(f"cannot connect to the Ray cluster at {address!r}: {first}{hint}") from None
+        try:
+            resources = ray.cluster_resources()
+            nodes = sum(1 for n in ray.nodes() if n.get("Alive"))
+            yield ClusterInfo(address, int(resources.get("CPU", 0)), nodes)
+        finally:
+            ray.shutdown()

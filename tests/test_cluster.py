@@ -1,0 +1,109 @@
+"""`eval --ray` and `sweep --ray` on a real Ray cluster on loopback that this module starts and stops.
+
+One head node (2 CPUs) is shared by every test here (Ray's start-up is the slow part); it is
+stopped at the end of the module and the last test checks that none of its processes is left.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+if importlib.util.find_spec("ray") is None:
+    pytest.skip("the cluster extra (pip install 'lander-hil[cluster]') is not installed", allow_module_level=True)
+# ray itself is imported only once the fixture has put the cluster's token in the environment:
+# Ray reads RAY_AUTH_MODE / RAY_AUTH_TOKEN when it is first imported.
+
+from lander_hil.cli import main  # noqa: E402
+from ray_cluster import LocalRayCluster  # noqa: E402
+
+pytestmark = pytest.mark.slow
+
+EVAL_ARGS = ("--no-progress", "--scenarios", "spl,lmpl", "--trials", "2", "--seed", "5", "--plots", "1")
+#: What must be equal between two runs of the same episodes (wall_s is the only per-run figure).
+SAME = ("scenario", "trial", "episode_seed", "result", "pilot_outcome", "sim_time_s", "events")
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    c = LocalRayCluster(num_cpus=2)
+    saved = {k: os.environ.get(k) for k in c.client_env}
+    os.environ.update(c.client_env)
+    try:
+        yield c
+    finally:
+        c.stop()
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The same episodes over two local worker processes (the --workers path)."""
+    out = tmp_path_factory.mktemp("eval-workers")
+    assert main(["eval", *EVAL_ARGS, "--workers", "2", "--out", str(out)]) == 0
+    return json.loads((out / "results.json").read_text())
+
+
+def _episodes(doc):
+    return [{k: e[k] for k in SAME} for e in doc["episodes"]]
+
+
+def test_eval_over_ray_equals_eval_over_workers(cluster, reference, tmp_path, capsys):
+    assert main(["eval", *EVAL_ARGS, "--ray", cluster.address, "--out", str(tmp_path)]) == 0
+    doc = json.loads((tmp_path / "results.json").read_text())
+    assert _episodes(doc) == _episodes(reference)
+    assert doc["summary"] == reference["summary"]
+    assert doc["meta"]["ran_on"].startswith(f"Ray cluster {cluster.address} (2 CPUs")
+    assert (tmp_path / "plots" / "lmpl-000.png").is_file()
+    assert "Ray cluster" in capsys.readouterr().out
+
+
+def _eval_killing_one_worker(cluster, out: Path, *extra: str) -> tuple[int, list[int]]:
+    """Run eval --ray in a thread; SIGKILL the first worker seen running an episode."""
+    rc: list[int] = []
+    runner = threading.Thread(target=lambda: rc.append(
+        main(["eval", *EVAL_ARGS, "--ray", cluster.address, "--out", str(out), *extra])))
+    runner.start()
+    killed: list[int] = []
+    deadline = time.monotonic() + 120
+    while runner.is_alive() and not killed and time.monotonic() < deadline:
+        for pid in cluster.workers_running("fly_episode"):
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+            break
+        time.sleep(0.005)
+    runner.join(timeout=180)
+    assert not runner.is_alive(), "eval --ray did not finish after a worker was killed"
+    return rc[0], killed
+
+
+def test_an_episode_lost_with_its_worker_is_retried_and_the_results_are_complete(cluster, reference, tmp_path):
+    rc, killed = _eval_killing_one_worker(cluster, tmp_path)
+    assert killed, "no worker was seen running an episode"
+    assert rc == 0
+    doc = json.loads((tmp_path / "results.json").read_text())
+    assert doc["meta"]["missing"] == []
+    assert _episodes(doc) == _episodes(reference)
+
+
+def test_without_retries_the_lost_episode_is_named_and_exit_1(cluster, tmp_path, capsys):
+    rc, killed = _eval_killing_one_worker(cluster, tmp_path, "--ray-retries", "0")
+    assert killed
+    assert rc == 1
+    err = capsys.readouterr().err
+    doc = json.loads((tmp_path / "results.json").read_text())
+    missing = doc["meta"]["missing"]
+    assert len(missing) == 1 and len(doc["episodes"]) == 3
+    name = f"{missing[0]['scenario']}#{missing[0]['trial']}"
+    assert "1 of 4 episodes are missing" in err and name in err
