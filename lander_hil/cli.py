@@ -20,6 +20,7 @@ COMMANDS: dict[str, str] = {
     "params": "params",
     "eval": "eval",
     "train": "train",
+    "sweep": "sweep",
     "export": "export",
     "replay": "replay",
 }

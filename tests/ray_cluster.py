@@ -60,6 +60,7 @@ class LocalRayCluster:
     """Head node with `num_cpus` CPUs on 127.0.0.1; `address` for `--ray`, `stop()` to end it."""
 
     def __init__(self, num_cpus: int = 2) -> None:
+        self.stopped = False
         self.port = _free_port()
         self.address = f"127.0.0.1:{self.port}"
         self.temp_dir = tempfile.mkdtemp(prefix="lhray", dir="/tmp")   # short: Ray's unix sockets live here
@@ -103,6 +104,9 @@ class LocalRayCluster:
 
     def stop(self) -> None:
         """Terminate `ray start --block` (it stops what it started); kill what is left of ours."""
+        if self.stopped:
+            return
+        self.stopped = True
         family = _descendants(self.proc.pid)
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)

@@ -107,3 +107,68 @@ def test_without_retries_the_lost_episode_is_named_and_exit_1(cluster, tmp_path,
     assert len(missing) == 1 and len(doc["episodes"]) == 3
     name = f"{missing[0]['scenario']}#{missing[0]['trial']}"
     assert "1 of 4 episodes are missing" in err and name in err
+
+
+TINY_SWEEP = """\
+name: tiny
+algo: ppo
+base:
+  steps: 128
+  envs: 1
+  checkpoint_every: 64
+  eval_every: 100000          # no periodic evaluation: the end-of-run gate evaluation ranks the trials
+  eval_episodes: 1
+  hyper: {n_steps: 64, batch_size: 64, n_epochs: 1}
+  env: {scenarios: [spl]}
+grid:
+  seed: [1, 2]
+"""
+
+
+def test_a_two_trial_sweep_resumes_an_interrupted_trial_and_writes_its_table(cluster, tmp_path, capsys):
+    from lander_hil.cluster.sweep import load_sweep, prepare_folder, trial_config
+    from lander_hil.policy.train import train
+
+    sweep_file = tmp_path / "tiny.yaml"
+    sweep_file.write_text(TINY_SWEEP)
+    out = tmp_path / "sweep"
+    sweep = load_sweep(sweep_file)
+    # what an interrupted sweep leaves: t001 stopped after its first checkpoint (64 of 128 steps)
+    prepare_folder(sweep, out)
+    partial = trial_config(sweep.trials[1], sweep.algo, out / "trials" / "t001", command="interrupted")
+    partial.steps = 64
+    train(partial)
+
+    argv = ["sweep", str(sweep_file), "--ray", cluster.address, "--out", str(out)]
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    assert "t000" in captured.out and "t001" in captured.out and "seed=2" in captured.out
+    for trial in ("t000", "t001"):
+        folder = out / "trials" / trial
+        for name in ("run.json", "latest.zip", "best.zip", "best.json", "learning_curve.csv", "trial.json"):
+            assert (folder / name).is_file(), f"{trial}/{name}"
+        assert list((folder / "checkpoints").glob("step_*.zip"))
+        assert json.loads((folder / "trial.json").read_text())["steps"] >= 128
+    t001_run = json.loads((out / "trials" / "t001" / "run.json").read_text())
+    assert t001_run["command"] == "interrupted" and len(t001_run["resumed"]) == 1   # continued, not restarted
+    assert "resumed" not in json.loads((out / "trials" / "t000" / "run.json").read_text())
+    results = json.loads((out / "results.json").read_text())
+    assert sorted(r["id"] for r in results["trials"]) == ["t000", "t001"]
+    assert all(r["status"] == "done" and 0.0 <= r["mean_success"] <= 1.0 for r in results["trials"])
+    assert "| rank | trial |" in (out / "results.md").read_text()
+
+    # run again: both finished, nothing is trained twice, the same table
+    stamp = (out / "trials" / "t000" / "latest.zip").stat().st_mtime_ns
+    assert main(argv) == 0
+    assert "finished earlier" in capsys.readouterr().err
+    assert (out / "trials" / "t000" / "latest.zip").stat().st_mtime_ns == stamp
+
+
+def test_the_cluster_leaves_no_process_behind(cluster):
+    """Runs last: stop the module's cluster here and look for anything of it still alive."""
+    family = cluster.processes()
+    assert family, "the cluster had no processes to check"
+    cluster.stop()
+    alive = [p for p in family if Path(f"/proc/{p}").exists() and
+             Path(f"/proc/{p}/stat").read_text().split(") ")[-1][0] != "Z"]
+    assert not alive and not cluster.leftovers(), f"left behind: {alive} {cluster.leftovers()}"

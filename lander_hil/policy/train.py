@@ -71,6 +71,12 @@ class TrainConfig:
     hyper: dict[str, Any] = field(default_factory=dict)   # overrides of the algorithm defaults
     env: EnvConfig = field(default_factory=EnvConfig)
     command: str = ""
+    #: After the last step, evaluate once more (same gate as the periodic evaluations) unless an
+    #: evaluation just ran at that step, so a run always ends judged (sweeps rank trials by it).
+    evaluate_at_end: bool = False
+    #: How env worker processes start: None = fork on Linux; "spawn" where forking is unsafe (inside
+    #: a Ray worker, whose gRPC threads a fork would copy mid-call).
+    vec_env_start_method: str | None = None
 
     def __post_init__(self) -> None:
         if self.algo not in ALGORITHMS:
@@ -114,7 +120,8 @@ def _build_vec_env(cfg: TrainConfig, monitor_dir: Path | None):
     thunks = [_make_env(cfg.env, i, cfg.seed, monitor_dir) for i in range(cfg.envs)]
     if cfg.envs == 1:
         return DummyVecEnv(thunks)
-    return SubprocVecEnv(thunks, start_method="fork" if sys.platform.startswith("linux") else "spawn")
+    method = cfg.vec_env_start_method or ("fork" if sys.platform.startswith("linux") else "spawn")
+    return SubprocVecEnv(thunks, start_method=method)
 
 
 def _build_model(cfg: TrainConfig, venv, hyper: dict[str, Any]):
@@ -212,6 +219,7 @@ class _RunCallback:
                 self.next_ckpt = (started_steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
                 self.next_eval = (started_steps // cfg.eval_every + 1) * cfg.eval_every
                 self.best = _read_best(cfg.out)
+                self.last_evaluated_steps: int | None = None
 
             def _on_step(self) -> bool:
                 n = self.num_timesteps
@@ -237,14 +245,14 @@ class _RunCallback:
                 return True
 
             def _evaluate(self, n: int, now: float) -> None:
+                self.last_evaluated_steps = n
                 t = time.monotonic()
                 res = evaluate(self.model, cfg.env, cfg.eval_episodes)
                 row: dict[str, Any] = {"steps": n, "wall_s": round(now - self.t0, 1)}
                 for s, m in res.items():
                     row[f"{s}_success"] = m["success_rate"]
                     row[f"{s}_precision_m"] = None if math.isnan(m["precision_mean_m"]) else round(m["precision_mean_m"], 4)
-                succ = float(np.mean([m["success_rate"] for m in res.values()]))
-                prec = [m["precision_mean_m"] for m in res.values() if not math.isnan(m["precision_mean_m"])]
+                succ, neg_prec = gate_score(res)
                 row["mean_success"] = round(succ, 3)
                 row["trials_per_scenario"] = cfg.eval_episodes
                 _append_csv(cfg.out / "learning_curve.csv", row)
@@ -252,7 +260,7 @@ class _RunCallback:
                          ", ".join(f"{s} {100 * m['success_rate']:.0f}%" +
                                    (f" {m['precision_mean_m']:.3f} m" if not math.isnan(m['precision_mean_m']) else "")
                                    for s, m in res.items()))
-                score = (succ, -float(np.mean(prec)) if prec else -math.inf)
+                score = (succ, neg_prec)
                 if self.best is None or score > tuple(self.best):
                     self.best = list(score)
                     self.model.save(cfg.out / "best.zip")
@@ -260,6 +268,14 @@ class _RunCallback:
                     log.info("new best policy at %d steps -> %s", n, cfg.out / "best.zip")
 
         return Callback()
+
+
+def gate_score(res: dict[str, dict[str, float]]) -> tuple[float, float]:
+    """How evaluations rank checkpoints (best.zip) and sweep trials: mean success over the
+    scenarios first, then minus the mean of their precisions (m; -inf when nothing landed)."""
+    succ = float(np.mean([m["success_rate"] for m in res.values()]))
+    prec = [m["precision_mean_m"] for m in res.values() if not math.isnan(m["precision_mean_m"])]
+    return succ, (-float(np.mean(prec)) if prec else -math.inf)
 
 
 def _read_best(out: Path) -> list[float] | None:
@@ -426,6 +442,8 @@ def train(cfg: TrainConfig) -> Path:
                         progress_bar=False)
         else:
             log.info("%s already has %d >= %d steps: nothing to train", out, done, cfg.steps)
+        if cfg.evaluate_at_end and remaining > 0 and callback.last_evaluated_steps != model.num_timesteps:
+            callback._evaluate(int(model.num_timesteps), time.monotonic())
     except KeyboardInterrupt:
         interrupted = True
         log.warning("interrupted at %d steps: saving a checkpoint to resume from", model.num_timesteps)
