@@ -167,7 +167,9 @@ def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()
     from lander_hil.evaluation.report import format_tables, markdown_report, summarise_scenario
 
     label = "EKF-PID tracker" if args.controller == "tracker" else f"policy {Path(args.policy or '').name}"
-    summary = {name: summarise_scenario([e for e in episodes if e["scenario"] == name]) for name in flights}
+    # a scenario whose every episode is missing (lost on the cluster) has no row: stderr names them
+    summary = {name: summarise_scenario([e for e in episodes if e["scenario"] == name]) for name in flights
+               if any(e["scenario"] == name for e in episodes)}
     sim_s = sum(e["sim_time_s"] for e in episodes)
     command = "lander-hil eval " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
         if len(sys.argv) > 1 and sys.argv[1] == "eval" else "lander-hil eval"
