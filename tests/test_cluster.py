@@ -22,11 +22,13 @@ if importlib.util.find_spec("ray") is None:
 # Ray reads RAY_AUTH_MODE / RAY_AUTH_TOKEN when it is first imported.
 
 from lander_hil.cli import main  # noqa: E402
+from lander_hil.policy.model_file import SHIPPED_MODEL_PATH  # noqa: E402
 from ray_cluster import LocalRayCluster  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
-EVAL_ARGS = ("--no-progress", "--scenarios", "spl,lmpl", "--trials", "2", "--seed", "5", "--plots", "1")
+EVAL_ARGS = ("--no-progress", "--controller", "policy", "--policy", str(SHIPPED_MODEL_PATH),
+             "--scenarios", "spl,lmpl", "--trials", "2", "--seed", "5", "--plots", "1")
 #: What must be equal between two runs of the same episodes (wall_s is the only per-run figure).
 SAME = ("scenario", "trial", "episode_seed", "result", "pilot_outcome", "sim_time_s", "events")
 

@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
             if too_big:
                 raise UserError(f"trial {too_big[0].id} needs {sweep.cpus_for(too_big[0])} CPUs and the cluster has "
                                 f"{cluster.cpus}: lower base.envs or set cpus_per_trial in {args.sweep}")
-            print(f"sweep {sweep.name}: {total} trials on {cluster.description} into {out}", file=sys.stderr, flush=True)
+            print(f"sweep {sweep.name}: {total} trial{'s' if total != 1 else ''} on {cluster.description} into {out}", file=sys.stderr, flush=True)
             try:
                 rows = run_sweep(sweep, out, command, on_result=report)
             except KeyboardInterrupt:
