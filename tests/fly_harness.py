@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -74,8 +75,13 @@ def _events(folder: Path, seen: int) -> tuple[list[dict[str, Any]], int]:
 
 
 def fly(tmp: Path, *args: str, timeout_s: float = 120.0, extra_path: Path | None = None,
-        on_event: Callable[[dict[str, Any], subprocess.Popen, dict[str, Any]], None] | None = None) -> FlyRun:
-    """Run `lander-hil fly --dry-run ARGS --log-dir tmp/logs`; `on_event(event, proc, meta)` sees every event."""
+        on_event: Callable[[dict[str, Any], subprocess.Popen, dict[str, Any]], None] | None = None,
+        preexec_fn: Callable[[], None] | None = None, output_pipe: bool = False) -> FlyRun:
+    """Run `lander-hil fly --dry-run ARGS --log-dir tmp/logs`; `on_event(event, proc, meta)` sees every event.
+
+    `preexec_fn` runs in the child before it starts (e.g. a file-size limit, as `ulimit -f` sets);
+    `output_pipe`: the child writes its output into a pipe (copied to the file here), so a fault
+    that stops it writing files does not silence it (a terminal)."""
     logs = tmp / "logs"
     cmd = [sys.executable, "-m", "lander_hil", "fly", "--dry-run", "--log-dir", str(logs), *args]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -83,7 +89,16 @@ def fly(tmp: Path, *args: str, timeout_s: float = 120.0, extra_path: Path | None
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(extra_path), env.get("PYTHONPATH", "")) if p)
     out_path = tmp / "fly-output.txt"
     with open(out_path, "w") as out:
-        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=REPO, env=env)
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE if output_pipe else out, stderr=subprocess.STDOUT,
+                                cwd=REPO, env=env, preexec_fn=preexec_fn)
+        copier = None
+        if output_pipe:
+            def copy() -> None:
+                for chunk in iter(lambda: proc.stdout.read1(1 << 16), b""):  # type: ignore[union-attr]
+                    out.write(chunk.decode("utf-8", "replace"))
+                    out.flush()
+            copier = threading.Thread(target=copy, daemon=True)
+            copier.start()
         folder: Path | None = None
         seen = 0
         meta: dict[str, Any] = {}
@@ -110,6 +125,8 @@ def fly(tmp: Path, *args: str, timeout_s: float = 120.0, extra_path: Path | None
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
+            if copier is not None:
+                copier.join(10)
             sim_pid = meta.get("sim_pid")
             if sim_pid:  # never leave a simulator behind, whatever happened
                 try:
@@ -120,4 +137,4 @@ def fly(tmp: Path, *args: str, timeout_s: float = 120.0, extra_path: Path | None
     if folder is None and logs.is_dir():
         found = [p for p in logs.iterdir() if (p / "meta.json").is_file()]
         folder = found[0] if found else None
-    return FlyRun(proc.returncode, output, read_flight_log(folder) if folder else None)
+    return FlyRun(proc.returncode, output, read_flight_log(folder) if folder and folder.is_dir() else None)

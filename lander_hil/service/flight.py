@@ -13,7 +13,10 @@ the Pilot's own preflight (mocap rates, battery, volume) -> takeoff -> ... -> DO
 fails before the first setpoint ends the flight with nothing but extpose and params sent.
 
 The hot path is: tick -> Pilot.tick -> link call.  Logging (flight log, rerun) happens after the
-datagram has gone, and a failure there is reported but never stops the control loop.
+datagram has gone, and a failure there never stops the control loop: a flight-log stream that
+cannot be written (disk full, a file-size limit, the folder gone) is switched off with a
+`log_sink_failed` event (on stderr and in every sink that still works), a rerun recording that
+fails is dropped the same way (`viewer_failed`), and the flight goes on and lands.
 """
 
 from __future__ import annotations
@@ -25,6 +28,8 @@ from array import array
 import logging
 import math
 import signal
+import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,7 +37,7 @@ from typing import Any, Callable, Mapping
 
 from lander_hil.config.flight import FlightConfig
 from lander_hil.core.events import Decision, MissionState
-from lander_hil.service.flight_log import RRD_FILE, FlightLogWriter
+from lander_hil.service.flight_log import RRD_FILE, FlightLogWriter, LogSinkFailure
 from lander_hil.service.memory_probe import MemoryProbe
 from lander_hil.service.scheduler import FixedRateScheduler
 from lander_hil.service.timing import TimingMonitor, format_timing
@@ -53,6 +58,8 @@ TELEMETRY_LOG_PERIOD_S = 0.1
 PHASE_LOCK_RATE_TOLERANCE = 0.005
 
 EXIT_LANDED, EXIT_FAILED = 0, 1
+#: How often the rerun recording's sink is checked for a failed write (s); off the control loop.
+VIEWER_CHECK_PERIOD_S = 1.0
 
 #: One row of the judge's trace per tick: time, drone pose/velocity, pad position/velocity, cut.
 #: It is the only thing kept for the end-of-flight judge that grows with the flight: 18 doubles =
@@ -101,6 +108,9 @@ class FlightReport:
     link_lost: bool = False
     emergency_stop: bool = False
     events: int = 0
+    #: flight-log files switched off because they could not be written, and whether summary.json was
+    log_failures: list[str] = field(default_factory=list)
+    summary_written: bool = True
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -196,26 +206,94 @@ class FlightService:
         # the judge's trace, one row per tick (TRACE_FIELDS); array('d') keeps it at 8 bytes a value
         self._trace = array("d")
         self._unlogged: list[Any] = []
+        self._viewer_stop = threading.Event()
+        self._viewer_failure: str | None = None
 
     # --------------------------------------------------------------------------- logging
     def _event(self, now: float, kind: str, reason: str = "", data: Mapping[str, Any] | None = None,
                *, say: bool = True) -> None:
         """A decision of the shell itself (link up, params, signals): logged like the Pilot's."""
-        if self.flog is not None:
-            self.flog.event(now, kind, reason, data)
+        flog = self.flog
+        t = flog.rel(now) if flog is not None else 0.0
+        if flog is not None:
+            self._guard(flog.event, now, kind, reason, data)
         if self.viewer is not None:
-            self._guard(self.viewer.event, self.flog.rel(now) if self.flog else 0.0, kind, reason)
+            self._guard_viewer(self.viewer.event, t, kind, reason)
         if say:
-            self._say(f"[{self.flog.rel(now) if self.flog else 0.0:7.2f} s] {kind}: {reason}")
+            self._tell(f"[{t:7.2f} s] {kind}: {reason}")
+
+    def _tell(self, line: str) -> None:
+        """A line for the person at the bench; a closed or full stdout does not stop the flight."""
+        try:
+            self._say(line)
+        except Exception:  # noqa: BLE001 - e.g. BrokenPipeError when piped into `head`
+            pass
+
+    def _warn(self, line: str) -> None:
+        """A problem with the ground station itself, on stderr (which may be broken too)."""
+        try:
+            print(f"lander-hil fly: {line}", file=sys.stderr, flush=True)
+        except Exception:  # noqa: BLE001
+            pass
 
     def _guard(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
-        """Logging must never stop the control loop: report its failures once, then count them."""
+        """Logging must never stop the control loop: report its first failure, then count them."""
         try:
             fn(*args, **kwargs)
         except Exception as exc:  # noqa: BLE001
             self._log_errors += 1
             if self._log_errors == 1:
-                log.warning("flight log / viewer write failed (control continues): %s", exc)
+                self._warn(f"writing the flight log failed (control continues): {type(exc).__name__}: {exc}")
+                log.debug("flight log write failed", exc_info=True)
+
+    def _guard_viewer(self, fn: Callable[..., Any], *args: Any) -> None:
+        """A rerun call; if it fails the recording is dropped for the rest of the flight."""
+        try:
+            fn(*args)
+        except Exception as exc:  # noqa: BLE001
+            self._viewer_failed(f"{type(exc).__name__}: {exc}")
+
+    def _viewer_failed(self, reason: str) -> None:
+        """Drop the rerun recording (its sink failed); the flight log and the flight go on."""
+        viewer, self.viewer = self.viewer, None
+        if viewer is None:
+            return
+        self._viewer_failure = reason
+        self._viewer_stop.set()
+        try:
+            viewer.abandon()
+        except Exception:  # noqa: BLE001
+            pass
+        now = self._clock()
+        message = (f"rerun recording {viewer.rrd_path or ''} failed ({reason}); "
+                   "it is off for the rest of the flight, which goes on")
+        self._warn(message)
+        self._event(now, "viewer_failed", message, {"reason": reason}, say=False)
+
+    def _on_log_failure(self, failure: LogSinkFailure) -> None:
+        """FlightLogWriter switched a file off: say so on stderr and in every sink still working."""
+        self._warn(failure.sentence())
+        flog = self.flog
+        if flog is not None:
+            now = self._clock()
+            flog.event(now, "log_sink_failed", failure.sentence(), {"sink": failure.sink, "reason": failure.reason})
+            if self.viewer is not None:
+                self._guard_viewer(self.viewer.event, flog.rel(now), "log_sink_failed", failure.sentence())
+
+    def _watch_viewer(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Thread: rerun reports a failed file write only to a flush; flush it here, off the loop."""
+        while not self._viewer_stop.wait(VIEWER_CHECK_PERIOD_S):
+            viewer = self.viewer
+            if viewer is None:
+                return
+            try:
+                viewer.check_sink()
+            except Exception as exc:  # noqa: BLE001
+                try:
+                    loop.call_soon_threadsafe(self._viewer_failed, str(exc))
+                except RuntimeError:
+                    pass   # the loop is gone: the flight is over
+                return
 
     # --------------------------------------------------------------------------- signals
     def _on_signal(self, signame: str) -> None:
@@ -281,7 +359,7 @@ class FlightService:
                    source_time=sample.source_time)
         if self.viewer is not None:
             which = "drone" if sample.body == self.drone_body else "pad"
-            self.viewer.pose(flog.rel(pose.t), which, p, q)
+            self._guard_viewer(self.viewer.pose, flog.rel(pose.t), which, p, q)
 
     async def _wait_for_bodies(self) -> None:
         deadline = self._clock() + self.plan.mocap_wait_s
@@ -347,31 +425,25 @@ class FlightService:
             self._tel_last[name] = (now, value)
             self.flog.write("telemetry", now, name=name, value=value)  # type: ignore[union-attr]
             if self.viewer is not None:
-                self.viewer.telemetry(self.flog.rel(now), name, value)  # type: ignore[union-attr]
+                self._guard_viewer(self.viewer.telemetry, self.flog.rel(now), name, value)  # type: ignore[union-attr]
 
     def _record_tick(self, now: float, decision: Decision, tick_timing: Any) -> None:
-        """Everything about one tick, after the datagram has gone."""
-        flog, viewer = self.flog, self.viewer
+        """Everything about one tick, after the datagram has gone: flight log, then rerun."""
+        flog = self.flog
         assert flog is not None
-        t = flog.rel(now)
         unlogged, self._unlogged = self._unlogged, []
         for sample in unlogged:
             self._log_mocap(sample)
         for ev in decision.events:
             flog.event(ev.t, ev.kind, ev.reason, ev.data)
-            self._say(f"[{flog.rel(ev.t):7.2f} s] {ev.kind}: {ev.reason}")
-            if viewer is not None:
-                viewer.event(flog.rel(ev.t), ev.kind, ev.reason)
+            self._tell(f"[{flog.rel(ev.t):7.2f} s] {ev.kind}: {ev.reason}")
         sp = decision.setpoint
         if sp is not None:
             flog.write("setpoint", now, x=sp.x, y=sp.y, z=sp.z, yaw=sp.yaw, stop=0)
-            if viewer is not None:
-                viewer.setpoint(t, sp.x, sp.y, sp.z, sp.yaw)
         elif decision.stop_motors:
             flog.write("setpoint", now, x=None, y=None, z=None, yaw=None, stop=1)
-            if viewer is not None:
-                viewer.setpoint(t, math.nan, math.nan, math.nan, math.nan, stop=True)
         d, p = self.pilot.drone, self.pilot.pad
+        obs = action = None
         if d is not None and p is not None:
             row = {}
             for who, e in (("drone", d), ("pad", p)):
@@ -395,18 +467,32 @@ class FlightService:
             action = getattr(self.pilot.controller, "last_action", None)
             if action is not None:
                 flog.write_vector("action", now, "a", action)
-            if viewer is not None:
-                viewer.vector(t, "observation", obs, "o")
-                if action is not None:
-                    viewer.vector(t, "action", action, "a")
-                viewer.velocities(t, d.velocity, p.velocity)
         tt = tick_timing
         ages = tt.ages_s
         flog.write("timing", now, period_s=tt.period_s, latency_s=tt.latency_s, compute_s=round(tt.compute_s, 7),
                    drone_age_s=ages.get(self.drone_body), pad_age_s=ages.get(self.pad_body))
-        if viewer is not None:
-            viewer.timing(t, latency_s=tt.latency_s, period_s=tt.period_s, compute_s=tt.compute_s,
-                          drone_age_s=ages.get(self.drone_body))
+        if self.viewer is not None:
+            self._guard_viewer(self._view_tick, flog.rel(now), decision, obs, action, tt)
+
+    def _view_tick(self, t: float, decision: Decision, obs: Any, action: Any, tt: Any) -> None:
+        """The rerun side of one tick (a failure here drops only the recording)."""
+        viewer, flog = self.viewer, self.flog
+        assert viewer is not None and flog is not None
+        for ev in decision.events:
+            viewer.event(flog.rel(ev.t), ev.kind, ev.reason)
+        sp = decision.setpoint
+        if sp is not None:
+            viewer.setpoint(t, sp.x, sp.y, sp.z, sp.yaw)
+        elif decision.stop_motors:
+            viewer.setpoint(t, math.nan, math.nan, math.nan, math.nan, stop=True)
+        d, p = self.pilot.drone, self.pilot.pad
+        if obs is not None and d is not None and p is not None:
+            viewer.vector(t, "observation", obs, "o")
+            if action is not None:
+                viewer.vector(t, "action", action, "a")
+            viewer.velocities(t, d.velocity, p.velocity)
+        viewer.timing(t, latency_s=tt.latency_s, period_s=tt.period_s, compute_s=tt.compute_s,
+                      drone_age_s=tt.ages_s.get(self.drone_body))
 
     def _trace_row(self, now: float, cut: bool) -> None:
         d, p = self.pilot.drone, self.pilot.pad
@@ -470,7 +556,7 @@ class FlightService:
                 "control_rate_hz": self.flight.control_rate_hz,
                 "flight_config": self.flight.model_dump(mode="json"),
                 "firmware_params": dict(plan.params), **plan.meta}
-        self.flog = FlightLogWriter(plan.log_dir, meta, t0=start)
+        self.flog = FlightLogWriter(plan.log_dir, meta, t0=start, on_failure=self._on_log_failure)
         rrd = plan.rrd_path or (plan.log_dir / RRD_FILE)
         if plan.use_viewer:
             from lander_hil.service.viewer import FlightViewer
@@ -485,6 +571,9 @@ class FlightService:
                 self.viewer, rrd = None, None
         else:
             rrd = None
+        if self.viewer is not None:
+            threading.Thread(target=self._watch_viewer, args=(loop,), name="rerun sink check",
+                             daemon=True).start()
         handled = []
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
@@ -551,11 +640,19 @@ class FlightService:
                     await asyncio.wait_for(self.link.close(), 5.0)
                 except Exception as exc:  # noqa: BLE001
                     log.warning("closing the link: %s", exc)
-        report = self._report(rrd)
-        self.flog.write_summary(report.as_dict())
-        self.flog.close()
+        self._viewer_stop.set()
         if self.viewer is not None:
-            self._guard(self.viewer.close)
+            viewer = self.viewer
+            self._guard_viewer(viewer.close)
+        report = self._report(rrd)
+        report.log_failures = sorted(self.flog.failed) + ([rrd.name] if rrd and self._viewer_failure else [])
+        try:
+            self.flog.write_summary(report.as_dict())
+        except OSError as exc:
+            report.summary_written = False
+            self._warn(f"flight log: summary.json cannot be written ({exc.strerror or exc}); "
+                       f"the outcome is printed below only")
+        self.flog.close()
         return report
 
     async def _setup(self) -> None:
@@ -652,4 +749,7 @@ def format_report(report: FlightReport) -> str:
     if report.timing.get("ticks"):
         lines.append(format_timing(report.timing))
     lines.append(f"log: {report.log_dir}" + (f"  rerun: {report.rrd_path}" if report.rrd_path else ""))
+    if report.log_failures or not report.summary_written:
+        lost = list(report.log_failures) + ([] if report.summary_written else ["summary.json"])
+        lines.append(f"log: cut short, could not be written: {', '.join(lost)}")
     return "\n".join(lines)

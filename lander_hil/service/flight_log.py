@@ -26,6 +26,10 @@ calls `flush_if_due(now)` every control tick; every write checks too), so a proc
 SIGKILL leaves a log that reads back to within 0.5 s of the kill.  A row cut in half by a kill is
 dropped by the reader, which marks the log `complete=False` when `summary.json` is missing.
 
+Failures: a stream that cannot be written (disk full, a file-size limit, a pulled USB stick, the
+folder gone) is switched off for the rest of the flight and reported once through `on_failure`;
+the other streams go on, and nothing here raises into the control loop (see `LogSinkFailure`).
+
 CSV opens in pandas (`pd.read_csv`), MATLAB, spreadsheets and PlotJuggler; events.jsonl in `jq` or
 `pd.read_json(..., lines=True)`.
 """
@@ -40,7 +44,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 #: Longest time (s) a written row may stay in the process's buffers.
 FLUSH_INTERVAL_S = 0.25
@@ -65,6 +69,22 @@ STREAM_COLUMNS: dict[str, tuple[str, ...]] = {
 
 class FlightLogError(ValueError):
     """A folder that is not a readable flight log."""
+
+
+@dataclass(frozen=True)
+class LogSinkFailure:
+    """One part of the flight log that stopped working: `sink` is its file name, `reason` the OS's words."""
+
+    sink: str
+    reason: str
+
+    def sentence(self) -> str:
+        return (f"flight log: {self.sink} cannot be written ({self.reason}); it is off for the rest of "
+                "the flight, which goes on")
+
+
+def _os_reason(exc: BaseException) -> str:
+    return (exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)) or type(exc).__name__
 
 
 def _json_default(obj: Any) -> Any:
@@ -130,7 +150,8 @@ class FlightLogWriter:
     """
 
     def __init__(self, folder: str | Path, meta: Mapping[str, Any], *, t0: float | None = None,
-                 flush_interval_s: float = FLUSH_INTERVAL_S) -> None:
+                 flush_interval_s: float = FLUSH_INTERVAL_S,
+                 on_failure: Callable[[LogSinkFailure], None] | None = None) -> None:
         self.folder = Path(folder)
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
@@ -144,16 +165,40 @@ class FlightLogWriter:
         self._last_flush = self.t0
         self._closed = False
         self.rows_written = 0
+        self.on_failure = on_failure
+        #: sink (file name) -> why it was switched off; such a sink is never written again
+        self.failed: dict[str, LogSinkFailure] = {}
         full_meta = {"format": "lander-hil flight log", "format_version": 1,
                      "t0_monotonic_s": self.t0, "started_at": time.time(),
                      "wall_minus_monotonic_s": _wall_minus_monotonic(),
                      "streams": {k: list(v) for k, v in STREAM_COLUMNS.items()}, **dict(meta)}
         (self.folder / META_FILE).write_text(dumps(full_meta) + "\n", encoding="utf-8")
-        self._events = open(self.folder / EVENTS_FILE, "a", encoding="utf-8", buffering=1 << 16)
+        self._events: io.TextIOWrapper | None = open(self.folder / EVENTS_FILE, "a", encoding="utf-8",
+                                                     buffering=1 << 16)
 
     def rel(self, now: float) -> float:
         """Seconds since the log was opened."""
         return now - self.t0
+
+    def _fail(self, sink: str, exc: BaseException) -> None:
+        """Switch `sink` off for good (its file closed, whatever it still buffered dropped) and report it."""
+        if sink in self.failed:
+            return
+        failure = LogSinkFailure(sink, _os_reason(exc))
+        self.failed[sink] = failure
+        fh: Any
+        if sink == EVENTS_FILE:
+            fh, self._events = self._events, None
+        else:
+            stream = sink.removesuffix(".csv")
+            fh = self._files.pop(stream, None)
+            self._writers[stream] = _DISCARD   # later rows of this stream go nowhere, at no cost
+        _close_quietly(fh)
+        if self.on_failure is not None:
+            try:
+                self.on_failure(failure)
+            except Exception:  # noqa: BLE001 - the reporter must not break the writer either
+                pass
 
     def _open_stream(self, stream: str, row: Mapping[str, Any]) -> None:
         lead = STREAM_COLUMNS.get(stream)
@@ -161,10 +206,16 @@ class FlightLogWriter:
             raise ValueError(f"unknown flight-log stream {stream!r}; known: {', '.join(STREAM_COLUMNS)}")
         extra = tuple(k for k in row if k not in lead)
         cols = lead + extra
-        fh = open(self.folder / f"{stream}.csv", "a", encoding="utf-8", newline="", buffering=1 << 16)
-        writer = csv.writer(fh, lineterminator="\n")
-        writer.writerow(cols)
-        self._files[stream], self._writers[stream], self._columns[stream] = fh, writer, cols
+        self._columns[stream] = cols
+        try:
+            fh = open(self.folder / f"{stream}.csv", "a", encoding="utf-8", newline="", buffering=1 << 16)
+            writer = csv.writer(fh, lineterminator="\n")
+            writer.writerow(cols)
+        except OSError as exc:
+            self._writers[stream] = _DISCARD
+            self._fail(f"{stream}.csv", exc)
+            return
+        self._files[stream], self._writers[stream] = fh, writer
 
     def write(self, stream: str, now: float, **values: Any) -> None:
         """Append one row to a CSV stream; `values` are that stream's columns (blank if left out)."""
@@ -177,7 +228,11 @@ class FlightLogWriter:
         unknown = [k for k in row if k not in cols]
         if unknown:
             raise ValueError(f"flight-log stream {stream!r} has columns {cols}; got unknown {unknown}")
-        self._writers[stream].writerow(["" if row.get(c) is None else row[c] for c in cols])
+        try:
+            self._writers[stream].writerow(["" if row.get(c) is None else row[c] for c in cols])
+        except OSError as exc:
+            self._fail(f"{stream}.csv", exc)
+            return
         self.rows_written += 1
         self.flush_if_due(now)
 
@@ -187,11 +242,20 @@ class FlightLogWriter:
 
     def event(self, now: float, kind: str, reason: str = "", data: Mapping[str, Any] | None = None) -> None:
         """Append one event line (a safety decision, a mission transition, an operator action)."""
-        if self._closed:
+        if self._closed or self._events is None:
             return
-        self._events.write(dumps({"t": round(now - self.t0, 6), "kind": kind, "reason": reason,
-                                  "data": dict(data or {})}) + "\n")
+        line = dumps({"t": round(now - self.t0, 6), "kind": kind, "reason": reason, "data": dict(data or {})})
+        try:
+            self._events.write(line + "\n")
+        except OSError as exc:
+            self._fail(EVENTS_FILE, exc)
+            return
         self.flush_if_due(now)
+
+    @property
+    def events_ok(self) -> bool:
+        """Whether events.jsonl is still being written."""
+        return self._events is not None and not self._closed
 
     def flush_if_due(self, now: float) -> None:
         """Flush every stream if the last flush is older than the flush interval."""
@@ -199,29 +263,50 @@ class FlightLogWriter:
             self.flush(now)
 
     def flush(self, now: float | None = None) -> None:
-        """Hand every buffered row to the OS (survives the process being killed)."""
-        for fh in self._files.values():
-            fh.flush()
-        self._events.flush()
+        """Hand every buffered row to the OS (survives the process being killed); a failing file is switched off."""
         self._last_flush = time.monotonic() if now is None else now
+        for stream, fh in list(self._files.items()):
+            try:
+                fh.flush()
+            except OSError as exc:
+                self._fail(f"{stream}.csv", exc)
+        if self._events is not None:
+            try:
+                self._events.flush()
+            except OSError as exc:
+                self._fail(EVENTS_FILE, exc)
 
     def write_summary(self, summary: Mapping[str, Any]) -> Path:
-        """Write summary.json atomically (a reader never sees half of it)."""
+        """Write summary.json atomically (a reader never sees half of it); OSError if the disk refuses it."""
         path = self.folder / SUMMARY_FILE
         tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(_finite_or_none(json.loads(json.dumps(summary, default=_json_default))),
-                                  indent=2) + "\n", encoding="utf-8")
-        os.replace(tmp, path)
+        try:
+            tmp.write_text(json.dumps(_finite_or_none(json.loads(json.dumps(summary, default=_json_default))),
+                                      indent=2) + "\n", encoding="utf-8")
+            os.replace(tmp, path)
+        except OSError:
+            try:
+                tmp.unlink()
+            except OSError:
+                pass
+            raise
         return path
 
     def close(self) -> None:
-        """Flush and close every file; later writes are ignored."""
+        """Flush and close every file (a failure is reported like any other); later writes are ignored."""
         if self._closed:
             return
         self.flush()
-        for fh in self._files.values():
-            fh.close()
-        self._events.close()
+        for stream, fh in list(self._files.items()):
+            try:
+                fh.close()
+            except OSError as exc:
+                self._fail(f"{stream}.csv", exc)
+        if self._events is not None:
+            try:
+                self._events.close()
+            except OSError as exc:
+                self._fail(EVENTS_FILE, exc)
         self._closed = True
 
     def __enter__(self) -> "FlightLogWriter":
@@ -229,6 +314,26 @@ class FlightLogWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class _Discard:
+    """The writer of a stream that was switched off: rows go nowhere."""
+
+    def writerow(self, row: Any) -> None:
+        pass
+
+
+_DISCARD = _Discard()
+
+
+def _close_quietly(fh: Any) -> None:
+    """Close a file whose writes failed: its buffered rows cannot be written either, so drop them."""
+    if fh is None:
+        return
+    try:
+        fh.close()
+    except (OSError, ValueError):
+        pass   # closing still released the descriptor
 
 
 # ----------------------------------------------------------------------------------------- reader

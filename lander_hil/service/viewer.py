@@ -278,6 +278,21 @@ class FlightViewer:
             self.rec.log("world/events", rr.Points3D([list(self._last_drone)], labels=[kind],
                                                      colors=[_COLOURS["event"]], radii=[0.02]))
 
+    def check_sink(self, timeout_s: float = 5.0) -> None:
+        """Raise if the recording's sink has failed (rerun reports a failed file write only here).
+
+        Blocks while rerun writes what it buffered: call it off the control loop's thread."""
+        if not self._closed:
+            self.rec.flush(timeout_sec=timeout_s)
+
+    def abandon(self) -> None:
+        """Stop using a recording whose sink failed, without waiting on it."""
+        self._closed = True
+        try:
+            self.rec.disconnect()
+        except Exception:  # noqa: BLE001 - it is broken already
+            pass
+
     def close(self) -> None:
         """Flush the recording to its sinks (the .rrd is complete after this)."""
         if self._closed:
