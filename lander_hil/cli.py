@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import math
 import sys
 
 #: Subcommands in the order `--help` lists them: name -> module under lander_hil.commands.
@@ -29,6 +30,13 @@ EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 class UserError(Exception):
     """A problem with what the user gave us (flags, files): printed plainly, exit code 2."""
+
+
+def check_positive_seconds(value: float, flag: str) -> float:
+    """`value` if it is a positive, finite duration (s); else UserError naming `flag` (nan and inf too)."""
+    if not (math.isfinite(value) and value > 0):
+        raise UserError(f"{flag} must be a positive, finite number of seconds, got {value}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
-import pytest
+import math
 
-from lander_hil.config.flight import (FlightConfigError, PAD_SPEED_LIMIT_MPS, SCENARIOS, load_flight,
-                                      parse_flight)
+import pytest
+from pydantic import BaseModel
+
+from lander_hil.config.flight import (MAX_ERROR_LINES, PAD_SPEED_LIMIT_MPS, SCENARIOS, FlightConfig,
+                                      FlightConfigError, load_flight, parse_flight)
+from lander_hil.firmware.watchdogs import (COMMANDER_WDT_STABILIZE_S, MIN_SETPOINT_RATE_HZ,
+                                           SETPOINTS_PER_STABILIZE_WINDOW)
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
@@ -59,3 +64,112 @@ def test_not_yaml_is_a_clear_error(tmp_path) -> None:
     p.write_text("pad: [unclosed\n")
     with pytest.raises(FlightConfigError, match="not valid YAML"):
         load_flight(p)
+
+
+def _float_paths(model: BaseModel, prefix: tuple = ()) -> list[tuple]:
+    """Key paths (list indices included) of every float in a config, defaults as they are."""
+    paths: list[tuple] = []
+    for name in type(model).model_fields:
+        value = getattr(model, name)
+        if isinstance(value, BaseModel):
+            paths += _float_paths(value, (*prefix, name))
+        elif isinstance(value, float):
+            paths.append((*prefix, name))
+        elif isinstance(value, tuple) and value and all(isinstance(v, float) for v in value):
+            paths += [(*prefix, name, i) for i in range(len(value))]
+    return paths
+
+
+def _doc_with(path: tuple, leaf: float) -> dict:
+    """A flight document that is the defaults except `leaf` at `path`."""
+    doc: dict = {}
+    node: dict = doc
+    model: BaseModel = FlightConfig()
+    for key in path[:-1]:
+        value = getattr(model, key) if isinstance(key, str) else None
+        if isinstance(value, tuple):  # the last key is an index into this tuple
+            node[key] = [leaf if i == path[-1] else v for i, v in enumerate(value)]
+            return doc
+        node = node.setdefault(key, {})
+        model = value
+    node[path[-1]] = leaf
+    return doc
+
+
+FLOAT_PATHS = _float_paths(FlightConfig())
+
+
+def test_the_walk_finds_the_float_fields_that_flew_unchecked() -> None:
+    dotted = {".".join(map(str, p)) for p in FLOAT_PATHS}
+    assert {"volume.max_m.0", "pad.start_xy_m.1", "safety.mocap_cut_after_s", "control_rate_hz"} <= dotted
+    assert len(FLOAT_PATHS) > 50
+
+
+@pytest.mark.parametrize("leaf", [math.inf, -math.inf, math.nan], ids=["inf", "-inf", "nan"])
+def test_no_float_field_accepts_inf_or_nan(leaf: float) -> None:
+    accepted = []
+    for path in FLOAT_PATHS:
+        try:
+            parse_flight(_doc_with(path, leaf), "f.yaml")
+        except FlightConfigError as exc:
+            assert ".".join(map(str, path)) in str(exc), str(exc)
+        else:
+            accepted.append(".".join(map(str, path)))
+    assert not accepted, f"{leaf} accepted at {accepted}"
+
+
+@pytest.mark.parametrize(("doc", "expected"), [
+    ({"mocap": {"dropouts": [[1.0, 0.0]]}}, "each dropout is [start_s >= 0, duration_s > 0]"),
+    ({"mocap": {"dropouts": [[-1.0, 0.5]]}}, "each dropout is"),
+    ({"mocap": {"pad_body": "cf1"}}, "drone_body and pad_body are both 'cf1'"),
+    ({"mocap": {"pad_body": "pad@192.168.1.10"}}, "contains '@'"),
+    ({"mocap": {"drone_body": " cf1"}}, "leading or trailing spaces"),
+    ({"control_rate_hz": 19.9}, "must be at least 20 Hz"),
+])
+def test_values_a_flight_cannot_use(doc: dict, expected: str) -> None:
+    with pytest.raises(FlightConfigError) as err:
+        parse_flight(doc, "f.yaml")
+    assert expected in str(err.value)
+
+
+def test_control_rate_minimum_comes_from_the_commander_watchdog() -> None:
+    assert MIN_SETPOINT_RATE_HZ == SETPOINTS_PER_STABILIZE_WINDOW / COMMANDER_WDT_STABILIZE_S
+    parse_flight({"control_rate_hz": MIN_SETPOINT_RATE_HZ})  # the bound itself is allowed
+
+
+@pytest.mark.parametrize(("text", "expected"), [
+    (b"", "is empty"),
+    (b"# nothing but a comment\n", "is empty"),
+    (b"scenario: spl\nname: \xff\n", "not UTF-8 text (byte 0xff on line 2)"),
+    (b"base: &b {kind: linear}\npad: {path: *b}\n", "YAML aliases (*b) are not accepted"),
+    (b"base: &b {kind: linear}\npad: {path: {<<: *b}}\n", "YAML aliases (*b) are not accepted"),
+])
+def test_unreadable_flight_files(tmp_path, text: bytes, expected: str) -> None:
+    p = tmp_path / "f.yaml"
+    p.write_bytes(text)
+    with pytest.raises(FlightConfigError) as err:
+        load_flight(p)
+    assert expected in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_long_bad_value_is_cut_in_the_message() -> None:
+    with pytest.raises(FlightConfigError) as err:
+        parse_flight({"pad": {"path": {"kind": "x" * 100_000}}}, "f.yaml")
+    assert len(str(err.value)) < 400 and "(100002 characters)" in str(err.value)
+
+
+def test_many_errors_are_listed_up_to_a_bound() -> None:
+    with pytest.raises(FlightConfigError) as err:
+        parse_flight({f"bogus{i}": 1 for i in range(50)}, "f.yaml")
+    lines = str(err.value).splitlines()
+    assert len(lines) == MAX_ERROR_LINES + 1 and "and 42 more problems" in lines[-1]
+
+
+def test_shipped_flight_by_folder_and_name_from_any_folder(tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert load_flight("flights/lmpl.yaml").scenario == "lmpl"
+    assert load_flight("CMPL").scenario == "cmpl"
+    own = tmp_path / "flights" / "lmpl.yaml"  # a user's own file of the same name wins
+    own.parent.mkdir()
+    own.write_text("scenario: spl\nname: mine\n")
+    assert load_flight("flights/lmpl.yaml").name == "mine"

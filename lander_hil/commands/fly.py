@@ -79,17 +79,6 @@ def check_crazyflie_uri(uri: str) -> str:
                     "(Crazyradio: device/channel/rate/address) or udp://127.0.0.1:19850 (lander-hil sim)")
 
 
-def _resolve_file(name: str) -> Path:
-    """A path as given, or relative to the checkout (so `firmware_params/x.yaml` works anywhere)."""
-    from lander_hil.config.flight import FLIGHTS_DIR
-
-    p = Path(name)
-    if p.exists() or p.is_absolute():
-        return p
-    alt = FLIGHTS_DIR.parent / name
-    return alt if alt.exists() else p
-
-
 def build_controller(args: argparse.Namespace, flight: Any) -> tuple[Any, str]:
     """The controller and its label; UserError for a bad model file or controller name."""
     from lander_hil.cli import UserError
@@ -135,29 +124,29 @@ def build_controller(args: argparse.Namespace, flight: Any) -> tuple[Any, str]:
 
 def prepare(args: argparse.Namespace) -> dict[str, Any]:
     """Check every input; return what the flight needs.  Nothing touches the drone here."""
-    from lander_hil.cli import UserError
+    from lander_hil.cli import UserError, check_positive_seconds
     from lander_hil.config.flight import FlightConfigError, load_flight, resolve_flight_path
-    from lander_hil.firmware.params import ParamError, load_param_file
+    from lander_hil.firmware.params import ParamError, load_param_file, resolve_param_file
 
     try:
         flight_path = resolve_flight_path(args.flight)
         flight = load_flight(flight_path)
     except FlightConfigError as exc:
         raise UserError(str(exc)) from None
-    params_name = args.params or flight.firmware_params or DEFAULT_PARAMS
-    params_path = _resolve_file(params_name)
+    params_name = args.params if args.params is not None else (flight.firmware_params or DEFAULT_PARAMS)
     try:
+        params_path = resolve_param_file(params_name)
         params = load_param_file(str(params_path))
     except ParamError as exc:
         raise UserError(f"{'--params' if args.params else 'firmware params'}: {exc}") from None
     controller, label = build_controller(args, flight)
     if args.dry_run:
-        if args.uri or args.mocap:
+        if args.uri is not None or args.mocap is not None:
             print("lander-hil fly: --dry-run flies against its own simulator; ignoring --uri/--mocap",
                   file=sys.stderr)
         uri, mocap = None, None
     else:
-        uri = check_crazyflie_uri(args.uri or DEFAULT_URI)
+        uri = check_crazyflie_uri(args.uri if args.uri is not None else DEFAULT_URI)
         if not args.mocap:
             raise UserError("--mocap is required for a real flight (e.g. --mocap vrpn://192.168.1.10); "
                             "or use --dry-run")
@@ -168,8 +157,7 @@ def prepare(args: argparse.Namespace) -> dict[str, Any]:
             open_mocap(mocap, [flight.mocap.drone_body, flight.mocap.pad_body])
         except MocapError as exc:
             raise UserError(f"--mocap: {exc}") from None
-    if not (args.connect_timeout > 0):
-        raise UserError("--connect-timeout must be a positive number of seconds")
+    check_positive_seconds(args.connect_timeout, "--connect-timeout")
     from lander_hil.service.flight_log import new_log_dir
 
     root = Path(args.log_dir)

@@ -18,7 +18,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     apply_p = sub.add_parser("apply", help="write a parameter file and verify the read-back",
                              description="example: lander-hil params apply "
                              "firmware_params/mocap_pid_kalman.yaml --uri udp://127.0.0.1:19850")
-    apply_p.add_argument("file", help="firmware_params/*.yaml (params: {group.name: value})")
+    apply_p.add_argument("file", help="firmware_params/*.yaml (params: {group.name: value}), "
+                                      "or a shipped set by name (mocap_pid_kalman)")
     dump_p = sub.add_parser("dump", help="print every parameter of the drone",
                             description="example: lander-hil params dump --uri radio://0/80/2M/E7E7E7E7E7")
     for p in (apply_p, dump_p):
@@ -57,12 +58,13 @@ async def _dump(uri: str, timeout_s: float) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from lander_hil.cli import UserError
+    from lander_hil.cli import UserError, check_positive_seconds
+    from lander_hil.commands.fly import check_crazyflie_uri
     from lander_hil.firmware.params import ParamError, load_param_file
     from lander_hil.link import LinkError
 
-    if args.timeout <= 0:
-        raise UserError(f"--timeout must be positive, got {args.timeout}")
+    check_positive_seconds(args.timeout, "--timeout")
+    check_crazyflie_uri(args.uri)
     try:
         if args.params_action == "apply":
             values = load_param_file(args.file)          # all errors before connecting

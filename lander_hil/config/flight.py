@@ -2,11 +2,16 @@
 
 A flight file says where the pad is and how it moves, where the drone starts, the wind, the
 motion-capture model and body names, the flight volume, the safety thresholds and the controller
-settings.  Every section has safe defaults, so `scenario: spl` alone is a valid file.  A wrong key
-or value is reported with its path in the file and what is allowed there, e.g.::
+settings.  Every section has safe defaults, so `scenario: spl` alone is a valid file (an empty
+one is refused: it would fly on defaults nobody chose).  A wrong key or value is reported with its
+path in the file and what is allowed there, e.g.::
 
     flights/x.yaml: pad.path.kind: 'circle' is not allowed; allowed values: 'static', 'linear', ...
     flights/x.yaml: wind.episode_prob: unknown key; allowed keys here: episode_probability, ...
+
+Every float must be finite (`.inf` or `.nan` anywhere is refused: an infinite volume has no
+geofence), the file must be UTF-8 without YAML aliases (`config/yaml_file.py`), and the shipped
+flights are found by name wherever lander-hil is installed (`lander_hil/shipped.py`).
 """
 
 from __future__ import annotations
@@ -15,14 +20,21 @@ import math
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from lander_hil.config.yaml_file import YamlFileError, clip, load_yaml_file, shorten
+from lander_hil.firmware.watchdogs import (COMMANDER_WDT_STABILIZE_S, MIN_SETPOINT_RATE_HZ,
+                                          SETPOINTS_PER_STABILIZE_WINDOW)
+from lander_hil.mocap import BODY_NAME_FORBIDDEN
+from lander_hil.shipped import resolve_user_or_shipped, shipped_names
 
 #: The paper's pad speed bound (m/s per axis), Methodology §A.
 PAD_SPEED_LIMIT_MPS = 0.46
 SCENARIOS = ("spl", "lmpl", "cmpl", "ctl")
-#: Directory of the shipped flight files, next to the package in a checkout.
-FLIGHTS_DIR = Path(__file__).resolve().parents[2] / "flights"
+#: The shipped folder (lander_hil/shipped.py) that holds the flight files.
+FLIGHTS_FOLDER = "flights"
+#: At most this many schema errors are listed, one line each.
+MAX_ERROR_LINES = 8
 
 
 class FlightConfigError(ValueError):
@@ -30,7 +42,7 @@ class FlightConfigError(ValueError):
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 Range = tuple[float, float]
@@ -132,6 +144,31 @@ class MocapConfig(_Section):
     dropouts: tuple[tuple[float, float], ...] = Field(
         (), description="fault injection: [start_s, duration_s] windows with no drone pose at all")
 
+    @field_validator("drone_body", "pad_body")
+    @classmethod
+    def _body_name(cls, v: str, info: Any) -> str:
+        if v != v.strip():
+            raise ValueError(f"{info.field_name} {clip(v)} has leading or trailing spaces")
+        if BODY_NAME_FORBIDDEN in v:
+            raise ValueError(f"{info.field_name} {clip(v)} contains '{BODY_NAME_FORBIDDEN}': mocap servers cut "
+                             f"names there, so no body could ever match it")
+        return v
+
+    @field_validator("dropouts")
+    @classmethod
+    def _windows(cls, v: tuple[tuple[float, float], ...]) -> tuple[tuple[float, float], ...]:
+        for start_s, duration_s in v:
+            if start_s < 0 or duration_s <= 0:
+                raise ValueError(f"each dropout is [start_s >= 0, duration_s > 0], got {[start_s, duration_s]}")
+        return v
+
+    @model_validator(mode="after")
+    def _distinct(self) -> "MocapConfig":
+        if self.drone_body == self.pad_body:
+            raise ValueError(f"drone_body and pad_body are both {clip(self.drone_body)}: "
+                             "the drone and the pad need their own rigid bodies")
+        return self
+
 
 class VolumeConfig(_Section):
     """The flight volume (m, world frame): setpoints are clamped inside it; outside it, the drone lands."""
@@ -205,7 +242,10 @@ class FlightConfig(_Section):
     description: str = ""
     scenario: Literal["spl", "lmpl", "cmpl", "ctl", "custom"] = "custom"
     episode_s: float = Field(20.0, gt=0.0, le=600.0, description="time cap for the landing (s)")
-    control_rate_hz: float = Field(100.0, gt=1.0, le=500.0)
+    control_rate_hz: float = Field(
+        100.0, le=500.0,
+        description=f"setpoint rate (Hz); at least {MIN_SETPOINT_RATE_HZ:g}, so the firmware's commander "
+                    "watchdog never levels the drone between setpoints (firmware/watchdogs.py)")
     firmware_params: str | None = Field(None, description="firmware_params/*.yaml applied before flight")
     pad: PadConfig = PadConfig()
     drone: DroneStartConfig = DroneStartConfig()
@@ -214,6 +254,16 @@ class FlightConfig(_Section):
     volume: VolumeConfig = VolumeConfig()
     safety: SafetyConfig = SafetyConfig()
     controller: ControllerConfig = ControllerConfig()
+
+    @field_validator("control_rate_hz")
+    @classmethod
+    def _rate(cls, v: float) -> float:
+        if v < MIN_SETPOINT_RATE_HZ:
+            raise ValueError(
+                f"must be at least {MIN_SETPOINT_RATE_HZ:g} Hz: the firmware's commander levels the drone after "
+                f"{COMMANDER_WDT_STABILIZE_S * 1000:.0f} ms without a setpoint, and a stream must carry "
+                f"{SETPOINTS_PER_STABILIZE_WINDOW} setpoints in that time to ride out lost packets")
+        return v
 
 
 def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:
@@ -229,7 +279,7 @@ def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:
 
 def _describe(err: dict[str, Any]) -> str:
     loc = tuple(err["loc"])
-    where = ".".join(str(p) for p in loc) or "(top level)"
+    where = shorten(".".join(str(p) for p in loc)) or "(top level)"
     kind = err["type"]
     if kind == "extra_forbidden":
         owner = _model_at(loc)
@@ -237,9 +287,11 @@ def _describe(err: dict[str, Any]) -> str:
         return f"{where}: unknown key; allowed keys here: {allowed}"
     if kind == "literal_error":
         expected = err.get("ctx", {}).get("expected", "")
-        return f"{where}: {err['input']!r} is not allowed; allowed values: {expected}"
+        return f"{where}: {clip(err['input'])} is not allowed; allowed values: {expected}"
     msg = err["msg"].removeprefix("Value error, ")
-    return f"{where}: {msg} (got {err.get('input')!r})"
+    if kind == "finite_number":
+        msg = "must be a finite number (.inf and .nan are not allowed)"
+    return f"{where}: {msg} (got {clip(err.get('input'))})"
 
 
 def parse_flight(doc: Any, source: str = "<flight>") -> FlightConfig:
@@ -251,33 +303,29 @@ def parse_flight(doc: Any, source: str = "<flight>") -> FlightConfig:
     try:
         return FlightConfig.model_validate(doc)
     except ValidationError as exc:
-        lines = [f"{source}: {_describe(e)}" for e in exc.errors()]
+        errors = exc.errors()
+        lines = [f"{source}: {_describe(e)}" for e in errors[:MAX_ERROR_LINES]]
+        if len(errors) > MAX_ERROR_LINES:
+            lines.append(f"{source}: ... and {len(errors) - MAX_ERROR_LINES} more problems")
         raise FlightConfigError("\n".join(lines)) from None
 
 
 def resolve_flight_path(name_or_path: str) -> Path:
-    """A path as given, or a shipped scenario by name (`spl` -> flights/spl.yaml)."""
-    p = Path(name_or_path)
-    if p.exists():
-        return p
-    shipped = FLIGHTS_DIR / f"{name_or_path.lower()}.yaml"
-    if shipped.exists():
-        return shipped
-    known = ", ".join(sorted(f.stem for f in FLIGHTS_DIR.glob("*.yaml"))) if FLIGHTS_DIR.exists() else ""
-    raise FlightConfigError(f"no flight file {name_or_path!r}" + (f"; shipped scenarios: {known}" if known else ""))
+    """A path as given, or a shipped flight by name (`spl`, `flights/spl.yaml`) wherever installed."""
+    found = resolve_user_or_shipped(FLIGHTS_FOLDER, name_or_path)
+    if found is not None:
+        return found
+    known = ", ".join(shipped_names(FLIGHTS_FOLDER))
+    raise FlightConfigError(f"no flight file {clip(name_or_path)}" + (f"; shipped scenarios: {known}" if known else ""))
 
 
 def load_flight(name_or_path: str | Path) -> FlightConfig:
     """Read and validate a flight file (or a shipped scenario name); raise FlightConfigError."""
     path = resolve_flight_path(str(name_or_path))
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise FlightConfigError(f"cannot read flight file {path}: {exc.strerror}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise FlightConfigError(f"{path}: not valid YAML: {exc}") from None
+        doc = load_yaml_file(path, "flight file")
+    except YamlFileError as exc:
+        raise FlightConfigError(str(exc)) from None
     cfg = parse_flight(doc, str(path))
     if not cfg.name:
         cfg = cfg.model_copy(update={"name": path.stem})

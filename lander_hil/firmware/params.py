@@ -12,7 +12,10 @@ from __future__ import annotations
 import difflib
 import math
 from dataclasses import dataclass
-from typing import Iterable, Mapping
+from typing import TYPE_CHECKING, Iterable, Mapping
+
+if TYPE_CHECKING:
+    from pathlib import Path
 
 #: CRTP param type byte (low nibble layout of the firmware's PARAM_* type) per type name,
 #: with the `struct` format and the integer range.  Read-only params set bit 0x40 in the TOC.
@@ -152,9 +155,14 @@ def check_value(full_name: str, value: object) -> float | int:
 
 def check_set(values: Mapping[str, object]) -> dict[str, float | int]:
     """Validate a whole parameter set before any of it is written; all errors in one message."""
+    from lander_hil.config.yaml_file import clip
+
     problems: list[str] = []
     checked: dict[str, float | int] = {}
     for name, value in values.items():
+        if not isinstance(name, str):
+            problems.append(f"parameter name {clip(name)} is not text: write it as group.name, e.g. posCtlPid.xKp")
+            continue
         try:
             checked[name] = check_value(name, value)
         except ParamError as exc:
@@ -171,25 +179,42 @@ def defaults(names: Iterable[str] | None = None) -> dict[str, float | int]:
             for n in chosen}
 
 
+#: The shipped folder (lander_hil/shipped.py) that holds the parameter sets.
+PARAMS_FOLDER = "firmware_params"
+
+
+def resolve_param_file(name_or_path: str) -> "Path":
+    """A parameter file by path, or a shipped set by name (`mocap_pid_kalman`,
+    `firmware_params/mocap_pid_kalman.yaml`) wherever lander-hil is installed; else ParamError."""
+    from lander_hil.config.yaml_file import clip
+    from lander_hil.shipped import resolve_user_or_shipped, shipped_names
+
+    found = resolve_user_or_shipped(PARAMS_FOLDER, name_or_path)
+    if found is None:
+        raise ParamError(f"no parameter file {clip(name_or_path)}; shipped sets: "
+                         + ", ".join(shipped_names(PARAMS_FOLDER)))
+    return found
+
+
 def load_param_file(path: str) -> dict[str, float | int]:
     """Read a `firmware_params/*.yaml` set (`params: {group.name: value}`) and validate it all.
 
-    The file may also carry a `description:` string; any other top-level key is an error.
+    `path` may also name a shipped set (`resolve_param_file`).  The file may also carry a
+    `description:` string; any other top-level key is an error.
     """
-    import yaml
+    from lander_hil.config.yaml_file import YamlFileError, clip, load_yaml_file
 
+    resolved = resolve_param_file(path)
     try:
-        with open(path, encoding="utf-8") as fh:
-            doc = yaml.safe_load(fh)
-    except OSError as exc:
-        raise ParamError(f"cannot read parameter file {path}: {exc.strerror}") from exc
-    except yaml.YAMLError as exc:
-        raise ParamError(f"{path}: not valid YAML: {exc}") from exc
+        doc = load_yaml_file(resolved, "parameter file")
+    except YamlFileError as exc:
+        raise ParamError(str(exc)) from None
+    path = str(resolved)
     if not isinstance(doc, dict) or not isinstance(doc.get("params"), dict):
         raise ParamError(f"{path}: expected a mapping with a 'params:' mapping of group.name: value")
     extra = set(doc) - {"params", "description"}
     if extra:
-        raise ParamError(f"{path}: unknown top-level key(s) {sorted(extra)}; "
+        raise ParamError(f"{path}: unknown top-level key(s) {clip(sorted(map(str, extra)))}; "
                          "allowed: 'description', 'params'")
     try:
         return check_set(doc["params"])

@@ -13,7 +13,9 @@ URIs:
 ``sim://spl``, ``sim://f.yaml``  the simulated mocap of a SimRig in-process (``rig=`` to share one)
 =============================  ===============================================================
 
-The VRPN default port is 3883.  Body names are the tracker / rigid-body names in the mocap system.
+The VRPN default port is 3883.  Body names are the tracker / rigid-body names in the mocap system;
+a name with '@' is refused (servers cut names there: VRPN's ``name@host``).  VRPN and udp:// are
+IPv4 only, so an IPv6 address is refused here rather than failing later in the resolver.
 """
 
 from __future__ import annotations
@@ -24,13 +26,30 @@ from urllib.parse import parse_qs, urlsplit
 from lander_hil.mocap.source import BodyStats, MocapError, MocapSource
 from lander_hil.protocols.vrpn.wire import DEFAULT_PORT as VRPN_DEFAULT_PORT
 
-__all__ = ["BodyStats", "MocapError", "MocapSource", "open_mocap", "SCHEMES"]
+__all__ = ["BodyStats", "MocapError", "MocapSource", "open_mocap", "check_body_names", "SCHEMES"]
 
 SCHEMES = ("vrpn", "vrpn+tcp", "udp", "vicon", "optitrack", "qualisys", "sim")
+#: Schemes whose sockets are AF_INET only (VRPN's lob carries a dotted IPv4 address).
+IPV4_ONLY_SCHEMES = ("vrpn", "vrpn+tcp", "udp")
+#: A body name never contains this: mocap servers cut tracker names at '@' (VRPN's name@host).
+BODY_NAME_FORBIDDEN = "@"
+
+
+def check_body_names(bodies: Sequence[str]) -> list[str]:
+    """The names stripped and without blanks; MocapError for a name no mocap server could send."""
+    names = [b.strip() for b in bodies if b.strip()]
+    for name in names:
+        if BODY_NAME_FORBIDDEN in name:
+            raise MocapError(f"body name {name!r} contains '{BODY_NAME_FORBIDDEN}': mocap servers cut names "
+                             "there (VRPN's name@host), so it could never match; give the rigid body's own name")
+    return names
 
 
 def _host_port(uri: str, default_port: int | None) -> tuple[str, int | None]:
-    parts = urlsplit(uri)
+    try:
+        parts = urlsplit(uri)
+    except ValueError as exc:  # e.g. 'vrpn://[::1': an unclosed IPv6 bracket
+        raise MocapError(f"{uri!r} is not a valid URI ({exc})") from None
     try:
         port = parts.port
     except ValueError:
@@ -38,12 +57,16 @@ def _host_port(uri: str, default_port: int | None) -> tuple[str, int | None]:
     host = parts.hostname or ""
     if not host:
         raise MocapError(f"{uri}: no host given (e.g. {parts.scheme}://192.168.1.10)")
+    if ":" in host and parts.scheme.lower() in IPV4_ONLY_SCHEMES:
+        why = " (VRPN has no IPv6)" if parts.scheme.lower().startswith("vrpn") else ""
+        raise MocapError(f"{uri}: {parts.scheme}:// is IPv4 only{why}; give an IPv4 address or a host "
+                         f"name, e.g. {parts.scheme}://192.168.1.10")
     return host, port if port is not None else default_port
 
 
 def open_mocap(uri: str, bodies: Sequence[str], **options: Any) -> MocapSource:
     """The MocapSource for `uri` (not yet started: use `async with`).  Raises MocapError on a bad URI."""
-    bodies = [b.strip() for b in bodies if b.strip()]
+    bodies = check_body_names(bodies)
     scheme = uri.split("://", 1)[0].lower() if "://" in uri else ""
     if scheme not in SCHEMES:
         raise MocapError(f"{uri!r}: unknown mocap URI; use one of " + ", ".join(f"{s}://" for s in SCHEMES))

@@ -58,6 +58,7 @@ import numpy as np
 
 from lander_hil.core.types import Quat, Vec3, euler_from_quat
 from lander_hil.firmware import params as fwparams
+from lander_hil.firmware.watchdogs import COMMANDER_WDT_SHUTDOWN_S, COMMANDER_WDT_STABILIZE_S, ESTOP_WATCHDOG_S
 from lander_hil.sim.crazyflie_model import GRAVITY_MPS2, load_model
 from lander_hil.sim.world import RigidState
 
@@ -74,9 +75,6 @@ DEFAULT_PID_INTEGRATION_LIMIT = 5000.0
 ATT_ILIMIT = {"roll": 20.0, "pitch": 20.0, "yaw": 360.0}
 RATE_ILIMIT = {"roll": 33.3, "pitch": 33.3, "yaw": 166.7}
 
-COMMANDER_WDT_STABILIZE_S = 0.5
-COMMANDER_WDT_SHUTDOWN_S = 2.0
-ESTOP_WATCHDOG_S = 1.0
 TUMBLE_TILT_ACC_Z_G = 0.5
 TUMBLE_TILT_S = 1.0
 TUMBLE_UPSIDE_DOWN_ACC_Z_G = -0.2

@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 import random
 from collections import deque
-from pathlib import Path
 from typing import Literal, Mapping
 
 from lander_hil.config.flight import FlightConfig
@@ -24,15 +23,11 @@ from lander_hil.sim.world import World
 
 #: Radio latency (s) from the ground station to the drone's estimator (Crazyradio PA: 2-5 ms).
 LINK_LATENCY_S = 0.004
-FIRMWARE_PARAMS_DIR = Path(__file__).resolve().parents[2] / "firmware_params"
 
 
 def resolve_firmware_params(name_or_path: str) -> dict[str, float | int]:
-    """A `firmware_params/*.yaml` set by path or by name (`default` -> firmware_params/default.yaml)."""
-    p = Path(name_or_path)
-    if not p.exists():
-        p = FIRMWARE_PARAMS_DIR / (name_or_path if name_or_path.endswith(".yaml") else f"{name_or_path}.yaml")
-    return load_param_file(str(p))
+    """A `firmware_params/*.yaml` set by path or by shipped name (`mocap_pid_kalman`), validated."""
+    return load_param_file(name_or_path)
 
 
 def draw_start_pose(flight: FlightConfig, seed: int) -> tuple[Vec3, float]:
