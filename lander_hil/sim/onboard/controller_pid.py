@@ -1,0 +1,299 @@
+"""controller_pid.c: the PID cascade, called once per 1 kHz stabilizer tick.
+
+Per tick (`ControllerPid.update(control, setpoint, gyro_dps, state, tick)`), as the firmware:
+
+1. a change of the setpoint's modes resets every PID (previous measurement = actual value) and
+   every D filter, and the desired roll/pitch to the current attitude;
+2. every 2nd tick (500 Hz): the desired yaw follows the setpoint (yaw rate integrated at 500 Hz, or
+   the absolute yaw), wrapped to ±180°;
+3. every 10th tick (100 Hz): position PIDs (yaw-aligned body frame, the CURRENT yaw) → velocity
+   setpoint → velocity PIDs → desired roll/pitch and thrust = 1000·vz_pid + thrustBase (≥ thrustMin,
+   ≤ 65535); the vz PID's output limit is 65535/2/1000 with C's integer division (32.767);
+4. every 2nd tick: thrust and/or roll/pitch taken directly where the setpoint disables z or x/y;
+   attitude PIDs → rate setpoints (or the setpoint's rates in velocity mode) → rate PIDs on the gyro
+   (pitch on −gyro.y) → outputs saturated to ±32767 and truncated to int16; yaw output negated;
+5. every tick: thrust = the position loop's; thrust 0 zeroes the outputs and resets as in (1),
+   with the desired yaw set to the current yaw.
+
+Gains and limits are the firmware's params (names as in `lander_hil/firmware/params.py`), set with
+`set_param`; their defaults are the firmware's CF2 platform defaults.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from typing import Mapping
+
+from lander_hil.sim.onboard.pid import Pid, cap_angle
+from lander_hil.sim.onboard.types import Control, Setpoint, StabMode, State
+
+#: RATE_MAIN_LOOP and the two rates the controller divides it into (Hz)
+MAIN_LOOP_RATE_HZ = 1000
+ATTITUDE_RATE_HZ = 500
+POSITION_RATE_HZ = 100
+ATTITUDE_DIVIDER = MAIN_LOOP_RATE_HZ // ATTITUDE_RATE_HZ
+POSITION_DIVIDER = MAIN_LOOP_RATE_HZ // POSITION_RATE_HZ
+ATTITUDE_DT_S = 1.0 / ATTITUDE_RATE_HZ
+POSITION_DT_S = 1.0 / POSITION_RATE_HZ
+#: position_controller_pid.c
+VEL_MAX_OVERHEAD = 1.10
+RP_LIMIT_OVERHEAD = 1.10
+THRUST_SCALE = 1000.0
+ZVEL_LIMIT_FLOOR_MPS = 0.5  # "the ROS landing detector trips below 0.5"
+UINT16_MAX = 65535
+INT16_MAX = 32767
+#: 65535 / 2 in C integer arithmetic, then / thrustScale (float)
+VZ_PID_OUTPUT_LIMIT = (UINT16_MAX // 2) / THRUST_SCALE
+POS_VEL_D_FILTER_HZ = 20.0  # PID_POS_*_FILT_CUTOFF / PID_VEL_*_FILT_CUTOFF, all enabled
+#: attitude (deg) and rate (deg/s) PID integration limits (platform_defaults_cf2.h)
+ATTITUDE_I_LIMIT_DEG = {"roll": 20.0, "pitch": 20.0, "yaw": 360.0}
+RATE_I_LIMIT_DPS = {"roll": 33.3, "pitch": 33.3, "yaw": 166.7}
+
+_ABS, _VEL, _DISABLE = StabMode.ABS, StabMode.VELOCITY, StabMode.DISABLE
+_DEG2RAD = math.pi / 180.0
+_F32 = struct.Struct("f")
+
+
+def _f32(value: float) -> float:
+    """Round to float32: the yaw setpoint integrates thousands of small steps, and the firmware's
+    float32 rounding of each one would otherwise drift from ours by ~1e-3° within seconds."""
+    return _F32.unpack(_F32.pack(value))[0]
+
+
+_ATTITUDE_DT_F32 = _f32(ATTITUDE_DT_S)
+
+
+def saturate_int16(value: float) -> int:
+    """attitude_pid_controller.c's saturateSignedInt16: ±32767, then truncated toward zero."""
+    if value > INT16_MAX:
+        return INT16_MAX
+    if value < -INT16_MAX:
+        return -INT16_MAX
+    return int(value)
+
+
+class PositionController:
+    """position_controller_pid.c: position PIDs → velocity PIDs → desired roll/pitch and thrust."""
+
+    def __init__(self) -> None:
+        dt, f = POSITION_DT_S, POS_VEL_D_FILTER_HZ
+        self.pid_x = Pid(2.0, 0.0, 0.0, 0.0, dt, d_filter_hz=f)
+        self.pid_y = Pid(2.0, 0.0, 0.0, 0.0, dt, d_filter_hz=f)
+        self.pid_z = Pid(2.0, 0.5, 0.0, 0.0, dt, d_filter_hz=f)
+        self.pid_vx = Pid(25.0, 1.0, 0.0, 0.0, dt, d_filter_hz=f)
+        self.pid_vy = Pid(25.0, 1.0, 0.0, 0.0, dt, d_filter_hz=f)
+        self.pid_vz = Pid(25.0, 15.0, 0.0, 0.0, dt, d_filter_hz=f)
+        self.r_limit_deg = 20.0
+        self.p_limit_deg = 20.0
+        self.x_vel_max_mps = 1.0
+        self.y_vel_max_mps = 1.0
+        self.z_vel_max_mps = 1.0
+        self.thrust_base = 36000
+        self.thrust_min = 20000
+
+    def pids(self) -> tuple[Pid, ...]:
+        return (self.pid_x, self.pid_y, self.pid_z, self.pid_vx, self.pid_vy, self.pid_vz)
+
+    def reset(self, x: float, y: float, z: float) -> None:
+        """positionControllerResetAllPID + ResetAllfilters (position PIDs: previous = actual)."""
+        self.pid_x.reset(x)
+        self.pid_y.reset(y)
+        self.pid_z.reset(z)
+        for pid in (self.pid_vx, self.pid_vy, self.pid_vz):
+            pid.reset(0.0)
+        for pid in self.pids():
+            pid.reset_filter()
+
+    def update(self, setpoint: Setpoint, state: State) -> tuple[float, float, float]:
+        """One 100 Hz step: returns (thrust 0..65535, desired roll, desired pitch (legacy sign), deg)."""
+        self.pid_x.output_limit = self.x_vel_max_mps * VEL_MAX_OVERHEAD
+        self.pid_y.output_limit = self.y_vel_max_mps * VEL_MAX_OVERHEAD
+        self.pid_z.output_limit = max(self.z_vel_max_mps, ZVEL_LIMIT_FLOOR_MPS) * VEL_MAX_OVERHEAD
+        yaw = state.attitude_deg[2] * _DEG2RAD
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        px, py, pz = setpoint.position
+        sx, sy_, sz = state.position
+        vx, vy, vz = setpoint.velocity
+        body = setpoint.velocity_body
+        if setpoint.mode_x == _ABS:
+            vx_sp = self.pid_x.update(px * cy + py * sy, sx * cy + sy_ * sy)
+        elif not body:
+            vx_sp = vx * cy + vy * sy
+        else:
+            vx_sp = vx
+        if setpoint.mode_y == _ABS:
+            vy_sp = self.pid_y.update(-px * sy + py * cy, -sx * sy + sy_ * cy)
+        elif not body:
+            vy_sp = vy * cy - vx * sy
+        else:
+            vy_sp = vy
+        vz_sp = self.pid_z.update(pz, sz) if setpoint.mode_z == _ABS else vz
+        return self._velocity(vx_sp, vy_sp, vz_sp, state, cy, sy)
+
+    def _velocity(self, vx_sp: float, vy_sp: float, vz_sp: float, state: State, cy: float,
+                  sy: float) -> tuple[float, float, float]:
+        """velocityController: body-frame velocity PIDs → roll/pitch (deg), vz PID → thrust."""
+        r_lim, p_lim = self.r_limit_deg, self.p_limit_deg
+        self.pid_vx.output_limit = p_lim * RP_LIMIT_OVERHEAD
+        self.pid_vy.output_limit = r_lim * RP_LIMIT_OVERHEAD
+        self.pid_vz.output_limit = VZ_PID_OUTPUT_LIMIT
+        svx, svy, svz = state.velocity
+        pitch = -self.pid_vx.update(vx_sp, svx * cy + svy * sy)
+        roll = -self.pid_vy.update(vy_sp, -svx * sy + svy * cy)
+        roll = -r_lim if roll < -r_lim else (r_lim if roll > r_lim else roll)
+        pitch = -p_lim if pitch < -p_lim else (p_lim if pitch > p_lim else pitch)
+        thrust = self.pid_vz.update(vz_sp, svz) * THRUST_SCALE + self.thrust_base
+        if thrust < self.thrust_min:
+            thrust = float(self.thrust_min)
+        thrust = 0.0 if thrust < 0.0 else (float(UINT16_MAX) if thrust > UINT16_MAX else thrust)
+        return thrust, roll, pitch
+
+
+class AttitudeController:
+    """attitude_pid_controller.c: attitude PIDs (deg → deg/s) and rate PIDs (deg/s → int16)."""
+
+    def __init__(self) -> None:
+        dt = ATTITUDE_DT_S
+        a, r = ATTITUDE_I_LIMIT_DEG, RATE_I_LIMIT_DPS
+        self.pid_roll = Pid(6.0, 3.0, 0.0, 0.0, dt, i_limit=a["roll"])
+        self.pid_pitch = Pid(6.0, 3.0, 0.0, 0.0, dt, i_limit=a["pitch"])
+        self.pid_yaw = Pid(6.0, 1.0, 0.35, 0.0, dt, i_limit=a["yaw"], is_yaw_angle=True)
+        self.pid_roll_rate = Pid(250.0, 500.0, 2.5, 0.0, dt, i_limit=r["roll"])
+        self.pid_pitch_rate = Pid(250.0, 500.0, 2.5, 0.0, dt, i_limit=r["pitch"])
+        self.pid_yaw_rate = Pid(120.0, 16.7, 0.0, 0.0, dt, i_limit=r["yaw"])
+        self.yaw_max_delta_deg = 0.0  # YAW_MAX_DELTA: 0 = the yaw setpoint may run away from the yaw
+
+    def pids(self) -> tuple[Pid, ...]:
+        return (self.pid_roll, self.pid_pitch, self.pid_yaw, self.pid_roll_rate,
+                self.pid_pitch_rate, self.pid_yaw_rate)
+
+    def reset(self, roll: float, pitch: float, yaw: float) -> None:
+        """attitudeControllerResetAllPID: angle PIDs' previous = actual, rate PIDs' = 0."""
+        self.pid_roll.reset(roll)
+        self.pid_pitch.reset(pitch)
+        self.pid_yaw.reset(yaw)
+        self.pid_roll_rate.reset(0.0)
+        self.pid_pitch_rate.reset(0.0)
+        self.pid_yaw_rate.reset(0.0)
+
+
+class ControllerPid:
+    """controllerPid: the whole cascade with the firmware's file-static state.
+
+    Read after `update`: `attitude_desired_deg` (roll, pitch legacy sign, yaw), `rate_desired_dps`,
+    `actuator_thrust`.
+    """
+
+    #: firmware param → (sub-controller attribute path) for every gain and limit it reads live
+    def __init__(self, params: Mapping[str, float] | None = None) -> None:
+        self.position = PositionController()
+        self.attitude = AttitudeController()
+        self.attitude_desired_deg = [0.0, 0.0, 0.0]
+        self.rate_desired_dps = [0.0, 0.0, 0.0]
+        self.actuator_thrust = 0.0
+        self._previous_modes: tuple[int, ...] = (0,) * 7  # zero-init: reset on the first tick
+        self._targets = self._param_targets()
+        if params:
+            for name, value in params.items():
+                self.set_param(name, value)
+
+    def _param_targets(self) -> dict[str, tuple[object, str]]:
+        pc, ac = self.position, self.attitude
+        t: dict[str, tuple[object, str]] = {}
+        for axis in "xyz":
+            pid = getattr(pc, f"pid_{axis}")
+            for g in "pid":
+                t[f"posCtlPid.{axis}K{g}"] = (pid, f"k{g}")
+            t[f"posCtlPid.{axis}Kff"] = (pid, "kff")
+            vpid = getattr(pc, f"pid_v{axis}")
+            for g in "pid":
+                t[f"velCtlPid.v{axis}K{g}"] = (vpid, f"k{g}")
+            t[f"velCtlPid.v{axis}KFF"] = (vpid, "kff")
+        for axis in ("roll", "pitch", "yaw"):
+            for group, pid in (("pid_attitude", getattr(ac, f"pid_{axis}")),
+                               ("pid_rate", getattr(ac, f"pid_{axis}_rate"))):
+                for g in ("p", "i", "d", "ff"):
+                    t[f"{group}.{axis}_k{g}"] = (pid, f"k{g}")
+        for name, attr in (("rLimit", "r_limit_deg"), ("pLimit", "p_limit_deg"),
+                           ("xVelMax", "x_vel_max_mps"), ("yVelMax", "y_vel_max_mps"),
+                           ("zVelMax", "z_vel_max_mps"), ("thrustBase", "thrust_base"),
+                           ("thrustMin", "thrust_min")):
+            t[f"posCtlPid.{name}"] = (pc, attr)
+        return t
+
+    @property
+    def param_names(self) -> frozenset[str]:
+        """The firmware params this controller reads."""
+        return frozenset(self._targets)
+
+    def set_param(self, name: str, value: float) -> bool:
+        """Apply one firmware param if this controller reads it; False otherwise."""
+        target = self._targets.get(name)
+        if target is None:
+            return False
+        obj, attr = target
+        setattr(obj, attr, int(value) if attr in ("thrust_base", "thrust_min") else float(value))
+        return True
+
+    def reinitialize(self, state: State) -> None:
+        """controllerPidReinitialize: every PID and filter reset to the current state."""
+        (x, y, z), (roll, pitch, yaw) = state.position, state.attitude_deg
+        self.position.reset(x, y, z)
+        self.attitude.reset(roll, pitch, yaw)
+        self.attitude_desired_deg[0] = roll
+        self.attitude_desired_deg[1] = pitch
+
+    def update(self, control: Control, setpoint: Setpoint, gyro_dps: tuple[float, float, float],
+               state: State, tick: int) -> None:
+        """One 1 kHz tick; writes `control` (kept between ticks, as the firmware's)."""
+        modes = setpoint.modes()
+        if modes != self._previous_modes:
+            self._previous_modes = modes
+            self.reinitialize(state)
+        att_des = self.attitude_desired_deg
+        attitude_tick = tick % ATTITUDE_DIVIDER == 0
+        if attitude_tick:
+            if setpoint.mode_yaw == _VEL:
+                step = _f32(_f32(setpoint.attitude_rate_dps[2]) * _ATTITUDE_DT_F32)
+                att_des[2] = _f32(cap_angle(_f32(_f32(att_des[2]) + step)))
+                max_delta = self.attitude.yaw_max_delta_deg
+                if max_delta != 0.0:
+                    yaw = state.attitude_deg[2]
+                    delta = cap_angle(att_des[2] - yaw)
+                    if delta > max_delta:
+                        att_des[2] = yaw + max_delta
+                    elif delta < -max_delta:
+                        att_des[2] = yaw - max_delta
+            elif setpoint.mode_yaw == _ABS:
+                att_des[2] = setpoint.attitude_deg[2]
+            elif setpoint.mode_quat == _ABS:
+                raise NotImplementedError("quaternion attitude setpoints are not emulated")
+            att_des[2] = cap_angle(att_des[2])
+        if tick % POSITION_DIVIDER == 0:
+            self.actuator_thrust, att_des[0], att_des[1] = self.position.update(setpoint, state)
+        if attitude_tick:
+            if setpoint.mode_z == _DISABLE:
+                self.actuator_thrust = setpoint.thrust
+            if setpoint.mode_x == _DISABLE or setpoint.mode_y == _DISABLE:
+                att_des[0] = setpoint.attitude_deg[0]
+                att_des[1] = setpoint.attitude_deg[1]
+            ac = self.attitude
+            roll, pitch, yaw = state.attitude_deg
+            rate = self.rate_desired_dps
+            rate[0] = ac.pid_roll.update(att_des[0], roll)
+            rate[1] = ac.pid_pitch.update(att_des[1], pitch)
+            rate[2] = ac.pid_yaw.update(att_des[2], yaw)
+            if setpoint.mode_roll == _VEL:
+                rate[0] = setpoint.attitude_rate_dps[0]
+            if setpoint.mode_pitch == _VEL:
+                rate[1] = setpoint.attitude_rate_dps[1]
+            gx, gy, gz = gyro_dps
+            control.roll = saturate_int16(ac.pid_roll_rate.update(rate[0], gx))
+            control.pitch = saturate_int16(ac.pid_pitch_rate.update(rate[1], -gy))
+            control.yaw = -saturate_int16(ac.pid_yaw_rate.update(rate[2], gz))
+        control.thrust = self.actuator_thrust
+        if control.thrust == 0.0:
+            control.roll = control.pitch = control.yaw = 0
+            self.reinitialize(state)
+            att_des[2] = state.attitude_deg[2]

@@ -1,0 +1,142 @@
+"""The emulator's controller against the firmware's own C code, tick by tick.
+
+tests/data/firmware/controller_pid.npz holds golden vectors recorded from controllerPid,
+powerDistribution and powerDistributionCap of bitcraze/crazyflie-firmware (the commit is in the
+file; `tools/firmware_vectors.py` wrote it with the `cffirmware` bindings).  CI does not need the
+bindings: the vectors are the contract.  Tolerances on EVERY tick: motor commands ±2, desired
+attitude 1e-3°, thrust 1 unit (the C code runs in float32, the emulator in float64).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lander_hil.firmware import params as fwparams
+from lander_hil.sim.onboard.controller_pid import ControllerPid
+from lander_hil.sim.onboard.pid import Lpf2p
+from lander_hil.sim.onboard.power_distribution import (BatteryCompensation, THRUST_MAX_N, VMOTOR2THRUST,
+                                                       cap_motors, mix_legacy)
+from lander_hil.sim.onboard.types import Control, Setpoint, StabMode, State
+
+VECTORS = Path(__file__).parent / "data" / "firmware" / "controller_pid.npz"
+MOTOR_TOL = 2
+ATTITUDE_TOL_DEG = 1e-3
+THRUST_TOL = 1.0
+
+
+@pytest.fixture(scope="module")
+def vectors():
+    with np.load(VECTORS) as data:
+        return {k: data[k] for k in data.files}
+
+
+def _meta(vectors) -> dict:
+    return json.loads(str(vectors["meta"]))
+
+
+def replay(vectors, name: str) -> dict[str, np.ndarray]:
+    """Feed the recorded inputs of one scenario to a fresh emulated controller; its outputs per tick."""
+    g = {k.split("/", 1)[1]: v for k, v in vectors.items() if k.startswith(name + "/")}
+    ctrl = ControllerPid(fwparams.defaults())
+    control = Control()
+    n = len(g["tick"])
+    out = {"attitude_desired": np.zeros((n, 3)), "rate_desired": np.zeros((n, 3)),
+           "actuator_thrust": np.zeros(n), "control_thrust": np.zeros(n),
+           "control_rpy": np.zeros((n, 3), int), "motors": np.zeros((n, 4), int)}
+    sp, st = Setpoint(), State()
+    modes = g["sp_modes"].tolist()
+    cols = {k: g[k].astype(float).tolist() for k in ("sp_position", "sp_velocity", "sp_attitude",
+                                                     "sp_attitude_rate", "st_position", "st_velocity",
+                                                     "st_attitude", "gyro")}
+    thrust, body, ticks = g["sp_thrust"].astype(float).tolist(), g["sp_velocity_body"].tolist(), g["tick"].tolist()
+    for i in range(n):
+        (sp.mode_x, sp.mode_y, sp.mode_z, sp.mode_roll, sp.mode_pitch, sp.mode_yaw,
+         sp.mode_quat) = (StabMode(m) for m in modes[i])
+        sp.position, sp.velocity = tuple(cols["sp_position"][i]), tuple(cols["sp_velocity"][i])
+        sp.attitude_deg, sp.attitude_rate_dps = tuple(cols["sp_attitude"][i]), tuple(cols["sp_attitude_rate"][i])
+        sp.velocity_body, sp.thrust = bool(body[i]), thrust[i]
+        st.position, st.velocity = tuple(cols["st_position"][i]), tuple(cols["st_velocity"][i])
+        st.attitude_deg = tuple(cols["st_attitude"][i])
+        ctrl.update(control, sp, tuple(cols["gyro"][i]), st, ticks[i])
+        out["attitude_desired"][i] = ctrl.attitude_desired_deg
+        out["rate_desired"][i] = ctrl.rate_desired_dps
+        out["actuator_thrust"][i] = ctrl.actuator_thrust
+        out["control_thrust"][i] = control.thrust
+        out["control_rpy"][i] = (control.roll, control.pitch, control.yaw)
+        out["motors"][i] = cap_motors(mix_legacy(control))
+    return {**out, "_golden": g}
+
+
+def _first_bad(diff: np.ndarray, tol: float) -> str:
+    bad = np.flatnonzero(np.any(np.atleast_2d(diff.T).T > tol, axis=-1) if diff.ndim > 1 else diff > tol)
+    return f"{bad.size} ticks off (first at index {bad[0]}, max {diff.max():.6g})" if bad.size else ""
+
+
+def test_vectors_come_from_the_pinned_firmware(vectors):
+    meta = _meta(vectors)
+    assert meta["firmware_commit"] == "2a18fc299d7b48cf094d26c38a79f33dec64b5d7"
+    assert set(meta["scenarios"]) >= {"takeoff_position", "position_steps", "yaw_across_180", "velocity_world",
+                                      "hover_type10", "attitude_rpyt", "mode_changes", "saturated", "hl_commander"}
+
+
+@pytest.mark.parametrize("name", ["takeoff_position", "position_steps", "yaw_across_180", "velocity_world",
+                                  "hover_type10", "attitude_rpyt", "mode_changes", "saturated", "hl_commander"])
+def test_controller_matches_the_firmware_on_every_tick(vectors, name):
+    r = replay(vectors, name)
+    g = r["_golden"]
+    att = np.abs(r["attitude_desired"] - g["attitude_desired"])
+    att = np.minimum(att, 360.0 - att)  # ±180° are the same yaw
+    problems = {
+        "attitude setpoint (deg)": _first_bad(att, ATTITUDE_TOL_DEG),
+        "actuator thrust": _first_bad(np.abs(r["actuator_thrust"] - g["actuator_thrust"]), THRUST_TOL),
+        "control thrust": _first_bad(np.abs(r["control_thrust"] - g["control_thrust"]), THRUST_TOL),
+        "motor commands": _first_bad(np.abs(r["motors"] - g["motors"]), MOTOR_TOL),
+    }
+    problems = {k: v for k, v in problems.items() if v}
+    assert not problems, f"{name}: {problems}"
+    # the scenario exercised what it claims: the motors ran and the loop did not sit idle
+    assert g["motors"].max() > 30000
+
+
+def test_saturated_flight_keeps_the_attitude_differential(vectors):
+    """At full thrust the cap lowers all four motors together (powerDistributionCap)."""
+    g = {k.split("/", 1)[1]: v for k, v in vectors.items() if k.startswith("saturated/")}
+    capped = g["motors"].max(axis=1) == 65535
+    assert capped.sum() > 50
+    c = Control()
+    for i in np.flatnonzero(capped)[:200]:
+        c.thrust = float(g["control_thrust"][i])
+        c.roll, c.pitch, c.yaw = (int(v) for v in g["control_rpy"][i])
+        uncapped = mix_legacy(c)
+        motors = cap_motors(uncapped)
+        excess = max(uncapped) - 65535
+        assert all(m == max(0, u - excess) for m, u in zip(motors, uncapped))
+        assert np.abs(np.array(motors) - g["motors"][i]).max() <= MOTOR_TOL
+
+
+@pytest.mark.parametrize("key,cutoff_hz", [("gyro_80hz", 80.0), ("acc_30hz", 30.0)])
+def test_sensor_low_pass_matches_the_firmware(vectors, key, cutoff_hz):
+    lpf = Lpf2p(1000.0, cutoff_hz)
+    out = np.array([lpf.apply(float(x)) for x in vectors["filter_input"]])
+    np.testing.assert_allclose(out, vectors[f"filter_{key}"], atol=1e-3, rtol=1e-5)
+
+
+def test_battery_compensation_gives_the_commanded_force():
+    """CF2.1: the PWM duty times the supply voltage is the motor voltage whose force (the cubic fit)
+    is command/65535 × THRUST_MAX_N; a lower battery needs a higher duty."""
+    comp = BatteryCompensation()
+    for _ in range(2000):
+        comp.update(3.7)
+    assert comp.supply_voltage_v == pytest.approx(3.7, abs=1e-6)
+    for command in (10000, 30000, 38000, 60000):
+        duty = comp.pwm(command)
+        volts = duty / 65535 * comp.supply_voltage_v
+        force = sum(c * volts ** k for k, c in enumerate(VMOTOR2THRUST))
+        assert force == pytest.approx(command / 65535 * THRUST_MAX_N, rel=1e-6)
+    fresh = BatteryCompensation()  # 4.2 V
+    assert comp.pwm(38000) > fresh.pwm(38000)
+    assert comp.pwm(1000) == 0.0  # below the fit's minimum force: motor off
