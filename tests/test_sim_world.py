@@ -11,7 +11,7 @@ import pytest
 
 from lander_hil.config.flight import PAD_SPEED_LIMIT_MPS, FlightConfig, PadPathConfig, parse_flight
 from lander_hil.core.types import Vec3
-from lander_hil.sim.crazyflie_model import CF2X_URDF, load_model
+from lander_hil.sim.crazyflie_model import load_model
 from lander_hil.sim.pad_paths import PadPath, PadPathError
 from lander_hil.sim.rig import SimRig
 from lander_hil.sim.wind import Impeller, PaperWind
@@ -29,19 +29,19 @@ def world():
     w.close()
 
 
-def test_urdf_is_the_one_source_of_the_published_constants():
-    """The airframe constants come from our URDF and equal crazyflie-facts §5; derived hover and
-    max rpm, hover PWM (≈ 38 700) and thrust-to-weight follow, so the rpm = 0.2685 pwm + 4070.3
-    mapping is consistent with thrust2weight = 2.25."""
-    m = load_model(CF2X_URDF)
+def test_default_drone_is_the_published_cf2():
+    """The default drone model (drones/cf2.yaml) holds crazyflie-facts §5's constants; derived
+    hover rpm, hover PWM (≈ 38 700) and thrust-to-weight follow: rpm = 0.2685 pwm + 4070.3 at
+    full command gives 2.24 × the weight (the URDF's thrust2weight 2.25)."""
+    m = load_model()
+    assert m.name == "cf2" and m.thrust_map == "pwm_rpm_quadratic"
     assert (m.mass_kg, m.ixx, m.iyy, m.izz) == (0.027, 1.4e-5, 1.4e-5, 2.17e-5)
-    assert (m.arm_m, m.kf, m.km, m.thrust2weight) == (0.0397, 3.16e-10, 7.94e-12, 2.25)
+    assert (m.arm_m, m.kf, m.km, m.kf_linear) == (0.0397, 3.16e-10, 7.94e-12, 0.0)
     assert (m.prop_radius_m, m.gnd_eff_coeff) == (2.31348e-2, 11.36859)
+    assert (m.motor_tau_up_s, m.motor_tau_down_s) == (0.072, 0.072)
     assert m.hover_rpm == pytest.approx(14468, abs=2)
-    assert m.max_rpm == pytest.approx(21703, abs=2)
     assert m.hover_pwm == pytest.approx(38700, abs=100)
-    full = 4 * m.kf * m.rpm_from_pwm(65535) ** 2 / m.weight_n
-    assert full == pytest.approx(m.thrust2weight, rel=0.01)
+    assert m.thrust_to_weight == pytest.approx(2.25, rel=0.01)
     assert m.ground_effect_clip_m == pytest.approx(0.038, abs=0.001)
 
 
@@ -73,7 +73,7 @@ def _hover_rpm(rig: SimRig, settle_steps: int = 100) -> float:
 
 
 def test_motor_lag_is_first_order_with_the_documented_tau(world):
-    """A PWM step reaches 63 % of its rpm change after tau = 72 ms (the URDF's motor_tau_s)."""
+    """A PWM step reaches 63 % of its rpm change after tau = 72 ms (cf2's motor time constant)."""
     m = world.model
     world.reset(1, Vec3(0.0, 2.0, 1.0))
     target = m.rpm_from_pwm(40000)

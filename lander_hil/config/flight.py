@@ -82,8 +82,13 @@ class PadConfig(_Section):
 
 
 class DroneStartConfig(_Section):
-    """Seeded random start pose of the drone relative to the pad's top centre."""
+    """Seeded random start pose of the drone relative to the pad's top centre, and which drone
+    model the simulator flies."""
 
+    model: str | None = Field(
+        None, min_length=1,
+        description="simulated drone only: a drone model, shipped name (cf2, cf21_mocap) or "
+                    "drones/*.yaml file (relative to this flight file); default cf2; --drone overrides")
     height_above_pad_m: Range = (0.8, 1.2)
     horizontal_distance_m: Range = (0.0, 1.5)
     yaw_rad: Range = (-0.3, 0.3)
@@ -92,7 +97,7 @@ class DroneStartConfig(_Section):
     sim_battery_capacity_mah: float = Field(
         250.0, gt=10.0, le=100000.0,
         description="simulated drone only: battery capacity (mAh). A CF2.1's 250 mAh LiPo hovers "
-                    "about 7 min; raise it for long soak tests")
+                    "about 7 min; raise it for long soak tests. Not given: the drone model's battery")
 
     @field_validator("height_above_pad_m", "horizontal_distance_m", "yaw_rad")
     @classmethod
@@ -279,6 +284,11 @@ def load_flight(name_or_path: str | Path) -> FlightConfig:
     except yaml.YAMLError as exc:
         raise FlightConfigError(f"{path}: not valid YAML: {exc}") from None
     cfg = parse_flight(doc, str(path))
+    model = cfg.drone.model
+    if model is not None and model.endswith((".yaml", ".yml")) and not Path(model).is_absolute():
+        beside = path.parent / model   # a drone file named relative to the flight file
+        if beside.exists():
+            cfg = cfg.model_copy(update={"drone": cfg.drone.model_copy(update={"model": str(beside.resolve())})})
     if not cfg.name:
         cfg = cfg.model_copy(update={"name": path.stem})
     return cfg

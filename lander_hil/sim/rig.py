@@ -18,6 +18,7 @@ from typing import Literal, Mapping
 from lander_hil.config.flight import FlightConfig
 from lander_hil.core.types import IDENTITY_QUAT, MocapSample, Vec3
 from lander_hil.firmware.params import load_param_file
+from lander_hil.sim.crazyflie_model import load_model
 from lander_hil.sim.firmware import FirmwareEmulator
 from lander_hil.sim.mocap_model import SimulatedMocap
 from lander_hil.sim.world import World
@@ -64,9 +65,15 @@ class SimRig:
             firmware_params = resolve_firmware_params(flight.firmware_params)
         seeds = random.Random(seed)
         world_seed, fw_seed, mocap_seed, start_seed = (seeds.getrandbits(32) for _ in range(4))
-        self.world = World(flight, world_seed, physics_hz=physics_hz, gui=gui)
-        self.firmware = FirmwareEmulator(firmware_params, seed=fw_seed,
-                                         battery_capacity_ah=flight.drone.sim_battery_capacity_mah / 1000.0)
+        #: The drone model flown (flight.drone.model, default cf2; `--drone` sets it).
+        self.model = load_model(flight.drone.model)
+        self.world = World(flight, world_seed, physics_hz=physics_hz, gui=gui, model=self.model)
+        # the battery: the flight file's capacity when it gives one, else the drone model's
+        capacity_mah = (flight.drone.sim_battery_capacity_mah if "sim_battery_capacity_mah" in flight.drone.model_fields_set
+                        else self.model.battery_capacity_mah)
+        self.firmware = FirmwareEmulator(firmware_params, seed=fw_seed, battery_capacity_ah=capacity_mah / 1000.0)
+        # the firmware's hover thrust for an airborne start: this drone's hover command
+        self.firmware.hover_thrust_pwm = self.model.hover_command
         self.mocap = SimulatedMocap(flight.mocap, mocap_seed)
         self.start_position, self.start_yaw_rad = draw_start_pose(flight, start_seed)
         x, y, z = self.start_position
@@ -97,12 +104,16 @@ class SimRig:
         out: list[MocapSample] = []
         steps, target = self._steps, self._target_steps
         update, step = fw.update_raw, world.step
+        # a drone whose thrust depends on the battery sees the firmware's battery voltage
+        sag = self.model.uses_battery
         # Per physics step only the firmware and the world run; the mocap's capture, its deliveries
         # and the link's deliveries to the estimator are all "due at time T" events, so the loop
         # waits for the earliest of them (the same steps as testing each one every step).
         next_event = self._next_event()
         while steps < target:
             # the world's cached truth (World.drone_raw's tuples, read without the call: hot path)
+            if sag:
+                world.battery_v = fw.log_value("pm.vbat")
             step(update(steps * dt, world._pos, world._orn, world._vel, world._avel))
             steps += 1
             t = steps * dt

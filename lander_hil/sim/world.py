@@ -7,7 +7,10 @@ the impeller draw from generators seeded from it, and `reset` rebuilds the pybul
 Per physics step the drone gets ONE external force (world frame, at the centre of mass) and ONE
 torque (body frame) that sum everything: rotor thrust kf·rpm², ground effect, rotor drag, wind
 and the impeller; yaw torque is ±km·rpm² per rotor (layout and spin directions in
-crazyflie_model.py).  Motor speeds follow the commanded PWM through a first-order lag.  The drone
+crazyflie_model.py).  Motor speeds follow the commands through the drone model's thrust map
+(`drones/*.yaml`: the CF2.0 PWM map or the CF2.1 force map, with battery sag where the model has
+it: the rig hands the firmware's battery voltage to `battery_v`) and a first-order lag with the
+model's spin-up and spin-down time constants.  The drone
 state is read once after each `stepSimulation` and cached, so one step costs five pybullet calls
 for the drone (force, torque, step, pose, velocity) plus one for a moving pad (1.2 on average).
 
@@ -36,8 +39,8 @@ import pybullet as pb
 
 from lander_hil.config.flight import FlightConfig
 from lander_hil.core.types import IDENTITY_QUAT, Quat, Vec3, quat_from_euler
-from lander_hil.sim.crazyflie_model import (GRAVITY_MPS2, MOTOR_LAYOUT, MOTOR_YAW_SIGN, CrazyflieModel,
-                                            load_model)
+from lander_hil.sim.crazyflie_model import (GRAVITY_MPS2, MOTOR_LAYOUT, MOTOR_YAW_SIGN, RPM_TO_RADPS,
+                                            CrazyflieModel, load_model)
 from lander_hil.sim.pad_paths import PadPath
 from lander_hil.sim.wind import Impeller, PaperWind
 
@@ -48,7 +51,7 @@ GROUND_EFFECT_MAX_H_M = 0.5
 #: Coulomb friction of the drone's feet and the pad / floor (rubbery pad, plastic feet).
 FRICTION = 1.0
 PAD_MASS_KG = 1000.0
-_RPM_TO_RADPS = 2.0 * math.pi / 60.0
+_RPM_TO_RADPS = RPM_TO_RADPS
 #: Emptied headless physics clients kept for reuse within this process (see World.close).
 _POOL: list[int] = []
 _POOL_MAX = 4
@@ -78,14 +81,20 @@ class WorldError(ValueError):
 class World:
     """pybullet scene with the drone, the landing cube and the floor; `step` advances one physics step."""
 
-    def __init__(self, flight: FlightConfig, seed: int, *, physics_hz: float = 500.0, gui: bool = False) -> None:
+    def __init__(self, flight: FlightConfig, seed: int, *, physics_hz: float = 500.0, gui: bool = False,
+                 model: CrazyflieModel | None = None) -> None:
         if not (math.isfinite(physics_hz) and physics_hz >= MIN_PHYSICS_HZ):
             raise WorldError(f"physics_hz must be at least {MIN_PHYSICS_HZ:g} Hz, got {physics_hz!r}")
         self.flight = flight
         self.physics_hz = float(physics_hz)
         self.dt = 1.0 / self.physics_hz
         self._g_dt = GRAVITY_MPS2 * self.dt  # the pad's gravity pre-compensation per step (m/s)
-        self.model = load_model()  # the setter derives the per-step constants
+        #: Battery voltage (V) the rotor model sees; None = nominal (the rig sets it each step for a
+        #: drone model whose thrust depends on it).
+        self.battery_v: float | None = None
+        # the drone model (default: the flight's drone.model, else cf2); the setter derives the
+        # per-step constants
+        self.model = model if model is not None else load_model(flight.drone.model)
         self.pad_half_size_m = flight.pad.size_m / 2.0
         self.gui = gui
         self._client = _POOL.pop() if (_POOL and not gui) else pb.connect(pb.GUI if gui else pb.DIRECT)
@@ -130,6 +139,9 @@ class World:
                                          physicsClientId=c)
         self.drone_id = pb.loadURDF(self.model.urdf_path, (0.0, 0.0, 1.0), flags=pb.URDF_USE_INERTIA_FROM_FILE,
                                     physicsClientId=c)
+        m = self.model  # mass and inertia from the drone model (the URDF gives the geometry)
+        pb.changeDynamics(self.drone_id, -1, mass=m.mass_kg, localInertiaDiagonal=(m.ixx, m.iyy, m.izz),
+                          physicsClientId=c)
         pb.setCollisionFilterPair(self.pad_id, self.floor_id, -1, -1, 0, physicsClientId=c)
         for body in (self.floor_id, self.pad_id, self.drone_id):
             pb.changeDynamics(body, -1, lateralFriction=FRICTION, restitution=0.0, linearDamping=0.0,
@@ -155,20 +167,24 @@ class World:
 
     @property
     def model(self) -> CrazyflieModel:
-        """The airframe constants in use (from the URDF; replaceable for domain randomisation:
+        """The airframe constants in use (the drone model; replaceable for domain randomisation:
         the rotor model follows at the next step, mass/inertia must be changed in pybullet too)."""
         return self._model
 
     @model.setter
     def model(self, m: CrazyflieModel) -> None:
         self._model = m
-        self._lag_alpha = 1.0 - math.exp(-self.dt / m.motor_tau_s)
+        self._lag_alpha = 1.0 - math.exp(-self.dt / m.motor_tau_up_s)
+        self._lag_alpha_down = 1.0 - math.exp(-self.dt / m.motor_tau_down_s)
+        # the plain PWM map (no battery dependence) is inlined in `step`; others call target_rpm
+        self._plain_pwm = m.thrust_map == "pwm_rpm_quadratic" and m.voltage_reference_v is None
         self._props = tuple((sx * m.prop_offset_m, sy * m.prop_offset_m) for sx, sy in MOTOR_LAYOUT)
         self._ge_clip = m.ground_effect_clip_m
         self._ge_k = m.gnd_eff_coeff * (m.prop_radius_m / 4.0) ** 2
         # everything `step` reads from the model, in one tuple (one attribute load per step)
-        self._step_consts = (self._lag_alpha, m.pwm_to_rpm_a, m.pwm_to_rpm_b, m.kf, m.km, m.prop_offset_m,
-                             m.drag_coeff_xy, m.drag_coeff_z, self._ge_clip, self._ge_k)
+        self._step_consts = (self._lag_alpha, self._lag_alpha_down, m.pwm_to_rpm_a, m.pwm_to_rpm_b, m.kf,
+                             m.kf_linear, m.km, m.prop_offset_m, m.drag_coeff_xy, m.drag_coeff_z, self._ge_clip,
+                             self._ge_k)
 
     def surface_height(self, x: float, y: float) -> float:
         """Height (m) of the surface under (x, y): the pad's top face over the pad, else the floor."""
@@ -202,15 +218,24 @@ class World:
             self.impeller.control_step(self.dt * self._steps_per_control)
         n += 1
         self._step_count = n
-        a, ra, rb, kf, km, o, cdxy, cdz, ge_clip, ge_k = self._step_consts
-        # motor lag: first order on rpm, exact discretisation
+        a, ad, ra, rb, kf, kf1, km, o, cdxy, cdz, ge_clip, ge_k = self._step_consts
+        # motor lag: first order on rpm towards the commanded speed, exact discretisation, the
+        # spin-up constant while speeding up and the spin-down one while slowing down
         rpm = self.rpm
         p1, p2, p3, p4 = motor_pwm
         w1, w2, w3, w4 = rpm
-        w1 = w1 + ((ra * p1 + rb if p1 > 0 else 0.0) - w1) * a
-        w2 = w2 + ((ra * p2 + rb if p2 > 0 else 0.0) - w2) * a
-        w3 = w3 + ((ra * p3 + rb if p3 > 0 else 0.0) - w3) * a
-        w4 = w4 + ((ra * p4 + rb if p4 > 0 else 0.0) - w4) * a
+        if self._plain_pwm:
+            c1 = ra * p1 + rb if p1 > 0 else 0.0
+            c2 = ra * p2 + rb if p2 > 0 else 0.0
+            c3 = ra * p3 + rb if p3 > 0 else 0.0
+            c4 = ra * p4 + rb if p4 > 0 else 0.0
+        else:
+            target, vbat = self._model.target_rpm, self.battery_v
+            c1 = target(p1, vbat); c2 = target(p2, vbat); c3 = target(p3, vbat); c4 = target(p4, vbat)
+        w1 = w1 + (c1 - w1) * (a if c1 >= w1 else ad)
+        w2 = w2 + (c2 - w2) * (a if c2 >= w2 else ad)
+        w3 = w3 + (c3 - w3) * (a if c3 >= w3 else ad)
+        w4 = w4 + (c4 - w4) * (a if c4 >= w4 else ad)
         rpm[0] = w1; rpm[1] = w2; rpm[2] = w3; rpm[3] = w4
         s1 = w1 * w1; s2 = w2 * w2; s3 = w3 * w3; s4 = w4 * w4
         # the body z axis in the world (third column of the rotation matrix), from the cached quaternion
@@ -219,6 +244,8 @@ class World:
         pos = self._pos
         px, py, pz = pos
         t1 = kf * s1; t2 = kf * s2; t3 = kf * s3; t4 = kf * s4
+        if kf1:
+            t1 += kf1 * w1; t2 += kf1 * w2; t3 += kf1 * w3; t4 += kf1 * w4
         path = self.path
         half = self.pad_half_size_m
         pad_x, pad_y, pad_z = path.x, path.y, path.z
@@ -328,15 +355,19 @@ class World:
         return bool(pb.getContactPoints(self.drone_id, self.floor_id, physicsClientId=self._client))
 
     def scale_airframe(self, *, mass_factor: float = 1.0, kf_factor: float = 1.0) -> None:
-        """Make this drone heavier/lighter and its rotors stronger/weaker than the published CF2
-        (domain randomisation): the pybullet body's mass and the rotor model's thrust constant.
-        The firmware emulation is not told, as a real drone's controller is not."""
+        """Make this drone heavier/lighter and its rotors stronger/weaker than its model file
+        (domain randomisation, centred on the chosen drone): the pybullet body's mass and the
+        force a motor command produces (`CrazyflieModel.scaled`).  The firmware emulation is not
+        told, as a real drone's controller is not."""
         for name, f in (("mass_factor", mass_factor), ("kf_factor", kf_factor)):
             if not (math.isfinite(f) and 0.5 <= f <= 2.0):
                 raise ValueError(f"{name} must be between 0.5 and 2, got {f!r}")
         model = self.model
         pb.changeDynamics(self.drone_id, -1, mass=model.mass_kg * mass_factor, physicsClientId=self._client)
-        self.model = replace(model, kf=model.kf * kf_factor)
+        if model.thrust_map == "pwm_rpm_quadratic":
+            self.model = replace(model, kf=model.kf * kf_factor, kf_linear=model.kf_linear * kf_factor)
+        else:
+            self.model = model.scaled(thrust_factor=kf_factor)
 
     @property
     def motor_rpm(self) -> tuple[float, float, float, float]:
