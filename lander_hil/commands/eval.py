@@ -30,9 +30,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plots", type=int, default=PLOTS_PER_SCENARIO,
                         help=f"trajectory plots per scenario (default: {PLOTS_PER_SCENARIO})")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from lander_hil.config.drone import DRONE_ARG_HELP
+
+    parser.add_argument("--drone", metavar="NAME|FILE", default=None, help=DRONE_ARG_HELP)
 
 
-def _load_scenarios(spec: str):
+def _load_scenarios(spec: str, drone: str | None = None):
+    from lander_hil.config.drone import DroneConfigError, with_drone
     from lander_hil.config.flight import FlightConfigError, load_flight
 
     names = [s.strip() for s in spec.split(",") if s.strip()]
@@ -44,6 +48,10 @@ def _load_scenarios(spec: str):
             flight = load_flight(name)
         except FlightConfigError as exc:
             raise UserError(str(exc)) from None
+        try:
+            flight = with_drone(flight, drone)
+        except DroneConfigError as exc:
+            raise UserError(f"{'--drone' if drone else f'{name}: drone.model'}: {exc}") from None
         label = flight.name or Path(name).stem
         if label in flights:
             raise UserError(f"scenario {label!r} is given twice in --scenarios")
@@ -60,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--trials must be at least 1, got {args.trials}")
     if args.workers < 1:
         raise UserError(f"--workers must be at least 1, got {args.workers}")
-    flights = _load_scenarios(args.scenarios)
+    flights = _load_scenarios(args.scenarios, args.drone)
     policy_path = None
     if args.controller == "policy":
         from lander_hil.policy.model_file import PolicyFileError, load_policy
@@ -119,6 +127,7 @@ def _write_outputs(args, flights, episodes, wall, workers, out: Path) -> int:
         if len(sys.argv) > 1 and sys.argv[1] == "eval" else "lander-hil eval"
     meta = {"command": command, "controller": args.controller, "policy": args.policy,
             "scenarios": {n: f.model_dump(mode="json") for n, f in flights.items()},
+            "drones": {n: f.drone.model or "cf2" for n, f in flights.items()},
             "trials": args.trials, "seed": args.seed, "workers": workers, "wall_s": wall,
             "simulated_s": sim_s}
     plots = []

@@ -52,6 +52,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="start the simulated Crazyflie and VRPN mocap for this flight on loopback "
                              "and fly against them in real time")
     parser.add_argument("--seed", type=int, default=0, help="dry run: the simulated world's seed")
+    from lander_hil.config.drone import DRONE_ARG_HELP
+
+    parser.add_argument("--drone", metavar="NAME|FILE", default=None, help="dry run: " + DRONE_ARG_HELP)
     out = parser.add_mutually_exclusive_group()
     out.add_argument("--viewer", action="store_true", help="spawn the rerun viewer (recording kept too)")
     out.add_argument("--rrd", metavar="FILE", help="save the rerun recording here (default: in the log folder)")
@@ -151,6 +154,16 @@ def prepare(args: argparse.Namespace) -> dict[str, Any]:
     except ParamError as exc:
         raise UserError(f"{'--params' if args.params else 'firmware params'}: {exc}") from None
     controller, label = build_controller(args, flight)
+    drone = None
+    if args.dry_run:
+        from lander_hil.config.drone import DroneConfigError, drone_reference
+
+        try:
+            drone = drone_reference(args.drone or flight.drone.model or "cf2")
+        except DroneConfigError as exc:
+            raise UserError(f"{'--drone' if args.drone else 'drone.model'}: {exc}") from None
+    elif args.drone:
+        raise UserError("--drone picks the simulated drone: only with --dry-run (a real flight flies the real one)")
     if args.dry_run:
         if args.uri or args.mocap:
             print("lander-hil fly: --dry-run flies against its own simulator; ignoring --uri/--mocap",
@@ -185,7 +198,7 @@ def prepare(args: argparse.Namespace) -> dict[str, Any]:
         raise UserError(f"--rrd {rrd}: give a file name in an existing folder")
     return {"flight": flight, "flight_path": flight_path, "params": params, "params_path": params_path,
             "controller": controller, "label": label, "uri": uri, "mocap": mocap,
-            "log_dir": new_log_dir(root, flight.name or flight_path.stem), "rrd": rrd}
+            "log_dir": new_log_dir(root, flight.name or flight_path.stem), "rrd": rrd, "drone": drone}
 
 
 #: The GIL switch interval while flying (s); see run().
@@ -204,7 +217,9 @@ async def _fly(args: argparse.Namespace, ready: dict[str, Any]) -> int:
     uri, mocap = ready["uri"], ready["mocap"]
     try:
         if args.dry_run:
-            sim = SimulatorProcess(str(ready["flight_path"]), seed=args.seed, output=log_dir / "sim.log")
+            sim = SimulatorProcess(str(ready["flight_path"]), seed=args.seed, output=log_dir / "sim.log",
+                                   extra_args=("--drone", ready["drone"]))
+            meta["drone"] = ready["drone"]
             print(f"dry run: starting the simulator for {ready['flight_path']} (seed {args.seed}) ...",
                   flush=True)
             try:

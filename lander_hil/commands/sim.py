@@ -26,6 +26,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
     parser.add_argument("--gui", action="store_true", help="show the pybullet window")
     parser.add_argument("--no-vrpn", action="store_true", help="serve CRTP only")
+    from lander_hil.config.drone import DRONE_ARG_HELP
+
+    parser.add_argument("--drone", metavar="NAME|FILE", default=None, help=DRONE_ARG_HELP)
 
 
 def _check_port(name: str, port: int) -> None:
@@ -66,7 +69,7 @@ async def _serve(args: argparse.Namespace, flight) -> None:
         raise UserError(f"cannot bind {args.host}:{args.port} or VRPN port {args.vrpn_port}: "
                         f"{exc.strerror} (is another simulator running?)") from None
     source = "client extpose only" if args.extpose_only else "the simulated mocap"
-    print(f"lander-hil sim: flight {flight.name or args.flight}, seed {args.seed}", flush=True)
+    print(f"lander-hil sim: flight {flight.name or args.flight}, seed {args.seed}, drone {rig.model.name}", flush=True)
     print(f"  Crazyflie : {sim.crtp.uri}   (cflib: SyncCrazyflie('{sim.crtp.uri}'))", flush=True)
     if sim.vrpn is not None:
         print(f"  VRPN mocap: vrpn://{args.host}:{sim.vrpn.port}   bodies "
@@ -92,9 +95,15 @@ def run(args: argparse.Namespace) -> int:
 
     _check_port("--port", args.port)
     _check_port("--vrpn-port", args.vrpn_port)
+    from lander_hil.config.drone import DroneConfigError, with_drone
+
     try:
         flight = load_flight(args.flight)
     except FlightConfigError as exc:
         raise UserError(str(exc)) from None
+    try:
+        flight = with_drone(flight, args.drone)
+    except DroneConfigError as exc:
+        raise UserError(f"{'--drone' if args.drone else 'drone.model'}: {exc}") from None
     asyncio.run(_serve(args, flight))
     return 0

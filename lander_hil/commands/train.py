@@ -33,6 +33,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--action-scale-m", type=float, default=None, help="action scale (m), default 0.5")
     parser.add_argument("--policy-rate-hz", type=float, default=None, help="policy rate (Hz), default 25")
     parser.add_argument("--no-randomise", action="store_true", help="no domain randomisation")
+    from lander_hil.config.drone import DRONE_ARG_HELP
+
+    parser.add_argument("--drone", metavar="NAME|FILE", default=None,
+                        help=DRONE_ARG_HELP + "; the mass/thrust randomisation is centred on it")
     parser.add_argument("--reward", default="{}",
                         help='JSON overrides of the reward constants (policy/reward.py RewardParams), '
                              'e.g. \'{"landing_precision_scale_m": 0.02}\'')
@@ -72,6 +76,13 @@ def run(args: argparse.Namespace) -> int:
         env_kwargs["action_scale_m"] = args.action_scale_m
     if args.policy_rate_hz is not None:
         env_kwargs["policy_rate_hz"] = args.policy_rate_hz
+    if args.drone is not None:
+        from lander_hil.config.drone import DroneConfigError, drone_reference
+
+        try:
+            env_kwargs["drone"] = drone_reference(args.drone)
+        except DroneConfigError as exc:
+            raise UserError(f"--drone: {exc}") from None
     try:
         env = EnvConfig(**env_kwargs)
         cfg = TrainConfig(algo=args.algo, steps=args.steps,

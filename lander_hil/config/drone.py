@@ -41,6 +41,9 @@ DEFAULT_DRONE = "cf2"
 #: Schema version written by `lander-hil identify` and accepted by the loader.
 DRONE_SCHEMA_VERSION = 1
 _DRONES_DIR = Path(__file__).resolve().parents[2] / "drones"
+#: `--help` text of every command's `--drone`.
+DRONE_ARG_HELP = ("simulated drone model: a shipped name (cf2, cf21_mocap) or a drones/*.yaml file "
+                  "(default: the flight file's drone.model, else cf2)")
 
 
 class DroneConfigError(ValueError):

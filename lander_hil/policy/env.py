@@ -23,7 +23,8 @@ as `PolicyController` does in flight).  Episodes last the flight's `episode_s` (
 
 Domain randomisation per episode (when `EnvConfig.randomise`): the scenario (pad path kind) from
 `scenarios`, the flight's seeded pad path, start pose and the paper's wind (by the episode seed),
-drone mass and rotor thrust constant (kf) within +-`mass_spread` / +-`kf_spread`, mocap position
+drone mass and rotor thrust (kf, or the max force of a force-map drone) within +-`mass_spread` /
++-`kf_spread` around the chosen drone model (`EnvConfig.drone`, `lander-hil train --drone`), mocap position
 noise, latency and frame drops within the configured ranges, and the drone's motion at hand-over
 (it flies towards a setpoint up to `start_offset_m` away for up to 0.6 s before the first decision:
 in a real flight the policy takes over straight from the takeoff climb).
@@ -44,6 +45,7 @@ from typing import Any, Sequence
 import gymnasium as gym
 import numpy as np
 
+from lander_hil.config.drone import with_drone
 from lander_hil.config.flight import SCENARIOS, FlightConfig, load_flight
 from lander_hil.core.controllers import PolicyController
 from lander_hil.core.events import MissionState
@@ -86,6 +88,9 @@ class EnvConfig:
     start_offset_m: float = 0.3
     start_manoeuvre_s: tuple[float, float] = (0.0, 0.6)
     reward: RewardParams = field(default_factory=RewardParams)
+    #: The drone model trained on (shipped name or absolute drones/*.yaml path; None: each flight's
+    #: drone.model, else cf2).  The mass / thrust randomisation is centred on it.
+    drone: str | None = None
 
     def __post_init__(self) -> None:
         unknown = [s for s in self.scenarios if s not in SCENARIOS]
@@ -158,6 +163,8 @@ class LanderEnv(gym.Env):
         self.config = config or EnvConfig()
         cfg = self.config
         self.flights = {f.scenario: f for f in flights} if flights else {s: load_flight(s) for s in cfg.scenarios}
+        if cfg.drone is not None:
+            self.flights = {k: with_drone(f, cfg.drone) for k, f in self.flights.items()}
         missing = [s for s in cfg.scenarios if s not in self.flights]
         if missing:
             raise ValueError(f"no flight given for scenario(s) {missing}")

@@ -177,8 +177,10 @@ def evaluate(model, env_config: EnvConfig, episodes_per_scenario: int, seed: int
 
     policy = SB3Policy(model, env_config)
     out: dict[str, dict[str, float]] = {}
+    from lander_hil.config.drone import with_drone
+
     for scenario in dict.fromkeys(env_config.scenarios):   # a repeated one (weighting) once
-        flight = load_flight(scenario)
+        flight = with_drone(load_flight(scenario), env_config.drone)
         wins, precisions = 0, []
         for trial in range(episodes_per_scenario):
             rig = SimRig(flight, episode_seed(seed, scenario, trial), airborne_start=True)
