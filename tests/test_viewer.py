@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from lander_hil.service.viewer import FlightViewer, event_level, read_recording
+from lander_hil.core.observation import OBSERVATION_COLUMNS, OBSERVATION_GROUPS, OBSERVATION_LAYOUT
+from lander_hil.service.viewer import (EVENT_LEVELS, FlightViewer, _rerun_cli, event_level, read_recording,
+                                       recording_view_names)
 
 
 def test_recording_holds_scene_series_and_events(tmp_path: Path) -> None:
@@ -15,43 +21,124 @@ def test_recording_holds_scene_series_and_events(tmp_path: Path) -> None:
     v.scene(volume_min_m=(-2, -2, 0), volume_max_m=(2, 2, 2), pad_size_m=0.5)
     for i in range(100):
         t = i * 0.01
-        v.pose(t, "drone", (0.01 * i, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0))
         v.pose(t, "pad", (0.0, 0.002 * i, 0.5), (0.0, 0.0, 0.0, 1.0))
+        v.pose(t, "drone", (0.01 * i, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0))
         v.setpoint(t, 0.5, 0.0, 0.8, 0.0)
-        v.vector(t, "observation", [0.1] * 15, "o")
-        v.vector(t, "action", [0.0, -0.5, 1.0], "a")
+        v.observation(t, [0.1 * (k // 3) for k in range(15)])
+        v.action(t, [0.0, -0.5, 1.0])
         v.velocities(t, (1.0, 0.0, 0.0), (0.0, 0.2, 0.0))
         v.timing(t, latency_s=0.0004, period_s=0.01)
         v.telemetry(t, "pm.vbat", 4.0 - i * 0.001)
-    v.event(0.5, "safety.hold", "mocap stale for 0.11 s")
+        v.telemetry(t, "drone_time_ms", 1000.0 + 10 * i)
+        v.telemetry(t, "attitude_deg.x", 2.0)
+    v.event(0.5, "mocap_stale_hold", "no drone pose for 0.11 s: holding position")
+    v.event(0.6, "state", "approach -> descend: above the pad")
     v.close()
 
     back = read_recording(rrd)
     texts = [r["TextLog:text"] for r in back["events"]]
-    assert texts == ["safety.hold: mocap stale for 0.11 s"]
-    assert back["events"][0]["TextLog:level"] == "WARN" and back["events"][0]["t"] == pytest.approx(0.5)
-    battery = back["series/telemetry/pm.vbat"]
+    assert texts == ["mocap_stale_hold: no drone pose for 0.11 s: holding position",
+                     "state: approach -> descend: above the pad"]
+    assert [r["TextLog:level"] for r in back["events"]] == ["WARN", "INFO"]
+    assert back["events"][0]["t"] == pytest.approx(0.5)
+    # one unit per panel: battery in volts, attitude in degrees, the firmware clock not plotted
+    battery = back["series/telemetry/battery/pm.vbat"]
     assert len(battery) == 100 and battery[-1]["Scalars:scalars"] == pytest.approx(3.901)
+    assert back["series/telemetry/attitude/attitude_deg.x"]
+    assert not [e for e in back if "drone_time_ms" in e]
     assert back["series/timing/latency_ms"][0]["Scalars:scalars"] == pytest.approx(0.4)
-    obs = [r for r in back["series/observation"] if r["t"] is not None]
-    assert len(obs) == 100 and obs[0]["Scalars:scalars"] == pytest.approx([0.1] * 15)
-    names = [r for r in back["series/observation"] if r["t"] is None][0]["SeriesLines:names"]
-    assert names[0] == "o0" and names[14] == "o14"
+    # the observation: one entity per paper component, entries named after the layout
+    for g, (key, _title) in enumerate(OBSERVATION_GROUPS):
+        rows = back[f"series/observation/{key}"]
+        data = [r for r in rows if r["t"] is not None]
+        assert len(data) == 100 and data[0]["Scalars:scalars"] == pytest.approx([0.1 * g] * 3)
+        names = [r for r in rows if r["t"] is None][0]["SeriesLines:names"]
+        assert names == list(OBSERVATION_LAYOUT[3 * g:3 * g + 3])
+    assert [r for r in back["series/observation/attitude"] if r["t"] is None][0]["SeriesLines:names"] \
+        == ["roll", "pitch", "yaw"]
     assert back["series/action"][-1]["Scalars:scalars"] == [0.0, -0.5, 1.0]
-    assert back["series/velocity/pad"][-1]["Scalars:scalars"] == pytest.approx([0.0, 0.2, 0.0])
+    # whose velocity: the names say drone or pad
+    pad_v = back["series/velocity/pad"]
+    assert pad_v[-1]["Scalars:scalars"] == pytest.approx([0.0, 0.2, 0.0])
+    assert [r for r in pad_v if r["t"] is None][0]["SeriesLines:names"] == ["pad vx", "pad vy", "pad vz"]
+    # the landing: horizontal drone-to-pad distance, height above the pad, position against setpoint
+    dist = [r for r in back["series/distance/horizontal"] if r["t"] is not None]
+    assert dist[-1]["Scalars:scalars"] == pytest.approx(math.hypot(0.99, 0.198), abs=1e-6)
+    height = [r for r in back["series/distance/height"] if r["t"] is not None]
+    assert height[-1]["Scalars:scalars"] == pytest.approx(0.5)
+    assert [r for r in back["series/position/x/setpoint"] if r["t"] is not None][-1]["Scalars:scalars"] == 0.5
+    assert [r for r in back["series/position/x/drone"] if r["t"] is not None][-1]["Scalars:scalars"] \
+        == pytest.approx(0.99)
     # the 3-D scene: the last drone pose is where the drone was, and a trajectory was drawn
     drone = back["world/drone"]
     assert drone[-1]["Transform3D:translation"] == pytest.approx([0.98, 0.0, 1.0], abs=0.03)
     assert back["world/trajectory/drone"]
     assert back["world/setpoint"][0]["Points3D:positions"] == pytest.approx([0.5, 0.0, 0.8])
     assert back["world/volume"][0]["t"] is None  # static
-    assert back["world/events"][0]["Points3D:labels"] == "safety.hold"
+    # event markers say what happened (the state change, not just "state") and stay on screen
+    labels = back["world/events"][-1]["Points3D:labels"]
+    assert labels[0].startswith("mocap_stale_hold: no drone pose") and labels[1] == "approach -> descend"
 
 
-def test_event_levels_follow_severity() -> None:
-    assert event_level("safety.land") == "WARN"
+def test_recording_is_finished_and_verifies_without_warnings(tmp_path: Path) -> None:
+    """A flight's .rrd passes `rerun rrd verify`, and writing it prints nothing (no FileSink warning)."""
+    rrd = tmp_path / "flight.rrd"
+    script = (
+        "import sys\n"
+        "from lander_hil.service.viewer import FlightViewer\n"
+        "v = FlightViewer(rrd_path=sys.argv[1])\n"
+        "v.scene(volume_min_m=(-2, -2, 0), volume_max_m=(2, 2, 2), pad_size_m=0.5)\n"
+        "for i in range(300):\n"
+        "    v.pose(i * 0.01, 'drone', (0.0, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0))\n"
+        "    v.observation(i * 0.01, [0.0] * 15)\n"
+        "v.event(1.0, 'link_up', 'connected')\n"
+        "v.close()\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("RUST_LOG", "NO_COLOR")}
+    env["PYTHONPATH"] = str(Path(__file__).resolve().parents[1])
+    done = subprocess.run([sys.executable, "-c", script, str(rrd)], capture_output=True, text=True, env=env,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stderr == "" and done.stdout == ""
+    verify = subprocess.run([*_rerun_cli(), "rrd", "verify", str(rrd)], capture_output=True, text=True,
+                            timeout=120)
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+    assert [r["TextLog:text"] for r in read_recording(rrd)["events"]] == ["link_up: connected"]
+
+
+def test_layout_has_a_panel_for_what_was_recorded_and_none_empty(tmp_path: Path) -> None:
+    def record(path: Path, with_action: bool) -> set[str]:
+        v = FlightViewer(rrd_path=path)
+        v.scene(volume_min_m=(-2, -2, 0), volume_max_m=(2, 2, 2), pad_size_m=0.5)
+        for i in range(10):
+            v.pose(i * 0.01, "drone", (0.0, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0))
+            v.telemetry(i * 0.01, "battery_v", 4.0)
+            if with_action:
+                v.action(i * 0.01, [0.1, 0.2, 0.3])
+        v.close()
+        return recording_view_names(path)
+
+    tracker = record(tmp_path / "tracker.rrd", with_action=False)
+    policy = record(tmp_path / "policy.rrd", with_action=True)
+    assert "policy action (normalised)" not in tracker and "policy action (normalised)" in policy
+    for views in (tracker, policy):
+        assert {"drone to pad (m)", "x (m): drone, pad, setpoint", "events", "battery (V)"} <= views
+        assert {f"observation: {title} (normalised)" for _key, title in OBSERVATION_GROUPS} <= views
+        assert "onboard attitude (deg)" not in views      # no attitude telemetry: no panel
+
+
+def test_event_levels_are_decided_per_kind() -> None:
+    assert event_level("link_up") == "INFO"          # connecting is good news
+    assert event_level("link_restored") == "INFO"
+    assert event_level("link_lost") == "ERROR"
+    assert event_level("mocap_stale_hold") == "WARN"
+    assert event_level("operator_land") == "WARN"
+    assert event_level("preflight_failed") == "ERROR"
     assert event_level("emergency_stop") == "CRITICAL"
-    assert event_level("mission.takeoff") == "INFO"
+    assert event_level("state") == "INFO"
+    assert event_level("motor_cut", "touchdown on the pad: motors off") == "INFO"
+    assert event_level("motor_cut", "touchdown on the floor: motors off") == "WARN"
+    assert event_level("something_new") == "WARN"     # an unclassified kind is worth a look
+    assert set(EVENT_LEVELS.values()) <= {"INFO", "WARN", "ERROR", "CRITICAL"}
 
 
 def _synthetic_log(folder: Path, *, complete: bool = True) -> None:
@@ -66,7 +153,7 @@ def _synthetic_log(folder: Path, *, complete: bool = True) -> None:
             log.write("mocap", t, body="pad", x=0.0, y=0.0, z=0.5, qx=0, qy=0, qz=0, qw=1, received_at=t)
             log.write("setpoint", t, x=0.0, y=0.0, z=0.5, yaw=0.0, stop=0)
             log.write("estimate", t, drone_vx=-0.25, drone_vy=0.0, drone_vz=-0.25, pad_vx=0.0, pad_vy=0.0, pad_vz=0.0)
-            log.write_vector("observation", t, "o", [0.0] * 15)
+            log.write_observation(t, [0.0] * 15)
             log.write("timing", t, period_s=0.01, latency_s=0.0004, compute_s=0.0001, drone_age_s=0.001)
             log.write("telemetry", t, name="battery_v", value=4.1)
         log.event(1.9, "motor_cut", "touchdown on the pad: motors off")
@@ -76,19 +163,43 @@ def _synthetic_log(folder: Path, *, complete: bool = True) -> None:
 
 def test_replay_writes_a_recording_and_every_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from lander_hil.cli import main
-    from lander_hil.commands.replay import PLOT_FILES
+    from lander_hil.commands.replay import OPTIONAL_PLOTS, PLOT_FILES
 
     _synthetic_log(tmp_path / "flights" / "one")
+    before = sorted(p.name for p in (tmp_path / "flights" / "one").iterdir())
     rc = main(["replay", str(tmp_path / "flights"), "--plots", str(tmp_path / "plots")])
     assert rc == 0
     assert "landed on the pad" in capsys.readouterr().out
-    back = read_recording(tmp_path / "flights" / "one" / "replay.rrd")
+    # with --plots DIR the log folder is left as it was: the recording goes next to the plots
+    assert sorted(p.name for p in (tmp_path / "flights" / "one").iterdir()) == before
+    back = read_recording(tmp_path / "plots" / "replay.rrd")
     assert [r["TextLog:text"] for r in back["events"]] == ["motor_cut: touchdown on the pad: motors off"]
+    assert back["events"][0]["TextLog:level"] == "INFO"
     assert back["world/drone"][-1]["Transform3D:translation"] == pytest.approx([0.0025, 0.0, 0.5025], abs=0.02)
-    assert len(back["series/telemetry/battery_v"]) == 200
+    assert len(back["series/telemetry/battery/battery_v"]) == 200
+    assert len([r for r in back["series/observation/relative_velocity"] if r["t"] is not None]) == 200
     for name in PLOT_FILES:
         png = tmp_path / "plots" / name
-        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        if name in OPTIONAL_PLOTS:
+            assert not png.exists(), f"{name}: the tracker has no actions, so no empty plot"
+        else:
+            assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    header = (tmp_path / "flights" / "one" / "observation.csv").read_text().splitlines()[0].split(",")
+    assert header == ["t", *OBSERVATION_COLUMNS]
+
+
+def test_replay_overlays_several_flights_in_one_recording(tmp_path: Path) -> None:
+    from lander_hil.cli import main
+
+    _synthetic_log(tmp_path / "a")
+    _synthetic_log(tmp_path / "b")
+    assert main(["replay", str(tmp_path / "a"), str(tmp_path / "b"), "--rrd", str(tmp_path / "both.rrd"),
+                 "--no-plots"]) == 0
+    back = read_recording(tmp_path / "both.rrd")
+    for name in ("a", "b"):
+        assert back[f"world/flights/{name}/drone"] and back[f"world/flights/{name}/pad"]
+        assert back[f"world/flights/{name}/touchdown"][0]["Points3D:labels"] == name
+    assert not (tmp_path / "a" / "replay.rrd").exists()
 
 
 def test_replay_of_a_crashed_log_says_so_and_of_nothing_is_an_error(tmp_path: Path,

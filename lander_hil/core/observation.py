@@ -37,8 +37,8 @@ import numpy as np
 from lander_hil.core.estimator import DroneEstimate, PadEstimate
 from lander_hil.core.types import euler_from_quat
 
-__all__ = ["OBSERVATION_LAYOUT", "OBSERVATION_BOUNDS", "OBSERVATION_SIZE", "build_observation",
-           "observation_from_arrays", "denormalise"]
+__all__ = ["OBSERVATION_LAYOUT", "OBSERVATION_BOUNDS", "OBSERVATION_SIZE", "OBSERVATION_GROUPS",
+           "OBSERVATION_COLUMNS", "build_observation", "observation_from_arrays", "denormalise"]
 
 #: Names of the 15 entries, in order (the policy file's metadata stores and checks this).
 OBSERVATION_LAYOUT: tuple[str, ...] = (
@@ -49,6 +49,21 @@ OBSERVATION_LAYOUT: tuple[str, ...] = (
     "dvx", "dvy", "dvz",
 )
 OBSERVATION_SIZE = len(OBSERVATION_LAYOUT)
+
+#: The paper's five components of the observation, three entries each, in layout order:
+#: (key, what it is).  The flight log's observation.csv columns, the rerun series and the replay
+#: plots are named and grouped from this and OBSERVATION_LAYOUT.
+OBSERVATION_GROUPS: tuple[tuple[str, str], ...] = (
+    ("attitude", "drone attitude"),
+    ("velocity", "drone velocity"),
+    ("angular_rate", "drone angular rate"),
+    ("relative_position", "pad - drone position"),
+    ("relative_velocity", "pad - drone velocity"),
+)
+OBSERVATION_GROUP_SIZE = 3
+#: Column names of observation.csv, in layout order: "attitude.roll" ... "relative_velocity.dvz".
+OBSERVATION_COLUMNS: tuple[str, ...] = tuple(
+    f"{OBSERVATION_GROUPS[i // OBSERVATION_GROUP_SIZE][0]}.{name}" for i, name in enumerate(OBSERVATION_LAYOUT))
 
 _ANGLE = math.pi
 _OMEGA = 2.0 * math.pi

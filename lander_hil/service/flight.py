@@ -391,12 +391,12 @@ class FlightService:
             if obs is None:
                 from lander_hil.core.observation import build_observation
                 obs = build_observation(d, p)
-            flog.write_vector("observation", now, "o", obs)
+            flog.write_observation(now, obs)
             action = getattr(self.pilot.controller, "last_action", None)
             if action is not None:
                 flog.write_vector("action", now, "a", action)
             if viewer is not None:
-                viewer.vector(t, "observation", obs, "o")
+                viewer.observation(t, obs)
                 if action is not None:
                     viewer.vector(t, "action", action, "a")
                 viewer.velocities(t, d.velocity, p.velocity)

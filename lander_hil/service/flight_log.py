@@ -6,7 +6,8 @@ A flight log is one folder (by default `flight_logs/<YYYYmmdd-HHMMSS>-<flight na
     mocap.csv         t, body, x, y, z, qx, qy, qz, qw, received_at, source_time
     estimate.csv      t, drone_/pad_ x y z (m), vx vy vz (m/s), wx wy wz (rad/s), age_s, then
                       drone_qx..qw, state (mission state), cut (1 = motors off), one row a tick
-    observation.csv   t, o0 .. o14   (the normalised observation the controller saw)
+    observation.csv   t, attitude.roll .. relative_velocity.dvz   (the normalised observation the
+                      controller saw, named after the paper's components: core/observation.py)
     action.csv        t, a0 .. a2    (policy output in [-1, 1]; the tracker logs its velocity command)
     setpoint.csv      t, x, y, z, yaw, stop     (what went to the drone: m, rad, 1 = motors off)
     telemetry.csv     t, name, value            (onboard values: battery_v, position.x, supervisor_info ...,
@@ -182,8 +183,14 @@ class FlightLogWriter:
         self.flush_if_due(now)
 
     def write_vector(self, stream: str, now: float, prefix: str, values: Iterable[float]) -> None:
-        """Append a vector (observation o0.., action a0..) as one row."""
+        """Append a vector (action a0..) as one row."""
         self.write(stream, now, **{f"{prefix}{i}": float(v) for i, v in enumerate(values)})
+
+    def write_observation(self, now: float, observation: Iterable[float]) -> None:
+        """Append the normalised observation as one row, one column per named entry."""
+        from lander_hil.core.observation import OBSERVATION_COLUMNS
+
+        self.write("observation", now, **{c: float(v) for c, v in zip(OBSERVATION_COLUMNS, observation)})
 
     def event(self, now: float, kind: str, reason: str = "", data: Mapping[str, Any] | None = None) -> None:
         """Append one event line (a safety decision, a mission transition, an operator action)."""
