@@ -463,7 +463,7 @@ class FlightService:
             if obs is None:
                 from lander_hil.core.observation import build_observation
                 obs = build_observation(d, p)
-            flog.write_vector("observation", now, "o", obs)
+            flog.write_observation(now, obs)
             action = getattr(self.pilot.controller, "last_action", None)
             if action is not None:
                 flog.write_vector("action", now, "a", action)
@@ -487,7 +487,7 @@ class FlightService:
             viewer.setpoint(t, math.nan, math.nan, math.nan, math.nan, stop=True)
         d, p = self.pilot.drone, self.pilot.pad
         if obs is not None and d is not None and p is not None:
-            viewer.vector(t, "observation", obs, "o")
+            viewer.observation(t, obs)
             if action is not None:
                 viewer.vector(t, "action", action, "a")
             viewer.velocities(t, d.velocity, p.velocity)
