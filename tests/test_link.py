@@ -36,7 +36,7 @@ def test_connect_times_out_on_a_silent_port():
 
     async def go():
         t0 = time.monotonic()
-        with pytest.raises(LinkError, match="no complete answer .* within 0.5 s.*lander-hil sim"):
+        with pytest.raises(LinkError, match="never answered within 0.5 s.*lander-hil sim.*another ground station"):
             await CrazyflieLink(uri).connect(timeout_s=0.5)
         return time.monotonic() - t0
     try:
@@ -264,4 +264,4 @@ def test_params_command_reports_an_unreachable_drone(capsys):
                    "--timeout", "0.5"])
     finally:
         silent.close()
-    assert rc == 1 and "no complete answer" in capsys.readouterr().err
+    assert rc == 1 and "never answered" in capsys.readouterr().err

@@ -133,6 +133,26 @@ def build_controller(args: argparse.Namespace, flight: Any) -> tuple[Any, str]:
     return controller, f"controller {name}"
 
 
+def provenance(args: argparse.Namespace, ready: dict[str, Any]) -> dict[str, Any]:
+    """What meta.json records so the log says what flew: the flight file as loaded (path, SHA-256;
+    its validated content is meta's flight_config), the param set, the model file (SHA-256 and its
+    embedded metadata: training command, steps, seed) and the software (version, git describe)."""
+    import json
+
+    from lander_hil.provenance import file_record, software_version
+
+    out: dict[str, Any] = {"flight_file": file_record(ready["flight_path"]),
+                           "params_file": {**file_record(ready["params_path"]),
+                                           "values": dict(ready["params"])},
+                           "software": software_version()}
+    if args.policy:
+        policy = getattr(ready["controller"], "policy", None)
+        metadata = getattr(getattr(policy, "metadata", None), "to_json", None)
+        out["policy"] = {**file_record(args.policy),
+                         "metadata": json.loads(metadata()) if callable(metadata) else None}
+    return out
+
+
 def prepare(args: argparse.Namespace) -> dict[str, Any]:
     """Check every input; return what the flight needs.  Nothing touches the drone here."""
     from lander_hil.cli import UserError
@@ -198,8 +218,7 @@ async def _fly(args: argparse.Namespace, ready: dict[str, Any]) -> int:
 
     log_dir: Path = ready["log_dir"]
     log_dir.mkdir(parents=True, exist_ok=True)
-    meta: dict[str, Any] = {"command": sys.argv, "flight_file": str(ready["flight_path"]),
-                            "params_file": str(ready["params_path"]), "dry_run": bool(args.dry_run)}
+    meta: dict[str, Any] = {"command": sys.argv, **provenance(args, ready), "dry_run": bool(args.dry_run)}
     sim = None
     uri, mocap = ready["uri"], ready["mocap"]
     try:

@@ -83,7 +83,8 @@ async def _serve(args: argparse.Namespace, flight) -> None:
     st = sim.crazyflie.stats
     print(f"lander-hil sim: stopped after {rig.t:.1f} s sim time; {sim.crtp.connections} "
           f"connection(s), {st.datagrams} datagrams, {st.malformed} malformed, "
-          f"{st.unsupported} unsupported, {sim.behind_events} fall-behind events", flush=True)
+          f"{st.unsupported} unsupported, {sim.crtp.refused_datagrams} refused from a second client, "
+          f"{sim.behind_events} fall-behind events", flush=True)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -165,6 +165,11 @@ class SafetyConfig(_Section):
                                      description="battery below battery_land_v this long -> land (s)")
     preflight_timeout_s: float = Field(15.0, gt=0.0, le=600.0,
                                        description="preflight checks must pass within this (s)")
+    liftoff_timeout_s: float = Field(3.0, gt=0.0, le=60.0,
+                                     description="takeoff: the drone must have risen liftoff_height_m "
+                                                 "above its start (mocap) within this, else motors off (s)")
+    liftoff_height_m: float = Field(0.1, gt=0.0, le=1.0,
+                                    description="takeoff: height above the start that counts as off the ground (m)")
 
     @model_validator(mode="after")
     def _ordered(self) -> "SafetyConfig":

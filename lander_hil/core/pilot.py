@@ -24,6 +24,7 @@ from collections import deque
 
 from lander_hil.config.flight import FlightConfig
 from lander_hil.core.controllers import Controller
+from lander_hil.core.drone_state import SUP_CRASHED, SUP_LOCKED, bit, refusal_reasons
 from lander_hil.core.estimator import DroneEstimate, PadEstimate, StateEstimator
 from lander_hil.core.events import Decision, Event, MissionState
 from lander_hil.core.safety import (BatteryMonitor, MocapVerdict, SetpointShaper, inside_volume,
@@ -90,6 +91,7 @@ class Pilot:
         self.outcome: str = ""
         self._touch_count = 0
         self._takeoff_from: Vec3 | None = None
+        self._lifted_off = False
         self._takeoff_target_z = 0.0
         self._hold_since: float | None = None
         self._hold_for_fault = False
@@ -105,6 +107,7 @@ class Pilot:
                                                  self._arrivals[flight.mocap.drone_body])}
         self._noisy_last: dict[str, float] = {}
         self._battery_known = False
+        self.supervisor_info: int | None = None   # the drone's supervisor bits, when reported
         self.link_lost = False
         self.last_setpoint: PositionSetpoint | None = None
         self.drone: DroneEstimate | None = None
@@ -148,8 +151,13 @@ class Pilot:
             while arrivals and arrivals[0] < oldest:
                 arrivals.popleft()
 
-    def on_telemetry(self, now: float, *, battery_v: float | None = None, link_ok: bool = True) -> None:
-        """Feed what the drone reports: battery voltage (V) and whether the radio link is up."""
+    def on_telemetry(self, now: float, *, battery_v: float | None = None, link_ok: bool = True,
+                     supervisor_info: int | None = None) -> None:
+        """Feed what the drone reports: battery voltage (V), whether the radio link is up, and its
+        supervisor bits (`supervisor.info`: preflight refuses a locked/crashed/tumbled/flying drone;
+        a lock or crash in the air ends the flight, as the firmware has stopped the motors)."""
+        if supervisor_info is not None:
+            self._on_supervisor(now, int(supervisor_info))
         if battery_v is not None:
             self._battery_known = True
             if self.battery.update(now, battery_v) and self.state in _ACTIVE \
@@ -162,6 +170,19 @@ class Pilot:
         elif link_ok and self.link_lost:
             self.link_lost = False
             self._emit(now, "link_restored", "radio link back")
+
+    def _on_supervisor(self, now: float, info: int) -> None:
+        before, self.supervisor_info = self.supervisor_info, info
+        if self.state not in _ACTIVE:
+            return
+        for number, kind, what in ((SUP_LOCKED, "drone_locked", "the drone locked itself"),
+                                   (SUP_CRASHED, "drone_crashed", "the drone reports a crash")):
+            if bit(info, number) and not (before is not None and bit(before, number)):
+                self.outcome = f"motors off: {what}"
+                self._emit(now, kind, f"{what} (supervisor.info 0x{info:04x}): its motors are off; "
+                           "sending stop", supervisor_info=info)
+                self._cut(now, None, f"{what}: motors off")
+                return
 
     def request_land(self, now: float, reason: str) -> None:
         """Operator (Ctrl-C) or service asks for a landing now."""
@@ -367,6 +388,14 @@ class Pilot:
                 problems.append("radio link down")
             if d is not None and not inside_volume(d.position, self.flight.volume):
                 problems.append("drone outside the flight volume")
+            if self.supervisor_info is not None:
+                refused = refusal_reasons(self.supervisor_info)
+                if refused:   # none of these clears by waiting: refuse at once
+                    self._finish(now, MissionState.ABORTED, "preflight failed: " + "; ".join(refused),
+                                 "preflight failed")
+                    self._emit(now, "preflight_failed", "; ".join(refused), problems=refused,
+                               stage="drone_state", supervisor_info=self.supervisor_info)
+                    return None
         if problems:
             if waited >= self.safety.preflight_timeout_s:
                 self._finish(now, MissionState.ABORTED, "preflight failed: " + "; ".join(problems),
@@ -388,11 +417,23 @@ class Pilot:
         self._set_state(now, MissionState.TAKEOFF, f"taking off to {self._takeoff_target_z:.2f} m")
         return self._takeoff(now)
 
-    def _takeoff(self, now: float) -> PositionSetpoint:
+    def _takeoff(self, now: float) -> PositionSetpoint | None:
         start = self._takeoff_from
         assert start is not None and self.mission_start is not None
         z = min(start[2] + 0.05 + TAKEOFF_SPEED_MPS * (now - self.mission_start), self._takeoff_target_z)
         d = self.drone
+        risen = d.position[2] - start[2] if d is not None else 0.0
+        if not self._lifted_off and risen >= self.safety.liftoff_height_m:
+            self._lifted_off = True
+        elif not self._lifted_off and now - self.mission_start > self.safety.liftoff_timeout_s:
+            reason = (f"takeoff: the drone rose only {risen:.3f} m in {self.safety.liftoff_timeout_s:g} s "
+                      f"(needs {self.safety.liftoff_height_m:g} m): motors off; check the propellers, "
+                      "motors, battery and firmware params")
+            self.outcome = "takeoff failed: never left the ground"
+            self._emit(now, "takeoff_failed", reason, risen_m=round(risen, 4),
+                       supervisor_info=self.supervisor_info)
+            self._cut(now, None, reason)
+            return None
         if d is not None and d.position[2] >= self._takeoff_target_z - 0.1:
             self._set_state(now, MissionState.APPROACH, "takeoff height reached: controller takes over")
             return self._fly(now)

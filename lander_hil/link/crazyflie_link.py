@@ -19,6 +19,8 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Mapping
 
+from lander_hil.core.drone_state import (SUP_ARMED, SUP_CAN_BE_ARMED, SUP_CAN_FLY, SUP_CRASHED,
+                                         SUP_FLYING, SUP_LOCKED, SUP_TUMBLED)
 from lander_hil.core.types import Quat, Vec3
 from lander_hil.firmware.params import ParamError, check_set, lookup
 
@@ -34,14 +36,18 @@ STATUS_VARIABLES = (("pm.vbat", "float"), ("pm.state", "int8_t"),
                     ("stabilizer.pitch", "float"), ("stabilizer.yaw", "float"))
 KALMAN_VARIANCES = ("kalman.varPX", "kalman.varPY", "kalman.varPZ")
 
-#: `supervisor.info` bits (crtp.md §7).
-SUP_CAN_BE_ARMED, SUP_ARMED, SUP_CAN_FLY, SUP_FLYING, SUP_TUMBLED, SUP_LOCKED, SUP_CRASHED = (
-    0, 1, 3, 4, 5, 6, 7)
+# `supervisor.info` bits (crtp.md §7): SUP_* from core/drone_state.py, re-exported here.
+__all__ = ["CrazyflieLink", "LinkError", "Telemetry", "SUP_CAN_BE_ARMED", "SUP_ARMED", "SUP_CAN_FLY",
+           "SUP_FLYING", "SUP_TUMBLED", "SUP_LOCKED", "SUP_CRASHED"]
 
 RADIO_HINT = ("for radio:// check that the Crazyradio is plugged in, that its firmware is "
               "current, that your user may open it (udev rule, see README), and that the "
               "Crazyflie is on and uses the same channel/address")
 UDP_HINT = "for udp:// check that `lander-hil sim` (or another simulator) is running on that port"
+#: Said when the drone never answered at all: the simulator serves one ground station at a time,
+#: and a radio drone in use answers the station that holds it.
+SILENT_HINT = ("if it is up, another ground station (lander-hil fly, a cflib script, cfclient) "
+               "may hold it: `lander-hil sim` serves one client at a time and ignores the others")
 
 
 class LinkError(RuntimeError):
@@ -85,6 +91,10 @@ class Telemetry:
     @property
     def locked(self) -> bool | None:
         return self._bit(SUP_LOCKED)
+
+    @property
+    def crashed(self) -> bool | None:
+        return self._bit(SUP_CRASHED)
 
 
 def _same_on_the_wire(spec_type: str, asked: float, echoed: str) -> bool:
@@ -154,11 +164,15 @@ class CrazyflieLink:
             await loop.run_in_executor(None, cf.open_link, self.uri)
             await asyncio.wait_for(ready, timeout_s)
         except asyncio.TimeoutError:
-            await self._shutdown_cflib()
+            heard = self._last_rx > 0.0
+            await self._shutdown_cflib(command_motors=False)
+            if not heard:
+                raise LinkError(f"the drone at {self.uri} never answered within {timeout_s:g} s; "
+                                f"{self._hint()}; {SILENT_HINT}") from None
             raise LinkError(f"no complete answer from {self.uri} within {timeout_s:g} s; "
                             f"{self._hint()}") from None
         except BaseException:
-            await self._shutdown_cflib()
+            await self._shutdown_cflib(command_motors=False)
             raise
         self._connected = True
         self._last_rx = time.monotonic()
@@ -170,11 +184,16 @@ class CrazyflieLink:
     def _hint(self) -> str:
         return RADIO_HINT if self.uri.startswith(("radio://", "usb://")) else UDP_HINT
 
-    async def close(self) -> None:
-        """Stop cleanly: stop setpoint, notify-setpoint-stop, stop the logs, close cflib."""
+    async def close(self, *, command_motors: bool = True) -> None:
+        """Stop cleanly: stop setpoint, notify-setpoint-stop, stop the logs, close cflib.
+
+        `command_motors=False` lets go of a drone this link never flew (refused in preflight, e.g.
+        flying under another ground station): nothing that touches the motors is sent, not even
+        the all-zero setpoint cflib's close_link sends (crtp.md §0.10), which would cut them.
+        """
         if self._cf is None:
             return
-        if self._connected and not self.link_lost:
+        if command_motors and self._connected and not self.link_lost:
             self.send_stop()
             self.send_notify_setpoint_stop()
             for lc in self._log_configs:
@@ -186,12 +205,16 @@ class CrazyflieLink:
         if self._watchdog is not None:
             self._watchdog.cancel()
             self._watchdog = None
-        await self._shutdown_cflib()
+        await self._shutdown_cflib(command_motors=command_motors)
 
-    async def _shutdown_cflib(self) -> None:
+    async def _shutdown_cflib(self, *, command_motors: bool = True) -> None:
         cf, self._cf, self._connected = self._cf, None, False
         self._log_configs = []
         if cf is not None:
+            if not command_motors and cf.link is not None:
+                # close the driver first: close_link then skips its all-zero setpoint
+                driver, cf.link = cf.link, None
+                await asyncio.get_running_loop().run_in_executor(None, driver.close)
             # close_link joins cflib's receive thread (about 1 s over UDP): keep the loop free.
             await asyncio.get_running_loop().run_in_executor(None, cf.close_link)
 
@@ -319,11 +342,13 @@ class CrazyflieLink:
         finally:
             cf.param.remove_update_callback(group=group, name=short, cb=on_update)
 
-    async def apply_params(self, values: Mapping[str, float], *, timeout_s: float = 2.0) -> None:
+    async def apply_params(self, values: Mapping[str, float], *,
+                           timeout_s: float = 2.0) -> dict[str, str]:
         """Validate the whole set, then write each value and verify the drone's read-back.
 
         Nothing is written if any name is unknown (to our table or to this drone) or any value
         has the wrong type or range; the error names every problem and the closest real names.
+        Returns the drone's read-back of each name (the strings it echoed), for the flight log.
         """
         checked = check_set(values)                          # ParamError before any write
         on_drone = self.param_names()
@@ -336,12 +361,36 @@ class CrazyflieLink:
                              (f" (closest: {', '.join(close)})" if close else ""))
             raise ParamError("; ".join(hints))
         problems = []
+        read_back: dict[str, str] = {}
         for name, value in checked.items():
-            echoed = await self._write_param(name, value, timeout_s)
+            echoed = read_back[name] = await self._write_param(name, value, timeout_s)
             if not _same_on_the_wire(lookup(name).type, value, echoed):
                 problems.append(f"{name}: wrote {value!r}, the drone kept {echoed}")
         if problems:
             raise ParamError("read-back verification failed: " + "; ".join(problems))
+        return read_back
+
+    # ------------------------------------------------------------------ drone state
+    def logs_variable(self, name: str) -> bool:
+        """Whether the drone's log TOC has `name` (older firmware has no supervisor.info)."""
+        return self._cf is not None and name in self._log_names()
+
+    async def wait_for_supervisor(self, timeout_s: float = 2.0) -> int | None:
+        """The drone's `supervisor.info` from the telemetry block, waiting for its first sample.
+
+        None if this firmware logs no supervisor.info; LinkError if it does but nothing came.
+        """
+        self._require()
+        if not self.logs_variable("supervisor.info"):
+            return None
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while self.telemetry.supervisor_t is None:
+            if loop.time() >= deadline:
+                raise LinkError(f"the drone at {self.uri} sent no supervisor state within "
+                                f"{timeout_s:g} s")
+            await asyncio.sleep(0.02)
+        return self.telemetry.supervisor_info
 
     # ------------------------------------------------------------------ estimator
     async def reset_estimator(self, timeout_s: float = 5.0, *, variance_threshold_m2: float = 1e-3,

@@ -7,10 +7,13 @@ What it owns (and nothing else: every control and safety decision is the Pilot's
     link.telemetry --> Pilot.on_telemetry (battery, link up)
     SIGINT / SIGTERM --> Pilot.request_land ; a second one --> link.emergency_stop
 
-The order of a flight: mocap first (so the drone's estimator gets extpose), both bodies seen,
-link up, firmware params applied and read back, the onboard estimator reset and converged, then
-the Pilot's own preflight (mocap rates, battery, volume) -> takeoff -> ... -> DONE.  Anything that
-fails before the first setpoint ends the flight with nothing but extpose and params sent.
+The order of a flight: mocap first, both bodies seen, link up, the drone's own state checked
+(supervisor bits and stabilizer.stop: a locked, crashed, tumbled or already flying drone is refused
+before anything is sent to it, and let go without a stop that could cut another station's flight),
+then extpose streamed, firmware params applied and read back, the onboard estimator reset and
+converged, the drone's state checked again, then the Pilot's own preflight (mocap rates, battery,
+volume, supervisor bits) -> takeoff -> ... -> DONE.  Anything that fails before the first setpoint
+ends the flight with nothing but extpose and params sent.
 
 The hot path is: tick -> Pilot.tick -> link call.  Logging (flight log, rerun) happens after the
 datagram has gone, and a failure there is reported but never stops the control loop.
@@ -65,6 +68,19 @@ TRACE_FIELDS = ("t", "dx", "dy", "dz", "dqx", "dqy", "dqz", "dqw", "dvx", "dvy",
 
 class FlightSetupError(RuntimeError):
     """Something needed before takeoff failed (link, params, estimator, mocap): nothing was flown."""
+
+    stage = "setup"
+
+
+class DroneRefusedError(FlightSetupError):
+    """The drone's own state forbids taking it over (locked, crashed, tumbled, already flying)."""
+
+    stage = "drone_state"
+
+
+#: Longest wait (s) for the drone's first supervisor state after the link is up (the status log
+#: block comes every 0.1 s).
+SUPERVISOR_WAIT_S = 2.0
 
 
 @dataclass
@@ -193,6 +209,7 @@ class FlightService:
         self._log_errors = 0
         self._mocap_error: str | None = None
         self._flying = False
+        self._drone_cleared = False   # the drone's state was checked: extpose may go to it
         # the judge's trace, one row per tick (TRACE_FIELDS); array('d') keeps it at 8 bytes a value
         self._trace = array("d")
         self._unlogged: list[Any] = []
@@ -250,7 +267,7 @@ class FlightService:
                 pose = sample.pose
                 on_lock = None
                 if sample.body == drone:
-                    if self.link is not None and not self._emergency and not self._link_lost:
+                    if self._drone_cleared and not self._emergency and not self._link_lost:
                         self.link.send_extpose(pose.position, pose.orientation)
                     if self._phase_lock and self.scheduler is not None:
                         sched = self.scheduler
@@ -308,18 +325,52 @@ class FlightService:
         except Exception as exc:  # noqa: BLE001
             raise FlightSetupError(f"cannot connect to the Crazyflie at {self.plan.uri}: {exc}") from exc
         self._event(now(), "link_up", f"connected to {self.plan.uri}")
+        await self._check_drone_state("before configuring it")
+        self._drone_cleared = True
         if self.plan.params:
             try:
-                await link.apply_params(dict(self.plan.params))
+                read_back = await link.apply_params(dict(self.plan.params))
             except Exception as exc:  # noqa: BLE001
                 raise FlightSetupError(f"firmware params were not applied: {exc}") from exc
+            applied = {"params": dict(self.plan.params), "read_back": dict(read_back or {})}
             self._event(now(), "params_applied", f"{len(self.plan.params)} firmware params set and read back",
-                        {"params": dict(self.plan.params)})
+                        applied)
+            if self.flog is not None:
+                self._guard(self.flog.update_meta, firmware_params_applied=applied)
         try:
             await link.reset_estimator(timeout_s=self.plan.estimator_timeout_s)
         except Exception as exc:  # noqa: BLE001
             raise FlightSetupError(f"the drone's estimator did not converge on the mocap pose: {exc}") from exc
         self._event(now(), "estimator_converged", "onboard estimator reset and converged on extpose")
+        await self._check_drone_state("after configuring it")
+
+    async def _check_drone_state(self, when: str) -> None:
+        """Refuse a drone whose supervisor says it is locked, crashed, tumbled or already flying."""
+        from lander_hil.core.drone_state import refusal_reasons
+
+        link = self.link
+        try:
+            info = await link.wait_for_supervisor(SUPERVISOR_WAIT_S)
+        except Exception as exc:  # noqa: BLE001
+            raise DroneRefusedError(f"cannot read the drone's state: {exc}") from exc
+        stop_value = None
+        try:
+            raw = link.param_values().get("stabilizer.stop")
+            stop_value = int(float(raw)) if raw not in (None, "") else None
+        except Exception:  # noqa: BLE001 - a drone without the param: the supervisor bits decide
+            pass
+        if info is None:
+            self._event(self._clock(), "drone_state_unknown",
+                        "the drone logs no supervisor.info (old firmware?): lock, crash and "
+                        "flying state not checked")
+        reasons = refusal_reasons(info, stabilizer_stop=stop_value)
+        data = {"supervisor_info": info, "stabilizer_stop": stop_value, "when": when}
+        if reasons:
+            self._event(self._clock(), "drone_refused", "; ".join(reasons), {**data, "reasons": reasons})
+            raise DroneRefusedError("the drone refused " + when + ": " + "; ".join(reasons))
+        self._event(self._clock(), "drone_state_ok",
+                    f"the drone may fly ({when}; supervisor.info "
+                    f"{'unknown' if info is None else f'0x{info:04x}'})", data, say=False)
 
     # --------------------------------------------------------------------------- control
     def _feed_telemetry(self, now: float) -> None:
@@ -329,7 +380,9 @@ class FlightService:
         battery = getattr(tel, "battery_v", None) if tel is not None else None
         if battery is not None and not (isinstance(battery, (int, float)) and math.isfinite(battery)):
             battery = None
-        self.pilot.on_telemetry(now, battery_v=battery, link_ok=not lost)
+        info = getattr(tel, "supervisor_info", None) if tel is not None else None
+        self.pilot.on_telemetry(now, battery_v=battery, link_ok=not lost,
+                                supervisor_info=info if isinstance(info, int) else None)
         if lost and not self._link_lost:
             self._link_lost = True
 
@@ -521,7 +574,7 @@ class FlightService:
         except FlightSetupError as exc:
             self._outcome = f"not flown: {exc}"
             # the same kind as the Pilot's failed checks (battery, rates, volume); stage tells them apart
-            self._event(self._clock(), "preflight_failed", str(exc), {"stage": "setup"})
+            self._event(self._clock(), "preflight_failed", str(exc), {"stage": exc.stage})
         except Exception as exc:  # noqa: BLE001
             if not self._flying:  # e.g. the mocap client refused to start: nothing was flown
                 self._outcome = f"not flown: {type(exc).__name__}: {exc}"
@@ -548,7 +601,9 @@ class FlightService:
                     log.warning("closing the mocap source: %s", exc)
             if self.link is not None:
                 try:
-                    await asyncio.wait_for(self.link.close(), 5.0)
+                    # a drone this service never flew is let go without a stop: it may be flying
+                    # under another ground station, and a stop would cut its motors
+                    await asyncio.wait_for(self.link.close(command_motors=self._flying), 5.0)
                 except Exception as exc:  # noqa: BLE001
                     log.warning("closing the link: %s", exc)
         report = self._report(rrd)

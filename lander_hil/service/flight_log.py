@@ -148,6 +148,7 @@ class FlightLogWriter:
                      "t0_monotonic_s": self.t0, "started_at": time.time(),
                      "wall_minus_monotonic_s": _wall_minus_monotonic(),
                      "streams": {k: list(v) for k, v in STREAM_COLUMNS.items()}, **dict(meta)}
+        self._meta = full_meta
         (self.folder / META_FILE).write_text(dumps(full_meta) + "\n", encoding="utf-8")
         self._events = open(self.folder / EVENTS_FILE, "a", encoding="utf-8", buffering=1 << 16)
 
@@ -204,6 +205,14 @@ class FlightLogWriter:
             fh.flush()
         self._events.flush()
         self._last_flush = time.monotonic() if now is None else now
+
+    def update_meta(self, **values: Any) -> None:
+        """Add facts learnt during set-up (the params' read-back) to meta.json, atomically."""
+        self._meta.update(values)
+        path = self.folder / META_FILE
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(dumps(self._meta) + "\n", encoding="utf-8")
+        os.replace(tmp, path)
 
     def write_summary(self, summary: Mapping[str, Any]) -> Path:
         """Write summary.json atomically (a reader never sees half of it)."""

@@ -2,7 +2,13 @@
 
 `CrtpUdpServer` feeds datagrams to the sans-I/O `SimulatedCrazyflie` and sends its replies from
 the bound socket to the client's latest address (cflib's socket is `connect()`ed and drops
-anything else, crtp.md §0.2).  `RealTimeSimulator` advances a `SimRig` by the wall-clock time
+anything else, crtp.md §0.2).  It serves one ground station at a time: while the current client
+has been heard within `CLIENT_SILENCE_S`, datagrams from any other address are held unanswered
+(counted and announced once per sender), so a second `lander-hil fly` or cflib script cannot
+reconfigure or command a drone another one flies; cflib then never completes its connect, and
+`CrazyflieLink.connect` times out saying the drone never answered.  Once the current client has
+been silent that long (its process ended or hangs), or its socket is closed, the next sender is
+served (see `CrtpUdpServer`).  `RealTimeSimulator` advances a `SimRig` by the wall-clock time
 elapsed, in slices of a few ms, and streams due log blocks after each slice.  With an
 externally-driven VRPN server (`rate_hz=None`) it also wakes at the wall time at which the rig's
 next mocap frame becomes available (capture + latency), advances exactly to it and publishes the
@@ -16,6 +22,7 @@ import asyncio
 import logging
 import math
 import time
+from collections import deque
 from typing import Any, Callable, Mapping
 
 from lander_hil.core.types import Pose
@@ -23,13 +30,31 @@ from lander_hil.protocols.crtp.simulated_crazyflie import SimulatedCrazyflie
 
 log = logging.getLogger(__name__)
 
-#: cflib pings every 0.1 s once connected; this long a silence means the client has gone.
+#: cflib pings every 0.1 s once connected; this long a silence (s) means the client has gone, and
+#: only then is another sender served.
 CLIENT_SILENCE_S = 1.0
+#: A waiting sender's datagrams are kept this long (s) and replayed when it is served: cflib never
+#: resends over UDP, so a connect that started while the previous client was closing must not lose
+#: its first request; anything older is stale (that client gave up or must not act on old commands).
+WAITING_REPLAY_S = 2.0
+#: Bounds on what waiting senders can make the simulator hold (a flood stays small and quiet).
+MAX_WAITING_SENDERS = 4
+MAX_WAITING_DATAGRAMS = 64
+#: Least time (s) between two probes of the current client (see `_probe_client`).
+PROBE_PERIOD_S = 0.1
 DEFAULT_CRTP_PORT = 19850
 
 
 class CrtpUdpServer(asyncio.DatagramProtocol):
-    """Serve one simulated Crazyflie at udp://host:port; one client at a time, as a radio has."""
+    """Serve one simulated Crazyflie at udp://host:port to one ground station at a time.
+
+    While the current client has been heard within `client_silence_s`, datagrams from any other
+    address are held unanswered (a second ground station can neither command nor configure the
+    drone; its cflib connect gets no answer and times out).  The current client is let go after
+    that silence, or at once when its socket is gone (an empty probe datagram, which cflib ignores,
+    comes back as ICMP port-unreachable); the earliest waiting sender is then served, its recent
+    datagrams replayed in order.
+    """
 
     def __init__(self, crazyflie: SimulatedCrazyflie, clock: Callable[[], float], *,
                  host: str = "127.0.0.1", port: int = DEFAULT_CRTP_PORT,
@@ -45,6 +70,10 @@ class CrtpUdpServer(asyncio.DatagramProtocol):
         self._last_heard = 0.0                    # wall clock (monotonic s)
         self.connections = 0
         self.send_errors = 0
+        self.refused_datagrams = 0                # held from other senders while a client is active
+        # sender -> [(monotonic receive time, datagram)], in arrival order of the senders
+        self._waiting: dict[tuple[str, int], deque[tuple[float, bytes]]] = {}
+        self._last_probe = -math.inf
 
     # ------------------------------------------------------------ lifecycle
     async def start(self) -> None:
@@ -69,19 +98,77 @@ class CrtpUdpServer(asyncio.DatagramProtocol):
 
     # ------------------------------------------------------------ asyncio callbacks
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        heard = time.monotonic()
         if addr != self.client:
+            if self.client is not None and heard - self._last_heard <= self._silence_s:
+                self._hold(addr, data, heard)
+                return
             if self.client is not None:
-                self._announce(f"client {self.client[0]}:{self.client[1]} replaced by a new one")
-            self.client = addr
-            self.connections += 1
-            self._announce(f"client {addr[0]}:{addr[1]} connected (connection {self.connections})")
-        self._last_heard = time.monotonic()
+                self._release(f"silent for {heard - self._last_heard:.1f} s")
+            self._waiting.pop(addr, None)
+            self._serve(addr)
+        self._last_heard = heard
+        self._handle(data, addr)
+
+    def _handle(self, data: bytes, addr: tuple[str, int]) -> None:
         for reply in self.crazyflie.receive_datagram(data, self._clock()):
             self._send(reply, addr)
 
+    def _serve(self, addr: tuple[str, int]) -> None:
+        self.client = addr
+        self.connections += 1
+        self._announce(f"client {addr[0]}:{addr[1]} connected (connection {self.connections})")
+
+    def _hold(self, addr: tuple[str, int], data: bytes, heard: float) -> None:
+        """Keep a second sender's datagram unanswered; say so once per sender."""
+        self.refused_datagrams += 1
+        queue = self._waiting.get(addr)
+        if queue is None:
+            for stale in [a for a, q in self._waiting.items() if heard - q[-1][0] > WAITING_REPLAY_S]:
+                del self._waiting[stale]
+            if len(self._waiting) >= MAX_WAITING_SENDERS:
+                return
+            queue = self._waiting[addr] = deque(maxlen=MAX_WAITING_DATAGRAMS)
+            current = self.client
+            assert current is not None
+            self._announce(f"client {addr[0]}:{addr[1]} refused: {current[0]}:{current[1]} is connected "
+                           f"(one ground station at a time; another is served once it has been silent "
+                           f"for {self._silence_s:.1f} s or has closed its socket)")
+        queue.append((heard, data))
+        self._probe_client(heard)
+
+    def _probe_client(self, now: float) -> None:
+        """An empty datagram to the current client: cflib ignores it, a closed socket answers ICMP."""
+        if self.client is not None and now - self._last_probe >= PROBE_PERIOD_S:
+            self._last_probe = now
+            self._send(b"", self.client)
+
+    def _release(self, why: str) -> None:
+        client, self.client = self.client, None
+        if client is not None:
+            self._announce(f"client {client[0]}:{client[1]} disconnected ({why}; the firmware "
+                           "watchdogs act)")
+
+    def _serve_waiting(self) -> None:
+        """After a release: serve the earliest waiting sender that is still recent, replaying."""
+        now = time.monotonic()
+        while self.client is None and self._waiting:
+            addr = next(iter(self._waiting))
+            recent = [d for t, d in self._waiting.pop(addr) if now - t <= WAITING_REPLAY_S]
+            if not recent:
+                continue
+            self._serve(addr)
+            self._last_heard = now
+            for data in recent:
+                self._handle(data, addr)
+
     def error_received(self, exc: Exception) -> None:
-        # ICMP port unreachable from a vanished client: the firmware keeps flying on its own.
+        # ICMP port unreachable: on loopback only the current client is ever sent to, so its socket
+        # is closed (its process ended); let it go now rather than after the silence.
         self.send_errors += 1
+        if isinstance(exc, ConnectionRefusedError) and self.client is not None:
+            self._release("its socket is closed")
+            self._serve_waiting()
 
     # ------------------------------------------------------------ called by the runner
     def _send(self, datagram: bytes, addr: tuple[str, int]) -> None:
@@ -89,18 +176,18 @@ class CrtpUdpServer(asyncio.DatagramProtocol):
             self._transport.sendto(datagram, addr)
 
     def flush_logs(self) -> None:
-        """Send the log blocks that are due at the current sim time to the latest client."""
+        """Send the log blocks that are due at the current sim time to the current client."""
         packets = self.crazyflie.due_log_packets(self._clock())
         if self.client is not None:
             for p in packets:
                 self._send(p, self.client)
 
     def check_client(self) -> None:
-        """Announce a client that has gone silent (its socket closed, its process died)."""
+        """Let go of a client that has gone silent (its process died or hangs); serve the next."""
         if self.client is not None and time.monotonic() - self._last_heard > self._silence_s:
-            self._announce(f"client {self.client[0]}:{self.client[1]} disconnected "
-                           f"(silent for {self._silence_s:.1f} s; the firmware watchdogs act)")
-            self.client = None
+            self._release(f"silent for {self._silence_s:.1f} s")
+        if self.client is None and self._waiting:
+            self._serve_waiting()
 
 
 #: The kernel's sleep wakes ~0.1-0.25 ms late here (timer slack, scheduling): sleep until this
