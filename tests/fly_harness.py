@@ -74,10 +74,14 @@ def _events(folder: Path, seen: int) -> tuple[list[dict[str, Any]], int]:
 
 
 def fly(tmp: Path, *args: str, timeout_s: float = 120.0, extra_path: Path | None = None,
-        on_event: Callable[[dict[str, Any], subprocess.Popen, dict[str, Any]], None] | None = None) -> FlyRun:
-    """Run `lander-hil fly --dry-run ARGS --log-dir tmp/logs`; `on_event(event, proc, meta)` sees every event."""
+        on_event: Callable[[dict[str, Any], subprocess.Popen, dict[str, Any]], None] | None = None,
+        dry_run: bool = True) -> FlyRun:
+    """Run `lander-hil fly --dry-run ARGS --log-dir tmp/logs`; `on_event(event, proc, meta)` sees every event.
+
+    `dry_run=False`: no --dry-run (give --uri and --mocap, e.g. of a `lander-hil sim` process)."""
     logs = tmp / "logs"
-    cmd = [sys.executable, "-m", "lander_hil", "fly", "--dry-run", "--log-dir", str(logs), *args]
+    cmd = [sys.executable, "-m", "lander_hil", "fly", *(["--dry-run"] if dry_run else []),
+           "--log-dir", str(logs), *args]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     if extra_path is not None:  # e.g. tests/ for --controller fault_controllers:raising
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(extra_path), env.get("PYTHONPATH", "")) if p)
