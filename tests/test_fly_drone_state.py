@@ -200,3 +200,39 @@ def test_a_locked_or_crashed_drone_is_refused_before_anything_is_sent(lab, tmp_p
         reasons = ("crash",)
     run = _fly_against(sim, tmp_path)
     _assert_refused_untouched(run, *reasons)
+
+
+def test_a_takeoff_that_never_leaves_the_ground_stops_the_motors_and_the_log_says_what_flew(tmp_path: Path) -> None:
+    import hashlib
+
+    import yaml
+
+    from lander_hil.policy.model_file import SHIPPED_MODEL_PATH, metadata_of
+
+    # a parameter set whose height controller has no gain: the drone cannot climb
+    params = yaml.safe_load((REPO / "firmware_params" / "mocap_pid_kalman.yaml").read_text())
+    params["params"].update({"posCtlPid.zKp": 0.0, "posCtlPid.zKi": 0.0})
+    bad = tmp_path / "no_height_gain.yaml"
+    bad.write_text(yaml.safe_dump(params))
+    run = fly(tmp_path, "--flight", "spl", "--policy", str(SHIPPED_MODEL_PATH), "--params", str(bad))
+    assert run.rc == 1, run.output[-3000:]
+    failed, ok = run.first("takeoff_failed"), run.first("preflight_ok")
+    assert failed["t"] - ok["t"] == pytest.approx(3.0, abs=0.3)          # safety.liftoff_timeout_s
+    assert failed["data"]["risen_m"] < 0.1 and "motors off" in failed["reason"]
+    assert all(r["stop"] for r in run.log.rows("setpoint") if r["t"] > failed["t"] + 0.02)
+    assert run.log.summary["outcome"] == "takeoff failed: never left the ground"
+    assert "takeoff failed" in run.output
+
+    # meta.json says which policy flew, with which params, from which flight file, on which code
+    meta = run.log.meta
+    sha = lambda p: hashlib.sha256(Path(p).read_bytes()).hexdigest()  # noqa: E731
+    assert meta["policy"]["sha256"] == sha(SHIPPED_MODEL_PATH)
+    assert meta["policy"]["metadata"] == dict(metadata_of(SHIPPED_MODEL_PATH))
+    assert {"command", "seed", "steps"} <= set(meta["policy"]["metadata"]["training"])
+    assert meta["flight_file"]["sha256"] == sha(REPO / "flights" / "spl.yaml")
+    assert meta["flight_config"]["safety"]["liftoff_timeout_s"] == 3.0      # the file as validated
+    assert meta["params_file"] == {"path": str(bad.resolve()), "sha256": sha(bad), "values": params["params"]}
+    applied = meta["firmware_params_applied"]
+    assert set(applied["read_back"]) == set(params["params"]) and float(applied["read_back"]["posCtlPid.zKp"]) == 0.0
+    software = meta["software"]
+    assert software["version"] and software["git_commit"] and len(software["git_commit"]) == 40

@@ -149,7 +149,7 @@ class FlightLogWriter:
                      "wall_minus_monotonic_s": _wall_minus_monotonic(),
                      "streams": {k: list(v) for k, v in STREAM_COLUMNS.items()}, **dict(meta)}
         self._meta = full_meta
-        (self.folder / META_FILE).write_text(dumps(full_meta) + "\n", encoding="utf-8")
+        self._write_meta()
         self._events = open(self.folder / EVENTS_FILE, "a", encoding="utf-8", buffering=1 << 16)
 
     def rel(self, now: float) -> float:
@@ -207,8 +207,12 @@ class FlightLogWriter:
         self._last_flush = time.monotonic() if now is None else now
 
     def update_meta(self, **values: Any) -> None:
-        """Add facts learnt during set-up (the params' read-back) to meta.json, atomically."""
+        """Add facts learnt during set-up (the params' read-back) to meta.json."""
         self._meta.update(values)
+        self._write_meta()
+
+    def _write_meta(self) -> None:
+        """meta.json, atomically: a reader (replay, a watching test) never sees half of it."""
         path = self.folder / META_FILE
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(dumps(self._meta) + "\n", encoding="utf-8")
