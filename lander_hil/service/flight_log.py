@@ -173,7 +173,8 @@ class FlightLogWriter:
                      "t0_monotonic_s": self.t0, "started_at": time.time(),
                      "wall_minus_monotonic_s": _wall_minus_monotonic(),
                      "streams": {k: list(v) for k, v in STREAM_COLUMNS.items()}, **dict(meta)}
-        (self.folder / META_FILE).write_text(dumps(full_meta) + "\n", encoding="utf-8")
+        self._meta = full_meta
+        self._write_meta()
         self._events: io.TextIOWrapper | None = open(self.folder / EVENTS_FILE, "a", encoding="utf-8",
                                                      buffering=1 << 16)
 
@@ -190,6 +191,8 @@ class FlightLogWriter:
         fh: Any
         if sink == EVENTS_FILE:
             fh, self._events = self._events, None
+        elif sink == META_FILE:
+            fh = None
         else:
             stream = sink.removesuffix(".csv")
             fh = self._files.pop(stream, None)
@@ -282,6 +285,21 @@ class FlightLogWriter:
                 self._events.flush()
             except OSError as exc:
                 self._fail(EVENTS_FILE, exc)
+
+    def update_meta(self, **values: Any) -> None:
+        """Add facts learnt during set-up (the params' read-back) to meta.json."""
+        self._meta.update(values)
+        try:
+            self._write_meta()
+        except OSError as exc:   # the flight goes on without the addition (reported like any sink)
+            self._fail(META_FILE, exc)
+
+    def _write_meta(self) -> None:
+        """meta.json, atomically: a reader (replay, a watching test) never sees half of it."""
+        path = self.folder / META_FILE
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(dumps(self._meta) + "\n", encoding="utf-8")
+        os.replace(tmp, path)
 
     def write_summary(self, summary: Mapping[str, Any]) -> Path:
         """Write summary.json atomically (a reader never sees half of it); OSError if the disk refuses it."""
