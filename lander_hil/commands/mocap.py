@@ -91,11 +91,10 @@ async def _watch(args: argparse.Namespace, bodies: list[str]) -> int:
         finally:
             consumer.cancel()
         stats = source.stats()
-        announced = list(source.announced_bodies)
+        names = source.announced_summary()
     missing = [b for b, s in stats.items() if s.count == 0]
     stale = [b for b, s in stats.items() if s.count and s.age_s > STALE_AFTER_S]
     if missing or stale:
-        names = ", ".join(announced) if announced else "(none: is the mocap system streaming to us?)"
         if missing:
             print(f"lander-hil mocap: no pose received for {', '.join(missing)}; "
                   f"the mocap system announced: {names}", file=sys.stderr)

@@ -36,7 +36,8 @@ class SimMocapSource(MocapSource):
         self.drive = drive
         self.step_s = step_s
         cfg = rig.flight.mocap
-        self.announced_bodies = [cfg.drone_body, cfg.pad_body]
+        for body in (cfg.drone_body, cfg.pad_body):
+            self._announce(body)
         self._offset_s: float | None = None  # local monotonic - sim time
 
     def feed(self, samples: Iterable[MocapSample]) -> None:

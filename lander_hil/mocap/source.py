@@ -4,7 +4,18 @@ A backend (VRPN, plain UDP, libmotioncapture, sim) only turns its input into raw
 calls `_deliver()`; this module decides what reaches the pilot: non-finite values and zero-norm
 quaternions are rejected (`PoseRejected`), implausible jumps are flagged (counted and logged, the
 sample is still delivered: the estimator and the safety layer decide what to do with it), and
-only the requested bodies are queued.  `BodyMonitor` is sans-I/O: it is given `now`.
+only the requested bodies are queued.  `BodyMonitor` and `WarningLimiter` are sans-I/O: they are
+given `now`.
+
+A broken or hostile mocap system must not be able to grow our memory or starve the control loop:
+
+* the names it announces are kept in a bounded set (`MAX_ANNOUNCED_BODIES`, O(1) membership; the
+  cap being hit is said once);
+* warnings (jumps, rejected poses, bad datagrams) are rate-limited per body and kind: at most one
+  line per `WARNING_INTERVAL_S`, saying how many were not shown;
+* the consumer yields to the event loop after `MAX_SAMPLES_PER_TURN` queued samples, so a burst
+  of samples never runs the control tick late by more than that much work (the backends bound
+  their own work per read: one datagram, or `vrpn_client.TCP_READ_SIZE` bytes).
 """
 
 from __future__ import annotations
@@ -30,6 +41,12 @@ MIN_DROPOUT_GAP_S = 0.03
 #: A position step faster than this (m/s) and larger than JUMP_MIN_M is flagged as a jump.
 MAX_PLAUSIBLE_SPEED_MPS = 10.0
 JUMP_MIN_M = 0.10
+#: At most this many announced body names are kept (a real lab has tens).
+MAX_ANNOUNCED_BODIES = 256
+#: At most one warning line per body and kind in this interval (s); the rest are counted.
+WARNING_INTERVAL_S = 1.0
+#: The sample iterator gives the event loop a turn after this many samples in a row.
+MAX_SAMPLES_PER_TURN = 16
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,6 +126,33 @@ class BodyMonitor:
                          latency_s=self.latency_s, last_pose=self.last_pose)
 
 
+class WarningLimiter:
+    """At most one warning per key per `interval_s`; sans-I/O (`now` in monotonic s).
+
+    `due(key, now)` returns None while the key is quiet, else the number of warnings of that key
+    that were suppressed since the last one shown (0 for the first), so the line can say so.
+    Memory is bounded by the number of keys, which callers keep bounded (requested bodies, kinds).
+    """
+
+    def __init__(self, interval_s: float = WARNING_INTERVAL_S) -> None:
+        self.interval_s = interval_s
+        self._last_shown: dict[object, float] = {}
+        self._suppressed: dict[object, int] = {}
+
+    def due(self, key: object, now: float) -> int | None:
+        last = self._last_shown.get(key)
+        if last is not None and now - last < self.interval_s:
+            self._suppressed[key] = self._suppressed.get(key, 0) + 1
+            return None
+        self._last_shown[key] = now
+        return self._suppressed.pop(key, 0)
+
+
+def not_shown(suppressed: int, interval_s: float = WARNING_INTERVAL_S) -> str:
+    """The tail of a rate-limited warning line: '' or '; 41 more not shown in the last 1 s'."""
+    return f"; {suppressed} more not shown in the last {interval_s:g} s" if suppressed else ""
+
+
 class MocapError(RuntimeError):
     """A mocap source that cannot run (bad URI, unreachable system): the message says why."""
 
@@ -129,7 +173,10 @@ class MocapSource:
         if not bodies:
             raise MocapError("no bodies requested: give the rigid-body names, e.g. cf1,pad")
         self.bodies = list(dict.fromkeys(bodies))
-        self.announced_bodies: list[str] = []
+        self._announced: dict[str, None] = {}
+        #: Names announced after MAX_ANNOUNCED_BODIES were kept (not stored, only counted).
+        self.announced_overflow = 0
+        self.warnings = WarningLimiter()
         self.queue_overflows = 0
         self._monitors = {b: BodyMonitor(b, max_speed_mps=max_speed_mps) for b in self.bodies}
         self._queue: asyncio.Queue[object] = asyncio.Queue(maxsize=queue_size)
@@ -141,9 +188,37 @@ class MocapSource:
     async def _run(self) -> None:
         raise NotImplementedError
 
+    @property
+    def announced_bodies(self) -> list[str]:
+        """Names the mocap system has published, in the order first seen (at most MAX_ANNOUNCED_BODIES)."""
+        return list(self._announced)
+
     def _announce(self, name: str) -> None:
-        if name not in self.announced_bodies:
-            self.announced_bodies.append(name)
+        if name in self._announced:
+            return
+        if len(self._announced) < MAX_ANNOUNCED_BODIES:
+            self._announced[name] = None
+            return
+        self.announced_overflow += 1
+        if self.announced_overflow == 1:
+            log.warning("mocap: more than %d body names announced (now %r): keeping the first %d, counting the "
+                        "rest; is something publishing a new name per frame?", MAX_ANNOUNCED_BODIES, name[:64],
+                        MAX_ANNOUNCED_BODIES)
+
+    def announced_summary(self, limit: int = 20) -> str:
+        """The announced names for a message: 'cf1, pad', '... and 7 more', or why there are none."""
+        names = self.announced_bodies
+        if not names:
+            return "(none: is the mocap system streaming to us?)"
+        more = len(names) - limit + self.announced_overflow
+        shown = ", ".join(n if len(n) <= 64 else n[:64] + "..." for n in names[:limit])
+        return shown + (f" and {more} more" if more > 0 else "")
+
+    def _warn(self, kind: str, body: str, now: float, message: str, *args: object) -> None:
+        """A rate-limited warning: one line per (kind, body) per WARNING_INTERVAL_S at most."""
+        suppressed = self.warnings.due((kind, body), now)
+        if suppressed is not None:
+            log.warning(message + "%s", *args, not_shown(suppressed, self.warnings.interval_s))
 
     def _deliver(self, body: str, position: Sequence[float], orientation: Sequence[float], *,
                  received_at: float, source_time: float | None = None, latency_s: float | None = None,
@@ -160,12 +235,12 @@ class MocapSource:
             pose = validated_pose(received_at - known_latency_s, tuple(position), tuple(orientation))
         except PoseRejected as exc:
             monitor.reject()
-            if monitor.rejected in (1, 10, 100) or monitor.rejected % 1000 == 0:
-                log.warning("mocap %s: pose rejected (%d so far): %s", body, monitor.rejected, exc)
+            self._warn("rejected", body, received_at, "mocap %s: pose rejected (%d so far): %s", body,
+                       monitor.rejected, exc)
             return None
         if monitor.accept(received_at, pose, latency_s):
-            log.warning("mocap %s: implausible jump to %s (%d jumps so far)", body,
-                        tuple(round(p, 3) for p in pose.position), monitor.jumps)
+            self._warn("jump", body, received_at, "mocap %s: implausible jump to %s (%d jumps so far)", body,
+                       tuple(round(p, 3) for p in pose.position), monitor.jumps)
         sample = MocapSample(body, pose, received_at, source_time)
         if self._queue.full():
             self._queue.get_nowait()
@@ -218,8 +293,15 @@ class MocapSource:
         return self._iterate()
 
     async def _iterate(self) -> AsyncIterator[MocapSample]:
+        in_a_row = 0
         while True:
+            if self._queue.empty():
+                in_a_row = 0
+            elif in_a_row >= MAX_SAMPLES_PER_TURN:
+                in_a_row = 0
+                await asyncio.sleep(0)  # a burst: let the control tick and the sockets have a turn
             item = await self._queue.get()
+            in_a_row += 1
             if item is _CLOSED:
                 self._queue.put_nowait(_CLOSED)  # later iterators end too
                 if self._error is not None:

@@ -122,15 +122,15 @@ class UdpSource(MocapSource):
             log.info("udp mocap: listening to bridge %s from now on", ip)
         if ip != self.allowed_source:
             self.dropped_foreign += 1
-            if self.dropped_foreign in (1, 100) or self.dropped_foreign % 10000 == 0:
-                log.warning("udp mocap: dropped datagram from %s (only %s is listened to)", ip, self.allowed_source)
+            self._warn("foreign", "", received_at, "udp mocap: dropped datagram from %s (only %s is listened to; "
+                       "%d dropped so far)", ip, self.allowed_source, self.dropped_foreign)
             return
         try:
             stamp, bodies = decode_frame(data)
         except FrameError as exc:
             self.bad_datagrams += 1
-            if self.bad_datagrams in (1, 10, 100) or self.bad_datagrams % 1000 == 0:
-                log.warning("udp mocap: bad datagram from %s (%d so far): %s", ip, self.bad_datagrams, exc)
+            self._warn("bad datagram", "", received_at, "udp mocap: bad datagram from %s (%d so far): %s", ip,
+                       self.bad_datagrams, exc)
             return
         wall = time.time()
         for name, position, orientation in bodies:

@@ -8,7 +8,15 @@ Two ways in, as stock VRPN clients do (reference §3):
 * `vrpn+tcp://host[:port]` - direct TCP, everything over the stream, no UDP at all.
 
 Only the server's address may call back and only its IP may send us UDP; anything else is
-dropped and counted.  A lost connection is retried with exponential backoff (0.25 s .. 5 s).
+dropped and counted.  A lost connection is retried with exponential backoff (0.25 s .. 5 s), a
+failed DNS lookup included once the server has been reached (a first lookup that fails is a
+clear error: the host name is wrong).
+
+"Announced" bodies are the senders the server has published a pose for: a stock vrpn_server
+echoes back every sender description, the client's own included, so a description alone would
+make a misspelt body look present.  The TCP stream is read `TCP_READ_SIZE` bytes per event-loop
+turn at most, so a server that floods it cannot hold the loop (and the control tick) for longer
+than decoding that much takes.
 """
 
 from __future__ import annotations
@@ -21,7 +29,7 @@ from typing import Callable, Sequence
 
 from lander_hil.mocap.source import MocapError, MocapSource
 from lander_hil.protocols.vrpn import wire
-from lander_hil.protocols.vrpn.connection import (BadMessage, ConnectionBroken, Event, PeerCookie, SenderDescribed,
+from lander_hil.protocols.vrpn.connection import (BadMessage, ConnectionBroken, Event, PeerCookie,
                                                   State, TrackerPose, VrpnEndpoint)
 
 log = logging.getLogger(__name__)
@@ -32,18 +40,30 @@ LOB_REPEAT_S = 2.0
 #: Reconnect backoff (s): first delay, cap.
 BACKOFF_FIRST_S = 0.25
 BACKOFF_MAX_S = 5.0
-#: Read size per recv (bytes); the endpoint itself bounds what it buffers.
-TCP_READ_SIZE = 65536
+#: Most TCP bytes read and decoded per event-loop turn: about 60 tracker reports, about 1 ms of CPU
+#: here when flooded (tests/test_mocap_hostile.py); the endpoint itself bounds what it buffers.
+TCP_READ_SIZE = 4096
 
 
-class _StreamProtocol(asyncio.Protocol):
-    """Feeds TCP bytes to `on_data`, writes what it returns; `closed` resolves when the connection is gone."""
+class _StreamProtocol(asyncio.BufferedProtocol):
+    """Feeds TCP bytes to `on_data`, writes what it returns; `closed` resolves when the connection is gone.
+
+    Buffered: asyncio reads at most TCP_READ_SIZE bytes into our buffer per readiness (one per
+    event-loop turn), where a plain Protocol would be handed up to 256 KiB at once.
+    """
 
     def __init__(self, on_data: Callable[[bytes], bytes], greeting: Callable[[], bytes]) -> None:
         self.on_data = on_data
         self.greeting = greeting
         self.transport: asyncio.Transport | None = None
         self.closed: asyncio.Future[str] = asyncio.get_running_loop().create_future()
+        self._buffer = bytearray(TCP_READ_SIZE)
+
+    def get_buffer(self, sizehint: int) -> memoryview:
+        return memoryview(self._buffer)
+
+    def buffer_updated(self, nbytes: int) -> None:
+        self.data_received(bytes(self._buffer[:nbytes]))
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         assert isinstance(transport, asyncio.Transport)
@@ -112,6 +132,10 @@ class VrpnSource(MocapSource):
             try:
                 await self._session()
                 reason = "server closed the connection"
+            except _LookupFailed as exc:
+                if self.connections == 0:  # never reached: the name is wrong, say so and stop
+                    raise MocapError(str(exc)) from None
+                reason = f"{exc} (DNS may be down; retrying)"
             except (OSError, asyncio.TimeoutError, ConnectionError) as exc:
                 reason = str(exc) or type(exc).__name__
             finally:
@@ -128,7 +152,7 @@ class VrpnSource(MocapSource):
         try:
             infos = await loop.getaddrinfo(self.host, self.port, family=socket.AF_INET, type=socket.SOCK_STREAM)
         except socket.gaierror as exc:
-            raise MocapError(f"cannot resolve VRPN host {self.host!r}: {exc.strerror}") from None
+            raise _LookupFailed(f"cannot resolve VRPN host {self.host!r}: {exc.strerror}") from None
         return infos[0][4][0]
 
     def _handle(self, events: list[Event], received_at: float, wall: float) -> None:
@@ -136,20 +160,18 @@ class VrpnSource(MocapSource):
         are when the bytes came off the socket, before decoding (latency starts there)."""
         for ev in events:
             if isinstance(ev, TrackerPose):
+                self._announce(ev.sender)  # a name the server publishes poses for
                 if ev.sensor == 0:
                     self._deliver(ev.sender, ev.position, ev.orientation, received_at=received_at,
                                   source_time=ev.source_time, latency_s=wall - ev.source_time)
-            elif isinstance(ev, SenderDescribed):
-                if ev.name != wire.CONTROL_SENDER:
-                    self._announce(ev.name)
             elif isinstance(ev, PeerCookie):
                 self.server_version = ev.version
                 if not ev.version.startswith("07.38"):
                     log.info("VRPN server speaks version %s (we speak 07.38): fine, minor versions interoperate", ev.version)
             elif isinstance(ev, BadMessage):
                 self.bad_messages += 1
-                if self.bad_messages in (1, 10, 100) or self.bad_messages % 1000 == 0:
-                    log.warning("VRPN: dropped a bad %s message (%d so far): %s", ev.channel, self.bad_messages, ev.reason)
+                self._warn("bad message", ev.channel, received_at, "VRPN: dropped a bad %s message (%d so far): %s",
+                           ev.channel, self.bad_messages, ev.reason[:200])
             elif isinstance(ev, ConnectionBroken):
                 log.warning("VRPN: %s", ev.reason)
 
@@ -257,6 +279,10 @@ class VrpnSource(MocapSource):
             listener.close()
             if not accepted.done():
                 accepted.cancel()
+
+
+class _LookupFailed(OSError):
+    """The server's host name did not resolve (a reconnect retries it; a first attempt stops)."""
 
 
 class _Gate(_StreamProtocol):

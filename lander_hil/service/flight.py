@@ -192,6 +192,7 @@ class FlightService:
         self._tel_last: dict[str, tuple[float, float]] = {}
         self._log_errors = 0
         self._mocap_error: str | None = None
+        self._mocap_source: Any = None
         self._flying = False
         # the judge's trace, one row per tick (TRACE_FIELDS); array('d') keeps it at 8 bytes a value
         self._trace = array("d")
@@ -243,6 +244,7 @@ class FlightService:
     # --------------------------------------------------------------------------- mocap
     async def _pump_mocap(self, source: Any) -> None:
         """Every sample: Pilot, timing, extpose to the drone, then log."""
+        self._mocap_source = source   # for the names it announced, if a body never comes
         drone = self.drone_body
         try:
             async for sample in source:
@@ -293,8 +295,10 @@ class FlightService:
             await asyncio.sleep(0.02)
         missing = [b for b, n in self._seen.items() if not n]
         why = f" ({self._mocap_error})" if self._mocap_error else ""
+        summary = getattr(self._mocap_source, "announced_summary", None)
+        has = f"; the mocap system has: {summary()}" if callable(summary) else ""
         raise FlightSetupError(f"no pose of {', '.join(repr(b) for b in missing)} from {self.plan.mocap_uri} "
-                               f"within {self.plan.mocap_wait_s:g} s{why}: is the mocap running and are the "
+                               f"within {self.plan.mocap_wait_s:g} s{why}{has}: is the mocap running and are the "
                                f"rigid bodies named like mocap.drone_body / mocap.pad_body in the flight file?")
 
     # --------------------------------------------------------------------------- setup
