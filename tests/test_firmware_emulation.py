@@ -73,7 +73,9 @@ def test_velocity_and_hover_setpoints_fly_as_commanded(rig):
         fw.command_velocity_world(rig.t, 0.3, -0.2, 0.0, 0.0)
         rig.advance(0.01)
     v = rig.world.drone_state().velocity
-    assert v.x == pytest.approx(0.3, abs=0.05) and v.y == pytest.approx(-0.2, abs=0.05) and abs(v.z) < 0.05
+    # the switch from position to velocity mode resets every PID, as the firmware's does, so the
+    # vz integrator that carried the hover thrust starts again from 0: a small sag while it refills
+    assert v.x == pytest.approx(0.3, abs=0.05) and v.y == pytest.approx(-0.2, abs=0.05) and abs(v.z) < 0.1
     z_hold = rig.start_position.z - 0.2
     for _ in range(250):
         fw.command_hover(rig.t, 0.0, 0.0, 0.0, z_hold)

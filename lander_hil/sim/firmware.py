@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import math
 import random
+from enum import Enum, IntEnum
 from typing import Mapping
 
 import numpy as np
@@ -59,20 +60,19 @@ import numpy as np
 from lander_hil.core.types import Quat, Vec3, euler_from_quat
 from lander_hil.firmware import params as fwparams
 from lander_hil.sim.crazyflie_model import GRAVITY_MPS2, load_model
+from lander_hil.sim.onboard.controller_pid import MAIN_LOOP_RATE_HZ, POSITION_DIVIDER, ControllerPid
+from lander_hil.sim.onboard.pid import Lpf2p
+from lander_hil.sim.onboard.power_distribution import cap_motors, mix_legacy
+from lander_hil.sim.onboard.types import Control, Setpoint, StabMode, State
 from lander_hil.sim.world import RigidState
 
-POSITION_RATE_HZ = 100.0
-ATTITUDE_RATE_HZ = 500.0
+POSITION_RATE_HZ = 100.0  # the commander/estimator/supervisor work of this emulation (the position loop's rate)
 UINT16_MAX = 65535
-INT16_MAX = 32767
-VEL_MAX_OVERHEAD = 1.10
-RP_LIMIT_OVERHEAD = 1.10
-THRUST_SCALE = 1000.0
-PID_POS_VEL_LPF_HZ = 20.0
-DEFAULT_PID_INTEGRATION_LIMIT = 5000.0
-#: Attitude (deg) and rate (deg/s) PID integration limits, crazyflie-facts §4.2.
-ATT_ILIMIT = {"roll": 20.0, "pitch": 20.0, "yaw": 360.0}
-RATE_ILIMIT = {"roll": 33.3, "pitch": 33.3, "yaw": 166.7}
+#: crtp_commander_rpyt.c: a legacy thrust below MIN is 0, above MAX is MAX
+RPYT_MIN_THRUST = 1000
+RPYT_MAX_THRUST = 60000
+#: the IMU driver's low-pass on the gyro (sensors_bmi088: 80 Hz at the 1 kHz sample rate)
+GYRO_LPF_CUTOFF_HZ = 80.0
 
 COMMANDER_WDT_STABILIZE_S = 0.5
 COMMANDER_WDT_SHUTDOWN_S = 2.0
@@ -118,20 +118,48 @@ LIPO_OCV = ((0.0, 3.0), (0.05, 3.45), (0.15, 3.62), (0.3, 3.72), (0.5, 3.82), (0
 
 
 _RAD2DEG = 180.0 / math.pi
-_POSITION_PERIOD_S = 1.0 / POSITION_RATE_HZ
-_ATTITUDE_PERIOD_S = 1.0 / ATTITUDE_RATE_HZ
+_TICK_S = 1.0 / MAIN_LOOP_RATE_HZ
+_D, _A, _V = StabMode.DISABLE, StabMode.ABS, StabMode.VELOCITY
 _PROC_NOISE_ACC_XY_SQ = PROC_NOISE_ACC_XY * PROC_NOISE_ACC_XY
 _PROC_NOISE_ACC_Z_SQ = PROC_NOISE_ACC_Z * PROC_NOISE_ACC_Z
 _atan2, _asin = math.atan2, math.asin
+_NULL_SETPOINT = Setpoint()
 
 
 class FirmwareError(ValueError):
     """A command the emulated firmware cannot take (non-finite values, unknown log variable)."""
 
 
-# supervisor states (crtp.md §7)
-NOT_INITIALIZED, PREFL_NOT_PASSED, PREFL_PASSED, ARMING, READY_TO_FLY, FLYING, WARNING_LEVEL_OUT, \
-    LANDED, RESET, EXCEPT_FREE_FALL, LOCKED, CRASHED = range(12)
+class SupervisorState(IntEnum):
+    """supervisor.c's states (crtp.md §7), in the firmware's order."""
+
+    NOT_INITIALIZED = 0
+    PREFL_NOT_PASSED = 1
+    PREFL_PASSED = 2
+    ARMING = 3
+    READY_TO_FLY = 4
+    FLYING = 5
+    WARNING_LEVEL_OUT = 6
+    LANDED = 7
+    RESET = 8
+    EXCEPT_FREE_FALL = 9
+    LOCKED = 10
+    CRASHED = 11
+
+
+class CommanderMode(Enum):
+    """Which low-level setpoint the commander holds (the CRTP packet type that set it)."""
+
+    NONE = "none"          # nothing received yet
+    STOP = "stop"          # the null setpoint (motors off)
+    POSITION = "position"  # generic type 7
+    VELOCITY = "velocity"  # generic types 1/8 (world frame)
+    HOVER = "hover"        # generic types 5/10 (body-frame velocity, absolute height)
+    RPYT = "rpyt"          # legacy roll/pitch/yaw-rate/thrust
+
+
+(NOT_INITIALIZED, PREFL_NOT_PASSED, PREFL_PASSED, ARMING, READY_TO_FLY, FLYING, WARNING_LEVEL_OUT,
+ LANDED, RESET, EXCEPT_FREE_FALL, LOCKED, CRASHED) = tuple(SupervisorState)
 SUPERVISOR_STATE_NAMES = ("NotInitialized", "PreFlChecksNotPassed", "PreFlChecksPassed", "Arming",
                           "ReadyToFly", "Flying", "WarningLevelOut", "Landed", "Reset",
                           "ExceptFreeFall", "Locked", "Crashed")
@@ -139,68 +167,6 @@ _MOTORS_ALLOWED = frozenset((ARMING, READY_TO_FLY, FLYING, WARNING_LEVEL_OUT, LA
 _CAN_FLY = frozenset((READY_TO_FLY, FLYING, WARNING_LEVEL_OUT, LANDED))
 
 ERRNO_OK, ERRNO_EBUSY, ERRNO_EINVAL = 0, 16, 22
-
-
-class _Pid:
-    """The firmware's pid.c: P on error, I with an integration limit, D on error (optionally
-    low-passed by a 2-pole Butterworth, lpf2p), feed-forward on the desired value, output limit."""
-
-    __slots__ = ("kp", "ki", "kd", "kff", "dt", "integ", "i_limit", "out_limit", "prev_error",
-                 "_b0", "_b1", "_b2", "_a1", "_a2", "_d1", "_d2", "filtered")
-
-    def __init__(self, kp: float, ki: float, kd: float, kff: float, dt: float, i_limit: float,
-                 lpf_hz: float = 0.0) -> None:
-        self.kp, self.ki, self.kd, self.kff, self.dt = kp, ki, kd, kff, dt
-        self.i_limit = i_limit
-        self.out_limit = 0.0
-        self.integ = 0.0
-        self.prev_error = 0.0
-        self.filtered = lpf_hz > 0.0
-        self._d1 = self._d2 = 0.0
-        if self.filtered:
-            fr = (1.0 / dt) / lpf_hz
-            ohm = math.tan(math.pi / fr)
-            c = 1.0 + 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm
-            self._b0 = ohm * ohm / c
-            self._b1 = 2.0 * self._b0
-            self._b2 = self._b0
-            self._a1 = 2.0 * (ohm * ohm - 1.0) / c
-            self._a2 = (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c
-        else:
-            self._b0 = self._b1 = self._b2 = self._a1 = self._a2 = 0.0
-
-    def reset(self) -> None:
-        self.integ = 0.0
-        self.prev_error = 0.0
-        self._d1 = self._d2 = 0.0
-
-    def update(self, error: float, desired: float = 0.0) -> float:
-        dt = self.dt
-        out = self.kp * error
-        if self.kd != 0.0:
-            deriv = (error - self.prev_error) / dt
-            if self.filtered:
-                d0 = deriv - self._d1 * self._a1 - self._d2 * self._a2
-                deriv = d0 * self._b0 + self._d1 * self._b1 + self._d2 * self._b2
-                self._d2 = self._d1
-                self._d1 = d0
-            out += self.kd * deriv
-        integ = self.integ + error * dt
-        lim = self.i_limit
-        if integ > lim:
-            integ = lim
-        elif integ < -lim:
-            integ = -lim
-        self.integ = integ
-        out += self.ki * integ + self.kff * desired
-        ol = self.out_limit
-        if ol != 0.0:
-            if out > ol:
-                out = ol
-            elif out < -ol:
-                out = -ol
-        self.prev_error = error
-        return out
 
 
 def _quintic(s: float) -> float:
@@ -247,37 +213,17 @@ class FirmwareEmulator:
         self._normals: list[float] = []
         self._normal_i = 0
         self.hover_thrust_pwm = load_model().hover_pwm  # for initialise_hovering's integrators
-        dtp = 1.0 / POSITION_RATE_HZ
-        dta = 1.0 / ATTITUDE_RATE_HZ
-        self._pid_x = _Pid(0, 0, 0, 0, dtp, DEFAULT_PID_INTEGRATION_LIMIT, PID_POS_VEL_LPF_HZ)
-        self._pid_y = _Pid(0, 0, 0, 0, dtp, DEFAULT_PID_INTEGRATION_LIMIT, PID_POS_VEL_LPF_HZ)
-        self._pid_z = _Pid(0, 0, 0, 0, dtp, DEFAULT_PID_INTEGRATION_LIMIT, PID_POS_VEL_LPF_HZ)
-        self._pid_vx = _Pid(0, 0, 0, 0, dtp, DEFAULT_PID_INTEGRATION_LIMIT, PID_POS_VEL_LPF_HZ)
-        self._pid_vy = _Pid(0, 0, 0, 0, dtp, DEFAULT_PID_INTEGRATION_LIMIT, PID_POS_VEL_LPF_HZ)
-        self._pid_vz = _Pid(0, 0, 0, 0, dtp, DEFAULT_PID_INTEGRATION_LIMIT, PID_POS_VEL_LPF_HZ)
-        self._pid_roll = _Pid(0, 0, 0, 0, dta, ATT_ILIMIT["roll"])
-        self._pid_pitch = _Pid(0, 0, 0, 0, dta, ATT_ILIMIT["pitch"])
-        self._pid_yaw = _Pid(0, 0, 0, 0, dta, ATT_ILIMIT["yaw"])
-        self._pid_roll_rate = _Pid(0, 0, 0, 0, dta, RATE_ILIMIT["roll"])
-        self._pid_pitch_rate = _Pid(0, 0, 0, 0, dta, RATE_ILIMIT["pitch"])
-        self._pid_yaw_rate = _Pid(0, 0, 0, 0, dta, RATE_ILIMIT["yaw"])
-        self._gain_targets: dict[str, tuple[_Pid, str]] = {}
-        for group, fmt, axes, ff in (
-                ("posCtlPid", "{a}K{g}", {"x": self._pid_x, "y": self._pid_y, "z": self._pid_z}, "Kff"),
-                ("velCtlPid", "v{a}K{g}", {"x": self._pid_vx, "y": self._pid_vy, "z": self._pid_vz}, "KFF"),
-                ("pid_attitude", "{a}_k{g}", {"roll": self._pid_roll, "pitch": self._pid_pitch,
-                                               "yaw": self._pid_yaw}, "kff"),
-                ("pid_rate", "{a}_k{g}", {"roll": self._pid_roll_rate, "pitch": self._pid_pitch_rate,
-                                           "yaw": self._pid_yaw_rate}, "kff")):
-            for axis, pid in axes.items():
-                for g in ("p", "i", "d"):
-                    self._gain_targets[f"{group}.{fmt.format(a=axis, g=g)}"] = (pid, "k" + g)
-                prefix = fmt.split("K")[0].split("_k")[0].format(a=axis)
-                self._gain_targets[f"{group}.{prefix}{'_' if '_' in fmt else ''}{ff}"] = (pid, "kff")
-        missing = set(self._gain_targets) - set(fwparams.PARAMS)
-        assert not missing, f"gain names not in the param table: {missing}"
-        for name, (pid, attr) in self._gain_targets.items():
-            setattr(pid, attr, float(self._params[name]))
+        # the firmware's PID controller (controller_pid.c), its gains and limits read live from params
+        self.controller = ControllerPid()
+        unknown = self.controller.param_names - set(fwparams.PARAMS)
+        assert not unknown, f"controller params not in the param table: {unknown}"
+        for name in self.controller.param_names:
+            self.controller.set_param(name, self._params[name])
+        self._control = Control()
+        self._state_est = State()
+        self._gyro_lpf = (Lpf2p(MAIN_LOOP_RATE_HZ, GYRO_LPF_CUTOFF_HZ), Lpf2p(MAIN_LOOP_RATE_HZ, GYRO_LPF_CUTOFF_HZ),
+                          Lpf2p(MAIN_LOOP_RATE_HZ, GYRO_LPF_CUTOFF_HZ))
+        self._gyro_dps = (0.0, 0.0, 0.0)
 
         # sensors / estimator error model (drawn once per seed)
         g = rng.gauss
@@ -287,28 +233,24 @@ class FirmwareEmulator:
         self._att_err_pitch = g(0.0, ATT_ERROR_SIGMA_DEG)
         self._yaw_err = 0.0
         self._true_yaw_deg = 0.0
-        self._yaw_rate_sp = 0.0
         self._reset_estimate()
         self._prev_truth_vel: tuple[float, float, float] | None = None
         self._acc_body_z_g = 1.0
 
-        # timing
-        self._tick = 0
+        # timing: the firmware's 1 kHz stabilizer ticks, counted from the first update
+        self._tick = 0           # 100 Hz system ticks done (supervisor/battery dividers)
+        self._fw_tick = -1       # last 1 kHz stabilizer tick run
+        self._tick_origin_s: float | None = None
         self._now = 0.0
         self._last_pos_now = -math.inf
-        self._last_att_now = -math.inf
-        self._att_dt = 1.0 / ATTITUDE_RATE_HZ
-        self._next_pos_t: float | None = None
-        self._next_att_t: float | None = None
 
         # commander
         self._priority = PRIO_DISABLE
-        self._sp_mode = "none"  # none|stop|position|velocity|hover|rpyt
-        self._sp = (0.0, 0.0, 0.0, 0.0)
-        self._sp_thrust = 0
+        self._sp_mode = CommanderMode.NONE
+        self._sp_lowlevel = Setpoint()  # the last low-level setpoint, as the firmware's setpoint_t
         self._sp_time = -math.inf
         self._thrust_locked = True
-        self._yaw_desired_deg = 0.0
+        self._setpoint = Setpoint()     # what the controller flies this tick (after the supervisor)
         # high-level planner
         self._hl_state = "idle"  # idle|flying|landing
         self._hl_from = (0.0, 0.0, 0.0, 0.0)
@@ -329,11 +271,8 @@ class FirmwareEmulator:
         self._landed_since = 0.0
 
         # outputs
-        self._att_des = [0.0, 0.0]  # roll, pitch (deg, right-handed)
-        self._thrust = 0.0
-        self._rate_out = (0.0, 0.0, 0.0)
         self._motors = (0, 0, 0, 0)
-        self._att_deg = (0.0, 0.0, 0.0)
+        self._att_deg = (0.0, 0.0, 0.0)  # estimated roll, pitch (right-handed: + nose down), yaw
         self._target = (0.0, 0.0, 0.0, 0.0)
         self._locsrv = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 
@@ -349,9 +288,7 @@ class FirmwareEmulator:
         """Write a firmware param (validated); takes effect at once.  Returns the stored value."""
         v = fwparams.check_value(name, value)
         self._params[name] = v
-        target = self._gain_targets.get(name)
-        if target is not None:
-            setattr(target[0], target[1], float(v))
+        self.controller.set_param(name, v)
         if name == "stabilizer.stop" and v:
             self._estop = True
         return v
@@ -362,49 +299,74 @@ class FirmwareEmulator:
         return self._params[name]
 
     # ------------------------------------------------------------------ commands
-    def _accept_low_level(self, now: float, mode: str, values: tuple[float, float, float, float],
-                          thrust: int = 0) -> bool:
+    def _accept_low_level(self, now: float, mode: CommanderMode, setpoint: Setpoint,
+                          values: tuple[float, ...]) -> bool:
         if not _finite(now, *values):
-            raise FirmwareError(f"setpoint {mode} with a non-finite value: {values}")
+            raise FirmwareError(f"setpoint {mode.value} with a non-finite value: {values}")
         if self._priority > PRIO_CRTP:
             return False
         self._priority = PRIO_CRTP
         self._hl_state = "idle"  # a low-level setpoint stops the planner
         self._sp_mode = mode
-        self._sp = values
-        self._sp_thrust = thrust
+        self._sp_lowlevel = setpoint
         self._sp_time = now
         return True
 
     def command_position(self, now: float, x: float, y: float, z: float, yaw_deg: float) -> None:
         """Generic commander type 7: absolute position (m) and yaw (deg)."""
-        self._accept_low_level(now, "position", (float(x), float(y), float(z), float(yaw_deg)))
+        sp = Setpoint()
+        sp.mode_x = sp.mode_y = sp.mode_z = sp.mode_yaw = _A
+        sp.position = (float(x), float(y), float(z))
+        sp.attitude_deg = (0.0, 0.0, float(yaw_deg))
+        self._accept_low_level(now, CommanderMode.POSITION, sp, (x, y, z, yaw_deg))
 
     def command_velocity_world(self, now: float, vx: float, vy: float, vz: float, yawrate_dps: float) -> None:
-        """Type 8: world velocity (m/s) and yaw rate (deg/s; the firmware negates it)."""
-        self._accept_low_level(now, "velocity", (float(vx), float(vy), float(vz), -float(yawrate_dps)))
+        """World velocity (m/s) and yaw rate (deg/s) AS THE LEGACY TYPE 1 CARRIES IT: this negates it
+        (crtp_commander_generic.c's legacy decoder does); type 8 carries it unnegated and the CRTP
+        layer flips it before calling this."""
+        sp = Setpoint()
+        sp.mode_x = sp.mode_y = sp.mode_z = sp.mode_yaw = _V
+        sp.velocity = (float(vx), float(vy), float(vz))
+        sp.attitude_rate_dps = (0.0, 0.0, -float(yawrate_dps))
+        self._accept_low_level(now, CommanderMode.VELOCITY, sp, (vx, vy, vz, yawrate_dps))
 
     def command_hover(self, now: float, vx: float, vy: float, yawrate_dps: float, z_distance: float) -> None:
-        """Type 10: body-frame velocity (m/s), yaw rate (deg/s, negated), absolute height (m)."""
-        self._accept_low_level(now, "hover", (float(vx), float(vy), float(z_distance), -float(yawrate_dps)))
+        """Body-frame velocity (m/s), yaw rate (deg/s) as the LEGACY type 5 carries it (negated here;
+        type 10 carries it unnegated and the CRTP layer flips it first), absolute height (m)."""
+        sp = Setpoint()
+        sp.mode_x = sp.mode_y = sp.mode_yaw = _V
+        sp.mode_z = _A
+        sp.velocity = (float(vx), float(vy), 0.0)
+        sp.velocity_body = True
+        sp.position = (0.0, 0.0, float(z_distance))
+        sp.attitude_rate_dps = (0.0, 0.0, -float(yawrate_dps))
+        self._accept_low_level(now, CommanderMode.HOVER, sp, (vx, vy, z_distance, yawrate_dps))
 
     def command_rpyt(self, now: float, roll_deg: float, pitch_deg: float, yawrate_dps: float, thrust: int) -> None:
         """Legacy RPYT as decoded from the packet: roll (deg), pitch (deg, legacy sign: + nose up,
-        cflib has already negated the user's pitch), yaw rate (deg/s, negated), raw thrust 0..65535.
-        Thrust stays locked (0) until one packet with thrust 0 arrives."""
+        cflib has already negated the user's pitch), yaw rate (deg/s, negated as the firmware does),
+        raw thrust 0..65535 (below 1000 → 0, above 60000 → 60000).  Thrust stays locked (0) until
+        one packet with thrust 0 arrives."""
         thrust = int(thrust)
         if not 0 <= thrust <= UINT16_MAX:
             raise FirmwareError(f"legacy setpoint thrust must be 0..65535, got {thrust}")
+        if self._priority == PRIO_DISABLE:
+            self._thrust_locked = True
         if thrust == 0:
             self._thrust_locked = False
-        if self._thrust_locked:
+        if self._thrust_locked or thrust < RPYT_MIN_THRUST:
             thrust = 0
-        self._accept_low_level(now, "rpyt", (float(roll_deg), -float(pitch_deg), 0.0, -float(yawrate_dps)),
-                               thrust)
+        sp = Setpoint()
+        sp.mode_roll = sp.mode_pitch = _A
+        sp.mode_yaw = _V
+        sp.attitude_deg = (float(roll_deg), float(pitch_deg), 0.0)
+        sp.attitude_rate_dps = (0.0, 0.0, -float(yawrate_dps))
+        sp.thrust = float(min(thrust, RPYT_MAX_THRUST))
+        self._accept_low_level(now, CommanderMode.RPYT, sp, (roll_deg, pitch_deg, yawrate_dps))
 
     def command_stop(self, now: float) -> None:
         """Generic commander type 0: the null setpoint, motors off (not a lock)."""
-        self._accept_low_level(now, "stop", (0.0, 0.0, 0.0, 0.0))
+        self._accept_low_level(now, CommanderMode.STOP, Setpoint(), ())
 
     def notify_setpoint_stop(self, now: float, remain_valid_ms: int = 0) -> None:
         """Meta commander: drop to the lowest priority so the high-level planner takes over
@@ -615,32 +577,64 @@ class FirmwareEmulator:
 
     def update_raw(self, now: float, pos: tuple[float, float, float], orn: tuple[float, float, float, float],
                    vel: tuple[float, float, float], avel: tuple[float, float, float]) -> tuple[int, int, int, int]:
-        """`update` with plain tuples (the rig's hot path: no RigidState built per step)."""
+        """`update` with plain tuples (the rig's hot path: no RigidState built per step).
+
+        Runs every 1 kHz stabilizer tick up to `now` (ticks counted from the first call) with this
+        call's sensors: the 100 Hz system work (estimator prediction, supervisor, battery, commander)
+        on every 10th tick, the controller and power distribution on every tick."""
         self._now = now
-        next_pos_t = self._next_pos_t
-        if next_pos_t is None:
-            next_pos_t = self._next_pos_t = now
-            self._next_att_t = now
-        if now >= next_pos_t - 1e-9:
-            next_pos_t += _POSITION_PERIOD_S
-            self._next_pos_t = now + _POSITION_PERIOD_S if next_pos_t < now else next_pos_t
-            self._position_tick(now, pos, orn, vel)
-        next_att_t = self._next_att_t
-        if now >= next_att_t - 1e-9:
-            next_att_t += _ATTITUDE_PERIOD_S
-            if next_att_t < now:  # physics slower than 500 Hz: one attitude step per physics step
-                self._next_att_t = now + _ATTITUDE_PERIOD_S
-                self._att_dt = max(_ATTITUDE_PERIOD_S, now - self._last_att_now)
+        origin = self._tick_origin_s
+        if origin is None:
+            origin = self._tick_origin_s = now
+        last_tick = int((now - origin) * MAIN_LOOP_RATE_HZ + 1e-6)
+        tick = self._fw_tick
+        if tick >= last_tick:
+            return self._motors
+        self._sense_attitude(orn, avel)
+        controller, control, setpoint, state = self.controller, self._control, self._setpoint, self._state_est
+        lpf_x, lpf_y, lpf_z = self._gyro_lpf
+        gx, gy, gz = self._gyro_dps
+        roll, pitch_rh, yaw = self._att_deg
+        attitude = (roll, -pitch_rh, yaw)  # state_t carries the legacy pitch sign
+        while tick < last_tick:
+            tick += 1
+            if tick % POSITION_DIVIDER == 0:
+                self._system_tick(now, pos, orn, vel)
+                setpoint = self._setpoint
+                state.position = tuple(self._est_p)  # type: ignore[assignment]
+                state.velocity = tuple(self._est_v)  # type: ignore[assignment]
+            state.attitude_deg = attitude
+            gyro = (lpf_x.apply(gx), lpf_y.apply(gy), lpf_z.apply(gz))
+            controller.update(control, setpoint, gyro, state, tick)
+            if self._state in _MOTORS_ALLOWED and not self._estop:
+                self._motors = cap_motors(mix_legacy(control))  # type: ignore[assignment]
             else:
-                self._next_att_t = next_att_t
-                self._att_dt = _ATTITUDE_PERIOD_S
-            self._last_att_now = now
-            self._attitude_tick(orn, avel)
+                self._motors = (0, 0, 0, 0)
+        self._fw_tick = tick
         return self._motors
 
-    def _position_tick(self, now: float, pos: tuple[float, float, float], orn: tuple[float, float, float, float],
-                       vel: tuple[float, float, float]) -> None:
-        dt = 1.0 / POSITION_RATE_HZ  # the PIDs' fixed dt, as the firmware's
+    def _sense_attitude(self, orn: tuple[float, float, float, float], avel: tuple[float, float, float]) -> None:
+        """Estimated attitude (deg: truth + the estimator's errors) and the gyro (deg/s, body) from the truth."""
+        qx, qy, qz, qw = orn
+        r00 = 1.0 - 2.0 * (qy * qy + qz * qz); r01 = 2.0 * (qx * qy - qz * qw); r02 = 2.0 * (qx * qz + qy * qw)
+        r10 = 2.0 * (qx * qy + qz * qw); r11 = 1.0 - 2.0 * (qx * qx + qz * qz); r12 = 2.0 * (qy * qz - qx * qw)
+        r20 = 2.0 * (qx * qz - qy * qw); r21 = 2.0 * (qy * qz + qx * qw); r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        k = _RAD2DEG
+        sinp = -r20
+        pitch = (1.5707963267948966 if sinp > 0 else -1.5707963267948966) if abs(sinp) >= 1.0 else _asin(sinp)
+        yaw_true = _atan2(r10, r00) * k
+        self._true_yaw_deg = yaw_true
+        self._att_deg = (_atan2(r21, r22) * k + self._att_err_roll, pitch * k + self._att_err_pitch,
+                         (yaw_true + self._yaw_err + 180.0) % 360.0 - 180.0)
+        wx, wy, wz = avel
+        self._gyro_dps = ((r00 * wx + r10 * wy + r20 * wz) * k, (r01 * wx + r11 * wy + r21 * wz) * k,
+                          (r02 * wx + r12 * wy + r22 * wz) * k + self._gyro_bias_z_dps)
+
+    def _system_tick(self, now: float, pos: tuple[float, float, float], orn: tuple[float, float, float, float],
+                     vel: tuple[float, float, float]) -> None:
+        """The 100 Hz work: IMU and estimator, supervisor (25 Hz), battery (10 Hz), and which
+        setpoint the controller flies (commander, planner, supervisor override)."""
+        dt = 1.0 / POSITION_RATE_HZ
         prm = self._params
         # --- IMU over the time since the last tick (mean acceleration from the truth) and estimator
         pv = self._prev_truth_vel
@@ -679,199 +673,42 @@ class FirmwareEmulator:
             self._supervise(now, abs(ax) < ff and abs(ay) < ff and abs(spec_z) < ff)
         if self._tick % BATTERY_DIVIDER == 0:
             self._battery(dt * BATTERY_DIVIDER)
+        self._setpoint = self._select_setpoint(now)
 
-        # --- commander: which setpoint
-        est_p, est_v = self._est_p, self._est_v
+    def _select_setpoint(self, now: float) -> Setpoint:
+        """commanderGetSetpoint + the high-level commander + supervisorOverrideSetpoint: the setpoint
+        the controller flies.  The null setpoint (all modes off, thrust 0) stops the motors."""
+        est_p = self._est_p
         yaw_est = self._att_deg[2]
-        mode = "none"
-        sp = self._sp
+        sp: Setpoint | None = None
         if self._state in _MOTORS_ALLOWED and not self._estop:
             if self._priority == PRIO_HIGHLEVEL:
                 hl = self._hl_setpoint(now)
                 self._sp_time = now  # the HL commander refreshes the timestamp while it owns
                 if hl is not None:
-                    mode = "position"
-                    sp = (hl[0], hl[1], hl[2], math.degrees(hl[3]))
-            elif self._priority == PRIO_CRTP:
-                age = now - self._sp_time
-                if age <= COMMANDER_WDT_SHUTDOWN_S:
-                    mode = self._sp_mode
-                    if age > COMMANDER_WDT_STABILIZE_S and self._state in (FLYING, WARNING_LEVEL_OUT):
-                        mode = "levelout"
-        if mode in ("none", "stop"):
-            self._thrust = 0.0
+                    sp = Setpoint()
+                    sp.mode_x = sp.mode_y = sp.mode_z = sp.mode_yaw = _A
+                    sp.position = (hl[0], hl[1], hl[2])
+                    sp.attitude_deg = (0.0, 0.0, math.degrees(hl[3]))
+            elif self._priority == PRIO_CRTP and now - self._sp_time <= COMMANDER_WDT_SHUTDOWN_S:
+                sp = self._sp_lowlevel
+                if self._state == WARNING_LEVEL_OUT:
+                    sp = sp.copy()  # level out: x/y off, roll/pitch 0, yaw rate 0, z kept
+                    sp.mode_x = sp.mode_y = _D
+                    sp.mode_roll = sp.mode_pitch = _A
+                    sp.mode_yaw = _V
+                    sp.attitude_deg = (0.0, 0.0, sp.attitude_deg[2])
+                    sp.attitude_rate_dps = (0.0, 0.0, 0.0)
+        if sp is None or (sp.mode_z == _D and sp.thrust == 0.0):
             self._target = (est_p[0], est_p[1], est_p[2], yaw_est)
-            return
-        cy = math.cos(math.radians(yaw_est))
-        sy = math.sin(math.radians(yaw_est))
-        vx_body = vy_body = 0.0
-        vz_sp = 0.0
-        xy_attitude = None
-        thrust_direct = None
-        if mode == "position":
-            x, y, z, yaw_sp = sp
-            self._yaw_desired_deg = yaw_sp
-            vmax_over = VEL_MAX_OVERHEAD
-            self._pid_x.out_limit = prm["posCtlPid.xVelMax"] * vmax_over
-            self._pid_y.out_limit = prm["posCtlPid.yVelMax"] * vmax_over
-            self._pid_z.out_limit = max(prm["posCtlPid.zVelMax"], 0.5) * vmax_over
-            sx_b = x * cy + y * sy
-            sy_b = -x * sy + y * cy
-            ex_b = sx_b - (est_p[0] * cy + est_p[1] * sy)
-            ey_b = sy_b - (-est_p[0] * sy + est_p[1] * cy)
-            vx_body = self._pid_x.update(ex_b, sx_b)
-            vy_body = self._pid_y.update(ey_b, sy_b)
-            vz_sp = self._pid_z.update(z - est_p[2], z)
-            self._target = (x, y, z, yaw_sp)
-        elif mode == "velocity":
-            vx, vy, vz, yawrate = sp
-            vx_body = vx * cy + vy * sy
-            vy_body = -vx * sy + vy * cy
-            vz_sp = vz
-            self._yaw_rate_sp = yawrate
+            return sp if sp is not None else _NULL_SETPOINT
+        if sp.mode_x == _A:
+            self._target = (*sp.position, sp.attitude_deg[2])
+        elif sp.mode_z == _A:
+            self._target = (est_p[0], est_p[1], sp.position[2], yaw_est)
+        else:
             self._target = (est_p[0], est_p[1], est_p[2], yaw_est)
-        elif mode == "hover":
-            vx_body, vy_body, z, yawrate = sp
-            self._pid_z.out_limit = max(prm["posCtlPid.zVelMax"], 0.5) * VEL_MAX_OVERHEAD
-            vz_sp = self._pid_z.update(z - est_p[2], z)
-            self._yaw_rate_sp = yawrate
-            self._target = (est_p[0], est_p[1], z, yaw_est)
-        elif mode == "rpyt":
-            roll_sp, pitch_sp_rh, _, yawrate = sp
-            xy_attitude = (roll_sp, pitch_sp_rh)
-            thrust_direct = float(self._sp_thrust)
-            self._yaw_rate_sp = yawrate
-        elif mode == "levelout":
-            xy_attitude = (0.0, 0.0)
-            self._yaw_rate_sp = 0.0
-            if self._sp_mode == "rpyt":
-                thrust_direct = float(self._sp_thrust)
-            else:
-                z = self._target[2]
-                self._pid_z.out_limit = max(prm["posCtlPid.zVelMax"], 0.5) * VEL_MAX_OVERHEAD
-                vz_sp = self._pid_z.update(z - est_p[2], z)
-        if xy_attitude is None:
-            # velocity PIDs in the yaw-aligned body frame -> desired roll/pitch
-            rlim, plim = prm["posCtlPid.rLimit"], prm["posCtlPid.pLimit"]
-            self._pid_vx.out_limit = plim * RP_LIMIT_OVERHEAD
-            self._pid_vy.out_limit = rlim * RP_LIMIT_OVERHEAD
-            bvx = est_v[0] * cy + est_v[1] * sy
-            bvy = -est_v[0] * sy + est_v[1] * cy
-            pitch_rh = self._pid_vx.update(vx_body - bvx, vx_body)
-            roll = -self._pid_vy.update(vy_body - bvy, vy_body)
-            self._att_des[0] = max(-rlim, min(rlim, roll))
-            self._att_des[1] = max(-plim, min(plim, pitch_rh))
-        else:
-            self._att_des[0], self._att_des[1] = xy_attitude
-        if thrust_direct is None:
-            self._pid_vz.out_limit = UINT16_MAX / 2.0 / THRUST_SCALE
-            thrust = self._pid_vz.update(vz_sp - est_v[2], vz_sp) * THRUST_SCALE + prm["posCtlPid.thrustBase"]
-            if thrust < prm["posCtlPid.thrustMin"]:
-                thrust = prm["posCtlPid.thrustMin"]
-            self._thrust = min(max(thrust, 0.0), float(UINT16_MAX))
-        else:
-            self._thrust = thrust_direct
-        if mode != "position":
-            self._yaw_desired_deg = _wrap_deg(self._yaw_desired_deg + self._yaw_rate_sp * dt)
-
-    def _attitude_tick(self, orn: tuple[float, float, float, float], avel: tuple[float, float, float]) -> None:
-        # hot path (500 Hz): plain floats, no helper calls beyond the six PIDs
-        qx, qy, qz, qw = orn
-        r00 = 1.0 - 2.0 * (qy * qy + qz * qz); r01 = 2.0 * (qx * qy - qz * qw); r02 = 2.0 * (qx * qz + qy * qw)
-        r10 = 2.0 * (qx * qy + qz * qw); r11 = 1.0 - 2.0 * (qx * qx + qz * qz); r12 = 2.0 * (qy * qz - qx * qw)
-        r20 = 2.0 * (qx * qz - qy * qw); r21 = 2.0 * (qy * qz + qx * qw); r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        # estimated attitude (deg): truth (ZYX Euler, as core.types.euler_from_quat) + estimator errors
-        k = _RAD2DEG
-        sinp = -r20
-        pitch = (1.5707963267948966 if sinp > 0 else -1.5707963267948966) if abs(sinp) >= 1.0 else _asin(sinp)
-        roll_e = _atan2(r21, r22) * k + self._att_err_roll
-        pitch_e = pitch * k + self._att_err_pitch
-        yaw_true = _atan2(r10, r00) * k
-        self._true_yaw_deg = yaw_true
-        yaw_e = (yaw_true + self._yaw_err + 180.0) % 360.0 - 180.0
-        self._att_deg = (roll_e, pitch_e, yaw_e)
-        thrust = self._thrust
-        if thrust <= 0.0:
-            self._motors = (0, 0, 0, 0)
-            self._reset_pids(yaw_e)
-            return
-        # gyro: body rates (deg/s) from the world angular velocity, plus the z bias
-        wx, wy, wz = avel
-        gx = (r00 * wx + r10 * wy + r20 * wz) * k
-        gy = (r01 * wx + r11 * wy + r21 * wz) * k
-        gz = (r02 * wx + r12 * wy + r22 * wz) * k + self._gyro_bias_z_dps
-        # the six attitude/rate PIDs, unrolled (pid.c without filter or output limit: these have none)
-        dt = self._att_dt
-        rdt = 1.0 / dt
-        roll_des, pitch_des = self._att_des
-        yaw_des = self._yaw_desired_deg
-        pid = self._pid_roll
-        e = roll_des - roll_e
-        i = pid.integ + e * dt
-        lim = pid.i_limit
-        pid.integ = i = lim if i > lim else (-lim if i < -lim else i)
-        roll_rate_des = pid.kp * e + pid.kd * (e - pid.prev_error) * rdt + pid.ki * i + pid.kff * roll_des
-        pid.prev_error = e
-        pid = self._pid_pitch
-        e = pitch_des - pitch_e
-        i = pid.integ + e * dt
-        lim = pid.i_limit
-        pid.integ = i = lim if i > lim else (-lim if i < -lim else i)
-        pitch_rate_des = pid.kp * e + pid.kd * (e - pid.prev_error) * rdt + pid.ki * i + pid.kff * pitch_des
-        pid.prev_error = e
-        pid = self._pid_yaw
-        e = (yaw_des - yaw_e + 180.0) % 360.0 - 180.0
-        i = pid.integ + e * dt
-        lim = pid.i_limit
-        pid.integ = i = lim if i > lim else (-lim if i < -lim else i)
-        yaw_rate_des = pid.kp * e + pid.kd * (e - pid.prev_error) * rdt + pid.ki * i + pid.kff * yaw_des
-        pid.prev_error = e
-        pid = self._pid_roll_rate
-        e = roll_rate_des - gx
-        i = pid.integ + e * dt
-        lim = pid.i_limit
-        pid.integ = i = lim if i > lim else (-lim if i < -lim else i)
-        r_out = pid.kp * e + pid.kd * (e - pid.prev_error) * rdt + pid.ki * i + pid.kff * roll_rate_des
-        pid.prev_error = e
-        pid = self._pid_pitch_rate
-        e = pitch_rate_des - gy
-        i = pid.integ + e * dt
-        lim = pid.i_limit
-        pid.integ = i = lim if i > lim else (-lim if i < -lim else i)
-        p_out = pid.kp * e + pid.kd * (e - pid.prev_error) * rdt + pid.ki * i + pid.kff * pitch_rate_des
-        pid.prev_error = e
-        pid = self._pid_yaw_rate
-        e = yaw_rate_des - gz
-        i = pid.integ + e * dt
-        lim = pid.i_limit
-        pid.integ = i = lim if i > lim else (-lim if i < -lim else i)
-        y_out = pid.kp * e + pid.kd * (e - pid.prev_error) * rdt + pid.ki * i + pid.kff * yaw_rate_des
-        pid.prev_error = e
-        lim = 32767.0
-        r_out = lim if r_out > lim else (-lim if r_out < -lim else r_out)
-        p_out = lim if p_out > lim else (-lim if p_out < -lim else p_out)
-        y_out = lim if y_out > lim else (-lim if y_out < -lim else y_out)
-        r = r_out * 0.5
-        p = -p_out * 0.5  # legacy (nose-up) pitch output
-        y = -y_out
-        m1 = thrust - r + p + y
-        m2 = thrust - r - p - y
-        m3 = thrust + r - p + y
-        m4 = thrust + r + p - y
-        top = 65535.0
-        self._motors = (int(top if m1 > top else (0.0 if m1 < 0.0 else m1)),
-                        int(top if m2 > top else (0.0 if m2 < 0.0 else m2)),
-                        int(top if m3 > top else (0.0 if m3 < 0.0 else m3)),
-                        int(top if m4 > top else (0.0 if m4 < 0.0 else m4)))
-
-    def _reset_pids(self, yaw_deg: float) -> None:
-        for pid in (self._pid_x, self._pid_y, self._pid_z, self._pid_vx, self._pid_vy, self._pid_vz,
-                    self._pid_roll, self._pid_pitch, self._pid_yaw, self._pid_roll_rate,
-                    self._pid_pitch_rate, self._pid_yaw_rate):
-            if pid.integ or pid.prev_error:
-                pid.reset()
-        if self._sp_mode != "position":
-            self._yaw_desired_deg = yaw_deg
+        return sp
 
     # ------------------------------------------------------------------ supervisor, battery
     def _supervise(self, now: float, free_fall: bool) -> None:
@@ -1017,7 +854,7 @@ class FirmwareEmulator:
                 return -pitch_rh  # legacy inverted sign
             if var == "yaw":
                 return yaw
-            return self._thrust  # stabilizer.thrust
+            return self._control.thrust  # stabilizer.thrust
         if group == "pm":
             return {"vbat": self._vbat, "vbatMV": float(int(self._vbat * 1000.0)), "state": float(self._pm_state),
                     "batteryLevel": float(int(round(self._soc * 100.0)))}[var]
@@ -1052,19 +889,17 @@ class FirmwareEmulator:
         self._state = FLYING
         self._armed = True
         self._thrust_locked = False
-        self._accept_low_level(now, "position", (x, y, z, yaw_deg))
+        self.command_position(now, x, y, z, yaw_deg)
+        self._setpoint = self._sp_lowlevel
         self._target = (x, y, z, yaw_deg)
-        self._yaw_desired_deg = yaw_deg
-        for pid in (self._pid_x, self._pid_y, self._pid_z, self._pid_vx, self._pid_vy, self._pid_vz,
-                    self._pid_roll, self._pid_pitch, self._pid_yaw, self._pid_roll_rate, self._pid_pitch_rate,
-                    self._pid_yaw_rate):
-            pid.reset()
-        ki = self._pid_vz.ki
-        if ki > 0.0:
-            self._pid_vz.integ = (self.hover_thrust_pwm - self._params["posCtlPid.thrustBase"]) / THRUST_SCALE / ki
-        self._thrust = self.hover_thrust_pwm
+        roll, pitch_rh, _ = self._att_deg
+        state = self._state_est
+        state.position, state.velocity = (x, y, z), tuple(self._est_v)  # type: ignore[assignment]
+        state.attitude_deg = (roll, -pitch_rh, yaw_deg)
+        self.controller.initialise(state, self._setpoint, self.hover_thrust_pwm)
+        self._control.thrust = self.hover_thrust_pwm
         self._last_motor_active = now
         h = int(self.hover_thrust_pwm)
         self._motors = (h, h, h, h)
-        self._next_pos_t = now
-        self._next_att_t = now
+        self._tick_origin_s = now
+        self._fw_tick = -1

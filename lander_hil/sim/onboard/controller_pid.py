@@ -244,6 +244,17 @@ class ControllerPid:
         self.attitude_desired_deg[0] = roll
         self.attitude_desired_deg[1] = pitch
 
+    def initialise(self, state: State, setpoint: Setpoint, hover_thrust: float) -> None:
+        """Start already flying `setpoint` at `state` (the simulator's airborne start): no reset on
+        the first tick, the vz integrator carrying `hover_thrust` (0..65535) as in steady hover."""
+        self.reinitialize(state)
+        self._previous_modes = setpoint.modes()
+        self.attitude_desired_deg[2] = state.attitude_deg[2]
+        vz = self.position.pid_vz
+        if vz.ki > 0.0:
+            vz.integ = (hover_thrust - self.position.thrust_base) / THRUST_SCALE / vz.ki
+        self.actuator_thrust = hover_thrust
+
     def update(self, control: Control, setpoint: Setpoint, gyro_dps: tuple[float, float, float],
                state: State, tick: int) -> None:
         """One 1 kHz tick; writes `control` (kept between ticks, as the firmware's)."""
