@@ -38,10 +38,11 @@ def _meta(vectors) -> dict:
     return json.loads(str(vectors["meta"]))
 
 
-def replay(vectors, name: str) -> dict[str, np.ndarray]:
-    """Feed the recorded inputs of one scenario to a fresh emulated controller; its outputs per tick."""
+def replay(vectors, name: str, ctrl=None) -> dict[str, np.ndarray]:
+    """Feed the recorded inputs of one scenario to a fresh controller (the emulated one unless
+    given); its outputs per tick."""
     g = {k.split("/", 1)[1]: v for k, v in vectors.items() if k.startswith(name + "/")}
-    ctrl = ControllerPid(fwparams.defaults())
+    ctrl = ControllerPid(fwparams.defaults()) if ctrl is None else ctrl
     control = Control()
     n = len(g["tick"])
     out = {"attitude_desired": np.zeros((n, 3)), "rate_desired": np.zeros((n, 3)),
@@ -54,6 +55,7 @@ def replay(vectors, name: str) -> dict[str, np.ndarray]:
                                                      "st_attitude", "gyro")}
     thrust, body, ticks = g["sp_thrust"].astype(float).tolist(), g["sp_velocity_body"].tolist(), g["tick"].tolist()
     for i in range(n):
+        sp = Setpoint()  # a setpoint is not changed once handed over (its modes are read once)
         (sp.mode_x, sp.mode_y, sp.mode_z, sp.mode_roll, sp.mode_pitch, sp.mode_yaw,
          sp.mode_quat) = (StabMode(m) for m in modes[i])
         sp.position, sp.velocity = tuple(cols["sp_position"][i]), tuple(cols["sp_velocity"][i])
@@ -67,7 +69,7 @@ def replay(vectors, name: str) -> dict[str, np.ndarray]:
         out["actuator_thrust"][i] = ctrl.actuator_thrust
         out["control_thrust"][i] = control.thrust
         out["control_rpy"][i] = (control.roll, control.pitch, control.yaw)
-        out["motors"][i] = cap_motors(mix_legacy(control))
+        out["motors"][i] = getattr(ctrl, "motors", None) or cap_motors(mix_legacy(control))
     return {**out, "_golden": g}
 
 
@@ -140,3 +142,16 @@ def test_battery_compensation_gives_the_commanded_force():
     fresh = BatteryCompensation()  # 4.2 V
     assert comp.pwm(38000) > fresh.pwm(38000)
     assert comp.pwm(1000) == 0.0  # below the fit's minimum force: motor off
+
+
+@pytest.mark.parametrize("name", ["position_steps", "mode_changes", "saturated"])
+def test_cffirmware_backend_reproduces_the_vectors(vectors, name):
+    """Where the bindings are built: `--firmware cffirmware`'s adapter (setpoint/state marshalling,
+    the reset that takes the C controller over) gives the C code's recorded outputs exactly."""
+    pytest.importorskip("cffirmware", reason="the firmware's bindings are not built (tools/build_cffirmware.sh)")
+    from lander_hil.sim.onboard.cffirmware_controller import CffirmwareControllerPid
+
+    r = replay(vectors, name, CffirmwareControllerPid(fwparams.defaults()))
+    g = r["_golden"]
+    assert np.array_equal(r["motors"], g["motors"])
+    assert np.array_equal(r["actuator_thrust"].astype(np.float32), g["actuator_thrust"])

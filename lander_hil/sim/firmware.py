@@ -61,7 +61,7 @@ from lander_hil.core.types import Quat, Vec3, euler_from_quat
 from lander_hil.firmware import params as fwparams
 from lander_hil.sim.crazyflie_model import GRAVITY_MPS2, load_model
 from lander_hil.sim.onboard.controller_pid import MAIN_LOOP_RATE_HZ, POSITION_DIVIDER, ControllerPid
-from lander_hil.sim.onboard.pid import Lpf2p
+from lander_hil.sim.onboard.pid import Lpf2p3
 from lander_hil.sim.onboard.power_distribution import cap_motors, mix_legacy
 from lander_hil.sim.onboard.types import Control, Setpoint, StabMode, State
 from lander_hil.sim.world import RigidState
@@ -124,6 +124,8 @@ _PROC_NOISE_ACC_XY_SQ = PROC_NOISE_ACC_XY * PROC_NOISE_ACC_XY
 _PROC_NOISE_ACC_Z_SQ = PROC_NOISE_ACC_Z * PROC_NOISE_ACC_Z
 _atan2, _asin = math.atan2, math.asin
 _NULL_SETPOINT = Setpoint()
+#: which PID controller flies: this package's emulation, or the firmware's own C code (cffirmware)
+FIRMWARE_CONTROLLERS = ("emulator", "cffirmware")
 
 
 class FirmwareError(ValueError):
@@ -202,7 +204,10 @@ class FirmwareEmulator:
     }
 
     def __init__(self, params: Mapping[str, float] | None = None, seed: int = 0, *,
-                 battery_capacity_ah: float = BATTERY_CAPACITY_AH) -> None:
+                 battery_capacity_ah: float = BATTERY_CAPACITY_AH, controller: str = "emulator") -> None:
+        if controller not in FIRMWARE_CONTROLLERS:
+            raise FirmwareError(f"unknown firmware controller {controller!r}; choose one of: "
+                                f"{', '.join(FIRMWARE_CONTROLLERS)}")
         self._params: dict[str, float | int] = fwparams.defaults()
         if params:
             self._params.update(fwparams.check_set(params))
@@ -214,15 +219,21 @@ class FirmwareEmulator:
         self._normal_i = 0
         self.hover_thrust_pwm = load_model().hover_pwm  # for initialise_hovering's integrators
         # the firmware's PID controller (controller_pid.c), its gains and limits read live from params
-        self.controller = ControllerPid()
+        if controller == "cffirmware":
+            from lander_hil.sim.onboard.cffirmware_controller import CffirmwareControllerPid
+
+            self.controller: ControllerPid = CffirmwareControllerPid()  # type: ignore[assignment]
+        else:
+            self.controller = ControllerPid()
+        self.controller_name = controller
+        self._c_motors = controller == "cffirmware"  # the C code's own power distribution too
         unknown = self.controller.param_names - set(fwparams.PARAMS)
         assert not unknown, f"controller params not in the param table: {unknown}"
         for name in self.controller.param_names:
             self.controller.set_param(name, self._params[name])
         self._control = Control()
         self._state_est = State()
-        self._gyro_lpf = (Lpf2p(MAIN_LOOP_RATE_HZ, GYRO_LPF_CUTOFF_HZ), Lpf2p(MAIN_LOOP_RATE_HZ, GYRO_LPF_CUTOFF_HZ),
-                          Lpf2p(MAIN_LOOP_RATE_HZ, GYRO_LPF_CUTOFF_HZ))
+        self._gyro_lpf = Lpf2p3(MAIN_LOOP_RATE_HZ, GYRO_LPF_CUTOFF_HZ)
         self._gyro_dps = (0.0, 0.0, 0.0)
 
         # sensors / estimator error model (drawn once per seed)
@@ -592,10 +603,10 @@ class FirmwareEmulator:
             return self._motors
         self._sense_attitude(orn, avel)
         controller, control, setpoint, state = self.controller, self._control, self._setpoint, self._state_est
-        lpf_x, lpf_y, lpf_z = self._gyro_lpf
-        gx, gy, gz = self._gyro_dps
+        gyro_lpf = self._gyro_lpf
+        gyro_raw = self._gyro_dps
         roll, pitch_rh, yaw = self._att_deg
-        attitude = (roll, -pitch_rh, yaw)  # state_t carries the legacy pitch sign
+        state.attitude_deg = (roll, -pitch_rh, yaw)  # state_t carries the legacy pitch sign
         while tick < last_tick:
             tick += 1
             if tick % POSITION_DIVIDER == 0:
@@ -603,13 +614,17 @@ class FirmwareEmulator:
                 setpoint = self._setpoint
                 state.position = tuple(self._est_p)  # type: ignore[assignment]
                 state.velocity = tuple(self._est_v)  # type: ignore[assignment]
-            state.attitude_deg = attitude
-            gyro = (lpf_x.apply(gx), lpf_y.apply(gy), lpf_z.apply(gz))
-            controller.update(control, setpoint, gyro, state, tick)
-            if self._state in _MOTORS_ALLOWED and not self._estop:
-                self._motors = cap_motors(mix_legacy(control))  # type: ignore[assignment]
-            else:
-                self._motors = (0, 0, 0, 0)
+            gyro = gyro_lpf.apply(gyro_raw)
+            # An odd tick changes nothing here: it runs neither loop, the setpoint (so its modes) only
+            # changes on a 100 Hz tick, and its thrust-0 reset is repeated by the next even tick.
+            if tick & 1 == 0:
+                controller.update(control, setpoint, gyro, state, tick)
+        # only the last tick's motors reach the world before its next step
+        if self._state in _MOTORS_ALLOWED and not self._estop:
+            self._motors = (controller.motors if self._c_motors  # type: ignore[attr-defined]
+                            else cap_motors(mix_legacy(control)))  # type: ignore[assignment]
+        else:
+            self._motors = (0, 0, 0, 0)
         self._fw_tick = tick
         return self._motors
 

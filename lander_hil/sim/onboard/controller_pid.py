@@ -185,7 +185,6 @@ class ControllerPid:
     `actuator_thrust`.
     """
 
-    #: firmware param → (sub-controller attribute path) for every gain and limit it reads live
     def __init__(self, params: Mapping[str, float] | None = None) -> None:
         self.position = PositionController()
         self.attitude = AttitudeController()
@@ -193,6 +192,7 @@ class ControllerPid:
         self.rate_desired_dps = [0.0, 0.0, 0.0]
         self.actuator_thrust = 0.0
         self._previous_modes: tuple[int, ...] = (0,) * 7  # zero-init: reset on the first tick
+        self._modes_of: Setpoint | None = None  # the setpoint object _previous_modes was read from
         self._targets = self._param_targets()
         if params:
             for name, value in params.items():
@@ -227,6 +227,10 @@ class ControllerPid:
         """The firmware params this controller reads."""
         return frozenset(self._targets)
 
+    def param_targets(self) -> dict[str, tuple[object, str]]:
+        """firmware param → (object, attribute) holding it (gains on the PIDs, limits on the loops)."""
+        return dict(self._targets)
+
     def set_param(self, name: str, value: float) -> bool:
         """Apply one firmware param if this controller reads it; False otherwise."""
         target = self._targets.get(name)
@@ -249,6 +253,7 @@ class ControllerPid:
         the first tick, the vz integrator carrying `hover_thrust` (0..65535) as in steady hover."""
         self.reinitialize(state)
         self._previous_modes = setpoint.modes()
+        self._modes_of = setpoint
         self.attitude_desired_deg[2] = state.attitude_deg[2]
         vz = self.position.pid_vz
         if vz.ki > 0.0:
@@ -258,10 +263,12 @@ class ControllerPid:
     def update(self, control: Control, setpoint: Setpoint, gyro_dps: tuple[float, float, float],
                state: State, tick: int) -> None:
         """One 1 kHz tick; writes `control` (kept between ticks, as the firmware's)."""
-        modes = setpoint.modes()
-        if modes != self._previous_modes:
-            self._previous_modes = modes
-            self.reinitialize(state)
+        if setpoint is not self._modes_of:  # the modes of one setpoint object are read once
+            self._modes_of = setpoint
+            modes = setpoint.modes()
+            if modes != self._previous_modes:
+                self._previous_modes = modes
+                self.reinitialize(state)
         att_des = self.attitude_desired_deg
         attitude_tick = tick % ATTITUDE_DIVIDER == 0
         if attitude_tick:
@@ -289,22 +296,104 @@ class ControllerPid:
             if setpoint.mode_x == _DISABLE or setpoint.mode_y == _DISABLE:
                 att_des[0] = setpoint.attitude_deg[0]
                 att_des[1] = setpoint.attitude_deg[1]
-            ac = self.attitude
             roll, pitch, yaw = state.attitude_deg
             rate = self.rate_desired_dps
-            rate[0] = ac.pid_roll.update(att_des[0], roll)
-            rate[1] = ac.pid_pitch.update(att_des[1], pitch)
-            rate[2] = ac.pid_yaw.update(att_des[2], yaw)
+            rate[0], rate[1], rate[2] = _angle_pids(self.attitude, att_des[0], att_des[1], att_des[2],
+                                                    roll, pitch, yaw)
             if setpoint.mode_roll == _VEL:
                 rate[0] = setpoint.attitude_rate_dps[0]
             if setpoint.mode_pitch == _VEL:
                 rate[1] = setpoint.attitude_rate_dps[1]
             gx, gy, gz = gyro_dps
-            control.roll = saturate_int16(ac.pid_roll_rate.update(rate[0], gx))
-            control.pitch = saturate_int16(ac.pid_pitch_rate.update(rate[1], -gy))
-            control.yaw = -saturate_int16(ac.pid_yaw_rate.update(rate[2], gz))
+            r_out, p_out, y_out = _rate_pids(self.attitude, rate[0], rate[1], rate[2], gx, -gy, gz)
+            control.roll = saturate_int16(r_out)
+            control.pitch = saturate_int16(p_out)
+            control.yaw = -saturate_int16(y_out)
         control.thrust = self.actuator_thrust
         if control.thrust == 0.0:
             control.roll = control.pitch = control.yaw = 0
             self.reinitialize(state)
             att_des[2] = state.attitude_deg[2]
+
+
+
+def _is_plain(pid: Pid) -> bool:
+    return pid.d_filter is None and pid.output_limit == 0.0
+
+
+def _angle_pids(ac: AttitudeController, roll_d: float, pitch_d: float, yaw_d: float, roll: float,
+                pitch: float, yaw: float) -> tuple[float, float, float]:
+    """attitudeControllerCorrectAttitudePID: desired angles (deg) → desired rates (deg/s).  For
+    PIDs without D filter or output limit (the firmware defaults) pid.c's arithmetic is written out
+    here: it runs 1500 times per simulated second."""
+    pr, pp, py = ac.pid_roll, ac.pid_pitch, ac.pid_yaw
+    if not (_is_plain(pr) and _is_plain(pp) and _is_plain(py)):
+        return pr.update(roll_d, roll), pp.update(pitch_d, pitch), py.update(yaw_d, yaw)
+    dt = pr.dt
+    e = roll_d - roll
+    i = pr.integ + e * dt
+    lim = pr.i_limit
+    if lim != 0.0:
+        i = lim if i > lim else (-lim if i < -lim else i)
+    pr.integ = i
+    out_r = pr.kp * e + pr.kd * ((pr.prev_measured - roll) / dt) + pr.ki * i + pr.kff * roll_d
+    pr.desired, pr.prev_measured = roll_d, roll
+    dt = pp.dt
+    e = pitch_d - pitch
+    i = pp.integ + e * dt
+    lim = pp.i_limit
+    if lim != 0.0:
+        i = lim if i > lim else (-lim if i < -lim else i)
+    pp.integ = i
+    out_p = pp.kp * e + pp.kd * ((pp.prev_measured - pitch) / dt) + pp.ki * i + pp.kff * pitch_d
+    pp.desired, pp.prev_measured = pitch_d, pitch
+    dt = py.dt
+    e = yaw_d - yaw
+    e = e - 360.0 if e > 180.0 else (e + 360.0 if e < -180.0 else e)
+    d = py.prev_measured - yaw
+    d = d - 360.0 if d > 180.0 else (d + 360.0 if d < -180.0 else d)
+    i = py.integ + e * dt
+    lim = py.i_limit
+    if lim != 0.0:
+        i = lim if i > lim else (-lim if i < -lim else i)
+    py.integ = i
+    out_y = py.kp * e + py.kd * (d / dt) + py.ki * i + py.kff * yaw_d
+    py.desired, py.prev_measured = yaw_d, yaw
+    return out_r, out_p, out_y
+
+
+def _rate_pids(ac: AttitudeController, roll_d: float, pitch_d: float, yaw_d: float, roll: float,
+               pitch: float, yaw: float) -> tuple[float, float, float]:
+    """attitudeControllerCorrectRatePID before the int16 saturation: desired rates → outputs
+    (pid.c's arithmetic written out, as in `_angle_pids`)."""
+    pr, pp, py = ac.pid_roll_rate, ac.pid_pitch_rate, ac.pid_yaw_rate
+    if not (_is_plain(pr) and _is_plain(pp) and _is_plain(py)):
+        return pr.update(roll_d, roll), pp.update(pitch_d, pitch), py.update(yaw_d, yaw)
+    dt = pr.dt
+    e = roll_d - roll
+    i = pr.integ + e * dt
+    lim = pr.i_limit
+    if lim != 0.0:
+        i = lim if i > lim else (-lim if i < -lim else i)
+    pr.integ = i
+    out_r = pr.kp * e + pr.kd * ((pr.prev_measured - roll) / dt) + pr.ki * i + pr.kff * roll_d
+    pr.desired, pr.prev_measured = roll_d, roll
+    dt = pp.dt
+    e = pitch_d - pitch
+    i = pp.integ + e * dt
+    lim = pp.i_limit
+    if lim != 0.0:
+        i = lim if i > lim else (-lim if i < -lim else i)
+    pp.integ = i
+    out_p = pp.kp * e + pp.kd * ((pp.prev_measured - pitch) / dt) + pp.ki * i + pp.kff * pitch_d
+    pp.desired, pp.prev_measured = pitch_d, pitch
+    dt = py.dt
+    e = yaw_d - yaw
+    i = py.integ + e * dt
+    lim = py.i_limit
+    if lim != 0.0:
+        i = lim if i > lim else (-lim if i < -lim else i)
+    py.integ = i
+    out_y = py.kp * e + py.kd * ((py.prev_measured - yaw) / dt) + py.ki * i + py.kff * yaw_d
+    py.desired, py.prev_measured = yaw_d, yaw
+    return out_r, out_p, out_y

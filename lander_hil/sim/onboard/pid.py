@@ -43,6 +43,32 @@ class Lpf2p:
         return out
 
 
+class Lpf2p3:
+    """Three `Lpf2p` channels with one set of coefficients (a 3-axis sensor), in one call."""
+
+    __slots__ = ("_c", "_d")
+
+    def __init__(self, sample_hz: float, cutoff_hz: float) -> None:
+        f = Lpf2p(sample_hz, cutoff_hz)
+        self._c = (f.b0, f.b1, f.b2, f.a1, f.a2)
+        self._d = [0.0] * 6  # (delay 1, delay 2) per axis
+
+    def apply(self, sample: tuple[float, float, float]) -> tuple[float, float, float]:
+        b0, b1, b2, a1, a2 = self._c
+        d = self._d
+        x, y, z = sample
+        e = x - d[0] * a1 - d[1] * a2
+        ox = e * b0 + d[0] * b1 + d[1] * b2
+        d[1] = d[0]; d[0] = e  # noqa: E702
+        e = y - d[2] * a1 - d[3] * a2
+        oy = e * b0 + d[2] * b1 + d[3] * b2
+        d[3] = d[2]; d[2] = e  # noqa: E702
+        e = z - d[4] * a1 - d[5] * a2
+        oz = e * b0 + d[4] * b1 + d[5] * b2
+        d[5] = d[4]; d[4] = e  # noqa: E702
+        return ox, oy, oz
+
+
 class Pid:
     """One pid.c PidObject: P and I on the error, D on the measurement, feed-forward on the desired
     value, integral limit (0 = none), output limit (0 = none), optional low-pass on D."""

@@ -43,11 +43,14 @@ def cap_motors(uncapped: tuple[int, int, int, int]) -> tuple[int, int, int, int]
     """powerDistributionCap: every motor lowered by the highest one's excess over 65535 (the
     roll/pitch/yaw differential survives saturation), then floored at the idle thrust."""
     m1, m2, m3, m4 = uncapped
-    highest = max(m1, m2, m3, m4, 0)
-    reduction = highest - UINT16_MAX if highest > UINT16_MAX else 0
+    highest = max(m1, m2, m3, m4)
     idle = IDLE_THRUST
-    return tuple(idle if m - reduction < idle else m - reduction for m in uncapped)  # type: ignore[return-value]
-
+    if highest <= UINT16_MAX and min(m1, m2, m3, m4) >= idle:
+        return uncapped  # nothing to cap (the common case)
+    r = highest - UINT16_MAX if highest > UINT16_MAX else 0
+    m1, m2, m3, m4 = m1 - r, m2 - r, m3 - r, m4 - r
+    return (idle if m1 < idle else m1, idle if m2 < idle else m2, idle if m3 < idle else m3,
+            idle if m4 < idle else m4)
 
 def motor_voltage_for_force(force_n: float) -> float:
     """The motor voltage (V) at which the CF2.1 motor+propeller gives `force_n` (N): the real root of
