@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 from lander_hil.cli import UserError
+from lander_hil.commands.firmware_option import add_firmware_argument, check_firmware_argument
 
 HELP = "evaluate a controller over the paper's scenarios in simulation (Tables I-III, plots)"
 
@@ -30,6 +31,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plots", type=int, default=PLOTS_PER_SCENARIO,
                         help=f"trajectory plots per scenario (default: {PLOTS_PER_SCENARIO})")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_firmware_argument(parser)
 
 
 def _load_scenarios(spec: str):
@@ -60,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--trials must be at least 1, got {args.trials}")
     if args.workers < 1:
         raise UserError(f"--workers must be at least 1, got {args.workers}")
+    check_firmware_argument(args.firmware)
     flights = _load_scenarios(args.scenarios)
     policy_path = None
     if args.controller == "policy":
@@ -85,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"cannot create output folder {out}: {exc.strerror}") from None
 
     tasks = [EpisodeTask(name, trial, args.seed, flight, args.controller, policy_path,
-                         keep_trajectory=trial < args.plots)
+                         keep_trajectory=trial < args.plots, firmware=args.firmware)
              for name, flight in flights.items() for trial in range(args.trials)]
     workers = min(args.workers, len(tasks), os.cpu_count() or 1) if args.workers > 1 else 1
     from tqdm import tqdm

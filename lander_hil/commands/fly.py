@@ -20,6 +20,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from lander_hil.commands.firmware_option import add_firmware_argument, check_firmware_argument
+
 HELP = "fly onto the pad (real drone, or --dry-run against the simulator over the same protocols)"
 
 DEFAULT_URI = "radio://0/80/2M/E7E7E7E7E7"
@@ -52,6 +54,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="start the simulated Crazyflie and VRPN mocap for this flight on loopback "
                              "and fly against them in real time")
     parser.add_argument("--seed", type=int, default=0, help="dry run: the simulated world's seed")
+    add_firmware_argument(parser)
     out = parser.add_mutually_exclusive_group()
     out.add_argument("--viewer", action="store_true", help="spawn the rerun viewer (recording kept too)")
     out.add_argument("--rrd", metavar="FILE", help="save the rerun recording here (default: in the log folder)")
@@ -151,7 +154,10 @@ def prepare(args: argparse.Namespace) -> dict[str, Any]:
     except ParamError as exc:
         raise UserError(f"{'--params' if args.params else 'firmware params'}: {exc}") from None
     controller, label = build_controller(args, flight)
+    if args.firmware != "emulator" and not args.dry_run:
+        raise UserError("--firmware chooses the simulated drone's controller: it needs --dry-run")
     if args.dry_run:
+        check_firmware_argument(args.firmware)
         if args.uri or args.mocap:
             print("lander-hil fly: --dry-run flies against its own simulator; ignoring --uri/--mocap",
                   file=sys.stderr)
@@ -204,7 +210,8 @@ async def _fly(args: argparse.Namespace, ready: dict[str, Any]) -> int:
     uri, mocap = ready["uri"], ready["mocap"]
     try:
         if args.dry_run:
-            sim = SimulatorProcess(str(ready["flight_path"]), seed=args.seed, output=log_dir / "sim.log")
+            sim = SimulatorProcess(str(ready["flight_path"]), seed=args.seed, output=log_dir / "sim.log",
+                                   extra_args=("--firmware", args.firmware))
             print(f"dry run: starting the simulator for {ready['flight_path']} (seed {args.seed}) ...",
                   flush=True)
             try:

@@ -10,6 +10,8 @@ import argparse
 import asyncio
 import signal
 
+from lander_hil.commands.firmware_option import add_firmware_argument, check_firmware_argument
+
 HELP = "run the simulated Crazyflie (udp://) and simulated VRPN mocap in real time"
 
 
@@ -26,6 +28,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
     parser.add_argument("--gui", action="store_true", help="show the pybullet window")
     parser.add_argument("--no-vrpn", action="store_true", help="serve CRTP only")
+    add_firmware_argument(parser)
 
 
 def _check_port(name: str, port: int) -> None:
@@ -41,7 +44,7 @@ async def _serve(args: argparse.Namespace, flight) -> None:
 
     rig = SimRig(flight, args.seed, gui=args.gui, airborne_start=False,
                  firmware_params=None,
-                 estimator_source="extpose" if args.extpose_only else "mocap")
+                 estimator_source="extpose" if args.extpose_only else "mocap", firmware=args.firmware)
     vrpn_factory = None
     if not args.no_vrpn:
         try:
@@ -90,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
     from lander_hil.cli import UserError
     from lander_hil.config.flight import FlightConfigError, load_flight
 
+    check_firmware_argument(args.firmware)
     _check_port("--port", args.port)
     _check_port("--vrpn-port", args.vrpn_port)
     try:

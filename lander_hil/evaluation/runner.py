@@ -161,6 +161,7 @@ class EpisodeTask:
     controller: str
     policy_path: str | None
     keep_trajectory: bool
+    firmware: str = "emulator"  # FirmwareEmulator's controller: emulator | cffirmware
 
 
 def run_episode_task(task: EpisodeTask) -> dict[str, Any]:
@@ -169,7 +170,7 @@ def run_episode_task(task: EpisodeTask) -> dict[str, Any]:
 
     seed = episode_seed(task.seed, task.scenario, task.trial)
     controller = make_controller(task.controller, task.flight, task.policy_path)
-    rig = SimRig(task.flight, seed, airborne_start=True)
+    rig = SimRig(task.flight, seed, airborne_start=True, firmware=task.firmware)
     try:
         run = run_episode_in_rig(rig, task.flight, controller)
         facts = WorldFacts(pad_half_size_m=rig.world.pad_half_size_m, episode_s=task.flight.episode_s)

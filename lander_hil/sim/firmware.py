@@ -60,6 +60,7 @@ import numpy as np
 from lander_hil.core.types import Quat, Vec3, euler_from_quat
 from lander_hil.firmware import params as fwparams
 from lander_hil.sim.crazyflie_model import GRAVITY_MPS2, load_model
+from lander_hil.sim.onboard import FIRMWARE_CONTROLLERS
 from lander_hil.sim.onboard.controller_pid import MAIN_LOOP_RATE_HZ, POSITION_DIVIDER, ControllerPid
 from lander_hil.sim.onboard.pid import Lpf2p3
 from lander_hil.sim.onboard.power_distribution import cap_motors, mix_legacy
@@ -124,8 +125,6 @@ _PROC_NOISE_ACC_XY_SQ = PROC_NOISE_ACC_XY * PROC_NOISE_ACC_XY
 _PROC_NOISE_ACC_Z_SQ = PROC_NOISE_ACC_Z * PROC_NOISE_ACC_Z
 _atan2, _asin = math.atan2, math.asin
 _NULL_SETPOINT = Setpoint()
-#: which PID controller flies: this package's emulation, or the firmware's own C code (cffirmware)
-FIRMWARE_CONTROLLERS = ("emulator", "cffirmware")
 
 
 class FirmwareError(ValueError):

@@ -53,7 +53,7 @@ class SimRig:
 
     def __init__(self, flight: FlightConfig, seed: int, *, physics_hz: float = 500.0, gui: bool = False,
                  airborne_start: bool | None = None, firmware_params: Mapping[str, float] | None = None,
-                 estimator_source: Literal["mocap", "extpose"] = "mocap") -> None:
+                 estimator_source: Literal["mocap", "extpose"] = "mocap", firmware: str = "emulator") -> None:
         if estimator_source not in ("mocap", "extpose"):
             raise ValueError(f"estimator_source must be 'mocap' or 'extpose', got {estimator_source!r}")
         self.flight = flight
@@ -66,7 +66,8 @@ class SimRig:
         world_seed, fw_seed, mocap_seed, start_seed = (seeds.getrandbits(32) for _ in range(4))
         self.world = World(flight, world_seed, physics_hz=physics_hz, gui=gui)
         self.firmware = FirmwareEmulator(firmware_params, seed=fw_seed,
-                                         battery_capacity_ah=flight.drone.sim_battery_capacity_mah / 1000.0)
+                                         battery_capacity_ah=flight.drone.sim_battery_capacity_mah / 1000.0,
+                                         controller=firmware)
         self.mocap = SimulatedMocap(flight.mocap, mocap_seed)
         self.start_position, self.start_yaw_rad = draw_start_pose(flight, start_seed)
         x, y, z = self.start_position

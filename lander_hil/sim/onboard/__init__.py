@@ -13,3 +13,7 @@ recorded from the firmware's own C code (`tools/firmware_vectors.py`, tests/data
 `lander_hil.sim.firmware.FirmwareEmulator` is the facade that wires them to the commander,
 planner, estimator, supervisor and power management.
 """
+
+#: which PID controller the simulated drone flies: this package's emulation, or the firmware's own
+#: C code through its Python bindings (`cffirmware_controller`)
+FIRMWARE_CONTROLLERS = ("emulator", "cffirmware")
