@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 from lander_hil.cli import UserError
+from lander_hil.commands.firmware_option import add_firmware_argument, check_firmware_argument
 
 HELP = "evaluate a controller over the paper's scenarios in simulation (Tables I-III, plots)"
 
@@ -33,6 +34,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     from lander_hil.config.drone import DRONE_ARG_HELP
 
     parser.add_argument("--drone", metavar="NAME|FILE", default=None, help=DRONE_ARG_HELP)
+    add_firmware_argument(parser)
     _configure_cluster(parser)
 
 
@@ -90,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
             require_ray()
         except ClusterError as exc:
             raise UserError(str(exc)) from None
+    check_firmware_argument(args.firmware)
     flights = _load_scenarios(args.scenarios, args.drone)
     policy_path = None
     if args.controller == "policy":
@@ -115,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"cannot create output folder {out}: {exc.strerror}") from None
 
     tasks = [EpisodeTask(name, trial, args.seed, flight, args.controller, policy_path,
-                         keep_trajectory=trial < args.plots)
+                         keep_trajectory=trial < args.plots, firmware=args.firmware)
              for name, flight in flights.items() for trial in range(args.trials)]
     workers = min(args.workers, len(tasks), os.cpu_count() or 1) if args.workers > 1 else 1
     if args.ray is not None:

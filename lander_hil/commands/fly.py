@@ -20,6 +20,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from lander_hil.commands.firmware_option import add_firmware_argument, check_firmware_argument
+
 HELP = "fly onto the pad (real drone, or --dry-run against the simulator over the same protocols)"
 
 DEFAULT_URI = "radio://0/80/2M/E7E7E7E7E7"
@@ -55,6 +57,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     from lander_hil.config.drone import DRONE_ARG_HELP
 
     parser.add_argument("--drone", metavar="NAME|FILE", default=None, help="dry run: " + DRONE_ARG_HELP)
+    add_firmware_argument(parser)
     out = parser.add_mutually_exclusive_group()
     out.add_argument("--viewer", action="store_true", help="spawn the rerun viewer (recording kept too)")
     out.add_argument("--rrd", metavar="FILE", help="save the rerun recording here (default: in the log folder)")
@@ -163,8 +166,11 @@ def prepare(args: argparse.Namespace) -> dict[str, Any]:
     except ParamError as exc:
         raise UserError(f"{'--params' if args.params else 'firmware params'}: {exc}") from None
     controller, label = build_controller(args, flight)
+    if args.firmware != "emulator" and not args.dry_run:
+        raise UserError("--firmware chooses the simulated drone's controller: it needs --dry-run")
     drone = None
     if args.dry_run:
+        check_firmware_argument(args.firmware)
         from lander_hil.config.drone import DroneConfigError, drone_reference
 
         try:
@@ -225,8 +231,9 @@ async def _fly(args: argparse.Namespace, ready: dict[str, Any]) -> int:
     try:
         if args.dry_run:
             sim = SimulatorProcess(str(ready["flight_path"]), seed=args.seed, output=log_dir / "sim.log",
-                                   extra_args=("--drone", ready["drone"]))
+                                   extra_args=("--drone", ready["drone"], "--firmware", args.firmware))
             meta["drone"] = ready["drone"]
+            meta["firmware"] = args.firmware
             print(f"dry run: starting the simulator for {ready['flight_path']} (seed {args.seed}) ...",
                   flush=True)
             try:

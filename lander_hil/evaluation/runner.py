@@ -166,6 +166,7 @@ class EpisodeTask:
     #: The flight's firmware_params set as values, resolved where the flight file was read (None: the
     #: rig resolves `flight.firmware_params` itself); lets a remote worker fly without the checkout.
     firmware_params: dict[str, float | int] | None = None
+    firmware: str = "emulator"  # FirmwareEmulator's controller: emulator | cffirmware
 
 
 def run_episode_task(task: EpisodeTask) -> dict[str, Any]:
@@ -174,7 +175,8 @@ def run_episode_task(task: EpisodeTask) -> dict[str, Any]:
 
     seed = episode_seed(task.seed, task.scenario, task.trial)
     controller = make_controller(task.controller, task.flight, task.policy_path)
-    rig = SimRig(task.flight, seed, airborne_start=True, firmware_params=task.firmware_params)
+    rig = SimRig(task.flight, seed, airborne_start=True, firmware_params=task.firmware_params,
+                 firmware=task.firmware)
     try:
         run = run_episode_in_rig(rig, task.flight, controller)
         facts = WorldFacts(pad_half_size_m=rig.world.pad_half_size_m, episode_s=task.flight.episode_s)

@@ -49,7 +49,7 @@ class SimRig:
 
     def __init__(self, flight: FlightConfig, seed: int, *, physics_hz: float = 500.0, gui: bool = False,
                  airborne_start: bool | None = None, firmware_params: Mapping[str, float] | None = None,
-                 estimator_source: Literal["mocap", "extpose"] = "mocap") -> None:
+                 estimator_source: Literal["mocap", "extpose"] = "mocap", firmware: str = "emulator") -> None:
         if estimator_source not in ("mocap", "extpose"):
             raise ValueError(f"estimator_source must be 'mocap' or 'extpose', got {estimator_source!r}")
         self.flight = flight
@@ -66,7 +66,8 @@ class SimRig:
         # the battery: the flight file's capacity when it gives one, else the drone model's
         capacity_mah = (flight.drone.sim_battery_capacity_mah if "sim_battery_capacity_mah" in flight.drone.model_fields_set
                         else self.model.battery_capacity_mah)
-        self.firmware = FirmwareEmulator(firmware_params, seed=fw_seed, battery_capacity_ah=capacity_mah / 1000.0)
+        self.firmware = FirmwareEmulator(firmware_params, seed=fw_seed, battery_capacity_ah=capacity_mah / 1000.0,
+                                         controller=firmware)
         # the firmware's hover thrust for an airborne start: this drone's hover command
         self.firmware.hover_thrust_pwm = self.model.hover_command
         self.mocap = SimulatedMocap(flight.mocap, mocap_seed)
