@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "train": "train",
     "export": "export",
     "replay": "replay",
+    "identify": "identify",
 }
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2

@@ -254,7 +254,7 @@ def with_drone(flight: Any, name_or_path: str | None) -> Any:
 def dump_drone(drone: DroneConfig, path: str | Path, header: str = "") -> Path:
     """Write `drone` as a drone file (what `lander-hil identify` produces); returns the path."""
     doc = drone.model_dump(mode="json")
-    text = yaml.safe_dump(doc, sort_keys=False, width=100)
+    text = yaml.safe_dump(doc, sort_keys=False, width=100, allow_unicode=True)
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text("".join(f"# {line}\n" for line in header.splitlines()) + text, encoding="utf-8")

@@ -16,8 +16,9 @@ import logging
 import math
 import struct
 import time
+from collections import deque
 from dataclasses import dataclass
-from typing import Callable, Mapping
+from typing import Callable, Mapping, NamedTuple
 
 from lander_hil.core.types import Quat, Vec3
 from lander_hil.firmware.params import ParamError, check_set, lookup
@@ -33,6 +34,26 @@ STATUS_VARIABLES = (("pm.vbat", "float"), ("pm.state", "int8_t"),
                     ("supervisor.info", "uint16_t"), ("stabilizer.roll", "float"),
                     ("stabilizer.pitch", "float"), ("stabilizer.yaw", "float"))
 KALMAN_VARIANCES = ("kalman.varPX", "kalman.varPY", "kalman.varPZ")
+#: The motor block, for identifying the airframe from a flight log (`lander-hil identify`): the
+#: four motor commands and the battery voltage at 100 Hz, stamped with the drone's own clock.
+#:
+#: Radio budget.  A log packet carries a 1-byte CRTP header, the block id (1), the drone's 24-bit
+#: millisecond timestamp (3) and at most 26 data bytes.  This block fetches motor.m1..m4 (uint32
+#: on the drone, at most 65535) as uint16 (4 x 2 = 8 bytes) and pm.vbat as float (4): 12 data
+#: bytes, a 17-byte packet, 100 packets/s.  With the state block (6 floats = 24 bytes, 50 Hz) and
+#: the status block (float, int8, uint16, 3 floats = 19 bytes, 10 Hz) the drone sends 160 log
+#: packets/s (about 4.6 kB/s including headers).  On the radio each exchange is one packet from
+#: the ground station and the drone's reply in its acknowledgement; the ground station sends 200
+#: packets/s (setpoint and extpose at 100 Hz each) and cflib's radio driver polls with empty packets
+#: when it has nothing to send, so the 160 telemetry packets ride in acknowledgements that flow
+#: anyway: the 200 exchanges a second carry them (at most one telemetry packet each) with 20 %
+#: to spare.  An exchange takes on the order of 1 ms (mostly the USB round trip; an estimate, not a
+#: figure measured here), so the channel has room for several hundred more.
+#: `motor_period_ms=None` leaves the block out (e.g. on a congested channel).
+MOTOR_VARIABLES = (("motor.m1", "uint16_t"), ("motor.m2", "uint16_t"), ("motor.m3", "uint16_t"),
+                   ("motor.m4", "uint16_t"), ("pm.vbat", "float"))
+#: Motor samples kept until the owner drains them (10 s at 100 Hz).
+MOTOR_QUEUE_LEN = 1000
 
 #: `supervisor.info` bits (crtp.md §7).
 SUP_CAN_BE_ARMED, SUP_ARMED, SUP_CAN_FLY, SUP_FLYING, SUP_TUMBLED, SUP_LOCKED, SUP_CRASHED = (
@@ -87,6 +108,19 @@ class Telemetry:
         return self._bit(SUP_LOCKED)
 
 
+class MotorSample(NamedTuple):
+    """One packet of the motor block: the drone's timestamp (ms since boot), the local monotonic
+    receive time (s), the four motor commands (0..65535) and the battery voltage (V)."""
+
+    drone_time_ms: int
+    received_t: float
+    m1: int
+    m2: int
+    m3: int
+    m4: int
+    vbat: float
+
+
 def _same_on_the_wire(spec_type: str, asked: float, echoed: str) -> bool:
     """Whether the drone's echo equals what was asked, after the firmware type's rounding."""
     try:
@@ -104,16 +138,19 @@ class CrazyflieLink:
 
     def __init__(self, uri: str, *, cache_dir: str | None = None, state_period_ms: int = 20,
                  status_period_ms: int = 100, link_lost_after_s: float = 0.25,
-                 on_link_lost: Callable[[str], None] | None = None) -> None:
+                 on_link_lost: Callable[[str], None] | None = None, motor_period_ms: int | None = 10) -> None:
         if not uri.startswith(("radio://", "udp://", "usb://", "debug://")):
             raise LinkError(f"unsupported Crazyflie URI {uri!r}: use radio://0/80/2M/E7E7E7E7E7 "
                             "or udp://127.0.0.1:19850")
-        for period in (state_period_ms, status_period_ms):
+        for period in (state_period_ms, status_period_ms) + ((motor_period_ms,) if motor_period_ms else ()):
             if not 10 <= period <= 2540:
                 raise LinkError(f"log period {period} ms outside cflib's 10..2540 ms")
         self.uri = uri
         self._cache_dir = cache_dir
         self._state_period_ms, self._status_period_ms = state_period_ms, status_period_ms
+        self._motor_period_ms = motor_period_ms
+        #: Motor-block samples not yet taken by the owner (`drain_motor_samples`), oldest first.
+        self.motor_samples: deque[MotorSample] = deque(maxlen=MOTOR_QUEUE_LEN)
         self._lost_after_s = link_lost_after_s
         self._on_link_lost = on_link_lost
         self.telemetry = Telemetry()
@@ -236,9 +273,11 @@ class CrazyflieLink:
         from cflib.crazyflie.log import LogConfig
 
         available = self._log_names()
-        for name, variables, period, handler in (
-                ("lander_state", STATE_VARIABLES, self._state_period_ms, self._on_state),
-                ("lander_status", STATUS_VARIABLES, self._status_period_ms, self._on_status)):
+        blocks = [("lander_state", STATE_VARIABLES, self._state_period_ms, self._on_state),
+                  ("lander_status", STATUS_VARIABLES, self._status_period_ms, self._on_status)]
+        if self._motor_period_ms:
+            blocks.append(("lander_motors", MOTOR_VARIABLES, self._motor_period_ms, self._on_motors))
+        for name, variables, period, handler in blocks:
             lc = LogConfig(name=name, period_in_ms=period)
             for var, fetch in variables:
                 if var in available:
@@ -268,6 +307,17 @@ class CrazyflieLink:
             tel.velocity = Vec3(d["stateEstimate.vx"], d.get("stateEstimate.vy", math.nan),
                                 d.get("stateEstimate.vz", math.nan))
         tel.estimate_t, tel.drone_time_ms = t, stamp
+
+    def _on_motors(self, stamp: int, d: dict, t: float) -> None:
+        self.motor_samples.append(MotorSample(
+            int(stamp), t, int(d.get("motor.m1", 0)), int(d.get("motor.m2", 0)), int(d.get("motor.m3", 0)),
+            int(d.get("motor.m4", 0)), float(d.get("pm.vbat", math.nan))))
+
+    def drain_motor_samples(self) -> list[MotorSample]:
+        """The motor samples received since the last call, oldest first."""
+        out = list(self.motor_samples)
+        self.motor_samples.clear()
+        return out
 
     def _on_status(self, stamp: int, d: dict, t: float) -> None:
         tel = self.telemetry

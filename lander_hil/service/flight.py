@@ -338,6 +338,17 @@ class FlightService:
         tel = getattr(self.link, "telemetry", None)
         if self.flog is not None and tel is not None:
             self._guard(self._log_telemetry, now, tel)
+        if self.flog is not None:
+            self._guard(self._log_motors)
+
+    def _log_motors(self) -> None:
+        """The motor block's samples since the last tick, one row each (link.drain_motor_samples)."""
+        drain = getattr(self.link, "drain_motor_samples", None)
+        if drain is None or self.flog is None:
+            return
+        for s in drain():
+            self.flog.write("motors", s.received_t, drone_time_ms=s.drone_time_ms, m1=s.m1, m2=s.m2, m3=s.m3,
+                            m4=s.m4, vbat=round(s.vbat, 4))
 
     def _log_telemetry(self, now: float, tel: Any) -> None:
         for name, value in _telemetry_values(tel).items():

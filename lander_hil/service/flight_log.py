@@ -12,6 +12,8 @@ A flight log is one folder (by default `flight_logs/<YYYYmmdd-HHMMSS>-<flight na
     telemetry.csv     t, name, value            (onboard values: battery_v, position.x, supervisor_info ...,
                                                  a row when a value changes, at most 10 Hz each)
     timing.csv        t, period_s, latency_s, compute_s, drone_age_s, pad_age_s
+    motors.csv        t, drone_time_ms, m1, m2, m3, m4, vbat   (the drone's motor commands 0..65535
+                      and battery voltage at 100 Hz, t = receive time; for `lander-hil identify`)
     events.jsonl      one JSON object a line: {"t", "kind", "reason", "data"} (every decision)
     summary.json      written at the end: outcome, landing metrics, timing figures
     flight.rrd        the rerun recording (see service/viewer.py)
@@ -60,6 +62,7 @@ STREAM_COLUMNS: dict[str, tuple[str, ...]] = {
     "setpoint": ("t", "x", "y", "z", "yaw", "stop"),
     "telemetry": ("t", "name", "value"),
     "timing": ("t", "period_s", "latency_s", "compute_s", "drone_age_s", "pad_age_s"),
+    "motors": ("t", "drone_time_ms", "m1", "m2", "m3", "m4", "vbat"),
 }
 
 
