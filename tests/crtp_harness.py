@@ -24,7 +24,8 @@ class FakeFirmware:
         self.calls: list[tuple] = []
         self.param_writes: list[tuple[str, Any]] = []
         self.values = {"stateEstimate.x": 1.5, "stateEstimate.z": 0.25, "pm.vbat": 4.1,
-                       "pm.state": 0, "supervisor.info": 0x020E, "kalman.varPX": 0.5}
+                       "pm.state": 0, "supervisor.info": 0x020E, "kalman.varPX": 0.5,
+                       "motor.m1": 40001, "motor.m2": 40002, "motor.m3": 40003, "motor.m4": 65535}
 
     def __getattr__(self, name: str):
         if name.startswith(("command_", "notify_", "external_", "emergency_", "hl_", "arm")):

@@ -265,3 +265,19 @@ def test_params_command_reports_an_unreachable_drone(capsys):
     finally:
         silent.close()
     assert rc == 1 and "no complete answer" in capsys.readouterr().err
+
+
+def test_the_motor_block_streams_commands_and_battery_with_the_drones_clock(sim):
+    """`lander-hil identify` needs the four motor commands and the battery voltage at 100 Hz with
+    the drone's own timestamps: the link's motor block delivers them in order, full-scale values
+    (65535) intact through the uint16 fetch."""
+    async def go():
+        async with CrazyflieLink(sim.uri) as link:
+            await asyncio.sleep(0.5)
+            return link.drain_motor_samples(), link.drain_motor_samples()
+    samples, again = run(go())
+    assert len(samples) >= 20 and again == [] or len(again) < 5
+    s = samples[-1]
+    assert (s.m1, s.m2, s.m3, s.m4) == (40001, 40002, 40003, 65535) and s.vbat == pytest.approx(4.1)
+    stamps = [x.drone_time_ms for x in samples]
+    assert stamps == sorted(stamps) and 5 <= (stamps[-1] - stamps[0]) / (len(stamps) - 1) <= 20

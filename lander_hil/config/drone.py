@@ -174,6 +174,8 @@ def _describe(err: dict[str, Any]) -> str:
         return f"{where}: unknown key"
     if kind == "missing":
         return f"{where}: required key missing"
+    if kind == "union_tag_invalid":
+        where += "." + str(err.get("ctx", {}).get("discriminator", "kind")).strip("'")
     if kind in ("literal_error", "union_tag_invalid"):
         expected = err.get("ctx", {}).get("expected", "") or err.get("ctx", {}).get("expected_tags", "")
         got = err["input"] if kind == "literal_error" else err.get("ctx", {}).get("tag")

@@ -278,6 +278,10 @@ class CrazyflieLink:
         if self._motor_period_ms:
             blocks.append(("lander_motors", MOTOR_VARIABLES, self._motor_period_ms, self._on_motors))
         for name, variables, period, handler in blocks:
+            if name == "lander_motors" and not all(v in available for v, _ in variables[:4]):
+                log.warning("the drone has no motor.m1..m4 log variables; the flight log will have no "
+                            "motors.csv (lander-hil identify needs it)")
+                continue
             lc = LogConfig(name=name, period_in_ms=period)
             for var, fetch in variables:
                 if var in available:
