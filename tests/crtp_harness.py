@@ -17,7 +17,8 @@ class FakeFirmware:
     """Records every command; values for a handful of log variables; the real param table."""
 
     LOG_VARIABLES = {"stateEstimate.x": "float", "stateEstimate.z": "float", "pm.vbat": "float",
-                     "pm.state": "int8", "supervisor.info": "uint16", "kalman.varPX": "float"}
+                     "pm.state": "int8", "supervisor.info": "uint16", "kalman.varPX": "float",
+                     **{f"motor.m{i}": "uint32" for i in range(1, 5)}}
 
     def __init__(self) -> None:
         self.params = defaults()

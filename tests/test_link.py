@@ -276,7 +276,7 @@ def test_the_motor_block_streams_commands_and_battery_with_the_drones_clock(sim)
             await asyncio.sleep(0.5)
             return link.drain_motor_samples(), link.drain_motor_samples()
     samples, again = run(go())
-    assert len(samples) >= 20 and again == [] or len(again) < 5
+    assert len(samples) >= 20 and len(again) < 5
     s = samples[-1]
     assert (s.m1, s.m2, s.m3, s.m4) == (40001, 40002, 40003, 65535) and s.vbat == pytest.approx(4.1)
     stamps = [x.drone_time_ms for x in samples]
