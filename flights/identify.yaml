@@ -6,7 +6,7 @@
 name: identify
 description: hover and position steps (z, x, y) for system identification; no wind
 scenario: custom
-episode_s: 20.0
+episode_s: 40.0
 pad:
   size_m: 0.5
   start_xy_m: [0.0, 0.0]

@@ -8,6 +8,11 @@ received `RADIO_LATENCY_S` later) and the setpoints.  Tests and `tools/identify_
 to check that `lander-hil identify` recovers known parameters; it runs ~100× faster than real time.
 
     python -m lander_hil.identification.excite --drone drones/cf21_mocap.yaml --out /tmp/id-log
+
+The same manoeuvre on a dry run or a real drone: `StepsThenLand` flies `STEP_PLAN` from where the
+controller takes over, then hands over to the tracker, which lands:
+
+    lander-hil fly --dry-run --flight identify --controller lander_hil.identification.excite:StepsThenLand
 """
 
 from __future__ import annotations
@@ -17,7 +22,10 @@ import math
 from pathlib import Path
 
 from lander_hil.config.drone import drone_reference, with_drone
-from lander_hil.config.flight import load_flight
+from lander_hil.config.flight import FlightConfig, load_flight
+from lander_hil.core.controllers import TrackerController
+from lander_hil.core.estimator import DroneEstimate, PadEstimate
+from lander_hil.core.types import PositionSetpoint, euler_from_quat
 from lander_hil.service.flight_log import FlightLogWriter
 from lander_hil.sim.rig import SimRig
 
@@ -29,6 +37,33 @@ STEP_PLAN: tuple[tuple[float, tuple[float, float, float]], ...] = (
 #: Delay of a motor-block packet from the drone to the ground station (s).
 RADIO_LATENCY_S = 0.003
 CONTROL_DT_S = 0.01
+
+
+class StepsThenLand:
+    """Controller (`--controller lander_hil.identification.excite:StepsThenLand`): `STEP_PLAN`
+    around the position where it takes over, at that yaw, then the EKF-PID tracker lands."""
+
+    name = "identification steps, then tracker"
+
+    def __init__(self, flight: FlightConfig) -> None:
+        self.tracker = TrackerController(flight.controller.tracker)
+        self.reset()
+
+    def reset(self) -> None:
+        self.tracker.reset()
+        self._origin: tuple[float, float, float, float, float] | None = None   # t, x, y, z, yaw
+
+    def command(self, now: float, drone: DroneEstimate, pad: PadEstimate) -> PositionSetpoint:
+        if self._origin is None:
+            x, y, z = drone.position
+            self._origin = (now, x, y, z, euler_from_quat(drone.orientation)[2])
+        t0, x0, y0, z0, yaw = self._origin
+        elapsed = now - t0
+        for hold_s, (dx, dy, dz) in STEP_PLAN:
+            if elapsed < hold_s:
+                return PositionSetpoint(x0 + dx, y0 + dy, z0 + dz, yaw)
+            elapsed -= hold_s
+        return self.tracker.command(now, drone, pad)
 
 
 def fly_identification_log(out: str | Path, *, drone: str, flight: str = "identify", seed: int = 0) -> Path:

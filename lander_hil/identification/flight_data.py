@@ -4,7 +4,8 @@ A log needs `mocap.csv` (the drone body's poses) and `motors.csv` (the motor blo
 timestamp, the four commands and the battery voltage; `lander_hil/link/crazyflie_link.py`).  The
 motor samples carry the drone's own millisecond clock; it is put on the log's clock by the
 smallest (receive time - drone time) seen, i.e. the least-delayed packet, so radio jitter does
-not smear the commands in time.
+not smear the commands in time.  Mocap poses with the mocap's own time stamps (VRPN) are put on
+the log's clock the same way.
 """
 
 from __future__ import annotations
@@ -19,6 +20,31 @@ from lander_hil.identification.fit import FitResult, FlightData, IdentificationE
 from lander_hil.service.flight_log import FlightLog, read_flight_log
 
 
+#: Window (s) over which the least delay between two clocks is taken (drift slower than this is followed).
+CLOCK_WINDOW_S = 2.0
+
+
+def clock_offset(t_local: np.ndarray, local_minus_stamp: np.ndarray, window_s: float = CLOCK_WINDOW_S) -> np.ndarray:
+    """Offset (s) from a stream's stamps to the local clock at each sample: the smallest
+    local-minus-stamp within `window_s` around it (the least-delayed packets), so latency spikes
+    do not move it and slow drift between the clocks (or a simulator falling behind) is followed."""
+    order = np.argsort(t_local)
+    t, d = t_local[order], local_minus_stamp[order]
+    edges = np.arange(t[0], t[-1] + window_s / 2, window_s / 2)
+    which = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, len(edges) - 1)
+    bin_min = np.full(len(edges), np.inf)
+    np.minimum.at(bin_min, which, d)
+    filled = np.where(np.isfinite(bin_min), bin_min, np.nan)
+    left, right = np.roll(filled, 1), np.roll(filled, -1)
+    left[0], right[-1] = np.nan, np.nan
+    env = np.fmin(filled, np.fmin(left, right))              # min over the bin and its neighbours
+    centres = edges + window_s / 4
+    ok = np.isfinite(env)
+    out = np.empty_like(d)
+    out[order] = np.interp(t, centres[ok], env[ok])
+    return out
+
+
 def drone_body_of(log: FlightLog) -> str:
     """The drone's mocap body name as the log's meta.json records it (default cf1)."""
     return str((log.meta.get("bodies") or {}).get("drone") or "cf1")
@@ -31,7 +57,7 @@ def base_drone_of(log: FlightLog) -> str | None:
 
 
 def flight_data_from_log(folder: str | Path) -> tuple[FlightData, FlightLog]:
-    """The drone's poses and motor commands of a flight log on the log's clock."""
+    """The drone's poses and motor commands of a flight log on the drone's clock (s)."""
     log = read_flight_log(folder)
     body = drone_body_of(log)
     pad_body = str((log.meta.get("bodies") or {}).get("pad") or "pad")
@@ -43,18 +69,28 @@ def flight_data_from_log(folder: str | Path) -> tuple[FlightData, FlightLog]:
         raise IdentificationError(f"{folder}: no motors.csv rows: the log has no motor commands (fly with a "
                                   "lander-hil that logs the motor block, see README 'identify')")
     t_pose = np.array([r["t"] for r in rows], dtype=float)
+    # the mocap's own capture stamps, when it sends them (VRPN), put on the log's clock by the
+    # least-delayed frames: free of the ground station's receive jitter
+    stamps = [r.get("source_time") for r in rows]
+    if all(isinstance(v, (int, float)) for v in stamps):
+        src = np.array(stamps, dtype=float)
+        t_pose = src + clock_offset(t_pose, t_pose - src)
     order = np.argsort(t_pose, kind="stable")
     pos = np.array([[r["x"], r["y"], r["z"]] for r in rows], dtype=float)[order]
     quat = np.array([[r["qx"], r["qy"], r["qz"], r["qw"]] for r in rows], dtype=float)[order]
     t_pose = t_pose[order]
-    keep = np.concatenate([[True], np.diff(t_pose) > 1e-6])
     drone_s = np.array([r["drone_time_ms"] for r in motors], dtype=float) / 1000.0
     recv = np.array([r["t"] for r in motors], dtype=float)
     # the drone's 24-bit millisecond clock wraps after 4.66 h: unwrap it
     wrap = 2 ** 24 / 1000.0
     drone_s = drone_s + wrap * np.concatenate([[0], np.cumsum(np.diff(drone_s) < -wrap / 2)])
-    offset = float(np.min(recv - drone_s))
-    t_motor = drone_s + offset
+    # the fit runs on the drone's clock (the physics' own time: in a simulator that falls behind
+    # the wall clock, the receive times stretch, the drone's stamps do not): poses move onto it
+    offset = clock_offset(recv, recv - drone_s)
+    t_motor = drone_s
+    ro = np.argsort(recv, kind="stable")
+    t_pose = t_pose - np.interp(t_pose, recv[ro], offset[ro])
+    keep = np.concatenate([[True], np.diff(t_pose) > 1e-6])
     m_order = np.argsort(t_motor, kind="stable")
     cmds = np.array([[r["m1"], r["m2"], r["m3"], r["m4"]] for r in motors], dtype=float)[m_order]
     vbat = np.array([r.get("vbat") if isinstance(r.get("vbat"), (int, float)) else np.nan for r in motors],
