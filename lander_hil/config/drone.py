@@ -40,7 +40,17 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 DEFAULT_DRONE = "cf2"
 #: Schema version written by `lander-hil identify` and accepted by the loader.
 DRONE_SCHEMA_VERSION = 1
-_DRONES_DIR = Path(__file__).resolve().parents[2] / "drones"
+def _drones_dir() -> Path:
+    """drones/ of the checkout, else where the wheel installs them (share/lander-hil/drones)."""
+    checkout = Path(__file__).resolve().parents[2] / "drones"
+    if checkout.is_dir():
+        return checkout
+    import sys
+
+    return Path(sys.prefix) / "share" / "lander-hil" / "drones"
+
+
+_DRONES_DIR = _drones_dir()
 #: `--help` text of every command's `--drone`.
 DRONE_ARG_HELP = ("simulated drone model: a shipped name (cf2, cf21_mocap) or a drones/*.yaml file "
                   "(default: the flight file's drone.model, else cf2)")
