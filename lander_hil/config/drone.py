@@ -40,7 +40,17 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 DEFAULT_DRONE = "cf2"
 #: Schema version written by `lander-hil identify` and accepted by the loader.
 DRONE_SCHEMA_VERSION = 1
-_DRONES_DIR = Path(__file__).resolve().parents[2] / "drones"
+def _drones_dir() -> Path:
+    """drones/ of the checkout, else where the wheel installs them (share/lander-hil/drones)."""
+    checkout = Path(__file__).resolve().parents[2] / "drones"
+    if checkout.is_dir():
+        return checkout
+    import sys
+
+    return Path(sys.prefix) / "share" / "lander-hil" / "drones"
+
+
+_DRONES_DIR = _drones_dir()
 #: `--help` text of every command's `--drone`.
 DRONE_ARG_HELP = ("simulated drone model: a shipped name (cf2, cf21_mocap) or a drones/*.yaml file "
                   "(default: the flight file's drone.model, else cf2)")
@@ -174,6 +184,8 @@ def _describe(err: dict[str, Any]) -> str:
         return f"{where}: unknown key"
     if kind == "missing":
         return f"{where}: required key missing"
+    if kind == "union_tag_invalid":
+        where += "." + str(err.get("ctx", {}).get("discriminator", "kind")).strip("'")
     if kind in ("literal_error", "union_tag_invalid"):
         expected = err.get("ctx", {}).get("expected", "") or err.get("ctx", {}).get("expected_tags", "")
         got = err["input"] if kind == "literal_error" else err.get("ctx", {}).get("tag")
@@ -254,7 +266,7 @@ def with_drone(flight: Any, name_or_path: str | None) -> Any:
 def dump_drone(drone: DroneConfig, path: str | Path, header: str = "") -> Path:
     """Write `drone` as a drone file (what `lander-hil identify` produces); returns the path."""
     doc = drone.model_dump(mode="json")
-    text = yaml.safe_dump(doc, sort_keys=False, width=100)
+    text = yaml.safe_dump(doc, sort_keys=False, width=100, allow_unicode=True)
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text("".join(f"# {line}\n" for line in header.splitlines()) + text, encoding="utf-8")
