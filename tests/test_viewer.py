@@ -211,3 +211,56 @@ def test_replay_of_a_crashed_log_says_so_and_of_nothing_is_an_error(tmp_path: Pa
     assert "did not end normally" in capsys.readouterr().out
     assert main(["replay", str(tmp_path / "nowhere")]) == 2
     assert "no such flight log folder" in capsys.readouterr().err
+
+
+def _free_port_pair() -> int:
+    import socket
+
+    for _ in range(50):
+        with socket.socket() as a:
+            a.bind(("127.0.0.1", 0))
+            port = a.getsockname()[1]
+        if port < 65000:
+            with socket.socket() as b:
+                try:
+                    b.bind(("127.0.0.1", port + 1))
+                except OSError:
+                    continue
+            return port
+    raise RuntimeError("no free pair of ports")
+
+
+def test_replay_serves_the_web_viewer_until_ctrl_c(tmp_path: Path) -> None:
+    """`replay --serve-web PORT`: a headless machine shows the flight in a browser; Ctrl-C ends it."""
+    import signal
+    import time
+    import urllib.request
+
+    _synthetic_log(tmp_path / "one")
+    port = _free_port_pair()
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    proc = subprocess.Popen([sys.executable, "-m", "lander_hil", "replay", str(tmp_path / "one"), "--no-plots",
+                             "--rrd", str(tmp_path / "web.rrd"), "--serve-web", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    try:
+        lines = []
+        deadline = time.monotonic() + 60
+        assert proc.stdout is not None
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            lines.append(line)
+            if "serving rerun's web viewer at" in line or not line:
+                break
+        assert f"http://127.0.0.1:{port}/" in lines[-1], "".join(lines)
+        page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10).read().decode()
+        assert "rerun" in page.lower()
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+        assert proc.returncode == 0 and "stopped serving" in out, out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    verify = subprocess.run([*_rerun_cli(), "rrd", "verify", str(tmp_path / "web.rrd")], capture_output=True,
+                            text=True, timeout=120)
+    assert verify.returncode == 0, verify.stdout + verify.stderr

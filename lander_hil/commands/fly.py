@@ -55,6 +55,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     out = parser.add_mutually_exclusive_group()
     out.add_argument("--viewer", action="store_true", help="spawn the rerun viewer (recording kept too)")
     out.add_argument("--rrd", metavar="FILE", help="save the rerun recording here (default: in the log folder)")
+    parser.add_argument("--viewer-port", metavar="PORT", type=int, default=None,
+                        help="with --viewer: the spawned rerun viewer's port (default 9876)")
     parser.add_argument("--log-dir", default=DEFAULT_LOG_DIR, metavar="DIR",
                         help=f"folder for flight logs (default {DEFAULT_LOG_DIR}/)")
     parser.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
@@ -180,6 +182,8 @@ def prepare(args: argparse.Namespace) -> dict[str, Any]:
         probe.unlink()
     except OSError as exc:
         raise UserError(f"--log-dir {root}: cannot write there: {exc.strerror or exc}") from None
+    if args.viewer_port is not None and not (args.viewer and 1 <= args.viewer_port <= 65535):
+        raise UserError(f"--viewer-port {args.viewer_port}: needs --viewer and a port between 1 and 65535")
     rrd = Path(args.rrd) if args.rrd else None
     if rrd is not None and (rrd.is_dir() or not rrd.parent.exists()):
         raise UserError(f"--rrd {rrd}: give a file name in an existing folder")
@@ -216,7 +220,8 @@ async def _fly(args: argparse.Namespace, ready: dict[str, Any]) -> int:
             print(f"dry run: simulated Crazyflie at {uri}, VRPN mocap at {mocap}", flush=True)
         plan = FlightPlan(flight=ready["flight"], controller=ready["controller"],
                           controller_label=ready["label"], uri=uri, mocap_uri=mocap, params=ready["params"],
-                          log_dir=log_dir, rrd_path=ready["rrd"], spawn_viewer=bool(args.viewer), meta=meta,
+                          log_dir=log_dir, rrd_path=ready["rrd"], spawn_viewer=bool(args.viewer),
+                          viewer_port=args.viewer_port, meta=meta,
                           connect_timeout_s=args.connect_timeout)
         service = FlightService(plan, say=lambda line: print(line, flush=True))
         report = await service.run()

@@ -80,6 +80,7 @@ class FlightPlan:
     log_dir: Path                             # this flight's folder
     rrd_path: Path | None = None              # None: <log_dir>/flight.rrd
     spawn_viewer: bool = False
+    viewer_port: int | None = None            # the spawned viewer's port (None: rerun's 9876)
     meta: dict[str, Any] = field(default_factory=dict)
     connect_timeout_s: float = 10.0
     estimator_timeout_s: float = 5.0
@@ -476,7 +477,7 @@ class FlightService:
             from lander_hil.service.viewer import FlightViewer
 
             try:
-                self.viewer = FlightViewer(rrd_path=rrd, spawn=plan.spawn_viewer,
+                self.viewer = FlightViewer(rrd_path=rrd, spawn=plan.spawn_viewer, viewer_port=plan.viewer_port,
                                            recording_name=f"{self.flight.name} {plan.controller_label}")
                 self.viewer.scene(volume_min_m=self.flight.volume.min_m, volume_max_m=self.flight.volume.max_m,
                                   pad_size_m=self.flight.pad.size_m)
