@@ -7,7 +7,8 @@ examples:
 
 Every input (flight file, parameter file, model file, controller, URIs, log folder) is checked
 before anything is sent to the drone; a bad one is one clear error and exit code 2.
-Exit codes: 0 landed on the pad, 1 flown (or started) but not landed on the pad, 2 bad input.
+Exit codes: 0 landed on the pad, 1 flown (or started) but not landed on the pad, 2 bad input,
+130 stopped by the operator (Ctrl-C or SIGTERM: never a success, wherever it came down).
 """
 
 from __future__ import annotations

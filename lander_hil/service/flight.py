@@ -53,6 +53,9 @@ TELEMETRY_LOG_PERIOD_S = 0.1
 PHASE_LOCK_RATE_TOLERANCE = 0.005
 
 EXIT_LANDED, EXIT_FAILED = 0, 1
+#: The operator stopped the flight (Ctrl-C, SIGTERM): 128 + SIGINT, as a shell reports an
+#: interrupted command.  Never 0, even when the drone happened to come down on the pad.
+EXIT_OPERATOR_ABORT = 130
 
 #: One row of the judge's trace per tick: time, drone pose/velocity, pad position/velocity, cut.
 #: It is the only thing kept for the end-of-flight judge that grows with the flight: 18 doubles =
@@ -101,6 +104,7 @@ class FlightReport:
     timing: dict[str, Any]
     link_lost: bool = False
     emergency_stop: bool = False
+    operator_abort: bool = False
     events: int = 0
 
     def as_dict(self) -> dict[str, Any]:
@@ -580,11 +584,20 @@ class FlightService:
             outcome = pilot.outcome or state.value
         landed_on_pad = (state == MissionState.DONE and pilot.touchdown_where == "pad"
                          and not self._emergency and not self._link_lost)
+        aborted = self._signals > 0 and not self._emergency   # (an emergency stop says so itself)
+        exit_code = EXIT_LANDED if landed_on_pad else EXIT_FAILED
+        if aborted:
+            # an operator abort is not a landing, wherever the drone came down
+            outcome = f"operator abort ({outcome})"
+            exit_code = EXIT_OPERATOR_ABORT
+            if landing and "error" not in landing:
+                landing = {**landing, "success": False, "operator_abort": True,
+                           "outcome": f"operator abort: {landing.get('outcome', '')}".rstrip(": ")}
         shift = self.scheduler.phase_shift_total_s if self.scheduler else 0.0
-        return FlightReport(outcome=outcome, exit_code=EXIT_LANDED if landed_on_pad else EXIT_FAILED,
+        return FlightReport(outcome=outcome, exit_code=exit_code,
                             final_state=state.value, log_dir=self.plan.log_dir, rrd_path=rrd,
                             landing=landing, timing=self._timing_summary(shift), link_lost=self._link_lost,
-                            emergency_stop=self._emergency, events=len(pilot.events))
+                            emergency_stop=self._emergency, operator_abort=aborted, events=len(pilot.events))
 
     def _timing_summary(self, shift: float) -> dict[str, Any]:
         t = dict(self.timing.summary(shift))
@@ -635,6 +648,12 @@ def judge_rows(rows: Any, flight: FlightConfig, mission_start: float | None,
     return result.as_dict()
 
 
+#: What a flight's (and a dry run's) landing metrics measure, unlike eval's: said with them.
+FLIGHT_METRICS_NOTE = ("from the takeoff off the floor, with the service's own takeoff and approach; "
+                       "lander-hil eval starts each episode airborne, so its times and precisions are "
+                       "not comparable with these")
+
+
 def format_report(report: FlightReport) -> str:
     """The end-of-flight text for the person at the bench."""
     lines = [f"flight: {report.outcome} (final state {report.final_state}, exit {report.exit_code})"]
@@ -647,7 +666,10 @@ def format_report(report: FlightReport) -> str:
             if m.get(key) is not None:
                 parts.append(f"{label} {fmt.format(m[key])}")
         if parts:
-            lines.append("landing: " + ", ".join(parts))
+            lines.append("landing: " + ", ".join(parts)
+                         + (" (operator abort: not a landing, wherever it came down)" if report.operator_abort
+                            else ""))
+            lines.append(f"  ({FLIGHT_METRICS_NOTE})")
     elif m:
         lines.append(f"landing: metrics unavailable ({m['error']})")
     if report.timing.get("ticks"):
