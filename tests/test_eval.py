@@ -72,8 +72,13 @@ def test_eval_writes_tables_and_same_seed_gives_same_numbers(tmp_path, capsys):
     b = json.loads((tmp_path / "b" / "results.json").read_text())
     assert a["summary"] == b["summary"]
     assert [e["result"] for e in a["episodes"]] == [e["result"] for e in b["episodes"]]
-    assert (tmp_path / "a" / "results.md").read_text().startswith("# Evaluation")
-    assert sorted(p.name for p in (tmp_path / "a" / "plots").iterdir()) == ["lmpl-000.png", "spl-000.png"]
+    md = (tmp_path / "a" / "results.md").read_text()
+    assert md.startswith("# Evaluation") and "1 worker," in md and "| Median | p95 |" in md
+    assert "starts with the drone airborne" in out
+    p95 = a["summary"]["spl"]["precision_m"]["p95"]
+    assert a["summary"]["spl"]["precision_m"]["median"] <= p95 <= a["summary"]["spl"]["precision_m"]["max"]
+    assert sorted(p.name for p in (tmp_path / "a" / "plots").iterdir()) == [
+        "lmpl-000.png", "precision_cdf.png", "spl-000.png", "touchdowns.png"]
 
 
 @pytest.mark.parametrize("args, message", [

@@ -18,6 +18,12 @@ HELP = "evaluate a controller over the paper's scenarios in simulation (Tables I
 PLOTS_PER_SCENARIO = 3
 
 
+#: What eval's metrics measure, unlike a flight's or dry run's: printed with the tables.
+EVAL_START_NOTE = ("Each episode starts with the drone airborne at the scenario's start point (no takeoff), so "
+                   "time to land counts from there; `lander-hil fly --dry-run` takes off from the floor first "
+                   "and its figures are not comparable with these.")
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", default="tracker", help="tracker | policy (default: tracker)")
     parser.add_argument("--policy", help="policy file (model.pt) for --controller policy")
@@ -109,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _write_outputs(args, flights, episodes, wall, workers, out: Path) -> int:
-    from lander_hil.evaluation.plots import plot_trajectory
+    from lander_hil.evaluation.plots import plot_precision_cdf, plot_touchdowns, plot_trajectory, trial_title
     from lander_hil.evaluation.report import format_tables, markdown_report, summarise_scenario
 
     label = "EKF-PID tracker" if args.controller == "tracker" else f"policy {Path(args.policy or '').name}"
@@ -125,16 +131,20 @@ def _write_outputs(args, flights, episodes, wall, workers, out: Path) -> int:
     for e in episodes:
         traj = e.pop("trajectory", None)
         if traj is not None:
-            r = e["result"]
-            title = (f"{e['scenario'].upper()} trial {e['trial']}: "
-                     f"{'landed' if r['success'] else 'failed'} - {r['outcome']}")
-            p = plot_trajectory(traj, title, out / "plots" / f"{e['scenario']}-{e['trial']:03d}.png")
+            p = plot_trajectory(traj, trial_title(e["scenario"], e["trial"], e["result"]),
+                                out / "plots" / f"{e['scenario']}-{e['trial']:03d}.png")
             plots.append(str(p.relative_to(out)))
+    if args.plots > 0:
+        plots.append(str(plot_touchdowns(episodes, {n: f.pad.size_m / 2.0 for n, f in flights.items()}, label,
+                                         out / "plots" / "touchdowns.png").relative_to(out)))
+        plots.append(str(plot_precision_cdf(episodes, list(flights), label,
+                                            out / "plots" / "precision_cdf.png").relative_to(out)))
     doc = {"meta": meta, "summary": summary, "episodes": episodes, "plots": plots}
     (out / "results.json").write_text(json.dumps(doc, indent=1, allow_nan=False, default=str) + "\n",
                                       encoding="utf-8")
     (out / "results.md").write_text(markdown_report(summary, label, meta), encoding="utf-8")
     print(format_tables(summary, label))
+    print(f"\n{EVAL_START_NOTE}")
     print(f"\n{len(episodes)} episodes, {sim_s:.0f} s simulated in {wall:.1f} s wall "
           f"({workers} worker{'s' if workers > 1 else ''}); results in {out}/results.json, "
           f"{out}/results.md, {len(plots)} plots in {out}/plots/")

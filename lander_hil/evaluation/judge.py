@@ -184,10 +184,11 @@ def judge_episode(trace: EpisodeTrace, world: WorldFacts) -> LandingResult:
 
 
 def summarise(values: Sequence[float]) -> dict[str, float | int | None]:
-    """mean / median / std / min / max / n of the finite values (None when there are none)."""
+    """mean / median / p95 / std / min / max / n of the finite values (None when there are none)."""
     arr = np.array([v for v in values if v is not None and math.isfinite(v)], dtype=float)
     if arr.size == 0:
-        return {"n": 0, "mean": None, "median": None, "std": None, "min": None, "max": None}
+        return {"n": 0, "mean": None, "median": None, "p95": None, "std": None, "min": None, "max": None}
     return {"n": int(arr.size), "mean": float(arr.mean()), "median": float(np.median(arr)),
+            "p95": float(np.percentile(arr, 95)),
             "std": float(arr.std(ddof=1)) if arr.size > 1 else 0.0,
             "min": float(arr.min()), "max": float(arr.max())}

@@ -35,6 +35,11 @@ def summarise_scenario(episodes: Sequence[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def _plural(n: Any, word: str) -> str:
+    """'1 worker', '2 workers'."""
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
 def _f(v: float | None, fmt: str = "{:.4f}") -> str:
     return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
 
@@ -43,10 +48,12 @@ def _rows(summary: dict[str, dict[str, Any]], label: str) -> tuple[list[list[str
     names = list(summary)
     t1 = [["Test case", label]] + [[n.upper(), f"{100 * summary[n]['success_rate']:.0f}% "
                                     f"({summary[n]['successes']}/{summary[n]['trials']})"] for n in names]
-    t2 = [["Test case", "Mean", "STD", "Time to land", "Peak tilt"]]
+    t2 = [["Test case", "Mean", "STD", "Median", "p95", "Time to land", "Peak tilt"]]
     for n in names:
         s = summary[n]
-        t2.append([n.upper(), _f(s["precision_m"]["mean"], "{:.4f} m"), _f(s["precision_m"]["std"], "{:.4f} m"),
+        p = s["precision_m"]
+        t2.append([n.upper(), _f(p["mean"], "{:.4f} m"), _f(p["std"], "{:.4f} m"), _f(p.get("median"), "{:.4f} m"),
+                   _f(p.get("p95"), "{:.4f} m"),
                    _f(s["time_to_land_s"]["mean"], "{:.2f} s"), _f(s["peak_tilt_deg"]["mean"], "{:.1f} deg")])
     t3 = [["Correlation"] + [n.upper() for n in names]]
     for stat in ("mean", "median", "std", "min", "max"):
@@ -89,11 +96,13 @@ def markdown_report(summary: dict[str, dict[str, Any]], controller_label: str, m
     lines = [f"# Evaluation: {controller_label}", "",
              f"`{meta.get('command', '')}`", "",
              f"{meta.get('trials')} trials per scenario, seed {meta.get('seed')}, "
-             f"{meta.get('workers')} workers, wall time {meta.get('wall_s', 0):.1f} s.", "",
+             f"{_plural(meta.get('workers'), 'worker')}, wall time {meta.get('wall_s', 0):.1f} s.", "",
+             "Each episode starts with the drone airborne at the scenario's start point (no takeoff): "
+             "time to land counts from there, unlike a dry run's, which takes off from the floor.", "",
              "## Table I: landing success rate", "", _md_table(t1), "",
              "## Table II: landing precision", "",
              "Horizontal distance between the drone's centre and the pad centre at the motor cut, "
-             "successful landings only.", "", _md_table(t2), "",
+             "successful landings only (p95: 95th percentile).", "", _md_table(t2), "",
              "## Table III: velocity correlation", "",
              "Pearson correlation of drone and pad horizontal velocity (x and y pooled) from the start "
              "to the motor cut; n/a where the pad does not move.", "", _md_table(t3), "",
