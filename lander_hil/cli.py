@@ -31,11 +31,20 @@ class UserError(Exception):
     """A problem with what the user gave us (flags, files): printed plainly, exit code 2."""
 
 
+def version_line() -> str:
+    """'lander-hil 0.1.0 (Python 3.11.7)': what `lander-hil --version` prints."""
+    from lander_hil import __version__
+
+    return f"lander-hil {__version__} (Python {sys.version.split()[0]})"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="lander-hil",
         description="Land a Crazyflie 2.x on a moving pad from a motion-capture ground station.")
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="debug logging (also cflib's own messages, hidden otherwise)")
+    parser.add_argument("--version", action="version", version=version_line())
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, module_name in COMMANDS.items():
         try:
@@ -55,6 +64,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)-7s %(name)s: %(message)s", datefmt="%H:%M:%S")
+    if not args.verbose:
+        # cflib logs every connection step at INFO and a failed connect as a WARNING with its
+        # traceback pasted in; each command says what went wrong in one line of its own.
+        logging.getLogger("cflib").setLevel(logging.ERROR)
     if not getattr(args, "_run", None):
         parser.print_help()
         return EXIT_BAD_INPUT

@@ -43,9 +43,17 @@ def _same_actions(checkpoint: Path, policy_path: Path, algo: str) -> float:
     return float(np.abs(sb3 - ours).max())
 
 
-def test_ppo_run_checkpoints_evaluates_resumes_and_exports(tmp_path: Path) -> None:
+def test_ppo_run_checkpoints_evaluates_resumes_and_exports(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level("INFO", logger="lander_hil.train")
     cfg = _run(tmp_path, "ppo", 200)
     out = cfg.out
+    # PPO collects 64-step rollouts here: the run says up front that 200 steps become 256, runs
+    # exactly that, and ends with a summary ("1 env", not "1 envs")
+    log_text = caplog.text
+    assert "--steps 200 runs to 256 steps" in log_text and "(1 env)" in log_text
+    assert "done: 256 steps this run" in log_text
+    from stable_baselines3 import PPO
+    assert PPO.load(out / "latest.zip", device="cpu").num_timesteps == 256
     assert (out / "latest.zip").is_file() and list((out / "checkpoints").glob("step_*.zip"))
     run = json.loads((out / "run.json").read_text())
     assert run["algorithm"] == "ppo" and run["env"]["action_scale_m"] == 0.5

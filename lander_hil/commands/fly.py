@@ -237,7 +237,8 @@ def run(args: argparse.Namespace) -> int:
     import logging
 
     if not getattr(args, "verbose", False):
-        logging.getLogger("cflib").setLevel(logging.WARNING)  # its INFO lines drown the flight's events
+        # its INFO lines drown the flight's events; a lost link is the service's own event
+        logging.getLogger("cflib").setLevel(logging.ERROR)
     ready = prepare(args)
     print(f"flight {ready['flight'].name!r} with {ready['label']}; log {ready['log_dir']}", flush=True)
     # cflib's receive threads and the control loop share the GIL; a thread holding it keeps the

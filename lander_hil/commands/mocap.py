@@ -15,6 +15,11 @@ import time
 
 HELP = "live view of motion-capture bodies: rate, latency, age, dropouts, last pose"
 
+#: Said before a sim:// view: its drone starts in the air with nothing flying it.
+SIM_NOTE = ("sim:// is the simulated world alone: no controller flies its drone, so it starts at the "
+            "scenario's airborne start and falls to the floor within seconds, while the pad follows its "
+            "path.  To see it flown: `lander-hil sim` plus `lander-hil fly`, or `lander-hil fly --dry-run`.")
+
 #: A body whose last sample is older than this at the end counts as missing (s).
 STALE_AFTER_S = 1.0
 REFRESH_S = 0.5
@@ -59,6 +64,8 @@ async def _watch(args: argparse.Namespace, bodies: list[str]) -> int:
     except MocapError as exc:
         raise UserError(str(exc)) from None
     tty = sys.stdout.isatty()
+    if args.uri.startswith("sim://"):
+        print(SIM_NOTE, flush=True)
     start = time.monotonic()
     drawn = 0
     async with source:

@@ -199,7 +199,8 @@ def evaluate(model, env_config: EnvConfig, episodes_per_scenario: int, seed: int
 class _RunCallback:
     """Progress lines, checkpoints, periodic evaluation, best model (an SB3 BaseCallback inside)."""
 
-    def __new__(cls, cfg: TrainConfig, venv, started_steps: int):
+    def __new__(cls, cfg: TrainConfig, venv, started_steps: int, planned_steps: int | None = None):
+        total = planned_steps if planned_steps is not None else cfg.steps
         from stable_baselines3.common.callbacks import BaseCallback
 
         class Callback(BaseCallback):
@@ -222,9 +223,9 @@ class _RunCallback:
                     buf = list(self.model.ep_info_buffer)
                     ret = float(np.mean([e["r"] for e in buf])) if buf else math.nan
                     succ = float(np.mean([float(e.get("is_success", 0.0)) for e in buf])) if buf else math.nan
-                    eta_h = (cfg.steps - n) / rate / 3600 if rate > 0 else math.inf
-                    log.info("step %d/%d  %.0f steps/s  recent return %.1f  success %.0f%%  ETA %.1f h",
-                             n, cfg.steps, rate, ret, 100 * succ, eta_h)
+                    eta_s = max(0, total - n) / rate if rate > 0 else math.inf
+                    log.info("step %d/%d  %.0f steps/s  recent return %.1f  success %.0f%%  ETA %s",
+                             n, total, rate, ret, 100 * succ, format_duration(eta_s))
                     _append_csv(cfg.out / "progress.csv",
                                 {"steps": n, "wall_s": round(now - self.t0, 1), "steps_per_s": round(rate, 1),
                                  "return_recent": round(ret, 3), "success_recent": round(succ, 3)})
@@ -417,11 +418,18 @@ def train(cfg: TrainConfig) -> Path:
             log.info("initialised from %s (%d steps)", cfg.init_from, init_info["steps"])
     done = int(model.num_timesteps)
     remaining = cfg.steps - done
-    callback = _RunCallback(cfg, venv, done)
+    unit = steps_per_iteration(cfg.algo, hyper, cfg.envs)
+    planned = done + math.ceil(remaining / unit) * unit if remaining > 0 else done
+    if planned != cfg.steps and remaining > 0:
+        log.info("%s collects %d env steps per iteration (%s): --steps %d runs to %d steps",
+                 cfg.algo, unit, _iteration_words(cfg.algo, hyper, cfg.envs), cfg.steps, planned)
+    callback = _RunCallback(cfg, venv, done, planned)
     previous_handler = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    t_start = time.monotonic()
     try:
         if remaining > 0:
-            log.info("training %s for %d more steps (%d envs) into %s", cfg.algo, remaining, cfg.envs, out)
+            log.info("training %s for %d more steps (%s) into %s", cfg.algo, planned - done,
+                     _plural(cfg.envs, "env"), out)
             model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False,
                         progress_bar=False)
         else:
@@ -436,7 +444,44 @@ def train(cfg: TrainConfig) -> Path:
         path = save_checkpoint(model, cfg, venv)
         log.info("saved %s at %d steps; continue with --resume", path, model.num_timesteps)
     _close_envs(venv, interrupted)
+    wall = time.monotonic() - t_start
+    trained = int(model.num_timesteps) - done
+    best = _read_best(out)
+    log.info("%s: %d steps this run in %s (%.0f steps/s), %d in all%s; best evaluated policy: %s",
+             "interrupted" if interrupted else "done", trained, format_duration(wall),
+             trained / wall if wall > 0 else 0.0, int(model.num_timesteps),
+             "" if interrupted else f" (target {cfg.steps})",
+             f"{out / 'best.zip'} (score {best})" if best is not None else "none yet (no evaluation ran)")
     return path
+
+
+def steps_per_iteration(algo: str, hyper: dict[str, Any], envs: int) -> int:
+    """Env steps one learn() iteration collects: learn() only stops between iterations, so a run
+    ends on a multiple of this (PPO: n_steps per env; TD3/SAC: train_freq per env)."""
+    if algo == "ppo":
+        return int(hyper["n_steps"]) * envs
+    freq = hyper.get("train_freq", 1)
+    return (int(freq[0]) if isinstance(freq, (list, tuple)) else int(freq)) * envs
+
+
+def _iteration_words(algo: str, hyper: dict[str, Any], envs: int) -> str:
+    per = hyper["n_steps"] if algo == "ppo" else hyper.get("train_freq", 1)
+    return f"{per} per env x {_plural(envs, 'env')}"
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+def format_duration(seconds: float) -> str:
+    """'45 s', '12.5 min', '3.2 h' (unknown: '?')."""
+    if not math.isfinite(seconds):
+        return "?"
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.1f} h"
 
 
 def _close_envs(venv, interrupted: bool) -> None:

@@ -32,14 +32,15 @@ import math
 import random
 from dataclasses import dataclass, replace
 
-import pybullet as pb
-
 from lander_hil.config.flight import FlightConfig
 from lander_hil.core.types import IDENTITY_QUAT, Quat, Vec3, quat_from_euler
 from lander_hil.sim.crazyflie_model import (GRAVITY_MPS2, MOTOR_LAYOUT, MOTOR_YAW_SIGN, CrazyflieModel,
                                             load_model)
 from lander_hil.sim.pad_paths import PadPath
+from lander_hil.sim.quiet_pybullet import import_pybullet
 from lander_hil.sim.wind import Impeller, PaperWind
+
+pb = import_pybullet()   # without its "pybullet build time" banner on stderr
 
 #: Lowest physics rate accepted (Hz): below it the attitude loop and contacts misbehave.
 MIN_PHYSICS_HZ = 240.0
