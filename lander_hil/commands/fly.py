@@ -7,7 +7,8 @@ examples:
 
 Every input (flight file, parameter file, model file, controller, URIs, log folder) is checked
 before anything is sent to the drone; a bad one is one clear error and exit code 2.
-Exit codes: 0 landed on the pad, 1 flown (or started) but not landed on the pad, 2 bad input.
+Exit codes: 0 landed on the pad, 1 flown (or started) but not landed on the pad, 2 bad input,
+130 stopped by the operator (Ctrl-C or SIGTERM: never a success, wherever it came down).
 """
 
 from __future__ import annotations
@@ -61,6 +62,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     out = parser.add_mutually_exclusive_group()
     out.add_argument("--viewer", action="store_true", help="spawn the rerun viewer (recording kept too)")
     out.add_argument("--rrd", metavar="FILE", help="save the rerun recording here (default: in the log folder)")
+    parser.add_argument("--viewer-port", metavar="PORT", type=int, default=None,
+                        help="with --viewer: the spawned rerun viewer's port (default 9876)")
     parser.add_argument("--log-dir", default=DEFAULT_LOG_DIR, metavar="DIR",
                         help=f"folder for flight logs (default {DEFAULT_LOG_DIR}/)")
     parser.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
@@ -207,6 +210,8 @@ def prepare(args: argparse.Namespace) -> dict[str, Any]:
         probe.unlink()
     except OSError as exc:
         raise UserError(f"--log-dir {root}: cannot write there: {exc.strerror or exc}") from None
+    if args.viewer_port is not None and not (args.viewer and 1 <= args.viewer_port <= 65535):
+        raise UserError(f"--viewer-port {args.viewer_port}: needs --viewer and a port between 1 and 65535")
     rrd = Path(args.rrd) if args.rrd else None
     if rrd is not None and (rrd.is_dir() or not rrd.parent.exists()):
         raise UserError(f"--rrd {rrd}: give a file name in an existing folder")
@@ -245,7 +250,8 @@ async def _fly(args: argparse.Namespace, ready: dict[str, Any]) -> int:
             print(f"dry run: simulated Crazyflie at {uri}, VRPN mocap at {mocap}", flush=True)
         plan = FlightPlan(flight=ready["flight"], controller=ready["controller"],
                           controller_label=ready["label"], uri=uri, mocap_uri=mocap, params=ready["params"],
-                          log_dir=log_dir, rrd_path=ready["rrd"], spawn_viewer=bool(args.viewer), meta=meta,
+                          log_dir=log_dir, rrd_path=ready["rrd"], spawn_viewer=bool(args.viewer),
+                          viewer_port=args.viewer_port, meta=meta,
                           connect_timeout_s=args.connect_timeout)
         service = FlightService(plan, say=lambda line: print(line, flush=True))
         report = await service.run()
@@ -260,7 +266,8 @@ def run(args: argparse.Namespace) -> int:
     import logging
 
     if not getattr(args, "verbose", False):
-        logging.getLogger("cflib").setLevel(logging.WARNING)  # its INFO lines drown the flight's events
+        # its INFO lines drown the flight's events; a lost link is the service's own event
+        logging.getLogger("cflib").setLevel(logging.ERROR)
     ready = prepare(args)
     print(f"flight {ready['flight'].name!r} with {ready['label']}; log {ready['log_dir']}", flush=True)
     # cflib's receive threads and the control loop share the GIL; a thread holding it keeps the
