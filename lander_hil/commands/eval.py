@@ -11,11 +11,18 @@ import time
 from pathlib import Path
 
 from lander_hil.cli import UserError
+from lander_hil.commands.firmware_option import add_firmware_argument, check_firmware_argument
 
 HELP = "evaluate a controller over the paper's scenarios in simulation (Tables I-III, plots)"
 
 #: Trajectory plots written per scenario (the first trials).
 PLOTS_PER_SCENARIO = 3
+
+
+#: What eval's metrics measure, unlike a flight's or dry run's: printed with the tables.
+EVAL_START_NOTE = ("Each episode starts with the drone airborne at the scenario's start point (no takeoff), so "
+                   "time to land counts from there; `lander-hil fly --dry-run` takes off from the floor first "
+                   "and its figures are not comparable with these.")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -30,6 +37,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plots", type=int, default=PLOTS_PER_SCENARIO,
                         help=f"trajectory plots per scenario (default: {PLOTS_PER_SCENARIO})")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from lander_hil.config.drone import DRONE_ARG_HELP
+
+    parser.add_argument("--drone", metavar="NAME|FILE", default=None, help=DRONE_ARG_HELP)
+    add_firmware_argument(parser)
     _configure_cluster(parser)
 
 
@@ -44,7 +55,8 @@ def _configure_cluster(parser: argparse.ArgumentParser) -> None:
                        help="times Ray retries an episode lost with its worker or node (default: 3)")
 
 
-def _load_scenarios(spec: str):
+def _load_scenarios(spec: str, drone: str | None = None):
+    from lander_hil.config.drone import DroneConfigError, with_drone
     from lander_hil.config.flight import FlightConfigError, load_flight
 
     names = [s.strip() for s in spec.split(",") if s.strip()]
@@ -56,6 +68,10 @@ def _load_scenarios(spec: str):
             flight = load_flight(name)
         except FlightConfigError as exc:
             raise UserError(str(exc)) from None
+        try:
+            flight = with_drone(flight, drone)
+        except DroneConfigError as exc:
+            raise UserError(f"{'--drone' if drone else f'{name}: drone.model'}: {exc}") from None
         label = flight.name or Path(name).stem
         if label in flights:
             raise UserError(f"scenario {label!r} is given twice in --scenarios")
@@ -82,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
             require_ray()
         except ClusterError as exc:
             raise UserError(str(exc)) from None
-    flights = _load_scenarios(args.scenarios)
+    check_firmware_argument(args.firmware)
+    flights = _load_scenarios(args.scenarios, args.drone)
     policy_path = None
     if args.controller == "policy":
         from lander_hil.policy.model_file import PolicyFileError, load_policy
@@ -107,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"cannot create output folder {out}: {exc.strerror}") from None
 
     tasks = [EpisodeTask(name, trial, args.seed, flight, args.controller, policy_path,
-                         keep_trajectory=trial < args.plots)
+                         keep_trajectory=trial < args.plots, firmware=args.firmware)
              for name, flight in flights.items() for trial in range(args.trials)]
     workers = min(args.workers, len(tasks), os.cpu_count() or 1) if args.workers > 1 else 1
     if args.ray is not None:
@@ -163,7 +180,7 @@ def _dispatch(args: argparse.Namespace, flights, tasks, backend, out: Path) -> i
 
 
 def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()) -> int:
-    from lander_hil.evaluation.plots import plot_trajectory
+    from lander_hil.evaluation.plots import plot_precision_cdf, plot_touchdowns, plot_trajectory, trial_title
     from lander_hil.evaluation.report import format_tables, markdown_report, summarise_scenario
 
     label = "EKF-PID tracker" if args.controller == "tracker" else f"policy {Path(args.policy or '').name}"
@@ -175,6 +192,7 @@ def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()
         if len(sys.argv) > 1 and sys.argv[1] == "eval" else "lander-hil eval"
     meta = {"command": command, "controller": args.controller, "policy": args.policy,
             "scenarios": {n: f.model_dump(mode="json") for n, f in flights.items()},
+            "drones": {n: f.drone.model or "cf2" for n, f in flights.items()},
             "trials": args.trials, "seed": args.seed, "workers": backend.slots, "ran_on": backend.description,
             "wall_s": wall, "simulated_s": sim_s,
             "missing": [{"scenario": m.scenario, "trial": m.trial, "reason": m.reason} for m in missing]}
@@ -182,16 +200,20 @@ def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()
     for e in episodes:
         traj = e.pop("trajectory", None)
         if traj is not None:
-            r = e["result"]
-            title = (f"{e['scenario'].upper()} trial {e['trial']}: "
-                     f"{'landed' if r['success'] else 'failed'} - {r['outcome']}")
-            p = plot_trajectory(traj, title, out / "plots" / f"{e['scenario']}-{e['trial']:03d}.png")
+            p = plot_trajectory(traj, trial_title(e["scenario"], e["trial"], e["result"]),
+                                out / "plots" / f"{e['scenario']}-{e['trial']:03d}.png")
             plots.append(str(p.relative_to(out)))
+    if args.plots > 0:
+        plots.append(str(plot_touchdowns(episodes, {n: f.pad.size_m / 2.0 for n, f in flights.items()}, label,
+                                         out / "plots" / "touchdowns.png").relative_to(out)))
+        plots.append(str(plot_precision_cdf(episodes, list(flights), label,
+                                            out / "plots" / "precision_cdf.png").relative_to(out)))
     doc = {"meta": meta, "summary": summary, "episodes": episodes, "plots": plots}
     (out / "results.json").write_text(json.dumps(doc, indent=1, allow_nan=False, default=str) + "\n",
                                       encoding="utf-8")
     (out / "results.md").write_text(markdown_report(summary, label, meta), encoding="utf-8")
     print(format_tables(summary, label))
+    print(f"\n{EVAL_START_NOTE}")
     print(f"\n{len(episodes)} episodes, {sim_s:.0f} s simulated in {wall:.1f} s wall "
           f"({backend.description}); results in {out}/results.json, "
           f"{out}/results.md, {len(plots)} plots in {out}/plots/")

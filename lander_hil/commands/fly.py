@@ -7,7 +7,8 @@ examples:
 
 Every input (flight file, parameter file, model file, controller, URIs, log folder) is checked
 before anything is sent to the drone; a bad one is one clear error and exit code 2.
-Exit codes: 0 landed on the pad, 1 flown (or started) but not landed on the pad, 2 bad input.
+Exit codes: 0 landed on the pad, 1 flown (or started) but not landed on the pad, 2 bad input,
+130 stopped by the operator (Ctrl-C or SIGTERM: never a success, wherever it came down).
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import re
 import sys
 from pathlib import Path
 from typing import Any
+
+from lander_hil.commands.firmware_option import add_firmware_argument, check_firmware_argument
 
 HELP = "fly onto the pad (real drone, or --dry-run against the simulator over the same protocols)"
 
@@ -52,9 +55,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="start the simulated Crazyflie and VRPN mocap for this flight on loopback "
                              "and fly against them in real time")
     parser.add_argument("--seed", type=int, default=0, help="dry run: the simulated world's seed")
+    from lander_hil.config.drone import DRONE_ARG_HELP
+
+    parser.add_argument("--drone", metavar="NAME|FILE", default=None, help="dry run: " + DRONE_ARG_HELP)
+    add_firmware_argument(parser)
     out = parser.add_mutually_exclusive_group()
     out.add_argument("--viewer", action="store_true", help="spawn the rerun viewer (recording kept too)")
     out.add_argument("--rrd", metavar="FILE", help="save the rerun recording here (default: in the log folder)")
+    parser.add_argument("--viewer-port", metavar="PORT", type=int, default=None,
+                        help="with --viewer: the spawned rerun viewer's port (default 9876)")
     parser.add_argument("--log-dir", default=DEFAULT_LOG_DIR, metavar="DIR",
                         help=f"folder for flight logs (default {DEFAULT_LOG_DIR}/)")
     parser.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
@@ -77,17 +86,6 @@ def check_crazyflie_uri(uri: str) -> str:
         return uri
     raise UserError(f"--uri {uri!r} is not a Crazyflie URI; use radio://0/80/2M/E7E7E7E7E7 "
                     "(Crazyradio: device/channel/rate/address) or udp://127.0.0.1:19850 (lander-hil sim)")
-
-
-def _resolve_file(name: str) -> Path:
-    """A path as given, or relative to the checkout (so `firmware_params/x.yaml` works anywhere)."""
-    from lander_hil.config.flight import FLIGHTS_DIR
-
-    p = Path(name)
-    if p.exists() or p.is_absolute():
-        return p
-    alt = FLIGHTS_DIR.parent / name
-    return alt if alt.exists() else p
 
 
 def build_controller(args: argparse.Namespace, flight: Any) -> tuple[Any, str]:
@@ -133,31 +131,64 @@ def build_controller(args: argparse.Namespace, flight: Any) -> tuple[Any, str]:
     return controller, f"controller {name}"
 
 
+def provenance(args: argparse.Namespace, ready: dict[str, Any]) -> dict[str, Any]:
+    """What meta.json records so the log says what flew: the flight file as loaded (path, SHA-256;
+    its validated content is meta's flight_config), the param set, the model file (SHA-256 and its
+    embedded metadata: training command, steps, seed) and the software (version, git describe)."""
+    import json
+
+    from lander_hil.provenance import file_record, software_version
+
+    out: dict[str, Any] = {"flight_file": file_record(ready["flight_path"]),
+                           "params_file": {**file_record(ready["params_path"]),
+                                           "values": dict(ready["params"])},
+                           "software": software_version()}
+    if args.policy:
+        policy = getattr(ready["controller"], "policy", None)
+        metadata = getattr(getattr(policy, "metadata", None), "to_json", None)
+        out["policy"] = {**file_record(args.policy),
+                         "metadata": json.loads(metadata()) if callable(metadata) else None}
+    return out
+
+
 def prepare(args: argparse.Namespace) -> dict[str, Any]:
     """Check every input; return what the flight needs.  Nothing touches the drone here."""
-    from lander_hil.cli import UserError
+    from lander_hil.cli import UserError, check_positive_seconds
     from lander_hil.config.flight import FlightConfigError, load_flight, resolve_flight_path
-    from lander_hil.firmware.params import ParamError, load_param_file
+    from lander_hil.firmware.params import ParamError, load_param_file, resolve_param_file
 
     try:
         flight_path = resolve_flight_path(args.flight)
         flight = load_flight(flight_path)
     except FlightConfigError as exc:
         raise UserError(str(exc)) from None
-    params_name = args.params or flight.firmware_params or DEFAULT_PARAMS
-    params_path = _resolve_file(params_name)
+    params_name = args.params if args.params is not None else (flight.firmware_params or DEFAULT_PARAMS)
     try:
+        params_path = resolve_param_file(params_name)
         params = load_param_file(str(params_path))
     except ParamError as exc:
         raise UserError(f"{'--params' if args.params else 'firmware params'}: {exc}") from None
     controller, label = build_controller(args, flight)
+    if args.firmware != "emulator" and not args.dry_run:
+        raise UserError("--firmware chooses the simulated drone's controller: it needs --dry-run")
+    drone = None
     if args.dry_run:
-        if args.uri or args.mocap:
+        check_firmware_argument(args.firmware)
+        from lander_hil.config.drone import DroneConfigError, drone_reference
+
+        try:
+            drone = drone_reference(args.drone or flight.drone.model or "cf2")
+        except DroneConfigError as exc:
+            raise UserError(f"{'--drone' if args.drone else 'drone.model'}: {exc}") from None
+    elif args.drone:
+        raise UserError("--drone picks the simulated drone: only with --dry-run (a real flight flies the real one)")
+    if args.dry_run:
+        if args.uri is not None or args.mocap is not None:
             print("lander-hil fly: --dry-run flies against its own simulator; ignoring --uri/--mocap",
                   file=sys.stderr)
         uri, mocap = None, None
     else:
-        uri = check_crazyflie_uri(args.uri or DEFAULT_URI)
+        uri = check_crazyflie_uri(args.uri if args.uri is not None else DEFAULT_URI)
         if not args.mocap:
             raise UserError("--mocap is required for a real flight (e.g. --mocap vrpn://192.168.1.10); "
                             "or use --dry-run")
@@ -168,8 +199,7 @@ def prepare(args: argparse.Namespace) -> dict[str, Any]:
             open_mocap(mocap, [flight.mocap.drone_body, flight.mocap.pad_body])
         except MocapError as exc:
             raise UserError(f"--mocap: {exc}") from None
-    if not (args.connect_timeout > 0):
-        raise UserError("--connect-timeout must be a positive number of seconds")
+    check_positive_seconds(args.connect_timeout, "--connect-timeout")
     from lander_hil.service.flight_log import new_log_dir
 
     root = Path(args.log_dir)
@@ -180,12 +210,14 @@ def prepare(args: argparse.Namespace) -> dict[str, Any]:
         probe.unlink()
     except OSError as exc:
         raise UserError(f"--log-dir {root}: cannot write there: {exc.strerror or exc}") from None
+    if args.viewer_port is not None and not (args.viewer and 1 <= args.viewer_port <= 65535):
+        raise UserError(f"--viewer-port {args.viewer_port}: needs --viewer and a port between 1 and 65535")
     rrd = Path(args.rrd) if args.rrd else None
     if rrd is not None and (rrd.is_dir() or not rrd.parent.exists()):
         raise UserError(f"--rrd {rrd}: give a file name in an existing folder")
     return {"flight": flight, "flight_path": flight_path, "params": params, "params_path": params_path,
             "controller": controller, "label": label, "uri": uri, "mocap": mocap,
-            "log_dir": new_log_dir(root, flight.name or flight_path.stem), "rrd": rrd}
+            "log_dir": new_log_dir(root, flight.name or flight_path.stem), "rrd": rrd, "drone": drone}
 
 
 #: The GIL switch interval while flying (s); see run().
@@ -198,13 +230,15 @@ async def _fly(args: argparse.Namespace, ready: dict[str, Any]) -> int:
 
     log_dir: Path = ready["log_dir"]
     log_dir.mkdir(parents=True, exist_ok=True)
-    meta: dict[str, Any] = {"command": sys.argv, "flight_file": str(ready["flight_path"]),
-                            "params_file": str(ready["params_path"]), "dry_run": bool(args.dry_run)}
+    meta: dict[str, Any] = {"command": sys.argv, **provenance(args, ready), "dry_run": bool(args.dry_run)}
     sim = None
     uri, mocap = ready["uri"], ready["mocap"]
     try:
         if args.dry_run:
-            sim = SimulatorProcess(str(ready["flight_path"]), seed=args.seed, output=log_dir / "sim.log")
+            sim = SimulatorProcess(str(ready["flight_path"]), seed=args.seed, output=log_dir / "sim.log",
+                                   extra_args=("--drone", ready["drone"], "--firmware", args.firmware))
+            meta["drone"] = ready["drone"]
+            meta["firmware"] = args.firmware
             print(f"dry run: starting the simulator for {ready['flight_path']} (seed {args.seed}) ...",
                   flush=True)
             try:
@@ -216,7 +250,8 @@ async def _fly(args: argparse.Namespace, ready: dict[str, Any]) -> int:
             print(f"dry run: simulated Crazyflie at {uri}, VRPN mocap at {mocap}", flush=True)
         plan = FlightPlan(flight=ready["flight"], controller=ready["controller"],
                           controller_label=ready["label"], uri=uri, mocap_uri=mocap, params=ready["params"],
-                          log_dir=log_dir, rrd_path=ready["rrd"], spawn_viewer=bool(args.viewer), meta=meta,
+                          log_dir=log_dir, rrd_path=ready["rrd"], spawn_viewer=bool(args.viewer),
+                          viewer_port=args.viewer_port, meta=meta,
                           connect_timeout_s=args.connect_timeout)
         service = FlightService(plan, say=lambda line: print(line, flush=True))
         report = await service.run()
@@ -231,7 +266,8 @@ def run(args: argparse.Namespace) -> int:
     import logging
 
     if not getattr(args, "verbose", False):
-        logging.getLogger("cflib").setLevel(logging.WARNING)  # its INFO lines drown the flight's events
+        # its INFO lines drown the flight's events; a lost link is the service's own event
+        logging.getLogger("cflib").setLevel(logging.ERROR)
     ready = prepare(args)
     print(f"flight {ready['flight'].name!r} with {ready['label']}; log {ready['log_dir']}", flush=True)
     # cflib's receive threads and the control loop share the GIL; a thread holding it keeps the
