@@ -27,6 +27,7 @@ from ray_cluster import LocalRayCluster  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
+#: The shipped policy and a drone model given by path: both files must reach the workers as bytes.
 EVAL_ARGS = ("--no-progress", "--controller", "policy", "--policy", str(SHIPPED_MODEL_PATH),
              "--scenarios", "spl,lmpl", "--trials", "2", "--seed", "5", "--plots", "1")
 #: What must be equal between two runs of the same episodes (wall_s is the only per-run figure).
@@ -50,10 +51,20 @@ def cluster():
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory):
+def eval_args(tmp_path_factory):
+    """EVAL_ARGS with --drone FILE: a copy of a shipped drone model in a folder only this machine has."""
+    from lander_hil.config.drone import shipped_drone_path
+
+    drone = tmp_path_factory.mktemp("drone") / "lab_drone.yaml"
+    drone.write_text(shipped_drone_path("cf21_mocap").read_text())
+    return (*EVAL_ARGS, "--drone", str(drone))
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory, eval_args):
     """The same episodes over two local worker processes (the --workers path)."""
     out = tmp_path_factory.mktemp("eval-workers")
-    assert main(["eval", *EVAL_ARGS, "--workers", "2", "--out", str(out)]) == 0
+    assert main(["eval", *eval_args, "--workers", "2", "--out", str(out)]) == 0
     return json.loads((out / "results.json").read_text())
 
 
@@ -61,8 +72,8 @@ def _episodes(doc):
     return [{k: e[k] for k in SAME} for e in doc["episodes"]]
 
 
-def test_eval_over_ray_equals_eval_over_workers(cluster, reference, tmp_path, capsys):
-    assert main(["eval", *EVAL_ARGS, "--ray", cluster.address, "--out", str(tmp_path)]) == 0
+def test_eval_over_ray_equals_eval_over_workers(cluster, eval_args, reference, tmp_path, capsys):
+    assert main(["eval", *eval_args, "--ray", cluster.address, "--out", str(tmp_path)]) == 0
     doc = json.loads((tmp_path / "results.json").read_text())
     assert _episodes(doc) == _episodes(reference)
     assert doc["summary"] == reference["summary"]
@@ -71,11 +82,11 @@ def test_eval_over_ray_equals_eval_over_workers(cluster, reference, tmp_path, ca
     assert "Ray cluster" in capsys.readouterr().out
 
 
-def _eval_killing_one_worker(cluster, out: Path, *extra: str) -> tuple[int, list[int]]:
+def _eval_killing_one_worker(cluster, eval_args, out: Path, *extra: str) -> tuple[int, list[int]]:
     """Run eval --ray in a thread; SIGKILL the first worker seen running an episode."""
     rc: list[int] = []
     runner = threading.Thread(target=lambda: rc.append(
-        main(["eval", *EVAL_ARGS, "--ray", cluster.address, "--out", str(out), *extra])))
+        main(["eval", *eval_args, "--ray", cluster.address, "--out", str(out), *extra])))
     runner.start()
     killed: list[int] = []
     deadline = time.monotonic() + 120
@@ -90,8 +101,9 @@ def _eval_killing_one_worker(cluster, out: Path, *extra: str) -> tuple[int, list
     return rc[0], killed
 
 
-def test_an_episode_lost_with_its_worker_is_retried_and_the_results_are_complete(cluster, reference, tmp_path):
-    rc, killed = _eval_killing_one_worker(cluster, tmp_path)
+def test_an_episode_lost_with_its_worker_is_retried_and_the_results_are_complete(cluster, eval_args, reference,
+                                                                                 tmp_path):
+    rc, killed = _eval_killing_one_worker(cluster, eval_args, tmp_path)
     assert killed, "no worker was seen running an episode"
     assert rc == 0
     doc = json.loads((tmp_path / "results.json").read_text())
@@ -99,8 +111,8 @@ def test_an_episode_lost_with_its_worker_is_retried_and_the_results_are_complete
     assert _episodes(doc) == _episodes(reference)
 
 
-def test_without_retries_the_lost_episode_is_named_and_exit_1(cluster, tmp_path, capsys):
-    rc, killed = _eval_killing_one_worker(cluster, tmp_path, "--ray-retries", "0")
+def test_without_retries_the_lost_episode_is_named_and_exit_1(cluster, eval_args, tmp_path, capsys):
+    rc, killed = _eval_killing_one_worker(cluster, eval_args, tmp_path, "--ray-retries", "0")
     assert killed
     assert rc == 1
     err = capsys.readouterr().err

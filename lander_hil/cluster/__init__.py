@@ -2,14 +2,15 @@
 
 What crosses the network to the cluster, and nothing else:
 
-* the job's code: the `lander_hil` package with the shipped `flights/` and `firmware_params/`
-  folders, staged into a small folder and sent as the job's Ray `runtime_env` `working_dir`
+* the job's code: the `lander_hil` package with the shipped `flights/`, `firmware_params/` and
+  `drones/` folders, staged into a small folder and sent as the job's Ray `runtime_env` `working_dir`
   (about 3 MB, cached by the cluster by content), so every worker runs exactly the driver's code,
   never a checkout (no .git, runs/, out/).  The heavy dependencies (torch, pybullet, filterpy,
   stable-baselines3, ray itself) must already be installed on every node, at the driver's versions
   (`pip install lander-hil[cluster,train]` on the cluster image).
 * eval: each flight file's validated content (as data, once per scenario), its firmware
-  parameter set as values, and the policy file's bytes (once per job, through the object store);
+  parameter set as values, a drone file given by path (`--drone my.yaml`) and the policy file as
+  bytes (once per job, through the object store);
 * sweep: each trial's settings; the trials write their run folders straight into the sweep
   folder, which must be on storage that every node mounts (checked by each trial).
 
@@ -31,9 +32,8 @@ from typing import Any, Iterator
 #: The exact Ray release the `cluster` extra pins (pyproject.toml); the hint names it.
 RAY_VERSION = "2.60.0"
 INSTALL_HINT = f"pip install 'lander-hil[cluster]' (Ray {RAY_VERSION})"
-#: The package folder and the checkout folders the package reads by path (FLIGHTS_DIR, FIRMWARE_PARAMS_DIR).
+#: The package folder, shipped to the workers with the data folders it reads (`stage_job_code`).
 PACKAGE_DIR = Path(__file__).resolve().parents[1]
-SHIPPED_FOLDERS = ("flights", "firmware_params")
 #: Never shipped: byte-code caches.
 SHIP_EXCLUDES = ["**/__pycache__", "**/*.pyc"]
 
@@ -65,13 +65,25 @@ class ClusterInfo:
 
 
 def stage_job_code(into: Path) -> Path:
-    """Copy the package and the folders it reads by path into `into` (the job's working_dir)."""
-    root = PACKAGE_DIR.parent
+    """Copy the package and the data folders it reads by path into `into` (the job's working_dir).
+
+    From a checkout: lander_hil/, flights/, firmware_params/, drones/ and pyproject.toml (so the
+    workers read the shipped files as a checkout does, `shipped.running_from_checkout`); from an
+    installed package: lander_hil/ (which then holds flights/ and firmware_params/) and drones/."""
+    from lander_hil import shipped
+    from lander_hil.config.drone import shipped_drone_path
+
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
     shutil.copytree(PACKAGE_DIR, into / PACKAGE_DIR.name, ignore=ignore)
-    for name in SHIPPED_FOLDERS:
-        if (root / name).is_dir():
-            shutil.copytree(root / name, into / name, ignore=ignore)
+    root = PACKAGE_DIR.parent
+    if shipped.running_from_checkout():
+        shutil.copy2(root / "pyproject.toml", into / "pyproject.toml")
+        for name in shipped.SHIPPED_FOLDERS:
+            if (root / name).is_dir():
+                shutil.copytree(root / name, into / name, ignore=ignore)
+    drones = shipped_drone_path("cf2").parent
+    if drones.is_dir():
+        shutil.copytree(drones, into / "drones", ignore=ignore)
     return into
 
 

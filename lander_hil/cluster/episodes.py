@@ -7,7 +7,8 @@ those of `--workers N`.  A task whose worker process or node dies is retried by 
 times); one still without a result after that is reported as a `MissingEpisode`, not dropped.
 
 Only data crosses the network: each distinct flight config once, its firmware parameter values,
-and the policy file's bytes once; a worker writes the policy into its own temporary folder.
+and the bytes of the files it names by path on the driver (the policy file; a drone model file
+given as `--drone my.yaml`) once per job; a worker writes them into its own temporary folder.
 """
 
 from __future__ import annotations
@@ -26,27 +27,42 @@ DEFAULT_RETRIES = 3
 #: How long (s) one wait for finished tasks blocks, so the progress bar moves and Ctrl-C is seen.
 WAIT_S = 0.2
 
-#: Policy files this worker process has already written (content hash -> local path).
-_LOCAL_POLICIES: dict[str, str] = {}
+#: Files this worker process has already written (content hash -> local path).
+_LOCAL_FILES: dict[str, str] = {}
 
 
-def _local_policy_copy(blob: bytes) -> str:
-    """The policy file's bytes written once per worker process; its path there."""
+def _local_copy(blob: bytes, suffix: str) -> str:
+    """A file's bytes (policy, drone model) written once per worker process; its path there."""
     digest = hashlib.sha256(blob).hexdigest()
-    path = _LOCAL_POLICIES.get(digest)
+    path = _LOCAL_FILES.get(digest)
     if path is None or not Path(path).is_file():
-        folder = Path(tempfile.mkdtemp(prefix="lander-hil-policy-"))
-        target = folder / f"{digest[:16]}.pt"
+        folder = Path(tempfile.mkdtemp(prefix="lander-hil-job-file-"))
+        target = folder / f"{digest[:16]}{suffix}"
         target.write_bytes(blob)
-        path = _LOCAL_POLICIES[digest] = str(target)
+        path = _LOCAL_FILES[digest] = str(target)
     return path
 
 
-def fly_episode(task: EpisodeTask, flight: Any, policy_blob: bytes | None) -> dict[str, Any]:
-    """Ray task body: the episode with its flight and policy put back, flown as a local worker would."""
+def fly_episode(task: EpisodeTask, flight: Any, policy_blob: bytes | None,
+                drone_blob: bytes | None = None) -> dict[str, Any]:
+    """Ray task body: the episode with its flight, policy and drone file put back, flown as a local
+    worker would (files given by path on the driver are written here first)."""
+    if drone_blob is not None:
+        flight = flight.model_copy(update={"drone": flight.drone.model_copy(
+            update={"model": _local_copy(drone_blob, ".yaml")})})
     task = dataclasses.replace(task, flight=flight,
-                               policy_path=_local_policy_copy(policy_blob) if policy_blob is not None else None)
+                               policy_path=_local_copy(policy_blob, ".pt") if policy_blob is not None else None)
     return run_episode_task(task)
+
+
+def _drone_file(flight: Any) -> Path | None:
+    """The drone model file the flight names by path (None: a shipped model, read on the worker)."""
+    from lander_hil.config.drone import shipped_drone_names
+
+    model = flight.drone.model
+    if not model or model in shipped_drone_names():
+        return None
+    return Path(model)
 
 
 def _portable(task: EpisodeTask) -> EpisodeTask:
@@ -78,13 +94,14 @@ class RayBackend:
                 if id(task.flight) not in flights:
                     flights[id(task.flight)] = ray.put(task.flight)
                 flight_ref = flights[id(task.flight)]
-                blob_ref = None
+                policy_ref = drone_ref = None
                 if task.policy_path:
-                    if task.policy_path not in blobs:
-                        blobs[task.policy_path] = ray.put(Path(task.policy_path).read_bytes())
-                    blob_ref = blobs[task.policy_path]
+                    policy_ref = _file_ref(ray, blobs, Path(task.policy_path))
+                drone = _drone_file(task.flight)
+                if drone is not None:
+                    drone_ref = _file_ref(ray, blobs, drone)
                 light = dataclasses.replace(task, flight=None, policy_path=None)
-                pending[remote.remote(light, flight_ref, blob_ref)] = index
+                pending[remote.remote(light, flight_ref, policy_ref, drone_ref)] = index
             while pending:
                 done, _ = ray.wait(list(pending), num_returns=len(pending), timeout=WAIT_S, fetch_local=True)
                 for ref in done:
@@ -96,6 +113,14 @@ class RayBackend:
         finally:
             for ref in pending:            # interrupted: nothing left running on the cluster
                 ray.cancel(ref, force=True)
+
+
+def _file_ref(ray: Any, refs: dict[str, Any], path: Path) -> Any:
+    """The object-store reference of a file's bytes, put once per job."""
+    key = str(path.resolve())
+    if key not in refs:
+        refs[key] = ray.put(path.read_bytes())
+    return refs[key]
 
 
 def _reason(exc: BaseException) -> str:
