@@ -28,6 +28,15 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _terminate_with_parent() -> None:
+    """In the child before exec: SIGTERM it when the test process dies (a crashed or killed pytest
+    leaves no cluster behind: `ray start --block` stops what it started on SIGTERM)."""
+    import ctypes
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 def _descendants(pid: int) -> list[int]:
     """Every live process whose chain of parents reaches `pid`."""
     parents: dict[int, int] = {}
@@ -77,7 +86,7 @@ class LocalRayCluster:
         env = dict(os.environ, **self.client_env)
         self.log = open(Path(self.temp_dir) / "ray-start.log", "w")
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT, env=env,
-                                     start_new_session=True)
+                                     start_new_session=True, preexec_fn=_terminate_with_parent)
         self._wait_ready()
 
     def _wait_ready(self) -> None:
