@@ -10,6 +10,8 @@ import importlib.util
 import json
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -127,7 +129,7 @@ TINY_SWEEP = """\
 name: tiny
 algo: ppo
 base:
-  steps: 128
+  steps: 768
   envs: 1
   checkpoint_every: 64
   eval_every: 100000          # no periodic evaluation: the end-of-run gate evaluation ranks the trials
@@ -137,24 +139,42 @@ base:
 grid:
   seed: [1, 2]
 """
+REPO = Path(__file__).resolve().parents[1]
 
 
-def test_a_two_trial_sweep_resumes_an_interrupted_trial_and_writes_its_table(cluster, tmp_path, capsys):
-    from lander_hil.cluster.sweep import load_sweep, prepare_folder, trial_config
-    from lander_hil.policy.train import train
+def _steps(checkpoint: Path) -> int:
+    from lander_hil.cluster.sweep import _checkpoint_steps
 
+    return _checkpoint_steps(checkpoint)
+
+
+def test_a_two_trial_sweep_interrupted_with_ctrl_c_resumes_and_writes_its_table(cluster, tmp_path, capsys):
     sweep_file = tmp_path / "tiny.yaml"
     sweep_file.write_text(TINY_SWEEP)
     out = tmp_path / "sweep"
-    sweep = load_sweep(sweep_file)
-    # what an interrupted sweep leaves: t001 stopped after its first checkpoint (64 of 128 steps)
-    prepare_folder(sweep, out)
-    partial = trial_config(sweep.trials[1], sweep.algo, out / "trials" / "t001", command="interrupted")
-    partial.steps = 64
-    train(partial)
-
     argv = ["sweep", str(sweep_file), "--ray", cluster.address, "--out", str(out)]
-    assert main(argv) == 0
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
+    driver = subprocess.Popen([sys.executable, "-m", "lander_hil", *argv], env=env, cwd=tmp_path,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 180
+        while not list(out.glob("trials/t*/checkpoints/step_*.zip")) and time.monotonic() < deadline:
+            assert driver.poll() is None, driver.communicate()
+            time.sleep(0.05)
+        driver.send_signal(signal.SIGINT)                  # Ctrl-C on the sweep's driver, mid-training
+        _, err = driver.communicate(timeout=120)
+    finally:
+        if driver.poll() is None:
+            driver.kill()
+            driver.wait()
+    assert driver.returncode == 130, err[-2000:]
+    assert "interrupted" in err and "Resume with: lander-hil sweep" in err
+    stopped = [t for t in ("t000", "t001") if (out / "trials" / t / "latest.zip").is_file()
+               and not (out / "trials" / t / "trial.json").exists()]
+    assert stopped, "no trial was stopped with a checkpoint"
+    assert all(_steps(out / "trials" / t / "latest.zip") < 768 for t in stopped)
+
+    assert main(argv) == 0                                  # the same command resumes
     captured = capsys.readouterr()
     assert "t000" in captured.out and "t001" in captured.out and "seed=2" in captured.out
     for trial in ("t000", "t001"):
@@ -162,10 +182,9 @@ def test_a_two_trial_sweep_resumes_an_interrupted_trial_and_writes_its_table(clu
         for name in ("run.json", "latest.zip", "best.zip", "best.json", "learning_curve.csv", "trial.json"):
             assert (folder / name).is_file(), f"{trial}/{name}"
         assert list((folder / "checkpoints").glob("step_*.zip"))
-        assert json.loads((folder / "trial.json").read_text())["steps"] >= 128
-    t001_run = json.loads((out / "trials" / "t001" / "run.json").read_text())
-    assert t001_run["command"] == "interrupted" and len(t001_run["resumed"]) == 1   # continued, not restarted
-    assert "resumed" not in json.loads((out / "trials" / "t000" / "run.json").read_text())
+        assert json.loads((folder / "trial.json").read_text())["steps"] >= 768
+    for trial in stopped:                                   # continued from its checkpoint, not restarted
+        assert len(json.loads((out / "trials" / trial / "run.json").read_text())["resumed"]) == 1
     results = json.loads((out / "results.json").read_text())
     assert sorted(r["id"] for r in results["trials"]) == ["t000", "t001"]
     assert all(r["status"] == "done" and 0.0 <= r["mean_success"] <= 1.0 for r in results["trials"])

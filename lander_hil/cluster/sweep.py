@@ -49,8 +49,8 @@ SECTIONS = ("hyper", "reward", "env")
 TOP_KEYS = ("name", "algo", "base", "grid", "trials", "cpus_per_trial")
 #: Ray retries a trial lost with its worker or node this many times (it resumes from latest.zip).
 TRIAL_RETRIES = 2
-#: Seconds between two progress lines of the sweep.
-WAIT_S = 1.0
+#: Longest one wait for finished trials blocks (s): Ctrl-C is only seen between two waits.
+WAIT_S = 0.25
 #: After Ctrl-C, how long (s) the trials get to save a checkpoint before the command exits.
 CANCEL_GRACE_S = 60.0
 _NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
