@@ -13,6 +13,7 @@ its own pybullet World (a pybullet client cannot cross a process boundary).
 
 from __future__ import annotations
 
+import logging
 import math
 import multiprocessing as mp
 import time
@@ -32,6 +33,8 @@ from lander_hil.evaluation.judge import EpisodeTrace, LandingResult, WorldFacts,
 __all__ = ["episode_seed", "make_controller", "run_episode_in_rig", "EpisodeRun", "EpisodeTask",
            "run_episode_task", "run_tasks", "run_episodes", "EpisodeBackend", "ProcessBackend",
            "MissingEpisode", "EpisodeResults", "CONTROLLERS", "TRAJECTORY_EVERY", "TraceRecorder"]
+
+log = logging.getLogger("lander_hil.eval")
 
 CONTROLLERS = ("tracker", "policy")
 #: Keep every n-th tick of the trajectories returned for plots (100 Hz -> 20 Hz).
@@ -229,11 +232,21 @@ class EpisodeBackend(Protocol):
         ...
 
 
-class ProcessBackend:
-    """Episodes in this process (`workers` = 1) or in a pool of spawned worker processes."""
+#: A worker pool that lost a process (killed, out of memory) is replaced and the episodes it had
+#: not finished run again, this many times; then they are reported missing.
+POOL_RETRIES = 1
 
-    def __init__(self, workers: int) -> None:
+
+class ProcessBackend:
+    """Episodes in this process (`workers` = 1) or in a pool of spawned worker processes.
+
+    The pool is a `ProcessPoolExecutor`: when one of its processes dies, the unfinished episodes
+    fail with BrokenProcessPool (a `multiprocessing.Pool` would wait for them forever), run again
+    in a new pool, and are reported as `MissingEpisode`s after `POOL_RETRIES` new pools."""
+
+    def __init__(self, workers: int, retries: int = POOL_RETRIES) -> None:
         self.slots = max(1, int(workers))
+        self.retries = int(retries)
         self.description = f"{self.slots} worker{'s' if self.slots > 1 else ''}"
 
     def run_unordered(self, tasks: list[EpisodeTask]) -> Iterator[tuple[int, dict[str, Any] | MissingEpisode]]:
@@ -241,14 +254,35 @@ class ProcessBackend:
             for i, task in enumerate(tasks):
                 yield i, run_episode_task(task)
             return
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(processes=self.slots) as pool:
-            yield from pool.imap_unordered(_indexed_episode_task, list(enumerate(tasks)), chunksize=1)
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures.process import BrokenProcessPool
 
-
-def _indexed_episode_task(item: tuple[int, EpisodeTask]) -> tuple[int, dict[str, Any]]:
-    index, task = item
-    return index, run_episode_task(task)
+        todo = list(range(len(tasks)))
+        for attempt in range(self.retries + 1):
+            lost: list[int] = []
+            pool = ProcessPoolExecutor(max_workers=min(self.slots, len(todo)), mp_context=mp.get_context("spawn"))
+            finished = False
+            try:
+                futures = {pool.submit(run_episode_task, tasks[i]): i for i in todo}
+                for future in as_completed(futures):
+                    try:
+                        result = future.result()
+                    except BrokenProcessPool:
+                        lost.append(futures[future])
+                        continue
+                    yield futures[future], result
+                finished = True
+            finally:
+                pool.shutdown(wait=finished, cancel_futures=True)
+            if not lost:
+                return
+            todo = sorted(lost)
+            if attempt < self.retries:
+                log.warning("a worker process died: running its %d unfinished episodes again in a new pool",
+                            len(todo))
+        for i in todo:
+            yield i, MissingEpisode(tasks[i].scenario, tasks[i].trial,
+                                    f"its worker process died ({self.retries + 1} pools tried)")
 
 
 def run_episodes(tasks: list[EpisodeTask], backend: EpisodeBackend,
