@@ -5,7 +5,8 @@
 Starts a local Ray cluster on this machine (`cluster.connect("local")`, as `eval --ray local`)
 and prints, with the load average before and after (the machine may be shared):
 
-* dispatch cost of an empty task: Ray task round trip vs a multiprocessing.Pool task (ms/task);
+* dispatch cost of an empty task: Ray task round trip vs the --workers pool's (a spawned
+  ProcessPoolExecutor, as evaluation.runner.ProcessBackend) (ms/task);
 * episodes (tracker, one scenario) over warm workers: wall per episode, the episode's own compute
   (`wall_s` measured inside the task), and the per-episode overhead = wall * slots / N - compute;
 * throughput at 1 and 2 CPUs (Ray tasks reserving 2 CPUs run one at a time on the 2-CPU cluster);
@@ -70,22 +71,32 @@ def _summary(results: list[dict], wall: float, slots: int) -> dict[str, float]:
             "compute_s": statistics.mean(r["wall_s"] for r in results)}
 
 
+def _pool_map(pool, fn, items) -> list:
+    """Submit everything, collect as finished: what `ProcessBackend` (eval --workers) does."""
+    from concurrent.futures import as_completed
+
+    return [f.result() for f in as_completed([pool.submit(fn, x) for x in items])]
+
+
 def bench_pool(scenario: str, n: int, noop: int, sample: dict) -> dict[str, dict[str, float]]:
+    """The --workers pool: a ProcessPoolExecutor of spawned processes (evaluation.runner.ProcessBackend)."""
+    from concurrent.futures import ProcessPoolExecutor
+
     ctx = mp.get_context("spawn")
     out: dict[str, dict[str, float]] = {}
-    with ctx.Pool(2) as pool:
-        pool.map(_noop, range(4))
+    with ProcessPoolExecutor(2, mp_context=ctx) as pool:
+        _pool_map(pool, _noop, range(4))
         t = time.perf_counter()
-        list(pool.imap_unordered(_noop, range(noop), chunksize=1))
+        _pool_map(pool, _noop, range(noop))
         out["dispatch"] = {"empty_ms": (time.perf_counter() - t) * 1000 / noop}
         t = time.perf_counter()
-        list(pool.imap_unordered(_noop, [sample] * noop, chunksize=1))
+        _pool_map(pool, _noop, [sample] * noop)
         out["dispatch"]["episode_result_ms"] = (time.perf_counter() - t) * 1000 / noop
     for workers in (1, 2):
-        with ctx.Pool(workers) as pool:
-            list(pool.imap_unordered(_timed_episode, _tasks(scenario, workers, 10_000), chunksize=1))  # warm-up
+        with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+            _pool_map(pool, _timed_episode, _tasks(scenario, workers, 10_000))       # warm-up
             t = time.perf_counter()
-            results = list(pool.imap_unordered(_timed_episode, _tasks(scenario, n, 0), chunksize=1))
+            results = _pool_map(pool, _timed_episode, _tasks(scenario, n, 0))
             out[f"{workers} CPU" + ("s" if workers > 1 else "")] = _summary(results, time.perf_counter() - t, workers)
     return out
 
@@ -133,9 +144,9 @@ def main() -> int:
     print(f"after:  {_load()}\n")
     rd, pd = ray_res.pop("dispatch"), pool.pop("dispatch")
     print("dispatch cost per task (round trip, tasks submitted together, warm workers):")
-    print(f"  empty task:                       Ray {rd['empty_ms']:.2f} ms   multiprocessing.Pool(2) {pd['empty_ms']:.3f} ms")
+    print(f"  empty task:                       Ray {rd['empty_ms']:.2f} ms   --workers pool (2) {pd['empty_ms']:.3f} ms")
     print(f"  task returning an episode result: Ray {rd['episode_result_ms']:.2f} ms   "
-          f"multiprocessing.Pool(2) {pd['episode_result_ms']:.3f} ms")
+          f"--workers pool (2) {pd['episode_result_ms']:.3f} ms")
     print(f"Ray local cluster start + connect (job code shipped): {rd['connect_s']:.1f} s\n")
     print(f"{args.episodes} tracker episodes ({args.scenario.upper()} in turn) over warm workers:")
     rows = [(f"multiprocessing, {k}", v) for k, v in pool.items()] + [(f"Ray, {k}", v) for k, v in ray_res.items()]
