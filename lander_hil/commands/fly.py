@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import importlib
+import os
 import re
 import sys
 from pathlib import Path
@@ -99,7 +100,7 @@ def build_controller(args: argparse.Namespace, flight: Any) -> tuple[Any, str]:
         from lander_hil.policy.model_file import PolicyFileError, load_policy
 
         try:
-            policy = load_policy(args.policy)
+            policy = load_policy(args.policy, inference_budget_s=flight.controller_budget_s)
         except PolicyFileError as exc:
             raise UserError(f"--policy: {exc}") from None
         try:
@@ -232,9 +233,28 @@ def run(args: argparse.Namespace) -> int:
 
     if not getattr(args, "verbose", False):
         logging.getLogger("cflib").setLevel(logging.WARNING)  # its INFO lines drown the flight's events
-    ready = prepare(args)
+    from lander_hil.cli import UserError
+    from lander_hil.policy.model_file import probes_stuck
+
+    try:
+        ready = prepare(args)
+    except UserError as exc:
+        if probes_stuck():   # a model that never answered its probes: see _end_now
+            print(f"lander-hil fly: error: {exc}", file=sys.stderr, flush=True)
+            os._exit(2)
+        raise
     print(f"flight {ready['flight'].name!r} with {ready['label']}; log {ready['log_dir']}", flush=True)
     # cflib's receive threads and the control loop share the GIL; a thread holding it keeps the
     # loop waiting up to the switch interval (5 ms by default) when a mocap frame arrives
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
-    return asyncio.run(_fly(args, ready))
+    code = asyncio.run(_fly(args, ready))
+    from lander_hil.service.controller_worker import any_stuck
+
+    if any_stuck():
+        # a controller call never came back (a policy looping in TorchScript): the thread cannot be
+        # stopped, and the interpreter's shutdown would tear torch down under it; the log is closed
+        print("lander-hil fly: the controller never returned from its last call; ending the process",
+              file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(code)
+    return code

@@ -21,6 +21,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 #: The paper's pad speed bound (m/s per axis), Methodology §A.
 PAD_SPEED_LIMIT_MPS = 0.46
 SCENARIOS = ("spl", "lmpl", "cmpl", "ctl")
+#: Share of the control period a controller call may take by default (safety.controller_budget_s).
+CONTROLLER_BUDGET_SHARE = 0.5
 #: Directory of the shipped flight files, next to the package in a checkout.
 FLIGHTS_DIR = Path(__file__).resolve().parents[2] / "flights"
 
@@ -160,7 +162,15 @@ class SafetyConfig(_Section):
     land_descent_speed_mps: float = Field(0.4, gt=0.0, le=2.0,
                                           description="safety landing: setpoint descent speed (m/s)")
     controller_fault_hold_s: float = Field(0.5, gt=0.0, le=10.0,
-                                           description="controller fault: hold this long, then land (s)")
+                                           description="controller fault: hold this long, then land (s); "
+                                                       "also the longest a controller call may stay unanswered")
+    controller_budget_s: float | None = Field(
+        None, gt=0.0, le=1.0,
+        description="longest a controller call may take in one tick (s); an overrun holds that tick. "
+                    "Default: half the control period (5 ms at 100 Hz). A policy file whose p99 "
+                    "inference time exceeds it is refused at load")
+    controller_overruns_to_land: int = Field(
+        5, ge=1, le=1000, description="this many controller overruns within 1 s -> land without it")
     battery_low_for_s: float = Field(1.0, ge=0.0, le=30.0,
                                      description="battery below battery_land_v this long -> land (s)")
     preflight_timeout_s: float = Field(15.0, gt=0.0, le=600.0,
@@ -214,6 +224,20 @@ class FlightConfig(_Section):
     volume: VolumeConfig = VolumeConfig()
     safety: SafetyConfig = SafetyConfig()
     controller: ControllerConfig = ControllerConfig()
+
+    @model_validator(mode="after")
+    def _budget_fits_the_period(self) -> "FlightConfig":
+        budget = self.safety.controller_budget_s
+        if budget is not None and budget > 1.0 / self.control_rate_hz:
+            raise ValueError(f"safety.controller_budget_s {budget:g} s is longer than the control period "
+                             f"({1.0 / self.control_rate_hz:g} s at control_rate_hz {self.control_rate_hz:g})")
+        return self
+
+    @property
+    def controller_budget_s(self) -> float:
+        """The time (s) one controller call may take in a tick: the flight file's, or its default."""
+        budget = self.safety.controller_budget_s
+        return budget if budget is not None else CONTROLLER_BUDGET_SHARE / self.control_rate_hz
 
 
 def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:

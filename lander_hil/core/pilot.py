@@ -11,6 +11,15 @@ Mission::
          |  (airborne_start skips TAKEOFF)      \\-> HOLD -> (back, or) LANDING_SAFE -> TOUCHDOWN
          \\-> ABORTED (preflight failed / motors cut in the air because the mocap was lost)
 
+The controller is asked from inside a tick.  `tick(now)` asks it inline (eval, training: lockstep,
+deterministic).  The flight service instead splits the tick: `begin_tick(now)` says whether the
+controller is needed, the shell asks it in a worker with a deadline, and `finish_tick(now, ...)`
+takes what came back: a setpoint, an exception, or nothing yet (`late_since`).  What to do about a
+late or missing answer is decided here: that tick holds the last setpoint (`controller_overrun`);
+`safety.controller_overruns_to_land` overruns within `OVERRUN_WINDOW_S`, or one call unanswered for
+`safety.controller_fault_hold_s`, land the drone without the controller (`controller_overruns`,
+`controller_hung`: the safety layer's own vertical landing).
+
 The touchdown detector decides the motor cut for every controller: the drone over the pad (its
 centre inside the top face by `TOUCHDOWN_EDGE_MARGIN_M`), within the touchdown height of the top
 face and not moving vertically relative to it (`TOUCHDOWN_MAX_REL_VZ_MPS`) for
@@ -50,6 +59,15 @@ TAKEOFF_CLEARANCE_M = 0.2
 RATE_WINDOW_S = 0.5
 #: Least time (s) between two events of the same noisy kind (rejected poses, jumps).
 NOISY_EVENT_PERIOD_S = 1.0
+#: Window (s) over which controller overruns are counted against safety.controller_overruns_to_land.
+OVERRUN_WINDOW_S = 1.0
+
+
+class _AskController:
+    """The tick needs the controller's answer (begin_tick -> True)."""
+
+
+_ASK = _AskController()
 
 # Enum members are singletons: the hot path compares them by identity (`is`), module aliases
 # save the class attribute look-ups.
@@ -104,6 +122,10 @@ class Pilot:
                        flight.mocap.drone_body: (self.estimator.drone,
                                                  self._arrivals[flight.mocap.drone_body])}
         self._noisy_last: dict[str, float] = {}
+        self._tick_setpoint: object = None       # begin_tick's decision, for finish_tick
+        self._overruns: deque[float] = deque()   # tick times of recent controller overruns
+        self._late_call: float | None = None     # the call last counted as an overrun (its start)
+        self.controller_overruns = 0
         self._battery_known = False
         self.link_lost = False
         self.last_setpoint: PositionSetpoint | None = None
@@ -248,13 +270,50 @@ class Pilot:
 
     # ------------------------------------------------------------------ tick
     def tick(self, now: float) -> Decision:
-        """Decide what to send now (call once per control period)."""
+        """Decide what to send now (call once per control period); the controller is asked inline."""
+        setpoint = self._begin(now)
+        if setpoint is _ASK:
+            d, p = self.drone, self.pad
+            try:
+                setpoint = self._shape(now, self.controller.command(now, d, p))
+            except Exception as exc:  # noqa: BLE001 - any controller failure must end in a safe hold
+                setpoint = self._controller_fault(now, exc)
+        return self._end(now, setpoint)
+
+    def begin_tick(self, now: float) -> bool:
+        """First half of a tick for a shell that runs the controller itself (with a deadline).
+
+        True: ask `controller.command(now, self.drone, self.pad)`, then call `finish_tick`
+        with what came back.  False: no controller this tick; call `finish_tick(now)`."""
+        self._tick_setpoint = self._begin(now)
+        return self._tick_setpoint is _ASK
+
+    def finish_tick(self, now: float, setpoint: PositionSetpoint | None = None, *,
+                    error: BaseException | None = None, late_since: float | None = None) -> Decision:
+        """Second half: the controller's `setpoint`, or the `error` it raised, or `late_since`: the
+        time (same clock as `now`) of the call that has not answered yet (this tick's or an older one)."""
+        sp, self._tick_setpoint = self._tick_setpoint, None
+        if sp is _ASK:
+            if late_since is not None:
+                sp = self._controller_late(now, late_since)
+            elif error is not None or setpoint is None:
+                sp = self._controller_fault(now, error or ValueError("returned no setpoint"))
+            else:
+                try:
+                    sp = self._shape(now, setpoint)
+                except Exception as exc:  # noqa: BLE001 - a non-finite setpoint
+                    sp = self._controller_fault(now, exc)
+        return self._end(now, sp)  # type: ignore[arg-type]
+
+    def _begin(self, now: float) -> object:
         if self._first_tick is None:
             self._first_tick = now
         est = self.estimator      # StateEstimator.drone_estimate / pad_estimate, one call less
         self.drone = est.drone.estimate(now, DroneEstimate)  # type: ignore[assignment]
         self.pad = est.pad.estimate(now, PadEstimate)  # type: ignore[assignment]
-        setpoint = self._decide(now)
+        return self._decide(now)
+
+    def _end(self, now: float, setpoint: PositionSetpoint | None) -> Decision:
         st = self.state
         stop = st is _TOUCHDOWN or st is _DONE or (st is _ABORTED and self.mission_start is not None)
         if stop:
@@ -426,13 +485,44 @@ class Pilot:
                                                      or h > self.approach_height_m + 0.15):
             self._set_state(now, MissionState.APPROACH, "off the pad again", offset_m=round(horiz, 3),
                             height_m=round(h, 3))
-        try:
-            sp = self.controller.command(now, d, p)
-            return self._shape(now, sp)
-        except Exception as exc:  # noqa: BLE001 - any controller failure must end in a safe hold
-            self._hold_for_fault = True
-            self._hold_since = now
-            self._emit(now, "controller_fault", f"{getattr(self.controller, 'name', 'controller')} "
-                       f"failed: {type(exc).__name__}: {exc}; holding position")
-            self._set_state(now, MissionState.HOLD, "controller fault")
-            return self._hold_setpoint()
+        return _ASK   # type: ignore[return-value]  # the controller decides this tick
+
+    @property
+    def controller_name(self) -> str:
+        return str(getattr(self.controller, "name", "") or type(self.controller).__name__)
+
+    def _controller_fault(self, now: float, exc: BaseException) -> PositionSetpoint | None:
+        """The controller raised or gave a setpoint that cannot be flown: hold, then land."""
+        self._hold_for_fault = True
+        self._hold_since = now
+        self._emit(now, "controller_fault", f"{self.controller_name} failed: {type(exc).__name__}: {exc}; "
+                   "holding position")
+        self._set_state(now, MissionState.HOLD, "controller fault")
+        return self._hold_setpoint()
+
+    def _controller_late(self, now: float, asked_at: float) -> PositionSetpoint | None:
+        """No answer by the budget: hold this tick; a hung or repeatedly late controller -> land."""
+        name = self.controller_name
+        waited = now - asked_at
+        if waited >= self.safety.controller_fault_hold_s:
+            self._start_landing(now, f"{name} has not answered for {waited:.2f} s "
+                                     f"(safety.controller_fault_hold_s {self.safety.controller_fault_hold_s:g} s): "
+                                     "landing without it", "controller_hung")
+            return self._decide_landing(now)
+        if asked_at != self._late_call:       # each late call counts once, however many ticks it takes
+            self._late_call = asked_at
+            self.controller_overruns += 1
+            window = self._overruns
+            window.append(now)
+            while window and window[0] <= now - OVERRUN_WINDOW_S:
+                window.popleft()
+            budget_ms = self.flight.controller_budget_s * 1e3
+            self._noisy(now, "controller_overrun", f"{name} did not answer within its {budget_ms:.1f} ms budget "
+                        f"({len(window)} in the last {OVERRUN_WINDOW_S:g} s): holding this tick",
+                        controller=name, budget_s=self.flight.controller_budget_s, in_window=len(window),
+                        total=self.controller_overruns)
+            if len(window) >= self.safety.controller_overruns_to_land:
+                self._start_landing(now, f"{name} overran its {budget_ms:.1f} ms budget {len(window)} times "
+                                         f"in {OVERRUN_WINDOW_S:g} s: landing without it", "controller_overruns")
+                return self._decide_landing(now)
+        return self._hold_setpoint()

@@ -27,6 +27,8 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+import threading
+import time
 import warnings
 import zipfile
 from contextlib import contextmanager
@@ -51,6 +53,24 @@ SHIPPED_MODEL_PATH = Path(__file__).resolve().parents[1] / "data" / "model.pt"
 _PROBE_TOLERANCE = 1e-4
 #: Relative tolerance when comparing the file's observation bounds with this code's.
 _BOUNDS_RTOL = 1e-6
+#: Timed inferences on probe inputs (after the checks): their p99 is compared with the flight's
+#: controller budget (safety.controller_budget_s); timing stops early once that p99 is certainly over.
+PROBE_TIMING_CALLS = 50
+#: Timing rounds: a model is refused only if every round's p99 is over the budget (a busy machine
+#: can stretch one round; a slow model is slow every time).
+PROBE_TIMING_ROUNDS = 3
+#: The probes (checks and timing) must be done within this (s): a model that loops for ever is
+#: refused instead of hanging the command (they run in a thread the command does not wait for).
+PROBE_TIMEOUT_S = 10.0
+
+#: Probe threads that never came back (see `probes_stuck`).
+_stuck_probes: list[threading.Thread] = []
+
+
+def probes_stuck() -> bool:
+    """Whether a model's probe inference never returned: the process should end with os._exit, as
+    the interpreter's shutdown would tear torch down under that thread (an abort)."""
+    return any(t.is_alive() for t in _stuck_probes)
 
 
 @contextmanager
@@ -225,6 +245,9 @@ class LoadedPolicy:
         self._layers: list[tuple[np.ndarray, np.ndarray]] | None = None
         self.uses_fast_path = False
         self._size = len(metadata.observation_layout)
+        #: p99 (s) of `act` on the loader's timed probes, and how many were timed
+        self.inference_p99_s: float | None = None
+        self.inference_probes = 0
 
     # -- inference ---------------------------------------------------------------------
     def act(self, observation: np.ndarray) -> np.ndarray:
@@ -293,6 +316,32 @@ class LoadedPolicy:
         else:
             self._layers = None
 
+    def _time_inference(self, budget_s: float | None) -> None:
+        """Time `act` as it will fly on PROBE_TIMING_CALLS probe inputs, up to PROBE_TIMING_ROUNDS
+        times while over `budget_s`; the best round's p99 (s) is kept.
+
+        The figure is the calling thread's CPU time, what the model itself costs: on a shared
+        machine the wall clock also counts the time other processes had the core, which is the
+        flight's deadline's business (the Pilot holds a late tick), not a property of the file."""
+        rng = np.random.default_rng(1)
+        probes = rng.uniform(-1.0, 1.0, (PROBE_TIMING_CALLS, self._size)).astype(np.float32)
+        for _ in range(PROBE_TIMING_ROUNDS):
+            took: list[float] = []
+            over = 0
+            for obs in probes:
+                t0 = time.thread_time()
+                self.act(obs)
+                took.append(time.thread_time() - t0)
+                if budget_s is not None and took[-1] > budget_s:
+                    over += 1
+                    if over >= 2:   # 2 of 50 over: this round's p99 is over whatever the rest take
+                        break
+            p99 = float(np.percentile(took, 99))
+            if self.inference_p99_s is None or p99 < self.inference_p99_s:
+                self.inference_p99_s, self.inference_probes = p99, len(took)
+            if budget_s is None or self.inference_p99_s <= budget_s:
+                return
+
     def _extract_layers(self) -> list[tuple[np.ndarray, np.ndarray]] | None:
         """(weight, bias) of each Linear, if the parameters look like the metadata's MLP."""
         try:
@@ -317,8 +366,34 @@ class LoadedPolicy:
                 f"scale {self.metadata.action_scale_m} m, {self.metadata.control_rate_hz:g} Hz)")
 
 
-def load_policy(path: str | Path) -> LoadedPolicy:
-    """Open, check and probe a policy file; raise PolicyFileError saying what is wrong."""
+def _probe_in_thread(policy: LoadedPolicy, budget_s: float | None, timeout_s: float) -> None:
+    """Run the probes in a daemon thread: a graph that never returns cannot hang the command."""
+    failure: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            policy._probe()
+            policy._time_inference(budget_s)
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the caller
+            failure.append(exc)
+
+    worker = threading.Thread(target=run, name="policy probes", daemon=True)
+    worker.start()
+    worker.join(timeout_s)
+    if worker.is_alive():
+        _stuck_probes.append(worker)
+        raise PolicyFileError(f"{policy.path}: the model did not answer its probe inferences within "
+                              f"{timeout_s:g} s (does its graph loop for ever?)")
+    if failure:
+        raise failure[0]
+
+
+def load_policy(path: str | Path, *, inference_budget_s: float | None = None,
+                probe_timeout_s: float = PROBE_TIMEOUT_S) -> LoadedPolicy:
+    """Open, check and probe a policy file; raise PolicyFileError saying what is wrong.
+
+    `inference_budget_s`: the flight's controller budget (FlightConfig.controller_budget_s): a
+    model whose p99 inference time on the probes exceeds it is refused with the measured figure."""
     path = Path(path)
     src = str(path)
     if not path.exists():
@@ -364,7 +439,13 @@ def load_policy(path: str | Path) -> LoadedPolicy:
     check_compatible(meta, src)
     module.eval()
     policy = LoadedPolicy(module, meta, path)
-    policy._probe()
+    _probe_in_thread(policy, inference_budget_s, probe_timeout_s)
+    p99 = policy.inference_p99_s
+    if inference_budget_s is not None and p99 is not None and p99 > inference_budget_s:
+        raise PolicyFileError(f"{src}: the model takes {p99 * 1e3:.1f} ms of CPU per inference (p99 of "
+                              f"{policy.inference_probes} timed probes), over the controller budget of "
+                              f"{inference_budget_s * 1e3:.1f} ms a tick (safety.controller_budget_s); it would "
+                              "hold the drone instead of flying it")
     return policy
 
 

@@ -6,6 +6,7 @@ What it owns (and nothing else: every control and safety decision is the Pilot's
     100 Hz schedule --tick--> Pilot.tick(now) --Decision--> link.send_position_setpoint / send_stop
     link.telemetry --> Pilot.on_telemetry (battery, link up)
     SIGINT / SIGTERM --> Pilot.request_land ; a second one --> link.emergency_stop
+    Pilot.begin_tick --> ControllerWorker.ask (its own thread, at most the budget) --> Pilot.finish_tick
 
 The order of a flight: mocap first (so the drone's estimator gets extpose), both bodies seen,
 link up, firmware params applied and read back, the onboard estimator reset and converged, then
@@ -37,6 +38,7 @@ from typing import Any, Callable, Mapping
 
 from lander_hil.config.flight import FlightConfig
 from lander_hil.core.events import Decision, MissionState
+from lander_hil.service.controller_worker import ControllerWorker
 from lander_hil.service.flight_log import RRD_FILE, FlightLogWriter, LogSinkFailure
 from lander_hil.service.memory_probe import MemoryProbe
 from lander_hil.service.scheduler import FixedRateScheduler
@@ -208,6 +210,7 @@ class FlightService:
         self._unlogged: list[Any] = []
         self._viewer_stop = threading.Event()
         self._viewer_failure: str | None = None
+        self.worker: ControllerWorker | None = None
 
     # --------------------------------------------------------------------------- logging
     def _event(self, now: float, kind: str, reason: str = "", data: Mapping[str, Any] | None = None,
@@ -507,13 +510,20 @@ class FlightService:
         assert sched is not None and self.flog is not None
         self._flying = True
         probe = MemoryProbe.from_env(self.plan.log_dir)   # off unless LANDER_HIL_MEMPROBE is set
+        # the controller answers from its own thread within the budget, or the Pilot holds / lands
+        worker = self.worker = ControllerWorker(pilot.controller, clock=self._clock)
+        budget = self.flight.controller_budget_s
         while True:
             tick = await sched.next_tick()
             now = tick.woke_at
             if self._emergency:
                 break
             self._feed_telemetry(now)
-            decision = pilot.tick(now)
+            if pilot.begin_tick(now):
+                answer, error, late_since = worker.ask(now, pilot.drone, pilot.pad, budget)
+                decision = pilot.finish_tick(now, answer, error=error, late_since=late_since)
+            else:
+                decision = pilot.finish_tick(now)
             sp = decision.setpoint
             if self._link_lost:
                 sent_at = self._clock()
@@ -607,6 +617,8 @@ class FlightService:
                 await self._control_loop()
             finally:
                 gc.unfreeze()
+                if self.worker is not None:
+                    self.worker.close()
         except FlightSetupError as exc:
             self._outcome = f"not flown: {exc}"
             # the same kind as the Pilot's failed checks (battery, rates, volume); stage tells them apart
@@ -684,6 +696,12 @@ class FlightService:
 
     def _timing_summary(self, shift: float) -> dict[str, Any]:
         t = dict(self.timing.summary(shift))
+        w = self.worker
+        if w is not None:
+            t.update(controller_budget_ms=round(self.flight.controller_budget_s * 1e3, 3),
+                     controller_calls=w.calls, controller_overruns=self.pilot.controller_overruns,
+                     controller_longest_in_budget_ms=round(w.longest_s * 1e3, 3),
+                     controller_stuck_at_end=w.stuck)
         sched = self.scheduler
         if self._phase_lock and sched is not None:
             t.update(phase_locked_at_end=sched.locked, phase_lock_losses=sched.lock_losses,

@@ -1,0 +1,145 @@
+"""The controller runs in its own thread, so a slow or hung controller cannot freeze the ground station.
+
+A thread running a TorchScript graph (or any C code) cannot be stopped, so nothing here tries to:
+the worker is a daemon thread that owns the controller, the control loop hands it one call at a
+time and waits at most the call's budget for the answer.  What that means for the drone (hold the
+tick, land without the controller) is the Pilot's decision (core/pilot.py `finish_tick`); this
+module only runs the call and says when it was asked.  While a call is outstanding no new one is
+started, and an answer that comes after its budget is dropped (it was computed from an old state).
+
+Cost: the hand-over between two threads is two futex wake-ups, ~50 us at the median on this
+project's loaded 2-core machine (measured by tools/bench_service.py as part of the latency).
+
+A call still running `DEPRIORITISE_AFTER_S` after it was asked is broken, and a hung graph keeps a
+core busy for ever: its thread is then moved to the lowest scheduling priority (nice 19, Linux
+threads have their own), so it cannot starve the control loop, the mocap and cflib's threads on a
+small machine.  It gets its priority back if it ever returns (where the OS allows raising it again).
+
+A worker still busy when the flight ends is left behind; `any_stuck()` tells the command to end
+the process at once (`os._exit`) instead of letting the interpreter's shutdown wait on, or tear
+down, a library still running in that thread.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+import weakref
+from typing import Any, Callable
+
+__all__ = ["ControllerWorker", "ControllerAnswer", "any_stuck"]
+
+_workers: "weakref.WeakSet[ControllerWorker]" = weakref.WeakSet()
+
+#: A call outstanding this long (s) has its thread moved to the lowest priority (see above).
+DEPRIORITISE_AFTER_S = 0.1
+LOWEST_PRIORITY_NICE = 19
+
+#: (setpoint, error, late_since): see Pilot.finish_tick.
+ControllerAnswer = tuple[Any, "BaseException | None", "float | None"]
+
+
+class ControllerWorker:
+    """Runs `controller.command(now, drone, pad)` in a daemon thread with a per-call deadline."""
+
+    def __init__(self, controller: Any, *, clock: Callable[[], float] = time.monotonic) -> None:
+        self.controller = controller
+        self._clock = clock
+        self._go = threading.Lock()     # released by the loop: a call is ready
+        self._done = threading.Lock()   # released by the worker: the answer is ready
+        self._go.acquire()
+        self._done.acquire()
+        self._args: tuple[float, Any, Any] | None = None
+        self._result: Any = None
+        self._error: BaseException | None = None
+        self._asked_at: float | None = None   # `now` of the outstanding call; None when idle
+        self._asked_clock = 0.0                # and the clock when it was handed over
+        self._closed = False
+        self._lowered = False
+        self.calls = 0
+        self.late_answers = 0           # answers that came after their budget (dropped)
+        self.longest_s = 0.0            # longest call that answered in time (s)
+        name = getattr(controller, "name", "") or type(controller).__name__
+        self._thread = threading.Thread(target=self._serve, name=f"controller {name}", daemon=True)
+        self._thread.start()
+        _workers.add(self)
+
+    def _serve(self) -> None:
+        command = self.controller.command
+        while True:
+            self._go.acquire()
+            args = self._args
+            if args is None:
+                return
+            try:
+                self._result, self._error = command(*args), None
+            except BaseException as exc:  # noqa: BLE001 - handed to the Pilot, which holds then lands
+                self._result, self._error = None, exc
+            self._done.release()
+
+    @property
+    def busy(self) -> bool:
+        """A call is still running (it overran its budget and has not come back)."""
+        if self._asked_at is None:
+            return False
+        if self._done.acquire(blocking=False):
+            self._asked_at = None       # it came back late: its answer is stale, dropped
+            self.late_answers += 1
+            if self._lowered:
+                self._lowered = not self._set_nice(0)
+            return False
+        if not self._lowered and self._clock() - self._asked_clock >= DEPRIORITISE_AFTER_S:
+            self._lowered = self._set_nice(LOWEST_PRIORITY_NICE)
+        return True
+
+    def _set_nice(self, nice: int) -> bool:
+        """Set the worker thread's own nice value (Linux: per thread); False where not allowed."""
+        tid = self._thread.native_id
+        if tid is None or not hasattr(os, "setpriority"):
+            return False
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, nice)
+        except OSError:
+            return False
+        return True
+
+    def ask(self, now: float, drone: Any, pad: Any, budget_s: float) -> ControllerAnswer:
+        """The controller's answer for the tick at `now`, waiting at most `budget_s`.
+
+        Returns (setpoint, None, None), (None, exception, None), or (None, None, asked_at) when no
+        answer came in time: `asked_at` is `now` of this call, or of the older call still running."""
+        if self._closed:
+            raise RuntimeError("the controller worker is closed")
+        if self.busy:
+            return None, None, self._asked_at
+        self._args = (now, drone, pad)
+        self.calls += 1
+        started = self._clock()
+        self._go.release()
+        if self._done.acquire(timeout=budget_s):
+            took = self._clock() - started
+            if took > self.longest_s:
+                self.longest_s = took
+            return self._result, self._error, None
+        self._asked_at, self._asked_clock = now, started
+        return None, None, now
+
+    @property
+    def stuck(self) -> bool:
+        """Still inside a call (after close: one that never came back)."""
+        return self.busy
+
+    def close(self) -> None:
+        """Let an idle worker thread end; a busy one is left to itself (it is a daemon)."""
+        if self._closed:
+            return
+        self._closed = True
+        if not self.busy:
+            self._args = None
+            self._go.release()
+
+
+def any_stuck() -> bool:
+    """Whether some controller call never came back (the process must not wait for it at exit)."""
+    return any(w.stuck for w in list(_workers))
