@@ -106,6 +106,13 @@ def test_second_ctrl_c_is_an_emergency_stop(tmp_path: Path) -> None:
     stop = run.first("emergency_stop")
     assert run.log.summary["emergency_stop"] is True and run.log.summary["outcome"] == "emergency stop"
     assert not [r for r in run.log.rows("setpoint") if r["t"] > stop["t"] + 0.02 and not r["stop"]]
+    # sent again and again, and the drone's own telemetry confirms it: the supervisor locked
+    confirmed = run.first("emergency_stop_confirmed")
+    assert confirmed["t"] > stop["t"] and confirmed["data"]["sent"] >= 2
+    # the log goes on after it: the drone's fall is in the mocap, telemetry and setpoint streams
+    for stream in ("mocap", "telemetry", "setpoint"):
+        assert run.log.rows(stream)[-1]["t"] > stop["t"] + 1.0, stream
+    assert run.log.complete
 
 
 def test_low_battery_lands(tmp_path: Path) -> None:

@@ -60,6 +60,11 @@ TELEMETRY_LOG_PERIOD_S = 0.1
 PHASE_LOCK_RATE_TOLERANCE = 0.005
 
 EXIT_LANDED, EXIT_FAILED = 0, 1
+#: After an emergency stop: it is sent again (with a stop setpoint) every tick for this long (s), one
+#: lost datagram must not leave the motors running, and the loop keeps recording (mocap, telemetry,
+#: the supervisor's locked bit that confirms it) for this long (s) before the service shuts down.
+ESTOP_RESEND_S = 0.5
+ESTOP_RECORD_S = 1.5
 #: How often the rerun recording's sink is checked for a failed write (s); off the control loop.
 VIEWER_CHECK_PERIOD_S = 1.0
 
@@ -198,6 +203,10 @@ class FlightService:
         self._signals = 0
         self._setup_task: asyncio.Task[Any] | None = None
         self._emergency = False
+        self._estop_at = self._estop_record_until = 0.0
+        self._estop_sent = 0
+        self._estop_confirmed = False
+        self._loop_done = False
         self._link_lost = False
         self._phase_lock = False
         self._outcome = ""
@@ -312,14 +321,55 @@ class FlightService:
 
     def _emergency_stop(self, now: float, reason: str) -> None:
         if self._emergency:
+            if self._signals > 2 and self._estop_record_until > now:
+                self._estop_record_until = now      # a third Ctrl-C: stop recording, shut down now
             return
         self._emergency = True
+        self._estop_at, self._estop_record_until = now, now + ESTOP_RECORD_S
         if self.link is not None:
             try:
-                self.link.emergency_stop()
-            except Exception as exc:  # noqa: BLE001 - we still record that we tried
+                self._send_estop()
+            except Exception as exc:  # noqa: BLE001 - we still record that we tried (and try again)
                 reason += f" (sending it failed: {exc})"
-        self._event(now, "emergency_stop", reason)
+        self._event(now, "emergency_stop", reason + f"; sent again every tick for {ESTOP_RESEND_S:g} s")
+
+    def _send_estop(self) -> None:
+        self.link.emergency_stop()
+        self.link.send_stop()
+        self._estop_sent += 1
+
+    def _estop_tick(self, now: float, tick: Any) -> bool:
+        """One tick after an emergency stop: send it again, watch for the drone's lock, record."""
+        link = self.link
+        since = now - self._estop_at
+        sent_at = self._clock()
+        if link is not None and not self._link_lost and since <= ESTOP_RESEND_S:
+            try:
+                self._send_estop()
+                sent_at = self._clock()
+            except Exception:  # noqa: BLE001 - the next tick tries again
+                pass
+        self._feed_telemetry(now)
+        tel = getattr(link, "telemetry", None)
+        if not self._estop_confirmed and tel is not None and getattr(tel, "locked", None) \
+                and (getattr(tel, "supervisor_t", None) or 0.0) >= self._estop_at:
+            self._estop_confirmed = True
+            self._event(now, "emergency_stop_confirmed", f"the drone reports its supervisor locked "
+                        f"{since:.2f} s after the emergency stop", {"sent": self._estop_sent})
+        decision = Decision(None, True, [], self.pilot.state)
+        tt = self.timing.on_tick(deadline=tick.deadline, woke_at=tick.woke_at, sent_at=sent_at,
+                                 missed=tick.missed, setpoint_sent=False)
+        self._trace_row(now, True)
+        self._log_telemetry_now(now)
+        self._guard(self._record_tick, now, decision, tt)
+        self.flog.flush_if_due(sent_at)  # type: ignore[union-attr]
+        if now < self._estop_record_until:
+            return True
+        if not self._estop_confirmed:
+            self._event(now, "emergency_stop_unconfirmed",
+                        f"sent {self._estop_sent} times; no telemetry showed the drone locked "
+                        f"within {since:.2f} s: check that its motors are off", {"sent": self._estop_sent})
+        return False
 
     # --------------------------------------------------------------------------- mocap
     async def _pump_mocap(self, source: Any) -> None:
@@ -342,7 +392,7 @@ class FlightService:
                     self.scheduler.frame_arrived(sample.received_at)   # its tick runs on it
                 if sample.body in self._seen:
                     self._seen[sample.body] += 1
-                if self._flying:
+                if self._flying and not self._loop_done:
                     self._unlogged.append(sample)   # logged after the next tick's setpoint has gone
                 else:
                     self._guard(self._log_mocap, sample)
@@ -517,6 +567,8 @@ class FlightService:
             tick = await sched.next_tick()
             now = tick.woke_at
             if self._emergency:
+                if self._estop_tick(now, tick):
+                    continue
                 break
             self._feed_telemetry(now)
             if pilot.begin_tick(now):
@@ -616,6 +668,7 @@ class FlightService:
             try:
                 await self._control_loop()
             finally:
+                self._loop_done = True      # mocap is logged as it comes until the source closes
                 gc.unfreeze()
                 if self.worker is not None:
                     self.worker.close()
