@@ -114,8 +114,11 @@ def fly(tmp: Path, *args: str, timeout_s: float = 120.0, extra_path: Path | None
                 if folder is None and logs.is_dir():
                     found = [p for p in logs.iterdir() if (p / "meta.json").is_file()]
                     if found:
-                        folder = found[0]
-                        meta = json.loads((folder / "meta.json").read_text())
+                        try:
+                            meta = json.loads((found[0] / "meta.json").read_text())
+                            folder = found[0]
+                        except (json.JSONDecodeError, OSError):
+                            pass   # caught while it is being written: read it on the next round
                 if folder is not None and on_event is not None:
                     new, seen = _events(folder, seen)
                     for ev in new:

@@ -31,7 +31,7 @@ def _after_state(state: str, action):  # noqa: ANN001, ANN202
     return hook
 
 
-def test_mocap_lost_holds_then_lands_then_cuts_the_motors(tmp_path: Path) -> None:
+def test_mocap_lost_holds_then_lands_on_the_onboard_estimate_then_cuts_the_motors(tmp_path: Path) -> None:
     # the drone's pose vanishes 4.5 s into the simulation for 6 s: longer than every threshold
     flight = write_flight(tmp_path, "dropout", mocap={"dropouts": [[4.5, 6.0]]})
     run = fly(tmp_path, "--flight", str(flight), "--controller", "tracker")
@@ -41,7 +41,13 @@ def test_mocap_lost_holds_then_lands_then_cuts_the_motors(tmp_path: Path) -> Non
     assert hold < land < cut
     events = run.log.events
     assert events[hold]["t"] < events[land]["t"] < events[cut]["t"]
-    assert events[cut]["t"] - events[hold]["t"] == pytest.approx(3.0 - 0.1, abs=0.3)  # cut after 3 s
+    # the cut follows the descent, not a fixed 3 s: it comes once the onboard estimate says the drone
+    # is down, or (the simulated IMU-only estimate drifts, as a real one does) when the descent from
+    # the height at the loss must be over; never before that descent could have ended
+    cut_ev, from_z = events[cut], events[land]["data"]["from_position"][2]
+    assert ("the onboard estimate says the drone is down" in cut_ev["reason"]
+            or f"the descent from {from_z:.2f} m is over by now" in cut_ev["reason"]), cut_ev
+    assert from_z / 0.4 - 0.2 < cut_ev["data"]["landing_s"] <= cut_ev["data"]["bound_s"] + 0.02
     assert run.log.rows("setpoint")[-1]["stop"] == 1
     assert run.log.summary["final_state"] == "aborted"
 

@@ -115,12 +115,71 @@ def test_longer_dropout_lands_on_the_onboard_estimate():
     assert pilot.touchdown_where in ("floor", "pad")
 
 
-def test_mocap_lost_for_good_cuts_the_motors():
-    pilot, rig = _pilot(), PointMassRig()
-    fly(pilot, rig, faults=_drop_drone(1.0, 100.0))
+def _fly_with_onboard_estimate(pilot, rig, lose_mocap_at_s, drift_mps=0.0, duration_s=30.0, dt=0.01):
+    """Lockstep flight whose drone reports its own estimate (truth + a drift in z, as an IMU-only
+    estimate drifts once extpose stops); the drone's mocap is gone from `lose_mocap_at_s` on.
+    Returns the true height (m) at the motor cut."""
+    cut_z = None
+    while rig.t < duration_s and not pilot.state.finished:
+        for s in rig.advance(dt):
+            if not (s.body == "cf1" and rig.t >= lose_mocap_at_s):
+                pilot.on_mocap(s)
+        blind_s = max(rig.t - lose_mocap_at_s, 0.0)
+        onboard = (rig.t, Vec3(rig.p[0], rig.p[1], rig.p[2] + drift_mps * blind_s), Vec3(*rig.v))
+        pilot.on_telemetry(rig.t, battery_v=4.0, onboard=onboard)
+        d = pilot.tick(rig.t)
+        if d.stop_motors:
+            if cut_z is None:
+                cut_z = rig.p[2]
+            rig.command_stop(rig.t)
+        elif d.setpoint is not None:
+            rig.command_position(rig.t, d.setpoint.x, d.setpoint.y, d.setpoint.z)
+    return cut_z
+
+
+@pytest.mark.parametrize("height_m", [0.4, 1.0, 1.6, 2.3])
+@pytest.mark.parametrize("drift_mps", [0.0, 0.03])
+def test_mocap_lost_for_good_lands_on_the_onboard_estimate_and_cuts_on_the_ground(height_m, drift_mps):
+    # over the floor, far from the pad: the mocap loses the drone 0.2 s into the flight at height_m
+    pilot, rig = _pilot(), PointMassRig(drone=(2.0, 2.0, height_m))
+    cut_z = _fly_with_onboard_estimate(pilot, rig, lose_mocap_at_s=0.2, drift_mps=drift_mps)
+    kinds = _kinds(pilot)
+    assert kinds.index("mocap_stale_hold") < kinds.index("mocap_stale_land") < kinds.index("mocap_lost")
+    land = next(e for e in pilot.events if e.kind == "mocap_stale_land")
+    cut = next(e for e in pilot.events if e.kind == "mocap_lost")
+    assert cut_z is not None and cut_z < 0.03          # the motors stop on the ground, never in the air
+    assert "onboard estimate says the drone is down" in cut.reason
+    descent_s = land.data["from_position"][2] / pilot.safety.land_descent_speed_mps
+    assert descent_s < cut.t - land.t < descent_s + pilot.safety.mocap_landing_margin_s
     assert pilot.state == MissionState.ABORTED and rig.stopped
-    cut_event = next(e for e in pilot.events if e.kind == "mocap_lost")
-    assert cut_event.t == pytest.approx(1.0 + 3.0, abs=0.1)
+
+
+def test_mocap_lost_without_an_onboard_estimate_cuts_when_the_descent_must_be_over():
+    pilot, rig = _pilot(), PointMassRig(drone=(2.0, 2.0, 1.6))
+    fly(pilot, rig, faults=_drop_drone(0.2, 100.0))
+    land = next(e for e in pilot.events if e.kind == "mocap_stale_land")
+    cut = next(e for e in pilot.events if e.kind == "mocap_lost")
+    bound = land.data["from_position"][2] / pilot.safety.land_descent_speed_mps + pilot.safety.mocap_landing_margin_s
+    assert cut.t - land.t == pytest.approx(bound, abs=0.02) and "is over by now" in cut.reason
+    assert rig.p[2] < 0.03 and pilot.state == MissionState.ABORTED
+
+
+def test_a_stuck_onboard_estimate_in_the_air_does_not_cut_the_motors():
+    # the onboard estimate freezes in the air (a stale log block): only the time bound may cut
+    pilot, rig = _pilot(), PointMassRig(drone=(2.0, 2.0, 1.2))
+    frozen = (0.0, Vec3(2.0, 2.0, 1.2), Vec3(0.0, 0.0, 0.0))
+    while rig.t < 30 and not pilot.state.finished:
+        for s in rig.advance(0.01):
+            if not (s.body == "cf1" and rig.t >= 0.2):
+                pilot.on_mocap(s)
+        pilot.on_telemetry(rig.t, battery_v=4.0, onboard=(rig.t,) + frozen[1:])
+        d = pilot.tick(rig.t)
+        if d.stop_motors:
+            assert rig.p[2] < 0.03, f"motors cut at {rig.p[2]:.2f} m"
+            rig.command_stop(rig.t)
+        elif d.setpoint is not None:
+            rig.command_position(rig.t, d.setpoint.x, d.setpoint.y, d.setpoint.z)
+    assert "is over by now" in next(e for e in pilot.events if e.kind == "mocap_lost").reason
 
 
 def test_rejected_poses_are_logged_and_do_not_reach_the_controller():

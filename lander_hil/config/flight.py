@@ -153,7 +153,13 @@ class SafetyConfig(_Section):
 
     mocap_hold_after_s: float = Field(0.10, gt=0.0, le=5.0, description="stale mocap -> hold position")
     mocap_land_after_s: float = Field(0.50, gt=0.0, le=10.0, description="-> land on the onboard estimate")
-    mocap_cut_after_s: float = Field(3.0, gt=0.0, le=30.0, description="-> motors off")
+    mocap_cut_after_s: float = Field(3.0, gt=0.0, le=30.0,
+                                     description="-> motors off, unless a landing is under way: then the cut "
+                                                 "follows the descent on the onboard estimate")
+    mocap_landing_margin_s: float = Field(
+        1.5, gt=0.0, le=30.0,
+        description="landing without mocap: motors off when the onboard estimate says the drone is down, "
+                    "at the latest this long after a descent from the height at the loss should have ended (s)")
     min_mocap_rate_hz: float = Field(80.0, gt=0.0, le=1000.0, description="preflight: both bodies at least")
     battery_min_takeoff_v: float = Field(3.7, ge=3.0, le=4.3)
     battery_land_v: float = Field(3.3, ge=3.0, le=4.2)

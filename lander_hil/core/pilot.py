@@ -59,6 +59,19 @@ TAKEOFF_CLEARANCE_M = 0.2
 RATE_WINDOW_S = 0.5
 #: Least time (s) between two events of the same noisy kind (rejected poses, jumps).
 NOISY_EVENT_PERIOD_S = 1.0
+#: Landing without mocap, on the onboard estimate: the drone is down once it has stopped following
+#: the descent, |onboard vz| below ONBOARD_STILL_MPS for ONBOARD_DOWN_CONFIRM_S, while either the
+#: landing setpoint is ONBOARD_DOWN_GAP_M below the onboard height (it sits on something: the pad),
+#: or the setpoint has reached the floor of the volume and the onboard height is within
+#: FLOOR_DETECT_HEIGHT_M of it; and only after the estimate has shown the descent itself (vz below
+#: -ONBOARD_DESCENT_SEEN_MPS), so a frozen or stale estimate never reads as "down" in the air.  An
+#: onboard estimate older than ONBOARD_FRESH_S is not used.  The time bound
+#: (safety.mocap_landing_margin_s after the descent must have ended) cuts in every case.
+ONBOARD_DOWN_GAP_M = 0.1
+ONBOARD_STILL_MPS = 0.1
+ONBOARD_DOWN_CONFIRM_S = 0.3
+ONBOARD_DESCENT_SEEN_MPS = 0.2
+ONBOARD_FRESH_S = 0.25
 #: Window (s) over which controller overruns are counted against safety.controller_overruns_to_land.
 OVERRUN_WINDOW_S = 1.0
 
@@ -126,6 +139,9 @@ class Pilot:
         self._overruns: deque[float] = deque()   # tick times of recent controller overruns
         self._late_call: float | None = None     # the call last counted as an overrun (its start)
         self.controller_overruns = 0
+        self._onboard: tuple[float, Vec3, Vec3] | None = None   # (receipt time, position, velocity)
+        self._onboard_down_since: float | None = None
+        self._onboard_descended = False
         self._battery_known = False
         self.link_lost = False
         self.last_setpoint: PositionSetpoint | None = None
@@ -170,8 +186,12 @@ class Pilot:
             while arrivals and arrivals[0] < oldest:
                 arrivals.popleft()
 
-    def on_telemetry(self, now: float, *, battery_v: float | None = None, link_ok: bool = True) -> None:
-        """Feed what the drone reports: battery voltage (V) and whether the radio link is up."""
+    def on_telemetry(self, now: float, *, battery_v: float | None = None, link_ok: bool = True,
+                     onboard: tuple[float, Vec3, Vec3] | None = None) -> None:
+        """Feed what the drone reports: battery voltage (V), whether the radio link is up, and its
+        own state estimate `onboard` = (time received, position m, velocity m/s), same frame as mocap."""
+        if onboard is not None:
+            self._onboard = onboard
         if battery_v is not None:
             self._battery_known = True
             if self.battery.update(now, battery_v) and self.state in _ACTIVE \
@@ -228,6 +248,7 @@ class Pilot:
             return
         self._landing_from = start
         self._landing_started = now
+        self._onboard_down_since, self._onboard_descended = None, False
         self._emit(now, kind, reason, from_position=list(start))
         self._set_state(now, MissionState.LANDING_SAFE, reason)
 
@@ -339,7 +360,7 @@ class Pilot:
         d = self.drone
         age = now - d.sample_t if d is not None else None
         verdict = mocap_verdict(age, self.safety)
-        if verdict is _V_CUT:
+        if verdict is _V_CUT and st is not _LANDING_SAFE:   # a landing decides its own cut (below)
             self.outcome = "motors cut: no drone mocap"
             self._emit(now, "mocap_lost", f"no drone pose for {age if age is not None else math.inf:.2f} s "
                        f"(> {self.safety.mocap_cut_after_s} s): motors off", age_s=age)
@@ -363,11 +384,14 @@ class Pilot:
 
         if st is _LANDING_SAFE:
             if verdict is _V_OK:
+                self._onboard_down_since = None
                 where = self._touchdown_check(now)
                 if where:
                     self.outcome = self.outcome or f"safety landing on the {where}"
                     self._cut(now, where, f"touchdown on the {where} during a safety landing")
                     return None
+            elif self._landed_without_mocap(now, age):
+                return None
             sp = landing_setpoint(self._landing_from or d.position, self._landing_started, now,
                                   self.safety.land_descent_speed_mps, self.flight.volume.min_m[2],
                                   self._yaw)
@@ -394,6 +418,51 @@ class Pilot:
         if st is _TAKEOFF:
             return self._takeoff(now)
         return self._fly(now)
+
+    def landing_bound_s(self) -> float:
+        """Longest a landing without mocap lasts (s from its start): the descent from the height it
+        started at to the floor at land_descent_speed_mps, plus safety.mocap_landing_margin_s."""
+        start_z = self._landing_from[2] if self._landing_from is not None else self.flight.volume.max_m[2]
+        drop_m = max(start_z - self.flight.volume.min_m[2], 0.0)
+        return drop_m / self.safety.land_descent_speed_mps + self.safety.mocap_landing_margin_s
+
+    def _landed_without_mocap(self, now: float, age: float | None) -> bool:
+        """Landing blind: cut the motors once the onboard estimate says the drone is down, or when
+        the descent from the height at the loss must be over (landing_bound_s); True if cut."""
+        sp = self.last_setpoint
+        onboard = self._onboard
+        down = False
+        if onboard is not None and sp is not None and now - onboard[0] <= ONBOARD_FRESH_S:
+            _, (ox, oy, oz), (ovx, ovy, ovz) = onboard
+            floor_z = self.flight.volume.min_m[2]
+            if ovz < -ONBOARD_DESCENT_SEEN_MPS:
+                self._onboard_descended = True
+            resting = self._onboard_descended and (oz - sp.z >= ONBOARD_DOWN_GAP_M
+                       or (sp.z <= floor_z + 0.01 and oz - floor_z < FLOOR_DETECT_HEIGHT_M))
+            if resting and abs(ovz) < ONBOARD_STILL_MPS:
+                if self._onboard_down_since is None:
+                    self._onboard_down_since = now
+                down = now - self._onboard_down_since >= ONBOARD_DOWN_CONFIRM_S
+            else:
+                self._onboard_down_since = None
+        landing_s = now - self._landing_started
+        bound_s = self.landing_bound_s()
+        if not down and landing_s < bound_s:
+            return False
+        age_text = f"{age:.2f} s" if age is not None else "ever"
+        data: dict[str, object] = {"age_s": age, "landing_s": round(landing_s, 3), "bound_s": round(bound_s, 3)}
+        if onboard is not None:
+            data.update(onboard_z=round(onboard[1][2], 4), onboard_vz=round(onboard[2][2], 4))
+        if down:
+            why = (f"the onboard estimate says the drone is down (z {onboard[1][2]:.2f} m, "  # type: ignore[index]
+                   f"vz {onboard[2][2]:+.2f} m/s, not following the descent)")
+        else:
+            why = f"the descent from {self._landing_from[2] if self._landing_from else 0.0:.2f} m is over by now " \
+                  f"({bound_s:.1f} s)"
+        self.outcome = "landed without mocap on the onboard estimate"
+        self._emit(now, "mocap_lost", f"no drone pose for {age_text}: {why}: motors off", **data)
+        self._cut(now, None, f"landing without mocap ended: {why}")
+        return True
 
     def _decide_landing(self, now: float) -> PositionSetpoint:
         sp = landing_setpoint(self._landing_from or Vec3(0, 0, 0), self._landing_started, now,

@@ -460,7 +460,13 @@ class FlightService:
         battery = getattr(tel, "battery_v", None) if tel is not None else None
         if battery is not None and not (isinstance(battery, (int, float)) and math.isfinite(battery)):
             battery = None
-        self.pilot.on_telemetry(now, battery_v=battery, link_ok=not lost)
+        onboard = None
+        if tel is not None:
+            est_t, pos, vel = (getattr(tel, "estimate_t", None), getattr(tel, "position", None),
+                               getattr(tel, "velocity", None))
+            if est_t is not None and pos is not None and vel is not None:
+                onboard = (est_t, pos, vel)
+        self.pilot.on_telemetry(now, battery_v=battery, link_ok=not lost, onboard=onboard)
         if lost and not self._link_lost:
             self._link_lost = True
 
