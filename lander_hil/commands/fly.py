@@ -7,7 +7,9 @@ examples:
 
 Every input (flight file, parameter file, model file, controller, URIs, log folder) is checked
 before anything is sent to the drone; a bad one is one clear error and exit code 2.
-Exit codes: 0 landed on the pad, 1 flown (or started) but not landed on the pad, 2 bad input.
+Exit codes: 0 landed on the pad, 1 flown (or started) but not landed on the pad, or refused by the
+drone's own state (locked, crashed, tumbled, already flying, held by another ground station),
+2 bad input.
 """
 
 from __future__ import annotations
