@@ -70,3 +70,17 @@ def test_a_drone_that_locks_itself_in_the_air_ends_the_flight_with_a_stop():
     assert "locked" in locked.reason and rig.stopped
     assert [e.kind for e in pilot.events].count("drone_locked") == 1
     assert pilot.state is MissionState.ABORTED and pilot.touchdown_where is None
+
+
+def test_a_drone_that_cannot_fly_yet_is_waited_for_then_flown():
+    # after a landing or 30 s idle the firmware re-runs its own preflight: "cannot fly" for a moment
+    pilot, rig = _ground_pilot(), PointMassRig(drone=(1.0, 0.0, 0.01))
+    pilot.on_telemetry(0.0, battery_v=4.1, supervisor_info=0x0200)      # not armed, cannot fly
+
+    def arms_after_a_second(t, samples):  # noqa: ANN001, ANN202
+        if t >= 1.0:
+            pilot.on_telemetry(t, battery_v=4.1, supervisor_info=IDLE_ON_GROUND)
+        return samples
+    fly(pilot, rig, faults=arms_after_a_second)
+    assert pilot.mission_start is not None and pilot.mission_start >= 1.0
+    assert pilot.touchdown_where == "pad"

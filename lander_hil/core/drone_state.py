@@ -39,12 +39,15 @@ def bit(info: int, number: int) -> bool:
 
 
 def refusal_reasons(supervisor_info: int | None, *, stabilizer_stop: int | None = None,
-                    allow_flying: bool = False) -> list[str]:
+                    allow_flying: bool = False, include_cannot_fly: bool = True) -> list[str]:
     """Why a drone in this state must not be taken over: [] when it may be.
 
     `supervisor_info` None: firmware that logs no supervisor.info (only `stabilizer_stop`, the
     drone's `stabilizer.stop` param if read, is checked then; the caller says so in the log);
     `allow_flying` is for a check made while this ground station itself flies the drone.
+    `include_cannot_fly=False` leaves out the plain "cannot fly" (no lock, crash, tumble): that one
+    can pass by itself (the firmware re-runs its preflight and re-arms after a landing or 30 s idle),
+    so the Pilot's preflight waits for it instead of refusing at once.
     """
     reasons: list[str] = []
     if stabilizer_stop:
@@ -60,7 +63,7 @@ def refusal_reasons(supervisor_info: int | None, *, stabilizer_stop: int | None 
         reasons.append(TUMBLED_REASON)
     if bit(info, SUP_FLYING) and not allow_flying:
         reasons.append(FLYING_REASON)
-    if not reasons and not bit(info, SUP_CAN_FLY):
+    if include_cannot_fly and not reasons and not bit(info, SUP_CAN_FLY):
         armed = "armed" if bit(info, SUP_ARMED) else "not armed"
         reasons.append(f"the drone's supervisor says it cannot fly ({armed}, its own preflight checks "
                        f"not passed; supervisor.info 0x{info:04x}): check it, arm it if its build needs "

@@ -389,7 +389,8 @@ class Pilot:
             if d is not None and not inside_volume(d.position, self.flight.volume):
                 problems.append("drone outside the flight volume")
             if self.supervisor_info is not None:
-                refused = refusal_reasons(self.supervisor_info)
+                refused = refusal_reasons(self.supervisor_info, include_cannot_fly=False)
+                problems += [r for r in refusal_reasons(self.supervisor_info) if r not in refused]
                 if refused:   # none of these clears by waiting: refuse at once
                     self._finish(now, MissionState.ABORTED, "preflight failed: " + "; ".join(refused),
                                  "preflight failed")

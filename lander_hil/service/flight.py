@@ -363,7 +363,9 @@ class FlightService:
             self._event(self._clock(), "drone_state_unknown",
                         "the drone logs no supervisor.info (old firmware?): lock, crash and "
                         "flying state not checked")
-        reasons = refusal_reasons(info, stabilizer_stop=stop_value)
+        # a plain "cannot fly" may pass by itself: the Pilot's preflight waits for it (up to
+        # safety.preflight_timeout_s); lock, crash, tumble and flying refuse now
+        reasons = refusal_reasons(info, stabilizer_stop=stop_value, include_cannot_fly=False)
         data = {"supervisor_info": info, "stabilizer_stop": stop_value, "when": when}
         if reasons:
             self._event(self._clock(), "drone_refused", "; ".join(reasons), {**data, "reasons": reasons})
