@@ -75,6 +75,7 @@ def lab():  # noqa: ANN201
     yield start
     for s in sims:
         s.stop()
+        print("lander-hil sim said:\n" + "\n".join(s.lines[-40:]))   # shown when a test fails
 
 
 def _user_script(sim: LabSim, action: str, *, kill_when_ready: bool = False) -> None:
