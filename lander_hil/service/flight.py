@@ -16,7 +16,10 @@ volume, supervisor bits) -> takeoff -> ... -> DONE.  Anything that fails before 
 ends the flight with nothing but extpose and params sent.
 
 The hot path is: tick -> Pilot.tick -> link call.  Logging (flight log, rerun) happens after the
-datagram has gone, and a failure there is reported but never stops the control loop.
+datagram has gone, and a failure there never stops the control loop: a flight-log stream that
+cannot be written (disk full, a file-size limit, the folder gone) is switched off with a
+`log_sink_failed` event (on stderr and in every sink that still works), a rerun recording that
+fails is dropped the same way (`viewer_failed`), and the flight goes on and lands.
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ from array import array
 import logging
 import math
 import signal
+import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +40,7 @@ from typing import Any, Callable, Mapping
 
 from lander_hil.config.flight import FlightConfig
 from lander_hil.core.events import Decision, MissionState
-from lander_hil.service.flight_log import RRD_FILE, FlightLogWriter
+from lander_hil.service.flight_log import RRD_FILE, FlightLogWriter, LogSinkFailure
 from lander_hil.service.memory_probe import MemoryProbe
 from lander_hil.service.scheduler import FixedRateScheduler
 from lander_hil.service.timing import TimingMonitor, format_timing
@@ -56,6 +61,11 @@ TELEMETRY_LOG_PERIOD_S = 0.1
 PHASE_LOCK_RATE_TOLERANCE = 0.005
 
 EXIT_LANDED, EXIT_FAILED = 0, 1
+#: How often the rerun recording's sink is checked for a failed write (s); off the control loop.
+VIEWER_CHECK_PERIOD_S = 1.0
+#: The operator stopped the flight (Ctrl-C, SIGTERM): 128 + SIGINT, as a shell reports an
+#: interrupted command.  Never 0, even when the drone happened to come down on the pad.
+EXIT_OPERATOR_ABORT = 130
 
 #: One row of the judge's trace per tick: time, drone pose/velocity, pad position/velocity, cut.
 #: It is the only thing kept for the end-of-flight judge that grows with the flight: 18 doubles =
@@ -96,6 +106,7 @@ class FlightPlan:
     log_dir: Path                             # this flight's folder
     rrd_path: Path | None = None              # None: <log_dir>/flight.rrd
     spawn_viewer: bool = False
+    viewer_port: int | None = None            # the spawned viewer's port (None: rerun's 9876)
     meta: dict[str, Any] = field(default_factory=dict)
     connect_timeout_s: float = 10.0
     estimator_timeout_s: float = 5.0
@@ -116,7 +127,11 @@ class FlightReport:
     timing: dict[str, Any]
     link_lost: bool = False
     emergency_stop: bool = False
+    operator_abort: bool = False
     events: int = 0
+    #: flight-log files switched off because they could not be written, and whether summary.json was
+    log_failures: list[str] = field(default_factory=list)
+    summary_written: bool = True
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -208,31 +223,100 @@ class FlightService:
         self._tel_last: dict[str, tuple[float, float]] = {}
         self._log_errors = 0
         self._mocap_error: str | None = None
+        self._mocap_source: Any = None
         self._flying = False
         self._drone_cleared = False   # the drone's state was checked: extpose may go to it
         # the judge's trace, one row per tick (TRACE_FIELDS); array('d') keeps it at 8 bytes a value
         self._trace = array("d")
         self._unlogged: list[Any] = []
+        self._viewer_stop = threading.Event()
+        self._viewer_failure: str | None = None
 
     # --------------------------------------------------------------------------- logging
     def _event(self, now: float, kind: str, reason: str = "", data: Mapping[str, Any] | None = None,
                *, say: bool = True) -> None:
         """A decision of the shell itself (link up, params, signals): logged like the Pilot's."""
-        if self.flog is not None:
-            self.flog.event(now, kind, reason, data)
+        flog = self.flog
+        t = flog.rel(now) if flog is not None else 0.0
+        if flog is not None:
+            self._guard(flog.event, now, kind, reason, data)
         if self.viewer is not None:
-            self._guard(self.viewer.event, self.flog.rel(now) if self.flog else 0.0, kind, reason)
+            self._guard_viewer(self.viewer.event, t, kind, reason)
         if say:
-            self._say(f"[{self.flog.rel(now) if self.flog else 0.0:7.2f} s] {kind}: {reason}")
+            self._tell(f"[{t:7.2f} s] {kind}: {reason}")
+
+    def _tell(self, line: str) -> None:
+        """A line for the person at the bench; a closed or full stdout does not stop the flight."""
+        try:
+            self._say(line)
+        except Exception:  # noqa: BLE001 - e.g. BrokenPipeError when piped into `head`
+            pass
+
+    def _warn(self, line: str) -> None:
+        """A problem with the ground station itself, on stderr (which may be broken too)."""
+        try:
+            print(f"lander-hil fly: {line}", file=sys.stderr, flush=True)
+        except Exception:  # noqa: BLE001
+            pass
 
     def _guard(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
-        """Logging must never stop the control loop: report its failures once, then count them."""
+        """Logging must never stop the control loop: report its first failure, then count them."""
         try:
             fn(*args, **kwargs)
         except Exception as exc:  # noqa: BLE001
             self._log_errors += 1
             if self._log_errors == 1:
-                log.warning("flight log / viewer write failed (control continues): %s", exc)
+                self._warn(f"writing the flight log failed (control continues): {type(exc).__name__}: {exc}")
+                log.debug("flight log write failed", exc_info=True)
+
+    def _guard_viewer(self, fn: Callable[..., Any], *args: Any) -> None:
+        """A rerun call; if it fails the recording is dropped for the rest of the flight."""
+        try:
+            fn(*args)
+        except Exception as exc:  # noqa: BLE001
+            self._viewer_failed(f"{type(exc).__name__}: {exc}")
+
+    def _viewer_failed(self, reason: str) -> None:
+        """Drop the rerun recording (its sink failed); the flight log and the flight go on."""
+        viewer, self.viewer = self.viewer, None
+        if viewer is None:
+            return
+        self._viewer_failure = reason
+        self._viewer_stop.set()
+        try:
+            viewer.abandon()
+        except Exception:  # noqa: BLE001
+            pass
+        now = self._clock()
+        message = (f"rerun recording {viewer.rrd_path or ''} failed ({reason}); "
+                   "it is off for the rest of the flight, which goes on")
+        self._warn(message)
+        self._event(now, "viewer_failed", message, {"reason": reason}, say=False)
+
+    def _on_log_failure(self, failure: LogSinkFailure) -> None:
+        """FlightLogWriter switched a file off: say so on stderr and in every sink still working."""
+        self._warn(failure.sentence())
+        flog = self.flog
+        if flog is not None:
+            now = self._clock()
+            flog.event(now, "log_sink_failed", failure.sentence(), {"sink": failure.sink, "reason": failure.reason})
+            if self.viewer is not None:
+                self._guard_viewer(self.viewer.event, flog.rel(now), "log_sink_failed", failure.sentence())
+
+    def _watch_viewer(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Thread: rerun reports a failed file write only to a flush; flush it here, off the loop."""
+        while not self._viewer_stop.wait(VIEWER_CHECK_PERIOD_S):
+            viewer = self.viewer
+            if viewer is None:
+                return
+            try:
+                viewer.check_sink()
+            except Exception as exc:  # noqa: BLE001
+                try:
+                    loop.call_soon_threadsafe(self._viewer_failed, str(exc))
+                except RuntimeError:
+                    pass   # the loop is gone: the flight is over
+                return
 
     # --------------------------------------------------------------------------- signals
     def _on_signal(self, signame: str) -> None:
@@ -260,6 +344,7 @@ class FlightService:
     # --------------------------------------------------------------------------- mocap
     async def _pump_mocap(self, source: Any) -> None:
         """Every sample: Pilot, timing, extpose to the drone, then log."""
+        self._mocap_source = source   # for the names it announced, if a body never comes
         drone = self.drone_body
         try:
             async for sample in source:
@@ -298,7 +383,7 @@ class FlightService:
                    source_time=sample.source_time)
         if self.viewer is not None:
             which = "drone" if sample.body == self.drone_body else "pad"
-            self.viewer.pose(flog.rel(pose.t), which, p, q)
+            self._guard_viewer(self.viewer.pose, flog.rel(pose.t), which, p, q)
 
     async def _wait_for_bodies(self) -> None:
         deadline = self._clock() + self.plan.mocap_wait_s
@@ -310,8 +395,10 @@ class FlightService:
             await asyncio.sleep(0.02)
         missing = [b for b, n in self._seen.items() if not n]
         why = f" ({self._mocap_error})" if self._mocap_error else ""
+        summary = getattr(self._mocap_source, "announced_summary", None)
+        has = f"; the mocap system has: {summary()}" if callable(summary) else ""
         raise FlightSetupError(f"no pose of {', '.join(repr(b) for b in missing)} from {self.plan.mocap_uri} "
-                               f"within {self.plan.mocap_wait_s:g} s{why}: is the mocap running and are the "
+                               f"within {self.plan.mocap_wait_s:g} s{why}{has}: is the mocap running and are the "
                                f"rigid bodies named like mocap.drone_body / mocap.pad_body in the flight file?")
 
     # --------------------------------------------------------------------------- setup
@@ -393,6 +480,17 @@ class FlightService:
         tel = getattr(self.link, "telemetry", None)
         if self.flog is not None and tel is not None:
             self._guard(self._log_telemetry, now, tel)
+        if self.flog is not None:
+            self._guard(self._log_motors)
+
+    def _log_motors(self) -> None:
+        """The motor block's samples since the last tick, one row each (link.drain_motor_samples)."""
+        drain = getattr(self.link, "drain_motor_samples", None)
+        if drain is None or self.flog is None:
+            return
+        for s in drain():
+            self.flog.write("motors", s.received_t, drone_time_ms=s.drone_time_ms, m1=s.m1, m2=s.m2, m3=s.m3,
+                            m4=s.m4, vbat=round(s.vbat, 4))
 
     def _log_telemetry(self, now: float, tel: Any) -> None:
         for name, value in _telemetry_values(tel).items():
@@ -402,31 +500,25 @@ class FlightService:
             self._tel_last[name] = (now, value)
             self.flog.write("telemetry", now, name=name, value=value)  # type: ignore[union-attr]
             if self.viewer is not None:
-                self.viewer.telemetry(self.flog.rel(now), name, value)  # type: ignore[union-attr]
+                self._guard_viewer(self.viewer.telemetry, self.flog.rel(now), name, value)  # type: ignore[union-attr]
 
     def _record_tick(self, now: float, decision: Decision, tick_timing: Any) -> None:
-        """Everything about one tick, after the datagram has gone."""
-        flog, viewer = self.flog, self.viewer
+        """Everything about one tick, after the datagram has gone: flight log, then rerun."""
+        flog = self.flog
         assert flog is not None
-        t = flog.rel(now)
         unlogged, self._unlogged = self._unlogged, []
         for sample in unlogged:
             self._log_mocap(sample)
         for ev in decision.events:
             flog.event(ev.t, ev.kind, ev.reason, ev.data)
-            self._say(f"[{flog.rel(ev.t):7.2f} s] {ev.kind}: {ev.reason}")
-            if viewer is not None:
-                viewer.event(flog.rel(ev.t), ev.kind, ev.reason)
+            self._tell(f"[{flog.rel(ev.t):7.2f} s] {ev.kind}: {ev.reason}")
         sp = decision.setpoint
         if sp is not None:
             flog.write("setpoint", now, x=sp.x, y=sp.y, z=sp.z, yaw=sp.yaw, stop=0)
-            if viewer is not None:
-                viewer.setpoint(t, sp.x, sp.y, sp.z, sp.yaw)
         elif decision.stop_motors:
             flog.write("setpoint", now, x=None, y=None, z=None, yaw=None, stop=1)
-            if viewer is not None:
-                viewer.setpoint(t, math.nan, math.nan, math.nan, math.nan, stop=True)
         d, p = self.pilot.drone, self.pilot.pad
+        obs = action = None
         if d is not None and p is not None:
             row = {}
             for who, e in (("drone", d), ("pad", p)):
@@ -446,22 +538,36 @@ class FlightService:
             if obs is None:
                 from lander_hil.core.observation import build_observation
                 obs = build_observation(d, p)
-            flog.write_vector("observation", now, "o", obs)
+            flog.write_observation(now, obs)
             action = getattr(self.pilot.controller, "last_action", None)
             if action is not None:
                 flog.write_vector("action", now, "a", action)
-            if viewer is not None:
-                viewer.vector(t, "observation", obs, "o")
-                if action is not None:
-                    viewer.vector(t, "action", action, "a")
-                viewer.velocities(t, d.velocity, p.velocity)
         tt = tick_timing
         ages = tt.ages_s
         flog.write("timing", now, period_s=tt.period_s, latency_s=tt.latency_s, compute_s=round(tt.compute_s, 7),
                    drone_age_s=ages.get(self.drone_body), pad_age_s=ages.get(self.pad_body))
-        if viewer is not None:
-            viewer.timing(t, latency_s=tt.latency_s, period_s=tt.period_s, compute_s=tt.compute_s,
-                          drone_age_s=ages.get(self.drone_body))
+        if self.viewer is not None:
+            self._guard_viewer(self._view_tick, flog.rel(now), decision, obs, action, tt)
+
+    def _view_tick(self, t: float, decision: Decision, obs: Any, action: Any, tt: Any) -> None:
+        """The rerun side of one tick (a failure here drops only the recording)."""
+        viewer, flog = self.viewer, self.flog
+        assert viewer is not None and flog is not None
+        for ev in decision.events:
+            viewer.event(flog.rel(ev.t), ev.kind, ev.reason)
+        sp = decision.setpoint
+        if sp is not None:
+            viewer.setpoint(t, sp.x, sp.y, sp.z, sp.yaw)
+        elif decision.stop_motors:
+            viewer.setpoint(t, math.nan, math.nan, math.nan, math.nan, stop=True)
+        d, p = self.pilot.drone, self.pilot.pad
+        if obs is not None and d is not None and p is not None:
+            viewer.observation(t, obs)
+            if action is not None:
+                viewer.vector(t, "action", action, "a")
+            viewer.velocities(t, d.velocity, p.velocity)
+        viewer.timing(t, latency_s=tt.latency_s, period_s=tt.period_s, compute_s=tt.compute_s,
+                      drone_age_s=tt.ages_s.get(self.drone_body))
 
     def _trace_row(self, now: float, cut: bool) -> None:
         d, p = self.pilot.drone, self.pilot.pad
@@ -525,13 +631,13 @@ class FlightService:
                 "control_rate_hz": self.flight.control_rate_hz,
                 "flight_config": self.flight.model_dump(mode="json"),
                 "firmware_params": dict(plan.params), **plan.meta}
-        self.flog = FlightLogWriter(plan.log_dir, meta, t0=start)
+        self.flog = FlightLogWriter(plan.log_dir, meta, t0=start, on_failure=self._on_log_failure)
         rrd = plan.rrd_path or (plan.log_dir / RRD_FILE)
         if plan.use_viewer:
             from lander_hil.service.viewer import FlightViewer
 
             try:
-                self.viewer = FlightViewer(rrd_path=rrd, spawn=plan.spawn_viewer,
+                self.viewer = FlightViewer(rrd_path=rrd, spawn=plan.spawn_viewer, viewer_port=plan.viewer_port,
                                            recording_name=f"{self.flight.name} {plan.controller_label}")
                 self.viewer.scene(volume_min_m=self.flight.volume.min_m, volume_max_m=self.flight.volume.max_m,
                                   pad_size_m=self.flight.pad.size_m)
@@ -540,6 +646,9 @@ class FlightService:
                 self.viewer, rrd = None, None
         else:
             rrd = None
+        if self.viewer is not None:
+            threading.Thread(target=self._watch_viewer, args=(loop,), name="rerun sink check",
+                             daemon=True).start()
         handled = []
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
@@ -608,11 +717,19 @@ class FlightService:
                     await asyncio.wait_for(self.link.close(command_motors=self._flying), 5.0)
                 except Exception as exc:  # noqa: BLE001
                     log.warning("closing the link: %s", exc)
-        report = self._report(rrd)
-        self.flog.write_summary(report.as_dict())
-        self.flog.close()
+        self._viewer_stop.set()
         if self.viewer is not None:
-            self._guard(self.viewer.close)
+            viewer = self.viewer
+            self._guard_viewer(viewer.close)
+        report = self._report(rrd)
+        report.log_failures = sorted(self.flog.failed) + ([rrd.name] if rrd and self._viewer_failure else [])
+        try:
+            self.flog.write_summary(report.as_dict())
+        except OSError as exc:
+            report.summary_written = False
+            self._warn(f"flight log: summary.json cannot be written ({exc.strerror or exc}); "
+                       f"the outcome is printed below only")
+        self.flog.close()
         return report
 
     async def _setup(self) -> None:
@@ -636,11 +753,20 @@ class FlightService:
             outcome = pilot.outcome or state.value
         landed_on_pad = (state == MissionState.DONE and pilot.touchdown_where == "pad"
                          and not self._emergency and not self._link_lost)
+        aborted = self._signals > 0 and not self._emergency   # (an emergency stop says so itself)
+        exit_code = EXIT_LANDED if landed_on_pad else EXIT_FAILED
+        if aborted:
+            # an operator abort is not a landing, wherever the drone came down
+            outcome = f"operator abort ({outcome})"
+            exit_code = EXIT_OPERATOR_ABORT
+            if landing and "error" not in landing:
+                landing = {**landing, "success": False, "operator_abort": True,
+                           "outcome": f"operator abort: {landing.get('outcome', '')}".rstrip(": ")}
         shift = self.scheduler.phase_shift_total_s if self.scheduler else 0.0
-        return FlightReport(outcome=outcome, exit_code=EXIT_LANDED if landed_on_pad else EXIT_FAILED,
+        return FlightReport(outcome=outcome, exit_code=exit_code,
                             final_state=state.value, log_dir=self.plan.log_dir, rrd_path=rrd,
                             landing=landing, timing=self._timing_summary(shift), link_lost=self._link_lost,
-                            emergency_stop=self._emergency, events=len(pilot.events))
+                            emergency_stop=self._emergency, operator_abort=aborted, events=len(pilot.events))
 
     def _timing_summary(self, shift: float) -> dict[str, Any]:
         t = dict(self.timing.summary(shift))
@@ -691,6 +817,12 @@ def judge_rows(rows: Any, flight: FlightConfig, mission_start: float | None,
     return result.as_dict()
 
 
+#: What a flight's (and a dry run's) landing metrics measure, unlike eval's: said with them.
+FLIGHT_METRICS_NOTE = ("from the takeoff off the floor, with the service's own takeoff and approach; "
+                       "lander-hil eval starts each episode airborne, so its times and precisions are "
+                       "not comparable with these")
+
+
 def format_report(report: FlightReport) -> str:
     """The end-of-flight text for the person at the bench."""
     lines = [f"flight: {report.outcome} (final state {report.final_state}, exit {report.exit_code})"]
@@ -703,10 +835,16 @@ def format_report(report: FlightReport) -> str:
             if m.get(key) is not None:
                 parts.append(f"{label} {fmt.format(m[key])}")
         if parts:
-            lines.append("landing: " + ", ".join(parts))
+            lines.append("landing: " + ", ".join(parts)
+                         + (" (operator abort: not a landing, wherever it came down)" if report.operator_abort
+                            else ""))
+            lines.append(f"  ({FLIGHT_METRICS_NOTE})")
     elif m:
         lines.append(f"landing: metrics unavailable ({m['error']})")
     if report.timing.get("ticks"):
         lines.append(format_timing(report.timing))
     lines.append(f"log: {report.log_dir}" + (f"  rerun: {report.rrd_path}" if report.rrd_path else ""))
+    if report.log_failures or not report.summary_written:
+        lost = list(report.log_failures) + ([] if report.summary_written else ["summary.json"])
+        lines.append(f"log: cut short, could not be written: {', '.join(lost)}")
     return "\n".join(lines)

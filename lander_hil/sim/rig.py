@@ -12,27 +12,23 @@ from __future__ import annotations
 import math
 import random
 from collections import deque
-from pathlib import Path
 from typing import Literal, Mapping
 
 from lander_hil.config.flight import FlightConfig
 from lander_hil.core.types import IDENTITY_QUAT, MocapSample, Vec3
 from lander_hil.firmware.params import load_param_file
+from lander_hil.sim.crazyflie_model import load_model
 from lander_hil.sim.firmware import FirmwareEmulator
 from lander_hil.sim.mocap_model import SimulatedMocap
 from lander_hil.sim.world import World
 
 #: Radio latency (s) from the ground station to the drone's estimator (Crazyradio PA: 2-5 ms).
 LINK_LATENCY_S = 0.004
-FIRMWARE_PARAMS_DIR = Path(__file__).resolve().parents[2] / "firmware_params"
 
 
 def resolve_firmware_params(name_or_path: str) -> dict[str, float | int]:
-    """A `firmware_params/*.yaml` set by path or by name (`default` -> firmware_params/default.yaml)."""
-    p = Path(name_or_path)
-    if not p.exists():
-        p = FIRMWARE_PARAMS_DIR / (name_or_path if name_or_path.endswith(".yaml") else f"{name_or_path}.yaml")
-    return load_param_file(str(p))
+    """A `firmware_params/*.yaml` set by path or by shipped name (`mocap_pid_kalman`), validated."""
+    return load_param_file(name_or_path)
 
 
 def draw_start_pose(flight: FlightConfig, seed: int) -> tuple[Vec3, float]:
@@ -53,7 +49,7 @@ class SimRig:
 
     def __init__(self, flight: FlightConfig, seed: int, *, physics_hz: float = 500.0, gui: bool = False,
                  airborne_start: bool | None = None, firmware_params: Mapping[str, float] | None = None,
-                 estimator_source: Literal["mocap", "extpose"] = "mocap") -> None:
+                 estimator_source: Literal["mocap", "extpose"] = "mocap", firmware: str = "emulator") -> None:
         if estimator_source not in ("mocap", "extpose"):
             raise ValueError(f"estimator_source must be 'mocap' or 'extpose', got {estimator_source!r}")
         self.flight = flight
@@ -64,9 +60,16 @@ class SimRig:
             firmware_params = resolve_firmware_params(flight.firmware_params)
         seeds = random.Random(seed)
         world_seed, fw_seed, mocap_seed, start_seed = (seeds.getrandbits(32) for _ in range(4))
-        self.world = World(flight, world_seed, physics_hz=physics_hz, gui=gui)
-        self.firmware = FirmwareEmulator(firmware_params, seed=fw_seed,
-                                         battery_capacity_ah=flight.drone.sim_battery_capacity_mah / 1000.0)
+        #: The drone model flown (flight.drone.model, default cf2; `--drone` sets it).
+        self.model = load_model(flight.drone.model)
+        self.world = World(flight, world_seed, physics_hz=physics_hz, gui=gui, model=self.model)
+        # the battery: the flight file's capacity when it gives one, else the drone model's
+        capacity_mah = (flight.drone.sim_battery_capacity_mah if "sim_battery_capacity_mah" in flight.drone.model_fields_set
+                        else self.model.battery_capacity_mah)
+        self.firmware = FirmwareEmulator(firmware_params, seed=fw_seed, battery_capacity_ah=capacity_mah / 1000.0,
+                                         controller=firmware)
+        # the firmware's hover thrust for an airborne start: this drone's hover command
+        self.firmware.hover_thrust_pwm = self.model.hover_command
         self.mocap = SimulatedMocap(flight.mocap, mocap_seed)
         self.start_position, self.start_yaw_rad = draw_start_pose(flight, start_seed)
         x, y, z = self.start_position
@@ -97,12 +100,16 @@ class SimRig:
         out: list[MocapSample] = []
         steps, target = self._steps, self._target_steps
         update, step = fw.update_raw, world.step
+        # a drone whose thrust depends on the battery sees the firmware's battery voltage
+        sag = self.model.uses_battery
         # Per physics step only the firmware and the world run; the mocap's capture, its deliveries
         # and the link's deliveries to the estimator are all "due at time T" events, so the loop
         # waits for the earliest of them (the same steps as testing each one every step).
         next_event = self._next_event()
         while steps < target:
             # the world's cached truth (World.drone_raw's tuples, read without the call: hot path)
+            if sag:
+                world.battery_v = fw.log_value("pm.vbat")
             step(update(steps * dt, world._pos, world._orn, world._vel, world._avel))
             steps += 1
             t = steps * dt
