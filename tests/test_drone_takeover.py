@@ -101,3 +101,19 @@ def test_a_ground_station_that_closed_its_link_is_followed_at_once():
             return time.monotonic() - t0
         assert run(go()) < 3.0
         assert sim.sim.crtp.connections == 2
+
+
+def test_params_commands_never_touch_the_motors_and_refuse_to_change_a_flying_drone(tmp_path, capsys):
+    from lander_hil.cli import main
+
+    flying = FakeFirmware()
+    flying.values["supervisor.info"] = 0x021E           # in the air under another ground station
+    good = tmp_path / "set.yaml"
+    good.write_text("params:\n  posCtlPid.zKp: 2.5\n")
+    with SimThread(FakeRig(flying)) as sim:
+        assert main(["params", "dump", "--uri", sim.uri]) == 0
+        time.sleep(CLIENT_SILENCE_S + 0.2)
+        assert main(["params", "apply", str(good), "--uri", sim.uri]) == 1
+        time.sleep(0.2)
+    assert "already flying" in capsys.readouterr().err
+    assert flying.param_writes == [] and _motor_commands(flying) == []

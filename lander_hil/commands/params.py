@@ -29,17 +29,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 async def _apply(uri: str, values: dict, timeout_s: float) -> None:
-    from lander_hil.link import CrazyflieLink
+    from lander_hil.core.drone_state import FLYING_REASON, is_flying
+    from lander_hil.link import CrazyflieLink, LinkError
 
     link = CrazyflieLink(uri)
     await link.connect(timeout_s)
     try:
+        # changing gains or resetting anything under another station's flight can drop the drone
+        if is_flying(await link.wait_for_supervisor()):
+            raise LinkError(f"not changing any parameter: {FLYING_REASON}")
         await link.apply_params(values)
         kept = link.param_values()
         for name in values:
             print(f"{name} = {kept.get(name, '?')}  (verified)")
     finally:
-        await link.close()
+        await link.close(command_motors=False)   # this command never flies: never touch the motors
 
 
 async def _dump(uri: str, timeout_s: float) -> None:
@@ -54,7 +58,7 @@ async def _dump(uri: str, timeout_s: float) -> None:
             known = "" if name in PARAMS else "   # not in lander-hil's table"
             print(f"{name}: {values.get(name, '?')}{known}")
     finally:
-        await link.close()
+        await link.close(command_motors=False)   # a flying drone (another station's) flies on
 
 
 def run(args: argparse.Namespace) -> int:
