@@ -42,7 +42,7 @@ def _check_port(name: str, port: int) -> None:
 
 
 async def _serve(args: argparse.Namespace, flight) -> None:
-    from lander_hil.sim.crtp_server import RealTimeSimulator
+    from lander_hil.sim.crtp_server import CLIENT_SILENCE_S, RealTimeSimulator
     from lander_hil.sim.rig import SimRig
 
     rig = SimRig(flight, args.seed, gui=args.gui, airborne_start=False,
@@ -79,6 +79,8 @@ async def _serve(args: argparse.Namespace, flight) -> None:
               f"'{flight.mocap.drone_body}' (drone), '{flight.mocap.pad_body}' (pad) at "
               f"{flight.mocap.rate_hz:g} Hz", flush=True)
     print(f"  estimator fed from {source}; Ctrl-C stops", flush=True)
+    print(f"  one ground station at a time: another is answered once the current one has been "
+          f"silent {CLIENT_SILENCE_S:g} s", flush=True)
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
