@@ -9,9 +9,8 @@ so an edit to `flights/spl.yaml` takes effect at once and one checkout never rea
 
 A user's own file given by path always wins over a shipped one of the same name.
 
-To ship another folder (e.g. `drones/`): add its name to `SHIPPED_FOLDERS` here and in `setup.py`
-(`SHIPPED_FOLDERS` there), give it an `__init__.py` (editable installs need a regular package),
-and list its files' pattern in `pyproject.toml`'s `[tool.setuptools.package-data]`.
+To ship another folder (e.g. `drones/`): add its name to `SHIPPED_FOLDERS` below (setup.py reads
+it from this file) and give the folder an `__init__.py` (editable installs need a regular package).
 """
 
 from __future__ import annotations
