@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Create .venv (if missing) and install lander-hil with its test and training extras.
-# Idempotent: skips pip when pyproject.toml has not changed since the last install.
+# Idempotent: skips pip when pyproject.toml and setup.py have not changed since the last install.
 # torch is pinned to 2.13.0 in pyproject.toml: that is the CPU build pip finds on this kind of
 # machine; an unpinned torch would pull a multi-GB CUDA build.
 set -euo pipefail
@@ -11,7 +11,7 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 stamp=.venv/.lander-hil-installed
-want=$(sha256sum pyproject.toml | cut -d' ' -f1)
+want=$(cat pyproject.toml setup.py | sha256sum | cut -d' ' -f1)   # setup.py maps flights/ into the package
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "bootstrap: installing lander-hil and its dependencies into .venv (first run takes a minute or two)"
   .venv/bin/python -m pip install -q --disable-pip-version-check --upgrade pip 2>&1 | grep -v '^WARNING: Location' || true
