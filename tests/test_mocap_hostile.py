@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import gc
 import logging
+import os
 import subprocess
 import sys
 import textwrap
@@ -147,6 +148,12 @@ def _assert_tick_kept_running(ticks: int, cpu: CallbackCpu) -> None:
     assert ticks >= 0.25 * FLOOD_S / TICK_S, ticks  # wall clock, on a shared machine: 80-175 now, 2 before
 
 
+def _rss_bytes() -> int:
+    """Resident memory of this process now (Linux)."""
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
 def _drain(source) -> asyncio.Task:  # noqa: ANN001
     async def consume() -> None:
         async for _ in source:
@@ -169,8 +176,10 @@ def test_udp_bridge_with_a_new_name_per_frame_and_a_jump_storm(caplog: pytest.Lo
                 sys.executable, "-c", UDP_FLOOD, str(source.port), str(FLOOD_S + 1.0), cwd=REPO)
             try:
                 await asyncio.sleep(0.5)  # the flood is on
+                rss_before = _rss_bytes()
                 with CallbackCpu() as cpu:
                     ticks = await _ticks_while(FLOOD_S, cpu)
+                grown = _rss_bytes() - rss_before
             finally:
                 assert await asyncio.wait_for(sender.wait(), 30.0) == 0
                 consumer.cancel()
@@ -179,6 +188,9 @@ def test_udp_bridge_with_a_new_name_per_frame_and_a_jump_storm(caplog: pytest.Lo
             assert len(source.announced_bodies) == MAX_ANNOUNCED_BODIES and source.announced_overflow > 5000
             assert "cf1" in source.announced_bodies
             assert len(source._monitors) == 2 and len(source.warnings._last_shown) <= 4  # nothing grows per name
+            print(f"udp flood: {source.announced_overflow} names past the cap, RSS grew {grown / 2**20:.1f} MiB")
+            # a list of every name would cost about 70 bytes per name: allow noise, not that
+            assert grown < 2 * 2**20 + 16 * source.announced_overflow, f"RSS grew {grown / 2**20:.1f} MiB"
             _assert_tick_kept_running(ticks, cpu)
 
     asyncio.run(main())
