@@ -70,6 +70,7 @@ CASES: dict[str, Case] = {
     "connect timeout nan": Case((*FLY, "--connect-timeout", "nan"), "--connect-timeout must be a positive, finite"),
     "params timeout nan": Case(("params", "dump", "--uri", "{uri}", "--timeout", "nan"),
                                "--timeout must be a positive, finite"),
+    "params empty uri": Case(("params", "dump", "--uri", ""), "--uri is empty"),
     "params apply integer key": Case(("params", "apply", "{params}", "--uri", "{uri}"), "parameter name 1 is not text",
                                      params=b"params:\n  1: 2\n"),
     "mocap body with @": Case(("mocap", "{mocap}", "--bodies", "cf1@vicon,pad"), "contains '@'"),

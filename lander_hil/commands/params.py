@@ -59,12 +59,12 @@ async def _dump(uri: str, timeout_s: float) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from lander_hil.cli import UserError, check_positive_seconds
-    from lander_hil.commands.fly import check_crazyflie_uri
     from lander_hil.firmware.params import ParamError, load_param_file
     from lander_hil.link import LinkError
 
     check_positive_seconds(args.timeout, "--timeout")
-    check_crazyflie_uri(args.uri)
+    if not args.uri.strip():
+        raise UserError("--uri is empty; give the drone's URI, e.g. radio://0/80/2M/E7E7E7E7E7 or udp://127.0.0.1:19850")
     try:
         if args.params_action == "apply":
             values = load_param_file(args.file)          # all errors before connecting
