@@ -11,11 +11,18 @@ import time
 from pathlib import Path
 
 from lander_hil.cli import UserError
+from lander_hil.commands.firmware_option import add_firmware_argument, check_firmware_argument
 
 HELP = "evaluate a controller over the paper's scenarios in simulation (Tables I-III, plots)"
 
 #: Trajectory plots written per scenario (the first trials).
 PLOTS_PER_SCENARIO = 3
+
+
+#: What eval's metrics measure, unlike a flight's or dry run's: printed with the tables.
+EVAL_START_NOTE = ("Each episode starts with the drone airborne at the scenario's start point (no takeoff), so "
+                   "time to land counts from there; `lander-hil fly --dry-run` takes off from the floor first "
+                   "and its figures are not comparable with these.")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -30,9 +37,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plots", type=int, default=PLOTS_PER_SCENARIO,
                         help=f"trajectory plots per scenario (default: {PLOTS_PER_SCENARIO})")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from lander_hil.config.drone import DRONE_ARG_HELP
+
+    parser.add_argument("--drone", metavar="NAME|FILE", default=None, help=DRONE_ARG_HELP)
+    add_firmware_argument(parser)
+    _configure_cluster(parser)
 
 
-def _load_scenarios(spec: str):
+def _configure_cluster(parser: argparse.ArgumentParser) -> None:
+    """--ray: episodes as tasks on a Ray cluster instead of --workers (lander_hil/cluster)."""
+    group = parser.add_argument_group("Ray cluster (pip install 'lander-hil[cluster]')")
+    group.add_argument("--ray", metavar="ADDRESS", default=None,
+                       help="run the episodes on a Ray cluster, one task per episode, as many at once as it has "
+                            "CPUs: auto (a running cluster), local (start one here) or HOST:PORT; same "
+                            "numbers as --workers for the same seed")
+    group.add_argument("--ray-retries", type=int, default=None, metavar="N",
+                       help="times Ray retries an episode lost with its worker or node (default: 3)")
+
+
+def _load_scenarios(spec: str, drone: str | None = None):
+    from lander_hil.config.drone import DroneConfigError, with_drone
     from lander_hil.config.flight import FlightConfigError, load_flight
 
     names = [s.strip() for s in spec.split(",") if s.strip()]
@@ -44,6 +68,10 @@ def _load_scenarios(spec: str):
             flight = load_flight(name)
         except FlightConfigError as exc:
             raise UserError(str(exc)) from None
+        try:
+            flight = with_drone(flight, drone)
+        except DroneConfigError as exc:
+            raise UserError(f"{'--drone' if drone else f'{name}: drone.model'}: {exc}") from None
         label = flight.name or Path(name).stem
         if label in flights:
             raise UserError(f"scenario {label!r} is given twice in --scenarios")
@@ -52,7 +80,7 @@ def _load_scenarios(spec: str):
 
 
 def run(args: argparse.Namespace) -> int:
-    from lander_hil.evaluation.runner import CONTROLLERS, EpisodeTask, make_controller, run_tasks
+    from lander_hil.evaluation.runner import CONTROLLERS, EpisodeTask, make_controller
 
     if args.controller not in CONTROLLERS:
         raise UserError(f"unknown controller {args.controller!r}; choose one of: {', '.join(CONTROLLERS)}")
@@ -60,7 +88,18 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--trials must be at least 1, got {args.trials}")
     if args.workers < 1:
         raise UserError(f"--workers must be at least 1, got {args.workers}")
-    flights = _load_scenarios(args.scenarios)
+    if args.ray is not None and args.workers > 1:
+        raise UserError("--ray and --workers both say where the episodes run: give one of them")
+    if args.ray_retries is not None and (args.ray is None or args.ray_retries < 0):
+        raise UserError("--ray-retries needs --ray and a count of at least 0")
+    if args.ray is not None:
+        from lander_hil.cluster import ClusterError, require_ray
+        try:
+            require_ray()
+        except ClusterError as exc:
+            raise UserError(str(exc)) from None
+    check_firmware_argument(args.firmware)
+    flights = _load_scenarios(args.scenarios, args.drone)
     policy_path = None
     if args.controller == "policy":
         from lander_hil.policy.model_file import PolicyFileError, load_policy
@@ -85,10 +124,33 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"cannot create output folder {out}: {exc.strerror}") from None
 
     tasks = [EpisodeTask(name, trial, args.seed, flight, args.controller, policy_path,
-                         keep_trajectory=trial < args.plots)
+                         keep_trajectory=trial < args.plots, firmware=args.firmware)
              for name, flight in flights.items() for trial in range(args.trials)]
     workers = min(args.workers, len(tasks), os.cpu_count() or 1) if args.workers > 1 else 1
+    if args.ray is not None:
+        return _run_on_ray(args, flights, tasks, out)
+    from lander_hil.evaluation.runner import ProcessBackend
+    return _dispatch(args, flights, tasks, ProcessBackend(workers), out)
+
+
+def _run_on_ray(args: argparse.Namespace, flights, tasks, out: Path) -> int:
+    from lander_hil.cluster import ClusterError, connect
+    from lander_hil.cluster.episodes import DEFAULT_RETRIES, RayBackend
+
+    try:
+        with connect(args.ray) as cluster:
+            backend = RayBackend(cluster.cpus, cluster.description,
+                                 DEFAULT_RETRIES if args.ray_retries is None else args.ray_retries)
+            return _dispatch(args, flights, tasks, backend, out)
+    except ClusterError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _dispatch(args: argparse.Namespace, flights, tasks, backend, out: Path) -> int:
+    """Fly the tasks on `backend` (local workers or Ray) with a progress bar; write the outputs."""
     from tqdm import tqdm
+
+    from lander_hil.evaluation.runner import run_episodes
 
     bar = tqdm(total=len(tasks), unit="ep", desc=f"eval {args.controller}", disable=args.no_progress,
                file=sys.stderr)
@@ -101,41 +163,58 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     try:
-        episodes = run_tasks(tasks, workers, on_done=done)
+        ran = run_episodes(tasks, backend, on_done=done)
     finally:
         bar.close()
     wall = time.perf_counter() - t0
-    return _write_outputs(args, flights, episodes, wall, workers, out)
+    rc = _write_outputs(args, flights, ran.results, wall, backend, out, ran.missing)
+    if ran.missing:
+        listed = ", ".join(f"{m.scenario}#{m.trial}" for m in ran.missing[:20])
+        more = f" and {len(ran.missing) - 20} more" if len(ran.missing) > 20 else ""
+        reasons = sorted({m.reason for m in ran.missing})
+        print(f"lander-hil eval: {len(ran.missing)} of {len(tasks)} episodes are missing (their tasks were lost "
+              f"past the retries): {listed}{more}; reason: {'; '.join(reasons[:3])}. The tables above are "
+              f"over the {len(ran.results)} that came back; results.json lists the missing ones.", file=sys.stderr)
+        return 1
+    return rc
 
 
-def _write_outputs(args, flights, episodes, wall, workers, out: Path) -> int:
-    from lander_hil.evaluation.plots import plot_trajectory
+def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()) -> int:
+    from lander_hil.evaluation.plots import plot_precision_cdf, plot_touchdowns, plot_trajectory, trial_title
     from lander_hil.evaluation.report import format_tables, markdown_report, summarise_scenario
 
     label = "EKF-PID tracker" if args.controller == "tracker" else f"policy {Path(args.policy or '').name}"
-    summary = {name: summarise_scenario([e for e in episodes if e["scenario"] == name]) for name in flights}
+    # a scenario whose every episode is missing (lost on the cluster) has no row: stderr names them
+    summary = {name: summarise_scenario([e for e in episodes if e["scenario"] == name]) for name in flights
+               if any(e["scenario"] == name for e in episodes)}
     sim_s = sum(e["sim_time_s"] for e in episodes)
     command = "lander-hil eval " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
         if len(sys.argv) > 1 and sys.argv[1] == "eval" else "lander-hil eval"
     meta = {"command": command, "controller": args.controller, "policy": args.policy,
             "scenarios": {n: f.model_dump(mode="json") for n, f in flights.items()},
-            "trials": args.trials, "seed": args.seed, "workers": workers, "wall_s": wall,
-            "simulated_s": sim_s}
+            "drones": {n: f.drone.model or "cf2" for n, f in flights.items()},
+            "trials": args.trials, "seed": args.seed, "workers": backend.slots, "ran_on": backend.description,
+            "wall_s": wall, "simulated_s": sim_s,
+            "missing": [{"scenario": m.scenario, "trial": m.trial, "reason": m.reason} for m in missing]}
     plots = []
     for e in episodes:
         traj = e.pop("trajectory", None)
         if traj is not None:
-            r = e["result"]
-            title = (f"{e['scenario'].upper()} trial {e['trial']}: "
-                     f"{'landed' if r['success'] else 'failed'} - {r['outcome']}")
-            p = plot_trajectory(traj, title, out / "plots" / f"{e['scenario']}-{e['trial']:03d}.png")
+            p = plot_trajectory(traj, trial_title(e["scenario"], e["trial"], e["result"]),
+                                out / "plots" / f"{e['scenario']}-{e['trial']:03d}.png")
             plots.append(str(p.relative_to(out)))
+    if args.plots > 0:
+        plots.append(str(plot_touchdowns(episodes, {n: f.pad.size_m / 2.0 for n, f in flights.items()}, label,
+                                         out / "plots" / "touchdowns.png").relative_to(out)))
+        plots.append(str(plot_precision_cdf(episodes, list(flights), label,
+                                            out / "plots" / "precision_cdf.png").relative_to(out)))
     doc = {"meta": meta, "summary": summary, "episodes": episodes, "plots": plots}
     (out / "results.json").write_text(json.dumps(doc, indent=1, allow_nan=False, default=str) + "\n",
                                       encoding="utf-8")
     (out / "results.md").write_text(markdown_report(summary, label, meta), encoding="utf-8")
     print(format_tables(summary, label))
+    print(f"\n{EVAL_START_NOTE}")
     print(f"\n{len(episodes)} episodes, {sim_s:.0f} s simulated in {wall:.1f} s wall "
-          f"({workers} worker{'s' if workers > 1 else ''}); results in {out}/results.json, "
+          f"({backend.description}); results in {out}/results.json, "
           f"{out}/results.md, {len(plots)} plots in {out}/plots/")
     return 0

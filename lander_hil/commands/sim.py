@@ -10,6 +10,8 @@ import argparse
 import asyncio
 import signal
 
+from lander_hil.commands.firmware_option import add_firmware_argument, check_firmware_argument
+
 HELP = "run the simulated Crazyflie (udp://) and simulated VRPN mocap in real time"
 
 
@@ -26,6 +28,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
     parser.add_argument("--gui", action="store_true", help="show the pybullet window")
     parser.add_argument("--no-vrpn", action="store_true", help="serve CRTP only")
+    from lander_hil.config.drone import DRONE_ARG_HELP
+
+    parser.add_argument("--drone", metavar="NAME|FILE", default=None, help=DRONE_ARG_HELP)
+    add_firmware_argument(parser)
 
 
 def _check_port(name: str, port: int) -> None:
@@ -41,7 +47,7 @@ async def _serve(args: argparse.Namespace, flight) -> None:
 
     rig = SimRig(flight, args.seed, gui=args.gui, airborne_start=False,
                  firmware_params=None,
-                 estimator_source="extpose" if args.extpose_only else "mocap")
+                 estimator_source="extpose" if args.extpose_only else "mocap", firmware=args.firmware)
     vrpn_factory = None
     if not args.no_vrpn:
         try:
@@ -66,7 +72,7 @@ async def _serve(args: argparse.Namespace, flight) -> None:
         raise UserError(f"cannot bind {args.host}:{args.port} or VRPN port {args.vrpn_port}: "
                         f"{exc.strerror} (is another simulator running?)") from None
     source = "client extpose only" if args.extpose_only else "the simulated mocap"
-    print(f"lander-hil sim: flight {flight.name or args.flight}, seed {args.seed}", flush=True)
+    print(f"lander-hil sim: flight {flight.name or args.flight}, seed {args.seed}, drone {rig.model.name}", flush=True)
     print(f"  Crazyflie : {sim.crtp.uri}   (cflib: SyncCrazyflie('{sim.crtp.uri}'))", flush=True)
     if sim.vrpn is not None:
         print(f"  VRPN mocap: vrpn://{args.host}:{sim.vrpn.port}   bodies "
@@ -83,18 +89,26 @@ async def _serve(args: argparse.Namespace, flight) -> None:
     st = sim.crazyflie.stats
     print(f"lander-hil sim: stopped after {rig.t:.1f} s sim time; {sim.crtp.connections} "
           f"connection(s), {st.datagrams} datagrams, {st.malformed} malformed, "
-          f"{st.unsupported} unsupported, {sim.behind_events} fall-behind events", flush=True)
+          f"{st.unsupported} unsupported, {sim.crtp.refused_datagrams} refused from a second client, "
+          f"{sim.behind_events} fall-behind events", flush=True)
 
 
 def run(args: argparse.Namespace) -> int:
     from lander_hil.cli import UserError
     from lander_hil.config.flight import FlightConfigError, load_flight
 
+    check_firmware_argument(args.firmware)
     _check_port("--port", args.port)
     _check_port("--vrpn-port", args.vrpn_port)
+    from lander_hil.config.drone import DroneConfigError, with_drone
+
     try:
         flight = load_flight(args.flight)
     except FlightConfigError as exc:
         raise UserError(str(exc)) from None
+    try:
+        flight = with_drone(flight, args.drone)
+    except DroneConfigError as exc:
+        raise UserError(f"{'--drone' if args.drone else 'drone.model'}: {exc}") from None
     asyncio.run(_serve(args, flight))
     return 0

@@ -16,9 +16,12 @@ import logging
 import math
 import struct
 import time
+from collections import deque
 from dataclasses import dataclass
-from typing import Callable, Mapping
+from typing import Callable, Mapping, NamedTuple
 
+from lander_hil.core.drone_state import (SUP_ARMED, SUP_CAN_BE_ARMED, SUP_CAN_FLY, SUP_CRASHED,
+                                         SUP_FLYING, SUP_LOCKED, SUP_TUMBLED)
 from lander_hil.core.types import Quat, Vec3
 from lander_hil.firmware.params import ParamError, check_set, lookup
 
@@ -33,15 +36,39 @@ STATUS_VARIABLES = (("pm.vbat", "float"), ("pm.state", "int8_t"),
                     ("supervisor.info", "uint16_t"), ("stabilizer.roll", "float"),
                     ("stabilizer.pitch", "float"), ("stabilizer.yaw", "float"))
 KALMAN_VARIANCES = ("kalman.varPX", "kalman.varPY", "kalman.varPZ")
+#: The motor block, for identifying the airframe from a flight log (`lander-hil identify`): the
+#: four motor commands and the battery voltage at 100 Hz, stamped with the drone's own clock.
+#:
+#: Radio budget.  A log packet carries a 1-byte CRTP header, the block id (1), the drone's 24-bit
+#: millisecond timestamp (3) and at most 26 data bytes.  This block fetches motor.m1..m4 (uint32
+#: on the drone, at most 65535) as uint16 (4 x 2 = 8 bytes) and pm.vbat as float (4): 12 data
+#: bytes, a 17-byte packet, 100 packets/s.  With the state block (6 floats = 24 bytes, 50 Hz) and
+#: the status block (float, int8, uint16, 3 floats = 19 bytes, 10 Hz) the drone sends 160 log
+#: packets/s (about 4.6 kB/s including headers).  On the radio each exchange is one packet from
+#: the ground station and the drone's reply in its acknowledgement; the ground station sends 200
+#: packets/s (setpoint and extpose at 100 Hz each) and cflib's radio driver polls with empty packets
+#: when it has nothing to send, so the 160 telemetry packets ride in acknowledgements that flow
+#: anyway: the 200 exchanges a second carry them (at most one telemetry packet each) with 20 %
+#: to spare.  An exchange takes on the order of 1 ms (mostly the USB round trip; an estimate, not a
+#: figure measured here), so the channel has room for several hundred more.
+#: `motor_period_ms=None` leaves the block out (e.g. on a congested channel).
+MOTOR_VARIABLES = (("motor.m1", "uint16_t"), ("motor.m2", "uint16_t"), ("motor.m3", "uint16_t"),
+                   ("motor.m4", "uint16_t"), ("pm.vbat", "float"))
+#: Motor samples kept until the owner drains them (10 s at 100 Hz).
+MOTOR_QUEUE_LEN = 1000
 
-#: `supervisor.info` bits (crtp.md §7).
-SUP_CAN_BE_ARMED, SUP_ARMED, SUP_CAN_FLY, SUP_FLYING, SUP_TUMBLED, SUP_LOCKED, SUP_CRASHED = (
-    0, 1, 3, 4, 5, 6, 7)
+# `supervisor.info` bits (crtp.md §7): SUP_* from core/drone_state.py, re-exported here.
+__all__ = ["CrazyflieLink", "LinkError", "Telemetry", "SUP_CAN_BE_ARMED", "SUP_ARMED", "SUP_CAN_FLY",
+           "SUP_FLYING", "SUP_TUMBLED", "SUP_LOCKED", "SUP_CRASHED"]
 
 RADIO_HINT = ("for radio:// check that the Crazyradio is plugged in, that its firmware is "
               "current, that your user may open it (udev rule, see README), and that the "
               "Crazyflie is on and uses the same channel/address")
 UDP_HINT = "for udp:// check that `lander-hil sim` (or another simulator) is running on that port"
+#: Said when the drone never answered at all: the simulator serves one ground station at a time,
+#: and a radio drone in use answers the station that holds it.
+SILENT_HINT = ("if it is up, another ground station (lander-hil fly, a cflib script, cfclient) "
+               "may hold it: `lander-hil sim` serves one client at a time and ignores the others")
 
 
 class LinkError(RuntimeError):
@@ -86,6 +113,23 @@ class Telemetry:
     def locked(self) -> bool | None:
         return self._bit(SUP_LOCKED)
 
+    @property
+    def crashed(self) -> bool | None:
+        return self._bit(SUP_CRASHED)
+
+
+class MotorSample(NamedTuple):
+    """One packet of the motor block: the drone's timestamp (ms since boot), the local monotonic
+    receive time (s), the four motor commands (0..65535) and the battery voltage (V)."""
+
+    drone_time_ms: int
+    received_t: float
+    m1: int
+    m2: int
+    m3: int
+    m4: int
+    vbat: float
+
 
 def _same_on_the_wire(spec_type: str, asked: float, echoed: str) -> bool:
     """Whether the drone's echo equals what was asked, after the firmware type's rounding."""
@@ -104,16 +148,19 @@ class CrazyflieLink:
 
     def __init__(self, uri: str, *, cache_dir: str | None = None, state_period_ms: int = 20,
                  status_period_ms: int = 100, link_lost_after_s: float = 0.25,
-                 on_link_lost: Callable[[str], None] | None = None) -> None:
+                 on_link_lost: Callable[[str], None] | None = None, motor_period_ms: int | None = 10) -> None:
         if not uri.startswith(("radio://", "udp://", "usb://", "debug://")):
             raise LinkError(f"unsupported Crazyflie URI {uri!r}: use radio://0/80/2M/E7E7E7E7E7 "
                             "or udp://127.0.0.1:19850")
-        for period in (state_period_ms, status_period_ms):
+        for period in (state_period_ms, status_period_ms) + ((motor_period_ms,) if motor_period_ms else ()):
             if not 10 <= period <= 2540:
                 raise LinkError(f"log period {period} ms outside cflib's 10..2540 ms")
         self.uri = uri
         self._cache_dir = cache_dir
         self._state_period_ms, self._status_period_ms = state_period_ms, status_period_ms
+        self._motor_period_ms = motor_period_ms
+        #: Motor-block samples not yet taken by the owner (`drain_motor_samples`), oldest first.
+        self.motor_samples: deque[MotorSample] = deque(maxlen=MOTOR_QUEUE_LEN)
         self._lost_after_s = link_lost_after_s
         self._on_link_lost = on_link_lost
         self.telemetry = Telemetry()
@@ -154,11 +201,15 @@ class CrazyflieLink:
             await loop.run_in_executor(None, cf.open_link, self.uri)
             await asyncio.wait_for(ready, timeout_s)
         except asyncio.TimeoutError:
-            await self._shutdown_cflib()
+            heard = self._last_rx > 0.0
+            await self._shutdown_cflib(command_motors=False)
+            if not heard:
+                raise LinkError(f"the drone at {self.uri} never answered within {timeout_s:g} s; "
+                                f"{self._hint()}; {SILENT_HINT}") from None
             raise LinkError(f"no complete answer from {self.uri} within {timeout_s:g} s; "
                             f"{self._hint()}") from None
         except BaseException:
-            await self._shutdown_cflib()
+            await self._shutdown_cflib(command_motors=False)
             raise
         self._connected = True
         self._last_rx = time.monotonic()
@@ -170,11 +221,16 @@ class CrazyflieLink:
     def _hint(self) -> str:
         return RADIO_HINT if self.uri.startswith(("radio://", "usb://")) else UDP_HINT
 
-    async def close(self) -> None:
-        """Stop cleanly: stop setpoint, notify-setpoint-stop, stop the logs, close cflib."""
+    async def close(self, *, command_motors: bool = True) -> None:
+        """Stop cleanly: stop setpoint, notify-setpoint-stop, stop the logs, close cflib.
+
+        `command_motors=False` lets go of a drone this link never flew (refused in preflight, e.g.
+        flying under another ground station): nothing that touches the motors is sent, not even
+        the all-zero setpoint cflib's close_link sends (crtp.md §0.10), which would cut them.
+        """
         if self._cf is None:
             return
-        if self._connected and not self.link_lost:
+        if command_motors and self._connected and not self.link_lost:
             self.send_stop()
             self.send_notify_setpoint_stop()
             for lc in self._log_configs:
@@ -186,12 +242,16 @@ class CrazyflieLink:
         if self._watchdog is not None:
             self._watchdog.cancel()
             self._watchdog = None
-        await self._shutdown_cflib()
+        await self._shutdown_cflib(command_motors=command_motors)
 
-    async def _shutdown_cflib(self) -> None:
+    async def _shutdown_cflib(self, *, command_motors: bool = True) -> None:
         cf, self._cf, self._connected = self._cf, None, False
         self._log_configs = []
         if cf is not None:
+            if not command_motors and cf.link is not None:
+                # close the driver first: close_link then skips its all-zero setpoint
+                driver, cf.link = cf.link, None
+                await asyncio.get_running_loop().run_in_executor(None, driver.close)
             # close_link joins cflib's receive thread (about 1 s over UDP): keep the loop free.
             await asyncio.get_running_loop().run_in_executor(None, cf.close_link)
 
@@ -236,9 +296,15 @@ class CrazyflieLink:
         from cflib.crazyflie.log import LogConfig
 
         available = self._log_names()
-        for name, variables, period, handler in (
-                ("lander_state", STATE_VARIABLES, self._state_period_ms, self._on_state),
-                ("lander_status", STATUS_VARIABLES, self._status_period_ms, self._on_status)):
+        blocks = [("lander_state", STATE_VARIABLES, self._state_period_ms, self._on_state),
+                  ("lander_status", STATUS_VARIABLES, self._status_period_ms, self._on_status)]
+        if self._motor_period_ms:
+            blocks.append(("lander_motors", MOTOR_VARIABLES, self._motor_period_ms, self._on_motors))
+        for name, variables, period, handler in blocks:
+            if name == "lander_motors" and not all(v in available for v, _ in variables[:4]):
+                log.warning("the drone has no motor.m1..m4 log variables; the flight log will have no "
+                            "motors.csv (lander-hil identify needs it)")
+                continue
             lc = LogConfig(name=name, period_in_ms=period)
             for var, fetch in variables:
                 if var in available:
@@ -268,6 +334,17 @@ class CrazyflieLink:
             tel.velocity = Vec3(d["stateEstimate.vx"], d.get("stateEstimate.vy", math.nan),
                                 d.get("stateEstimate.vz", math.nan))
         tel.estimate_t, tel.drone_time_ms = t, stamp
+
+    def _on_motors(self, stamp: int, d: dict, t: float) -> None:
+        self.motor_samples.append(MotorSample(
+            int(stamp), t, int(d.get("motor.m1", 0)), int(d.get("motor.m2", 0)), int(d.get("motor.m3", 0)),
+            int(d.get("motor.m4", 0)), float(d.get("pm.vbat", math.nan))))
+
+    def drain_motor_samples(self) -> list[MotorSample]:
+        """The motor samples received since the last call, oldest first."""
+        out = list(self.motor_samples)
+        self.motor_samples.clear()
+        return out
 
     def _on_status(self, stamp: int, d: dict, t: float) -> None:
         tel = self.telemetry
@@ -319,11 +396,13 @@ class CrazyflieLink:
         finally:
             cf.param.remove_update_callback(group=group, name=short, cb=on_update)
 
-    async def apply_params(self, values: Mapping[str, float], *, timeout_s: float = 2.0) -> None:
+    async def apply_params(self, values: Mapping[str, float], *,
+                           timeout_s: float = 2.0) -> dict[str, str]:
         """Validate the whole set, then write each value and verify the drone's read-back.
 
         Nothing is written if any name is unknown (to our table or to this drone) or any value
         has the wrong type or range; the error names every problem and the closest real names.
+        Returns the drone's read-back of each name (the strings it echoed), for the flight log.
         """
         checked = check_set(values)                          # ParamError before any write
         on_drone = self.param_names()
@@ -336,12 +415,36 @@ class CrazyflieLink:
                              (f" (closest: {', '.join(close)})" if close else ""))
             raise ParamError("; ".join(hints))
         problems = []
+        read_back: dict[str, str] = {}
         for name, value in checked.items():
-            echoed = await self._write_param(name, value, timeout_s)
+            echoed = read_back[name] = await self._write_param(name, value, timeout_s)
             if not _same_on_the_wire(lookup(name).type, value, echoed):
                 problems.append(f"{name}: wrote {value!r}, the drone kept {echoed}")
         if problems:
             raise ParamError("read-back verification failed: " + "; ".join(problems))
+        return read_back
+
+    # ------------------------------------------------------------------ drone state
+    def logs_variable(self, name: str) -> bool:
+        """Whether the drone's log TOC has `name` (older firmware has no supervisor.info)."""
+        return self._cf is not None and name in self._log_names()
+
+    async def wait_for_supervisor(self, timeout_s: float = 2.0) -> int | None:
+        """The drone's `supervisor.info` from the telemetry block, waiting for its first sample.
+
+        None if this firmware logs no supervisor.info; LinkError if it does but nothing came.
+        """
+        self._require()
+        if not self.logs_variable("supervisor.info"):
+            return None
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while self.telemetry.supervisor_t is None:
+            if loop.time() >= deadline:
+                raise LinkError(f"the drone at {self.uri} sent no supervisor state within "
+                                f"{timeout_s:g} s")
+            await asyncio.sleep(0.02)
+        return self.telemetry.supervisor_info
 
     # ------------------------------------------------------------------ estimator
     async def reset_estimator(self, timeout_s: float = 5.0, *, variance_threshold_m2: float = 1e-3,
