@@ -1,7 +1,7 @@
 """Package layout that pyproject.toml cannot express: the checkout's top-level data folders as subpackages.
 
-The folders named in `lander_hil/shipped.py`'s SHIPPED_FOLDERS (`flights/`, `firmware_params/`)
-stay at the top of the checkout, their source of truth, and are installed as `lander_hil.<folder>`
+The folders named in `lander_hil/shipped.py`'s SHIPPED_FOLDERS (`flights/`, `firmware_params/`,
+`drones/`) stay at the top of the checkout, their source of truth, and are installed as `lander_hil.<folder>`
 with their `*.yaml` files as package data; `lander_hil/shipped.py` reads them back by name.  The
 list is read from that file (not imported: a build must not depend on importing the package), so
 it is written once.  Everything else about the package is in pyproject.toml.

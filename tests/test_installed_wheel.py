@@ -2,11 +2,11 @@
 
 The wheel is built from a copy of the checkout (`pip wheel --no-deps`, so the checkout gets no
 build/ folder), installed into a fresh venv outside the checkout, and run from an empty folder
-with no PYTHONPATH: `fly --dry-run --flight spl` must find the shipped flight and the shipped
-parameter set, and `eval --scenarios spl` the shipped scenario.  The venv has no pip and no
-system site-packages; the dependencies (torch, pybullet, cflib...) come from this interpreter's
-site-packages through a .pth file written after the install, so nothing is reinstalled and pip
-never sees the checkout's own editable lander-hil.
+with no PYTHONPATH: `fly --dry-run --flight spl` must find the shipped flight, the shipped
+parameter set and the default drone model, and `eval --scenarios spl` the shipped scenario.  The
+venv has no pip and no system site-packages; the dependencies (torch, pybullet, cflib...) come
+from this interpreter's site-packages through a .pth file written after the install, so nothing
+is reinstalled and pip never sees the checkout's own editable lander-hil.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 #: What a wheel is built from (the rest of the checkout is not part of the package).
-SOURCES = ("pyproject.toml", "setup.py", "README.md", "lander_hil", "flights", "firmware_params")
+SOURCES = ("pyproject.toml", "setup.py", "README.md", "lander_hil", "flights", "firmware_params", "drones")
 
 
 def _run(argv: list[str], cwd: Path, env: dict[str, str], timeout_s: float) -> subprocess.CompletedProcess[str]:
@@ -69,7 +69,9 @@ def test_wheel_installed_in_a_fresh_venv_flies_and_evaluates_from_an_empty_folde
                work, env, 240)
     assert "landed" in fly.stdout.lower(), fly.stdout[-2000:]
     meta = json.loads(next((work / "logs").rglob("meta.json")).read_text())
-    assert Path(meta["flight_file"]).is_relative_to(venv) and Path(meta["params_file"]).is_relative_to(venv)
+    for key in ("flight_file", "params_file"):  # the shipped files, read from the installed package
+        record = meta[key]
+        assert Path(record["path"] if isinstance(record, dict) else record).is_relative_to(venv), record
 
     _run([lander_hil, "eval", "--scenarios", "spl", "--trials", "2", "--plots", "0", "--no-progress",
           "--out", "eval"], work, env, 240)

@@ -2,9 +2,10 @@
 
 What crosses the network to the cluster, and nothing else:
 
-* the job's code: the `lander_hil` package with the shipped `flights/` and `firmware_params/`
-  folders, staged into a small folder and sent as the job's Ray `runtime_env` `working_dir`
-  (about 3 MB, cached by the cluster by content), so every worker runs exactly the driver's code,
+* the job's code: the `lander_hil` package with the shipped `flights/`, `firmware_params/` and
+  `drones/` folders inside it (as in a wheel), staged into a small folder and sent as the job's
+  Ray `runtime_env` `working_dir` (about 3 MB, cached by the cluster by content), so every worker
+  runs exactly the driver's code,
   never a checkout (no .git, runs/, out/).  The heavy dependencies (torch, pybullet, filterpy,
   stable-baselines3, ray itself) must already be installed on every node, at the driver's versions
   (`pip install lander-hil[cluster,train]` on the cluster image).
@@ -31,9 +32,8 @@ from typing import Any, Iterator
 #: The exact Ray release the `cluster` extra pins (pyproject.toml); the hint names it.
 RAY_VERSION = "2.60.0"
 INSTALL_HINT = f"pip install 'lander-hil[cluster]' (Ray {RAY_VERSION})"
-#: The package folder and the checkout folders the package reads by path (FLIGHTS_DIR, FIRMWARE_PARAMS_DIR).
+#: The package folder; the shipped data folders go inside it, as in a wheel (lander_hil/shipped.py).
 PACKAGE_DIR = Path(__file__).resolve().parents[1]
-SHIPPED_FOLDERS = ("flights", "firmware_params")
 #: Never shipped: byte-code caches.
 SHIP_EXCLUDES = ["**/__pycache__", "**/*.pyc"]
 
@@ -65,13 +65,18 @@ class ClusterInfo:
 
 
 def stage_job_code(into: Path) -> Path:
-    """Copy the package and the folders it reads by path into `into` (the job's working_dir)."""
-    root = PACKAGE_DIR.parent
+    """Copy the package into `into` (the job's working_dir) laid out as an installed wheel: the
+    shipped data folders (flights, firmware_params, drones) as its subpackages, so the workers
+    find them by name through lander_hil/shipped.py as an installed lander-hil does."""
+    from lander_hil.shipped import SHIPPED_FOLDERS, shipped_folder
+
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
-    shutil.copytree(PACKAGE_DIR, into / PACKAGE_DIR.name, ignore=ignore)
+    package = into / PACKAGE_DIR.name
+    shutil.copytree(PACKAGE_DIR, package, ignore=ignore)
     for name in SHIPPED_FOLDERS:
-        if (root / name).is_dir():
-            shutil.copytree(root / name, into / name, ignore=ignore)
+        source = Path(str(shipped_folder(name)))
+        if source.is_dir() and not (package / name).exists():  # a checkout: its top-level folder
+            shutil.copytree(source, package / name, ignore=ignore)
     return into
 
 

@@ -23,7 +23,10 @@ Errors name the key path and what is allowed, as the flight files' do::
     drones/x.yaml: thrust_map.kind: 'pwm' is not allowed; allowed values: 'pwm_rpm_quadratic', ...
     drones/x.yaml: sources: no source for mass_kg
 
-`shipped_drone_path(name)` is the one place that knows where the shipped models live.
+`shipped_drone_path(name)` finds a shipped model by name wherever lander-hil is installed, through
+`lander_hil/shipped.py` (the top-level `drones/` of a checkout, package data `lander_hil.drones` in
+a wheel), as the shipped flights and parameter sets are found.  Files are read with
+`config/yaml_file.py` (UTF-8, no YAML aliases, not empty).
 """
 
 from __future__ import annotations
@@ -36,21 +39,15 @@ from typing import Any, Literal, Union
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from lander_hil.config.yaml_file import YamlFileError, load_yaml_file
+from lander_hil.shipped import find_shipped, shipped_folder, shipped_names
+
 #: The drone every command uses when none is named (the published CF2 constants).
 DEFAULT_DRONE = "cf2"
 #: Schema version written by `lander-hil identify` and accepted by the loader.
 DRONE_SCHEMA_VERSION = 1
-def _drones_dir() -> Path:
-    """drones/ of the checkout, else where the wheel installs them (share/lander-hil/drones)."""
-    checkout = Path(__file__).resolve().parents[2] / "drones"
-    if checkout.is_dir():
-        return checkout
-    import sys
-
-    return Path(sys.prefix) / "share" / "lander-hil" / "drones"
-
-
-_DRONES_DIR = _drones_dir()
+#: The shipped folder (lander_hil/shipped.py) that holds the drone models.
+DRONES_FOLDER = "drones"
 #: `--help` text of every command's `--drone`.
 DRONE_ARG_HELP = ("simulated drone model: a shipped name (cf2, cf21_mocap) or a drones/*.yaml file "
                   "(default: the flight file's drone.model, else cf2)")
@@ -61,14 +58,18 @@ class DroneConfigError(ValueError):
 
 
 def shipped_drone_path(name: str) -> Path:
-    """Path of the shipped drone model `name` (`cf2` -> drones/cf2.yaml); the one place that
-    knows where the shipped models are."""
-    return _DRONES_DIR / f"{name}.yaml"
+    """Path of the shipped drone model `name` (`cf2` -> drones/cf2.yaml), wherever installed; a path
+    that does not exist when no such model is shipped."""
+    found = find_shipped(DRONES_FOLDER, name)
+    if found is not None:
+        return found
+    flat = name.replace("/", "_").replace("\\", "_")  # never a path that leads elsewhere
+    return Path(str(shipped_folder(DRONES_FOLDER))) / f"{flat}.yaml"
 
 
 def shipped_drone_names() -> list[str]:
     """Names of the shipped drone models."""
-    return sorted(p.stem for p in _DRONES_DIR.glob("*.yaml")) if _DRONES_DIR.exists() else []
+    return shipped_names(DRONES_FOLDER)
 
 
 class _Section(BaseModel):
@@ -223,13 +224,9 @@ def resolve_drone_path(name_or_path: str | Path) -> Path:
 def _load_cached(path: str, mtime_ns: int) -> DroneConfig:
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise DroneConfigError(f"cannot read drone file {p}: {exc.strerror}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise DroneConfigError(f"{p}: not valid YAML: {exc}") from None
+        doc = load_yaml_file(p, "drone file")
+    except YamlFileError as exc:
+        raise DroneConfigError(str(exc)) from None
     return parse_drone(doc, str(p))
 
 
