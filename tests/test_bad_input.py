@@ -73,6 +73,8 @@ CASES: dict[str, Case] = {
     "params empty uri": Case(("params", "dump", "--uri", ""), "--uri is empty"),
     "params apply integer key": Case(("params", "apply", "{params}", "--uri", "{uri}"), "parameter name 1 is not text",
                                      params=b"params:\n  1: 2\n"),
+    "sweep file alias bomb": Case(("sweep", "{params}", "--out", "{tmp}/sweep"), "YAML aliases (*a) are not accepted",
+                                  params=ALIAS_BOMB.encode()),
     "mocap body with @": Case(("mocap", "{mocap}", "--bodies", "cf1@vicon,pad"), "contains '@'"),
 }
 

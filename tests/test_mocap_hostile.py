@@ -14,9 +14,7 @@ import asyncio
 import gc
 import logging
 import os
-import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -26,7 +24,6 @@ from lander_hil.core.types import Pose, Vec3
 from lander_hil.mocap import open_mocap
 from lander_hil.mocap.source import MAX_ANNOUNCED_BODIES, WARNING_INTERVAL_S, WarningLimiter
 from lander_hil.mocap.vrpn_server import VrpnServer
-from lander_hil.protocols.vrpn import wire
 from lander_hil.protocols.vrpn.connection import SenderDescribed, VrpnEndpoint
 
 REPO = Path(__file__).resolve().parents[1]
@@ -59,7 +56,6 @@ while time.monotonic() < end:
 #: and sends a cf1 (sender 2) that jumps 1 m on every report, as fast as TCP takes it.
 VRPN_FLOOD = """
 import socket, sys, threading, time
-from lander_hil.protocols.vrpn import wire
 seconds = float(sys.argv[1])
 listener = socket.socket()
 listener.bind(("127.0.0.1", 0))

@@ -40,7 +40,6 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Callable
 
-import yaml
 
 #: Plain training settings a sweep may set or vary (as `lander-hil train` flags), all integers.
 TRAIN_KEYS = ("steps", "envs", "seed", "checkpoint_every", "eval_every", "eval_episodes")
@@ -90,14 +89,14 @@ def _default_envs(algo: str) -> int:
 # ---------------------------------------------------------------------- the sweep file
 def load_sweep(path: str | Path) -> Sweep:
     """Read and validate a sweep file; SweepError names the file, the key and what is allowed."""
+    from lander_hil.config.yaml_file import YamlFileError, load_yaml_file
+
     path = Path(path)
     src = str(path)
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise SweepError(f"cannot read sweep file {src}: {exc.strerror or exc}") from None
-    except yaml.YAMLError as exc:
-        raise SweepError(f"{src}: not valid YAML: {exc}") from None
+        doc = load_yaml_file(path, "sweep file")  # UTF-8, no aliases, not empty
+    except YamlFileError as exc:
+        raise SweepError(str(exc)) from None
     return parse_sweep(doc, src)
 
 
