@@ -13,9 +13,8 @@ from __future__ import annotations
 import asyncio
 import gc
 import logging
-import subprocess
+import os
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -25,7 +24,6 @@ from lander_hil.core.types import Pose, Vec3
 from lander_hil.mocap import open_mocap
 from lander_hil.mocap.source import MAX_ANNOUNCED_BODIES, WARNING_INTERVAL_S, WarningLimiter
 from lander_hil.mocap.vrpn_server import VrpnServer
-from lander_hil.protocols.vrpn import wire
 from lander_hil.protocols.vrpn.connection import SenderDescribed, VrpnEndpoint
 
 REPO = Path(__file__).resolve().parents[1]
@@ -58,7 +56,6 @@ while time.monotonic() < end:
 #: and sends a cf1 (sender 2) that jumps 1 m on every report, as fast as TCP takes it.
 VRPN_FLOOD = """
 import socket, sys, threading, time
-from lander_hil.protocols.vrpn import wire
 seconds = float(sys.argv[1])
 listener = socket.socket()
 listener.bind(("127.0.0.1", 0))
@@ -147,6 +144,12 @@ def _assert_tick_kept_running(ticks: int, cpu: CallbackCpu) -> None:
     assert ticks >= 0.25 * FLOOD_S / TICK_S, ticks  # wall clock, on a shared machine: 80-175 now, 2 before
 
 
+def _rss_bytes() -> int:
+    """Resident memory of this process now (Linux)."""
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
 def _drain(source) -> asyncio.Task:  # noqa: ANN001
     async def consume() -> None:
         async for _ in source:
@@ -169,8 +172,10 @@ def test_udp_bridge_with_a_new_name_per_frame_and_a_jump_storm(caplog: pytest.Lo
                 sys.executable, "-c", UDP_FLOOD, str(source.port), str(FLOOD_S + 1.0), cwd=REPO)
             try:
                 await asyncio.sleep(0.5)  # the flood is on
+                rss_before = _rss_bytes()
                 with CallbackCpu() as cpu:
                     ticks = await _ticks_while(FLOOD_S, cpu)
+                grown = _rss_bytes() - rss_before
             finally:
                 assert await asyncio.wait_for(sender.wait(), 30.0) == 0
                 consumer.cancel()
@@ -179,6 +184,9 @@ def test_udp_bridge_with_a_new_name_per_frame_and_a_jump_storm(caplog: pytest.Lo
             assert len(source.announced_bodies) == MAX_ANNOUNCED_BODIES and source.announced_overflow > 5000
             assert "cf1" in source.announced_bodies
             assert len(source._monitors) == 2 and len(source.warnings._last_shown) <= 4  # nothing grows per name
+            print(f"udp flood: {source.announced_overflow} names past the cap, RSS grew {grown / 2**20:.1f} MiB")
+            # a list of every name would cost about 70 bytes per name: allow noise, not that
+            assert grown < 2 * 2**20 + 16 * source.announced_overflow, f"RSS grew {grown / 2**20:.1f} MiB"
             _assert_tick_kept_running(ticks, cpu)
 
     asyncio.run(main())
