@@ -62,6 +62,7 @@ from lander_hil.firmware import params as fwparams
 from lander_hil.sim.crazyflie_model import GRAVITY_MPS2, load_model
 from lander_hil.sim.onboard import FIRMWARE_CONTROLLERS
 from lander_hil.sim.onboard.controller_pid import MAIN_LOOP_RATE_HZ, POSITION_DIVIDER, ControllerPid
+from lander_hil.sim.onboard.estimator import PositionEstimator
 from lander_hil.sim.onboard.pid import Lpf2p3
 from lander_hil.sim.onboard.power_distribution import cap_motors, mix_legacy
 from lander_hil.sim.onboard.types import Control, Setpoint, StabMode, State
@@ -96,13 +97,6 @@ ACC_BIAS_SIGMA_MPS2 = 0.05  # 5 mg residual after the firmware's level calibrati
 ACC_NOISE_MPS2 = 0.1  # std of the 10 ms mean acceleration (vibration dominates the sensor noise)
 GYRO_BIAS_SIGMA_DPS = 0.2
 ATT_ERROR_SIGMA_DEG = 0.1  # IMU mounting misalignment
-PROC_NOISE_ACC_XY = 0.5
-PROC_NOISE_ACC_Z = 1.0
-INITIAL_POS_STD_XY_M = 100.0
-INITIAL_POS_STD_Z_M = 1.0
-INITIAL_VEL_STD_MPS = 0.01
-KALMAN_MAX_POS_M = 100.0
-KALMAN_MAX_VEL_MPS = 10.0
 EXTPOSE_YAW_GAIN = 0.1
 
 # battery
@@ -121,8 +115,6 @@ LIPO_OCV = ((0.0, 3.0), (0.05, 3.45), (0.15, 3.62), (0.3, 3.72), (0.5, 3.82), (0
 _RAD2DEG = 180.0 / math.pi
 _TICK_S = 1.0 / MAIN_LOOP_RATE_HZ
 _D, _A, _V = StabMode.DISABLE, StabMode.ABS, StabMode.VELOCITY
-_PROC_NOISE_ACC_XY_SQ = PROC_NOISE_ACC_XY * PROC_NOISE_ACC_XY
-_PROC_NOISE_ACC_Z_SQ = PROC_NOISE_ACC_Z * PROC_NOISE_ACC_Z
 _atan2, _asin = math.atan2, math.asin
 _NULL_SETPOINT = Setpoint()
 
@@ -243,7 +235,7 @@ class FirmwareEmulator:
         self._att_err_pitch = g(0.0, ATT_ERROR_SIGMA_DEG)
         self._yaw_err = 0.0
         self._true_yaw_deg = 0.0
-        self._reset_estimate()
+        self.estimator = PositionEstimator()
         self._prev_truth_vel: tuple[float, float, float] | None = None
         self._acc_body_z_g = 1.0
 
@@ -393,7 +385,7 @@ class FirmwareEmulator:
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             raise FirmwareError(f"external position must be finite, got {tuple(position)}")
         sd = self._params["locSrv.extPosStdDev"]
-        self._correct(x, y, z, sd * sd)
+        self.estimator.correct(x, y, z, sd * sd)
         return x, y, z
 
     def external_position(self, now: float, position: Vec3) -> None:
@@ -453,7 +445,7 @@ class FirmwareEmulator:
     def _hl_start(self, now: float, goal: tuple[float, float, float, float], duration_s: float, state: str) -> None:
         # from the last planner setpoint, or from the state estimate when the planner is idle
         if self._hl_state == "idle":
-            x, y, z = self._est_p
+            x, y, z = self.estimator.p
             start = (x, y, z, math.radians(self._att_deg[2]))
         else:
             start = self._hl_last
@@ -470,7 +462,7 @@ class FirmwareEmulator:
         err = self._hl_accept(now, height_m, duration_s)
         if err:
             return err
-        x, y, _ = self._est_p
+        x, y, _ = self.estimator.p
         yaw = math.radians(self._att_deg[2]) if yaw_rad is None else float(yaw_rad)
         self._hl_start(now, (x, y, float(height_m), yaw), float(duration_s), "flying")
         return ERRNO_OK
@@ -480,7 +472,7 @@ class FirmwareEmulator:
         err = self._hl_accept(now, height_m, duration_s)
         if err:
             return err
-        start = self._hl_last if self._hl_state != "idle" else (*self._est_p, math.radians(self._att_deg[2]))
+        start = self._hl_last if self._hl_state != "idle" else (*self.estimator.p, math.radians(self._att_deg[2]))
         yaw = start[3] if yaw_rad is None else float(yaw_rad)
         self._hl_start(now, (start[0], start[1], float(height_m), yaw), float(duration_s), "landing")
         return ERRNO_OK
@@ -522,62 +514,9 @@ class FirmwareEmulator:
 
     # ------------------------------------------------------------------ estimator
     def _reset_estimate(self) -> None:
-        self._est_p = [0.0, 0.0, 0.0]
-        self._est_v = [0.0, 0.0, 0.0]
-        # per axis group: [pp, pv, vv] for x/y (shared) and z
-        vv = INITIAL_VEL_STD_MPS ** 2
-        self._cov_xy = [INITIAL_POS_STD_XY_M ** 2, 0.0, vv]
-        self._cov_z = [INITIAL_POS_STD_Z_M ** 2, 0.0, vv]
+        """kalman.resetEstimation / out of bounds: origin, initial covariance, yaw error cleared."""
+        self.estimator.reset()
         self._yaw_err = 0.0
-
-    def _predict(self, ax: float, ay: float, az: float, dt: float) -> None:
-        p, v = self._est_p, self._est_v
-        h = 0.5 * dt * dt
-        p[0] += v[0] * dt + ax * h
-        p[1] += v[1] * dt + ay * h
-        p[2] += v[2] * dt + az * h
-        v[0] += ax * dt
-        v[1] += ay * dt
-        v[2] += az * dt
-        # covariance of (position, velocity) per axis group: F P F' + Q, F = [[1, dt], [0, 1]],
-        # Q from the acceleration process noise (the firmware's procNoiseAcc_xy / _z)
-        dt2 = dt * dt
-        cov = self._cov_xy  # (unrolled over the two axis groups: hot path)
-        pp, pv, vv = cov
-        qv = _PROC_NOISE_ACC_XY_SQ * dt2
-        cov[0] = pp + 2.0 * dt * pv + dt2 * vv + qv * dt2 * 0.25
-        cov[1] = pv + dt * vv + qv * dt * 0.5
-        cov[2] = vv + qv
-        cov = self._cov_z
-        pp, pv, vv = cov
-        qv = _PROC_NOISE_ACC_Z_SQ * dt2
-        cov[0] = pp + 2.0 * dt * pv + dt2 * vv + qv * dt2 * 0.25
-        cov[1] = pv + dt * vv + qv * dt * 0.5
-        cov[2] = vv + qv
-        lim_p, lim_v = KALMAN_MAX_POS_M, KALMAN_MAX_VEL_MPS
-        if not (-lim_p < p[0] < lim_p and -lim_p < p[1] < lim_p and -lim_p < p[2] < lim_p
-                and -lim_v < v[0] < lim_v and -lim_v < v[1] < lim_v and -lim_v < v[2] < lim_v):
-            self._reset_estimate()
-
-    def _correct(self, x: float, y: float, z: float, r: float) -> None:
-        p, v = self._est_p, self._est_v
-        pp, pv, vv = self._cov_xy
-        s = pp + r
-        kp, kv = pp / s, pv / s
-        innov = x - p[0]
-        p[0] += kp * innov
-        v[0] += kv * innov
-        innov = y - p[1]
-        p[1] += kp * innov
-        v[1] += kv * innov
-        self._cov_xy = [(1.0 - kp) * pp, (1.0 - kp) * pv, vv - kv * pv]
-        pp, pv, vv = self._cov_z
-        s = pp + r
-        kp, kv = pp / s, pv / s
-        innov = z - p[2]
-        p[2] += kp * innov
-        v[2] += kv * innov
-        self._cov_z = [(1.0 - kp) * pp, (1.0 - kp) * pv, vv - kv * pv]
 
     # ------------------------------------------------------------------ the loop
     def update(self, now: float, truth: RigidState) -> tuple[int, int, int, int]:
@@ -611,8 +550,8 @@ class FirmwareEmulator:
             if tick % POSITION_DIVIDER == 0:
                 self._system_tick(now, pos, orn, vel)
                 setpoint = self._setpoint
-                state.position = tuple(self._est_p)  # type: ignore[assignment]
-                state.velocity = tuple(self._est_v)  # type: ignore[assignment]
+                state.position = tuple(self.estimator.p)  # type: ignore[assignment]
+                state.velocity = tuple(self.estimator.v)  # type: ignore[assignment]
             gyro = gyro_lpf.apply(gyro_raw)
             # An odd tick changes nothing here: it runs neither loop, the setpoint (so its modes) only
             # changes on a 100 Hz tick, and its thrust-0 reset is repeated by the next even tick.
@@ -673,7 +612,8 @@ class FirmwareEmulator:
         self._normal_i = i + 3
         n = self._normals
         b = self._acc_bias
-        self._predict(ax + b[0] + n[i], ay + b[1] + n[i + 1], az + b[2] + n[i + 2], elapsed)
+        if self.estimator.predict(ax + b[0] + n[i], ay + b[1] + n[i + 1], az + b[2] + n[i + 2], elapsed):
+            self._yaw_err = 0.0  # out of bounds: the estimator reset itself
         self._yaw_err += self._gyro_bias_z_dps * elapsed
 
         # --- supervisor at 25 Hz (as the firmware's), battery at 10 Hz
@@ -692,7 +632,7 @@ class FirmwareEmulator:
     def _select_setpoint(self, now: float) -> Setpoint:
         """commanderGetSetpoint + the high-level commander + supervisorOverrideSetpoint: the setpoint
         the controller flies.  The null setpoint (all modes off, thrust 0) stops the motors."""
-        est_p = self._est_p
+        est_p = self.estimator.p
         yaw_est = self._att_deg[2]
         sp: Setpoint | None = None
         if self._state in _MOTORS_ALLOWED and not self._estop:
@@ -825,7 +765,7 @@ class FirmwareEmulator:
     @property
     def estimate(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """The estimator's position (m) and velocity (m/s)."""
-        return tuple(self._est_p), tuple(self._est_v)  # type: ignore[return-value]
+        return tuple(self.estimator.p), tuple(self.estimator.v)  # type: ignore[return-value]
 
     def supervisor_info(self) -> int:
         st = self._state
@@ -859,9 +799,9 @@ class FirmwareEmulator:
         roll, pitch_rh, yaw = self._att_deg
         if group in ("stateEstimate", "stabilizer"):
             if var in ("x", "y", "z"):
-                return self._est_p["xyz".index(var)]
+                return self.estimator.p["xyz".index(var)]
             if var in ("vx", "vy", "vz"):
-                return self._est_v["xyz".index(var[1])]
+                return self.estimator.v["xyz".index(var[1])]
             if var == "roll":
                 return roll
             if var == "pitch":
@@ -875,7 +815,7 @@ class FirmwareEmulator:
         if group == "supervisor":
             return float(self.supervisor_info())
         if group == "kalman":
-            return self._cov_z[0] if var == "varPZ" else self._cov_xy[0]
+            return self.estimator.cov_z[0] if var == "varPZ" else self.estimator.cov_xy[0]
         if group == "motor":
             return float(self._motors[int(var[1]) - 1])
         if group == "ctrltarget":
@@ -890,10 +830,10 @@ class FirmwareEmulator:
         setpoint at that pose (yaw kept), the z-velocity integrator carrying the hover thrust.
         """
         x, y, z = (float(v) for v in truth.position)
-        self._est_p = [x, y, z]
-        self._est_v = [float(v) for v in truth.velocity]
-        self._cov_xy = [2e-5, 1e-5, 2e-3]
-        self._cov_z = [2e-5, 1e-5, 2e-3]
+        self.estimator.p = [x, y, z]
+        self.estimator.v = [float(v) for v in truth.velocity]
+        self.estimator.cov_xy = [2e-5, 1e-5, 2e-3]
+        self.estimator.cov_z = [2e-5, 1e-5, 2e-3]
         _, _, yaw = euler_from_quat(truth.orientation)
         yaw_deg = math.degrees(yaw)
         self._true_yaw_deg = yaw_deg
@@ -908,7 +848,7 @@ class FirmwareEmulator:
         self._target = (x, y, z, yaw_deg)
         roll, pitch_rh, _ = self._att_deg
         state = self._state_est
-        state.position, state.velocity = (x, y, z), tuple(self._est_v)  # type: ignore[assignment]
+        state.position, state.velocity = (x, y, z), tuple(self.estimator.v)  # type: ignore[assignment]
         state.attitude_deg = (roll, -pitch_rh, yaw_deg)
         self.controller.initialise(state, self._setpoint, self.hover_thrust_pwm)
         self._control.thrust = self.hover_thrust_pwm
