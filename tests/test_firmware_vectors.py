@@ -155,3 +155,18 @@ def test_cffirmware_backend_reproduces_the_vectors(vectors, name):
     g = r["_golden"]
     assert np.array_equal(r["motors"], g["motors"])
     assert np.array_equal(r["actuator_thrust"].astype(np.float32), g["actuator_thrust"])
+
+
+def test_estimator_covariance_is_bounded_as_the_kalman_core():
+    """kalman_core.c caps every covariance entry at 100 after each update (tools/compare_estimator.py
+    measured kalman.varPX = 100, not 10⁴, right after a reset) and keeps the diagonal above 1e-6."""
+    from lander_hil.sim.onboard.estimator import PositionEstimator
+
+    est = PositionEstimator()
+    est.predict(0.0, 0.0, 0.0, 0.01)
+    assert est.cov_xy[0] == 100.0 and est.cov_z[0] == pytest.approx(1.0, rel=1e-3)
+    for _ in range(2000):  # a long stream of very precise positions
+        est.predict(0.0, 0.0, 0.0, 0.01)
+        est.correct(0.1, 0.2, 0.3, 1e-12)
+    assert est.cov_xy[0] >= 1e-6 and est.cov_z[0] >= 1e-6
+    assert est.p == pytest.approx([0.1, 0.2, 0.3], abs=1e-6)
