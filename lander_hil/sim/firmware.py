@@ -8,16 +8,17 @@ read live, so one `firmware_params/*.yaml` configures this and a real drone alik
 
 Modelled after `bitcraze/crazyflie-firmware@2a18fc29` (crazyflie-facts.md §2.3, §4; crtp.md §5-8):
 
-* Controller (controller_pid.c): position + velocity PIDs at 100 Hz in the yaw-aligned body frame
-  (x/y), output limits vMax·1.1 (z: max(vMax, 0.5)·1.1) and roll/pitch limit·1.1 then ±limit,
-  thrust = 1000·vz_pid + thrustBase, at least thrustMin, saturated to 16 bits; 20 Hz low-pass on
-  their D terms; attitude and rate PIDs at 500 Hz with their integration limits; legacy X power
-  distribution  m1 = T - r/2 + p/2 + y, m2 = T - r/2 - p/2 - y, m3 = T + r/2 - p/2 + y,
-  m4 = T + r/2 + p/2 - y  (p = legacy nose-up pitch output, y = -yaw output).  Thrust 0 resets all
-  PIDs, as the firmware does.  Internally angles are right-handed (pitch > 0 = nose down = +x
-  acceleration); the log reports pitch with the firmware's legacy inverted sign.
-* Estimator (a Kalman filter on position/velocity, kalman_core.c's structure reduced to what the
-  controllers see): predicted at 100 Hz from an IMU derived from the truth with a random
+* Controller: `lander_hil/sim/onboard/controller_pid.py` (controller_pid.c, pid.c) and
+  `onboard/power_distribution.py` (legacy quad-X mixer, powerDistributionCap), run at the
+  firmware's 1 kHz stabilizer ticks and held against golden vectors from the firmware's C code
+  (tests/test_firmware_vectors.py); `controller="cffirmware"` flies that C code itself.  Internally
+  `_att_deg` is right-handed (pitch > 0 = nose down = +x acceleration); the controller's state_t and
+  the log carry pitch with the firmware's legacy inverted sign.  The gyro passes the IMU driver's
+  80 Hz low-pass; the accelerometer's 30 Hz low-pass is not modelled (the estimator takes the
+  10 ms mean acceleration, itself a low-pass).
+* Estimator (`onboard/estimator.py`: a Kalman filter on position/velocity, kalman_core.c's
+  structure reduced to what the controllers see; tools/compare_estimator.py compares it with the
+  firmware's core): predicted at 100 Hz from an IMU derived from the truth with a random
   accelerometer bias (σ `ACC_BIAS_SIGMA_MPS2` per world axis, drawn per seed) and noise; corrected
   by extpos/extpose with the weight of `locSrv.extPosStdDev`; process noise as the firmware's
   procNoiseAcc_xy = 0.5, procNoiseAcc_z = 1.0 (m/s²).  Without external poses the estimate drifts
@@ -44,8 +45,9 @@ Modelled after `bitcraze/crazyflie-firmware@2a18fc29` (crazyflie-facts.md §2.3,
   ≈ 7 min of hover from full), updated at 10 Hz; pm.state 3 (low power) after 5 s below 3.2 V.
   Thrust does not depend on the battery voltage (the CF2.1 builds compensate it).
 
-Rates are gated on `now` (s), so any physics rate ≥ 500 Hz keeps the firmware's loop rates; a slower
-physics rate (≥ 240 Hz) runs the attitude loop once per physics step with that step as its dt.
+Each update runs the 1 kHz stabilizer ticks up to `now` (s), counted from the first update, so any
+physics rate keeps the firmware's loop rates (a physics step longer than 1 ms runs several ticks on
+the same sensors).
 """
 
 from __future__ import annotations
