@@ -10,6 +10,8 @@ import argparse
 import asyncio
 import signal
 
+from lander_hil.commands.firmware_option import add_firmware_argument, check_firmware_argument
+
 HELP = "run the simulated Crazyflie (udp://) and simulated VRPN mocap in real time"
 
 
@@ -29,6 +31,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     from lander_hil.config.drone import DRONE_ARG_HELP
 
     parser.add_argument("--drone", metavar="NAME|FILE", default=None, help=DRONE_ARG_HELP)
+    add_firmware_argument(parser)
 
 
 def _check_port(name: str, port: int) -> None:
@@ -44,7 +47,7 @@ async def _serve(args: argparse.Namespace, flight) -> None:
 
     rig = SimRig(flight, args.seed, gui=args.gui, airborne_start=False,
                  firmware_params=None,
-                 estimator_source="extpose" if args.extpose_only else "mocap")
+                 estimator_source="extpose" if args.extpose_only else "mocap", firmware=args.firmware)
     vrpn_factory = None
     if not args.no_vrpn:
         try:
@@ -86,13 +89,15 @@ async def _serve(args: argparse.Namespace, flight) -> None:
     st = sim.crazyflie.stats
     print(f"lander-hil sim: stopped after {rig.t:.1f} s sim time; {sim.crtp.connections} "
           f"connection(s), {st.datagrams} datagrams, {st.malformed} malformed, "
-          f"{st.unsupported} unsupported, {sim.behind_events} fall-behind events", flush=True)
+          f"{st.unsupported} unsupported, {sim.crtp.refused_datagrams} refused from a second client, "
+          f"{sim.behind_events} fall-behind events", flush=True)
 
 
 def run(args: argparse.Namespace) -> int:
     from lander_hil.cli import UserError
     from lander_hil.config.flight import FlightConfigError, load_flight
 
+    check_firmware_argument(args.firmware)
     _check_port("--port", args.port)
     _check_port("--vrpn-port", args.vrpn_port)
     from lander_hil.config.drone import DroneConfigError, with_drone

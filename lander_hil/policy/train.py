@@ -71,6 +71,12 @@ class TrainConfig:
     hyper: dict[str, Any] = field(default_factory=dict)   # overrides of the algorithm defaults
     env: EnvConfig = field(default_factory=EnvConfig)
     command: str = ""
+    #: After the last step, evaluate once more (same gate as the periodic evaluations) unless an
+    #: evaluation just ran at that step, so a run always ends judged (sweeps rank trials by it).
+    evaluate_at_end: bool = False
+    #: How env worker processes start: None = fork on Linux; "spawn" where forking is unsafe (inside
+    #: a Ray worker, whose gRPC threads a fork would copy mid-call).
+    vec_env_start_method: str | None = None
 
     def __post_init__(self) -> None:
         if self.algo not in ALGORITHMS:
@@ -114,7 +120,8 @@ def _build_vec_env(cfg: TrainConfig, monitor_dir: Path | None):
     thunks = [_make_env(cfg.env, i, cfg.seed, monitor_dir) for i in range(cfg.envs)]
     if cfg.envs == 1:
         return DummyVecEnv(thunks)
-    return SubprocVecEnv(thunks, start_method="fork" if sys.platform.startswith("linux") else "spawn")
+    method = cfg.vec_env_start_method or ("fork" if sys.platform.startswith("linux") else "spawn")
+    return SubprocVecEnv(thunks, start_method=method)
 
 
 def _build_model(cfg: TrainConfig, venv, hyper: dict[str, Any]):
@@ -201,7 +208,8 @@ def evaluate(model, env_config: EnvConfig, episodes_per_scenario: int, seed: int
 class _RunCallback:
     """Progress lines, checkpoints, periodic evaluation, best model (an SB3 BaseCallback inside)."""
 
-    def __new__(cls, cfg: TrainConfig, venv, started_steps: int):
+    def __new__(cls, cfg: TrainConfig, venv, started_steps: int, planned_steps: int | None = None):
+        total = planned_steps if planned_steps is not None else cfg.steps
         from stable_baselines3.common.callbacks import BaseCallback
 
         class Callback(BaseCallback):
@@ -214,6 +222,7 @@ class _RunCallback:
                 self.next_ckpt = (started_steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
                 self.next_eval = (started_steps // cfg.eval_every + 1) * cfg.eval_every
                 self.best = _read_best(cfg.out)
+                self.last_evaluated_steps: int | None = None
 
             def _on_step(self) -> bool:
                 n = self.num_timesteps
@@ -224,9 +233,9 @@ class _RunCallback:
                     buf = list(self.model.ep_info_buffer)
                     ret = float(np.mean([e["r"] for e in buf])) if buf else math.nan
                     succ = float(np.mean([float(e.get("is_success", 0.0)) for e in buf])) if buf else math.nan
-                    eta_h = (cfg.steps - n) / rate / 3600 if rate > 0 else math.inf
-                    log.info("step %d/%d  %.0f steps/s  recent return %.1f  success %.0f%%  ETA %.1f h",
-                             n, cfg.steps, rate, ret, 100 * succ, eta_h)
+                    eta_s = max(0, total - n) / rate if rate > 0 else math.inf
+                    log.info("step %d/%d  %.0f steps/s  recent return %.1f  success %.0f%%  ETA %s",
+                             n, total, rate, ret, 100 * succ, format_duration(eta_s))
                     _append_csv(cfg.out / "progress.csv",
                                 {"steps": n, "wall_s": round(now - self.t0, 1), "steps_per_s": round(rate, 1),
                                  "return_recent": round(ret, 3), "success_recent": round(succ, 3)})
@@ -239,14 +248,14 @@ class _RunCallback:
                 return True
 
             def _evaluate(self, n: int, now: float) -> None:
+                self.last_evaluated_steps = n
                 t = time.monotonic()
                 res = evaluate(self.model, cfg.env, cfg.eval_episodes)
                 row: dict[str, Any] = {"steps": n, "wall_s": round(now - self.t0, 1)}
                 for s, m in res.items():
                     row[f"{s}_success"] = m["success_rate"]
                     row[f"{s}_precision_m"] = None if math.isnan(m["precision_mean_m"]) else round(m["precision_mean_m"], 4)
-                succ = float(np.mean([m["success_rate"] for m in res.values()]))
-                prec = [m["precision_mean_m"] for m in res.values() if not math.isnan(m["precision_mean_m"])]
+                succ, neg_prec = gate_score(res)
                 row["mean_success"] = round(succ, 3)
                 row["trials_per_scenario"] = cfg.eval_episodes
                 _append_csv(cfg.out / "learning_curve.csv", row)
@@ -254,7 +263,7 @@ class _RunCallback:
                          ", ".join(f"{s} {100 * m['success_rate']:.0f}%" +
                                    (f" {m['precision_mean_m']:.3f} m" if not math.isnan(m['precision_mean_m']) else "")
                                    for s, m in res.items()))
-                score = (succ, -float(np.mean(prec)) if prec else -math.inf)
+                score = (succ, neg_prec)
                 if self.best is None or score > tuple(self.best):
                     self.best = list(score)
                     self.model.save(cfg.out / "best.zip")
@@ -262,6 +271,14 @@ class _RunCallback:
                     log.info("new best policy at %d steps -> %s", n, cfg.out / "best.zip")
 
         return Callback()
+
+
+def gate_score(res: dict[str, dict[str, float]]) -> tuple[float, float]:
+    """How evaluations rank checkpoints (best.zip) and sweep trials: mean success over the
+    scenarios first, then minus the mean of their precisions (m; -inf when nothing landed)."""
+    succ = float(np.mean([m["success_rate"] for m in res.values()]))
+    prec = [m["precision_mean_m"] for m in res.values() if not math.isnan(m["precision_mean_m"])]
+    return succ, (-float(np.mean(prec)) if prec else -math.inf)
 
 
 def _read_best(out: Path) -> list[float] | None:
@@ -419,15 +436,24 @@ def train(cfg: TrainConfig) -> Path:
             log.info("initialised from %s (%d steps)", cfg.init_from, init_info["steps"])
     done = int(model.num_timesteps)
     remaining = cfg.steps - done
-    callback = _RunCallback(cfg, venv, done)
+    unit = steps_per_iteration(cfg.algo, hyper, cfg.envs)
+    planned = done + math.ceil(remaining / unit) * unit if remaining > 0 else done
+    if planned != cfg.steps and remaining > 0:
+        log.info("%s collects %d env steps per iteration (%s): --steps %d runs to %d steps",
+                 cfg.algo, unit, _iteration_words(cfg.algo, hyper, cfg.envs), cfg.steps, planned)
+    callback = _RunCallback(cfg, venv, done, planned)
     previous_handler = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    t_start = time.monotonic()
     try:
         if remaining > 0:
-            log.info("training %s for %d more steps (%d envs) into %s", cfg.algo, remaining, cfg.envs, out)
+            log.info("training %s for %d more steps (%s) into %s", cfg.algo, planned - done,
+                     _plural(cfg.envs, "env"), out)
             model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False,
                         progress_bar=False)
         else:
             log.info("%s already has %d >= %d steps: nothing to train", out, done, cfg.steps)
+        if cfg.evaluate_at_end and remaining > 0 and callback.last_evaluated_steps != model.num_timesteps:
+            callback._evaluate(int(model.num_timesteps), time.monotonic())
     except KeyboardInterrupt:
         interrupted = True
         log.warning("interrupted at %d steps: saving a checkpoint to resume from", model.num_timesteps)
@@ -438,7 +464,44 @@ def train(cfg: TrainConfig) -> Path:
         path = save_checkpoint(model, cfg, venv)
         log.info("saved %s at %d steps; continue with --resume", path, model.num_timesteps)
     _close_envs(venv, interrupted)
+    wall = time.monotonic() - t_start
+    trained = int(model.num_timesteps) - done
+    best = _read_best(out)
+    log.info("%s: %d steps this run in %s (%.0f steps/s), %d in all%s; best evaluated policy: %s",
+             "interrupted" if interrupted else "done", trained, format_duration(wall),
+             trained / wall if wall > 0 else 0.0, int(model.num_timesteps),
+             "" if interrupted else f" (target {cfg.steps})",
+             f"{out / 'best.zip'} (score {best})" if best is not None else "none yet (no evaluation ran)")
     return path
+
+
+def steps_per_iteration(algo: str, hyper: dict[str, Any], envs: int) -> int:
+    """Env steps one learn() iteration collects: learn() only stops between iterations, so a run
+    ends on a multiple of this (PPO: n_steps per env; TD3/SAC: train_freq per env)."""
+    if algo == "ppo":
+        return int(hyper["n_steps"]) * envs
+    freq = hyper.get("train_freq", 1)
+    return (int(freq[0]) if isinstance(freq, (list, tuple)) else int(freq)) * envs
+
+
+def _iteration_words(algo: str, hyper: dict[str, Any], envs: int) -> str:
+    per = hyper["n_steps"] if algo == "ppo" else hyper.get("train_freq", 1)
+    return f"{per} per env x {_plural(envs, 'env')}"
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+def format_duration(seconds: float) -> str:
+    """'45 s', '12.5 min', '3.2 h' (unknown: '?')."""
+    if not math.isfinite(seconds):
+        return "?"
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.1f} h"
 
 
 def _close_envs(venv, interrupted: bool) -> None:

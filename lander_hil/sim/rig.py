@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 import random
 from collections import deque
-from pathlib import Path
 from typing import Literal, Mapping
 
 from lander_hil.config.flight import FlightConfig
@@ -25,15 +24,11 @@ from lander_hil.sim.world import World
 
 #: Radio latency (s) from the ground station to the drone's estimator (Crazyradio PA: 2-5 ms).
 LINK_LATENCY_S = 0.004
-FIRMWARE_PARAMS_DIR = Path(__file__).resolve().parents[2] / "firmware_params"
 
 
 def resolve_firmware_params(name_or_path: str) -> dict[str, float | int]:
-    """A `firmware_params/*.yaml` set by path or by name (`default` -> firmware_params/default.yaml)."""
-    p = Path(name_or_path)
-    if not p.exists():
-        p = FIRMWARE_PARAMS_DIR / (name_or_path if name_or_path.endswith(".yaml") else f"{name_or_path}.yaml")
-    return load_param_file(str(p))
+    """A `firmware_params/*.yaml` set by path or by shipped name (`mocap_pid_kalman`), validated."""
+    return load_param_file(name_or_path)
 
 
 def draw_start_pose(flight: FlightConfig, seed: int) -> tuple[Vec3, float]:
@@ -54,7 +49,7 @@ class SimRig:
 
     def __init__(self, flight: FlightConfig, seed: int, *, physics_hz: float = 500.0, gui: bool = False,
                  airborne_start: bool | None = None, firmware_params: Mapping[str, float] | None = None,
-                 estimator_source: Literal["mocap", "extpose"] = "mocap") -> None:
+                 estimator_source: Literal["mocap", "extpose"] = "mocap", firmware: str = "emulator") -> None:
         if estimator_source not in ("mocap", "extpose"):
             raise ValueError(f"estimator_source must be 'mocap' or 'extpose', got {estimator_source!r}")
         self.flight = flight
@@ -71,7 +66,8 @@ class SimRig:
         # the battery: the flight file's capacity when it gives one, else the drone model's
         capacity_mah = (flight.drone.sim_battery_capacity_mah if "sim_battery_capacity_mah" in flight.drone.model_fields_set
                         else self.model.battery_capacity_mah)
-        self.firmware = FirmwareEmulator(firmware_params, seed=fw_seed, battery_capacity_ah=capacity_mah / 1000.0)
+        self.firmware = FirmwareEmulator(firmware_params, seed=fw_seed, battery_capacity_ah=capacity_mah / 1000.0,
+                                         controller=firmware)
         # the firmware's hover thrust for an airborne start: this drone's hover command
         self.firmware.hover_thrust_pwm = self.model.hover_command
         self.mocap = SimulatedMocap(flight.mocap, mocap_seed)
