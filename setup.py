@@ -1,13 +1,13 @@
 """Package layout that pyproject.toml cannot express: the checkout's top-level data folders as subpackages.
 
-`flights/` and `firmware_params/` stay at the top of the checkout (their source of truth) and are
-installed as `lander_hil.flights` and `lander_hil.firmware_params` (see lander_hil/shipped.py,
+`flights/`, `firmware_params/` and `drones/` stay at the top of the checkout (their source of truth)
+and are installed as `lander_hil.flights`, `lander_hil.firmware_params` and `lander_hil.drones` (see lander_hil/shipped.py,
 which reads them; keep SHIPPED_FOLDERS the same in both files).  Everything else is in pyproject.toml.
 """
 
 from setuptools import find_namespace_packages, setup
 
-SHIPPED_FOLDERS = ("flights", "firmware_params")
+SHIPPED_FOLDERS = ("flights", "firmware_params", "drones")
 
 setup(
     packages=[*find_namespace_packages(include=["lander_hil", "lander_hil.*"], exclude=["*.__pycache__"]),

@@ -1,7 +1,8 @@
 """Files shipped with lander-hil (flight files, firmware parameter sets, ...), found by name anywhere.
 
-The top-level folders of the checkout (`flights/`, `firmware_params/`) are the source of truth.
-`setup.py` maps each of them into the package (`lander_hil.flights`, `lander_hil.firmware_params`),
+The top-level folders of the checkout (`flights/`, `firmware_params/`, `drones/`) are the source of truth.
+`setup.py` maps each of them into the package (`lander_hil.flights`, `lander_hil.firmware_params`,
+`lander_hil.drones`),
 so a wheel carries them as package data and an installed lander-hil reads them with
 `importlib.resources`, wherever it is installed and whatever the working folder.  Run from a
 source checkout (editable install, or `PYTHONPATH=checkout`), the checkout's own folder is read,
@@ -9,7 +10,7 @@ so an edit to `flights/spl.yaml` takes effect at once and one checkout never rea
 
 A user's own file given by path always wins over a shipped one of the same name.
 
-To ship another folder (e.g. `drones/`): add its name to `SHIPPED_FOLDERS` here and in `setup.py`
+To ship another folder: add its name to `SHIPPED_FOLDERS` here and in `setup.py`
 (`SHIPPED_FOLDERS` there), give it an `__init__.py` (editable installs need a regular package),
 and list its files' pattern in `pyproject.toml`'s `[tool.setuptools.package-data]`.
 """
@@ -26,7 +27,7 @@ if TYPE_CHECKING:
     from importlib.resources.abc import Traversable
 
 #: Folders shipped as package data: folder name in the checkout == subpackage name under lander_hil.
-SHIPPED_FOLDERS = ("flights", "firmware_params")
+SHIPPED_FOLDERS = ("flights", "firmware_params", "drones")
 #: The file type every shipped folder holds.
 SHIPPED_SUFFIX = ".yaml"
 

@@ -23,7 +23,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 #: What a wheel is built from (the rest of the checkout is not part of the package).
-SOURCES = ("pyproject.toml", "setup.py", "README.md", "lander_hil", "flights", "firmware_params")
+SOURCES = ("pyproject.toml", "setup.py", "README.md", "lander_hil", "flights", "firmware_params", "drones")
 
 
 def _run(argv: list[str], cwd: Path, env: dict[str, str], timeout_s: float) -> subprocess.CompletedProcess[str]:
@@ -72,7 +72,7 @@ def test_wheel_installed_in_a_fresh_venv_flies_and_evaluates_from_an_empty_folde
     assert Path(meta["flight_file"]).is_relative_to(venv) and Path(meta["params_file"]).is_relative_to(venv)
 
     _run([lander_hil, "eval", "--scenarios", "spl", "--trials", "2", "--plots", "0", "--no-progress",
-          "--out", "eval"], work, env, 240)
+          "--drone", "cf21_mocap", "--out", "eval"], work, env, 240)
     results = json.loads((work / "eval" / "results.json").read_text())
-    assert "spl" in json.dumps(results).lower()
-    assert not any(work.glob("flights")) and not any(work.glob("firmware_params"))
+    assert "spl" in json.dumps(results).lower() and results["meta"]["drones"] == {"spl": "cf21_mocap"}
+    assert not any(work.glob("flights")) and not any(work.glob("firmware_params")) and not any(work.glob("drones"))

@@ -40,17 +40,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 DEFAULT_DRONE = "cf2"
 #: Schema version written by `lander-hil identify` and accepted by the loader.
 DRONE_SCHEMA_VERSION = 1
-def _drones_dir() -> Path:
-    """drones/ of the checkout, else where the wheel installs them (share/lander-hil/drones)."""
-    checkout = Path(__file__).resolve().parents[2] / "drones"
-    if checkout.is_dir():
-        return checkout
-    import sys
-
-    return Path(sys.prefix) / "share" / "lander-hil" / "drones"
-
-
-_DRONES_DIR = _drones_dir()
+#: The shipped folder (lander_hil/shipped.py) that holds the drone models.
+DRONES_FOLDER = "drones"
 #: `--help` text of every command's `--drone`.
 DRONE_ARG_HELP = ("simulated drone model: a shipped name (cf2, cf21_mocap) or a drones/*.yaml file "
                   "(default: the flight file's drone.model, else cf2)")
@@ -60,15 +51,19 @@ class DroneConfigError(ValueError):
     """A drone file that cannot be used: missing, unreadable, not YAML, or against the schema."""
 
 
-def shipped_drone_path(name: str) -> Path:
-    """Path of the shipped drone model `name` (`cf2` -> drones/cf2.yaml); the one place that
-    knows where the shipped models are."""
-    return _DRONES_DIR / f"{name}.yaml"
+def shipped_drone_path(name: str) -> Path | None:
+    """Path of the shipped drone model `name` (`cf2` -> drones/cf2.yaml, the checkout's or the
+    installed package data's), or None: the one place that knows where the shipped models are."""
+    from lander_hil.shipped import find_shipped
+
+    return find_shipped(DRONES_FOLDER, name)
 
 
 def shipped_drone_names() -> list[str]:
     """Names of the shipped drone models."""
-    return sorted(p.stem for p in _DRONES_DIR.glob("*.yaml")) if _DRONES_DIR.exists() else []
+    from lander_hil.shipped import shipped_names
+
+    return shipped_names(DRONES_FOLDER)
 
 
 class _Section(BaseModel):
@@ -205,16 +200,16 @@ def parse_drone(doc: Any, source: str = "<drone>") -> DroneConfig:
 
 
 def resolve_drone_path(name_or_path: str | Path) -> Path:
-    """A drone file as given, or a shipped model by name (`cf2` -> drones/cf2.yaml)."""
+    """A drone file as given, or a shipped model by name (`cf2`, `cf2.yaml`, `drones/cf2.yaml`)."""
     text = str(name_or_path)
-    p = Path(text)
-    if p.suffix in (".yaml", ".yml") or p.exists():
-        if p.exists():
-            return p
-        raise DroneConfigError(f"no drone file {text!r}")
-    shipped = shipped_drone_path(text.lower())
-    if shipped.exists():
+    p = Path(text).expanduser()
+    if p.is_file():
+        return p
+    shipped = shipped_drone_path(text)
+    if shipped is not None:
         return shipped
+    if p.suffix in (".yaml", ".yml") or "/" in text:
+        raise DroneConfigError(f"no drone file {text!r}")
     raise DroneConfigError(f"no drone {text!r}; shipped drones: {', '.join(shipped_drone_names())} "
                            f"(or give a drones/*.yaml file)")
 
@@ -248,7 +243,8 @@ def drone_reference(name_or_path: str) -> str:
     a file as an absolute path.  Validates the model (raises DroneConfigError)."""
     path = resolve_drone_path(name_or_path)
     load_drone(path)
-    if path.resolve() == shipped_drone_path(path.stem).resolve():
+    shipped = shipped_drone_path(path.stem)
+    if shipped is not None and path.resolve() == shipped.resolve():
         return path.stem
     return str(path.resolve())
 
