@@ -164,3 +164,21 @@ def test_training_randomisation_is_centred_on_the_chosen_drone():
         assert env.rig.world.model.max_force_per_motor_n == pytest.approx(0.12 * f)
     finally:
         env.close()
+
+
+def test_battery_sag_reaches_the_rotors_where_the_model_says(tmp_path):
+    """A PWM-map drone with a reference voltage turns its rotors slower as the battery sags
+    (rpm ∝ vbat / V_ref); the rig hands the firmware's battery voltage to the world for it, and
+    not for a model whose thrust does not depend on the battery (cf2)."""
+    doc = _doc()
+    doc["thrust_map"]["voltage_reference_v"] = 4.0
+    m = load_model(_write(tmp_path, doc))
+    assert m.uses_battery and not load_model("cf2").uses_battery
+    assert m.target_rpm(40000, 3.6) == pytest.approx(m.rpm_from_pwm(40000) * 3.6 / 4.0)
+    flight = with_drone(parse_flight({}, "<t>"), str(tmp_path / "d.yaml"))
+    with SimRig(flight, seed=1) as rig:
+        rig.advance(0.2)
+        assert rig.world.battery_v == rig.firmware.log_value("pm.vbat")
+    with SimRig(parse_flight({}, "<t>"), seed=1) as rig:
+        rig.advance(0.2)
+        assert rig.world.battery_v is None
