@@ -74,7 +74,7 @@ def test_wheel_installed_in_a_fresh_venv_flies_and_evaluates_from_an_empty_folde
         assert Path(record["path"] if isinstance(record, dict) else record).is_relative_to(venv), record
 
     _run([lander_hil, "eval", "--scenarios", "spl", "--trials", "2", "--plots", "0", "--no-progress",
-          "--out", "eval"], work, env, 240)
+          "--drone", "cf21_mocap", "--out", "eval"], work, env, 240)
     results = json.loads((work / "eval" / "results.json").read_text())
-    assert "spl" in json.dumps(results).lower()
-    assert not any(work.glob("flights")) and not any(work.glob("firmware_params"))
+    assert "spl" in json.dumps(results).lower() and results["meta"]["drones"] == {"spl": "cf21_mocap"}
+    assert not any(work.glob("flights")) and not any(work.glob("firmware_params")) and not any(work.glob("drones"))
