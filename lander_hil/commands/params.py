@@ -44,13 +44,16 @@ async def _apply(uri: str, values: dict, timeout_s: float) -> None:
 async def _dump(uri: str, timeout_s: float) -> None:
     from lander_hil.firmware.params import PARAMS
     from lander_hil.link import CrazyflieLink
+    from lander_hil.protocols.crtp.client_compat import CLIENT_PARAMS
 
+    client_param_names = {s.full_name for s in CLIENT_PARAMS}
     link = CrazyflieLink(uri)
     await link.connect(timeout_s)
     try:
         values = link.param_values()
         for name in link.param_names():
-            known = "" if name in PARAMS else "   # not in lander-hil's table"
+            known = ("" if name in PARAMS else "   # for cfclient (simulator only)" if name in client_param_names
+                     else "   # not in lander-hil's table")
             print(f"{name}: {values.get(name, '?')}{known}")
     finally:
         await link.close()

@@ -19,6 +19,7 @@ import time
 from typing import Any, Callable, Mapping
 
 from lander_hil.core.types import Pose
+from lander_hil.protocols.crtp.client_compat import ClientCompatBackend
 from lander_hil.protocols.crtp.simulated_crazyflie import SimulatedCrazyflie
 
 log = logging.getLogger(__name__)
@@ -140,7 +141,9 @@ class RealTimeSimulator:
                  ) -> None:
         self.rig = rig
         self._announce = announce or (lambda line: log.info("%s", line))
-        self.crazyflie = SimulatedCrazyflie(rig.firmware)
+        # the emulator plus the params and log variables cfclient asks for (client_compat.py)
+        backend = ClientCompatBackend(rig.firmware)
+        self.crazyflie = SimulatedCrazyflie(backend, param_specs=backend.param_specs)
         self.crtp = CrtpUdpServer(self.crazyflie, lambda: self.rig.t, host=host, port=crtp_port,
                                   announce=self._announce)
         self._new_poses: dict[str, Pose] = {}
