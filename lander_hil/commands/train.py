@@ -14,13 +14,16 @@ HELP = "train the landing policy with stable-baselines3 (td3 with the paper's se
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--recipe", type=Path, default=None,
+                        help="run a training recipe (recipes/lander.yaml): every stage, resumable, exported to "
+                             "OUT/model.pt; --out (default runs/<recipe name>), --seed and --envs override it")
     parser.add_argument("--algo", choices=("td3", "sac", "ppo"), default="ppo",
                         help="td3: the paper's settings (update-bound: 20-80 steps/s on 2 cores); ppo: the default (300-650 steps/s with 4 envs)")
     parser.add_argument("--steps", type=int, default=10_000_000, help="total env steps of the run")
     parser.add_argument("--envs", type=int, default=None,
                         help="parallel env processes (default: 1 for td3 = the paper's one gradient step per "
                              "env step, 4 for sac and ppo)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=None, help="random seed (default 0, or the recipe's)")
     parser.add_argument("--out", type=Path, default=None, help="run folder (default runs/<algo>)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from latest.zip")
     parser.add_argument("--init-from", type=Path, default=None,
@@ -44,7 +47,29 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help='JSON overrides of the algorithm\'s hyperparameters, e.g. \'{"learning_rate": 1e-4}\'')
 
 
+def _run_recipe(args: argparse.Namespace) -> int:
+    from lander_hil.policy.model_file import PolicyFileError
+    from lander_hil.policy.recipe import RecipeError, StageUnfinished, load_recipe, run_recipe
+
+    try:
+        recipe = load_recipe(args.recipe, seed=args.seed)
+        out = args.out or Path("runs") / str(recipe.doc.get("name") or args.recipe.stem)
+        model = run_recipe(recipe, out, envs=args.envs,
+                           command="lander-hil " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+    except StageUnfinished as exc:
+        print(str(exc), file=sys.stderr)
+        return 130
+    except (RecipeError, ValueError, FileExistsError, FileNotFoundError, PolicyFileError) as exc:
+        raise UserError(str(exc)) from None
+    print(f"policy file: {model}\nevaluate it with: lander-hil eval --controller policy --policy {model}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.recipe is not None:
+        return _run_recipe(args)
+    if args.seed is None:
+        args.seed = 0
     from lander_hil.policy.env import EnvConfig
     from lander_hil.policy.model_file import PolicyFileError
     from lander_hil.policy.train import TrainConfig, train

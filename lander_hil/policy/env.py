@@ -24,7 +24,10 @@ as `PolicyController` does in flight).  Episodes last the flight's `episode_s` (
 Domain randomisation per episode (when `EnvConfig.randomise`): the scenario (pad path kind) from
 `scenarios`, the flight's seeded pad path, start pose and the paper's wind (by the episode seed),
 drone mass and rotor thrust (kf, or the max force of a force-map drone) within +-`mass_spread` /
-+-`kf_spread` around the chosen drone model (`EnvConfig.drone`, `lander-hil train --drone`), mocap position
++-`kf_spread` around the chosen drone model (`EnvConfig.drone`, `lander-hil train --drone`), the
+motor time constants (`motor_tau_s`, spin-up and spin-down apart), rotor drag
+(`rotor_drag_factor`), per-motor thrust asymmetry (`motor_asymmetry`), battery sag over the
+episode (`battery_sag`; `World.vary_dynamics`, `World.set_motor_thrust_factors`), mocap position
 noise, latency and frame drops within the configured ranges, and the drone's motion at hand-over
 (it flies towards a setpoint up to `start_offset_m` away for up to 0.6 s before the first decision:
 in a real flight the policy takes over straight from the takeoff climb).
@@ -68,6 +71,12 @@ FLOOR_HIT_HEIGHT_M = 0.04
 MAX_SETTLE_S = 1.5
 
 
+#: The EnvConfig settings that are domain randomisation (recorded in the model file's metadata).
+RANDOMISATION_KEYS = ("randomise", "drone", "mass_spread", "kf_spread", "motor_tau_s", "rotor_drag_factor",
+                      "motor_asymmetry", "battery_sag", "mocap_noise_m", "mocap_latency_s",
+                      "mocap_drop_probability", "start_offset_m", "start_manoeuvre_s")
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """Everything the env varies or fixes; recorded in the training run's run.json."""
@@ -79,6 +88,16 @@ class EnvConfig:
     randomise: bool = True
     mass_spread: float = 0.10                     # +- fraction of the airframe's mass
     kf_spread: float = 0.05                       # +- fraction of the rotor thrust constant
+    #: Motor time constants (s), spin-up and spin-down drawn apart from this range (None: the
+    #: drone model's own).  Flight identifications of the Crazyflie report 50-200 ms.
+    motor_tau_s: tuple[float, float] | None = None
+    #: Rotor drag as a multiple of the drone model's (bigger or damaged propellers, prop guards).
+    rotor_drag_factor: tuple[float, float] = (1.0, 1.0)
+    #: +- fraction by which each motor's thrust differs from the others (mismatched motors/props).
+    motor_asymmetry: float = 0.0
+    #: Fraction of thrust lost, linearly over the episode's `episode_s` (battery sag of a drone
+    #: whose thrust is not battery-compensated), drawn from this range.
+    battery_sag: tuple[float, float] = (0.0, 0.0)
     mocap_noise_m: tuple[float, float] = (0.0002, 0.002)
     mocap_latency_s: tuple[float, float] = (0.0, 0.02)
     mocap_drop_probability: tuple[float, float] = (0.0, 0.02)
@@ -93,6 +112,12 @@ class EnvConfig:
     drone: str | None = None
 
     def __post_init__(self) -> None:
+        # ranges read from JSON/YAML arrive as lists: hold them as tuples (hashable, comparable)
+        for name in ("scenarios", "motor_tau_s", "rotor_drag_factor", "battery_sag", "mocap_noise_m",
+                     "mocap_latency_s", "mocap_drop_probability", "start_manoeuvre_s"):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, tuple):
+                object.__setattr__(self, name, tuple(value))
         unknown = [s for s in self.scenarios if s not in SCENARIOS]
         if not self.scenarios or unknown:
             raise ValueError(f"scenarios must be a non-empty subset of {list(SCENARIOS)}, got {list(self.scenarios)}")
@@ -105,6 +130,18 @@ class EnvConfig:
                 raise ValueError(f"{name} must be in [0, 0.5), got {getattr(self, name)!r}")
         if not (math.isfinite(self.start_offset_m) and 0.0 <= self.start_offset_m <= 1.0):
             raise ValueError(f"start_offset_m must be in [0, 1] m, got {self.start_offset_m!r}")
+        if not (math.isfinite(self.motor_asymmetry) and 0.0 <= self.motor_asymmetry <= 0.2):
+            raise ValueError(f"motor_asymmetry must be in [0, 0.2], got {self.motor_asymmetry!r}")
+        if self.motor_tau_s is not None:
+            lo, hi = self.motor_tau_s
+            if not (0.005 <= lo <= hi <= 1.0):
+                raise ValueError(f"motor_tau_s must be [low, high] s with 0.005 <= low <= high <= 1, got {[lo, hi]}")
+        lo, hi = self.rotor_drag_factor
+        if not (0.0 <= lo <= hi <= 10.0):
+            raise ValueError(f"rotor_drag_factor must be [low, high] with 0 <= low <= high <= 10, got {[lo, hi]}")
+        lo, hi = self.battery_sag
+        if not (0.0 <= lo <= hi <= 0.3):
+            raise ValueError(f"battery_sag must be [low, high] with 0 <= low <= high <= 0.3, got {[lo, hi]}")
         for name in ("mocap_noise_m", "mocap_latency_s", "mocap_drop_probability", "start_manoeuvre_s"):
             lo, hi = getattr(self, name)
             if not (0.0 <= lo <= hi):
@@ -114,6 +151,11 @@ class EnvConfig:
         d = dataclasses.asdict(self)
         d["scenarios"] = list(self.scenarios)
         return d
+
+    def randomisation(self) -> dict[str, Any]:
+        """The domain-randomisation ranges alone (what run.json and the model file record)."""
+        d = self.as_dict()
+        return {k: d[k] for k in RANDOMISATION_KEYS}
 
 
 class _ActionSlot:
@@ -192,6 +234,8 @@ class LanderEnv(gym.Env):
         self._prev_distance: float | None = None
         self._done = True
         self._result = None          # the judge's LandingResult once an episode has been judged
+        self._motor_gains: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
+        self._sag = 0.0              # fraction of thrust lost over the episode (battery sag)
         self.airframe: dict[str, float] = {}
 
     # ------------------------------------------------------------------ episode set-up
@@ -211,8 +255,38 @@ class LanderEnv(gym.Env):
         cfg = self.config
         mass_factor = float(rng.uniform(1 - cfg.mass_spread, 1 + cfg.mass_spread))
         kf_factor = float(rng.uniform(1 - cfg.kf_spread, 1 + cfg.kf_spread))
-        rig.world.scale_airframe(mass_factor=mass_factor, kf_factor=kf_factor)
-        return {"mass_factor": mass_factor, "kf_factor": kf_factor}
+        world = rig.world
+        world.scale_airframe(mass_factor=mass_factor, kf_factor=kf_factor)
+        facts: dict[str, float] = {"mass_factor": mass_factor, "kf_factor": kf_factor}
+        # drawn only where the range is not a point, so an EnvConfig without these settings draws
+        # exactly the numbers it always did (same episodes for a seed)
+        tau_up = tau_down = None
+        if cfg.motor_tau_s is not None:
+            tau_up, tau_down = (float(v) for v in rng.uniform(*cfg.motor_tau_s, 2))
+            facts.update(motor_tau_up_s=tau_up, motor_tau_down_s=tau_down)
+        drag = 1.0
+        if cfg.rotor_drag_factor != (1.0, 1.0):
+            drag = float(rng.uniform(*cfg.rotor_drag_factor))
+            facts["rotor_drag_factor"] = drag
+        if tau_up is not None or drag != 1.0:
+            world.vary_dynamics(motor_tau_up_s=tau_up, motor_tau_down_s=tau_down, rotor_drag_factor=drag)
+        self._motor_gains = (1.0, 1.0, 1.0, 1.0)
+        if cfg.motor_asymmetry > 0:
+            self._motor_gains = tuple(float(g) for g in 1.0 + rng.uniform(-cfg.motor_asymmetry, cfg.motor_asymmetry, 4))
+            facts.update({f"motor{i + 1}_thrust_factor": g for i, g in enumerate(self._motor_gains)})
+        self._sag = 0.0
+        if cfg.battery_sag != (0.0, 0.0):
+            self._sag = float(rng.uniform(*cfg.battery_sag))
+            facts["battery_sag"] = self._sag
+        self._apply_motor_gains()
+        return facts
+
+    def _apply_motor_gains(self) -> None:
+        """This episode's per-motor asymmetry times the battery sag reached by now."""
+        if self._sag == 0.0 and self._motor_gains == (1.0, 1.0, 1.0, 1.0):
+            return
+        left = 1.0 - self._sag * min(1.0, self._t / self.flight.episode_s)  # type: ignore[union-attr]
+        self.rig.world.set_motor_thrust_factors(tuple(g * left for g in self._motor_gains))  # type: ignore[union-attr]
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
@@ -230,6 +304,8 @@ class LanderEnv(gym.Env):
         if self.rig is not None:
             self.rig.close()
         self.rig = SimRig(self.flight, self.episode_seed, physics_hz=self.config.physics_hz, airborne_start=True)
+        self._t = 0.0
+        self._motor_gains, self._sag = (1.0, 1.0, 1.0, 1.0), 0.0
         self.airframe = self._randomise_airframe(self.rig, ep_rng) if self.config.randomise else {}
         controller = PolicyController(self._slot, action_scale_m=self.config.action_scale_m,
                                       control_rate_hz=self.config.policy_rate_hz)
@@ -293,6 +369,8 @@ class LanderEnv(gym.Env):
             raise ValueError(f"action has non-finite values: {a.tolist()}")
         self._slot.action = np.clip(a, -1.0, 1.0)
         rig, pilot = self.rig, self.pilot
+        if self._sag:
+            self._apply_motor_gains()
         outcome: str | None = None      # "landed" / "failed" -> terminated
         why = ""
         for _ in range(self.ticks_per_step):

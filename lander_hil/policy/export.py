@@ -167,10 +167,13 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, run_file: str 
     if init:
         auto_notes += (f"; fine-tuned for {facts['steps']} steps from {init.get('checkpoint')} "
                        f"({init.get('steps')} steps, trained by: {init.get('command')})")
+    from lander_hil.policy.env import RANDOMISATION_KEYS
+
+    randomisation = {k: env[k] for k in RANDOMISATION_KEYS if k in env} or None
     training = TrainingInfo(algorithm=run.get("algorithm", facts["algorithm"]),
                             command=run.get("command", f"(checkpoint {checkpoint.name})"),
                             seed=int(seed) if seed is not None else -1, steps=steps,
-                            notes=(notes + "; " if notes else "") + auto_notes)
+                            notes=(notes + "; " if notes else "") + auto_notes, randomisation=randomisation)
     meta = PolicyMetadata(action_scale_m=float(scale), control_rate_hz=float(rate), training=training,
                           hidden_sizes=tuple(facts["hidden_sizes"]),
                           output_bound=_ACTOR_PREFIXES[facts["algorithm"]][2])

@@ -75,6 +75,9 @@ class TrainingInfo:
     steps: int
     date: str = field(default_factory=lambda: _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
     notes: str = ""
+    #: The domain-randomisation ranges it was trained over (`policy.env.RANDOMISATION_KEYS`), when
+    #: known; files without it still load (an optional key: no new format version).
+    randomisation: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -149,7 +152,8 @@ class PolicyMetadata:
         try:
             training = TrainingInfo(algorithm=str(tr["algorithm"]), command=str(tr["command"]),
                                     seed=int(tr["seed"]), steps=int(tr["steps"]), date=str(tr["date"]),
-                                    notes=str(tr.get("notes", "")))
+                                    notes=str(tr.get("notes", "")),
+                                    randomisation=tr.get("randomisation") if isinstance(tr.get("randomisation"), dict) else None)
         except (KeyError, TypeError, ValueError) as exc:
             raise PolicyFileError(f"{source}: metadata training must have algorithm, command, seed, "
                                   f"steps and date ({exc!r})") from None

@@ -63,7 +63,12 @@ class TrainConfig:
     seed: int = 0
     out: Path = Path("runs/ppo")
     resume: bool = False
-    init_from: Path | None = None     # start a new run from these weights (fine-tuning)
+    init_from: Path | None = None     # start a new run from these weights (fine-tuning): SB3 zip or model.pt
+    #: Train the critic only (the actor and its action noise are held): the value warm-up after
+    #: initialising the actor from a policy file, whose critic is gone.
+    freeze_actor: bool = False
+    #: PPO's reward-normaliser statistics to start from (the previous stage's vecnormalize.pkl).
+    normalizer_from: Path | None = None
     checkpoint_every: int = 200_000
     eval_every: int = 250_000
     eval_episodes: int = 50           # per scenario
@@ -331,6 +336,8 @@ def _check_init_from(cfg: TrainConfig) -> dict[str, Any]:
     from lander_hil.policy.export import find_run_file, network_from_checkpoint
 
     path = Path(cfg.init_from)  # type: ignore[arg-type]
+    if path.suffix == ".pt":
+        return _check_policy_file(cfg, path)
     _, facts = network_from_checkpoint(path)
     if facts["algorithm"] != cfg.algo:
         raise ValueError(f"--init-from {path} holds a {facts['algorithm']} policy, not {cfg.algo}")
@@ -346,13 +353,58 @@ def _check_init_from(cfg: TrainConfig) -> dict[str, Any]:
     return info
 
 
+def _check_policy_file(cfg: TrainConfig, path: Path) -> dict[str, Any]:
+    """A model.pt to initialise a PPO actor from: same network shape, PPO's clipped output."""
+    from lander_hil.policy.model_file import load_policy
+
+    policy = load_policy(path)
+    meta = policy.metadata
+    if cfg.algo != "ppo" or meta.output_bound != "clip":
+        raise ValueError(f"--init-from {path}: a policy file initialises a PPO actor only (this one has a "
+                         f"{meta.output_bound} output, trained by {meta.training.algorithm}; asked for {cfg.algo})")
+    if abs(meta.action_scale_m - cfg.env.action_scale_m) > 1e-9 or abs(meta.control_rate_hz - cfg.env.policy_rate_hz) > 1e-9:
+        raise ValueError(f"--init-from {path}: trained at action scale {meta.action_scale_m} m and "
+                         f"{meta.control_rate_hz} Hz, this run uses {cfg.env.action_scale_m} m and {cfg.env.policy_rate_hz} Hz")
+    return {"checkpoint": str(path), "policy_file": True, "steps": meta.training.steps,
+            "command": meta.training.command, "hidden_sizes": list(meta.hidden_sizes)}
+
+
+def _load_actor_from_policy_file(model, path: Path) -> None:
+    """Copy a policy file's MLP into a PPO actor (mlp_extractor.policy_net + action_net); the
+    critic stays freshly initialised (warm it up with `freeze_actor`)."""
+    import torch
+
+    from lander_hil.policy.model_file import _quiet_torchscript_deprecation
+
+    with _quiet_torchscript_deprecation():
+        module = torch.jit.load(str(path), map_location="cpu")
+    src = [(p[0], p[1]) for p in zip(*[iter(list(module.parameters()))] * 2)]  # (weight, bias) in order
+    pol = model.policy
+    dst = [m for m in pol.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)] + [pol.action_net]
+    if len(src) != len(dst) or any(tuple(w.shape) != tuple(d.weight.shape) for (w, _), d in zip(src, dst)):
+        raise ValueError(f"--init-from {path}: its network ({[tuple(w.shape) for w, _ in src]}) does not match "
+                         f"the PPO actor ({[tuple(d.weight.shape) for d in dst]})")
+    with torch.no_grad():
+        for (w, b), d in zip(src, dst):
+            d.weight.copy_(w)
+            d.bias.copy_(b)
+
+
+def _freeze_actor(model) -> None:
+    """Hold the PPO actor and its log std: only the critic learns (Adam skips grad-less tensors)."""
+    pol = model.policy
+    for p in list(pol.mlp_extractor.policy_net.parameters()) + list(pol.action_net.parameters()) + [pol.log_std]:
+        p.requires_grad_(False)
+
+
 def _write_run_file(cfg: TrainConfig, hyper: dict[str, Any], init_info: dict[str, Any] | None = None) -> None:
     import stable_baselines3
     import torch
 
     env = cfg.env.as_dict()
     doc = {"algorithm": cfg.algo, "command": cfg.command, "seed": cfg.seed, "steps_target": cfg.steps,
-           "envs": cfg.envs, "hyperparameters": hyper, "env": env,
+           "envs": cfg.envs, "hyperparameters": hyper, "env": env, "randomisation": cfg.env.randomisation(),
+           "freeze_actor": cfg.freeze_actor,
            **({"init_from": init_info} if init_info else {}),
            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "code": _git_state(),
            "versions": {"python": platform.python_version(), "torch": torch.__version__,
@@ -405,6 +457,9 @@ def train(cfg: TrainConfig) -> Path:
     if cfg.algo == "ppo" and hyper.get("normalize_reward"):
         if cfg.resume and (out / "vecnormalize.pkl").exists():
             venv = VecNormalize.load(str(out / "vecnormalize.pkl"), venv)
+        elif cfg.normalizer_from is not None and Path(cfg.normalizer_from).exists():
+            venv = VecNormalize.load(str(cfg.normalizer_from), venv)
+            venv.training = True
         else:
             venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=hyper["gamma"])
     if cfg.resume:
@@ -414,9 +469,18 @@ def train(cfg: TrainConfig) -> Path:
         log.info("resuming %s at %d steps from %s", cfg.algo, model.num_timesteps, latest)
     else:
         model = _build_model(cfg, venv, hyper)
-        if cfg.init_from is not None:
+        if cfg.init_from is not None and init_info.get("policy_file"):
+            _load_actor_from_policy_file(model, Path(cfg.init_from))
+            log.info("actor initialised from the policy file %s (%d steps); the critic is new",
+                     cfg.init_from, init_info["steps"])
+        elif cfg.init_from is not None:
             model.set_parameters(str(cfg.init_from), exact_match=True, device="cpu")
             log.info("initialised from %s (%d steps)", cfg.init_from, init_info["steps"])
+    if cfg.freeze_actor:
+        if cfg.algo != "ppo":
+            raise ValueError("freeze_actor (the value warm-up) is for PPO only")
+        _freeze_actor(model)
+        log.info("actor held: this stage trains the critic only (value warm-up)")
     done = int(model.num_timesteps)
     remaining = cfg.steps - done
     callback = _RunCallback(cfg, venv, done)
@@ -490,8 +554,9 @@ def _env_from(doc: dict[str, Any]) -> EnvConfig:
     """EnvConfig of a run.json; settings added since that run was started keep their old behaviour."""
     doc = dict(doc)
     doc.setdefault("start_offset_m", 0.0)          # before the randomised hand-over
-    for key in ("scenarios", "mocap_noise_m", "mocap_latency_s", "mocap_drop_probability", "start_manoeuvre_s"):
-        if key in doc:
+    for key in ("scenarios", "mocap_noise_m", "mocap_latency_s", "mocap_drop_probability", "start_manoeuvre_s",
+                "motor_tau_s", "rotor_drag_factor", "battery_sag"):
+        if doc.get(key) is not None:
             doc[key] = tuple(doc[key])
     doc["reward"] = _reward_from(doc["reward"])
     return EnvConfig(**doc)

@@ -92,6 +92,8 @@ class World:
         #: Battery voltage (V) the rotor model sees; None = nominal (the rig sets it each step for a
         #: drone model whose thrust depends on it).
         self.battery_v: float | None = None
+        #: Per-motor thrust multipliers M1..M4 (None: all 1); see `set_motor_thrust_factors`.
+        self._motor_thrust_factors: tuple[float, float, float, float] | None = None
         # the drone model (default: the flight's drone.model, else cf2); the setter derives the
         # per-step constants
         self.model = model if model is not None else load_model(flight.drone.model)
@@ -246,6 +248,9 @@ class World:
         t1 = kf * s1; t2 = kf * s2; t3 = kf * s3; t4 = kf * s4
         if kf1:
             t1 += kf1 * w1; t2 += kf1 * w2; t3 += kf1 * w3; t4 += kf1 * w4
+        gains = self._motor_thrust_factors
+        if gains is not None:  # per-motor asymmetry / battery sag (domain randomisation)
+            t1 *= gains[0]; t2 *= gains[1]; t3 *= gains[2]; t4 *= gains[3]
         path = self.path
         half = self.pad_half_size_m
         pad_x, pad_y, pad_z = path.x, path.y, path.z
@@ -368,6 +373,33 @@ class World:
             self.model = replace(model, kf=model.kf * kf_factor, kf_linear=model.kf_linear * kf_factor)
         else:
             self.model = model.scaled(thrust_factor=kf_factor)
+
+    def vary_dynamics(self, *, motor_tau_up_s: float | None = None, motor_tau_down_s: float | None = None,
+                      rotor_drag_factor: float = 1.0) -> None:
+        """Give this drone other motor time constants (s) and rotor drag (x the model's) than its
+        model file: domain randomisation over the spread of real airframes (slow motors, big
+        propellers).  The firmware emulation is not told, as a real drone's controller is not."""
+        m = self.model
+        up = m.motor_tau_up_s if motor_tau_up_s is None else motor_tau_up_s
+        down = m.motor_tau_down_s if motor_tau_down_s is None else motor_tau_down_s
+        for name, v, lo, hi in (("motor_tau_up_s", up, 0.005, 1.0), ("motor_tau_down_s", down, 0.005, 1.0),
+                                ("rotor_drag_factor", rotor_drag_factor, 0.0, 10.0)):
+            if not (math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"{name} must be between {lo:g} and {hi:g}, got {v!r}")
+        self.model = replace(m, motor_tau_up_s=up, motor_tau_down_s=down,
+                             drag_coeff_xy=m.drag_coeff_xy * rotor_drag_factor,
+                             drag_coeff_z=m.drag_coeff_z * rotor_drag_factor)
+
+    def set_motor_thrust_factors(self, factors: tuple[float, float, float, float] | None) -> None:
+        """Multiply each rotor's thrust (M1..M4) by a factor from the next step on (None: all 1):
+        per-motor asymmetry (worn or mismatched propellers and motors) and battery sag of a drone
+        without battery compensation.  May be called between any two steps."""
+        if factors is not None:
+            f = tuple(float(v) for v in factors)
+            if len(f) != 4 or not all(math.isfinite(v) and 0.3 <= v <= 1.5 for v in f):
+                raise ValueError(f"motor thrust factors must be four numbers in [0.3, 1.5], got {factors!r}")
+            factors = f  # type: ignore[assignment]
+        self._motor_thrust_factors = factors  # type: ignore[assignment]
 
     @property
     def motor_rpm(self) -> tuple[float, float, float, float]:

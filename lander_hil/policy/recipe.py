@@ -1,0 +1,211 @@
+"""Training recipes (`lander-hil train --recipe recipes/lander.yaml`): one file, from scratch (or a
+shipped policy) to a policy file, resumable stage by stage.
+
+A recipe names everything a run depends on: the algorithm, the seed, the number of env processes,
+what the first stage starts from, the domain-randomisation ranges, the scenario weights, the
+reward constants, the hyperparameters and, per stage, its step count and whatever it changes.
+Each stage trains into ``OUT/NN-name`` (a `lander-hil train` run folder: run.json, checkpoints,
+learning curve); a stage that reached its steps writes ``stage.json`` and is never redone; an
+unfinished one is resumed from its latest.zip.  Stage k > 1 starts from stage k-1's latest
+weights and reward normaliser.  The last stage's checkpoint (``export: best`` or ``latest``) is
+exported to ``OUT/model.pt``, whose metadata carries the randomisation ranges.
+
+Keys (see recipes/lander.yaml)::
+
+    name, algo, seed, envs, init_from (null | "shipped" | a .zip / .pt path), export (best | latest)
+    checkpoint_every, eval_every, eval_episodes, progress_every_s
+    scenarios: {spl: 1, lmpl: 2, ...}    # draw weights (integers)
+    randomisation: {...}                 # EnvConfig ranges (policy/env.py RANDOMISATION_KEYS)
+    env: {...}                           # other EnvConfig settings (action_scale_m, policy_rate_hz)
+    reward: {...}                        # RewardParams overrides
+    hyperparameters: {...}               # algorithm hyperparameter overrides
+    stages: [{name, steps, freeze_actor?, scenarios?, randomisation?, reward?, hyperparameters?}, ...]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from lander_hil.policy.env import RANDOMISATION_KEYS, EnvConfig
+from lander_hil.policy.reward import RewardParams
+
+log = logging.getLogger("lander_hil.train")
+
+_TOP_KEYS = {"name", "description", "algo", "seed", "envs", "init_from", "export", "checkpoint_every",
+             "eval_every", "eval_episodes", "progress_every_s", "scenarios", "randomisation", "env", "reward",
+             "hyperparameters", "stages"}
+_STAGE_KEYS = {"name", "steps", "freeze_actor", "scenarios", "randomisation", "reward", "hyperparameters"}
+_ENV_KEYS = {"action_scale_m", "policy_rate_hz", "physics_hz"}
+#: File a finished stage leaves in its folder (a stage with it is not trained again).
+STAGE_DONE = "stage.json"
+
+
+class RecipeError(ValueError):
+    """A recipe that cannot be run (names the key)."""
+
+
+class StageUnfinished(Exception):
+    """A stage was stopped (Ctrl-C, kill) before its steps: rerun the command to resume it."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Stage:
+    name: str
+    steps: int
+    freeze_actor: bool
+    env: EnvConfig
+    hyper: dict[str, Any]
+
+
+@dataclasses.dataclass(frozen=True)
+class Recipe:
+    path: Path
+    doc: dict[str, Any]
+    stages: tuple[Stage, ...]
+
+
+def _scenario_list(weights: Any, where: str) -> tuple[str, ...]:
+    if not isinstance(weights, dict) or not weights:
+        raise RecipeError(f"{where}: scenarios must be a mapping scenario -> integer weight")
+    out: list[str] = []
+    for name, w in weights.items():
+        if isinstance(w, bool) or not isinstance(w, int) or w < 0:
+            raise RecipeError(f"{where}: scenarios.{name}: weight must be a non-negative integer, got {w!r}")
+        out += [str(name).lower()] * w
+    return tuple(out)
+
+
+def _mapping(doc: dict[str, Any], key: str, where: str) -> dict[str, Any]:
+    v = doc.get(key) or {}
+    if not isinstance(v, dict):
+        raise RecipeError(f"{where}: {key} must be a mapping")
+    return dict(v)
+
+
+def load_recipe(path: str | Path, *, seed: int | None = None) -> Recipe:
+    """Read and validate a recipe (`seed` overrides its seed: the second-seed reproduction)."""
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise RecipeError(f"cannot read recipe {path}: {exc.strerror}") from None
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise RecipeError(f"{path}: not valid YAML: {exc}") from None
+    if not isinstance(doc, dict):
+        raise RecipeError(f"{path}: a recipe must be a YAML mapping")
+    unknown = sorted(set(doc) - _TOP_KEYS)
+    if unknown:
+        raise RecipeError(f"{path}: unknown key(s) {unknown}; known: {sorted(_TOP_KEYS)}")
+    if seed is not None:
+        doc["seed"] = seed
+    stages_doc = doc.get("stages")
+    if not isinstance(stages_doc, list) or not stages_doc:
+        raise RecipeError(f"{path}: stages must be a non-empty list")
+    base_rand = _mapping(doc, "randomisation", str(path))
+    base_env = _mapping(doc, "env", str(path))
+    for key, allowed, what in ((base_rand, set(RANDOMISATION_KEYS), "randomisation"), (base_env, _ENV_KEYS, "env")):
+        bad = sorted(set(key) - allowed)
+        if bad:
+            raise RecipeError(f"{path}: {what}: unknown key(s) {bad}; known: {sorted(allowed)}")
+    base_reward = _mapping(doc, "reward", str(path))
+    base_hyper = _mapping(doc, "hyperparameters", str(path))
+    base_scen = doc.get("scenarios", {"spl": 1, "lmpl": 1, "cmpl": 1, "ctl": 1})
+    stages: list[Stage] = []
+    names: set[str] = set()
+    for i, st in enumerate(stages_doc):
+        where = f"{path}: stages[{i}]"
+        if not isinstance(st, dict):
+            raise RecipeError(f"{where}: a stage must be a mapping")
+        bad = sorted(set(st) - _STAGE_KEYS)
+        if bad:
+            raise RecipeError(f"{where}: unknown key(s) {bad}; known: {sorted(_STAGE_KEYS)}")
+        name = str(st.get("name", "")).strip()
+        if not name or "/" in name or name in names:
+            raise RecipeError(f"{where}: name must be a unique non-empty word, got {name!r}")
+        names.add(name)
+        steps = st.get("steps")
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+            raise RecipeError(f"{where}: steps must be a positive integer, got {steps!r}")
+        rand = {**base_rand, **_mapping(st, "randomisation", where)}
+        bad = sorted(set(rand) - set(RANDOMISATION_KEYS))
+        if bad:
+            raise RecipeError(f"{where}: randomisation: unknown key(s) {bad}")
+        reward_doc = {**base_reward, **_mapping(st, "reward", where)}
+        try:
+            reward = RewardParams(**reward_doc)
+            env = EnvConfig(**base_env, **rand, reward=reward,
+                            scenarios=_scenario_list(st.get("scenarios", base_scen), where))
+        except (TypeError, ValueError) as exc:
+            raise RecipeError(f"{where}: {exc}") from None
+        stages.append(Stage(name=name, steps=steps, freeze_actor=bool(st.get("freeze_actor", False)), env=env,
+                            hyper={**base_hyper, **_mapping(st, "hyperparameters", where)}))
+    if doc.get("export", "best") not in ("best", "latest"):
+        raise RecipeError(f"{path}: export must be 'best' or 'latest', got {doc.get('export')!r}")
+    return Recipe(path=path, doc=doc, stages=tuple(stages))
+
+
+def stage_folder(out: Path, index: int, stage: Stage) -> Path:
+    return out / f"{index + 1:02d}-{stage.name}"
+
+
+def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = None) -> Path:
+    """Train every unfinished stage in order, export the result to OUT/model.pt; return its path."""
+    from lander_hil.policy.export import export_checkpoint
+    from lander_hil.policy.model_file import SHIPPED_MODEL_PATH
+    from lander_hil.policy.train import TrainConfig, train
+
+    doc = recipe.doc
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "recipe.yaml").write_text(recipe.path.read_text(encoding="utf-8"), encoding="utf-8")
+    init = doc.get("init_from")
+    previous: Path | None = None
+    if init == "shipped":
+        previous = SHIPPED_MODEL_PATH
+    elif init:
+        previous = Path(init)
+    normalizer: Path | None = None
+    for i, stage in enumerate(recipe.stages):
+        folder = stage_folder(out, i, stage)
+        if (folder / STAGE_DONE).exists():
+            log.info("stage %s: finished before, not redone", folder.name)
+        else:
+            resume = (folder / "latest.zip").exists()
+            cfg = TrainConfig(algo=str(doc.get("algo", "ppo")), steps=stage.steps,
+                              envs=int(envs if envs is not None else doc.get("envs", 2)),
+                              seed=int(doc.get("seed", 0)) + 100 * i, out=folder, resume=resume,
+                              init_from=None if resume else previous, freeze_actor=stage.freeze_actor,
+                              normalizer_from=None if resume else normalizer,
+                              checkpoint_every=int(doc.get("checkpoint_every", 50_000)),
+                              eval_every=int(doc.get("eval_every", 200_000)),
+                              eval_episodes=int(doc.get("eval_episodes", 10)),
+                              progress_every_s=float(doc.get("progress_every_s", 60.0)),
+                              hyper=dict(stage.hyper), env=stage.env,
+                              command=f"{command}  # stage {i + 1}/{len(recipe.stages)} {stage.name}")
+            log.info("stage %d/%d %s: %s %d steps into %s", i + 1, len(recipe.stages), stage.name,
+                     "resuming" if resume else "training", stage.steps, folder)
+            train(cfg)
+            done = _steps_of(folder / "latest.zip")
+            if done < stage.steps:
+                raise StageUnfinished(f"stage {stage.name} stopped at {done}/{stage.steps} steps; "
+                                        "run the same command again to resume it")
+            (folder / STAGE_DONE).write_text(json.dumps({"stage": stage.name, "steps": done}, indent=2))
+        previous = folder / "latest.zip"
+        normalizer = folder / "vecnormalize.pkl"
+    last = stage_folder(out, len(recipe.stages) - 1, recipe.stages[-1])
+    chosen = last / ("best.zip" if doc.get("export", "best") == "best" and (last / "best.zip").exists() else "latest.zip")
+    model = export_checkpoint(chosen, out / "model.pt", run_file=last / "run.json",
+                              notes=f"recipe {recipe.path.name} ({doc.get('name', '')}), seed {doc.get('seed')}")
+    log.info("exported %s -> %s", chosen, model)
+    return model
+
+
+def _steps_of(checkpoint: Path) -> int:
+    from lander_hil.policy.export import network_from_checkpoint
+
+    return int(network_from_checkpoint(checkpoint)[1]["steps"])

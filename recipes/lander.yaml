@@ -1,0 +1,54 @@
+# The landing policy's training recipe: `lander-hil train --recipe recipes/lander.yaml --out runs/lander`.
+# Everything the run depends on is here; run.json of each stage and the exported model.pt's metadata
+# record what was used.  Rerun the same command to resume (a finished stage is not redone).
+name: lander-robust
+description: >-
+  Fine-tune the shipped PPO policy (ppo-s6) over the spread of real Crazyflies: the actor is
+  initialised from lander_hil/data/model.pt, the critic (not in a policy file) is warmed up with
+  the actor held, then both train over the full domain randomisation.
+algo: ppo
+seed: 1
+envs: 2                      # a shared 2-core machine; more envs = more steps/s where cores allow
+init_from: shipped           # null: from scratch; "shipped": lander_hil/data/model.pt; or a .zip/.pt path
+export: latest               # which checkpoint of the last stage becomes OUT/model.pt (best | latest)
+checkpoint_every: 50000
+eval_every: 100000           # nominal drone, the recipe's scenarios, eval_episodes trials each
+eval_episodes: 10
+progress_every_s: 120
+scenarios: {spl: 1, lmpl: 2, cmpl: 2, ctl: 1}   # draw weights: the moving pads are where policies fail
+# Domain randomisation around the chosen drone (drones/cf2.yaml unless `drone:` names another),
+# per episode, uniform in each range (policy/env.py EnvConfig documents each one).
+randomisation:
+  mass_spread: 0.35                  # +-35 % mass (markers, bigger batteries, light frames)
+  kf_spread: 0.10                    # +-10 % rotor thrust (propeller wear, motor spread)
+  motor_tau_s: [0.05, 0.20]          # motor time constants, spin-up and spin-down drawn apart (s)
+  rotor_drag_factor: [0.5, 3.0]      # x the model's rotor drag
+  motor_asymmetry: 0.03              # +-3 % thrust per motor
+  battery_sag: [0.0, 0.08]           # thrust lost linearly over the 20 s episode
+  mocap_noise_m: [0.0002, 0.003]     # position noise (m, 1 sigma)
+  mocap_latency_s: [0.0, 0.03]       # mocap latency (s)
+  mocap_drop_probability: [0.0, 0.05]
+  start_offset_m: 0.3
+  start_manoeuvre_s: [0.0, 0.6]
+env:
+  action_scale_m: 0.5
+  policy_rate_hz: 25.0
+reward:                              # policy/reward.py RewardParams overrides (ppo-s6's constants)
+  landing_precision_scale_m: 0.03
+  failure_penalty: 500
+  landed_bonus: 120
+  landed_bonus_min: 20
+hyperparameters:                     # policy/train.py default_hyperparameters overrides
+  learning_rate: 0.0001
+  gamma: 0.998
+  n_steps: 1024                      # x envs = 2048 samples per rollout
+  batch_size: 256
+  n_epochs: 5
+  log_std_init: -1.6                 # action std 0.2 (0.1 m setpoint noise): fine-tuning, not exploring afresh
+stages:
+  - name: value-warmup               # the critic learns the shipped actor's returns; the actor is held
+    steps: 30000
+    freeze_actor: true
+    hyperparameters: {learning_rate: 0.0003}
+  - name: robust                     # actor and critic over the full randomisation
+    steps: 3000000
