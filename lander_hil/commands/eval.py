@@ -23,8 +23,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", help="policy file (model.pt) for --controller policy")
     parser.add_argument("--scenarios", default="spl,lmpl,cmpl,ctl",
                         help="comma-separated shipped scenario names or flight files (default: all four)")
-    parser.add_argument("--trials", type=int, default=10, help="episodes per scenario (default: 10)")
-    parser.add_argument("--seed", type=int, default=0, help="base seed; same seed, same numbers")
+    parser.add_argument("--trials", type=int, default=None, help="episodes per scenario (default: 10, or the grid's)")
+    parser.add_argument("--seed", type=int, default=None, help="base seed; same seed, same numbers (default 0, or the grid's)")
+    parser.add_argument("--grid", metavar="FILE", default=None,
+                        help="a robustness grid (grids/robustness.yaml): every drone variant x scenario, a table "
+                             "(grid.md) and a heatmap (grid.png) of success and precision, and the failure kinds")
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
     parser.add_argument("--out", default="out/eval", help="output folder (results.json, results.md, plots/)")
     parser.add_argument("--plots", type=int, default=PLOTS_PER_SCENARIO,
@@ -74,6 +77,19 @@ def _load_scenarios(spec: str, drone: str | None = None):
 def run(args: argparse.Namespace) -> int:
     from lander_hil.evaluation.runner import CONTROLLERS, EpisodeTask, make_controller
 
+    grid = None
+    if args.grid is not None:
+        from lander_hil.evaluation.grid import GridError, load_grid
+
+        try:
+            grid = load_grid(args.grid)
+        except GridError as exc:
+            raise UserError(str(exc)) from None
+        if args.drone is None:
+            args.drone = grid.drone
+        args.scenarios = ",".join(grid.scenarios)
+    args.trials = args.trials if args.trials is not None else (grid.trials if grid else 10)
+    args.seed = args.seed if args.seed is not None else (grid.seed if grid else 0)
     if args.controller not in CONTROLLERS:
         raise UserError(f"unknown controller {args.controller!r}; choose one of: {', '.join(CONTROLLERS)}")
     if args.trials < 1:
@@ -114,6 +130,8 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise UserError(f"cannot create output folder {out}: {exc.strerror}") from None
 
+    if grid is not None:
+        return _run_grid(args, grid, flights, policy_path, out)
     tasks = [EpisodeTask(name, trial, args.seed, flight, args.controller, policy_path,
                          keep_trajectory=trial < args.plots)
              for name, flight in flights.items() for trial in range(args.trials)]
@@ -202,4 +220,57 @@ def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()
     print(f"\n{len(episodes)} episodes, {sim_s:.0f} s simulated in {wall:.1f} s wall "
           f"({backend.description}); results in {out}/results.json, "
           f"{out}/results.md, {len(plots)} plots in {out}/plots/")
+    return 0
+
+
+def _run_grid(args: argparse.Namespace, grid, flights, policy_path, out: Path) -> int:
+    """Every variant x scenario x trial on the same seeds; grid.json, grid.md, grid.png."""
+    from tqdm import tqdm
+
+    from lander_hil.evaluation.grid import grid_table, plot_heatmap, summarise_cell
+    from lander_hil.evaluation.runner import EpisodeTask, ProcessBackend, run_episodes
+
+    tasks = []
+    for variant in grid.variants:
+        for name, flight in flights.items():
+            f = flight
+            if variant.mocap:
+                f = flight.model_copy(update={"mocap": flight.mocap.model_copy(update=variant.mocap)})
+            tasks += [EpisodeTask(name, trial, args.seed, f, args.controller, policy_path, keep_trajectory=False,
+                                  airframe=None if variant.airframe.is_nominal else variant.airframe,
+                                  variant=variant.name)
+                      for trial in range(args.trials)]
+    workers = min(args.workers, len(tasks), os.cpu_count() or 1) if args.workers > 1 else 1
+    bar = tqdm(total=len(tasks), unit="ep", desc=f"grid {args.controller}", disable=args.no_progress, file=sys.stderr)
+    t0 = time.perf_counter()
+    try:
+        ran = run_episodes(tasks, ProcessBackend(workers), on_done=lambda r: bar.update(1))
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    cells = {v.name: {s: summarise_cell([e for e in ran.results if e["variant"] == v.name and e["scenario"] == s])
+                      for s in flights} for v in grid.variants}
+    label = "EKF-PID tracker" if args.controller == "tracker" else f"policy {Path(policy_path or '').name}"
+    command = "lander-hil eval " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
+        if len(sys.argv) > 1 and sys.argv[1] == "eval" else "lander-hil eval"
+    meta = {"command": command, "grid": str(args.grid), "controller": args.controller, "policy": policy_path,
+            "drone": args.drone or "cf2", "trials": args.trials, "seed": args.seed, "wall_s": wall,
+            "variants": {v.name: {"description": v.description, "airframe": v.airframe.as_dict(), "mocap": v.mocap}
+                         for v in grid.variants},
+            "missing": [{"scenario": m.scenario, "trial": m.trial, "reason": m.reason} for m in ran.missing]}
+    doc = {"meta": meta, "cells": cells,
+           "episodes": [{k: e[k] for k in ("variant", "scenario", "trial", "episode_seed", "result")}
+                        | {"handovers": [ev for ev in e["events"] if ev.get("kind") == "assurance_handover"]}
+                        for e in ran.results]}
+    (out / "grid.json").write_text(json.dumps(doc, indent=1, default=str) + "\n", encoding="utf-8")
+    table = grid_table(cells, list(flights), label)
+    (out / "grid.md").write_text(f"`{command}`\n\n{args.trials} trials per cell, seed {args.seed}, "
+                                 f"wall {wall:.0f} s.\n\n" + table, encoding="utf-8")
+    plot_heatmap(cells, list(flights), f"{grid.name}: {label}, {args.trials} trials per cell, seed {args.seed}",
+                 out / "grid.png")
+    print(table)
+    print(f"{len(ran.results)} episodes in {wall:.0f} s; {out}/grid.md, {out}/grid.png, {out}/grid.json")
+    if ran.missing:
+        print(f"lander-hil eval: {len(ran.missing)} episodes are missing", file=sys.stderr)
+        return 1
     return 0

@@ -28,6 +28,7 @@ from lander_hil.core.controllers import Controller, PolicyController, TrackerCon
 from lander_hil.core.events import MissionState
 from lander_hil.core.pilot import SETTLE_AFTER_CUT_S, Pilot
 from lander_hil.evaluation.judge import EpisodeTrace, LandingResult, WorldFacts, judge_episode
+from lander_hil.sim.variation import AirframeVariation
 
 __all__ = ["episode_seed", "make_controller", "run_episode_in_rig", "EpisodeRun", "EpisodeTask",
            "run_episode_task", "run_tasks", "run_episodes", "EpisodeBackend", "ProcessBackend",
@@ -166,6 +167,10 @@ class EpisodeTask:
     #: The flight's firmware_params set as values, resolved where the flight file was read (None: the
     #: rig resolves `flight.firmware_params` itself); lets a remote worker fly without the checkout.
     firmware_params: dict[str, float | int] | None = None
+    #: How this episode's drone differs from its model file (a robustness-grid cell; None: not at all).
+    airframe: AirframeVariation | None = None
+    #: The robustness-grid cell's drone variant this episode belongs to ("" outside a grid).
+    variant: str = ""
 
 
 def run_episode_task(task: EpisodeTask) -> dict[str, Any]:
@@ -175,6 +180,8 @@ def run_episode_task(task: EpisodeTask) -> dict[str, Any]:
     seed = episode_seed(task.seed, task.scenario, task.trial)
     controller = make_controller(task.controller, task.flight, task.policy_path)
     rig = SimRig(task.flight, seed, airborne_start=True, firmware_params=task.firmware_params)
+    if task.airframe is not None:
+        task.airframe.apply(rig.world)
     try:
         run = run_episode_in_rig(rig, task.flight, controller)
         facts = WorldFacts(pad_half_size_m=rig.world.pad_half_size_m, episode_s=task.flight.episode_s)
@@ -185,6 +192,8 @@ def run_episode_task(task: EpisodeTask) -> dict[str, Any]:
                            "result": result.as_dict(), "pilot_outcome": run.outcome,
                            "sim_time_s": run.sim_time_s, "wall_s": run.wall_s,
                            "events": [e for e in run.events if e["kind"] not in ("pose_rejected",)]}
+    if task.variant:
+        out["variant"] = task.variant
     if task.keep_trajectory:
         k = TRAJECTORY_EVERY
         tr = run.trace

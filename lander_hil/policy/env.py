@@ -58,6 +58,7 @@ from lander_hil.core.types import tilt_from_quat
 from lander_hil.evaluation.judge import CRASH_TILT_RAD, EpisodeTrace, WorldFacts, judge_episode
 from lander_hil.policy.reward import RewardParams, step_reward, terminal_reward
 from lander_hil.sim.rig import SimRig
+from lander_hil.sim.variation import AirframeVariation
 
 #: Default action scale (m per unit action); see the module docstring for the measurement.
 DEFAULT_ACTION_SCALE_M = 0.5
@@ -255,8 +256,6 @@ class LanderEnv(gym.Env):
         cfg = self.config
         mass_factor = float(rng.uniform(1 - cfg.mass_spread, 1 + cfg.mass_spread))
         kf_factor = float(rng.uniform(1 - cfg.kf_spread, 1 + cfg.kf_spread))
-        world = rig.world
-        world.scale_airframe(mass_factor=mass_factor, kf_factor=kf_factor)
         facts: dict[str, float] = {"mass_factor": mass_factor, "kf_factor": kf_factor}
         # drawn only where the range is not a point, so an EnvConfig without these settings draws
         # exactly the numbers it always did (same episodes for a seed)
@@ -268,8 +267,8 @@ class LanderEnv(gym.Env):
         if cfg.rotor_drag_factor != (1.0, 1.0):
             drag = float(rng.uniform(*cfg.rotor_drag_factor))
             facts["rotor_drag_factor"] = drag
-        if tau_up is not None or drag != 1.0:
-            world.vary_dynamics(motor_tau_up_s=tau_up, motor_tau_down_s=tau_down, rotor_drag_factor=drag)
+        AirframeVariation(mass_factor=mass_factor, kf_factor=kf_factor, motor_tau_up_s=tau_up,
+                          motor_tau_down_s=tau_down, rotor_drag_factor=drag).apply(rig.world)
         self._motor_gains = (1.0, 1.0, 1.0, 1.0)
         if cfg.motor_asymmetry > 0:
             self._motor_gains = tuple(float(g) for g in 1.0 + rng.uniform(-cfg.motor_asymmetry, cfg.motor_asymmetry, 4))
