@@ -1,0 +1,159 @@
+"""Training over the spread of real drones: the randomisation reaches the simulated drone, recipes
+run stage by stage and resume, and the robustness grid flies each variant on the same seeds."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from lander_hil.config.flight import load_flight
+from lander_hil.evaluation.grid import GridError, failure_kind, load_grid
+from lander_hil.policy.env import EnvConfig, LanderEnv
+from lander_hil.policy.model_file import load_policy
+from lander_hil.policy.recipe import RecipeError, load_recipe, run_recipe
+from lander_hil.sim.variation import AirframeVariation
+from lander_hil.sim.world import World
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.filterwarnings("ignore:.*torch.jit.*:DeprecationWarning")
+
+
+def _spin_up_rpm(variation: AirframeVariation, steps: int = 25) -> float:
+    world = World(load_flight("spl"), seed=1)
+    try:
+        variation.apply(world)
+        for _ in range(steps):
+            world.step((40000, 40000, 40000, 40000))
+        return world.motor_rpm[0]
+    finally:
+        world.close()
+
+
+def test_slow_motors_spin_up_slower_and_motor_factors_unbalance_thrust() -> None:
+    fast = _spin_up_rpm(AirframeVariation(motor_tau_up_s=0.05))
+    slow = _spin_up_rpm(AirframeVariation(motor_tau_up_s=0.2))
+    # first order: after 50 ms a 50 ms motor is 63 % of the way, a 200 ms one 22 %
+    assert slow < 0.5 * fast
+    world = World(load_flight("spl"), seed=1)
+    try:
+        world.reset(1, (0.0, 0.0, 1.0), motors_spinning=True)
+        world.set_motor_thrust_factors((1.2, 0.8, 0.8, 1.2))   # M1, M4 (+x side) push harder
+        for _ in range(100):
+            world.step((36000,) * 4)
+        from lander_hil.core.types import tilt_from_quat
+        assert tilt_from_quat(world.drone_state().orientation) > 0.2
+        with pytest.raises(ValueError, match="four numbers"):
+            world.set_motor_thrust_factors((1.0, 1.0, 1.0))
+    finally:
+        world.close()
+
+
+def test_env_draws_every_quantity_within_its_range_and_applies_it() -> None:
+    cfg = EnvConfig(scenarios=("spl",), mass_spread=0.35, kf_spread=0.1, motor_tau_s=[0.05, 0.2],
+                    rotor_drag_factor=[0.5, 3.0], motor_asymmetry=0.03, battery_sag=(0.0, 0.08))
+    env = LanderEnv(cfg)
+    try:
+        taus = []
+        for seed in range(4):
+            _, info = env.reset(seed=seed)
+            model = env.rig.world.model
+            assert 0.65 <= info["mass_factor"] <= 1.35 and 0.9 <= info["kf_factor"] <= 1.1
+            assert model.motor_tau_up_s == info["motor_tau_up_s"] and 0.05 <= model.motor_tau_up_s <= 0.2
+            assert 0.5 <= info["rotor_drag_factor"] <= 3.0
+            assert all(0.97 <= info[f"motor{i}_thrust_factor"] <= 1.03 for i in range(1, 5))
+            taus.append(model.motor_tau_up_s)
+            for _ in range(25):                       # 1 s: the sag has begun
+                if any(env.step(np.zeros(3))[2:4]):
+                    break
+            factors = env.rig.world._motor_thrust_factors
+            want = info["motor1_thrust_factor"] * (1 - info["battery_sag"] * env._t / env.flight.episode_s)
+            assert factors[0] == pytest.approx(want, rel=1e-3)
+        assert len(set(taus)) == 4
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="motor_tau_s"):
+        EnvConfig(motor_tau_s=(0.2, 0.05))
+    assert EnvConfig().randomisation()["motor_tau_s"] is None      # off unless asked: old runs unchanged
+
+
+def _tiny_recipe(tmp_path: Path) -> Path:
+    doc = yaml.safe_load((ROOT / "recipes" / "lander.yaml").read_text())
+    doc.update(envs=1, checkpoint_every=10_000, eval_every=10_000, eval_episodes=1, progress_every_s=3600)
+    doc["hyperparameters"].update(n_steps=64, batch_size=64, n_epochs=1)
+    doc["stages"][0]["steps"] = 64
+    doc["stages"][1]["steps"] = 64
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+@pytest.mark.slow
+def test_recipe_warms_the_critic_on_the_shipped_actor_resumes_and_exports_its_ranges(tmp_path: Path) -> None:
+    recipe = load_recipe(_tiny_recipe(tmp_path))
+    out = tmp_path / "run"
+    model = run_recipe(recipe, out, command="test")
+    shipped = load_policy(ROOT / "lander_hil" / "data" / "model.pt")
+    obs = np.random.default_rng(0).uniform(-1, 1, (16, 15)).astype(np.float32)
+    from stable_baselines3 import PPO
+
+    warm = PPO.load(out / "01-value-warmup" / "latest.zip", device="cpu")
+    # the value warm-up held the actor: it still acts exactly as the shipped policy
+    acts, _ = warm.predict(obs, deterministic=True)
+    assert np.abs(acts - np.stack([shipped.act(o) for o in obs])).max() < 1e-5
+    meta = load_policy(model).metadata
+    assert meta.training.randomisation["motor_tau_s"] == [0.05, 0.2]
+    assert meta.training.randomisation["mass_spread"] == 0.35
+    assert meta.training.steps > shipped.metadata.training.steps
+    run = json.loads((out / "02-robust" / "run.json").read_text())
+    assert run["randomisation"]["rotor_drag_factor"] == [0.5, 3.0]
+    # a second run of the same recipe redoes nothing: both stages are finished
+    before = (out / "01-value-warmup" / "latest.zip").stat().st_mtime_ns
+    run_recipe(recipe, out, command="test again")
+    assert (out / "01-value-warmup" / "latest.zip").stat().st_mtime_ns == before
+
+
+def test_bad_recipe_and_bad_grid_are_one_line_errors(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("algo: ppo\nstages:\n  - {name: a, steps: 10, randomisation: {mass_sprad: 0.3}}\n")
+    with pytest.raises(RecipeError, match="mass_sprad"):
+        load_recipe(bad)
+    proc = subprocess.run([sys.executable, "-m", "lander_hil", "train", "--recipe", str(bad), "--out",
+                           str(tmp_path / "r")], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 2 and "mass_sprad" in proc.stderr and not (tmp_path / "r").exists()
+    grid = tmp_path / "grid.yaml"
+    grid.write_text("variants:\n  - {name: slow, motor_tau_s: 3}\n")
+    with pytest.raises(GridError, match="motor_tau_s"):
+        load_grid(grid)
+    assert load_grid(ROOT / "grids" / "robustness.yaml").variants[0].airframe.is_nominal
+
+
+def test_failure_kinds() -> None:
+    assert failure_kind({"success": True, "outcome": "landed"}) is None
+    assert failure_kind({"success": False, "outcome": "crash: tilted 170 deg", "peak_tilt_rad": 2.9}) == "flip"
+    assert failure_kind({"success": False, "outcome": "crash: tilted 70 deg", "peak_tilt_rad": 1.2}) == "crash"
+    assert failure_kind({"success": False, "outcome": "missed the pad: ...", "peak_tilt_rad": 0.1}) == "missed pad"
+    assert failure_kind({"success": False, "outcome": "motors never cut: no touchdown", "peak_tilt_rad": 0.1}) == "timeout"
+
+
+@pytest.mark.slow
+def test_grid_eval_flies_each_variant_on_the_same_seeds(tmp_path: Path) -> None:
+    grid = tmp_path / "g.yaml"
+    grid.write_text("scenarios: [spl]\ntrials: 1\nseed: 3\nvariants:\n  - {name: nominal}\n"
+                    "  - {name: heavy-slow, mass_factor: 1.35, thrust_factor: 0.9, motor_tau_s: 0.2}\n")
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "lander_hil", "eval", "--grid", str(grid), "--out", str(out),
+                           "--no-progress"], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((out / "grid.json").read_text())
+    eps = {e["variant"]: e for e in doc["episodes"]}
+    assert eps["nominal"]["episode_seed"] == eps["heavy-slow"]["episode_seed"]
+    # the variant reached the simulated drone: same seed, another flight
+    assert eps["nominal"]["result"]["peak_tilt_rad"] != eps["heavy-slow"]["result"]["peak_tilt_rad"]
+    assert doc["meta"]["variants"]["heavy-slow"]["airframe"]["motor_tau_up_s"] == 0.2
+    assert (out / "grid.png").stat().st_size > 10_000 and "| heavy-slow |" in (out / "grid.md").read_text()
