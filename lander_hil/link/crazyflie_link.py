@@ -15,10 +15,11 @@ import difflib
 import logging
 import math
 import struct
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Callable, Mapping, NamedTuple
+from typing import Any, Callable, Mapping, NamedTuple
 
 from lander_hil.core.drone_state import (SUP_ARMED, SUP_CAN_BE_ARMED, SUP_CAN_FLY, SUP_CRASHED,
                                          SUP_FLYING, SUP_LOCKED, SUP_TUMBLED)
@@ -143,6 +144,61 @@ def _same_on_the_wire(spec_type: str, asked: float, echoed: str) -> bool:
     return got == int(asked)
 
 
+#: How long closing cflib may take before the link gives up on it (s): it joins cflib's receive
+#: thread, about 1 s over UDP; a deadlocked cflib thread is abandoned after this, not waited for.
+CLOSE_TIMEOUT_S = 3.0
+
+
+def _without_latency_pings(cf: Any) -> None:
+    """Switch off cflib's latency ping thread (LinkStatistics) on this Crazyflie.
+
+    cflib 0.1.34 deadlocks when a send fails while that thread waits for the send lock: the failing
+    sender holds the lock and its link-error callback joins the ping thread, which waits for the
+    lock (seen when the simulated drone vanished: `close_link` then hung for ever and the process
+    could not exit).  lander-hil does not use cflib's latency figures (the link measures its own
+    silence, `link_lost_after_s`), so the thread is never started; the statistics object stays.
+    """
+    stats = getattr(cf, "link_statistics", None)
+    if stats is not None:
+        stats.start = lambda: None
+        stats.stop = lambda: None
+
+
+async def _in_daemon_thread(fn: Callable[..., Any], *args: Any, what: str, timeout_s: float | None = None) -> Any:
+    """Run a blocking cflib call in a daemon thread of its own and await it (at most `timeout_s`).
+
+    Not the event loop's default executor: asyncio.run() joins that executor's threads at exit,
+    so one cflib call that never returns (a cflib deadlock, a radio that stopped answering USB)
+    would freeze the ground station at the end of a flight, Ctrl-C included.  A daemon thread that
+    hangs is abandoned with a warning and dies with the process.
+    """
+    loop = asyncio.get_running_loop()
+    done: asyncio.Future = loop.create_future()
+
+    def settle(result: Any, exc: BaseException | None) -> None:
+        if not done.done():
+            done.set_exception(exc) if exc is not None else done.set_result(result)
+
+    def work() -> None:
+        try:
+            result, error = fn(*args), None
+        except BaseException as exc:  # noqa: BLE001 - handed to the awaiting task
+            result, error = None, exc
+        try:
+            loop.call_soon_threadsafe(settle, result, error)
+        except RuntimeError:   # the loop is gone: nobody waits for this call any more
+            pass
+
+    threading.Thread(target=work, name=f"cflib: {what}", daemon=True).start()
+    if timeout_s is None:
+        return await done
+    try:
+        return await asyncio.wait_for(asyncio.shield(done), timeout_s)
+    except asyncio.TimeoutError:
+        log.warning("%s did not finish within %g s (cflib is stuck): going on without it", what, timeout_s)
+        return None
+
+
 class CrazyflieLink:
     """One Crazyflie over cflib; use from one asyncio loop (see docs/interfaces.md)."""
 
@@ -185,6 +241,7 @@ class CrazyflieLink:
         loop = self._loop = asyncio.get_running_loop()
         cflib.crtp.init_drivers()
         cf = self._cf = Crazyflie(rw_cache=self._cache_dir)
+        _without_latency_pings(cf)
         ready: asyncio.Future = loop.create_future()
 
         def resolve(exc: Exception | None) -> None:
@@ -198,7 +255,7 @@ class CrazyflieLink:
             self._lost, f"cflib reports the connection lost: {msg.splitlines()[0]}"))
         cf.packet_received.add_callback(self._packet_seen)
         try:
-            await loop.run_in_executor(None, cf.open_link, self.uri)
+            await _in_daemon_thread(cf.open_link, self.uri, what="opening the link")
             await asyncio.wait_for(ready, timeout_s)
         except asyncio.TimeoutError:
             heard = self._last_rx > 0.0
@@ -251,9 +308,10 @@ class CrazyflieLink:
             if not command_motors and cf.link is not None:
                 # close the driver first: close_link then skips its all-zero setpoint
                 driver, cf.link = cf.link, None
-                await asyncio.get_running_loop().run_in_executor(None, driver.close)
-            # close_link joins cflib's receive thread (about 1 s over UDP): keep the loop free.
-            await asyncio.get_running_loop().run_in_executor(None, cf.close_link)
+                await _in_daemon_thread(driver.close, what="closing the radio driver", timeout_s=CLOSE_TIMEOUT_S)
+            # close_link joins cflib's receive thread (about 1 s over UDP): keep the loop free, and
+            # never let a cflib thread that hangs keep the process from ending (see _in_daemon_thread).
+            await _in_daemon_thread(cf.close_link, what="closing cflib", timeout_s=CLOSE_TIMEOUT_S)
 
     async def __aenter__(self) -> "CrazyflieLink":
         await self.connect()
