@@ -148,3 +148,23 @@ def test_the_worker_hands_back_the_controllers_exception():
     answer, error, late = worker.ask(1.0, None, None, 0.5)
     assert answer is None and isinstance(error, ZeroDivisionError) and late is None
     worker.close()
+
+
+def test_only_controllers_that_cannot_block_run_inline_and_they_overrun_like_the_others(tmp_path):
+    from fault_controllers import raising
+    from lander_hil.core.controllers import PolicyController
+    from lander_hil.policy.model_file import SHIPPED_MODEL_PATH, load_policy
+    from lander_hil.service.controller_worker import (ControllerWorker, InlineController,
+                                                      controller_runner, runs_inline)
+
+    flight = load_flight("spl")
+    tracker = TrackerController(flight.controller.tracker)
+    assert runs_inline(tracker) and runs_inline(PolicyController(load_policy(SHIPPED_MODEL_PATH)))
+    assert not runs_inline(raising(flight)) and not runs_inline(_Sleepy())   # a subclass, your own
+    worker = controller_runner(_Sleepy())
+    assert isinstance(worker, ControllerWorker)
+    worker.close()
+    clock = iter([0.0, 0.004, 1.0, 1.006])            # 4 ms, then 6 ms: over a 5 ms budget
+    inline = InlineController(_Sleepy(), clock=lambda: next(clock))
+    assert inline.ask(1.0, None, None, 0.005) == (("setpoint", 1.0), None, None)
+    assert inline.ask(2.0, None, None, 0.005) == (None, None, 2.0)

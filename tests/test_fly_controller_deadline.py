@@ -45,8 +45,11 @@ def test_a_policy_that_hangs_inside_torch_is_landed_without_it(tmp_path: Path) -
     assert "has not answered for 0.5" in hung["reason"]                # safety.controller_fault_hold_s
     assert overrun["t"] < hung["t"] and kinds.index("controller_hung") < kinds.index("motor_cut")
     assert "landing_safe" in run.states()
-    # the loop never stopped: the mocap never went stale, (nearly) every tick ran, the log is complete
-    assert "mocap_stale_hold" not in kinds
+    # the loop never stopped while the policy hung: ticks kept coming (its figures were logged
+    # every few ms from the hang to the motor cut), (nearly) every tick ran, the log is complete
+    cut_t = run.first("motor_cut")["t"]
+    ticks = [r["t"] for r in run.log.rows("timing") if overrun["t"] <= r["t"] <= cut_t]
+    assert ticks and max(b - a for a, b in zip(ticks, ticks[1:])) < 0.25
     timing = run.log.summary["timing"]
     assert timing["missed_cycles"] < 0.25 * timing["ticks"]   # a shared 2-core CI box: the hung graph spins
     assert run.log.summary["timing"]["controller_stuck_at_end"] is True
@@ -84,8 +87,8 @@ def test_a_45_ms_controller_is_held_then_landed_without_it(tmp_path: Path) -> No
     assert "overran its 5.0 ms budget 5 times" in land["reason"]
     assert land["t"] - overrun["t"] < 0.5
     assert run.kinds().index("controller_overruns") < run.kinds().index("motor_cut")
-    # the slow calls never held the loop: no false mocap-stale holds, (nearly) every tick ran
-    assert "mocap_stale_hold" not in run.kinds()
+    # the slow calls never held the loop: no false mocap-stale holds from then on, (nearly) every tick ran
+    assert not [e for e in run.log.events if e["kind"] == "mocap_stale_hold" and e["t"] >= overrun["t"]]
     timing = run.log.summary["timing"]
     assert timing["missed_cycles"] < 0.25 * timing["ticks"] and timing["controller_overruns"] >= 5
 

@@ -8,7 +8,13 @@ module only runs the call and says when it was asked.  While a call is outstandi
 started, and an answer that comes after its budget is dropped (it was computed from an old state).
 
 Cost: the hand-over between two threads is two futex wake-ups, ~50 us at the median on this
-project's loaded 2-core machine (measured by tools/bench_service.py as part of the latency).
+project's loaded 2-core machine, more under load (tools/bench_service.py: compute p50 +0.06 ms).
+So the controllers this package knows to do bounded work with no I/O and no torch graph (the
+EKF-PID tracker, a policy on the numpy path: `runs_inline`) are called on the loop itself by
+`InlineController`, with the same budget accounting: a call that took longer than its budget
+counts as an overrun and holds its tick, exactly as a late answer from the worker does.  Anything
+that could block (a TorchScript graph, your own MODULE:FACTORY controller, subclasses of ours)
+runs in the worker.
 
 A call still running `DEPRIORITISE_AFTER_S` after it was asked is broken, and a hung graph keeps a
 core busy for ever: its thread is then moved to the lowest scheduling priority (nice 19, Linux
@@ -28,7 +34,8 @@ import time
 import weakref
 from typing import Any, Callable
 
-__all__ = ["ControllerWorker", "ControllerAnswer", "any_stuck"]
+__all__ = ["ControllerWorker", "InlineController", "ControllerAnswer", "any_stuck", "runs_inline",
+           "controller_runner"]
 
 _workers: "weakref.WeakSet[ControllerWorker]" = weakref.WeakSet()
 
@@ -143,3 +150,52 @@ class ControllerWorker:
 def any_stuck() -> bool:
     """Whether some controller call never came back (the process must not wait for it at exit)."""
     return any(w.stuck for w in list(_workers))
+
+
+class InlineController:
+    """Calls a controller that cannot block on the caller's thread; same `ask` as ControllerWorker."""
+
+    stuck = False
+
+    def __init__(self, controller: Any, *, clock: Callable[[], float] = time.monotonic) -> None:
+        self.controller = controller
+        self._clock = clock
+        self.calls = 0
+        self.late_answers = 0
+        self.longest_s = 0.0
+
+    def ask(self, now: float, drone: Any, pad: Any, budget_s: float) -> ControllerAnswer:
+        """As ControllerWorker.ask; an answer that took longer than `budget_s` is an overrun (held)."""
+        self.calls += 1
+        started = self._clock()
+        try:
+            setpoint = self.controller.command(now, drone, pad)
+        except Exception as exc:  # noqa: BLE001 - handed to the Pilot, which holds then lands
+            return None, exc, None
+        took = self._clock() - started
+        if took > budget_s:
+            self.late_answers += 1
+            return None, None, now
+        if took > self.longest_s:
+            self.longest_s = took
+        return setpoint, None, None
+
+    def close(self) -> None:
+        pass
+
+
+def runs_inline(controller: Any) -> bool:
+    """Whether `controller` is one of ours whose every call is bounded work (no loop that can hang,
+    no I/O, no torch graph): the tracker, or a policy whose loader verified the numpy path.  The
+    exact class, not a subclass: a subclass may do anything."""
+    from lander_hil.core.controllers import PolicyController, TrackerController
+
+    if type(controller) is TrackerController:
+        return True
+    return type(controller) is PolicyController and getattr(controller.policy, "uses_fast_path", False) is True
+
+
+def controller_runner(controller: Any, *, clock: Callable[[], float] = time.monotonic
+                      ) -> "InlineController | ControllerWorker":
+    """The executor for `controller`: inline when it cannot block, else its own worker thread."""
+    return InlineController(controller, clock=clock) if runs_inline(controller) else ControllerWorker(controller, clock=clock)

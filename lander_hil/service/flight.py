@@ -3,17 +3,20 @@
 What it owns (and nothing else: every control and safety decision is the Pilot's)::
 
     mocap source --sample--> Pilot.on_mocap ; drone pose --extpose--> link   (as samples arrive)
-    100 Hz schedule --tick--> Pilot.tick(now) --Decision--> link.send_position_setpoint / send_stop
-    link.telemetry --> Pilot.on_telemetry (battery, link up)
-    SIGINT / SIGTERM --> Pilot.request_land ; a second one --> link.emergency_stop
-    Pilot.begin_tick --> ControllerWorker.ask (its own thread, at most the budget) --> Pilot.finish_tick
+    100 Hz schedule --tick--> Pilot.begin_tick(now) [-> ControllerWorker.ask: the controller in its
+        own thread, waited for at most safety.controller_budget_s; inline if it cannot block]
+        -> Pilot.finish_tick
+        --Decision--> link.send_position_setpoint / send_stop
+    link.telemetry --> Pilot.on_telemetry (battery, link up, the onboard estimate)
+    SIGINT / SIGTERM --> Pilot.request_land ; a second one --> link.emergency_stop, sent again every
+        tick for ESTOP_RESEND_S, and the log kept for ESTOP_RECORD_S
 
 The order of a flight: mocap first (so the drone's estimator gets extpose), both bodies seen,
 link up, firmware params applied and read back, the onboard estimator reset and converged, then
 the Pilot's own preflight (mocap rates, battery, volume) -> takeoff -> ... -> DONE.  Anything that
 fails before the first setpoint ends the flight with nothing but extpose and params sent.
 
-The hot path is: tick -> Pilot.tick -> link call.  Logging (flight log, rerun) happens after the
+The hot path is: tick -> Pilot.begin_tick -> controller (worker thread, or inline) -> Pilot.finish_tick -> link call.  Logging (flight log, rerun) happens after the
 datagram has gone, and a failure there never stops the control loop: a flight-log stream that
 cannot be written (disk full, a file-size limit, the folder gone) is switched off with a
 `log_sink_failed` event (on stderr and in every sink that still works), a rerun recording that
@@ -38,7 +41,7 @@ from typing import Any, Callable, Mapping
 
 from lander_hil.config.flight import FlightConfig
 from lander_hil.core.events import Decision, MissionState
-from lander_hil.service.controller_worker import ControllerWorker
+from lander_hil.service.controller_worker import ControllerWorker, InlineController, controller_runner
 from lander_hil.service.flight_log import RRD_FILE, FlightLogWriter, LogSinkFailure
 from lander_hil.service.memory_probe import MemoryProbe
 from lander_hil.service.scheduler import FixedRateScheduler
@@ -219,7 +222,7 @@ class FlightService:
         self._unlogged: list[Any] = []
         self._viewer_stop = threading.Event()
         self._viewer_failure: str | None = None
-        self.worker: ControllerWorker | None = None
+        self.worker: ControllerWorker | InlineController | None = None
 
     # --------------------------------------------------------------------------- logging
     def _event(self, now: float, kind: str, reason: str = "", data: Mapping[str, Any] | None = None,
@@ -566,8 +569,9 @@ class FlightService:
         assert sched is not None and self.flog is not None
         self._flying = True
         probe = MemoryProbe.from_env(self.plan.log_dir)   # off unless LANDER_HIL_MEMPROBE is set
-        # the controller answers from its own thread within the budget, or the Pilot holds / lands
-        worker = self.worker = ControllerWorker(pilot.controller, clock=self._clock)
+        # the controller answers within the budget (from its own thread unless it cannot block), or
+        # the Pilot holds / lands
+        worker = self.worker = controller_runner(pilot.controller, clock=self._clock)
         budget = self.flight.controller_budget_s
         while True:
             tick = await sched.next_tick()
@@ -760,7 +764,7 @@ class FlightService:
             t.update(controller_budget_ms=round(self.flight.controller_budget_s * 1e3, 3),
                      controller_calls=w.calls, controller_overruns=self.pilot.controller_overruns,
                      controller_longest_in_budget_ms=round(w.longest_s * 1e3, 3),
-                     controller_stuck_at_end=w.stuck)
+                     controller_stuck_at_end=w.stuck, controller_thread=isinstance(w, ControllerWorker))
         sched = self.scheduler
         if self._phase_lock and sched is not None:
             t.update(phase_locked_at_end=sched.locked, phase_lock_losses=sched.lock_losses,
