@@ -27,10 +27,12 @@ CALLS_BEFORE_HANG = 20
 
 def _hanging_policy(tmp: Path) -> Path:
     """A policy file that hangs on its CALLS_BEFORE_HANG-th call in the air (after the loader's probes)."""
+    from lander_hil.config.flight import load_flight
     from lander_hil.policy.model_file import load_policy
 
     probe = write_policy_file(tmp / "count.pt")
-    loader_calls = load_policy(probe)._module.calls   # the loader's checks and timed probes
+    budget = load_flight("spl").controller_budget_s    # as `fly` loads it: checks and timed probes
+    loader_calls = load_policy(probe, inference_budget_s=budget)._module.calls
     return write_policy_file(tmp / "hangs.pt", hang_after_calls=loader_calls + CALLS_BEFORE_HANG)
 
 

@@ -59,8 +59,8 @@ PROBE_TIMING_CALLS = 50
 #: Timing rounds: a model is refused only if every round's p99 is over the budget (a busy machine
 #: can stretch one round; a slow model is slow every time).
 PROBE_TIMING_ROUNDS = 3
-#: The probes (checks and timing) must be done within this (s): a model that loops for ever is
-#: refused instead of hanging the command (they run in a thread the command does not wait for).
+#: Each probe inference must answer within this (s): a model that loops for ever is refused instead
+#: of hanging the command (the probes run in a thread the command does not wait for).
 PROBE_TIMEOUT_S = 10.0
 
 #: Probe threads that never came back (see `probes_stuck`).
@@ -248,6 +248,7 @@ class LoadedPolicy:
         #: p99 (s) of `act` on the loader's timed probes, and how many were timed
         self.inference_p99_s: float | None = None
         self.inference_probes = 0
+        self.calls_answered = 0       # inferences that returned (the loader watches its probes' progress)
 
     # -- inference ---------------------------------------------------------------------
     def act(self, observation: np.ndarray) -> np.ndarray:
@@ -275,6 +276,7 @@ class LoadedPolicy:
             np.maximum(x, 0.0, out=x)
         w, b = layers[-1]
         y = w @ x + b
+        self.calls_answered += 1
         return np.tanh(y) if self.metadata.output_bound == "tanh" else np.clip(y, -1.0, 1.0)
 
     def _graph_forward(self, batch: np.ndarray) -> np.ndarray:
@@ -282,6 +284,7 @@ class LoadedPolicy:
 
         with torch.inference_mode():
             out = self._module(torch.from_numpy(np.ascontiguousarray(batch, dtype=np.float32)))
+        self.calls_answered += 1
         return out.numpy().astype(np.float32, copy=False)
 
     # -- checks --------------------------------------------------------------------------
@@ -373,17 +376,23 @@ def _probe_in_thread(policy: LoadedPolicy, budget_s: float | None, timeout_s: fl
     def run() -> None:
         try:
             policy._probe()
-            policy._time_inference(budget_s)
+            if budget_s is not None:
+                policy._time_inference(budget_s)
         except BaseException as exc:  # noqa: BLE001 - re-raised in the caller
             failure.append(exc)
 
     worker = threading.Thread(target=run, name="policy probes", daemon=True)
     worker.start()
-    worker.join(timeout_s)
-    if worker.is_alive():
-        _stuck_probes.append(worker)
-        raise PolicyFileError(f"{policy.path}: the model did not answer its probe inferences within "
-                              f"{timeout_s:g} s (does its graph loop for ever?)")
+    # a slow model still answers each probe: only a single call longer than timeout_s is refused
+    seen, progress_at = -1, time.monotonic()
+    while worker.is_alive():
+        worker.join(0.05)
+        if policy.calls_answered != seen:
+            seen, progress_at = policy.calls_answered, time.monotonic()
+        elif time.monotonic() - progress_at > timeout_s:
+            _stuck_probes.append(worker)
+            raise PolicyFileError(f"{policy.path}: the model did not answer a probe inference within "
+                                  f"{timeout_s:g} s (does its graph loop for ever?)")
     if failure:
         raise failure[0]
 

@@ -643,7 +643,9 @@ class FlightService:
                 self.viewer, rrd = None, None
         else:
             rrd = None
-        if self.viewer is not None:
+        if self.viewer is not None and not plan.spawn_viewer:
+            # file only: a failed write shows at a flush.  (With a live viewer a flush also waits on
+            # the viewer, and closing its window must not drop the recording.)
             threading.Thread(target=self._watch_viewer, args=(loop,), name="rerun sink check",
                              daemon=True).start()
         handled = []
