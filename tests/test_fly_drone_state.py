@@ -3,7 +3,8 @@
 The faults come the way a lab makes them, against one simulated Crazyflie process: a second `fly`
 while a first one flies, a colleague's cflib script that left the drone hovering on the high-level
 commander, an emergency stop, `stabilizer.stop = 1` set with `lander-hil params apply`, and a crash
-(a bad manual setpoint flips the drone).  In each case the refused `fly` exits 1 with the reason,
+(a bad manual setpoint flips the drone), and a drone put down on its back (`lander-hil sim
+--upside-down`).  In each case the refused `fly` exits 1 with the reason,
 sends no parameters and resets no estimator, and a drone in the air stays in the air.
 """
 
@@ -30,9 +31,10 @@ TESTS = Path(__file__).resolve().parent
 class LabSim:
     """`lander-hil sim` as a process on free loopback ports, its output collected."""
 
-    def __init__(self, *, extpose_only: bool) -> None:
+    def __init__(self, *, extpose_only: bool, upside_down: bool = False) -> None:
         cmd = [sys.executable, "-m", "lander_hil", "sim", "--flight", "spl", "--port", "0",
-               "--vrpn-port", "0", *(["--extpose-only"] if extpose_only else [])]
+               "--vrpn-port", "0", *(["--extpose-only"] if extpose_only else []),
+               *(["--upside-down"] if upside_down else [])]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                      cwd=REPO)
         self.lines: list[str] = []
@@ -69,8 +71,8 @@ class LabSim:
 def lab():  # noqa: ANN201
     sims: list[LabSim] = []
 
-    def start(extpose_only: bool = False) -> LabSim:
-        sims.append(LabSim(extpose_only=extpose_only))
+    def start(extpose_only: bool = False, upside_down: bool = False) -> LabSim:
+        sims.append(LabSim(extpose_only=extpose_only, upside_down=upside_down))
         return sims[-1]
     yield start
     for s in sims:
@@ -181,10 +183,13 @@ def test_a_drone_left_hovering_by_another_script_is_not_taken_over(lab, tmp_path
     assert asyncio.run(asyncio.wait_for(_drone_height_m(sim.mocap), 10)) > 0.4
 
 
-@pytest.mark.parametrize("fault", ["estop", "stabilizer_stop", "crash"])
-def test_a_locked_or_crashed_drone_is_refused_before_anything_is_sent(lab, tmp_path: Path, fault: str) -> None:
-    sim = lab()
-    if fault == "stabilizer_stop":
+@pytest.mark.parametrize("fault", ["estop", "stabilizer_stop", "crash", "upside_down"])
+def test_a_locked_crashed_or_tumbled_drone_is_refused_before_anything_is_sent(lab, tmp_path: Path,
+                                                                              fault: str) -> None:
+    sim = lab(upside_down=fault == "upside_down")
+    if fault == "upside_down":          # someone put it down on its back
+        reasons: tuple[str, ...] = ("tumbled",)
+    elif fault == "stabilizer_stop":
         stop = tmp_path / "stop.yaml"
         stop.write_text("params:\n  stabilizer.stop: 1\n")
         mark = len(sim.lines)

@@ -26,6 +26,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="feed the drone's estimator only from the extpose a client sends "
                         "(as on a real drone), not from the simulated mocap")
     parser.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
+    parser.add_argument("--upside-down", action="store_true",
+                        help="fault injection: the drone starts on its back on the floor, as one put "
+                        "down the wrong way up (its supervisor reports it tumbled)")
     parser.add_argument("--gui", action="store_true", help="show the pybullet window")
     parser.add_argument("--no-vrpn", action="store_true", help="serve CRTP only")
     from lander_hil.config.drone import DRONE_ARG_HELP
@@ -47,7 +50,8 @@ async def _serve(args: argparse.Namespace, flight) -> None:
 
     rig = SimRig(flight, args.seed, gui=args.gui, airborne_start=False,
                  firmware_params=None,
-                 estimator_source="extpose" if args.extpose_only else "mocap", firmware=args.firmware)
+                 estimator_source="extpose" if args.extpose_only else "mocap", firmware=args.firmware,
+                 start_upside_down=args.upside_down)
     vrpn_factory = None
     if not args.no_vrpn:
         try:

@@ -49,7 +49,8 @@ class SimRig:
 
     def __init__(self, flight: FlightConfig, seed: int, *, physics_hz: float = 500.0, gui: bool = False,
                  airborne_start: bool | None = None, firmware_params: Mapping[str, float] | None = None,
-                 estimator_source: Literal["mocap", "extpose"] = "mocap", firmware: str = "emulator") -> None:
+                 estimator_source: Literal["mocap", "extpose"] = "mocap", firmware: str = "emulator",
+                 start_upside_down: bool = False) -> None:
         if estimator_source not in ("mocap", "extpose"):
             raise ValueError(f"estimator_source must be 'mocap' or 'extpose', got {estimator_source!r}")
         self.flight = flight
@@ -77,7 +78,9 @@ class SimRig:
             self.world.reset(world_seed, self.start_position, drone_yaw_rad=self.start_yaw_rad, motors_spinning=True)
             self.firmware.initialise_hovering(0.0, self.world.drone_state())
         else:
-            self.world.reset(world_seed, Vec3(x, y, 0.0), drone_yaw_rad=self.start_yaw_rad)
+            # start_upside_down: fault injection, a grounded drone put down on its back (tumbled)
+            self.world.reset(world_seed, Vec3(x, y, 0.0), drone_yaw_rad=self.start_yaw_rad,
+                             upside_down=start_upside_down)
         self.dt = self.world.dt
         self._steps = 0
         self._target_steps = 0

@@ -107,10 +107,11 @@ class World:
 
     # ---------------------------------------------------------------- set-up
     def reset(self, seed: int, drone_position: Vec3 | None = None, *, drone_yaw_rad: float = 0.0,
-              motors_spinning: bool = False) -> None:
+              motors_spinning: bool = False, upside_down: bool = False) -> None:
         """Rebuild the scene for `seed`: pad at its start, drone at `drone_position` (m, default
         resting on the floor at the origin), level, at yaw `drone_yaw_rad`, at rest.
-        `motors_spinning` starts the rotors at hover speed (an airborne start)."""
+        `motors_spinning` starts the rotors at hover speed (an airborne start); `upside_down` lays it
+        on its back (fault injection: a drone put down the wrong way up)."""
         c = self._client
         pb.resetSimulation(physicsClientId=c)
         pb.setGravity(0.0, 0.0, -GRAVITY_MPS2, physicsClientId=c)
@@ -157,7 +158,8 @@ class World:
             z = self.surface_height(x, y) + self.model_half_height_m
         if not all(math.isfinite(v) for v in (x, y, z, drone_yaw_rad)):
             raise WorldError(f"drone start pose must be finite, got {(x, y, z)} yaw {drone_yaw_rad}")
-        pb.resetBasePositionAndOrientation(self.drone_id, (x, y, z), quat_from_euler(0.0, 0.0, drone_yaw_rad),
+        roll = math.pi if upside_down else 0.0
+        pb.resetBasePositionAndOrientation(self.drone_id, (x, y, z), quat_from_euler(roll, 0.0, drone_yaw_rad),
                                            physicsClientId=c)
         hover = self.model.hover_rpm if motors_spinning else 0.0
         self.rpm = [hover, hover, hover, hover]
