@@ -15,6 +15,7 @@ import pytest
 
 from crtp_harness import FakeFirmware, FakeRig, SimThread
 from lander_hil.core.drone_state import FLYING_REASON, LOCKED_REASON, refusal_reasons
+from lander_hil.core.types import Quat, Vec3
 from lander_hil.link import CrazyflieLink, LinkError
 from lander_hil.sim.crtp_server import CLIENT_SILENCE_S
 
@@ -34,11 +35,17 @@ def test_a_second_ground_station_is_refused_while_the_first_is_active():
 
         async def go():
             async with CrazyflieLink(sim.uri) as first:
+                async def stream() -> None:                 # as `fly` does: extpose at 100 Hz
+                    while True:
+                        first.send_extpose(Vec3(0.0, 0.0, 0.5), Quat(0.0, 0.0, 0.0, 1.0))
+                        await asyncio.sleep(0.01)
+                streaming = asyncio.create_task(stream())
                 writes_before = len(fw.param_writes)
                 t0 = time.monotonic()
                 with pytest.raises(LinkError, match="never answered within 1 s.*another ground station.*one client at a time"):
                     await CrazyflieLink(sim.uri).connect(timeout_s=1.0)
                 assert time.monotonic() - t0 < 4.0          # a clear error, not a hang
+                streaming.cancel()
                 assert len(fw.param_writes) == writes_before   # the second wrote nothing
                 # the first is untouched: its params and telemetry still work
                 await first.apply_params({"posCtlPid.xKp": 1.9})

@@ -31,8 +31,9 @@ from lander_hil.protocols.crtp.simulated_crazyflie import SimulatedCrazyflie
 
 log = logging.getLogger(__name__)
 
-#: cflib pings every 0.1 s once connected; this long a silence (s) means the client has gone, and
-#: only then is another sender served.
+#: A client is active while it sends (`lander-hil fly` streams extpose and setpoints at 100 Hz from
+#: its connect to its end; plain cflib scripts ping every 0.1 s): this long a silence (s) means it
+#: has gone, and only then is another sender served.
 CLIENT_SILENCE_S = 1.0
 #: A waiting sender's datagrams are kept this long (s) and replayed when it is served: cflib never
 #: resends over UDP, so a connect that started while the previous client was closing must not lose
