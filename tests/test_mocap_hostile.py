@@ -1,8 +1,9 @@
 """A broken or hostile mocap system cannot grow our memory, flood the log or starve the control tick.
 
-The hostile senders run as separate processes on loopback (as a misbehaving Vicon bridge or VRPN
-server would), as fast as Python can send.  In the test process a 100 Hz "control tick" task runs
-on the same event loop as the mocap client.  What must hold is measured in CPU time, not wall
+The hostile senders (`tools/hostile_mocap.py`, which also prints the figures) run as separate
+processes on loopback, as a misbehaving Vicon bridge or VRPN server would, as fast as Python can
+send.  In the test process a 100 Hz "control tick" task runs on the same event loop as the mocap
+client.  What must hold is measured in CPU time, not wall
 time, so the verdict does not depend on what else the machine runs: no single event-loop callback
 (one read and decode of mocap input, or one turn of the sample consumer) may take more than
 `MAX_CALLBACK_CPU_S` of CPU, which is what bounds how late the tick can be made; and the tick runs.
@@ -11,9 +12,8 @@ time, so the verdict does not depend on what else the machine runs: no single ev
 from __future__ import annotations
 
 import asyncio
-import gc
+import importlib.util
 import logging
-import os
 import sys
 import time
 from pathlib import Path
@@ -27,134 +27,27 @@ from lander_hil.mocap.vrpn_server import VrpnServer
 from lander_hil.protocols.vrpn.connection import SenderDescribed, VrpnEndpoint
 
 REPO = Path(__file__).resolve().parents[1]
-#: How long each flood lasts (s) and the tick period of the stand-in control loop (s).
+#: How long each flood lasts (s).
 FLOOD_S = 2.0
-TICK_S = 0.01
 #: Longest CPU time one event-loop callback may take during a flood (s).  Measured on the 2 shared
 #: cores: about 0.5 ms per udp datagram and 2 ms per 4 KiB TCP read now; 210-370 ms per TCP read
 #: before the reads were bounded (256 KiB at once, and a list search per announced name).
 MAX_CALLBACK_CPU_S = 0.010
 
-#: udp:// bridge that sends 15 bodies with new names per datagram, and a cf1 jumping 1 m each frame.
-UDP_FLOOD = """
-import socket, sys, time
-from lander_hil.mocap.udp import encode_frame
-port, seconds = int(sys.argv[1]), float(sys.argv[2])
-s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-end, i = time.monotonic() + seconds, 0
-while time.monotonic() < end:
-    i += 1
-    bodies = {f"g{i}_{k}": ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)) for k in range(15)}
-    bodies["cf1"] = ((float(i % 2), 0.0, 1.0), (0.0, 0.0, 0.0, 1.0))
-    try:
-        s.sendto(encode_frame(time.time(), bodies), ("127.0.0.1", port))
-    except OSError:  # the receiver's buffer is full: a flood
-        pass
-"""
-
-#: vrpn+tcp:// server that re-describes sender 1 with a new name before every pose it sends from it,
-#: and sends a cf1 (sender 2) that jumps 1 m on every report, as fast as TCP takes it.
-VRPN_FLOOD = """
-import socket, sys, threading, time
-seconds = float(sys.argv[1])
-listener = socket.socket()
-listener.bind(("127.0.0.1", 0))
-listener.listen(1)
-print(listener.getsockname()[1], flush=True)
-conn, _ = listener.accept()
-def drain():
-    try:
-        while conn.recv(65536):
-            pass
-    except OSError:
-        pass
-threading.Thread(target=drain, daemon=True).start()
-now = time.time()
-head = wire.COOKIE + wire.encode_message(now, 0, wire.TYPE_DESCRIPTION, 0, wire.encode_name(wire.TYPE_POS_QUAT))
-head += wire.encode_message(now, 2, wire.SENDER_DESCRIPTION, 1, wire.encode_name("cf1"))
-conn.sendall(head)
-end, i = time.monotonic() + seconds, 0
-try:
-    while time.monotonic() < end:
-        batch = []
-        for _ in range(200):
-            i += 1
-            batch.append(wire.encode_message(now, 1, wire.SENDER_DESCRIPTION, i, wire.encode_name(f"ghost{i}")))
-            batch.append(wire.encode_message(now, 1, 0, i, wire.POS_QUAT.pack(0, 0, 0.0, 0.0, 0.0, 0, 0, 0, 1)))
-            batch.append(wire.encode_message(now, 2, 0, i, wire.POS_QUAT.pack(0, 0, float(i % 2), 0.0, 1.0, 0, 0, 0, 1)))
-        conn.sendall(b"".join(batch))
-except OSError:
-    pass
-"""
-
-
-class CallbackCpu:
-    """Records the CPU time (this thread's) of every event-loop callback while `measuring`."""
-
-    def __init__(self) -> None:
-        self.measuring = False
-        self.longest_s = 0.0
-        self.longest = ""
-        self.callbacks = 0
-        self._original = asyncio.events.Handle._run
-
-    def __enter__(self) -> "CallbackCpu":
-        original, timer = self._original, self
-
-        def timed_run(handle: asyncio.Handle) -> None:
-            start = time.thread_time()
-            try:
-                original(handle)
-            finally:
-                if timer.measuring:
-                    timer.callbacks += 1
-                    took = time.thread_time() - start
-                    if took > timer.longest_s:
-                        timer.longest_s, timer.longest = took, repr(handle)[:300]
-
-        asyncio.events.Handle._run = timed_run  # type: ignore[method-assign]
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        asyncio.events.Handle._run = self._original  # type: ignore[method-assign]
-
-
-async def _ticks_while(duration_s: float, cpu: CallbackCpu) -> int:
-    """Ticks run by a TICK_S-period task on this loop in `duration_s`, with callbacks measured."""
-    loop = asyncio.get_running_loop()
-    gc.collect()
-    gc.freeze()  # as the flight service does before takeoff: a full collection is no mocap work
-    cpu.measuring = True
-    ticks = 0
-    end = loop.time() + duration_s
-    try:
-        while loop.time() < end:
-            await asyncio.sleep(TICK_S)
-            ticks += 1
-    finally:
-        cpu.measuring = False
-        gc.unfreeze()
-    return ticks
+#: The hostile senders and the CPU-per-callback instrument, shared with the figures' script.
+_spec = importlib.util.spec_from_file_location("hostile_mocap", REPO / "tools" / "hostile_mocap.py")
+hostile = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(hostile)
+CallbackCpu, TICK_S = hostile.CallbackCpu, hostile.TICK_S
+HOSTILE = str(REPO / "tools" / "hostile_mocap.py")
 
 
 def _assert_tick_kept_running(ticks: int, cpu: CallbackCpu) -> None:
-    print(f"flood: {cpu.callbacks} callbacks, longest {cpu.longest_s * 1e3:.2f} ms CPU ({cpu.longest[:80]}), {ticks} ticks")
-    assert cpu.callbacks > 1000, cpu.callbacks  # the loop was busy with the flood
+    print(f"flood: {len(cpu.durations_s)} callbacks, longest {cpu.longest_s * 1e3:.2f} ms CPU ({cpu.longest[:80]}), "
+          f"{ticks} ticks")
+    assert len(cpu.durations_s) > 1000, len(cpu.durations_s)  # the loop was busy with the flood
     assert cpu.longest_s < MAX_CALLBACK_CPU_S, f"one callback took {cpu.longest_s * 1e3:.1f} ms of CPU: {cpu.longest}"
     assert ticks >= 0.25 * FLOOD_S / TICK_S, ticks  # wall clock, on a shared machine: 80-175 now, 2 before
-
-
-def _rss_bytes() -> int:
-    """Resident memory of this process now (Linux)."""
-    with open("/proc/self/statm") as fh:
-        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
-
-
-def _drain(source) -> asyncio.Task:  # noqa: ANN001
-    async def consume() -> None:
-        async for _ in source:
-            pass
-    return asyncio.create_task(consume())
 
 
 def _lines(caplog: pytest.LogCaptureFixture, text: str) -> int:
@@ -167,15 +60,15 @@ def test_udp_bridge_with_a_new_name_per_frame_and_a_jump_storm(caplog: pytest.Lo
     async def main() -> None:
         async with open_mocap("udp://127.0.0.1:0", ["cf1", "pad"]) as source:
             await asyncio.wait_for(source.bound.wait(), 5.0)
-            consumer = _drain(source)
+            consumer = hostile.drain(source)
             sender = await asyncio.create_subprocess_exec(
-                sys.executable, "-c", UDP_FLOOD, str(source.port), str(FLOOD_S + 1.0), cwd=REPO)
+                sys.executable, HOSTILE, "udp-flood", "--port", str(source.port), "--seconds", str(FLOOD_S + 1.0))
             try:
                 await asyncio.sleep(0.5)  # the flood is on
-                rss_before = _rss_bytes()
+                rss_before = hostile.rss_bytes()
                 with CallbackCpu() as cpu:
-                    ticks = await _ticks_while(FLOOD_S, cpu)
-                grown = _rss_bytes() - rss_before
+                    ticks = await hostile.ticks_while(FLOOD_S, cpu)
+                grown = hostile.rss_bytes() - rss_before
             finally:
                 assert await asyncio.wait_for(sender.wait(), 30.0) == 0
                 consumer.cancel()
@@ -202,16 +95,16 @@ def test_vrpn_server_redescribing_one_sender_endlessly(caplog: pytest.LogCapture
 
     async def main() -> None:
         server = await asyncio.create_subprocess_exec(
-            sys.executable, "-c", VRPN_FLOOD, str(FLOOD_S + 0.5), cwd=REPO, stdout=asyncio.subprocess.PIPE)
+            sys.executable, HOSTILE, "vrpn-flood", "--seconds", str(FLOOD_S + 0.5), stdout=asyncio.subprocess.PIPE)
         try:
             assert server.stdout is not None
             port = int(await asyncio.wait_for(server.stdout.readline(), 30.0))
             async with open_mocap(f"vrpn+tcp://127.0.0.1:{port}", ["cf1", "pad"]) as source:
-                consumer = _drain(source)
+                consumer = hostile.drain(source)
                 await asyncio.wait_for(source.connected.wait(), 10.0)
                 await asyncio.sleep(0.3)
                 with CallbackCpu() as cpu:
-                    ticks = await _ticks_while(FLOOD_S, cpu)
+                    ticks = await hostile.ticks_while(FLOOD_S, cpu)
                 consumer.cancel()
                 endpoint = source._endpoint
                 assert endpoint is not None and len(endpoint.peer_senders) <= 3  # one id re-described
@@ -272,7 +165,7 @@ def test_announced_names_are_those_with_poses_not_the_echoed_descriptions() -> N
         server, port = await _echoing_server({"cf1": Pose(0.0, Vec3(0, 0, 1)), "pad": Pose(0.0, Vec3(1, 0, 0))})
         async with server:
             async with open_mocap(f"vrpn+tcp://127.0.0.1:{port}", ["cf1", "cf9", "pad"]) as source:
-                consumer = _drain(source)
+                consumer = hostile.drain(source)
                 await asyncio.wait_for(source.connected.wait(), 10.0)
                 await asyncio.sleep(0.5)
                 consumer.cancel()
@@ -293,7 +186,7 @@ def test_failed_dns_lookup_during_a_reconnect_keeps_retrying(caplog: pytest.LogC
     async def main() -> None:
         async with VrpnServer(bodies, port=0, rate_hz=100.0) as server:
             async with open_mocap(f"vrpn+tcp://localhost:{server.port}", ["cf1"]) as source:
-                consumer = _drain(source)
+                consumer = hostile.drain(source)
                 await asyncio.wait_for(source.connected.wait(), 10.0)
                 source.host = "no-such-host.invalid"  # the lab's DNS stops answering for this name
                 for client in list(server._clients):
