@@ -342,6 +342,14 @@ def load_flight(name_or_path: str | Path) -> FlightConfig:
         beside = path.parent / model   # a drone file named relative to the flight file
         if beside.exists():
             cfg = cfg.model_copy(update={"drone": cfg.drone.model_copy(update={"model": str(beside.resolve())})})
+    if cfg.firmware_params is not None:
+        # the set it names must exist and be valid now, not when a simulator or a drone is set up
+        from lander_hil.firmware.params import ParamError, load_param_file
+
+        try:
+            load_param_file(cfg.firmware_params)
+        except ParamError as exc:
+            raise FlightConfigError(f"{path}: firmware_params: {exc}") from None
     if not cfg.name:
         cfg = cfg.model_copy(update={"name": path.stem})
     return cfg
