@@ -10,7 +10,8 @@ What crosses the network to the cluster, and nothing else:
   stable-baselines3, ray itself) must already be installed on every node, at the driver's versions
   (`pip install lander-hil[cluster,train]` on the cluster image).
 * eval: each flight file's validated content (as data, once per scenario), its firmware
-  parameter set as values, and the policy file's bytes (once per job, through the object store);
+  parameter set as values, a drone file given by path (`--drone my.yaml`) and the policy file as
+  bytes (once per job, through the object store);
 * sweep: each trial's settings; the trials write their run folders straight into the sweep
   folder, which must be on storage that every node mounts (checked by each trial).
 

@@ -40,7 +40,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from lander_hil.config.yaml_file import YamlFileError, load_yaml_file
-from lander_hil.shipped import find_shipped, shipped_folder, shipped_names
+from lander_hil.shipped import find_shipped, shipped_names
 
 #: The drone every command uses when none is named (the published CF2 constants).
 DEFAULT_DRONE = "cf2"
@@ -57,14 +57,10 @@ class DroneConfigError(ValueError):
     """A drone file that cannot be used: missing, unreadable, not YAML, or against the schema."""
 
 
-def shipped_drone_path(name: str) -> Path:
-    """Path of the shipped drone model `name` (`cf2` -> drones/cf2.yaml), wherever installed; a path
-    that does not exist when no such model is shipped."""
-    found = find_shipped(DRONES_FOLDER, name)
-    if found is not None:
-        return found
-    flat = name.replace("/", "_").replace("\\", "_")  # never a path that leads elsewhere
-    return Path(str(shipped_folder(DRONES_FOLDER))) / f"{flat}.yaml"
+def shipped_drone_path(name: str) -> Path | None:
+    """Path of the shipped drone model `name` (`cf2` -> drones/cf2.yaml, the checkout's or the
+    installed package data's), or None: the one place that knows where the shipped models are."""
+    return find_shipped(DRONES_FOLDER, name)
 
 
 def shipped_drone_names() -> list[str]:
@@ -206,16 +202,16 @@ def parse_drone(doc: Any, source: str = "<drone>") -> DroneConfig:
 
 
 def resolve_drone_path(name_or_path: str | Path) -> Path:
-    """A drone file as given, or a shipped model by name (`cf2` -> drones/cf2.yaml)."""
+    """A drone file as given, or a shipped model by name (`cf2`, `cf2.yaml`, `drones/cf2.yaml`)."""
     text = str(name_or_path)
-    p = Path(text)
-    if p.suffix in (".yaml", ".yml") or p.exists():
-        if p.exists():
-            return p
-        raise DroneConfigError(f"no drone file {text!r}")
-    shipped = shipped_drone_path(text.lower())
-    if shipped.exists():
+    p = Path(text).expanduser()
+    if p.is_file():
+        return p
+    shipped = shipped_drone_path(text)
+    if shipped is not None:
         return shipped
+    if p.suffix in (".yaml", ".yml") or "/" in text:
+        raise DroneConfigError(f"no drone file {text!r}")
     raise DroneConfigError(f"no drone {text!r}; shipped drones: {', '.join(shipped_drone_names())} "
                            f"(or give a drones/*.yaml file)")
 
@@ -245,7 +241,8 @@ def drone_reference(name_or_path: str) -> str:
     a file as an absolute path.  Validates the model (raises DroneConfigError)."""
     path = resolve_drone_path(name_or_path)
     load_drone(path)
-    if path.resolve() == shipped_drone_path(path.stem).resolve():
+    shipped = shipped_drone_path(path.stem)
+    if shipped is not None and path.resolve() == shipped.resolve():
         return path.stem
     return str(path.resolve())
 

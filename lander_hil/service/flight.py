@@ -6,6 +6,7 @@ What it owns (and nothing else: every control and safety decision is the Pilot's
     100 Hz schedule --tick--> Pilot.tick(now) --Decision--> link.send_position_setpoint / send_stop
     link.telemetry --> Pilot.on_telemetry (battery, link up)
     SIGINT / SIGTERM --> Pilot.request_land ; a second one --> link.emergency_stop
+    Pilot.begin_tick --> ControllerWorker.ask (its own thread, at most the budget) --> Pilot.finish_tick
 
 The order of a flight: mocap first, both bodies seen, link up, the drone's own state checked
 (supervisor bits and stabilizer.stop: a locked, crashed, tumbled or already flying drone is refused
@@ -40,6 +41,7 @@ from typing import Any, Callable, Mapping
 
 from lander_hil.config.flight import FlightConfig
 from lander_hil.core.events import Decision, MissionState
+from lander_hil.service.controller_worker import ControllerWorker
 from lander_hil.service.flight_log import RRD_FILE, FlightLogWriter, LogSinkFailure
 from lander_hil.service.memory_probe import MemoryProbe
 from lander_hil.service.scheduler import FixedRateScheduler
@@ -61,6 +63,11 @@ TELEMETRY_LOG_PERIOD_S = 0.1
 PHASE_LOCK_RATE_TOLERANCE = 0.005
 
 EXIT_LANDED, EXIT_FAILED = 0, 1
+#: After an emergency stop: it is sent again (with a stop setpoint) every tick for this long (s), one
+#: lost datagram must not leave the motors running, and the loop keeps recording (mocap, telemetry,
+#: the supervisor's locked bit that confirms it) for this long (s) before the service shuts down.
+ESTOP_RESEND_S = 0.5
+ESTOP_RECORD_S = 1.5
 #: How often the rerun recording's sink is checked for a failed write (s); off the control loop.
 VIEWER_CHECK_PERIOD_S = 1.0
 #: The operator stopped the flight (Ctrl-C, SIGTERM): 128 + SIGINT, as a shell reports an
@@ -217,6 +224,10 @@ class FlightService:
         self._signals = 0
         self._setup_task: asyncio.Task[Any] | None = None
         self._emergency = False
+        self._estop_at = self._estop_record_until = 0.0
+        self._estop_sent = 0
+        self._estop_confirmed = False
+        self._loop_done = False
         self._link_lost = False
         self._phase_lock = False
         self._outcome = ""
@@ -231,6 +242,7 @@ class FlightService:
         self._unlogged: list[Any] = []
         self._viewer_stop = threading.Event()
         self._viewer_failure: str | None = None
+        self.worker: ControllerWorker | None = None
 
     # --------------------------------------------------------------------------- logging
     def _event(self, now: float, kind: str, reason: str = "", data: Mapping[str, Any] | None = None,
@@ -332,14 +344,55 @@ class FlightService:
 
     def _emergency_stop(self, now: float, reason: str) -> None:
         if self._emergency:
+            if self._signals > 2 and self._estop_record_until > now:
+                self._estop_record_until = now      # a third Ctrl-C: stop recording, shut down now
             return
         self._emergency = True
+        self._estop_at, self._estop_record_until = now, now + ESTOP_RECORD_S
         if self.link is not None:
             try:
-                self.link.emergency_stop()
-            except Exception as exc:  # noqa: BLE001 - we still record that we tried
+                self._send_estop()
+            except Exception as exc:  # noqa: BLE001 - we still record that we tried (and try again)
                 reason += f" (sending it failed: {exc})"
-        self._event(now, "emergency_stop", reason)
+        self._event(now, "emergency_stop", reason + f"; sent again every tick for {ESTOP_RESEND_S:g} s")
+
+    def _send_estop(self) -> None:
+        self.link.emergency_stop()
+        self.link.send_stop()
+        self._estop_sent += 1
+
+    def _estop_tick(self, now: float, tick: Any) -> bool:
+        """One tick after an emergency stop: send it again, watch for the drone's lock, record."""
+        link = self.link
+        since = now - self._estop_at
+        sent_at = self._clock()
+        if link is not None and not self._link_lost and since <= ESTOP_RESEND_S:
+            try:
+                self._send_estop()
+                sent_at = self._clock()
+            except Exception:  # noqa: BLE001 - the next tick tries again
+                pass
+        self._feed_telemetry(now)
+        tel = getattr(link, "telemetry", None)
+        if not self._estop_confirmed and tel is not None and getattr(tel, "locked", None) \
+                and (getattr(tel, "supervisor_t", None) or 0.0) >= self._estop_at:
+            self._estop_confirmed = True
+            self._event(now, "emergency_stop_confirmed", f"the drone reports its supervisor locked "
+                        f"{since:.2f} s after the emergency stop", {"sent": self._estop_sent})
+        decision = Decision(None, True, [], self.pilot.state)
+        tt = self.timing.on_tick(deadline=tick.deadline, woke_at=tick.woke_at, sent_at=sent_at,
+                                 missed=tick.missed, setpoint_sent=False)
+        self._trace_row(now, True)
+        self._log_telemetry_now(now)
+        self._guard(self._record_tick, now, decision, tt)
+        self.flog.flush_if_due(sent_at)  # type: ignore[union-attr]
+        if now < self._estop_record_until:
+            return True
+        if not self._estop_confirmed:
+            self._event(now, "emergency_stop_unconfirmed",
+                        f"sent {self._estop_sent} times; no telemetry showed the drone locked "
+                        f"within {since:.2f} s: check that its motors are off", {"sent": self._estop_sent})
+        return False
 
     # --------------------------------------------------------------------------- mocap
     async def _pump_mocap(self, source: Any) -> None:
@@ -363,7 +416,7 @@ class FlightService:
                     self.scheduler.frame_arrived(sample.received_at)   # its tick runs on it
                 if sample.body in self._seen:
                     self._seen[sample.body] += 1
-                if self._flying:
+                if self._flying and not self._loop_done:
                     self._unlogged.append(sample)   # logged after the next tick's setpoint has gone
                 else:
                     self._guard(self._log_mocap, sample)
@@ -450,7 +503,9 @@ class FlightService:
             self._event(self._clock(), "drone_state_unknown",
                         "the drone logs no supervisor.info (old firmware?): lock, crash and "
                         "flying state not checked")
-        reasons = refusal_reasons(info, stabilizer_stop=stop_value)
+        # a plain "cannot fly" may pass by itself: the Pilot's preflight waits for it (up to
+        # safety.preflight_timeout_s); lock, crash, tumble and flying refuse now
+        reasons = refusal_reasons(info, stabilizer_stop=stop_value, include_cannot_fly=False)
         data = {"supervisor_info": info, "stabilizer_stop": stop_value, "when": when}
         if reasons:
             self._event(self._clock(), "drone_refused", "; ".join(reasons), {**data, "reasons": reasons})
@@ -468,8 +523,14 @@ class FlightService:
         if battery is not None and not (isinstance(battery, (int, float)) and math.isfinite(battery)):
             battery = None
         info = getattr(tel, "supervisor_info", None) if tel is not None else None
+        onboard = None
+        if tel is not None:
+            est_t, pos, vel = (getattr(tel, "estimate_t", None), getattr(tel, "position", None),
+                               getattr(tel, "velocity", None))
+            if est_t is not None and pos is not None and vel is not None:
+                onboard = (est_t, pos, vel)
         self.pilot.on_telemetry(now, battery_v=battery, link_ok=not lost,
-                                supervisor_info=info if isinstance(info, int) else None)
+                                supervisor_info=info if isinstance(info, int) else None, onboard=onboard)
         if lost and not self._link_lost:
             self._link_lost = True
 
@@ -580,13 +641,22 @@ class FlightService:
         assert sched is not None and self.flog is not None
         self._flying = True
         probe = MemoryProbe.from_env(self.plan.log_dir)   # off unless LANDER_HIL_MEMPROBE is set
+        # the controller answers from its own thread within the budget, or the Pilot holds / lands
+        worker = self.worker = ControllerWorker(pilot.controller, clock=self._clock)
+        budget = self.flight.controller_budget_s
         while True:
             tick = await sched.next_tick()
             now = tick.woke_at
             if self._emergency:
+                if self._estop_tick(now, tick):
+                    continue
                 break
             self._feed_telemetry(now)
-            decision = pilot.tick(now)
+            if pilot.begin_tick(now):
+                answer, error, late_since = worker.ask(now, pilot.drone, pilot.pad, budget)
+                decision = pilot.finish_tick(now, answer, error=error, late_since=late_since)
+            else:
+                decision = pilot.finish_tick(now)
             sp = decision.setpoint
             if self._link_lost:
                 sent_at = self._clock()
@@ -679,7 +749,10 @@ class FlightService:
             try:
                 await self._control_loop()
             finally:
+                self._loop_done = True      # mocap is logged as it comes until the source closes
                 gc.unfreeze()
+                if self.worker is not None:
+                    self.worker.close()
         except FlightSetupError as exc:
             self._outcome = f"not flown: {exc}"
             # the same kind as the Pilot's failed checks (battery, rates, volume); stage tells them apart
@@ -768,6 +841,12 @@ class FlightService:
 
     def _timing_summary(self, shift: float) -> dict[str, Any]:
         t = dict(self.timing.summary(shift))
+        w = self.worker
+        if w is not None:
+            t.update(controller_budget_ms=round(self.flight.controller_budget_s * 1e3, 3),
+                     controller_calls=w.calls, controller_overruns=self.pilot.controller_overruns,
+                     controller_longest_in_budget_ms=round(w.longest_s * 1e3, 3),
+                     controller_stuck_at_end=w.stuck)
         sched = self.scheduler
         if self._phase_lock and sched is not None:
             t.update(phase_locked_at_end=sched.locked, phase_lock_losses=sched.lock_losses,
