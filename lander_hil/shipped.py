@@ -1,7 +1,7 @@
 """Files shipped with lander-hil (flight files, firmware parameter sets, ...), found by name anywhere.
 
-The top-level folders of the checkout (`flights/`, `firmware_params/`, `drones/`) are the source of
-truth.  `setup.py` maps each of them into the package (`lander_hil.flights`, ...),
+The top-level folders of the checkout (`flights/`, `firmware_params/`, `drones/`, and the training
+`recipes/`, robustness `grids/` and example `sweeps/`) are the source of truth.  `setup.py` maps each of them into the package (`lander_hil.flights`, ...),
 so a wheel carries them as package data and an installed lander-hil reads them with
 `importlib.resources`, wherever it is installed and whatever the working folder.  Run from a
 source checkout (editable install, or `PYTHONPATH=checkout`), the checkout's own folder is read,
@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from importlib.resources.abc import Traversable
 
 #: Folders shipped as package data: folder name in the checkout == subpackage name under lander_hil.
-SHIPPED_FOLDERS = ("flights", "firmware_params", "drones")
+SHIPPED_FOLDERS = ("flights", "firmware_params", "drones", "recipes", "grids", "sweeps")
 #: The file type every shipped folder holds.
 SHIPPED_SUFFIX = ".yaml"
 

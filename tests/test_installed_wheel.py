@@ -21,9 +21,11 @@ from pathlib import Path
 
 import pytest
 
+from lander_hil.shipped import SHIPPED_FOLDERS, shipped_names
+
 REPO = Path(__file__).resolve().parents[1]
 #: What a wheel is built from (the rest of the checkout is not part of the package).
-SOURCES = ("pyproject.toml", "setup.py", "README.md", "lander_hil", "flights", "firmware_params", "drones")
+SOURCES = ("pyproject.toml", "setup.py", "README.md", "lander_hil", *SHIPPED_FOLDERS)
 
 
 def _run(argv: list[str], cwd: Path, env: dict[str, str], timeout_s: float) -> subprocess.CompletedProcess[str]:
@@ -63,6 +65,10 @@ def test_wheel_installed_in_a_fresh_venv_flies_and_evaluates_from_an_empty_folde
     where = _run([str(python), "-c", "import lander_hil, lander_hil.shipped as s; print(lander_hil.__file__); "
                   "print(s.running_from_checkout())"], work, env, 60).stdout.split()
     assert Path(where[0]).is_relative_to(venv) and where[1] == "False", where
+    installed = json.loads(_run([str(python), "-c", "import json, lander_hil.shipped as s; "
+                                 "print(json.dumps({f: s.shipped_names(f) for f in s.SHIPPED_FOLDERS}))"],
+                                work, env, 60).stdout)
+    assert installed == {f: shipped_names(f) for f in SHIPPED_FOLDERS}  # every shipped file is in the wheel
 
     lander_hil = str(venv / "bin" / "lander-hil")
     fly = _run([lander_hil, "fly", "--dry-run", "--controller", "tracker", "--flight", "spl", "--log-dir", "logs"],

@@ -91,7 +91,9 @@ def load_sweep(path: str | Path) -> Sweep:
     """Read and validate a sweep file; SweepError names the file, the key and what is allowed."""
     from lander_hil.config.yaml_file import YamlFileError, load_yaml_file
 
-    path = Path(path)
+    from lander_hil.shipped import resolve_user_or_shipped
+
+    path = resolve_user_or_shipped("sweeps", str(path)) or Path(path)  # a file, or a shipped sweep by name
     src = str(path)
     try:
         doc = load_yaml_file(path, "sweep file")  # UTF-8, no aliases, not empty

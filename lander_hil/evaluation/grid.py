@@ -20,7 +20,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
-import yaml
 
 from lander_hil.sim.variation import NO_ASYMMETRY, AirframeVariation
 
@@ -99,13 +98,15 @@ def _variant(doc: Any, where: str) -> Variant:
 
 def load_grid(path: str | Path) -> Grid:
     """Read and validate a grid file; every problem names the file and the key."""
-    path = Path(path)
+    from lander_hil.config.yaml_file import YamlFileError, load_yaml_file
+
+    from lander_hil.shipped import resolve_user_or_shipped
+
+    path = resolve_user_or_shipped("grids", str(path)) or Path(path)  # a file, or a shipped grid by name
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise GridError(f"cannot read grid file {path}: {exc.strerror}") from None
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise GridError(f"{path}: not valid YAML: {exc}") from None
+        doc = load_yaml_file(path, "grid file")  # UTF-8, no YAML aliases, not empty
+    except YamlFileError as exc:
+        raise GridError(str(exc)) from None
     if not isinstance(doc, dict):
         raise GridError(f"{path}: a grid file must be a YAML mapping")
     bad = sorted(set(doc) - _GRID_KEYS)

@@ -30,7 +30,6 @@ import logging
 from pathlib import Path
 from typing import Any
 
-import yaml
 
 from lander_hil.policy.env import RANDOMISATION_KEYS, EnvConfig
 from lander_hil.policy.reward import RewardParams
@@ -90,13 +89,15 @@ def _mapping(doc: dict[str, Any], key: str, where: str) -> dict[str, Any]:
 
 def load_recipe(path: str | Path, *, seed: int | None = None) -> Recipe:
     """Read and validate a recipe (`seed` overrides its seed: the second-seed reproduction)."""
-    path = Path(path)
+    from lander_hil.config.yaml_file import YamlFileError, load_yaml_file
+
+    from lander_hil.shipped import resolve_user_or_shipped
+
+    path = resolve_user_or_shipped("recipes", str(path)) or Path(path)  # a file, or a shipped recipe by name
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise RecipeError(f"cannot read recipe {path}: {exc.strerror}") from None
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise RecipeError(f"{path}: not valid YAML: {exc}") from None
+        doc = load_yaml_file(path, "recipe")  # UTF-8, no YAML aliases, not empty
+    except YamlFileError as exc:
+        raise RecipeError(str(exc)) from None
     if not isinstance(doc, dict):
         raise RecipeError(f"{path}: a recipe must be a YAML mapping")
     unknown = sorted(set(doc) - _TOP_KEYS)
