@@ -61,6 +61,7 @@ import numpy as np
 
 from lander_hil.core.types import Quat, Vec3, euler_from_quat
 from lander_hil.firmware import params as fwparams
+from lander_hil.firmware.watchdogs import COMMANDER_WDT_SHUTDOWN_S, COMMANDER_WDT_STABILIZE_S, ESTOP_WATCHDOG_S
 from lander_hil.sim.crazyflie_model import GRAVITY_MPS2, load_model
 from lander_hil.sim.onboard import FIRMWARE_CONTROLLERS
 from lander_hil.sim.onboard.controller_pid import MAIN_LOOP_RATE_HZ, POSITION_DIVIDER, ControllerPid
@@ -78,9 +79,6 @@ RPYT_MAX_THRUST = 60000
 #: the IMU driver's low-pass on the gyro (sensors_bmi088: 80 Hz at the 1 kHz sample rate)
 GYRO_LPF_CUTOFF_HZ = 80.0
 
-COMMANDER_WDT_STABILIZE_S = 0.5
-COMMANDER_WDT_SHUTDOWN_S = 2.0
-ESTOP_WATCHDOG_S = 1.0
 TUMBLE_TILT_ACC_Z_G = 0.5
 TUMBLE_TILT_S = 1.0
 TUMBLE_UPSIDE_DOWN_ACC_Z_G = -0.2
