@@ -17,7 +17,7 @@ import pytest
 
 from lander_hil.firmware import params as fwparams
 from lander_hil.sim.onboard.controller_pid import ControllerPid
-from lander_hil.sim.onboard.pid import Lpf2p
+from lander_hil.sim.onboard.pid import Lpf2p, Lpf2p3
 from lander_hil.sim.onboard.power_distribution import (BatteryCompensation, THRUST_MAX_N, VMOTOR2THRUST,
                                                        cap_motors, mix_legacy)
 from lander_hil.sim.onboard.types import Control, Setpoint, StabMode, State
@@ -125,6 +125,17 @@ def test_sensor_low_pass_matches_the_firmware(vectors, key, cutoff_hz):
     lpf = Lpf2p(1000.0, cutoff_hz)
     out = np.array([lpf.apply(float(x)) for x in vectors["filter_input"]])
     np.testing.assert_allclose(out, vectors[f"filter_{key}"], atol=1e-3, rtol=1e-5)
+    # the 3-axis form the emulator runs, fed each sample held for two ticks, as a 500 Hz physics
+    # step feeds the 1 kHz filter: the same as the single filter stepped twice
+    three = Lpf2p3(1000.0, cutoff_hz)
+    singles = [Lpf2p(1000.0, cutoff_hz) for _ in range(3)]
+    for x in vectors["filter_input"][:300].astype(float):
+        sample = (x, -x, 2.0 * x)
+        expected = []
+        for f, v in zip(singles, sample):
+            f.apply(v)
+            expected.append(f.apply(v))
+        assert three.apply(sample, times=2) == pytest.approx(tuple(expected), rel=1e-12, abs=1e-12)
 
 
 def test_battery_compensation_gives_the_commanded_force():

@@ -545,18 +545,23 @@ class FirmwareEmulator:
         gyro_raw = self._gyro_dps
         roll, pitch_rh, yaw = self._att_deg
         state.attitude_deg = (roll, -pitch_rh, yaw)  # state_t carries the legacy pitch sign
+        filtered_to = tick  # the gyro low-pass has run through this tick
         while tick < last_tick:
             tick += 1
+            # An odd tick changes nothing here: it runs neither loop, the setpoint (so its modes) only
+            # changes on a 100 Hz tick, and its thrust-0 reset is repeated by the next even tick.
+            if tick & 1:
+                continue
             if tick % POSITION_DIVIDER == 0:
                 self._system_tick(now, pos, orn, vel)
                 setpoint = self._setpoint
                 state.position = tuple(self.estimator.p)  # type: ignore[assignment]
                 state.velocity = tuple(self.estimator.v)  # type: ignore[assignment]
-            gyro = gyro_lpf.apply(gyro_raw)
-            # An odd tick changes nothing here: it runs neither loop, the setpoint (so its modes) only
-            # changes on a 100 Hz tick, and its thrust-0 reset is repeated by the next even tick.
-            if tick & 1 == 0:
-                controller.update(control, setpoint, gyro, state, tick)
+            gyro = gyro_lpf.apply(gyro_raw, tick - filtered_to)  # one 1 kHz filter step per tick
+            filtered_to = tick
+            controller.update(control, setpoint, gyro, state, tick)
+        if filtered_to < tick:
+            gyro_lpf.apply(gyro_raw, tick - filtered_to)
         # only the last tick's motors reach the world before its next step
         if self._state in _MOTORS_ALLOWED and not self._estop:
             self._motors = (controller.motors if self._c_motors  # type: ignore[attr-defined]

@@ -53,10 +53,19 @@ class Lpf2p3:
         self._c = (f.b0, f.b1, f.b2, f.a1, f.a2)
         self._d = [0.0] * 6  # (delay 1, delay 2) per axis
 
-    def apply(self, sample: tuple[float, float, float]) -> tuple[float, float, float]:
+    def apply(self, sample: tuple[float, float, float], times: int = 1) -> tuple[float, float, float]:
+        """Filter `sample` (held for `times` samples, e.g. a sensor read once for several ticks);
+        the output after the last one."""
         b0, b1, b2, a1, a2 = self._c
         d = self._d
         x, y, z = sample
+        for _ in range(times - 1):
+            e = x - d[0] * a1 - d[1] * a2
+            d[1] = d[0]; d[0] = e  # noqa: E702
+            e = y - d[2] * a1 - d[3] * a2
+            d[3] = d[2]; d[2] = e  # noqa: E702
+            e = z - d[4] * a1 - d[5] * a2
+            d[5] = d[4]; d[4] = e  # noqa: E702
         e = x - d[0] * a1 - d[1] * a2
         ox = e * b0 + d[0] * b1 + d[1] * b2
         d[1] = d[0]; d[0] = e  # noqa: E702
