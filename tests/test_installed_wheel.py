@@ -69,7 +69,9 @@ def test_wheel_installed_in_a_fresh_venv_flies_and_evaluates_from_an_empty_folde
                work, env, 240)
     assert "landed" in fly.stdout.lower(), fly.stdout[-2000:]
     meta = json.loads(next((work / "logs").rglob("meta.json")).read_text())
-    assert Path(meta["flight_file"]).is_relative_to(venv) and Path(meta["params_file"]).is_relative_to(venv)
+    def file_of(entry):   # meta.json records {"path", "sha256"} per file (provenance)
+        return Path(entry["path"] if isinstance(entry, dict) else entry)
+    assert file_of(meta["flight_file"]).is_relative_to(venv) and file_of(meta["params_file"]).is_relative_to(venv)
 
     _run([lander_hil, "eval", "--scenarios", "spl", "--trials", "2", "--plots", "0", "--no-progress",
           "--drone", "cf21_mocap", "--out", "eval"], work, env, 240)
