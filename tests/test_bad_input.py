@@ -70,8 +70,11 @@ CASES: dict[str, Case] = {
     "connect timeout nan": Case((*FLY, "--connect-timeout", "nan"), "--connect-timeout must be a positive, finite"),
     "params timeout nan": Case(("params", "dump", "--uri", "{uri}", "--timeout", "nan"),
                                "--timeout must be a positive, finite"),
+    "params empty uri": Case(("params", "dump", "--uri", ""), "--uri is empty"),
     "params apply integer key": Case(("params", "apply", "{params}", "--uri", "{uri}"), "parameter name 1 is not text",
                                      params=b"params:\n  1: 2\n"),
+    "sweep file alias bomb": Case(("sweep", "{params}", "--out", "{tmp}/sweep"), "YAML aliases (*a) are not accepted",
+                                  params=ALIAS_BOMB.encode()),
     "mocap body with @": Case(("mocap", "{mocap}", "--bodies", "cf1@vicon,pad"), "contains '@'"),
 }
 

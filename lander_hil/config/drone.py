@@ -23,7 +23,10 @@ Errors name the key path and what is allowed, as the flight files' do::
     drones/x.yaml: thrust_map.kind: 'pwm' is not allowed; allowed values: 'pwm_rpm_quadratic', ...
     drones/x.yaml: sources: no source for mass_kg
 
-`shipped_drone_path(name)` is the one place that knows where the shipped models live.
+`shipped_drone_path(name)` finds a shipped model by name wherever lander-hil is installed, through
+`lander_hil/shipped.py` (the top-level `drones/` of a checkout, package data `lander_hil.drones` in
+a wheel), as the shipped flights and parameter sets are found.  Files are read with
+`config/yaml_file.py` (UTF-8, no YAML aliases, not empty).
 """
 
 from __future__ import annotations
@@ -35,6 +38,9 @@ from typing import Any, Literal, Union
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from lander_hil.config.yaml_file import YamlFileError, load_yaml_file
+from lander_hil.shipped import find_shipped, shipped_names
 
 #: The drone every command uses when none is named (the published CF2 constants).
 DEFAULT_DRONE = "cf2"
@@ -54,15 +60,11 @@ class DroneConfigError(ValueError):
 def shipped_drone_path(name: str) -> Path | None:
     """Path of the shipped drone model `name` (`cf2` -> drones/cf2.yaml, the checkout's or the
     installed package data's), or None: the one place that knows where the shipped models are."""
-    from lander_hil.shipped import find_shipped
-
     return find_shipped(DRONES_FOLDER, name)
 
 
 def shipped_drone_names() -> list[str]:
     """Names of the shipped drone models."""
-    from lander_hil.shipped import shipped_names
-
     return shipped_names(DRONES_FOLDER)
 
 
@@ -218,13 +220,9 @@ def resolve_drone_path(name_or_path: str | Path) -> Path:
 def _load_cached(path: str, mtime_ns: int) -> DroneConfig:
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise DroneConfigError(f"cannot read drone file {p}: {exc.strerror}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise DroneConfigError(f"{p}: not valid YAML: {exc}") from None
+        doc = load_yaml_file(p, "drone file")
+    except YamlFileError as exc:
+        raise DroneConfigError(str(exc)) from None
     return parse_drone(doc, str(p))
 
 

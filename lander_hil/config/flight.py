@@ -35,6 +35,8 @@ SCENARIOS = ("spl", "lmpl", "cmpl", "ctl")
 FLIGHTS_FOLDER = "flights"
 #: At most this many schema errors are listed, one line each.
 MAX_ERROR_LINES = 8
+#: Share of the control period a controller call may take by default (safety.controller_budget_s).
+CONTROLLER_BUDGET_SHARE = 0.5
 
 
 class FlightConfigError(ValueError):
@@ -193,7 +195,13 @@ class SafetyConfig(_Section):
 
     mocap_hold_after_s: float = Field(0.10, gt=0.0, le=5.0, description="stale mocap -> hold position")
     mocap_land_after_s: float = Field(0.50, gt=0.0, le=10.0, description="-> land on the onboard estimate")
-    mocap_cut_after_s: float = Field(3.0, gt=0.0, le=30.0, description="-> motors off")
+    mocap_cut_after_s: float = Field(3.0, gt=0.0, le=30.0,
+                                     description="-> motors off, unless a landing is under way: then the cut "
+                                                 "follows the descent on the onboard estimate")
+    mocap_landing_margin_s: float = Field(
+        1.5, gt=0.0, le=30.0,
+        description="landing without mocap: motors off when the onboard estimate says the drone is down, "
+                    "at the latest this long after a descent from the height at the loss should have ended (s)")
     min_mocap_rate_hz: float = Field(80.0, gt=0.0, le=1000.0, description="preflight: both bodies at least")
     battery_min_takeoff_v: float = Field(3.7, ge=3.0, le=4.3)
     battery_land_v: float = Field(3.3, ge=3.0, le=4.2)
@@ -202,7 +210,15 @@ class SafetyConfig(_Section):
     land_descent_speed_mps: float = Field(0.4, gt=0.0, le=2.0,
                                           description="safety landing: setpoint descent speed (m/s)")
     controller_fault_hold_s: float = Field(0.5, gt=0.0, le=10.0,
-                                           description="controller fault: hold this long, then land (s)")
+                                           description="controller fault: hold this long, then land (s); "
+                                                       "also the longest a controller call may stay unanswered")
+    controller_budget_s: float | None = Field(
+        None, gt=0.0, le=1.0,
+        description="longest a controller call may take in one tick (s); an overrun holds that tick. "
+                    "Default: half the control period (5 ms at 100 Hz). A policy file whose p99 "
+                    "inference time exceeds it is refused at load")
+    controller_overruns_to_land: int = Field(
+        5, ge=1, le=1000, description="this many controller overruns within 1 s -> land without it")
     battery_low_for_s: float = Field(1.0, ge=0.0, le=30.0,
                                      description="battery below battery_land_v this long -> land (s)")
     preflight_timeout_s: float = Field(15.0, gt=0.0, le=600.0,
@@ -274,6 +290,20 @@ class FlightConfig(_Section):
                 f"{COMMANDER_WDT_STABILIZE_S * 1000:.0f} ms without a setpoint, and a stream must carry "
                 f"{SETPOINTS_PER_STABILIZE_WINDOW} setpoints in that time to ride out lost packets")
         return v
+
+    @model_validator(mode="after")
+    def _budget_fits_the_period(self) -> "FlightConfig":
+        budget = self.safety.controller_budget_s
+        if budget is not None and budget > 1.0 / self.control_rate_hz:
+            raise ValueError(f"safety.controller_budget_s {budget:g} s is longer than the control period "
+                             f"({1.0 / self.control_rate_hz:g} s at control_rate_hz {self.control_rate_hz:g})")
+        return self
+
+    @property
+    def controller_budget_s(self) -> float:
+        """The time (s) one controller call may take in a tick: the flight file's, or its default."""
+        budget = self.safety.controller_budget_s
+        return budget if budget is not None else CONTROLLER_BUDGET_SHARE / self.control_rate_hz
 
 
 def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:
