@@ -251,7 +251,7 @@ def test_replay_serves_the_web_viewer_until_ctrl_c(tmp_path: Path) -> None:
             lines.append(line)
             if "serving rerun's web viewer at" in line or not line:
                 break
-        assert f"http://127.0.0.1:{port}/" in lines[-1], "".join(lines)
+        assert f"http://localhost:{port}/" in lines[-1], "".join(lines)
         page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10).read().decode()
         assert "rerun" in page.lower()
         proc.send_signal(signal.SIGINT)

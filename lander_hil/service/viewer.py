@@ -244,7 +244,8 @@ class FlightViewer:
             sinks.append(rr.GrpcServerSink("127.0.0.1", grpc_port))
             rr.serve_web_viewer(web_port=serve_web_port, open_browser=False,
                                 connect_to=f"rerun+http://127.0.0.1:{grpc_port}/proxy")
-            self.web_url = f"http://127.0.0.1:{serve_web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
+            # "localhost", not 127.0.0.1: the gRPC server's default CORS policy admits localhost pages
+            self.web_url = f"http://localhost:{serve_web_port}/?url=rerun%2Bhttp%3A%2F%2Flocalhost%3A{grpc_port}%2Fproxy"
         if self.rrd_path is not None:
             self.rrd_path.parent.mkdir(parents=True, exist_ok=True)
             sinks.append(rr.FileSink(str(self.rrd_path), write_footer=False))
@@ -300,6 +301,7 @@ class FlightViewer:
                          rrb.Vertical(*link, name="timing and telemetry"), active_tab=0),
                 column_shares=[5, 3, 3],
             ),
+            rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
             collapse_panels=True,
         )
 
