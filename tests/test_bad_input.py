@@ -44,6 +44,7 @@ CASES: dict[str, Case] = {
     "params not utf-8": Case(FLY_PARAMS, "not UTF-8 text", params=b"params:\n  posCtlPid.xKp: 2.0 # \xff\n"),
     "params integer key": Case(FLY_PARAMS, "parameter name 1 is not text", params=b"params:\n  1: 2\n"),
     "params empty": Case(FLY_PARAMS, "parameter file is empty", params=b""),
+    "params empty name": Case((*FLY, "--params", ""), "--params: no parameter file ''; shipped sets:"),
     "params alias bomb": Case(FLY_PARAMS, "YAML aliases (*a) are not accepted",
                               params=ALIAS_BOMB.replace("scenario", "params").encode()),
     "flight empty": Case(FLY, "flight file is empty", flight=b""),

@@ -169,7 +169,7 @@ def prepare(args: argparse.Namespace) -> dict[str, Any]:
         params_path = resolve_param_file(params_name)
         params = load_param_file(str(params_path))
     except ParamError as exc:
-        raise UserError(f"{'--params' if args.params else 'firmware params'}: {exc}") from None
+        raise UserError(f"{'--params' if args.params is not None else 'firmware params'}: {exc}") from None
     controller, label = build_controller(args, flight)
     if args.firmware != "emulator" and not args.dry_run:
         raise UserError("--firmware chooses the simulated drone's controller: it needs --dry-run")
