@@ -198,7 +198,10 @@ def test_failed_dns_lookup_during_a_reconnect_keeps_retrying(caplog: pytest.LogC
                 assert not consumer.done()
                 source.host = "localhost"  # DNS is back
                 before = source.stats()["cf1"].count
-                await asyncio.sleep(3.0)
+                deadline = time.monotonic() + 15.0
+                while time.monotonic() < deadline and not (
+                        source.connections == 2 and source.stats()["cf1"].count > before + 50):
+                    await asyncio.sleep(0.1)
                 assert source.connections == 2 and source.stats()["cf1"].count > before + 50
                 consumer.cancel()
 
