@@ -1,15 +1,16 @@
 """Files shipped with lander-hil (flight files, firmware parameter sets, ...), found by name anywhere.
 
 The top-level folders of the checkout (`flights/`, `firmware_params/`, `drones/`, and the training
-`recipes/`, robustness `grids/` and example `sweeps/`) are the source of truth.  `setup.py` maps each of them into the package (`lander_hil.flights`, ...),
-so a wheel carries them as package data and an installed lander-hil reads them with
-`importlib.resources`, wherever it is installed and whatever the working folder.  Run from a
+`recipes/`, robustness `grids/` and example `sweeps/`) are the source of truth.  `setup.py` maps
+each of them into the package (`lander_hil.flights`, ...), so a wheel carries them as package
+data and an installed lander-hil reads them with `importlib.resources`, wherever it is installed
+and whatever the working folder.  Run from a
 source checkout (editable install, or `PYTHONPATH=checkout`), the checkout's own folder is read,
 so an edit to `flights/spl.yaml` takes effect at once and one checkout never reads another's.
 
 A user's own file given by path always wins over a shipped one of the same name.
 
-To ship another folder (e.g. `drones/`): add its name to `SHIPPED_FOLDERS` below (setup.py reads
+To ship another folder: add its name to `SHIPPED_FOLDERS` below (setup.py reads
 it from this file) and give the folder an `__init__.py` (editable installs need a regular package).
 """
 
