@@ -40,8 +40,9 @@ LOB_REPEAT_S = 2.0
 #: Reconnect backoff (s): first delay, cap.
 BACKOFF_FIRST_S = 0.25
 BACKOFF_MAX_S = 5.0
-#: Most TCP bytes read and decoded per event-loop turn: about 60 tracker reports, about 1 ms of CPU
-#: here when flooded (tests/test_mocap_hostile.py); the endpoint itself bounds what it buffers.
+#: Most TCP bytes read and decoded per event-loop turn: about 60 tracker reports, 1-4 ms of CPU on
+#: the 2 shared development cores when flooded (tools/hostile_mocap.py bench); the endpoint itself
+#: bounds what it buffers.
 TCP_READ_SIZE = 4096
 
 
