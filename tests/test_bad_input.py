@@ -81,6 +81,8 @@ CASES: dict[str, Case] = {
                                      params=b"params:\n  1: 2\n"),
     "sweep file alias bomb": Case(("sweep", "{params}", "--out", "{tmp}/sweep"), "YAML aliases (*a) are not accepted",
                                   params=ALIAS_BOMB.encode()),
+    "mocap udp from not ipv4": Case(("mocap", "udp://127.0.0.1:0?from=bridge.local", "--bodies", "cf1"),
+                                    "?from= takes the bridge's IPv4 address"),
     "mocap body with @": Case(("mocap", "{mocap}", "--bodies", "cf1@vicon,pad"), "contains '@'"),
 }
 

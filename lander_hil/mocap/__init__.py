@@ -20,6 +20,7 @@ IPv4 only, so an IPv6 address is refused here rather than failing later in the r
 
 from __future__ import annotations
 
+import ipaddress
 from typing import Any, Sequence
 from urllib.parse import parse_qs, urlsplit
 
@@ -82,6 +83,12 @@ def open_mocap(uri: str, bodies: Sequence[str], **options: Any) -> MocapSource:
             raise MocapError(f"{uri}: udp:// needs the port to listen on, e.g. udp://0.0.0.0:9870 (0 = any free port)")
         query = parse_qs(urlsplit(uri).query)
         allowed = query.get("from", [None])[0]
+        if allowed is not None:
+            try:
+                ipaddress.IPv4Address(allowed)
+            except ValueError:
+                raise MocapError(f"{uri}: ?from= takes the bridge's IPv4 address (e.g. ?from=192.168.1.20), "
+                                 f"not {allowed!r}") from None
         return UdpSource(host, port, bodies, allowed_source=allowed, **options)
     if scheme in ("vicon", "optitrack", "qualisys"):
         from lander_hil.mocap.libmotioncapture import LibMotionCaptureSource
