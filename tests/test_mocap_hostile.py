@@ -30,8 +30,8 @@ REPO = Path(__file__).resolve().parents[1]
 #: How long each flood lasts (s).
 FLOOD_S = 2.0
 #: Longest CPU time one event-loop callback may take during a flood (s).  Measured on the 2 shared
-#: cores: about 0.5 ms per udp datagram and 2 ms per 4 KiB TCP read now; 210-370 ms per TCP read
-#: before the reads were bounded (256 KiB at once, and a list search per announced name).
+#: cores under load: 0.3-2.9 ms per udp datagram and 1.2-4.0 ms per 4 KiB TCP read now; 210-370 ms
+#: per TCP read before the reads were bounded (256 KiB at once, and a list search per name).
 MAX_CALLBACK_CPU_S = 0.010
 
 #: The hostile senders and the CPU-per-callback instrument, shared with the figures' script.
@@ -198,7 +198,10 @@ def test_failed_dns_lookup_during_a_reconnect_keeps_retrying(caplog: pytest.LogC
                 assert not consumer.done()
                 source.host = "localhost"  # DNS is back
                 before = source.stats()["cf1"].count
-                await asyncio.sleep(3.0)
+                deadline = time.monotonic() + 15.0
+                while time.monotonic() < deadline and not (
+                        source.connections == 2 and source.stats()["cf1"].count > before + 50):
+                    await asyncio.sleep(0.1)
                 assert source.connections == 2 and source.stats()["cf1"].count > before + 50
                 consumer.cancel()
 
