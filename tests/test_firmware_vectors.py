@@ -181,3 +181,25 @@ def test_estimator_covariance_is_bounded_as_the_kalman_core():
         est.correct(0.1, 0.2, 0.3, 1e-12)
     assert est.cov_xy[0] >= 1e-6 and est.cov_z[0] >= 1e-6
     assert est.p == pytest.approx([0.1, 0.2, 0.3], abs=1e-6)
+
+
+def test_high_level_planner_follows_the_firmware_planner(vectors):
+    """takeoff and go-to through the emulated high-level commander trace the firmware planner's
+    setpoints (its 7th-order no-jerk polynomial) to within 0.1 mm and 0.01°, every 10 ms."""
+    from lander_hil.sim.firmware import FirmwareEmulator
+
+    golden = vectors["planner_pos_yaw"].astype(float)
+    fw = FirmwareEmulator(seed=0)
+    rest = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    got = []
+    for k in range(len(vectors["planner_t"])):
+        t = k / 100.0  # the planner's 100 Hz (the vectors' planner_t)
+        if k == 0:
+            assert fw.hl_takeoff(t, 1.0, 2.0, yaw_rad=0.0) == 0
+        if k == 300:
+            assert fw.hl_go_to(t, 1.0, -0.5, 1.2, 0.5, 1.5) == 0
+        fw.update_raw(t, *rest)
+        got.append([fw.log_value(f"ctrltarget.{n}") for n in ("x", "y", "z", "yaw")])
+    got = np.array(got)
+    assert np.abs(got[:, :3] - golden[:, :3]).max() < 1e-4
+    assert np.abs(got[:, 3] - np.degrees(golden[:, 3])).max() < 0.01

@@ -14,7 +14,7 @@ the vectors are what the C code did with those inputs.  Per 1 kHz tick it record
   file-static variables through the shared object's symbol table), control_t's thrust/roll/pitch/
   yaw, and the four motor commands of powerDistribution + powerDistributionCap;
 
-plus the sensor low-pass filters (filter.c lpf2p at 1 kHz: gyro 80 Hz, accelerometer 30 Hz) on a
+plus the high-level planner's takeoff and go-to (planner.c) and the sensor low-pass filters (filter.c lpf2p at 1 kHz: gyro 80 Hz, accelerometer 30 Hz) on a
 scripted signal.  All values are float32 as the C code holds them.  The file records the firmware
 commit and this command line.
 """
@@ -329,6 +329,24 @@ def run_filters() -> dict[str, np.ndarray]:
     return out
 
 
+def run_planner() -> dict[str, np.ndarray]:
+    """planner.c at 100 Hz: a takeoff from rest to 1.0 m in 2 s, then a go-to (absolute) to
+    (1.0, -0.5, 1.2) m, yaw 0.5 rad, in 1.5 s starting at 3 s: position and yaw per 10 ms."""
+    import cffirmware as cff
+
+    planner = cff.planner()
+    cff.plan_init(planner)
+    cff.plan_takeoff(planner, cff.mkvec(0.0, 0.0, 0.0), 0.0, 1.0, 0.0, 2.0, 0.0)
+    t = np.arange(0, 500) / 100.0
+    out = []
+    for ti in t:
+        if abs(ti - 3.0) < 1e-9:
+            cff.plan_go_to(planner, False, False, cff.mkvec(1.0, -0.5, 1.2), 0.5, 1.5, 3.0)
+        ev = cff.plan_current_goal(planner, float(ti))
+        out.append((ev.pos.x, ev.pos.y, ev.pos.z, ev.yaw))
+    return {"planner_t": t.astype(np.float32), "planner_pos_yaw": np.array(out, dtype=np.float32)}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="tests/data/firmware/controller_pid.npz")
@@ -349,6 +367,7 @@ def main() -> int:
                 arrays[f"{name}/{k}"] = v
             print(f"{name}: {len(rec['tick'])} ticks, max motor {int(rec['motors'].max())}")
         arrays.update(pool.apply(run_filters))
+        arrays.update(pool.apply(run_planner))
     meta = {"firmware": "bitcraze/crazyflie-firmware", "firmware_commit": FIRMWARE_COMMIT,
             "config": "make cf2_defconfig (CF2.1+, thrust battery-compensated build, no PID_FILTER_ALL)",
             "generator": "tools/firmware_vectors.py", "command": " ".join(["python", *sys.argv]),

@@ -31,8 +31,8 @@ Modelled after `bitcraze/crazyflie-firmware@2a18fc29` (crazyflie-facts.md §2.3,
   level out, x/y off, z kept; > 2 s: motors off, Locked); legacy RPYT with the thrust lock (until
   a thrust-0 packet) — all-zero RPYT cuts thrust; stop = null setpoint; notify-setpoint-stop hands
   over to the high-level planner, which emits a null setpoint (motors off) while idle.
-* High-level commander: takeoff / land / go_to / stop as smooth (quintic, zero velocity and
-  acceleration at both ends) trajectories; accepted only while no low-level stream owns the
+* High-level commander: takeoff / land / go_to / stop as smooth trajectories (the firmware
+  planner's 7th-order polynomial: zero velocity, acceleration and jerk at both ends); accepted only while no low-level stream owns the
   commander (crtp.md §5), EBUSY when flying is not allowed.  `commander.enHighLevel` is stored but,
   as in the current firmware, has no effect (crtp.md §3: deprecated).
 * Supervisor (crtp.md §7), updated at 25 Hz as the firmware's (so a lock shows up to 40 ms after
@@ -162,13 +162,15 @@ _CAN_FLY = frozenset((READY_TO_FLY, FLYING, WARNING_LEVEL_OUT, LANDED))
 ERRNO_OK, ERRNO_EBUSY, ERRNO_EINVAL = 0, 16, 22
 
 
-def _quintic(s: float) -> float:
-    """Smooth 0..1 profile with zero velocity and acceleration at both ends."""
+def _no_jerk_profile(s: float) -> float:
+    """0..1 with zero velocity, acceleration and jerk at both ends: the 7th-order polynomial of the
+    firmware planner's takeoff/land/go-to (planner.c; matched to 3 µm per metre, test_firmware_vectors)."""
     if s <= 0.0:
         return 0.0
     if s >= 1.0:
         return 1.0
-    return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+    s4 = s * s * s * s
+    return s4 * (35.0 + s * (-84.0 + s * (70.0 - 20.0 * s)))
 
 
 def _wrap_deg(a: float) -> float:
@@ -505,7 +507,7 @@ class FirmwareEmulator:
         if s >= 1.0 and self._hl_state == "landing":
             self._hl_state = "idle"
             return None
-        k = _quintic(s)
+        k = _no_jerk_profile(s)
         a, b = self._hl_from, self._hl_to
         sp = (a[0] + (b[0] - a[0]) * k, a[1] + (b[1] - a[1]) * k, a[2] + (b[2] - a[2]) * k,
               a[3] + (b[3] - a[3]) * k)
