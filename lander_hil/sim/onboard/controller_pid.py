@@ -163,6 +163,9 @@ class AttitudeController:
         self.pid_pitch_rate = Pid(250.0, 500.0, 2.5, 0.0, dt, i_limit=r["pitch"])
         self.pid_yaw_rate = Pid(120.0, 16.7, 0.0, 0.0, dt, i_limit=r["yaw"])
         self.yaw_max_delta_deg = 0.0  # YAW_MAX_DELTA: 0 = the yaw setpoint may run away from the yaw
+        # no D filter and no output limit on any of the six (the firmware defaults, fixed at
+        # construction): their pid.c arithmetic can be written out (`_angle_pids`, `_rate_pids`)
+        self.plain = all(pid.d_filter is None and pid.output_limit == 0.0 for pid in self.pids())
 
     def pids(self) -> tuple[Pid, ...]:
         return (self.pid_roll, self.pid_pitch, self.pid_yaw, self.pid_roll_rate,
@@ -287,7 +290,9 @@ class ControllerPid:
                 att_des[2] = setpoint.attitude_deg[2]
             elif setpoint.mode_quat == _ABS:
                 raise NotImplementedError("quaternion attitude setpoints are not emulated")
-            att_des[2] = cap_angle(att_des[2])
+            y = att_des[2]
+            if not -180.0 <= y <= 180.0:
+                att_des[2] = cap_angle(y)
         if tick % POSITION_DIVIDER == 0:
             self.actuator_thrust, att_des[0], att_des[1] = self.position.update(setpoint, state)
         if attitude_tick:
@@ -306,9 +311,10 @@ class ControllerPid:
                 rate[1] = setpoint.attitude_rate_dps[1]
             gx, gy, gz = gyro_dps
             r_out, p_out, y_out = _rate_pids(self.attitude, rate[0], rate[1], rate[2], gx, -gy, gz)
-            control.roll = saturate_int16(r_out)
-            control.pitch = saturate_int16(p_out)
-            control.yaw = -saturate_int16(y_out)
+            # saturate_int16, written out (hot path)
+            control.roll = INT16_MAX if r_out > INT16_MAX else (-INT16_MAX if r_out < -INT16_MAX else int(r_out))
+            control.pitch = INT16_MAX if p_out > INT16_MAX else (-INT16_MAX if p_out < -INT16_MAX else int(p_out))
+            control.yaw = -(INT16_MAX if y_out > INT16_MAX else (-INT16_MAX if y_out < -INT16_MAX else int(y_out)))
         control.thrust = self.actuator_thrust
         if control.thrust == 0.0:
             control.roll = control.pitch = control.yaw = 0
@@ -317,17 +323,13 @@ class ControllerPid:
 
 
 
-def _is_plain(pid: Pid) -> bool:
-    return pid.d_filter is None and pid.output_limit == 0.0
-
-
 def _angle_pids(ac: AttitudeController, roll_d: float, pitch_d: float, yaw_d: float, roll: float,
                 pitch: float, yaw: float) -> tuple[float, float, float]:
     """attitudeControllerCorrectAttitudePID: desired angles (deg) → desired rates (deg/s).  For
     PIDs without D filter or output limit (the firmware defaults) pid.c's arithmetic is written out
     here: it runs 1500 times per simulated second."""
     pr, pp, py = ac.pid_roll, ac.pid_pitch, ac.pid_yaw
-    if not (_is_plain(pr) and _is_plain(pp) and _is_plain(py)):
+    if not ac.plain:
         return pr.update(roll_d, roll), pp.update(pitch_d, pitch), py.update(yaw_d, yaw)
     dt = pr.dt
     e = roll_d - roll
@@ -367,7 +369,7 @@ def _rate_pids(ac: AttitudeController, roll_d: float, pitch_d: float, yaw_d: flo
     """attitudeControllerCorrectRatePID before the int16 saturation: desired rates → outputs
     (pid.c's arithmetic written out, as in `_angle_pids`)."""
     pr, pp, py = ac.pid_roll_rate, ac.pid_pitch_rate, ac.pid_yaw_rate
-    if not (_is_plain(pr) and _is_plain(pp) and _is_plain(py)):
+    if not ac.plain:
         return pr.update(roll_d, roll), pp.update(pitch_d, pitch), py.update(yaw_d, yaw)
     dt = pr.dt
     e = roll_d - roll
