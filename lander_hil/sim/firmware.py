@@ -67,7 +67,7 @@ from lander_hil.sim.onboard import FIRMWARE_CONTROLLERS
 from lander_hil.sim.onboard.controller_pid import MAIN_LOOP_RATE_HZ, POSITION_DIVIDER, ControllerPid
 from lander_hil.sim.onboard.estimator import PositionEstimator
 from lander_hil.sim.onboard.pid import Lpf2p3
-from lander_hil.sim.onboard.power_distribution import cap_motors, mix_legacy
+from lander_hil.sim.onboard.power_distribution import cap_motors
 from lander_hil.sim.onboard.types import Control, Setpoint, StabMode, State
 from lander_hil.sim.world import RigidState
 
@@ -566,8 +566,16 @@ class FirmwareEmulator:
             gyro_lpf.apply(gyro_raw, tick - filtered_to)
         # only the last tick's motors reach the world before its next step
         if self._state in _MOTORS_ALLOWED and not self._estop:
-            self._motors = (controller.motors if self._c_motors  # type: ignore[attr-defined]
-                            else cap_motors(mix_legacy(control)))  # type: ignore[assignment]
+            if self._c_motors:
+                self._motors = controller.motors  # type: ignore[attr-defined]
+            else:
+                # mix_legacy, written out (hot path); cap_motors only when a motor leaves 0..65535
+                t = control.thrust
+                r = int(control.roll / 2.0)
+                p = int(control.pitch / 2.0)
+                y = control.yaw
+                m = (int(t - r + p + y), int(t - r - p - y), int(t + r - p + y), int(t + r + p - y))
+                self._motors = m if (0 <= min(m) and max(m) <= UINT16_MAX) else cap_motors(m)  # type: ignore[assignment]
         else:
             self._motors = (0, 0, 0, 0)
         self._fw_tick = tick

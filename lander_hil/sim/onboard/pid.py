@@ -121,8 +121,14 @@ class Pid:
             elif delta < -180.0:
                 delta += 360.0
         deriv = delta / self.dt
-        if self.d_filter is not None:
-            deriv = self.d_filter.apply(deriv)
+        f = self.d_filter
+        if f is not None:  # Lpf2p.apply, written out (six of these per 100 Hz position tick)
+            d1, d2 = f.d1, f.d2
+            d0 = deriv - d1 * f.a1 - d2 * f.a2
+            if not math.isfinite(d0):
+                d0 = deriv
+            deriv = d0 * f.b0 + d1 * f.b1 + d2 * f.b2
+            f.d2, f.d1 = d1, d0
         if deriv != deriv:  # NaN
             deriv = 0.0
         integ = self.integ + error * self.dt
