@@ -11,6 +11,15 @@ Mission::
          |  (airborne_start skips TAKEOFF)      \\-> HOLD -> (back, or) LANDING_SAFE -> TOUCHDOWN
          \\-> ABORTED (preflight failed / motors cut in the air because the mocap was lost)
 
+The controller is asked from inside a tick.  `tick(now)` asks it inline (eval, training: lockstep,
+deterministic).  The flight service instead splits the tick: `begin_tick(now)` says whether the
+controller is needed, the shell asks it in a worker with a deadline, and `finish_tick(now, ...)`
+takes what came back: a setpoint, an exception, or nothing yet (`late_since`).  What to do about a
+late or missing answer is decided here: that tick holds the last setpoint (`controller_overrun`);
+`safety.controller_overruns_to_land` overruns within `OVERRUN_WINDOW_S`, or one call unanswered for
+`safety.controller_fault_hold_s`, land the drone without the controller (`controller_overruns`,
+`controller_hung`: the safety layer's own vertical landing).
+
 The touchdown detector decides the motor cut for every controller: the drone over the pad (its
 centre inside the top face by `TOUCHDOWN_EDGE_MARGIN_M`), within the touchdown height of the top
 face and not moving vertically relative to it (`TOUCHDOWN_MAX_REL_VZ_MPS`) for
@@ -51,6 +60,28 @@ TAKEOFF_CLEARANCE_M = 0.2
 RATE_WINDOW_S = 0.5
 #: Least time (s) between two events of the same noisy kind (rejected poses, jumps).
 NOISY_EVENT_PERIOD_S = 1.0
+#: Landing without mocap, on the onboard estimate: the drone is down once it has stopped following
+#: the descent, |onboard vz| below ONBOARD_STILL_MPS for ONBOARD_DOWN_CONFIRM_S, while either the
+#: landing setpoint is ONBOARD_DOWN_GAP_M below the onboard height (it sits on something: the pad),
+#: or the setpoint has reached the floor of the volume and the onboard height is within
+#: FLOOR_DETECT_HEIGHT_M of it; and only after the estimate has shown the descent itself (vz below
+#: -ONBOARD_DESCENT_SEEN_MPS), so a frozen or stale estimate never reads as "down" in the air.  An
+#: onboard estimate older than ONBOARD_FRESH_S is not used.  The time bound
+#: (safety.mocap_landing_margin_s after the descent must have ended) cuts in every case.
+ONBOARD_DOWN_GAP_M = 0.1
+ONBOARD_STILL_MPS = 0.1
+ONBOARD_DOWN_CONFIRM_S = 0.3
+ONBOARD_DESCENT_SEEN_MPS = 0.2
+ONBOARD_FRESH_S = 0.25
+#: Window (s) over which controller overruns are counted against safety.controller_overruns_to_land.
+OVERRUN_WINDOW_S = 1.0
+
+
+class _AskController:
+    """The tick needs the controller's answer (begin_tick -> True)."""
+
+
+_ASK = _AskController()
 
 # Enum members are singletons: the hot path compares them by identity (`is`), module aliases
 # save the class attribute look-ups.
@@ -106,6 +137,13 @@ class Pilot:
                        flight.mocap.drone_body: (self.estimator.drone,
                                                  self._arrivals[flight.mocap.drone_body])}
         self._noisy_last: dict[str, float] = {}
+        self._tick_setpoint: object = None       # begin_tick's decision, for finish_tick
+        self._overruns: deque[float] = deque()   # tick times of recent controller overruns
+        self._late_call: float | None = None     # the call last counted as an overrun (its start)
+        self.controller_overruns = 0
+        self._onboard: tuple[float, Vec3, Vec3] | None = None   # (receipt time, position, velocity)
+        self._onboard_down_since: float | None = None
+        self._onboard_descended = False
         self._battery_known = False
         self.supervisor_info: int | None = None   # the drone's supervisor bits, when reported
         self.link_lost = False
@@ -152,12 +190,16 @@ class Pilot:
                 arrivals.popleft()
 
     def on_telemetry(self, now: float, *, battery_v: float | None = None, link_ok: bool = True,
-                     supervisor_info: int | None = None) -> None:
-        """Feed what the drone reports: battery voltage (V), whether the radio link is up, and its
+                     supervisor_info: int | None = None,
+                     onboard: tuple[float, Vec3, Vec3] | None = None) -> None:
+        """Feed what the drone reports: battery voltage (V), whether the radio link is up, its
         supervisor bits (`supervisor.info`: preflight refuses a locked/crashed/tumbled/flying drone;
-        a lock or crash in the air ends the flight, as the firmware has stopped the motors)."""
+        a lock or crash in the air ends the flight, as the firmware has stopped the motors), and its
+        own state estimate `onboard` = (time received, position m, velocity m/s), same frame as mocap."""
         if supervisor_info is not None:
             self._on_supervisor(now, int(supervisor_info))
+        if onboard is not None:
+            self._onboard = onboard
         if battery_v is not None:
             self._battery_known = True
             if self.battery.update(now, battery_v) and self.state in _ACTIVE \
@@ -227,6 +269,7 @@ class Pilot:
             return
         self._landing_from = start
         self._landing_started = now
+        self._onboard_down_since, self._onboard_descended = None, False
         self._emit(now, kind, reason, from_position=list(start))
         self._set_state(now, MissionState.LANDING_SAFE, reason)
 
@@ -269,13 +312,50 @@ class Pilot:
 
     # ------------------------------------------------------------------ tick
     def tick(self, now: float) -> Decision:
-        """Decide what to send now (call once per control period)."""
+        """Decide what to send now (call once per control period); the controller is asked inline."""
+        setpoint = self._begin(now)
+        if setpoint is _ASK:
+            d, p = self.drone, self.pad
+            try:
+                setpoint = self._shape(now, self.controller.command(now, d, p))
+            except Exception as exc:  # noqa: BLE001 - any controller failure must end in a safe hold
+                setpoint = self._controller_fault(now, exc)
+        return self._end(now, setpoint)
+
+    def begin_tick(self, now: float) -> bool:
+        """First half of a tick for a shell that runs the controller itself (with a deadline).
+
+        True: ask `controller.command(now, self.drone, self.pad)`, then call `finish_tick`
+        with what came back.  False: no controller this tick; call `finish_tick(now)`."""
+        self._tick_setpoint = self._begin(now)
+        return self._tick_setpoint is _ASK
+
+    def finish_tick(self, now: float, setpoint: PositionSetpoint | None = None, *,
+                    error: BaseException | None = None, late_since: float | None = None) -> Decision:
+        """Second half: the controller's `setpoint`, or the `error` it raised, or `late_since`: the
+        time (same clock as `now`) of the call that has not answered yet (this tick's or an older one)."""
+        sp, self._tick_setpoint = self._tick_setpoint, None
+        if sp is _ASK:
+            if late_since is not None:
+                sp = self._controller_late(now, late_since)
+            elif error is not None or setpoint is None:
+                sp = self._controller_fault(now, error or ValueError("returned no setpoint"))
+            else:
+                try:
+                    sp = self._shape(now, setpoint)
+                except Exception as exc:  # noqa: BLE001 - a non-finite setpoint
+                    sp = self._controller_fault(now, exc)
+        return self._end(now, sp)  # type: ignore[arg-type]
+
+    def _begin(self, now: float) -> object:
         if self._first_tick is None:
             self._first_tick = now
         est = self.estimator      # StateEstimator.drone_estimate / pad_estimate, one call less
         self.drone = est.drone.estimate(now, DroneEstimate)  # type: ignore[assignment]
         self.pad = est.pad.estimate(now, PadEstimate)  # type: ignore[assignment]
-        setpoint = self._decide(now)
+        return self._decide(now)
+
+    def _end(self, now: float, setpoint: PositionSetpoint | None) -> Decision:
         st = self.state
         stop = st is _TOUCHDOWN or st is _DONE or (st is _ABORTED and self.mission_start is not None)
         if stop:
@@ -301,7 +381,7 @@ class Pilot:
         d = self.drone
         age = now - d.sample_t if d is not None else None
         verdict = mocap_verdict(age, self.safety)
-        if verdict is _V_CUT:
+        if verdict is _V_CUT and st is not _LANDING_SAFE:   # a landing decides its own cut (below)
             self.outcome = "motors cut: no drone mocap"
             self._emit(now, "mocap_lost", f"no drone pose for {age if age is not None else math.inf:.2f} s "
                        f"(> {self.safety.mocap_cut_after_s} s): motors off", age_s=age)
@@ -325,11 +405,14 @@ class Pilot:
 
         if st is _LANDING_SAFE:
             if verdict is _V_OK:
+                self._onboard_down_since = None
                 where = self._touchdown_check(now)
                 if where:
                     self.outcome = self.outcome or f"safety landing on the {where}"
                     self._cut(now, where, f"touchdown on the {where} during a safety landing")
                     return None
+            elif self._landed_without_mocap(now, age):
+                return None
             sp = landing_setpoint(self._landing_from or d.position, self._landing_started, now,
                                   self.safety.land_descent_speed_mps, self.flight.volume.min_m[2],
                                   self._yaw)
@@ -356,6 +439,51 @@ class Pilot:
         if st is _TAKEOFF:
             return self._takeoff(now)
         return self._fly(now)
+
+    def landing_bound_s(self) -> float:
+        """Longest a landing without mocap lasts (s from its start): the descent from the height it
+        started at to the floor at land_descent_speed_mps, plus safety.mocap_landing_margin_s."""
+        start_z = self._landing_from[2] if self._landing_from is not None else self.flight.volume.max_m[2]
+        drop_m = max(start_z - self.flight.volume.min_m[2], 0.0)
+        return drop_m / self.safety.land_descent_speed_mps + self.safety.mocap_landing_margin_s
+
+    def _landed_without_mocap(self, now: float, age: float | None) -> bool:
+        """Landing blind: cut the motors once the onboard estimate says the drone is down, or when
+        the descent from the height at the loss must be over (landing_bound_s); True if cut."""
+        sp = self.last_setpoint
+        onboard = self._onboard
+        down = False
+        if onboard is not None and sp is not None and now - onboard[0] <= ONBOARD_FRESH_S:
+            _, (ox, oy, oz), (ovx, ovy, ovz) = onboard
+            floor_z = self.flight.volume.min_m[2]
+            if ovz < -ONBOARD_DESCENT_SEEN_MPS:
+                self._onboard_descended = True
+            resting = self._onboard_descended and (oz - sp.z >= ONBOARD_DOWN_GAP_M
+                       or (sp.z <= floor_z + 0.01 and oz - floor_z < FLOOR_DETECT_HEIGHT_M))
+            if resting and abs(ovz) < ONBOARD_STILL_MPS:
+                if self._onboard_down_since is None:
+                    self._onboard_down_since = now
+                down = now - self._onboard_down_since >= ONBOARD_DOWN_CONFIRM_S
+            else:
+                self._onboard_down_since = None
+        landing_s = now - self._landing_started
+        bound_s = self.landing_bound_s()
+        if not down and landing_s < bound_s:
+            return False
+        age_text = f"{age:.2f} s" if age is not None else "ever"
+        data: dict[str, object] = {"age_s": age, "landing_s": round(landing_s, 3), "bound_s": round(bound_s, 3)}
+        if onboard is not None:
+            data.update(onboard_z=round(onboard[1][2], 4), onboard_vz=round(onboard[2][2], 4))
+        if down:
+            why = (f"the onboard estimate says the drone is down (z {onboard[1][2]:.2f} m, "  # type: ignore[index]
+                   f"vz {onboard[2][2]:+.2f} m/s, not following the descent)")
+        else:
+            why = f"the descent from {self._landing_from[2] if self._landing_from else 0.0:.2f} m is over by now " \
+                  f"({bound_s:.1f} s)"
+        self.outcome = "landed without mocap on the onboard estimate"
+        self._emit(now, "mocap_lost", f"no drone pose for {age_text}: {why}: motors off", **data)
+        self._cut(now, None, f"landing without mocap ended: {why}")
+        return True
 
     def _decide_landing(self, now: float) -> PositionSetpoint:
         sp = landing_setpoint(self._landing_from or Vec3(0, 0, 0), self._landing_started, now,
@@ -389,7 +517,8 @@ class Pilot:
             if d is not None and not inside_volume(d.position, self.flight.volume):
                 problems.append("drone outside the flight volume")
             if self.supervisor_info is not None:
-                refused = refusal_reasons(self.supervisor_info)
+                refused = refusal_reasons(self.supervisor_info, include_cannot_fly=False)
+                problems += [r for r in refusal_reasons(self.supervisor_info) if r not in refused]
                 if refused:   # none of these clears by waiting: refuse at once
                     self._finish(now, MissionState.ABORTED, "preflight failed: " + "; ".join(refused),
                                  "preflight failed")
@@ -467,13 +596,44 @@ class Pilot:
                                                      or h > self.approach_height_m + 0.15):
             self._set_state(now, MissionState.APPROACH, "off the pad again", offset_m=round(horiz, 3),
                             height_m=round(h, 3))
-        try:
-            sp = self.controller.command(now, d, p)
-            return self._shape(now, sp)
-        except Exception as exc:  # noqa: BLE001 - any controller failure must end in a safe hold
-            self._hold_for_fault = True
-            self._hold_since = now
-            self._emit(now, "controller_fault", f"{getattr(self.controller, 'name', 'controller')} "
-                       f"failed: {type(exc).__name__}: {exc}; holding position")
-            self._set_state(now, MissionState.HOLD, "controller fault")
-            return self._hold_setpoint()
+        return _ASK   # type: ignore[return-value]  # the controller decides this tick
+
+    @property
+    def controller_name(self) -> str:
+        return str(getattr(self.controller, "name", "") or type(self.controller).__name__)
+
+    def _controller_fault(self, now: float, exc: BaseException) -> PositionSetpoint | None:
+        """The controller raised or gave a setpoint that cannot be flown: hold, then land."""
+        self._hold_for_fault = True
+        self._hold_since = now
+        self._emit(now, "controller_fault", f"{self.controller_name} failed: {type(exc).__name__}: {exc}; "
+                   "holding position")
+        self._set_state(now, MissionState.HOLD, "controller fault")
+        return self._hold_setpoint()
+
+    def _controller_late(self, now: float, asked_at: float) -> PositionSetpoint | None:
+        """No answer by the budget: hold this tick; a hung or repeatedly late controller -> land."""
+        name = self.controller_name
+        waited = now - asked_at
+        if waited >= self.safety.controller_fault_hold_s:
+            self._start_landing(now, f"{name} has not answered for {waited:.2f} s "
+                                     f"(safety.controller_fault_hold_s {self.safety.controller_fault_hold_s:g} s): "
+                                     "landing without it", "controller_hung")
+            return self._decide_landing(now)
+        if asked_at != self._late_call:       # each late call counts once, however many ticks it takes
+            self._late_call = asked_at
+            self.controller_overruns += 1
+            window = self._overruns
+            window.append(now)
+            while window and window[0] <= now - OVERRUN_WINDOW_S:
+                window.popleft()
+            budget_ms = self.flight.controller_budget_s * 1e3
+            self._noisy(now, "controller_overrun", f"{name} did not answer within its {budget_ms:.1f} ms budget "
+                        f"({len(window)} in the last {OVERRUN_WINDOW_S:g} s): holding this tick",
+                        controller=name, budget_s=self.flight.controller_budget_s, in_window=len(window),
+                        total=self.controller_overruns)
+            if len(window) >= self.safety.controller_overruns_to_land:
+                self._start_landing(now, f"{name} overran its {budget_ms:.1f} ms budget {len(window)} times "
+                                         f"in {OVERRUN_WINDOW_S:g} s: landing without it", "controller_overruns")
+                return self._decide_landing(now)
+        return self._hold_setpoint()
