@@ -301,7 +301,7 @@ class FlightViewer:
                          rrb.Vertical(*link, name="timing and telemetry"), active_tab=0),
                 column_shares=[5, 3, 3],
             ),
-            rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
+            rrb.TimePanel(timeline=TIMELINE, state="collapsed", play_state="following"),
             collapse_panels=True,
         )
 
