@@ -18,7 +18,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     apply_p = sub.add_parser("apply", help="write a parameter file and verify the read-back",
                              description="example: lander-hil params apply "
                              "firmware_params/mocap_pid_kalman.yaml --uri udp://127.0.0.1:19850")
-    apply_p.add_argument("file", help="firmware_params/*.yaml (params: {group.name: value})")
+    apply_p.add_argument("file", help="firmware_params/*.yaml (params: {group.name: value}), "
+                                      "or a shipped set by name (mocap_pid_kalman)")
     dump_p = sub.add_parser("dump", help="print every parameter of the drone",
                             description="example: lander-hil params dump --uri radio://0/80/2M/E7E7E7E7E7")
     for p in (apply_p, dump_p):
@@ -28,17 +29,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 async def _apply(uri: str, values: dict, timeout_s: float) -> None:
-    from lander_hil.link import CrazyflieLink
+    from lander_hil.core.drone_state import FLYING_REASON, is_flying
+    from lander_hil.link import CrazyflieLink, LinkError
 
     link = CrazyflieLink(uri)
     await link.connect(timeout_s)
     try:
+        # changing gains or resetting anything under another station's flight can drop the drone
+        if is_flying(await link.wait_for_supervisor()):
+            raise LinkError(f"not changing any parameter: {FLYING_REASON}")
         await link.apply_params(values)
         kept = link.param_values()
         for name in values:
             print(f"{name} = {kept.get(name, '?')}  (verified)")
     finally:
-        await link.close()
+        await link.close(command_motors=False)   # this command never flies: never touch the motors
 
 
 async def _dump(uri: str, timeout_s: float) -> None:
@@ -56,16 +61,17 @@ async def _dump(uri: str, timeout_s: float) -> None:
                      else "   # not in lander-hil's table")
             print(f"{name}: {values.get(name, '?')}{known}")
     finally:
-        await link.close()
+        await link.close(command_motors=False)   # a flying drone (another station's) flies on
 
 
 def run(args: argparse.Namespace) -> int:
-    from lander_hil.cli import UserError
+    from lander_hil.cli import UserError, check_positive_seconds
     from lander_hil.firmware.params import ParamError, load_param_file
     from lander_hil.link import LinkError
 
-    if args.timeout <= 0:
-        raise UserError(f"--timeout must be positive, got {args.timeout}")
+    check_positive_seconds(args.timeout, "--timeout")
+    if not args.uri.strip():
+        raise UserError("--uri is empty; give the drone's URI, e.g. radio://0/80/2M/E7E7E7E7E7 or udp://127.0.0.1:19850")
     try:
         if args.params_action == "apply":
             values = load_param_file(args.file)          # all errors before connecting

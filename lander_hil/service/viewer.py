@@ -520,6 +520,21 @@ class FlightViewer:
                                                      labels=[label for _, label in self._events],
                                                      colors=[palette.EVENT], radii=[0.012], show_labels=True))
 
+    def check_sink(self, timeout_s: float = 5.0) -> None:
+        """Raise if the recording's sink has failed (rerun reports a failed file write only here).
+
+        Blocks while rerun writes what it buffered: call it off the control loop's thread."""
+        if not self._closed:
+            self.rec.flush(timeout_sec=timeout_s)
+
+    def abandon(self) -> None:
+        """Stop using a recording whose sink failed, without waiting on it."""
+        self._closed = True
+        try:
+            self.rec.disconnect()
+        except Exception:  # noqa: BLE001 - it is broken already
+            pass
+
     def overlay(self, name: str, drone_m: Sequence[Sequence[float]], pad_m: Sequence[Sequence[float]],
                 touchdown_m: Sequence[float] | None) -> None:
         """Another flight or trial drawn whole and static in the scene (world/flights/NAME): its drone
