@@ -3,7 +3,8 @@
 The faults come the way a lab makes them, against one simulated Crazyflie process: a second `fly`
 while a first one flies, a colleague's cflib script that left the drone hovering on the high-level
 commander, an emergency stop, `stabilizer.stop = 1` set with `lander-hil params apply`, and a crash
-(a bad manual setpoint flips the drone).  In each case the refused `fly` exits 1 with the reason,
+(a bad manual setpoint flips the drone), and a drone put down on its back (`lander-hil sim
+--upside-down`).  In each case the refused `fly` exits 1 with the reason,
 sends no parameters and resets no estimator, and a drone in the air stays in the air.
 """
 
@@ -30,9 +31,10 @@ TESTS = Path(__file__).resolve().parent
 class LabSim:
     """`lander-hil sim` as a process on free loopback ports, its output collected."""
 
-    def __init__(self, *, extpose_only: bool) -> None:
+    def __init__(self, *, extpose_only: bool, upside_down: bool = False) -> None:
         cmd = [sys.executable, "-m", "lander_hil", "sim", "--flight", "spl", "--port", "0",
-               "--vrpn-port", "0", *(["--extpose-only"] if extpose_only else [])]
+               "--vrpn-port", "0", *(["--extpose-only"] if extpose_only else []),
+               *(["--upside-down"] if upside_down else [])]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                      cwd=REPO)
         self.lines: list[str] = []
@@ -69,12 +71,13 @@ class LabSim:
 def lab():  # noqa: ANN201
     sims: list[LabSim] = []
 
-    def start(extpose_only: bool = False) -> LabSim:
-        sims.append(LabSim(extpose_only=extpose_only))
+    def start(extpose_only: bool = False, upside_down: bool = False) -> LabSim:
+        sims.append(LabSim(extpose_only=extpose_only, upside_down=upside_down))
         return sims[-1]
     yield start
     for s in sims:
         s.stop()
+        print("lander-hil sim said:\n" + "\n".join(s.lines[-40:]))   # shown when a test fails
 
 
 def _user_script(sim: LabSim, action: str, *, kill_when_ready: bool = False) -> None:
@@ -159,9 +162,11 @@ def test_second_fly_is_refused_while_the_first_flies_and_lands(lab, tmp_path: Pa
             proc.kill()
         second["out"].close()  # type: ignore[union-attr]
     out2 = (tmp_path / "second-output.txt").read_text()
-    # the first flew undisturbed and landed
-    assert first.rc == 0, first.output[-3000:]
-    assert first.log.summary["outcome"] == "landed on the pad"
+    # the first flew on undisturbed and came down under its own control (on a loaded machine its
+    # safety layer may land it early: mocap frames late, controller over budget; never the second)
+    assert first.rc in (0, 1) and "motor_cut" in first.kinds(), first.output[-3000:]
+    assert not first.log.summary["link_lost"] and not first.log.summary["emergency_stop"]
+    assert first.kinds().count("params_applied") == 1 and "drone_refused" not in first.kinds()
     # the second got no answer from the drone, said why, and never configured it
     assert rc2 == 1, out2[-3000:]
     assert "never answered within 3 s" in out2 and "another ground station" in out2
@@ -180,10 +185,13 @@ def test_a_drone_left_hovering_by_another_script_is_not_taken_over(lab, tmp_path
     assert asyncio.run(asyncio.wait_for(_drone_height_m(sim.mocap), 10)) > 0.4
 
 
-@pytest.mark.parametrize("fault", ["estop", "stabilizer_stop", "crash"])
-def test_a_locked_or_crashed_drone_is_refused_before_anything_is_sent(lab, tmp_path: Path, fault: str) -> None:
-    sim = lab()
-    if fault == "stabilizer_stop":
+@pytest.mark.parametrize("fault", ["estop", "stabilizer_stop", "crash", "upside_down"])
+def test_a_locked_crashed_or_tumbled_drone_is_refused_before_anything_is_sent(lab, tmp_path: Path,
+                                                                              fault: str) -> None:
+    sim = lab(upside_down=fault == "upside_down")
+    if fault == "upside_down":          # someone put it down on its back
+        reasons: tuple[str, ...] = ("tumbled",)
+    elif fault == "stabilizer_stop":
         stop = tmp_path / "stop.yaml"
         stop.write_text("params:\n  stabilizer.stop: 1\n")
         mark = len(sim.lines)

@@ -2,11 +2,11 @@
 
 The wheel is built from a copy of the checkout (`pip wheel --no-deps`, so the checkout gets no
 build/ folder), installed into a fresh venv outside the checkout, and run from an empty folder
-with no PYTHONPATH: `fly --dry-run --flight spl` must find the shipped flight and the shipped
-parameter set, and `eval --scenarios spl` the shipped scenario.  The venv has no pip and no
-system site-packages; the dependencies (torch, pybullet, cflib...) come from this interpreter's
-site-packages through a .pth file written after the install, so nothing is reinstalled and pip
-never sees the checkout's own editable lander-hil.
+with no PYTHONPATH: `fly --dry-run --flight spl` must find the shipped flight, the shipped
+parameter set and the default drone model, and `eval --scenarios spl` the shipped scenario.  The
+venv has no pip and no system site-packages; the dependencies (torch, pybullet, cflib...) come
+from this interpreter's site-packages through a .pth file written after the install, so nothing
+is reinstalled and pip never sees the checkout's own editable lander-hil.
 """
 
 from __future__ import annotations
@@ -21,9 +21,11 @@ from pathlib import Path
 
 import pytest
 
+from lander_hil.shipped import SHIPPED_FOLDERS, shipped_names
+
 REPO = Path(__file__).resolve().parents[1]
 #: What a wheel is built from (the rest of the checkout is not part of the package).
-SOURCES = ("pyproject.toml", "setup.py", "README.md", "lander_hil", "flights", "firmware_params")
+SOURCES = ("pyproject.toml", "setup.py", "README.md", "lander_hil", *SHIPPED_FOLDERS)
 
 
 def _run(argv: list[str], cwd: Path, env: dict[str, str], timeout_s: float) -> subprocess.CompletedProcess[str]:
@@ -63,16 +65,22 @@ def test_wheel_installed_in_a_fresh_venv_flies_and_evaluates_from_an_empty_folde
     where = _run([str(python), "-c", "import lander_hil, lander_hil.shipped as s; print(lander_hil.__file__); "
                   "print(s.running_from_checkout())"], work, env, 60).stdout.split()
     assert Path(where[0]).is_relative_to(venv) and where[1] == "False", where
+    installed = json.loads(_run([str(python), "-c", "import json, lander_hil.shipped as s; "
+                                 "print(json.dumps({f: s.shipped_names(f) for f in s.SHIPPED_FOLDERS}))"],
+                                work, env, 60).stdout)
+    assert installed == {f: shipped_names(f) for f in SHIPPED_FOLDERS}  # every shipped file is in the wheel
 
     lander_hil = str(venv / "bin" / "lander-hil")
     fly = _run([lander_hil, "fly", "--dry-run", "--controller", "tracker", "--flight", "spl", "--log-dir", "logs"],
                work, env, 240)
     assert "landed" in fly.stdout.lower(), fly.stdout[-2000:]
     meta = json.loads(next((work / "logs").rglob("meta.json")).read_text())
-    assert Path(meta["flight_file"]).is_relative_to(venv) and Path(meta["params_file"]).is_relative_to(venv)
+    for key in ("flight_file", "params_file"):  # the shipped files, read from the installed package
+        record = meta[key]
+        assert Path(record["path"] if isinstance(record, dict) else record).is_relative_to(venv), record
 
     _run([lander_hil, "eval", "--scenarios", "spl", "--trials", "2", "--plots", "0", "--no-progress",
-          "--out", "eval"], work, env, 240)
+          "--drone", "cf21_mocap", "--out", "eval"], work, env, 240)
     results = json.loads((work / "eval" / "results.json").read_text())
-    assert "spl" in json.dumps(results).lower()
-    assert not any(work.glob("flights")) and not any(work.glob("firmware_params"))
+    assert "spl" in json.dumps(results).lower() and results["meta"]["drones"] == {"spl": "cf21_mocap"}
+    assert not any(work.glob("flights")) and not any(work.glob("firmware_params")) and not any(work.glob("drones"))

@@ -26,6 +26,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="feed the drone's estimator only from the extpose a client sends "
                         "(as on a real drone), not from the simulated mocap")
     parser.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
+    parser.add_argument("--upside-down", action="store_true",
+                        help="fault injection: the drone starts on its back on the floor, as one put "
+                        "down the wrong way up (its supervisor reports it tumbled)")
     parser.add_argument("--gui", action="store_true", help="show the pybullet window")
     parser.add_argument("--no-vrpn", action="store_true", help="serve CRTP only")
     from lander_hil.config.drone import DRONE_ARG_HELP
@@ -42,12 +45,13 @@ def _check_port(name: str, port: int) -> None:
 
 
 async def _serve(args: argparse.Namespace, flight) -> None:
-    from lander_hil.sim.crtp_server import RealTimeSimulator
+    from lander_hil.sim.crtp_server import CLIENT_SILENCE_S, RealTimeSimulator
     from lander_hil.sim.rig import SimRig
 
     rig = SimRig(flight, args.seed, gui=args.gui, airborne_start=False,
                  firmware_params=None,
-                 estimator_source="extpose" if args.extpose_only else "mocap", firmware=args.firmware)
+                 estimator_source="extpose" if args.extpose_only else "mocap", firmware=args.firmware,
+                 start_upside_down=args.upside_down)
     vrpn_factory = None
     if not args.no_vrpn:
         try:
@@ -79,6 +83,8 @@ async def _serve(args: argparse.Namespace, flight) -> None:
               f"'{flight.mocap.drone_body}' (drone), '{flight.mocap.pad_body}' (pad) at "
               f"{flight.mocap.rate_hz:g} Hz", flush=True)
     print(f"  estimator fed from {source}; Ctrl-C stops", flush=True)
+    print(f"  one ground station at a time: another is answered once the current one has been "
+          f"silent {CLIENT_SILENCE_S:g} s", flush=True)
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:

@@ -26,12 +26,14 @@ from collections import deque
 from typing import Any, Callable, Mapping
 
 from lander_hil.core.types import Pose
+from lander_hil.protocols.crtp.client_compat import ClientCompatBackend
 from lander_hil.protocols.crtp.simulated_crazyflie import SimulatedCrazyflie
 
 log = logging.getLogger(__name__)
 
-#: cflib pings every 0.1 s once connected; this long a silence (s) means the client has gone, and
-#: only then is another sender served.
+#: A client is active while it sends (`lander-hil fly` streams extpose and setpoints at 100 Hz from
+#: its connect to its end; plain cflib scripts ping every 0.1 s): this long a silence (s) means it
+#: has gone, and only then is another sender served.
 CLIENT_SILENCE_S = 1.0
 #: A waiting sender's datagrams are kept this long (s) and replayed when it is served: cflib never
 #: resends over UDP, so a connect that started while the previous client was closing must not lose
@@ -227,7 +229,9 @@ class RealTimeSimulator:
                  ) -> None:
         self.rig = rig
         self._announce = announce or (lambda line: log.info("%s", line))
-        self.crazyflie = SimulatedCrazyflie(rig.firmware)
+        # the emulator plus the params and log variables cfclient asks for (client_compat.py)
+        backend = ClientCompatBackend(rig.firmware)
+        self.crazyflie = SimulatedCrazyflie(backend, param_specs=backend.param_specs)
         self.crtp = CrtpUdpServer(self.crazyflie, lambda: self.rig.t, host=host, port=crtp_port,
                                   announce=self._announce)
         self._new_poses: dict[str, Pose] = {}

@@ -8,16 +8,17 @@ read live, so one `firmware_params/*.yaml` configures this and a real drone alik
 
 Modelled after `bitcraze/crazyflie-firmware@2a18fc29` (crazyflie-facts.md §2.3, §4; crtp.md §5-8):
 
-* Controller (controller_pid.c): position + velocity PIDs at 100 Hz in the yaw-aligned body frame
-  (x/y), output limits vMax·1.1 (z: max(vMax, 0.5)·1.1) and roll/pitch limit·1.1 then ±limit,
-  thrust = 1000·vz_pid + thrustBase, at least thrustMin, saturated to 16 bits; 20 Hz low-pass on
-  their D terms; attitude and rate PIDs at 500 Hz with their integration limits; legacy X power
-  distribution  m1 = T - r/2 + p/2 + y, m2 = T - r/2 - p/2 - y, m3 = T + r/2 - p/2 + y,
-  m4 = T + r/2 + p/2 - y  (p = legacy nose-up pitch output, y = -yaw output).  Thrust 0 resets all
-  PIDs, as the firmware does.  Internally angles are right-handed (pitch > 0 = nose down = +x
-  acceleration); the log reports pitch with the firmware's legacy inverted sign.
-* Estimator (a Kalman filter on position/velocity, kalman_core.c's structure reduced to what the
-  controllers see): predicted at 100 Hz from an IMU derived from the truth with a random
+* Controller: `lander_hil/sim/onboard/controller_pid.py` (controller_pid.c, pid.c) and
+  `onboard/power_distribution.py` (legacy quad-X mixer, powerDistributionCap), run at the
+  firmware's 1 kHz stabilizer ticks and held against golden vectors from the firmware's C code
+  (tests/test_firmware_vectors.py); `controller="cffirmware"` flies that C code itself.  Internally
+  `_att_deg` is right-handed (pitch > 0 = nose down = +x acceleration); the controller's state_t and
+  the log carry pitch with the firmware's legacy inverted sign.  The gyro passes the IMU driver's
+  80 Hz low-pass; the accelerometer's 30 Hz low-pass is not modelled (the estimator takes the
+  10 ms mean acceleration, itself a low-pass).
+* Estimator (`onboard/estimator.py`: a Kalman filter on position/velocity, kalman_core.c's
+  structure reduced to what the controllers see; tools/compare_estimator.py compares it with the
+  firmware's core): predicted at 100 Hz from an IMU derived from the truth with a random
   accelerometer bias (σ `ACC_BIAS_SIGMA_MPS2` per world axis, drawn per seed) and noise; corrected
   by extpos/extpose with the weight of `locSrv.extPosStdDev`; process noise as the firmware's
   procNoiseAcc_xy = 0.5, procNoiseAcc_z = 1.0 (m/s²).  Without external poses the estimate drifts
@@ -30,8 +31,8 @@ Modelled after `bitcraze/crazyflie-firmware@2a18fc29` (crazyflie-facts.md §2.3,
   level out, x/y off, z kept; > 2 s: motors off, Locked); legacy RPYT with the thrust lock (until
   a thrust-0 packet) — all-zero RPYT cuts thrust; stop = null setpoint; notify-setpoint-stop hands
   over to the high-level planner, which emits a null setpoint (motors off) while idle.
-* High-level commander: takeoff / land / go_to / stop as smooth (quintic, zero velocity and
-  acceleration at both ends) trajectories; accepted only while no low-level stream owns the
+* High-level commander: takeoff / land / go_to / stop as smooth trajectories (the firmware
+  planner's 7th-order polynomial: zero velocity, acceleration and jerk at both ends); accepted only while no low-level stream owns the
   commander (crtp.md §5), EBUSY when flying is not allowed.  `commander.enHighLevel` is stored but,
   as in the current firmware, has no effect (crtp.md §3: deprecated).
 * Supervisor (crtp.md §7), updated at 25 Hz as the firmware's (so a lock shows up to 40 ms after
@@ -44,8 +45,9 @@ Modelled after `bitcraze/crazyflie-firmware@2a18fc29` (crazyflie-facts.md §2.3,
   ≈ 7 min of hover from full), updated at 10 Hz; pm.state 3 (low power) after 5 s below 3.2 V.
   Thrust does not depend on the battery voltage (the CF2.1 builds compensate it).
 
-Rates are gated on `now` (s), so any physics rate ≥ 500 Hz keeps the firmware's loop rates; a slower
-physics rate (≥ 240 Hz) runs the attitude loop once per physics step with that step as its dt.
+Each update runs the 1 kHz stabilizer ticks up to `now` (s), counted from the first update, so any
+physics rate keeps the firmware's loop rates (a physics step longer than 1 ms runs several ticks on
+the same sensors).
 """
 
 from __future__ import annotations
@@ -63,8 +65,9 @@ from lander_hil.firmware.watchdogs import COMMANDER_WDT_SHUTDOWN_S, COMMANDER_WD
 from lander_hil.sim.crazyflie_model import GRAVITY_MPS2, load_model
 from lander_hil.sim.onboard import FIRMWARE_CONTROLLERS
 from lander_hil.sim.onboard.controller_pid import MAIN_LOOP_RATE_HZ, POSITION_DIVIDER, ControllerPid
+from lander_hil.sim.onboard.estimator import PositionEstimator
 from lander_hil.sim.onboard.pid import Lpf2p3
-from lander_hil.sim.onboard.power_distribution import cap_motors, mix_legacy
+from lander_hil.sim.onboard.power_distribution import cap_motors
 from lander_hil.sim.onboard.types import Control, Setpoint, StabMode, State
 from lander_hil.sim.world import RigidState
 
@@ -94,13 +97,6 @@ ACC_BIAS_SIGMA_MPS2 = 0.05  # 5 mg residual after the firmware's level calibrati
 ACC_NOISE_MPS2 = 0.1  # std of the 10 ms mean acceleration (vibration dominates the sensor noise)
 GYRO_BIAS_SIGMA_DPS = 0.2
 ATT_ERROR_SIGMA_DEG = 0.1  # IMU mounting misalignment
-PROC_NOISE_ACC_XY = 0.5
-PROC_NOISE_ACC_Z = 1.0
-INITIAL_POS_STD_XY_M = 100.0
-INITIAL_POS_STD_Z_M = 1.0
-INITIAL_VEL_STD_MPS = 0.01
-KALMAN_MAX_POS_M = 100.0
-KALMAN_MAX_VEL_MPS = 10.0
 EXTPOSE_YAW_GAIN = 0.1
 
 # battery
@@ -119,8 +115,6 @@ LIPO_OCV = ((0.0, 3.0), (0.05, 3.45), (0.15, 3.62), (0.3, 3.72), (0.5, 3.82), (0
 _RAD2DEG = 180.0 / math.pi
 _TICK_S = 1.0 / MAIN_LOOP_RATE_HZ
 _D, _A, _V = StabMode.DISABLE, StabMode.ABS, StabMode.VELOCITY
-_PROC_NOISE_ACC_XY_SQ = PROC_NOISE_ACC_XY * PROC_NOISE_ACC_XY
-_PROC_NOISE_ACC_Z_SQ = PROC_NOISE_ACC_Z * PROC_NOISE_ACC_Z
 _atan2, _asin = math.atan2, math.asin
 _NULL_SETPOINT = Setpoint()
 
@@ -168,13 +162,15 @@ _CAN_FLY = frozenset((READY_TO_FLY, FLYING, WARNING_LEVEL_OUT, LANDED))
 ERRNO_OK, ERRNO_EBUSY, ERRNO_EINVAL = 0, 16, 22
 
 
-def _quintic(s: float) -> float:
-    """Smooth 0..1 profile with zero velocity and acceleration at both ends."""
+def _no_jerk_profile(s: float) -> float:
+    """0..1 with zero velocity, acceleration and jerk at both ends: the 7th-order polynomial of the
+    firmware planner's takeoff/land/go-to (planner.c; matched to 3 µm per metre, test_firmware_vectors)."""
     if s <= 0.0:
         return 0.0
     if s >= 1.0:
         return 1.0
-    return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+    s4 = s * s * s * s
+    return s4 * (35.0 + s * (-84.0 + s * (70.0 - 20.0 * s)))
 
 
 def _wrap_deg(a: float) -> float:
@@ -241,7 +237,7 @@ class FirmwareEmulator:
         self._att_err_pitch = g(0.0, ATT_ERROR_SIGMA_DEG)
         self._yaw_err = 0.0
         self._true_yaw_deg = 0.0
-        self._reset_estimate()
+        self.estimator = PositionEstimator()
         self._prev_truth_vel: tuple[float, float, float] | None = None
         self._acc_body_z_g = 1.0
 
@@ -391,7 +387,7 @@ class FirmwareEmulator:
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             raise FirmwareError(f"external position must be finite, got {tuple(position)}")
         sd = self._params["locSrv.extPosStdDev"]
-        self._correct(x, y, z, sd * sd)
+        self.estimator.correct(x, y, z, sd * sd)
         return x, y, z
 
     def external_position(self, now: float, position: Vec3) -> None:
@@ -451,7 +447,7 @@ class FirmwareEmulator:
     def _hl_start(self, now: float, goal: tuple[float, float, float, float], duration_s: float, state: str) -> None:
         # from the last planner setpoint, or from the state estimate when the planner is idle
         if self._hl_state == "idle":
-            x, y, z = self._est_p
+            x, y, z = self.estimator.p
             start = (x, y, z, math.radians(self._att_deg[2]))
         else:
             start = self._hl_last
@@ -468,7 +464,7 @@ class FirmwareEmulator:
         err = self._hl_accept(now, height_m, duration_s)
         if err:
             return err
-        x, y, _ = self._est_p
+        x, y, _ = self.estimator.p
         yaw = math.radians(self._att_deg[2]) if yaw_rad is None else float(yaw_rad)
         self._hl_start(now, (x, y, float(height_m), yaw), float(duration_s), "flying")
         return ERRNO_OK
@@ -478,7 +474,7 @@ class FirmwareEmulator:
         err = self._hl_accept(now, height_m, duration_s)
         if err:
             return err
-        start = self._hl_last if self._hl_state != "idle" else (*self._est_p, math.radians(self._att_deg[2]))
+        start = self._hl_last if self._hl_state != "idle" else (*self.estimator.p, math.radians(self._att_deg[2]))
         yaw = start[3] if yaw_rad is None else float(yaw_rad)
         self._hl_start(now, (start[0], start[1], float(height_m), yaw), float(duration_s), "landing")
         return ERRNO_OK
@@ -511,7 +507,7 @@ class FirmwareEmulator:
         if s >= 1.0 and self._hl_state == "landing":
             self._hl_state = "idle"
             return None
-        k = _quintic(s)
+        k = _no_jerk_profile(s)
         a, b = self._hl_from, self._hl_to
         sp = (a[0] + (b[0] - a[0]) * k, a[1] + (b[1] - a[1]) * k, a[2] + (b[2] - a[2]) * k,
               a[3] + (b[3] - a[3]) * k)
@@ -520,62 +516,9 @@ class FirmwareEmulator:
 
     # ------------------------------------------------------------------ estimator
     def _reset_estimate(self) -> None:
-        self._est_p = [0.0, 0.0, 0.0]
-        self._est_v = [0.0, 0.0, 0.0]
-        # per axis group: [pp, pv, vv] for x/y (shared) and z
-        vv = INITIAL_VEL_STD_MPS ** 2
-        self._cov_xy = [INITIAL_POS_STD_XY_M ** 2, 0.0, vv]
-        self._cov_z = [INITIAL_POS_STD_Z_M ** 2, 0.0, vv]
+        """kalman.resetEstimation / out of bounds: origin, initial covariance, yaw error cleared."""
+        self.estimator.reset()
         self._yaw_err = 0.0
-
-    def _predict(self, ax: float, ay: float, az: float, dt: float) -> None:
-        p, v = self._est_p, self._est_v
-        h = 0.5 * dt * dt
-        p[0] += v[0] * dt + ax * h
-        p[1] += v[1] * dt + ay * h
-        p[2] += v[2] * dt + az * h
-        v[0] += ax * dt
-        v[1] += ay * dt
-        v[2] += az * dt
-        # covariance of (position, velocity) per axis group: F P F' + Q, F = [[1, dt], [0, 1]],
-        # Q from the acceleration process noise (the firmware's procNoiseAcc_xy / _z)
-        dt2 = dt * dt
-        cov = self._cov_xy  # (unrolled over the two axis groups: hot path)
-        pp, pv, vv = cov
-        qv = _PROC_NOISE_ACC_XY_SQ * dt2
-        cov[0] = pp + 2.0 * dt * pv + dt2 * vv + qv * dt2 * 0.25
-        cov[1] = pv + dt * vv + qv * dt * 0.5
-        cov[2] = vv + qv
-        cov = self._cov_z
-        pp, pv, vv = cov
-        qv = _PROC_NOISE_ACC_Z_SQ * dt2
-        cov[0] = pp + 2.0 * dt * pv + dt2 * vv + qv * dt2 * 0.25
-        cov[1] = pv + dt * vv + qv * dt * 0.5
-        cov[2] = vv + qv
-        lim_p, lim_v = KALMAN_MAX_POS_M, KALMAN_MAX_VEL_MPS
-        if not (-lim_p < p[0] < lim_p and -lim_p < p[1] < lim_p and -lim_p < p[2] < lim_p
-                and -lim_v < v[0] < lim_v and -lim_v < v[1] < lim_v and -lim_v < v[2] < lim_v):
-            self._reset_estimate()
-
-    def _correct(self, x: float, y: float, z: float, r: float) -> None:
-        p, v = self._est_p, self._est_v
-        pp, pv, vv = self._cov_xy
-        s = pp + r
-        kp, kv = pp / s, pv / s
-        innov = x - p[0]
-        p[0] += kp * innov
-        v[0] += kv * innov
-        innov = y - p[1]
-        p[1] += kp * innov
-        v[1] += kv * innov
-        self._cov_xy = [(1.0 - kp) * pp, (1.0 - kp) * pv, vv - kv * pv]
-        pp, pv, vv = self._cov_z
-        s = pp + r
-        kp, kv = pp / s, pv / s
-        innov = z - p[2]
-        p[2] += kp * innov
-        v[2] += kv * innov
-        self._cov_z = [(1.0 - kp) * pp, (1.0 - kp) * pv, vv - kv * pv]
 
     # ------------------------------------------------------------------ the loop
     def update(self, now: float, truth: RigidState) -> tuple[int, int, int, int]:
@@ -604,22 +547,35 @@ class FirmwareEmulator:
         gyro_raw = self._gyro_dps
         roll, pitch_rh, yaw = self._att_deg
         state.attitude_deg = (roll, -pitch_rh, yaw)  # state_t carries the legacy pitch sign
+        filtered_to = tick  # the gyro low-pass has run through this tick
         while tick < last_tick:
             tick += 1
+            # An odd tick changes nothing here: it runs neither loop, the setpoint (so its modes) only
+            # changes on a 100 Hz tick, and its thrust-0 reset is repeated by the next even tick.
+            if tick & 1:
+                continue
             if tick % POSITION_DIVIDER == 0:
                 self._system_tick(now, pos, orn, vel)
                 setpoint = self._setpoint
-                state.position = tuple(self._est_p)  # type: ignore[assignment]
-                state.velocity = tuple(self._est_v)  # type: ignore[assignment]
-            gyro = gyro_lpf.apply(gyro_raw)
-            # An odd tick changes nothing here: it runs neither loop, the setpoint (so its modes) only
-            # changes on a 100 Hz tick, and its thrust-0 reset is repeated by the next even tick.
-            if tick & 1 == 0:
-                controller.update(control, setpoint, gyro, state, tick)
+                state.position = tuple(self.estimator.p)  # type: ignore[assignment]
+                state.velocity = tuple(self.estimator.v)  # type: ignore[assignment]
+            gyro = gyro_lpf.apply(gyro_raw, tick - filtered_to)  # one 1 kHz filter step per tick
+            filtered_to = tick
+            controller.update(control, setpoint, gyro, state, tick)
+        if filtered_to < tick:
+            gyro_lpf.apply(gyro_raw, tick - filtered_to)
         # only the last tick's motors reach the world before its next step
         if self._state in _MOTORS_ALLOWED and not self._estop:
-            self._motors = (controller.motors if self._c_motors  # type: ignore[attr-defined]
-                            else cap_motors(mix_legacy(control)))  # type: ignore[assignment]
+            if self._c_motors:
+                self._motors = controller.motors  # type: ignore[attr-defined]
+            else:
+                # mix_legacy, written out (hot path); cap_motors only when a motor leaves 0..65535
+                t = control.thrust
+                r = int(control.roll / 2.0)
+                p = int(control.pitch / 2.0)
+                y = control.yaw
+                m = (int(t - r + p + y), int(t - r - p - y), int(t + r - p + y), int(t + r + p - y))
+                self._motors = m if (0 <= min(m) and max(m) <= UINT16_MAX) else cap_motors(m)  # type: ignore[assignment]
         else:
             self._motors = (0, 0, 0, 0)
         self._fw_tick = tick
@@ -671,7 +627,8 @@ class FirmwareEmulator:
         self._normal_i = i + 3
         n = self._normals
         b = self._acc_bias
-        self._predict(ax + b[0] + n[i], ay + b[1] + n[i + 1], az + b[2] + n[i + 2], elapsed)
+        if self.estimator.predict(ax + b[0] + n[i], ay + b[1] + n[i + 1], az + b[2] + n[i + 2], elapsed):
+            self._yaw_err = 0.0  # out of bounds: the estimator reset itself
         self._yaw_err += self._gyro_bias_z_dps * elapsed
 
         # --- supervisor at 25 Hz (as the firmware's), battery at 10 Hz
@@ -690,7 +647,7 @@ class FirmwareEmulator:
     def _select_setpoint(self, now: float) -> Setpoint:
         """commanderGetSetpoint + the high-level commander + supervisorOverrideSetpoint: the setpoint
         the controller flies.  The null setpoint (all modes off, thrust 0) stops the motors."""
-        est_p = self._est_p
+        est_p = self.estimator.p
         yaw_est = self._att_deg[2]
         sp: Setpoint | None = None
         if self._state in _MOTORS_ALLOWED and not self._estop:
@@ -823,7 +780,7 @@ class FirmwareEmulator:
     @property
     def estimate(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """The estimator's position (m) and velocity (m/s)."""
-        return tuple(self._est_p), tuple(self._est_v)  # type: ignore[return-value]
+        return tuple(self.estimator.p), tuple(self.estimator.v)  # type: ignore[return-value]
 
     def supervisor_info(self) -> int:
         st = self._state
@@ -857,9 +814,9 @@ class FirmwareEmulator:
         roll, pitch_rh, yaw = self._att_deg
         if group in ("stateEstimate", "stabilizer"):
             if var in ("x", "y", "z"):
-                return self._est_p["xyz".index(var)]
+                return self.estimator.p["xyz".index(var)]
             if var in ("vx", "vy", "vz"):
-                return self._est_v["xyz".index(var[1])]
+                return self.estimator.v["xyz".index(var[1])]
             if var == "roll":
                 return roll
             if var == "pitch":
@@ -873,7 +830,7 @@ class FirmwareEmulator:
         if group == "supervisor":
             return float(self.supervisor_info())
         if group == "kalman":
-            return self._cov_z[0] if var == "varPZ" else self._cov_xy[0]
+            return self.estimator.cov_z[0] if var == "varPZ" else self.estimator.cov_xy[0]
         if group == "motor":
             return float(self._motors[int(var[1]) - 1])
         if group == "ctrltarget":
@@ -888,10 +845,10 @@ class FirmwareEmulator:
         setpoint at that pose (yaw kept), the z-velocity integrator carrying the hover thrust.
         """
         x, y, z = (float(v) for v in truth.position)
-        self._est_p = [x, y, z]
-        self._est_v = [float(v) for v in truth.velocity]
-        self._cov_xy = [2e-5, 1e-5, 2e-3]
-        self._cov_z = [2e-5, 1e-5, 2e-3]
+        self.estimator.p = [x, y, z]
+        self.estimator.v = [float(v) for v in truth.velocity]
+        self.estimator.cov_xy = [2e-5, 1e-5, 2e-3]
+        self.estimator.cov_z = [2e-5, 1e-5, 2e-3]
         _, _, yaw = euler_from_quat(truth.orientation)
         yaw_deg = math.degrees(yaw)
         self._true_yaw_deg = yaw_deg
@@ -906,7 +863,7 @@ class FirmwareEmulator:
         self._target = (x, y, z, yaw_deg)
         roll, pitch_rh, _ = self._att_deg
         state = self._state_est
-        state.position, state.velocity = (x, y, z), tuple(self._est_v)  # type: ignore[assignment]
+        state.position, state.velocity = (x, y, z), tuple(self.estimator.v)  # type: ignore[assignment]
         state.attitude_deg = (roll, -pitch_rh, yaw_deg)
         self.controller.initialise(state, self._setpoint, self.hover_thrust_pwm)
         self._control.thrust = self.hover_thrust_pwm
