@@ -8,7 +8,9 @@ import os
 import shlex
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any, Iterator
 
 from lander_hil.cli import UserError
 from lander_hil.commands.firmware_option import add_firmware_argument, check_firmware_argument
@@ -145,21 +147,26 @@ def run(args: argparse.Namespace) -> int:
                          keep_trajectory=trial < args.plots, firmware=args.firmware)
              for name, flight in flights.items() for trial in range(args.trials)]
     workers = min(args.workers, len(tasks), os.cpu_count() or 1) if args.workers > 1 else 1
-    if args.ray is not None:
-        return _run_on_ray(args, flights, tasks, out)
+    with _episode_backend(args, workers) as backend:
+        return _dispatch(args, flights, tasks, backend, out)
+
+
+@contextmanager
+def _episode_backend(args: argparse.Namespace, workers: int) -> Iterator[Any]:
+    """Where the episodes run: `--workers` processes here, or Ray tasks on the `--ray` cluster
+    (connected for the block).  Both fly the same EpisodeTasks (evaluation.runner.run_episodes)."""
     from lander_hil.evaluation.runner import ProcessBackend
-    return _dispatch(args, flights, tasks, ProcessBackend(workers), out)
 
-
-def _run_on_ray(args: argparse.Namespace, flights, tasks, out: Path) -> int:
+    if args.ray is None:
+        yield ProcessBackend(workers)
+        return
     from lander_hil.cluster import ClusterError, connect
     from lander_hil.cluster.episodes import DEFAULT_RETRIES, RayBackend
 
     try:
         with connect(args.ray) as cluster:
-            backend = RayBackend(cluster.cpus, cluster.description,
-                                 DEFAULT_RETRIES if args.ray_retries is None else args.ray_retries)
-            return _dispatch(args, flights, tasks, backend, out)
+            yield RayBackend(cluster.cpus, cluster.description,
+                             DEFAULT_RETRIES if args.ray_retries is None else args.ray_retries)
     except ClusterError as exc:
         raise UserError(str(exc)) from None
 
@@ -243,7 +250,7 @@ def _run_grid(args: argparse.Namespace, grid, flights, policy_path, out: Path) -
     from tqdm import tqdm
 
     from lander_hil.evaluation.grid import grid_table, plot_heatmap, summarise_cell
-    from lander_hil.evaluation.runner import EpisodeTask, ProcessBackend, run_episodes
+    from lander_hil.evaluation.runner import EpisodeTask, run_episodes
 
     tasks = []
     for variant in grid.variants:
@@ -259,7 +266,8 @@ def _run_grid(args: argparse.Namespace, grid, flights, policy_path, out: Path) -
     bar = tqdm(total=len(tasks), unit="ep", desc=f"grid {args.controller}", disable=args.no_progress, file=sys.stderr)
     t0 = time.perf_counter()
     try:
-        ran = run_episodes(tasks, ProcessBackend(workers), on_done=lambda r: bar.update(1))
+        with _episode_backend(args, workers) as backend:
+            ran = run_episodes(tasks, backend, on_done=lambda r: bar.update(1))
     finally:
         bar.close()
     wall = time.perf_counter() - t0
