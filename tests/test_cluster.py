@@ -21,7 +21,8 @@ import pytest
 if importlib.util.find_spec("ray") is None:
     pytest.skip("the cluster extra (pip install 'lander-hil[cluster]') is not installed", allow_module_level=True)
 # ray itself is imported only once the fixture has put the cluster's token in the environment:
-# Ray reads RAY_AUTH_MODE / RAY_AUTH_TOKEN when it is first imported.
+# Ray reads RAY_AUTH_MODE / RAY_AUTH_TOKEN when it is first imported (the fixture refreshes it if
+# another test imported it first).
 
 from lander_hil.cli import main  # noqa: E402
 from lander_hil.policy.model_file import SHIPPED_MODEL_PATH  # noqa: E402
@@ -41,6 +42,13 @@ def cluster():
     c = LocalRayCluster(num_cpus=2)
     saved = {k: os.environ.get(k) for k in c.client_env}
     os.environ.update(c.client_env)
+    if sys.modules.get("ray") is not None:
+        # Ray was imported earlier in this process, before the token was in the environment: make it
+        # read the environment again, as Ray itself does when it enables token auth (ray 2.60.0).
+        from ray._raylet import AuthenticationTokenLoader, Config
+
+        Config.initialize("")
+        AuthenticationTokenLoader.instance().reset_cache()
     try:
         yield c
     finally:

@@ -43,8 +43,23 @@ class ClusterError(Exception):
     """Ray missing, or no cluster at the address: the message says what to do (exit 2)."""
 
 
+def check_ray() -> None:
+    """ClusterError saying how to install Ray when it is not installed; Ray is not imported (it reads
+    its authentication settings from the environment when first imported, so that waits for
+    `connect`, and a refused command stays fast)."""
+    import importlib.util
+
+    try:
+        found = importlib.util.find_spec("ray") is not None
+    except (ImportError, ValueError):
+        found = False
+    if not found:
+        raise ClusterError(f"Ray is not installed; install it with {INSTALL_HINT}")
+
+
 def require_ray() -> Any:
     """The `ray` module, or ClusterError saying how to install it."""
+    check_ray()
     try:
         import ray
     except ImportError:

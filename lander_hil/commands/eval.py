@@ -111,9 +111,9 @@ def run(args: argparse.Namespace) -> int:
     if args.ray_retries is not None and (args.ray is None or args.ray_retries < 0):
         raise UserError("--ray-retries needs --ray and a count of at least 0")
     if args.ray is not None:
-        from lander_hil.cluster import ClusterError, require_ray
+        from lander_hil.cluster import ClusterError, check_ray
         try:
-            require_ray()
+            check_ray()
         except ClusterError as exc:
             raise UserError(str(exc)) from None
     check_firmware_argument(args.firmware)

@@ -23,11 +23,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from lander_hil.cluster import ClusterError, connect, require_ray
+    from lander_hil.cluster import ClusterError, check_ray, connect
     from lander_hil.cluster.sweep import SweepError, describe, load_sweep, prepare_folder, run_sweep, write_results
 
     try:
-        require_ray()
+        check_ray()
         sweep = load_sweep(args.sweep)
     except (ClusterError, SweepError) as exc:
         raise UserError(str(exc)) from None
