@@ -40,10 +40,11 @@ Modelled after `bitcraze/crazyflie-firmware@2a18fc29` (crazyflie-facts.md §2.3,
   (acc z < 0.5 g for 1 s or < -0.2 g for 0.1 s; free fall resets) → Crashed, motors off;
   emergency stop (packet, watchdog after first keep-alive 1 s, `stabilizer.stop` ≠ 0) → Locked
   until reboot (a new FirmwareEmulator); `supervisor.info` bitfield.
-* Battery: a 250 mAh LiPo; open-circuit voltage from state of charge, sag through 0.12 Ω
-  internal resistance under a current that grows with the motor commands (≈ 2.1 A at hover,
-  ≈ 7 min of hover from full), updated at 10 Hz; pm.state 3 (low power) after 5 s below 3.2 V.
-  Thrust does not depend on the battery voltage (the CF2.1 builds compensate it).
+* Battery (`onboard/power_management.py`): a 250 mAh LiPo; open-circuit voltage from state of
+  charge, sag through 0.12 Ω internal resistance under a current that grows with the motor
+  commands (≈ 2.1 A at hover, ≈ 7 min of hover from full), updated at 10 Hz; pm.state 3 (low
+  power) after 5 s below 3.2 V.  The CF2.1 build's thrust battery compensation is
+  `onboard/power_distribution.BatteryCompensation`, for a world that models PWM and voltage.
 
 Each update runs the 1 kHz stabilizer ticks up to `now` (s), counted from the first update, so any
 physics rate keeps the firmware's loop rates (a physics step longer than 1 ms runs several ticks on
@@ -66,6 +67,7 @@ from lander_hil.sim.crazyflie_model import GRAVITY_MPS2, load_model
 from lander_hil.sim.onboard import FIRMWARE_CONTROLLERS
 from lander_hil.sim.onboard.controller_pid import MAIN_LOOP_RATE_HZ, POSITION_DIVIDER, ControllerPid
 from lander_hil.sim.onboard.estimator import PositionEstimator
+from lander_hil.sim.onboard.power_management import BATTERY_CAPACITY_AH, PowerManagement
 from lander_hil.sim.onboard.pid import Lpf2p3
 from lander_hil.sim.onboard.power_distribution import cap_motors
 from lander_hil.sim.onboard.types import Control, Setpoint, StabMode, State
@@ -98,18 +100,6 @@ ACC_NOISE_MPS2 = 0.1  # std of the 10 ms mean acceleration (vibration dominates 
 GYRO_BIAS_SIGMA_DPS = 0.2
 ATT_ERROR_SIGMA_DEG = 0.1  # IMU mounting misalignment
 EXTPOSE_YAW_GAIN = 0.1
-
-# battery
-BATTERY_CAPACITY_AH = 0.250
-BATTERY_R_OHM = 0.12
-BATTERY_IDLE_A = 0.08
-BATTERY_MOTOR_FULL_A = 4.4  # all four motors at 65535 together: I = idle + full * mean(duty^1.5)
-BATTERY_START_SOC = 0.93
-BATTERY_LOW_V = 3.2
-BATTERY_LOW_S = 5.0
-#: (state of charge, open-circuit volts) of a 1S LiPo, linearly interpolated.
-LIPO_OCV = ((0.0, 3.0), (0.05, 3.45), (0.15, 3.62), (0.3, 3.72), (0.5, 3.82), (0.7, 3.93),
-            (0.85, 4.04), (0.93, 4.12), (1.0, 4.2))
 
 
 _RAD2DEG = 180.0 / math.pi
@@ -281,11 +271,7 @@ class FirmwareEmulator:
         self._locsrv = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 
         # battery
-        self._battery_capacity_ah = float(battery_capacity_ah)
-        self._soc = BATTERY_START_SOC
-        self._vbat = self._ocv(self._soc) - BATTERY_R_OHM * BATTERY_IDLE_A
-        self._low_since: float | None = None
-        self._pm_state = 0
+        self.power = PowerManagement(battery_capacity_ah)
 
     # ------------------------------------------------------------------ params
     def set_param(self, name: str, value: object) -> float | int:
@@ -641,7 +627,7 @@ class FirmwareEmulator:
             ff = FREE_FALL_ACC_G * GRAVITY_MPS2
             self._supervise(now, abs(ax) < ff and abs(ay) < ff and abs(spec_z) < ff)
         if self._tick % BATTERY_DIVIDER == 0:
-            self._battery(dt * BATTERY_DIVIDER)
+            self.power.update(self._motors, dt * BATTERY_DIVIDER, now)
         self._setpoint = self._select_setpoint(now)
 
     def _select_setpoint(self, now: float) -> Setpoint:
@@ -740,28 +726,6 @@ class FirmwareEmulator:
         if self._tumbled and self._state == PREFL_PASSED:
             self._state = PREFL_NOT_PASSED
 
-    @staticmethod
-    def _ocv(soc: float) -> float:
-        table = LIPO_OCV
-        if soc <= table[0][0]:
-            return table[0][1]
-        for (s0, v0), (s1, v1) in zip(table, table[1:]):
-            if soc <= s1:
-                return v0 + (v1 - v0) * (soc - s0) / (s1 - s0)
-        return table[-1][1]
-
-    def _battery(self, dt: float) -> None:
-        m = self._motors
-        duty = sum((mi / UINT16_MAX) ** 1.5 for mi in m) / 4.0
-        current = BATTERY_IDLE_A + BATTERY_MOTOR_FULL_A * duty
-        self._soc = max(0.0, self._soc - current * dt / 3600.0 / self._battery_capacity_ah)
-        self._vbat = self._ocv(self._soc) - BATTERY_R_OHM * current
-        if self._vbat < BATTERY_LOW_V:
-            self._low_since = self._now if self._low_since is None else self._low_since
-        else:
-            self._low_since = None
-        self._pm_state = 3 if self._low_since is not None and self._now - self._low_since > BATTERY_LOW_S else 0
-
     # ------------------------------------------------------------------ reporting
     @property
     def supervisor_state(self) -> str:
@@ -825,8 +789,9 @@ class FirmwareEmulator:
                 return yaw
             return self._control.thrust  # stabilizer.thrust
         if group == "pm":
-            return {"vbat": self._vbat, "vbatMV": float(int(self._vbat * 1000.0)), "state": float(self._pm_state),
-                    "batteryLevel": float(int(round(self._soc * 100.0)))}[var]
+            pm = self.power
+            return {"vbat": pm.vbat_v, "vbatMV": float(int(pm.vbat_v * 1000.0)), "state": float(pm.pm_state),
+                    "batteryLevel": float(int(round(pm.soc * 100.0)))}[var]
         if group == "supervisor":
             return float(self.supervisor_info())
         if group == "kalman":
