@@ -203,3 +203,24 @@ def test_high_level_planner_follows_the_firmware_planner(vectors):
     got = np.array(got)
     assert np.abs(got[:, :3] - golden[:, :3]).max() < 1e-4
     assert np.abs(got[:, 3] - np.degrees(golden[:, 3])).max() < 0.01
+
+
+def test_cffirmware_and_the_emulation_fly_the_same_takeoff():
+    """Where the bindings are built: a takeoff from the floor in the lockstep rig flies the same
+    path with the firmware's C controller as with the emulation (same seed, to 1 mm)."""
+    pytest.importorskip("cffirmware", reason="the firmware's bindings are not built (tools/build_cffirmware.sh)")
+    from lander_hil.config.flight import load_flight
+    from lander_hil.sim.rig import SimRig
+
+    paths = {}
+    for firmware in ("emulator", "cffirmware"):
+        with SimRig(load_flight("spl"), 0, airborne_start=False, firmware=firmware) as rig:
+            x, y, _ = rig.start_position
+            path = []
+            for _ in range(150):
+                rig.firmware.command_position(rig.t, x, y, 0.9, 0.0)
+                rig.advance(0.01)
+                path.append(tuple(rig.world.drone_state().position))
+            paths[firmware] = np.array(path)
+    assert paths["emulator"][-1, 2] > 0.5  # it took off
+    assert np.abs(paths["emulator"] - paths["cffirmware"]).max() < 1e-3
