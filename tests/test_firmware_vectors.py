@@ -4,7 +4,8 @@ tests/data/firmware/controller_pid.npz holds golden vectors recorded from contro
 powerDistribution and powerDistributionCap of bitcraze/crazyflie-firmware (the commit is in the
 file; `tools/firmware_vectors.py` wrote it with the `cffirmware` bindings).  CI does not need the
 bindings: the vectors are the contract.  Tolerances on EVERY tick: motor commands ±2, desired
-attitude 1e-3°, thrust 1 unit (the C code runs in float32, the emulator in float64).
+attitude 1e-3°, thrust 1 unit (the C code runs in float32, the emulator in float64); also desired
+rates 0.01 °/s and the int16 rate-loop outputs ±1.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ VECTORS = Path(__file__).parent / "data" / "firmware" / "controller_pid.npz"
 MOTOR_TOL = 2
 ATTITUDE_TOL_DEG = 1e-3
 THRUST_TOL = 1.0
+RATE_TOL_DPS = 0.01   # desired rates (not in the issue's contract; measured ≤ 0.003 °/s)
+OUTPUT_TOL = 1        # the int16 rate-loop outputs: a float32 rounding can flip one truncation
 
 
 @pytest.fixture(scope="module")
@@ -97,6 +100,8 @@ def test_controller_matches_the_firmware_on_every_tick(vectors, name):
         "actuator thrust": _first_bad(np.abs(r["actuator_thrust"] - g["actuator_thrust"]), THRUST_TOL),
         "control thrust": _first_bad(np.abs(r["control_thrust"] - g["control_thrust"]), THRUST_TOL),
         "motor commands": _first_bad(np.abs(r["motors"] - g["motors"]), MOTOR_TOL),
+        "rate setpoint (deg/s)": _first_bad(np.abs(r["rate_desired"] - g["rate_desired"]), RATE_TOL_DPS),
+        "rate-loop outputs": _first_bad(np.abs(r["control_rpy"] - g["control_rpy"]), OUTPUT_TOL),
     }
     problems = {k: v for k, v in problems.items() if v}
     assert not problems, f"{name}: {problems}"
