@@ -14,8 +14,8 @@ the vectors are what the C code did with those inputs.  Per 1 kHz tick it record
   file-static variables through the shared object's symbol table), control_t's thrust/roll/pitch/
   yaw, and the four motor commands of powerDistribution + powerDistributionCap;
 
-plus the high-level planner's takeoff and go-to (planner.c) and the sensor low-pass filters (filter.c lpf2p at 1 kHz: gyro 80 Hz, accelerometer 30 Hz) on a
-scripted signal.  All values are float32 as the C code holds them.  The file records the firmware
+plus the high-level planner's takeoff and go-to (planner.c) and the sensor low-pass filters
+(filter.c lpf2p at 1 kHz: gyro 80 Hz, accelerometer 30 Hz) on a scripted signal.  All values are float32 as the C code holds them.  The file records the firmware
 commit and this command line.
 """
 

@@ -32,10 +32,10 @@ Modelled after `bitcraze/crazyflie-firmware@2a18fc29` (crazyflie-facts.md §2.3,
   a thrust-0 packet) — all-zero RPYT cuts thrust; stop = null setpoint; notify-setpoint-stop hands
   over to the high-level planner, which emits a null setpoint (motors off) while idle.
 * High-level commander: takeoff / land / go_to / stop as smooth trajectories (the firmware
-  planner's 7th-order polynomial: zero velocity, acceleration and jerk at both ends); accepted only while no low-level stream owns the
-  commander (crtp.md §5), EBUSY when flying is not allowed.  `commander.enHighLevel` is stored but,
+  planner's 7th-order polynomial: zero velocity, acceleration and jerk at both ends); accepted
+  only while no low-level stream owns the commander (crtp.md §5), EBUSY when flying is not allowed.  `commander.enHighLevel` is stored but,
   as in the current firmware, has no effect (crtp.md §3: deprecated).
-* Supervisor (crtp.md §7), updated at 25 Hz as the firmware's (so a lock shows up to 40 ms after
+* Supervisor (`onboard/supervisor.py`, crtp.md §7), updated at 25 Hz as the firmware's (so a lock shows up to 40 ms after
   its cause; the motors stop at once): auto-arm (CF2.1), Flying/Landed from motor activity, tumble check
   (acc z < 0.5 g for 1 s or < -0.2 g for 0.1 s; free fall resets) → Crashed, motors off;
   emergency stop (packet, watchdog after first keep-alive 1 s, `stabilizer.stop` ≠ 0) → Locked
@@ -55,18 +55,20 @@ from __future__ import annotations
 
 import math
 import random
-from enum import Enum, IntEnum
+from enum import Enum
 from typing import Mapping
 
 import numpy as np
 
 from lander_hil.core.types import Quat, Vec3, euler_from_quat
 from lander_hil.firmware import params as fwparams
-from lander_hil.firmware.watchdogs import COMMANDER_WDT_SHUTDOWN_S, COMMANDER_WDT_STABILIZE_S, ESTOP_WATCHDOG_S
+from lander_hil.firmware.watchdogs import COMMANDER_WDT_SHUTDOWN_S
 from lander_hil.sim.crazyflie_model import GRAVITY_MPS2, load_model
 from lander_hil.sim.onboard import FIRMWARE_CONTROLLERS
 from lander_hil.sim.onboard.controller_pid import MAIN_LOOP_RATE_HZ, POSITION_DIVIDER, ControllerPid
 from lander_hil.sim.onboard.estimator import PositionEstimator
+from lander_hil.sim.onboard.supervisor import (CAN_FLY as _CAN_FLY, MOTORS_ALLOWED as _MOTORS_ALLOWED,
+                                              FLYING, LOCKED, WARNING_LEVEL_OUT, SUPERVISOR_STATE_NAMES, Supervisor)
 from lander_hil.sim.onboard.power_management import BATTERY_CAPACITY_AH, PowerManagement
 from lander_hil.sim.onboard.pid import Lpf2p3
 from lander_hil.sim.onboard.power_distribution import cap_motors
@@ -81,13 +83,7 @@ RPYT_MAX_THRUST = 60000
 #: the IMU driver's low-pass on the gyro (sensors_bmi088: 80 Hz at the 1 kHz sample rate)
 GYRO_LPF_CUTOFF_HZ = 80.0
 
-TUMBLE_TILT_ACC_Z_G = 0.5
-TUMBLE_TILT_S = 1.0
-TUMBLE_UPSIDE_DOWN_ACC_Z_G = -0.2
-TUMBLE_UPSIDE_DOWN_S = 0.1
 FREE_FALL_ACC_G = 0.1
-IS_FLYING_HOLD_S = 2.0
-LANDED_RESET_S = 3.0
 
 PRIO_DISABLE, PRIO_HIGHLEVEL, PRIO_CRTP = 0, 1, 2
 #: Position ticks (100 Hz) per supervisor update (25 Hz, as the firmware's) and per battery update.
@@ -113,23 +109,6 @@ class FirmwareError(ValueError):
     """A command the emulated firmware cannot take (non-finite values, unknown log variable)."""
 
 
-class SupervisorState(IntEnum):
-    """supervisor.c's states (crtp.md §7), in the firmware's order."""
-
-    NOT_INITIALIZED = 0
-    PREFL_NOT_PASSED = 1
-    PREFL_PASSED = 2
-    ARMING = 3
-    READY_TO_FLY = 4
-    FLYING = 5
-    WARNING_LEVEL_OUT = 6
-    LANDED = 7
-    RESET = 8
-    EXCEPT_FREE_FALL = 9
-    LOCKED = 10
-    CRASHED = 11
-
-
 class CommanderMode(Enum):
     """Which low-level setpoint the commander holds (the CRTP packet type that set it)."""
 
@@ -140,14 +119,6 @@ class CommanderMode(Enum):
     HOVER = "hover"        # generic types 5/10 (body-frame velocity, absolute height)
     RPYT = "rpyt"          # legacy roll/pitch/yaw-rate/thrust
 
-
-(NOT_INITIALIZED, PREFL_NOT_PASSED, PREFL_PASSED, ARMING, READY_TO_FLY, FLYING, WARNING_LEVEL_OUT,
- LANDED, RESET, EXCEPT_FREE_FALL, LOCKED, CRASHED) = tuple(SupervisorState)
-SUPERVISOR_STATE_NAMES = ("NotInitialized", "PreFlChecksNotPassed", "PreFlChecksPassed", "Arming",
-                          "ReadyToFly", "Flying", "WarningLevelOut", "Landed", "Reset",
-                          "ExceptFreeFall", "Locked", "Crashed")
-_MOTORS_ALLOWED = frozenset((ARMING, READY_TO_FLY, FLYING, WARNING_LEVEL_OUT, LANDED))
-_CAN_FLY = frozenset((READY_TO_FLY, FLYING, WARNING_LEVEL_OUT, LANDED))
 
 ERRNO_OK, ERRNO_EBUSY, ERRNO_EINVAL = 0, 16, 22
 
@@ -229,7 +200,6 @@ class FirmwareEmulator:
         self._true_yaw_deg = 0.0
         self.estimator = PositionEstimator()
         self._prev_truth_vel: tuple[float, float, float] | None = None
-        self._acc_body_z_g = 1.0
 
         # timing: the firmware's 1 kHz stabilizer ticks, counted from the first update
         self._tick = 0           # 100 Hz system ticks done (supervisor/battery dividers)
@@ -253,16 +223,9 @@ class FirmwareEmulator:
         self._hl_duration = 1.0
         self._hl_last = (0.0, 0.0, 0.0, 0.0)
 
-        # supervisor
-        self._state = READY_TO_FLY  # auto-arm build: PreFlChecksPassed -> Arming -> ReadyToFly at boot
-        self._armed = True
-        self._estop = False
-        self._estop_wdt_last: float | None = None
-        self._tumbled = False
-        self._tilt_since: float | None = None
-        self._upside_since: float | None = None
-        self._last_motor_active = -math.inf
-        self._landed_since = 0.0
+        # supervisor (supervisor.c): its state is the Supervisor's; the facade reads it through
+        # the properties below
+        self.supervisor = Supervisor()
 
         # outputs
         self._motors = (0, 0, 0, 0)
@@ -398,29 +361,15 @@ class FirmwareEmulator:
 
     def emergency_stop_watchdog(self, now: float) -> None:
         """Keep-alive: once sent, it must come again within 1 s or the drone emergency-stops."""
-        self._estop_wdt_last = now
+        self.supervisor.estop_watchdog_last = now
 
     def arm(self, now: float, armed: bool) -> tuple[bool, bool]:
         """Arming request; returns (success, is_armed).  Arming works only in PreFlChecksPassed."""
-        if armed:
-            if self._state == PREFL_PASSED:
-                self._armed = True
-                self._state = READY_TO_FLY
-                return True, True
-            return self._armed and self._state in _CAN_FLY, self._armed
-        if self._state in (LOCKED, CRASHED):
-            return False, False
-        self._armed = False
-        self._state = PREFL_PASSED
-        return True, False
+        return self.supervisor.arm(armed)
 
     def crash_recovery(self, now: float) -> bool:
         """Clears Crashed when the drone is not tumbled (crtp.md §7); True when recovered."""
-        if self._state == CRASHED and not self._tumbled:
-            self._state = READY_TO_FLY
-            self._armed = True
-            return True
-        return self._state != CRASHED
+        return self.supervisor.crash_recovery()
 
     # high-level commander ------------------------------------------------------
     def _hl_accept(self, now: float, *values: float) -> int:
@@ -561,7 +510,8 @@ class FirmwareEmulator:
                 p = int(control.pitch / 2.0)
                 y = control.yaw
                 m = (int(t - r + p + y), int(t - r - p - y), int(t + r - p + y), int(t + r + p - y))
-                self._motors = m if (0 <= min(m) and max(m) <= UINT16_MAX) else cap_motors(m)  # type: ignore[assignment]
+                in_range = 0 <= min(m) and max(m) <= UINT16_MAX
+                self._motors = m if in_range else cap_motors(m)  # type: ignore[assignment]
         else:
             self._motors = (0, 0, 0, 0)
         self._fw_tick = tick
@@ -622,7 +572,7 @@ class FirmwareEmulator:
         if self._tick % SUPERVISOR_DIVIDER == 0:
             qx, qy, qz, qw = orn
             spec_z = az + GRAVITY_MPS2  # specific force (world frame) on the accelerometer
-            self._acc_body_z_g = (ax * 2.0 * (qx * qz + qy * qw) + ay * 2.0 * (qy * qz - qx * qw)
+            self.supervisor.acc_body_z_g = (ax * 2.0 * (qx * qz + qy * qw) + ay * 2.0 * (qy * qz - qx * qw)
                                   + spec_z * (1.0 - 2.0 * (qx * qx + qy * qy))) / GRAVITY_MPS2
             ff = FREE_FALL_ACC_G * GRAVITY_MPS2
             self._supervise(now, abs(ax) < ff and abs(ay) < ff and abs(spec_z) < ff)
@@ -667,64 +617,20 @@ class FirmwareEmulator:
 
     # ------------------------------------------------------------------ supervisor, battery
     def _supervise(self, now: float, free_fall: bool) -> None:
-        if self._params["stabilizer.stop"]:
-            self._estop = True
-        if self._estop_wdt_last is not None and now - self._estop_wdt_last > ESTOP_WATCHDOG_S:
-            self._estop = True
-        # tumble check
-        acc_z = self._acc_body_z_g
-        if free_fall:
-            self._tilt_since = self._upside_since = None
-        else:
-            if acc_z < TUMBLE_TILT_ACC_Z_G:
-                self._tilt_since = now if self._tilt_since is None else self._tilt_since
-            else:
-                self._tilt_since = None
-            if acc_z < TUMBLE_UPSIDE_DOWN_ACC_Z_G:
-                self._upside_since = now if self._upside_since is None else self._upside_since
-            else:
-                self._upside_since = None
-        self._tumbled = ((self._tilt_since is not None and now - self._tilt_since > TUMBLE_TILT_S)
-                         or (self._upside_since is not None and now - self._upside_since > TUMBLE_UPSIDE_DOWN_S))
-        if max(self._motors) > 0:
-            self._last_motor_active = now
-        is_flying = now - self._last_motor_active < IS_FLYING_HOLD_S
-        st = self._state
-        if self._estop:
-            if st != LOCKED:
-                self._state = LOCKED
-                self._armed = False
-            return
-        if st == LOCKED:
-            return
-        if st == CRASHED:
-            return
-        if self._tumbled and st in (FLYING, WARNING_LEVEL_OUT):
-            self._state = CRASHED
-            self._armed = False
+        age = now - self._sp_time if self._priority == PRIO_CRTP else None
+        if self.supervisor.update(now, free_fall, self._motors, bool(self._params["stabilizer.stop"]), age):
             self._motors = (0, 0, 0, 0)
-            return
-        if st in (FLYING, WARNING_LEVEL_OUT) and self._priority == PRIO_CRTP:
-            age = now - self._sp_time
-            if age > COMMANDER_WDT_SHUTDOWN_S:
-                self._state = LOCKED  # via ExceptFreeFall
-                self._armed = False
-                self._motors = (0, 0, 0, 0)
-                return
-            st = WARNING_LEVEL_OUT if age > COMMANDER_WDT_STABILIZE_S else FLYING
-            self._state = st
-        if st == READY_TO_FLY and is_flying:
-            self._state = FLYING
-        elif st in (FLYING, WARNING_LEVEL_OUT) and not is_flying:
-            self._state = LANDED
-            self._landed_since = now
-        elif st == LANDED:
-            if is_flying:
-                self._state = FLYING
-            elif now - self._landed_since > LANDED_RESET_S:
-                self._state = READY_TO_FLY  # Reset -> PreFlChecks -> auto-arm
-        if self._tumbled and self._state == PREFL_PASSED:
-            self._state = PREFL_NOT_PASSED
+
+    # supervisor state, as the rest of the facade reads and sets it
+    _state = property(lambda self: self.supervisor.state,
+                      lambda self, v: setattr(self.supervisor, "state", v))
+    _armed = property(lambda self: self.supervisor.armed,
+                      lambda self, v: setattr(self.supervisor, "armed", v))
+    _estop = property(lambda self: self.supervisor.estop,
+                      lambda self, v: setattr(self.supervisor, "estop", v))
+    _tumbled = property(lambda self: self.supervisor.tumbled)
+    _last_motor_active = property(lambda self: self.supervisor.last_motor_active,
+                                  lambda self, v: setattr(self.supervisor, "last_motor_active", v))
 
     # ------------------------------------------------------------------ reporting
     @property
@@ -747,28 +653,8 @@ class FirmwareEmulator:
         return tuple(self.estimator.p), tuple(self.estimator.v)  # type: ignore[return-value]
 
     def supervisor_info(self) -> int:
-        st = self._state
-        bits = 0
-        if st == PREFL_PASSED:
-            bits |= 1 << 0
-        if self._armed:
-            bits |= 1 << 1
-        bits |= 1 << 2  # auto-arm build (CF2.1)
-        if st in _CAN_FLY:
-            bits |= 1 << 3
-        if st in (FLYING, WARNING_LEVEL_OUT):
-            bits |= 1 << 4
-        if self._tumbled:
-            bits |= 1 << 5
-        if st == LOCKED:
-            bits |= 1 << 6
-        if st == CRASHED:
-            bits |= 1 << 7
-        if self._hl_state != "idle":
-            bits |= 1 << 8
-        else:
-            bits |= 1 << 9
-        return bits
+        """supervisor.info: the firmware's bitfield (crtp.md §7)."""
+        return self.supervisor.info(self._hl_state != "idle")
 
     def log_value(self, name: str) -> float:
         """The value the firmware would log under `name` (units as the firmware's: deg, m, V)."""

@@ -5,9 +5,9 @@ Per world axis a (position, velocity) Kalman filter: predicted from the world-fr
 external positions (extpos/extpose) with their variance (locSrv.extPosStdDev²); x and y share one
 covariance.  |position| ≥ 100 m or |velocity| ≥ 10 m/s resets it (kalman_supervisor.c): origin,
 σ 100 m in x/y and 1 m in z, σ 0.01 m/s in velocity (kalmanCoreDefaultParams), every covariance
-entry then bounded to 100 (m², m²/s, m²/s²) and the diagonal to at least 1e-6, as kalman_core.c does.  The full Kalman core
-(attitude error states, body-frame velocity, the quaternion update) is not modelled here: see
-tools/compare_estimator.py for how far this is from the firmware's core on the same inputs.
+entry then bounded to 100 (m², m²/s, m²/s²) and the diagonal to at least 1e-6, as kalman_core.c
+does.  The full Kalman core (attitude error states, body-frame velocity, the quaternion update) is
+not modelled here: see tools/compare_estimator.py for how far this is from the firmware's core on the same inputs.
 """
 
 from __future__ import annotations
