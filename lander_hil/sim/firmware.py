@@ -31,7 +31,7 @@ Modelled after `bitcraze/crazyflie-firmware@2a18fc29` (crazyflie-facts.md §2.3,
   level out, x/y off, z kept; > 2 s: motors off, Locked); legacy RPYT with the thrust lock (until
   a thrust-0 packet) — all-zero RPYT cuts thrust; stop = null setpoint; notify-setpoint-stop hands
   over to the high-level planner, which emits a null setpoint (motors off) while idle.
-* High-level commander: takeoff / land / go_to / stop as smooth trajectories (the firmware
+* High-level commander (`onboard/planner.py`): takeoff / land / go_to / stop as smooth trajectories (the firmware
   planner's 7th-order polynomial: zero velocity, acceleration and jerk at both ends); accepted
   only while no low-level stream owns the commander (crtp.md §5), EBUSY when flying is not allowed.  `commander.enHighLevel` is stored but,
   as in the current firmware, has no effect (crtp.md §3: deprecated).
@@ -69,6 +69,7 @@ from lander_hil.sim.onboard.controller_pid import MAIN_LOOP_RATE_HZ, POSITION_DI
 from lander_hil.sim.onboard.estimator import PositionEstimator
 from lander_hil.sim.onboard.supervisor import (CAN_FLY as _CAN_FLY, MOTORS_ALLOWED as _MOTORS_ALLOWED,
                                               FLYING, LOCKED, WARNING_LEVEL_OUT, SUPERVISOR_STATE_NAMES, Supervisor)
+from lander_hil.sim.onboard.planner import Planner, PlannerState
 from lander_hil.sim.onboard.power_management import BATTERY_CAPACITY_AH, PowerManagement
 from lander_hil.sim.onboard.pid import Lpf2p3
 from lander_hil.sim.onboard.power_distribution import cap_motors
@@ -121,21 +122,6 @@ class CommanderMode(Enum):
 
 
 ERRNO_OK, ERRNO_EBUSY, ERRNO_EINVAL = 0, 16, 22
-
-
-def _no_jerk_profile(s: float) -> float:
-    """0..1 with zero velocity, acceleration and jerk at both ends: the 7th-order polynomial of the
-    firmware planner's takeoff/land/go-to (planner.c; matched to 3 µm per metre, test_firmware_vectors)."""
-    if s <= 0.0:
-        return 0.0
-    if s >= 1.0:
-        return 1.0
-    s4 = s * s * s * s
-    return s4 * (35.0 + s * (-84.0 + s * (70.0 - 20.0 * s)))
-
-
-def _wrap_deg(a: float) -> float:
-    return (a + 180.0) % 360.0 - 180.0
 
 
 def _finite(*values: float) -> bool:
@@ -216,12 +202,7 @@ class FirmwareEmulator:
         self._thrust_locked = True
         self._setpoint = Setpoint()     # what the controller flies this tick (after the supervisor)
         # high-level planner
-        self._hl_state = "idle"  # idle|flying|landing
-        self._hl_from = (0.0, 0.0, 0.0, 0.0)
-        self._hl_to = (0.0, 0.0, 0.0, 0.0)
-        self._hl_t0 = 0.0
-        self._hl_duration = 1.0
-        self._hl_last = (0.0, 0.0, 0.0, 0.0)
+        self.planner = Planner()
 
         # supervisor (supervisor.c): its state is the Supervisor's; the facade reads it through
         # the properties below
@@ -259,7 +240,7 @@ class FirmwareEmulator:
         if self._priority > PRIO_CRTP:
             return False
         self._priority = PRIO_CRTP
-        self._hl_state = "idle"  # a low-level setpoint stops the planner
+        self.planner.stop()  # a low-level setpoint stops the planner
         self._sp_mode = mode
         self._sp_lowlevel = setpoint
         self._sp_time = now
@@ -328,7 +309,7 @@ class FirmwareEmulator:
             self._priority = PRIO_HIGHLEVEL
             self._sp_time = now
             x, y, z, yaw = self._target
-            self._hl_last = (x, y, z, yaw)
+            self.planner.last = (x, y, z, yaw)
 
     def _fuse_position(self, position: Vec3) -> tuple[float, float, float]:
         """One position measurement (m) into the estimator, weight locSrv.extPosStdDev."""
@@ -379,18 +360,15 @@ class FirmwareEmulator:
             return ERRNO_EBUSY
         return ERRNO_OK
 
-    def _hl_start(self, now: float, goal: tuple[float, float, float, float], duration_s: float, state: str) -> None:
+    def _hl_start(self, now: float, goal: tuple[float, float, float, float], duration_s: float,
+                  state: PlannerState) -> None:
         # from the last planner setpoint, or from the state estimate when the planner is idle
-        if self._hl_state == "idle":
+        if self.planner.idle:
             x, y, z = self.estimator.p
             start = (x, y, z, math.radians(self._att_deg[2]))
         else:
-            start = self._hl_last
-        self._hl_from = start
-        self._hl_to = goal
-        self._hl_t0 = now
-        self._hl_duration = max(duration_s, 1e-3)
-        self._hl_state = state
+            start = self.planner.last
+        self.planner.start(now, start, goal, duration_s, state)
         self._priority = PRIO_HIGHLEVEL
         self._sp_time = now
 
@@ -401,7 +379,7 @@ class FirmwareEmulator:
             return err
         x, y, _ = self.estimator.p
         yaw = math.radians(self._att_deg[2]) if yaw_rad is None else float(yaw_rad)
-        self._hl_start(now, (x, y, float(height_m), yaw), float(duration_s), "flying")
+        self._hl_start(now, (x, y, float(height_m), yaw), float(duration_s), PlannerState.FLYING)
         return ERRNO_OK
 
     def hl_land(self, now: float, height_m: float, duration_s: float, yaw_rad: float | None = None) -> int:
@@ -409,9 +387,9 @@ class FirmwareEmulator:
         err = self._hl_accept(now, height_m, duration_s)
         if err:
             return err
-        start = self._hl_last if self._hl_state != "idle" else (*self.estimator.p, math.radians(self._att_deg[2]))
+        start = self.planner.last if not self.planner.idle else (*self.estimator.p, math.radians(self._att_deg[2]))
         yaw = start[3] if yaw_rad is None else float(yaw_rad)
-        self._hl_start(now, (start[0], start[1], float(height_m), yaw), float(duration_s), "landing")
+        self._hl_start(now, (start[0], start[1], float(height_m), yaw), float(duration_s), PlannerState.LANDING)
         return ERRNO_OK
 
     def hl_go_to(self, now: float, x: float, y: float, z: float, yaw_rad: float, duration_s: float,
@@ -420,34 +398,20 @@ class FirmwareEmulator:
         err = self._hl_accept(now, x, y, z, yaw_rad, duration_s)
         if err:
             return err
-        if self._hl_state == "idle":
+        if self.planner.idle:
             return ERRNO_EBUSY  # the planner must be flying (after a takeoff)
-        base = self._hl_last if relative else (0.0, 0.0, 0.0, 0.0)
+        base = self.planner.last if relative else (0.0, 0.0, 0.0, 0.0)
         goal = (base[0] + x, base[1] + y, base[2] + z, base[3] + yaw_rad)
-        self._hl_start(now, goal, float(duration_s), "flying")
+        self._hl_start(now, goal, float(duration_s), PlannerState.FLYING)
         return ERRNO_OK
 
     def hl_stop(self, now: float) -> int:
         """STOP: planner idle, null setpoint, motors off."""
         if self._priority <= PRIO_HIGHLEVEL:
-            self._hl_state = "idle"
+            self.planner.stop()
             self._priority = PRIO_HIGHLEVEL
             self._sp_time = now
         return ERRNO_OK
-
-    def _hl_setpoint(self, now: float) -> tuple[float, float, float, float] | None:
-        if self._hl_state == "idle":
-            return None
-        s = (now - self._hl_t0) / self._hl_duration
-        if s >= 1.0 and self._hl_state == "landing":
-            self._hl_state = "idle"
-            return None
-        k = _no_jerk_profile(s)
-        a, b = self._hl_from, self._hl_to
-        sp = (a[0] + (b[0] - a[0]) * k, a[1] + (b[1] - a[1]) * k, a[2] + (b[2] - a[2]) * k,
-              a[3] + (b[3] - a[3]) * k)
-        self._hl_last = sp
-        return sp
 
     # ------------------------------------------------------------------ estimator
     def _reset_estimate(self) -> None:
@@ -588,7 +552,7 @@ class FirmwareEmulator:
         sp: Setpoint | None = None
         if self._state in _MOTORS_ALLOWED and not self._estop:
             if self._priority == PRIO_HIGHLEVEL:
-                hl = self._hl_setpoint(now)
+                hl = self.planner.setpoint(now)
                 self._sp_time = now  # the HL commander refreshes the timestamp while it owns
                 if hl is not None:
                     sp = Setpoint()
@@ -654,7 +618,7 @@ class FirmwareEmulator:
 
     def supervisor_info(self) -> int:
         """supervisor.info: the firmware's bitfield (crtp.md §7)."""
-        return self.supervisor.info(self._hl_state != "idle")
+        return self.supervisor.info(not self.planner.idle)
 
     def log_value(self, name: str) -> float:
         """The value the firmware would log under `name` (units as the firmware's: deg, m, V)."""
