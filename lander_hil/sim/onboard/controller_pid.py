@@ -303,14 +303,87 @@ class ControllerPid:
                 att_des[1] = setpoint.attitude_deg[1]
             roll, pitch, yaw = state.attitude_deg
             rate = self.rate_desired_dps
-            rate[0], rate[1], rate[2] = _angle_pids(self.attitude, att_des[0], att_des[1], att_des[2],
-                                                    roll, pitch, yaw)
-            if setpoint.mode_roll == _VEL:
-                rate[0] = setpoint.attitude_rate_dps[0]
-            if setpoint.mode_pitch == _VEL:
-                rate[1] = setpoint.attitude_rate_dps[1]
-            gx, gy, gz = gyro_dps
-            r_out, p_out, y_out = _rate_pids(self.attitude, rate[0], rate[1], rate[2], gx, -gy, gz)
+            ac = self.attitude
+            if ac.plain:  # _angle_pids and _rate_pids, written out: the 500 Hz hot path
+                rd, pd, yd = att_des
+                pid = ac.pid_roll
+                dt = pid.dt
+                e = rd - roll
+                i = pid.integ + e * dt
+                lim = pid.i_limit
+                if lim != 0.0:
+                    i = lim if i > lim else (-lim if i < -lim else i)
+                pid.integ = i
+                r_rate = pid.kp * e + pid.kd * ((pid.prev_measured - roll) / dt) + pid.ki * i + pid.kff * rd
+                pid.desired, pid.prev_measured = rd, roll
+                pid = ac.pid_pitch
+                dt = pid.dt
+                e = pd - pitch
+                i = pid.integ + e * dt
+                lim = pid.i_limit
+                if lim != 0.0:
+                    i = lim if i > lim else (-lim if i < -lim else i)
+                pid.integ = i
+                p_rate = pid.kp * e + pid.kd * ((pid.prev_measured - pitch) / dt) + pid.ki * i + pid.kff * pd
+                pid.desired, pid.prev_measured = pd, pitch
+                pid = ac.pid_yaw
+                dt = pid.dt
+                e = yd - yaw
+                e = e - 360.0 if e > 180.0 else (e + 360.0 if e < -180.0 else e)
+                d = pid.prev_measured - yaw
+                d = d - 360.0 if d > 180.0 else (d + 360.0 if d < -180.0 else d)
+                i = pid.integ + e * dt
+                lim = pid.i_limit
+                if lim != 0.0:
+                    i = lim if i > lim else (-lim if i < -lim else i)
+                pid.integ = i
+                y_rate = pid.kp * e + pid.kd * (d / dt) + pid.ki * i + pid.kff * yd
+                pid.desired, pid.prev_measured = yd, yaw
+                if setpoint.mode_roll == _VEL:
+                    r_rate = setpoint.attitude_rate_dps[0]
+                if setpoint.mode_pitch == _VEL:
+                    p_rate = setpoint.attitude_rate_dps[1]
+                rate[0], rate[1], rate[2] = r_rate, p_rate, y_rate
+                gx, gy, gz = gyro_dps
+                gy = -gy
+                pid = ac.pid_roll_rate
+                dt = pid.dt
+                e = r_rate - gx
+                i = pid.integ + e * dt
+                lim = pid.i_limit
+                if lim != 0.0:
+                    i = lim if i > lim else (-lim if i < -lim else i)
+                pid.integ = i
+                r_out = pid.kp * e + pid.kd * ((pid.prev_measured - gx) / dt) + pid.ki * i + pid.kff * r_rate
+                pid.desired, pid.prev_measured = r_rate, gx
+                pid = ac.pid_pitch_rate
+                dt = pid.dt
+                e = p_rate - gy
+                i = pid.integ + e * dt
+                lim = pid.i_limit
+                if lim != 0.0:
+                    i = lim if i > lim else (-lim if i < -lim else i)
+                pid.integ = i
+                p_out = pid.kp * e + pid.kd * ((pid.prev_measured - gy) / dt) + pid.ki * i + pid.kff * p_rate
+                pid.desired, pid.prev_measured = p_rate, gy
+                pid = ac.pid_yaw_rate
+                dt = pid.dt
+                e = y_rate - gz
+                i = pid.integ + e * dt
+                lim = pid.i_limit
+                if lim != 0.0:
+                    i = lim if i > lim else (-lim if i < -lim else i)
+                pid.integ = i
+                y_out = pid.kp * e + pid.kd * ((pid.prev_measured - gz) / dt) + pid.ki * i + pid.kff * y_rate
+                pid.desired, pid.prev_measured = y_rate, gz
+            else:
+                rate[0], rate[1], rate[2] = _angle_pids(ac, att_des[0], att_des[1], att_des[2], roll, pitch, yaw)
+                if setpoint.mode_roll == _VEL:
+                    rate[0] = setpoint.attitude_rate_dps[0]
+                if setpoint.mode_pitch == _VEL:
+                    rate[1] = setpoint.attitude_rate_dps[1]
+                gx, gy, gz = gyro_dps
+                r_out, p_out, y_out = _rate_pids(ac, rate[0], rate[1], rate[2], gx, -gy, gz)
             # saturate_int16, written out (hot path)
             control.roll = INT16_MAX if r_out > INT16_MAX else (-INT16_MAX if r_out < -INT16_MAX else int(r_out))
             control.pitch = INT16_MAX if p_out > INT16_MAX else (-INT16_MAX if p_out < -INT16_MAX else int(p_out))
