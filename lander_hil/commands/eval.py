@@ -197,6 +197,24 @@ def _dispatch(args: argparse.Namespace, flights, tasks, backend, out: Path) -> i
     return rc
 
 
+#: The rerun recording of the plotted trials, overlaid in one scene (world/flights/<scenario>-<trial>).
+TRIALS_RRD = "trials.rrd"
+
+
+def _write_trials_recording(kept, flight, path: Path) -> None:
+    """Every plotted trial's drone and pad paths and its touchdown, in one recording to compare them."""
+    from lander_hil.service.viewer import FlightViewer
+
+    viewer = FlightViewer(rrd_path=path, recording_name=f"eval trials ({len(kept)})")
+    try:
+        viewer.scene(volume_min_m=flight.volume.min_m, volume_max_m=flight.volume.max_m, pad_size_m=flight.pad.size_m)
+        for name, traj in kept:
+            drone = [list(p) for p in traj["drone"]]
+            viewer.overlay(name, drone, [list(p) for p in traj["pad"]], drone[-1] if drone else None)
+    finally:
+        viewer.close()
+
+
 def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()) -> int:
     from lander_hil.evaluation.plots import plot_precision_cdf, plot_touchdowns, plot_trajectory, trial_title
     from lander_hil.evaluation.report import format_tables, markdown_report, summarise_scenario
@@ -215,12 +233,16 @@ def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()
             "wall_s": wall, "simulated_s": sim_s,
             "missing": [{"scenario": m.scenario, "trial": m.trial, "reason": m.reason} for m in missing]}
     plots = []
+    kept = []
     for e in episodes:
         traj = e.pop("trajectory", None)
         if traj is not None:
             p = plot_trajectory(traj, trial_title(e["scenario"], e["trial"], e["result"]),
                                 out / "plots" / f"{e['scenario']}-{e['trial']:03d}.png")
             plots.append(str(p.relative_to(out)))
+            kept.append((f"{e['scenario']}-{e['trial']:03d}", traj))
+    if kept:
+        _write_trials_recording(kept, next(iter(flights.values())), out / TRIALS_RRD)
     if args.plots > 0:
         plots.append(str(plot_touchdowns(episodes, {n: f.pad.size_m / 2.0 for n, f in flights.items()}, label,
                                          out / "plots" / "touchdowns.png").relative_to(out)))
@@ -234,7 +256,8 @@ def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()
     print(f"\n{EVAL_START_NOTE}")
     print(f"\n{len(episodes)} episodes, {sim_s:.0f} s simulated in {wall:.1f} s wall "
           f"({backend.description}); results in {out}/results.json, "
-          f"{out}/results.md, {len(plots)} plots in {out}/plots/")
+          f"{out}/results.md, {len(plots)} plots in {out}/plots/"
+          + (f", the plotted trials overlaid in {out}/{TRIALS_RRD}" if kept else ""))
     return 0
 
 
