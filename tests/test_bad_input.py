@@ -44,6 +44,7 @@ CASES: dict[str, Case] = {
     "params not utf-8": Case(FLY_PARAMS, "not UTF-8 text", params=b"params:\n  posCtlPid.xKp: 2.0 # \xff\n"),
     "params integer key": Case(FLY_PARAMS, "parameter name 1 is not text", params=b"params:\n  1: 2\n"),
     "params empty": Case(FLY_PARAMS, "parameter file is empty", params=b""),
+    "params empty name": Case((*FLY, "--params", ""), "--params: no parameter file ''; shipped sets:"),
     "params alias bomb": Case(FLY_PARAMS, "YAML aliases (*a) are not accepted",
                               params=ALIAS_BOMB.replace("scenario", "params").encode()),
     "flight empty": Case(FLY, "flight file is empty", flight=b""),
@@ -80,6 +81,8 @@ CASES: dict[str, Case] = {
                                      params=b"params:\n  1: 2\n"),
     "sweep file alias bomb": Case(("sweep", "{params}", "--out", "{tmp}/sweep"), "YAML aliases (*a) are not accepted",
                                   params=ALIAS_BOMB.encode()),
+    "mocap udp from not ipv4": Case(("mocap", "udp://127.0.0.1:0?from=bridge.local", "--bodies", "cf1"),
+                                    "?from= takes the bridge's IPv4 address"),
     "mocap body with @": Case(("mocap", "{mocap}", "--bodies", "cf1@vicon,pad"), "contains '@'"),
 }
 
