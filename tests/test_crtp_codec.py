@@ -39,7 +39,7 @@ def test_connect_sequence_answers_exactly_what_cflib_decodes(sim):
     assert reset[0] == 0x51 and reset[1] == 5 and reset[3] == 0
     (info,) = sim.receive_datagram(up(Port.LOGGING, 0, 3), 0.0)
     _, count, crc, blocks, ops = c.LOG_TOC_INFO_V2.unpack(info[1:])
-    assert (count, blocks, ops) == (6, 16, 128)
+    assert (count, blocks, ops) == (len(FakeFirmware.LOG_VARIABLES), 16, 128)   # every variable it serves
     (item,) = sim.receive_datagram(up(Port.LOGGING, 0, 2, struct.pack("<H", 4)), 0.0)
     assert item[1:] == b"\x02\x04\x00\x02supervisor\x00info\x00"
     (mem,) = sim.receive_datagram(up(Port.MEM, 0, 1), 0.0)
