@@ -30,8 +30,10 @@ class _Failing(TrackerController):
         if now - self._first >= FAIL_AFTER_S:
             if self.mode == "raise":
                 raise RuntimeError("injected controller failure")
-            if self.mode == "slow":
-                time.sleep(SLOW_CALL_S)
+            if self.mode == "slow":      # computes for SLOW_CALL_S, as a too-big policy does
+                until = time.thread_time() + SLOW_CALL_S
+                while time.thread_time() < until:
+                    pass
                 return super().command(now, drone, pad)
             if self.mode == "hang":
                 while True:   # pure Python: holds the GIL but for the interpreter's switch interval

@@ -16,7 +16,7 @@ from pointmass_drone import PointMassRig
 
 def _fly_split(pilot, rig, answer, duration_s=20.0, dt=0.01):
     """Drive the Pilot as the flight service does (begin_tick / finish_tick); `answer(now)` plays the
-    executor: a setpoint, ("late", asked_at) or ("error", exc)."""
+    executor: a setpoint, ("late", asked_at), ("waited", asked_at) (late on a busy machine) or ("error", exc)."""
     decisions = []
     while rig.t < duration_s and not pilot.state.finished:
         for s in rig.advance(dt):
@@ -24,8 +24,8 @@ def _fly_split(pilot, rig, answer, duration_s=20.0, dt=0.01):
         now = rig.t
         if pilot.begin_tick(now):
             got = answer(now)
-            if isinstance(got, tuple) and got[0] == "late":
-                d = pilot.finish_tick(now, late_since=got[1])
+            if isinstance(got, tuple) and got[0] in ("late", "waited"):
+                d = pilot.finish_tick(now, late_since=got[1], overran=got[0] == "late")
             elif isinstance(got, tuple):
                 d = pilot.finish_tick(now, error=got[1])
             else:
@@ -109,6 +109,21 @@ def test_a_call_that_never_returns_lands_after_the_fault_hold():
     assert held is not None and pilot.touchdown_at is not None
 
 
+def test_answers_late_only_because_the_machine_is_busy_hold_but_never_land():
+    pilot, rig = _pilot(controller_overruns_to_land=3), PointMassRig()
+
+    def answer(now):
+        if 1.0 <= now < 1.5 and int(now * 100) % 2:       # every other call, for half a second
+            return ("waited", now)
+        return pilot.controller.command(now, pilot.drone, pilot.pad)
+
+    _fly_split(pilot, rig, answer)
+    kinds = [e.kind for e in pilot.events]
+    assert "controller_late" in kinds and "controller_overrun" not in kinds
+    assert "controller_overruns" not in kinds and pilot.touchdown_where == "pad"
+    assert pilot.controller_waits >= 20
+
+
 class _Sleepy:
     name = "sleepy"
 
@@ -126,16 +141,16 @@ class _Sleepy:
 def test_the_worker_answers_in_time_reports_late_calls_and_never_blocks_longer_than_the_budget():
     ctl = _Sleepy()
     worker = ControllerWorker(ctl)
-    assert worker.ask(1.0, None, None, 0.5) == (("setpoint", 1.0), None, None)
-    ctl.delay_s = -1                                   # hangs until released
+    assert worker.ask(1.0, None, None, 0.5) == (("setpoint", 1.0), None, None, False)
+    ctl.delay_s = -1                                   # blocked (no CPU used) until released
     t0 = time.monotonic()
-    assert worker.ask(2.0, None, None, 0.02) == (None, None, 2.0)
-    assert worker.ask(2.01, None, None, 0.02) == (None, None, 2.0)    # still the old call: no wait
+    assert worker.ask(2.0, None, None, 0.02) == (None, None, 2.0, False)   # late, but not its CPU
+    assert worker.ask(2.01, None, None, 0.02) == (None, None, 2.0, False)  # still the old call: no wait
     assert time.monotonic() - t0 < 0.5 and worker.stuck
     ctl.delay_s = 0.0
     ctl.release.set()
     time.sleep(0.05)
-    assert worker.ask(3.0, None, None, 0.5) == (("setpoint", 3.0), None, None)   # the late answer was dropped
+    assert worker.ask(3.0, None, None, 0.5) == (("setpoint", 3.0), None, None, False)   # the late one dropped
     assert worker.late_answers == 1 and not worker.stuck
     worker.close()
 
@@ -145,7 +160,7 @@ def test_the_worker_hands_back_the_controllers_exception():
         def command(self, now, drone, pad):
             raise ZeroDivisionError("boom")
     worker = ControllerWorker(Boom())
-    answer, error, late = worker.ask(1.0, None, None, 0.5)
+    answer, error, late, _ = worker.ask(1.0, None, None, 0.5)
     assert answer is None and isinstance(error, ZeroDivisionError) and late is None
     worker.close()
 
@@ -164,7 +179,31 @@ def test_only_controllers_that_cannot_block_run_inline_and_they_overrun_like_the
     worker = controller_runner(_Sleepy())
     assert isinstance(worker, ControllerWorker)
     worker.close()
-    clock = iter([0.0, 0.004, 1.0, 1.006])            # 4 ms, then 6 ms: over a 5 ms budget
-    inline = InlineController(_Sleepy(), clock=lambda: next(clock))
-    assert inline.ask(1.0, None, None, 0.005) == (("setpoint", 1.0), None, None)
-    assert inline.ask(2.0, None, None, 0.005) == (None, None, 2.0)
+    busy = _Busy()
+    inline = InlineController(busy)
+    assert inline.ask(1.0, None, None, 0.005) == (("setpoint", 1.0), None, None, False)
+    busy.cpu_s = 0.01                                  # 10 ms of CPU: over a 5 ms budget
+    assert inline.ask(2.0, None, None, 0.005) == (None, None, 2.0, True)
+
+
+def test_a_worker_call_computing_past_its_budget_is_an_overrun():
+    busy = _Busy()
+    busy.cpu_s = 0.2
+    worker = ControllerWorker(busy)
+    _, _, late, overran = worker.ask(1.0, None, None, 0.005)
+    assert late == 1.0                                 # (it may not have had 5 ms of CPU yet)
+    time.sleep(0.05)
+    _, _, late, overran = worker.ask(1.01, None, None, 0.005)
+    assert late == 1.0 and overran                     # busy with the same call, well past 5 ms of CPU
+    worker.close()
+
+
+class _Busy:
+    name = "busy"
+    cpu_s = 0.0
+
+    def command(self, now, drone, pad):
+        until = time.thread_time() + self.cpu_s
+        while time.thread_time() < until:
+            pass
+        return ("setpoint", now)

@@ -15,7 +15,10 @@ The controller is asked from inside a tick.  `tick(now)` asks it inline (eval, t
 deterministic).  The flight service instead splits the tick: `begin_tick(now)` says whether the
 controller is needed, the shell asks it in a worker with a deadline, and `finish_tick(now, ...)`
 takes what came back: a setpoint, an exception, or nothing yet (`late_since`).  What to do about a
-late or missing answer is decided here: that tick holds the last setpoint (`controller_overrun`);
+late or missing answer is decided here: that tick holds the last setpoint.  It is an overrun
+(`controller_overrun`) when the lateness is the controller's own (`overran`: the shell saw it use
+more CPU than its budget); an answer late only because the machine was busy (other processes had
+the cores) holds the tick without counting (`controller_late`, rate-limited).
 `safety.controller_overruns_to_land` overruns within `OVERRUN_WINDOW_S`, or one call unanswered for
 `safety.controller_fault_hold_s`, land the drone without the controller (`controller_overruns`,
 `controller_hung`: the safety layer's own vertical landing).
@@ -139,6 +142,7 @@ class Pilot:
         self._overruns: deque[float] = deque()   # tick times of recent controller overruns
         self._late_call: float | None = None     # the call last counted as an overrun (its start)
         self.controller_overruns = 0
+        self.controller_waits = 0                # late only because the machine was busy
         self._onboard: tuple[float, Vec3, Vec3] | None = None   # (receipt time, position, velocity)
         self._onboard_down_since: float | None = None
         self._onboard_descended = False
@@ -310,13 +314,15 @@ class Pilot:
         return self._tick_setpoint is _ASK
 
     def finish_tick(self, now: float, setpoint: PositionSetpoint | None = None, *,
-                    error: BaseException | None = None, late_since: float | None = None) -> Decision:
+                    error: BaseException | None = None, late_since: float | None = None,
+                    overran: bool = True) -> Decision:
         """Second half: the controller's `setpoint`, or the `error` it raised, or `late_since`: the
-        time (same clock as `now`) of the call that has not answered yet (this tick's or an older one)."""
+        time (same clock as `now`) of the call that has not answered yet (this tick's or an older one);
+        `overran`: that call used more than its budget itself (False: it was only kept waiting)."""
         sp, self._tick_setpoint = self._tick_setpoint, None
         if sp is _ASK:
             if late_since is not None:
-                sp = self._controller_late(now, late_since)
+                sp = self._controller_late(now, late_since, overran)
             elif error is not None or setpoint is None:
                 sp = self._controller_fault(now, error or ValueError("returned no setpoint"))
             else:
@@ -569,8 +575,8 @@ class Pilot:
         self._set_state(now, MissionState.HOLD, "controller fault")
         return self._hold_setpoint()
 
-    def _controller_late(self, now: float, asked_at: float) -> PositionSetpoint | None:
-        """No answer by the budget: hold this tick; a hung or repeatedly late controller -> land."""
+    def _controller_late(self, now: float, asked_at: float, overran: bool = True) -> PositionSetpoint | None:
+        """No answer by the budget: hold this tick; a hung or repeatedly overrunning controller -> land."""
         name = self.controller_name
         waited = now - asked_at
         if waited >= self.safety.controller_fault_hold_s:
@@ -578,6 +584,13 @@ class Pilot:
                                      f"(safety.controller_fault_hold_s {self.safety.controller_fault_hold_s:g} s): "
                                      "landing without it", "controller_hung")
             return self._decide_landing(now)
+        if not overran:
+            self.controller_waits += 1
+            self._noisy(now, "controller_late", f"{name} had no answer within its "
+                        f"{self.flight.controller_budget_s * 1e3:.1f} ms budget, having used less CPU than "
+                        f"that: the machine is busy; holding this tick ({self.controller_waits} so far)",
+                        controller=name, total=self.controller_waits)
+            return self._hold_setpoint()
         if asked_at != self._late_call:       # each late call counts once, however many ticks it takes
             self._late_call = asked_at
             self.controller_overruns += 1

@@ -7,6 +7,12 @@ tick, land without the controller) is the Pilot's decision (core/pilot.py `finis
 module only runs the call and says when it was asked.  While a call is outstanding no new one is
 started, and an answer that comes after its budget is dropped (it was computed from an old state).
 
+Overrun or busy machine: the budget is wall-clock (the loop cannot wait longer), but whether a late
+call is the controller's fault is judged by the CPU time it used (its thread's CPU clock): more than
+the budget is an overrun; less means other processes had the cores (a loaded machine), which holds
+the tick without counting against the controller.  A call that never returns is caught by its wall
+time anyway (Pilot: controller_fault_hold_s).
+
 Cost: the hand-over between two threads is two futex wake-ups, ~50 us at the median on this
 project's loaded 2-core machine, more under load (tools/bench_service.py: compute p50 +0.06 ms).
 So the controllers this package knows to do bounded work with no I/O and no torch graph (the
@@ -43,8 +49,8 @@ _workers: "weakref.WeakSet[ControllerWorker]" = weakref.WeakSet()
 DEPRIORITISE_AFTER_S = 0.1
 LOWEST_PRIORITY_NICE = 19
 
-#: (setpoint, error, late_since): see Pilot.finish_tick.
-ControllerAnswer = tuple[Any, "BaseException | None", "float | None"]
+#: (setpoint, error, late_since, overran): see Pilot.finish_tick.
+ControllerAnswer = tuple[Any, "BaseException | None", "float | None", bool]
 
 
 class ControllerWorker:
@@ -62,6 +68,7 @@ class ControllerWorker:
         self._error: BaseException | None = None
         self._asked_at: float | None = None   # `now` of the outstanding call; None when idle
         self._asked_clock = 0.0                # and the clock when it was handed over
+        self._cpu_start: float | None = None   # the worker's CPU clock when it began the call
         self._closed = False
         self._lowered = False
         self.calls = 0
@@ -70,6 +77,10 @@ class ControllerWorker:
         name = getattr(controller, "name", "") or type(controller).__name__
         self._thread = threading.Thread(target=self._serve, name=f"controller {name}", daemon=True)
         self._thread.start()
+        try:
+            self._cpu_clock: int | None = time.pthread_getcpuclockid(self._thread.ident)  # type: ignore[arg-type]
+        except (AttributeError, OSError):
+            self._cpu_clock = None
         _workers.add(self)
 
     def _serve(self) -> None:
@@ -79,6 +90,7 @@ class ControllerWorker:
             args = self._args
             if args is None:
                 return
+            self._cpu_start = time.thread_time()
             try:
                 self._result, self._error = command(*args), None
             except BaseException as exc:  # noqa: BLE001 - handed to the Pilot, which holds then lands
@@ -119,18 +131,31 @@ class ControllerWorker:
         if self._closed:
             raise RuntimeError("the controller worker is closed")
         if self.busy:
-            return None, None, self._asked_at
+            return None, None, self._asked_at, self._cpu_used() > budget_s
         self._args = (now, drone, pad)
         self.calls += 1
+        self._cpu_start = None
         started = self._clock()
         self._go.release()
         if self._done.acquire(timeout=budget_s):
             took = self._clock() - started
             if took > self.longest_s:
                 self.longest_s = took
-            return self._result, self._error, None
+            return self._result, self._error, None, False
         self._asked_at, self._asked_clock = now, started
-        return None, None, now
+        return None, None, now, self._cpu_used() > budget_s
+
+    def _cpu_used(self) -> float:
+        """CPU time (s) the outstanding call has used so far (0 if it has not started)."""
+        start, clock = self._cpu_start, self._cpu_clock
+        if start is None:
+            return 0.0
+        if clock is None:
+            return float("inf")      # cannot tell: count every late answer against the controller
+        try:
+            return time.clock_gettime(clock) - start
+        except OSError:
+            return float("inf")
 
     @property
     def stuck(self) -> bool:
@@ -165,20 +190,21 @@ class InlineController:
         self.longest_s = 0.0
 
     def ask(self, now: float, drone: Any, pad: Any, budget_s: float) -> ControllerAnswer:
-        """As ControllerWorker.ask; an answer that took longer than `budget_s` is an overrun (held)."""
+        """As ControllerWorker.ask; an answer that used more than `budget_s` of CPU is an overrun
+        (held); the wall time of an inline call is the OS's business (a late tick, a missed cycle)."""
         self.calls += 1
-        started = self._clock()
+        started = time.thread_time()
         try:
             setpoint = self.controller.command(now, drone, pad)
         except Exception as exc:  # noqa: BLE001 - handed to the Pilot, which holds then lands
-            return None, exc, None
-        took = self._clock() - started
+            return None, exc, None, False
+        took = time.thread_time() - started
         if took > budget_s:
             self.late_answers += 1
-            return None, None, now
+            return None, None, now, True
         if took > self.longest_s:
             self.longest_s = took
-        return setpoint, None, None
+        return setpoint, None, None, False
 
     def close(self) -> None:
         pass

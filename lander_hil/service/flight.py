@@ -582,8 +582,8 @@ class FlightService:
                 break
             self._feed_telemetry(now)
             if pilot.begin_tick(now):
-                answer, error, late_since = worker.ask(now, pilot.drone, pilot.pad, budget)
-                decision = pilot.finish_tick(now, answer, error=error, late_since=late_since)
+                answer, error, late_since, overran = worker.ask(now, pilot.drone, pilot.pad, budget)
+                decision = pilot.finish_tick(now, answer, error=error, late_since=late_since, overran=overran)
             else:
                 decision = pilot.finish_tick(now)
             sp = decision.setpoint
@@ -765,6 +765,7 @@ class FlightService:
         if w is not None:
             t.update(controller_budget_ms=round(self.flight.controller_budget_s * 1e3, 3),
                      controller_calls=w.calls, controller_overruns=self.pilot.controller_overruns,
+                     controller_late_on_a_busy_machine=self.pilot.controller_waits,
                      controller_longest_in_budget_ms=round(w.longest_s * 1e3, 3),
                      controller_stuck_at_end=w.stuck, controller_thread=isinstance(w, ControllerWorker))
         sched = self.scheduler
