@@ -76,14 +76,17 @@ def _events(folder: Path, seen: int) -> tuple[list[dict[str, Any]], int]:
 
 def fly(tmp: Path, *args: str, timeout_s: float = 120.0, extra_path: Path | None = None,
         on_event: Callable[[dict[str, Any], subprocess.Popen, dict[str, Any]], None] | None = None,
-        preexec_fn: Callable[[], None] | None = None, output_pipe: bool = False) -> FlyRun:
+        preexec_fn: Callable[[], None] | None = None, output_pipe: bool = False,
+        dry_run: bool = True) -> FlyRun:
     """Run `lander-hil fly --dry-run ARGS --log-dir tmp/logs`; `on_event(event, proc, meta)` sees every event.
 
     `preexec_fn` runs in the child before it starts (e.g. a file-size limit, as `ulimit -f` sets);
     `output_pipe`: the child writes its output into a pipe (copied to the file here), so a fault
-    that stops it writing files does not silence it (a terminal)."""
+    that stops it writing files does not silence it (a terminal).
+    `dry_run=False`: no --dry-run (give --uri and --mocap, e.g. of a `lander-hil sim` process)."""
     logs = tmp / "logs"
-    cmd = [sys.executable, "-m", "lander_hil", "fly", "--dry-run", "--log-dir", str(logs), *args]
+    cmd = [sys.executable, "-m", "lander_hil", "fly", *(["--dry-run"] if dry_run else []),
+           "--log-dir", str(logs), *args]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     if extra_path is not None:  # e.g. tests/ for --controller fault_controllers:raising
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(extra_path), env.get("PYTHONPATH", "")) if p)

@@ -63,7 +63,12 @@ class TrainConfig:
     seed: int = 0
     out: Path = Path("runs/ppo")
     resume: bool = False
-    init_from: Path | None = None     # start a new run from these weights (fine-tuning)
+    init_from: Path | None = None     # start a new run from these weights (fine-tuning): SB3 zip or model.pt
+    #: Train the critic only (the actor and its action noise are held): the value warm-up after
+    #: initialising the actor from a policy file, whose critic is gone.
+    freeze_actor: bool = False
+    #: PPO's reward-normaliser statistics to start from (the previous stage's vecnormalize.pkl).
+    normalizer_from: Path | None = None
     checkpoint_every: int = 200_000
     eval_every: int = 250_000
     eval_episodes: int = 50           # per scenario
@@ -71,6 +76,12 @@ class TrainConfig:
     hyper: dict[str, Any] = field(default_factory=dict)   # overrides of the algorithm defaults
     env: EnvConfig = field(default_factory=EnvConfig)
     command: str = ""
+    #: After the last step, evaluate once more (same gate as the periodic evaluations) unless an
+    #: evaluation just ran at that step, so a run always ends judged (sweeps rank trials by it).
+    evaluate_at_end: bool = False
+    #: How env worker processes start: None = fork on Linux; "spawn" where forking is unsafe (inside
+    #: a Ray worker, whose gRPC threads a fork would copy mid-call).
+    vec_env_start_method: str | None = None
 
     def __post_init__(self) -> None:
         if self.algo not in ALGORITHMS:
@@ -114,7 +125,8 @@ def _build_vec_env(cfg: TrainConfig, monitor_dir: Path | None):
     thunks = [_make_env(cfg.env, i, cfg.seed, monitor_dir) for i in range(cfg.envs)]
     if cfg.envs == 1:
         return DummyVecEnv(thunks)
-    return SubprocVecEnv(thunks, start_method="fork" if sys.platform.startswith("linux") else "spawn")
+    method = cfg.vec_env_start_method or ("fork" if sys.platform.startswith("linux") else "spawn")
+    return SubprocVecEnv(thunks, start_method=method)
 
 
 def _build_model(cfg: TrainConfig, venv, hyper: dict[str, Any]):
@@ -177,8 +189,10 @@ def evaluate(model, env_config: EnvConfig, episodes_per_scenario: int, seed: int
 
     policy = SB3Policy(model, env_config)
     out: dict[str, dict[str, float]] = {}
+    from lander_hil.config.drone import with_drone
+
     for scenario in dict.fromkeys(env_config.scenarios):   # a repeated one (weighting) once
-        flight = load_flight(scenario)
+        flight = with_drone(load_flight(scenario), env_config.drone)
         wins, precisions = 0, []
         for trial in range(episodes_per_scenario):
             rig = SimRig(flight, episode_seed(seed, scenario, trial), airborne_start=True)
@@ -199,7 +213,8 @@ def evaluate(model, env_config: EnvConfig, episodes_per_scenario: int, seed: int
 class _RunCallback:
     """Progress lines, checkpoints, periodic evaluation, best model (an SB3 BaseCallback inside)."""
 
-    def __new__(cls, cfg: TrainConfig, venv, started_steps: int):
+    def __new__(cls, cfg: TrainConfig, venv, started_steps: int, planned_steps: int | None = None):
+        total = planned_steps if planned_steps is not None else cfg.steps
         from stable_baselines3.common.callbacks import BaseCallback
 
         class Callback(BaseCallback):
@@ -212,6 +227,7 @@ class _RunCallback:
                 self.next_ckpt = (started_steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
                 self.next_eval = (started_steps // cfg.eval_every + 1) * cfg.eval_every
                 self.best = _read_best(cfg.out)
+                self.last_evaluated_steps: int | None = None
 
             def _on_step(self) -> bool:
                 n = self.num_timesteps
@@ -222,9 +238,9 @@ class _RunCallback:
                     buf = list(self.model.ep_info_buffer)
                     ret = float(np.mean([e["r"] for e in buf])) if buf else math.nan
                     succ = float(np.mean([float(e.get("is_success", 0.0)) for e in buf])) if buf else math.nan
-                    eta_h = (cfg.steps - n) / rate / 3600 if rate > 0 else math.inf
-                    log.info("step %d/%d  %.0f steps/s  recent return %.1f  success %.0f%%  ETA %.1f h",
-                             n, cfg.steps, rate, ret, 100 * succ, eta_h)
+                    eta_s = max(0, total - n) / rate if rate > 0 else math.inf
+                    log.info("step %d/%d  %.0f steps/s  recent return %.1f  success %.0f%%  ETA %s",
+                             n, total, rate, ret, 100 * succ, format_duration(eta_s))
                     _append_csv(cfg.out / "progress.csv",
                                 {"steps": n, "wall_s": round(now - self.t0, 1), "steps_per_s": round(rate, 1),
                                  "return_recent": round(ret, 3), "success_recent": round(succ, 3)})
@@ -237,14 +253,14 @@ class _RunCallback:
                 return True
 
             def _evaluate(self, n: int, now: float) -> None:
+                self.last_evaluated_steps = n
                 t = time.monotonic()
                 res = evaluate(self.model, cfg.env, cfg.eval_episodes)
                 row: dict[str, Any] = {"steps": n, "wall_s": round(now - self.t0, 1)}
                 for s, m in res.items():
                     row[f"{s}_success"] = m["success_rate"]
                     row[f"{s}_precision_m"] = None if math.isnan(m["precision_mean_m"]) else round(m["precision_mean_m"], 4)
-                succ = float(np.mean([m["success_rate"] for m in res.values()]))
-                prec = [m["precision_mean_m"] for m in res.values() if not math.isnan(m["precision_mean_m"])]
+                succ, neg_prec = gate_score(res)
                 row["mean_success"] = round(succ, 3)
                 row["trials_per_scenario"] = cfg.eval_episodes
                 _append_csv(cfg.out / "learning_curve.csv", row)
@@ -252,7 +268,7 @@ class _RunCallback:
                          ", ".join(f"{s} {100 * m['success_rate']:.0f}%" +
                                    (f" {m['precision_mean_m']:.3f} m" if not math.isnan(m['precision_mean_m']) else "")
                                    for s, m in res.items()))
-                score = (succ, -float(np.mean(prec)) if prec else -math.inf)
+                score = (succ, neg_prec)
                 if self.best is None or score > tuple(self.best):
                     self.best = list(score)
                     self.model.save(cfg.out / "best.zip")
@@ -260,6 +276,14 @@ class _RunCallback:
                     log.info("new best policy at %d steps -> %s", n, cfg.out / "best.zip")
 
         return Callback()
+
+
+def gate_score(res: dict[str, dict[str, float]]) -> tuple[float, float]:
+    """How evaluations rank checkpoints (best.zip) and sweep trials: mean success over the
+    scenarios first, then minus the mean of their precisions (m; -inf when nothing landed)."""
+    succ = float(np.mean([m["success_rate"] for m in res.values()]))
+    prec = [m["precision_mean_m"] for m in res.values() if not math.isnan(m["precision_mean_m"])]
+    return succ, (-float(np.mean(prec)) if prec else -math.inf)
 
 
 def _read_best(out: Path) -> list[float] | None:
@@ -329,6 +353,8 @@ def _check_init_from(cfg: TrainConfig) -> dict[str, Any]:
     from lander_hil.policy.export import find_run_file, network_from_checkpoint
 
     path = Path(cfg.init_from)  # type: ignore[arg-type]
+    if path.suffix == ".pt":
+        return _check_policy_file(cfg, path)
     _, facts = network_from_checkpoint(path)
     if facts["algorithm"] != cfg.algo:
         raise ValueError(f"--init-from {path} holds a {facts['algorithm']} policy, not {cfg.algo}")
@@ -344,13 +370,58 @@ def _check_init_from(cfg: TrainConfig) -> dict[str, Any]:
     return info
 
 
+def _check_policy_file(cfg: TrainConfig, path: Path) -> dict[str, Any]:
+    """A model.pt to initialise a PPO actor from: same network shape, PPO's clipped output."""
+    from lander_hil.policy.model_file import load_policy
+
+    policy = load_policy(path)
+    meta = policy.metadata
+    if cfg.algo != "ppo" or meta.output_bound != "clip":
+        raise ValueError(f"--init-from {path}: a policy file initialises a PPO actor only (this one has a "
+                         f"{meta.output_bound} output, trained by {meta.training.algorithm}; asked for {cfg.algo})")
+    if abs(meta.action_scale_m - cfg.env.action_scale_m) > 1e-9 or abs(meta.control_rate_hz - cfg.env.policy_rate_hz) > 1e-9:
+        raise ValueError(f"--init-from {path}: trained at action scale {meta.action_scale_m} m and "
+                         f"{meta.control_rate_hz} Hz, this run uses {cfg.env.action_scale_m} m and {cfg.env.policy_rate_hz} Hz")
+    return {"checkpoint": str(path), "policy_file": True, "steps": meta.training.steps,
+            "command": meta.training.command, "hidden_sizes": list(meta.hidden_sizes)}
+
+
+def _load_actor_from_policy_file(model, path: Path) -> None:
+    """Copy a policy file's MLP into a PPO actor (mlp_extractor.policy_net + action_net); the
+    critic stays freshly initialised (warm it up with `freeze_actor`)."""
+    import torch
+
+    from lander_hil.policy.model_file import _quiet_torchscript_deprecation
+
+    with _quiet_torchscript_deprecation():
+        module = torch.jit.load(str(path), map_location="cpu")
+    src = [(p[0], p[1]) for p in zip(*[iter(list(module.parameters()))] * 2)]  # (weight, bias) in order
+    pol = model.policy
+    dst = [m for m in pol.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)] + [pol.action_net]
+    if len(src) != len(dst) or any(tuple(w.shape) != tuple(d.weight.shape) for (w, _), d in zip(src, dst)):
+        raise ValueError(f"--init-from {path}: its network ({[tuple(w.shape) for w, _ in src]}) does not match "
+                         f"the PPO actor ({[tuple(d.weight.shape) for d in dst]})")
+    with torch.no_grad():
+        for (w, b), d in zip(src, dst):
+            d.weight.copy_(w)
+            d.bias.copy_(b)
+
+
+def _freeze_actor(model) -> None:
+    """Hold the PPO actor and its log std: only the critic learns (Adam skips grad-less tensors)."""
+    pol = model.policy
+    for p in list(pol.mlp_extractor.policy_net.parameters()) + list(pol.action_net.parameters()) + [pol.log_std]:
+        p.requires_grad_(False)
+
+
 def _write_run_file(cfg: TrainConfig, hyper: dict[str, Any], init_info: dict[str, Any] | None = None) -> None:
     import stable_baselines3
     import torch
 
     env = cfg.env.as_dict()
     doc = {"algorithm": cfg.algo, "command": cfg.command, "seed": cfg.seed, "steps_target": cfg.steps,
-           "envs": cfg.envs, "hyperparameters": hyper, "env": env,
+           "envs": cfg.envs, "hyperparameters": hyper, "env": env, "randomisation": cfg.env.randomisation(),
+           "freeze_actor": cfg.freeze_actor,
            **({"init_from": init_info} if init_info else {}),
            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "code": _git_state(),
            "versions": {"python": platform.python_version(), "torch": torch.__version__,
@@ -403,6 +474,9 @@ def train(cfg: TrainConfig) -> Path:
     if cfg.algo == "ppo" and hyper.get("normalize_reward"):
         if cfg.resume and (out / "vecnormalize.pkl").exists():
             venv = VecNormalize.load(str(out / "vecnormalize.pkl"), venv)
+        elif cfg.normalizer_from is not None and Path(cfg.normalizer_from).exists():
+            venv = VecNormalize.load(str(cfg.normalizer_from), venv)
+            venv.training = True
         else:
             venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=hyper["gamma"])
     if cfg.resume:
@@ -412,20 +486,38 @@ def train(cfg: TrainConfig) -> Path:
         log.info("resuming %s at %d steps from %s", cfg.algo, model.num_timesteps, latest)
     else:
         model = _build_model(cfg, venv, hyper)
-        if cfg.init_from is not None:
+        if cfg.init_from is not None and init_info.get("policy_file"):
+            _load_actor_from_policy_file(model, Path(cfg.init_from))
+            log.info("actor initialised from the policy file %s (%d steps); the critic is new",
+                     cfg.init_from, init_info["steps"])
+        elif cfg.init_from is not None:
             model.set_parameters(str(cfg.init_from), exact_match=True, device="cpu")
             log.info("initialised from %s (%d steps)", cfg.init_from, init_info["steps"])
+    if cfg.freeze_actor:
+        if cfg.algo != "ppo":
+            raise ValueError("freeze_actor (the value warm-up) is for PPO only")
+        _freeze_actor(model)
+        log.info("actor held: this stage trains the critic only (value warm-up)")
     done = int(model.num_timesteps)
     remaining = cfg.steps - done
-    callback = _RunCallback(cfg, venv, done)
+    unit = steps_per_iteration(cfg.algo, hyper, cfg.envs)
+    planned = done + math.ceil(remaining / unit) * unit if remaining > 0 else done
+    if planned != cfg.steps and remaining > 0:
+        log.info("%s collects %d env steps per iteration (%s): --steps %d runs to %d steps",
+                 cfg.algo, unit, _iteration_words(cfg.algo, hyper, cfg.envs), cfg.steps, planned)
+    callback = _RunCallback(cfg, venv, done, planned)
     previous_handler = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    t_start = time.monotonic()
     try:
         if remaining > 0:
-            log.info("training %s for %d more steps (%d envs) into %s", cfg.algo, remaining, cfg.envs, out)
+            log.info("training %s for %d more steps (%s) into %s", cfg.algo, planned - done,
+                     _plural(cfg.envs, "env"), out)
             model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False,
                         progress_bar=False)
         else:
             log.info("%s already has %d >= %d steps: nothing to train", out, done, cfg.steps)
+        if cfg.evaluate_at_end and remaining > 0 and callback.last_evaluated_steps != model.num_timesteps:
+            callback._evaluate(int(model.num_timesteps), time.monotonic())
     except KeyboardInterrupt:
         interrupted = True
         log.warning("interrupted at %d steps: saving a checkpoint to resume from", model.num_timesteps)
@@ -436,7 +528,44 @@ def train(cfg: TrainConfig) -> Path:
         path = save_checkpoint(model, cfg, venv)
         log.info("saved %s at %d steps; continue with --resume", path, model.num_timesteps)
     _close_envs(venv, interrupted)
+    wall = time.monotonic() - t_start
+    trained = int(model.num_timesteps) - done
+    best = _read_best(out)
+    log.info("%s: %d steps this run in %s (%.0f steps/s), %d in all%s; best evaluated policy: %s",
+             "interrupted" if interrupted else "done", trained, format_duration(wall),
+             trained / wall if wall > 0 else 0.0, int(model.num_timesteps),
+             "" if interrupted else f" (target {cfg.steps})",
+             f"{out / 'best.zip'} (score {best})" if best is not None else "none yet (no evaluation ran)")
     return path
+
+
+def steps_per_iteration(algo: str, hyper: dict[str, Any], envs: int) -> int:
+    """Env steps one learn() iteration collects: learn() only stops between iterations, so a run
+    ends on a multiple of this (PPO: n_steps per env; TD3/SAC: train_freq per env)."""
+    if algo == "ppo":
+        return int(hyper["n_steps"]) * envs
+    freq = hyper.get("train_freq", 1)
+    return (int(freq[0]) if isinstance(freq, (list, tuple)) else int(freq)) * envs
+
+
+def _iteration_words(algo: str, hyper: dict[str, Any], envs: int) -> str:
+    per = hyper["n_steps"] if algo == "ppo" else hyper.get("train_freq", 1)
+    return f"{per} per env x {_plural(envs, 'env')}"
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+def format_duration(seconds: float) -> str:
+    """'45 s', '12.5 min', '3.2 h' (unknown: '?')."""
+    if not math.isfinite(seconds):
+        return "?"
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.1f} h"
 
 
 def _close_envs(venv, interrupted: bool) -> None:
@@ -488,8 +617,9 @@ def _env_from(doc: dict[str, Any]) -> EnvConfig:
     """EnvConfig of a run.json; settings added since that run was started keep their old behaviour."""
     doc = dict(doc)
     doc.setdefault("start_offset_m", 0.0)          # before the randomised hand-over
-    for key in ("scenarios", "mocap_noise_m", "mocap_latency_s", "mocap_drop_probability", "start_manoeuvre_s"):
-        if key in doc:
+    for key in ("scenarios", "mocap_noise_m", "mocap_latency_s", "mocap_drop_probability", "start_manoeuvre_s",
+                "motor_tau_s", "rotor_drag_factor", "battery_sag"):
+        if doc.get(key) is not None:
             doc[key] = tuple(doc[key])
     doc["reward"] = _reward_from(doc["reward"])
     return EnvConfig(**doc)

@@ -11,10 +11,13 @@ What it owns (and nothing else: every control and safety decision is the Pilot's
     SIGINT / SIGTERM --> Pilot.request_land ; a second one --> link.emergency_stop, sent again every
         tick for ESTOP_RESEND_S, and the log kept for ESTOP_RECORD_S
 
-The order of a flight: mocap first (so the drone's estimator gets extpose), both bodies seen,
-link up, firmware params applied and read back, the onboard estimator reset and converged, then
-the Pilot's own preflight (mocap rates, battery, volume) -> takeoff -> ... -> DONE.  Anything that
-fails before the first setpoint ends the flight with nothing but extpose and params sent.
+The order of a flight: mocap first, both bodies seen, link up, the drone's own state checked
+(supervisor bits and stabilizer.stop: a locked, crashed, tumbled or already flying drone is refused
+before anything is sent to it, and let go without a stop that could cut another station's flight),
+then extpose streamed, firmware params applied and read back, the onboard estimator reset and
+converged, the drone's state checked again, then the Pilot's own preflight (mocap rates, battery,
+volume, supervisor bits) -> takeoff -> ... -> DONE.  Anything that fails before the first setpoint
+ends the flight with nothing but extpose and params sent.
 
 The hot path is: tick -> Pilot.begin_tick -> controller (worker thread, or inline) -> Pilot.finish_tick -> link call.  Logging (flight log, rerun) happens after the
 datagram has gone, and a failure there never stops the control loop: a flight-log stream that
@@ -70,6 +73,9 @@ ESTOP_RESEND_S = 0.5
 ESTOP_RECORD_S = 1.5
 #: How often the rerun recording's sink is checked for a failed write (s); off the control loop.
 VIEWER_CHECK_PERIOD_S = 1.0
+#: The operator stopped the flight (Ctrl-C, SIGTERM): 128 + SIGINT, as a shell reports an
+#: interrupted command.  Never 0, even when the drone happened to come down on the pad.
+EXIT_OPERATOR_ABORT = 130
 
 #: One row of the judge's trace per tick: time, drone pose/velocity, pad position/velocity, cut.
 #: It is the only thing kept for the end-of-flight judge that grows with the flight: 18 doubles =
@@ -82,6 +88,19 @@ TRACE_FIELDS = ("t", "dx", "dy", "dz", "dqx", "dqy", "dqz", "dqw", "dvx", "dvy",
 
 class FlightSetupError(RuntimeError):
     """Something needed before takeoff failed (link, params, estimator, mocap): nothing was flown."""
+
+    stage = "setup"
+
+
+class DroneRefusedError(FlightSetupError):
+    """The drone's own state forbids taking it over (locked, crashed, tumbled, already flying)."""
+
+    stage = "drone_state"
+
+
+#: Longest wait (s) for the drone's first supervisor state after the link is up (the status log
+#: block comes every 0.1 s).
+SUPERVISOR_WAIT_S = 2.0
 
 
 @dataclass
@@ -97,6 +116,7 @@ class FlightPlan:
     log_dir: Path                             # this flight's folder
     rrd_path: Path | None = None              # None: <log_dir>/flight.rrd
     spawn_viewer: bool = False
+    viewer_port: int | None = None            # the spawned viewer's port (None: rerun's 9876)
     meta: dict[str, Any] = field(default_factory=dict)
     connect_timeout_s: float = 10.0
     estimator_timeout_s: float = 5.0
@@ -117,6 +137,7 @@ class FlightReport:
     timing: dict[str, Any]
     link_lost: bool = False
     emergency_stop: bool = False
+    operator_abort: bool = False
     events: int = 0
     #: flight-log files switched off because they could not be written, and whether summary.json was
     log_failures: list[str] = field(default_factory=list)
@@ -216,7 +237,9 @@ class FlightService:
         self._tel_last: dict[str, tuple[float, float]] = {}
         self._log_errors = 0
         self._mocap_error: str | None = None
+        self._mocap_source: Any = None
         self._flying = False
+        self._drone_cleared = False   # the drone's state was checked: extpose may go to it
         # the judge's trace, one row per tick (TRACE_FIELDS); array('d') keeps it at 8 bytes a value
         self._trace = array("d")
         self._unlogged: list[Any] = []
@@ -377,6 +400,7 @@ class FlightService:
     # --------------------------------------------------------------------------- mocap
     async def _pump_mocap(self, source: Any) -> None:
         """Every sample: Pilot, timing, extpose to the drone, then log."""
+        self._mocap_source = source   # for the names it announced, if a body never comes
         drone = self.drone_body
         try:
             async for sample in source:
@@ -384,7 +408,7 @@ class FlightService:
                 pose = sample.pose
                 on_lock = None
                 if sample.body == drone:
-                    if self.link is not None and not self._emergency and not self._link_lost:
+                    if self._drone_cleared and not self._emergency and not self._link_lost:
                         self.link.send_extpose(pose.position, pose.orientation)
                     if self._phase_lock and self.scheduler is not None:
                         sched = self.scheduler
@@ -427,8 +451,10 @@ class FlightService:
             await asyncio.sleep(0.02)
         missing = [b for b, n in self._seen.items() if not n]
         why = f" ({self._mocap_error})" if self._mocap_error else ""
+        summary = getattr(self._mocap_source, "announced_summary", None)
+        has = f"; the mocap system has: {summary()}" if callable(summary) else ""
         raise FlightSetupError(f"no pose of {', '.join(repr(b) for b in missing)} from {self.plan.mocap_uri} "
-                               f"within {self.plan.mocap_wait_s:g} s{why}: is the mocap running and are the "
+                               f"within {self.plan.mocap_wait_s:g} s{why}{has}: is the mocap running and are the "
                                f"rigid bodies named like mocap.drone_body / mocap.pad_body in the flight file?")
 
     # --------------------------------------------------------------------------- setup
@@ -442,18 +468,54 @@ class FlightService:
         except Exception as exc:  # noqa: BLE001
             raise FlightSetupError(f"cannot connect to the Crazyflie at {self.plan.uri}: {exc}") from exc
         self._event(now(), "link_up", f"connected to {self.plan.uri}")
+        await self._check_drone_state("before configuring it")
+        self._drone_cleared = True
         if self.plan.params:
             try:
-                await link.apply_params(dict(self.plan.params))
+                read_back = await link.apply_params(dict(self.plan.params))
             except Exception as exc:  # noqa: BLE001
                 raise FlightSetupError(f"firmware params were not applied: {exc}") from exc
+            applied = {"params": dict(self.plan.params), "read_back": dict(read_back or {})}
             self._event(now(), "params_applied", f"{len(self.plan.params)} firmware params set and read back",
-                        {"params": dict(self.plan.params)})
+                        applied)
+            if self.flog is not None:
+                self._guard(self.flog.update_meta, firmware_params_applied=applied)
         try:
             await link.reset_estimator(timeout_s=self.plan.estimator_timeout_s)
         except Exception as exc:  # noqa: BLE001
             raise FlightSetupError(f"the drone's estimator did not converge on the mocap pose: {exc}") from exc
         self._event(now(), "estimator_converged", "onboard estimator reset and converged on extpose")
+        await self._check_drone_state("after configuring it")
+
+    async def _check_drone_state(self, when: str) -> None:
+        """Refuse a drone whose supervisor says it is locked, crashed, tumbled or already flying."""
+        from lander_hil.core.drone_state import refusal_reasons
+
+        link = self.link
+        try:
+            info = await link.wait_for_supervisor(SUPERVISOR_WAIT_S)
+        except Exception as exc:  # noqa: BLE001
+            raise DroneRefusedError(f"cannot read the drone's state: {exc}") from exc
+        stop_value = None
+        try:
+            raw = link.param_values().get("stabilizer.stop")
+            stop_value = int(float(raw)) if raw not in (None, "") else None
+        except Exception:  # noqa: BLE001 - a drone without the param: the supervisor bits decide
+            pass
+        if info is None:
+            self._event(self._clock(), "drone_state_unknown",
+                        "the drone logs no supervisor.info (old firmware?): lock, crash and "
+                        "flying state not checked")
+        # a plain "cannot fly" may pass by itself: the Pilot's preflight waits for it (up to
+        # safety.preflight_timeout_s); lock, crash, tumble and flying refuse now
+        reasons = refusal_reasons(info, stabilizer_stop=stop_value, include_cannot_fly=False)
+        data = {"supervisor_info": info, "stabilizer_stop": stop_value, "when": when}
+        if reasons:
+            self._event(self._clock(), "drone_refused", "; ".join(reasons), {**data, "reasons": reasons})
+            raise DroneRefusedError("the drone refused " + when + ": " + "; ".join(reasons))
+        self._event(self._clock(), "drone_state_ok",
+                    f"the drone may fly ({when}; supervisor.info "
+                    f"{'unknown' if info is None else f'0x{info:04x}'})", data, say=False)
 
     # --------------------------------------------------------------------------- control
     def _feed_telemetry(self, now: float) -> None:
@@ -463,13 +525,15 @@ class FlightService:
         battery = getattr(tel, "battery_v", None) if tel is not None else None
         if battery is not None and not (isinstance(battery, (int, float)) and math.isfinite(battery)):
             battery = None
+        info = getattr(tel, "supervisor_info", None) if tel is not None else None
         onboard = None
         if tel is not None:
             est_t, pos, vel = (getattr(tel, "estimate_t", None), getattr(tel, "position", None),
                                getattr(tel, "velocity", None))
             if est_t is not None and pos is not None and vel is not None:
                 onboard = (est_t, pos, vel)
-        self.pilot.on_telemetry(now, battery_v=battery, link_ok=not lost, onboard=onboard)
+        self.pilot.on_telemetry(now, battery_v=battery, link_ok=not lost,
+                                supervisor_info=info if isinstance(info, int) else None, onboard=onboard)
         if lost and not self._link_lost:
             self._link_lost = True
 
@@ -478,6 +542,17 @@ class FlightService:
         tel = getattr(self.link, "telemetry", None)
         if self.flog is not None and tel is not None:
             self._guard(self._log_telemetry, now, tel)
+        if self.flog is not None:
+            self._guard(self._log_motors)
+
+    def _log_motors(self) -> None:
+        """The motor block's samples since the last tick, one row each (link.drain_motor_samples)."""
+        drain = getattr(self.link, "drain_motor_samples", None)
+        if drain is None or self.flog is None:
+            return
+        for s in drain():
+            self.flog.write("motors", s.received_t, drone_time_ms=s.drone_time_ms, m1=s.m1, m2=s.m2, m3=s.m3,
+                            m4=s.m4, vbat=round(s.vbat, 4))
 
     def _log_telemetry(self, now: float, tel: Any) -> None:
         for name, value in _telemetry_values(tel).items():
@@ -525,7 +600,7 @@ class FlightService:
             if obs is None:
                 from lander_hil.core.observation import build_observation
                 obs = build_observation(d, p)
-            flog.write_vector("observation", now, "o", obs)
+            flog.write_observation(now, obs)
             action = getattr(self.pilot.controller, "last_action", None)
             if action is not None:
                 flog.write_vector("action", now, "a", action)
@@ -549,7 +624,7 @@ class FlightService:
             viewer.setpoint(t, math.nan, math.nan, math.nan, math.nan, stop=True)
         d, p = self.pilot.drone, self.pilot.pad
         if obs is not None and d is not None and p is not None:
-            viewer.vector(t, "observation", obs, "o")
+            viewer.observation(t, obs)
             if action is not None:
                 viewer.vector(t, "action", action, "a")
             viewer.velocities(t, d.velocity, p.velocity)
@@ -634,7 +709,7 @@ class FlightService:
             from lander_hil.service.viewer import FlightViewer
 
             try:
-                self.viewer = FlightViewer(rrd_path=rrd, spawn=plan.spawn_viewer,
+                self.viewer = FlightViewer(rrd_path=rrd, spawn=plan.spawn_viewer, viewer_port=plan.viewer_port,
                                            recording_name=f"{self.flight.name} {plan.controller_label}")
                 self.viewer.scene(volume_min_m=self.flight.volume.min_m, volume_max_m=self.flight.volume.max_m,
                                   pad_size_m=self.flight.pad.size_m)
@@ -687,7 +762,7 @@ class FlightService:
         except FlightSetupError as exc:
             self._outcome = f"not flown: {exc}"
             # the same kind as the Pilot's failed checks (battery, rates, volume); stage tells them apart
-            self._event(self._clock(), "preflight_failed", str(exc), {"stage": "setup"})
+            self._event(self._clock(), "preflight_failed", str(exc), {"stage": exc.stage})
         except Exception as exc:  # noqa: BLE001
             if not self._flying:  # e.g. the mocap client refused to start: nothing was flown
                 self._outcome = f"not flown: {type(exc).__name__}: {exc}"
@@ -714,7 +789,9 @@ class FlightService:
                     log.warning("closing the mocap source: %s", exc)
             if self.link is not None:
                 try:
-                    await asyncio.wait_for(self.link.close(), 5.0)
+                    # a drone this service never flew is let go without a stop: it may be flying
+                    # under another ground station, and a stop would cut its motors
+                    await asyncio.wait_for(self.link.close(command_motors=self._flying), 5.0)
                 except Exception as exc:  # noqa: BLE001
                     log.warning("closing the link: %s", exc)
         self._viewer_stop.set()
@@ -753,11 +830,20 @@ class FlightService:
             outcome = pilot.outcome or state.value
         landed_on_pad = (state == MissionState.DONE and pilot.touchdown_where == "pad"
                          and not self._emergency and not self._link_lost)
+        aborted = self._signals > 0 and not self._emergency   # (an emergency stop says so itself)
+        exit_code = EXIT_LANDED if landed_on_pad else EXIT_FAILED
+        if aborted:
+            # an operator abort is not a landing, wherever the drone came down
+            outcome = f"operator abort ({outcome})"
+            exit_code = EXIT_OPERATOR_ABORT
+            if landing and "error" not in landing:
+                landing = {**landing, "success": False, "operator_abort": True,
+                           "outcome": f"operator abort: {landing.get('outcome', '')}".rstrip(": ")}
         shift = self.scheduler.phase_shift_total_s if self.scheduler else 0.0
-        return FlightReport(outcome=outcome, exit_code=EXIT_LANDED if landed_on_pad else EXIT_FAILED,
+        return FlightReport(outcome=outcome, exit_code=exit_code,
                             final_state=state.value, log_dir=self.plan.log_dir, rrd_path=rrd,
                             landing=landing, timing=self._timing_summary(shift), link_lost=self._link_lost,
-                            emergency_stop=self._emergency, events=len(pilot.events))
+                            emergency_stop=self._emergency, operator_abort=aborted, events=len(pilot.events))
 
     def _timing_summary(self, shift: float) -> dict[str, Any]:
         t = dict(self.timing.summary(shift))
@@ -815,6 +901,12 @@ def judge_rows(rows: Any, flight: FlightConfig, mission_start: float | None,
     return result.as_dict()
 
 
+#: What a flight's (and a dry run's) landing metrics measure, unlike eval's: said with them.
+FLIGHT_METRICS_NOTE = ("from the takeoff off the floor, with the service's own takeoff and approach; "
+                       "lander-hil eval starts each episode airborne, so its times and precisions are "
+                       "not comparable with these")
+
+
 def format_report(report: FlightReport) -> str:
     """The end-of-flight text for the person at the bench."""
     lines = [f"flight: {report.outcome} (final state {report.final_state}, exit {report.exit_code})"]
@@ -827,7 +919,10 @@ def format_report(report: FlightReport) -> str:
             if m.get(key) is not None:
                 parts.append(f"{label} {fmt.format(m[key])}")
         if parts:
-            lines.append("landing: " + ", ".join(parts))
+            lines.append("landing: " + ", ".join(parts)
+                         + (" (operator abort: not a landing, wherever it came down)" if report.operator_abort
+                            else ""))
+            lines.append(f"  ({FLIGHT_METRICS_NOTE})")
     elif m:
         lines.append(f"landing: metrics unavailable ({m['error']})")
     if report.timing.get("ticks"):

@@ -6,12 +6,15 @@ A flight log is one folder (by default `flight_logs/<YYYYmmdd-HHMMSS>-<flight na
     mocap.csv         t, body, x, y, z, qx, qy, qz, qw, received_at, source_time
     estimate.csv      t, drone_/pad_ x y z (m), vx vy vz (m/s), wx wy wz (rad/s), age_s, then
                       drone_qx..qw, state (mission state), cut (1 = motors off), one row a tick
-    observation.csv   t, o0 .. o14   (the normalised observation the controller saw)
+    observation.csv   t, attitude.roll .. relative_velocity.dvz   (the normalised observation the
+                      controller saw, named after the paper's components: core/observation.py)
     action.csv        t, a0 .. a2    (policy output in [-1, 1]; the tracker logs its velocity command)
     setpoint.csv      t, x, y, z, yaw, stop     (what went to the drone: m, rad, 1 = motors off)
     telemetry.csv     t, name, value            (onboard values: battery_v, position.x, supervisor_info ...,
                                                  a row when a value changes, at most 10 Hz each)
     timing.csv        t, period_s, latency_s, compute_s, drone_age_s, pad_age_s
+    motors.csv        t, drone_time_ms, m1, m2, m3, m4, vbat   (the drone's motor commands 0..65535
+                      and battery voltage at 100 Hz, t = receive time; for `lander-hil identify`)
     events.jsonl      one JSON object a line: {"t", "kind", "reason", "data"} (every decision)
     summary.json      written at the end: outcome, landing metrics, timing figures
     flight.rrd        the rerun recording (see service/viewer.py)
@@ -64,6 +67,7 @@ STREAM_COLUMNS: dict[str, tuple[str, ...]] = {
     "setpoint": ("t", "x", "y", "z", "yaw", "stop"),
     "telemetry": ("t", "name", "value"),
     "timing": ("t", "period_s", "latency_s", "compute_s", "drone_age_s", "pad_age_s"),
+    "motors": ("t", "drone_time_ms", "m1", "m2", "m3", "m4", "vbat"),
 }
 
 
@@ -172,7 +176,8 @@ class FlightLogWriter:
                      "t0_monotonic_s": self.t0, "started_at": time.time(),
                      "wall_minus_monotonic_s": _wall_minus_monotonic(),
                      "streams": {k: list(v) for k, v in STREAM_COLUMNS.items()}, **dict(meta)}
-        (self.folder / META_FILE).write_text(dumps(full_meta) + "\n", encoding="utf-8")
+        self._meta = full_meta
+        self._write_meta()
         self._events: io.TextIOWrapper | None = open(self.folder / EVENTS_FILE, "a", encoding="utf-8",
                                                      buffering=1 << 16)
 
@@ -189,6 +194,8 @@ class FlightLogWriter:
         fh: Any
         if sink == EVENTS_FILE:
             fh, self._events = self._events, None
+        elif sink == META_FILE:
+            fh = None
         else:
             stream = sink.removesuffix(".csv")
             fh = self._files.pop(stream, None)
@@ -237,8 +244,14 @@ class FlightLogWriter:
         self.flush_if_due(now)
 
     def write_vector(self, stream: str, now: float, prefix: str, values: Iterable[float]) -> None:
-        """Append a vector (observation o0.., action a0..) as one row."""
+        """Append a vector (action a0..) as one row."""
         self.write(stream, now, **{f"{prefix}{i}": float(v) for i, v in enumerate(values)})
+
+    def write_observation(self, now: float, observation: Iterable[float]) -> None:
+        """Append the normalised observation as one row, one column per named entry."""
+        from lander_hil.core.observation import OBSERVATION_COLUMNS
+
+        self.write("observation", now, **{c: float(v) for c, v in zip(OBSERVATION_COLUMNS, observation)})
 
     def event(self, now: float, kind: str, reason: str = "", data: Mapping[str, Any] | None = None) -> None:
         """Append one event line (a safety decision, a mission transition, an operator action)."""
@@ -275,6 +288,21 @@ class FlightLogWriter:
                 self._events.flush()
             except OSError as exc:
                 self._fail(EVENTS_FILE, exc)
+
+    def update_meta(self, **values: Any) -> None:
+        """Add facts learnt during set-up (the params' read-back) to meta.json."""
+        self._meta.update(values)
+        try:
+            self._write_meta()
+        except OSError as exc:   # the flight goes on without the addition (reported like any sink)
+            self._fail(META_FILE, exc)
+
+    def _write_meta(self) -> None:
+        """meta.json, atomically: a reader (replay, a watching test) never sees half of it."""
+        path = self.folder / META_FILE
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(dumps(self._meta) + "\n", encoding="utf-8")
+        os.replace(tmp, path)
 
     def write_summary(self, summary: Mapping[str, Any]) -> Path:
         """Write summary.json atomically (a reader never sees half of it); OSError if the disk refuses it."""
