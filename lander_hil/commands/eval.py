@@ -8,7 +8,9 @@ import os
 import shlex
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any, Iterator
 
 from lander_hil.cli import UserError
 from lander_hil.commands.firmware_option import add_firmware_argument, check_firmware_argument
@@ -145,21 +147,26 @@ def run(args: argparse.Namespace) -> int:
                          keep_trajectory=trial < args.plots, firmware=args.firmware)
              for name, flight in flights.items() for trial in range(args.trials)]
     workers = min(args.workers, len(tasks), os.cpu_count() or 1) if args.workers > 1 else 1
-    if args.ray is not None:
-        return _run_on_ray(args, flights, tasks, out)
+    with _episode_backend(args, workers) as backend:
+        return _dispatch(args, flights, tasks, backend, out)
+
+
+@contextmanager
+def _episode_backend(args: argparse.Namespace, workers: int) -> Iterator[Any]:
+    """Where the episodes run: `--workers` processes here, or Ray tasks on the `--ray` cluster
+    (connected for the block).  Both fly the same EpisodeTasks (evaluation.runner.run_episodes)."""
     from lander_hil.evaluation.runner import ProcessBackend
-    return _dispatch(args, flights, tasks, ProcessBackend(workers), out)
 
-
-def _run_on_ray(args: argparse.Namespace, flights, tasks, out: Path) -> int:
+    if args.ray is None:
+        yield ProcessBackend(workers)
+        return
     from lander_hil.cluster import ClusterError, connect
     from lander_hil.cluster.episodes import DEFAULT_RETRIES, RayBackend
 
     try:
         with connect(args.ray) as cluster:
-            backend = RayBackend(cluster.cpus, cluster.description,
-                                 DEFAULT_RETRIES if args.ray_retries is None else args.ray_retries)
-            return _dispatch(args, flights, tasks, backend, out)
+            yield RayBackend(cluster.cpus, cluster.description,
+                             DEFAULT_RETRIES if args.ray_retries is None else args.ray_retries)
     except ClusterError as exc:
         raise UserError(str(exc)) from None
 
@@ -197,6 +204,24 @@ def _dispatch(args: argparse.Namespace, flights, tasks, backend, out: Path) -> i
     return rc
 
 
+#: The rerun recording of the plotted trials, overlaid in one scene (world/flights/<scenario>-<trial>).
+TRIALS_RRD = "trials.rrd"
+
+
+def _write_trials_recording(kept, flight, path: Path) -> None:
+    """Every plotted trial's drone and pad paths and its touchdown, in one recording to compare them."""
+    from lander_hil.service.viewer import FlightViewer
+
+    viewer = FlightViewer(rrd_path=path, recording_name=f"eval trials ({len(kept)})")
+    try:
+        viewer.scene(volume_min_m=flight.volume.min_m, volume_max_m=flight.volume.max_m, pad_size_m=flight.pad.size_m)
+        for name, traj in kept:
+            drone = [list(p) for p in traj["drone"]]
+            viewer.overlay(name, drone, [list(p) for p in traj["pad"]], drone[-1] if drone else None)
+    finally:
+        viewer.close()
+
+
 def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()) -> int:
     from lander_hil.evaluation.plots import plot_precision_cdf, plot_touchdowns, plot_trajectory, trial_title
     from lander_hil.evaluation.report import format_tables, markdown_report, summarise_scenario
@@ -215,12 +240,16 @@ def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()
             "wall_s": wall, "simulated_s": sim_s,
             "missing": [{"scenario": m.scenario, "trial": m.trial, "reason": m.reason} for m in missing]}
     plots = []
+    kept = []
     for e in episodes:
         traj = e.pop("trajectory", None)
         if traj is not None:
             p = plot_trajectory(traj, trial_title(e["scenario"], e["trial"], e["result"]),
                                 out / "plots" / f"{e['scenario']}-{e['trial']:03d}.png")
             plots.append(str(p.relative_to(out)))
+            kept.append((f"{e['scenario']}-{e['trial']:03d}", traj))
+    if kept:
+        _write_trials_recording(kept, next(iter(flights.values())), out / TRIALS_RRD)
     if args.plots > 0:
         plots.append(str(plot_touchdowns(episodes, {n: f.pad.size_m / 2.0 for n, f in flights.items()}, label,
                                          out / "plots" / "touchdowns.png").relative_to(out)))
@@ -234,7 +263,8 @@ def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()
     print(f"\n{EVAL_START_NOTE}")
     print(f"\n{len(episodes)} episodes, {sim_s:.0f} s simulated in {wall:.1f} s wall "
           f"({backend.description}); results in {out}/results.json, "
-          f"{out}/results.md, {len(plots)} plots in {out}/plots/")
+          f"{out}/results.md, {len(plots)} plots in {out}/plots/"
+          + (f", the plotted trials overlaid in {out}/{TRIALS_RRD}" if kept else ""))
     return 0
 
 
@@ -243,7 +273,7 @@ def _run_grid(args: argparse.Namespace, grid, flights, policy_path, out: Path) -
     from tqdm import tqdm
 
     from lander_hil.evaluation.grid import grid_table, plot_heatmap, summarise_cell
-    from lander_hil.evaluation.runner import EpisodeTask, ProcessBackend, run_episodes
+    from lander_hil.evaluation.runner import EpisodeTask, run_episodes
 
     tasks = []
     for variant in grid.variants:
@@ -259,7 +289,8 @@ def _run_grid(args: argparse.Namespace, grid, flights, policy_path, out: Path) -
     bar = tqdm(total=len(tasks), unit="ep", desc=f"grid {args.controller}", disable=args.no_progress, file=sys.stderr)
     t0 = time.perf_counter()
     try:
-        ran = run_episodes(tasks, ProcessBackend(workers), on_done=lambda r: bar.update(1))
+        with _episode_backend(args, workers) as backend:
+            ran = run_episodes(tasks, backend, on_done=lambda r: bar.update(1))
     finally:
         bar.close()
     wall = time.perf_counter() - t0
