@@ -65,13 +65,13 @@ from lander_hil.firmware import params as fwparams
 from lander_hil.firmware.watchdogs import COMMANDER_WDT_SHUTDOWN_S
 from lander_hil.sim.crazyflie_model import GRAVITY_MPS2, load_model
 from lander_hil.sim.onboard import FIRMWARE_CONTROLLERS
-from lander_hil.sim.onboard.controller_pid import MAIN_LOOP_RATE_HZ, POSITION_DIVIDER, ControllerPid
+from lander_hil.sim.onboard.controller_pid import INT16_MAX, MAIN_LOOP_RATE_HZ, POSITION_DIVIDER, ControllerPid
 from lander_hil.sim.onboard.estimator import PositionEstimator
 from lander_hil.sim.onboard.supervisor import (CAN_FLY as _CAN_FLY, MOTORS_ALLOWED as _MOTORS_ALLOWED,
                                               FLYING, LOCKED, WARNING_LEVEL_OUT, SUPERVISOR_STATE_NAMES, Supervisor)
 from lander_hil.sim.onboard.planner import Planner, PlannerState
 from lander_hil.sim.onboard.power_management import BATTERY_CAPACITY_AH, PowerManagement
-from lander_hil.sim.onboard.pid import Lpf2p3
+from lander_hil.sim.onboard.pid import Lpf2p3, cap_angle
 from lander_hil.sim.onboard.power_distribution import cap_motors
 from lander_hil.sim.onboard.types import Control, Setpoint, StabMode, State
 from lander_hil.sim.world import RigidState
@@ -144,7 +144,8 @@ class FirmwareEmulator:
     }
 
     def __init__(self, params: Mapping[str, float] | None = None, seed: int = 0, *,
-                 battery_capacity_ah: float = BATTERY_CAPACITY_AH, controller: str = "emulator") -> None:
+                 battery_capacity_ah: float = BATTERY_CAPACITY_AH, controller: str = "emulator",
+                 fused: bool = True) -> None:
         if controller not in FIRMWARE_CONTROLLERS:
             raise FirmwareError(f"unknown firmware controller {controller!r}; choose one of: "
                                 f"{', '.join(FIRMWARE_CONTROLLERS)}")
@@ -167,6 +168,12 @@ class FirmwareEmulator:
             self.controller = ControllerPid()
         self.controller_name = controller
         self._c_motors = controller == "cffirmware"  # the C code's own power distribution too
+        # update_raw's fused path (False: every tick through the modules, `update_reference`)
+        self._fused = fused
+        # ... which writes out this controller's arithmetic: only the emulator's own with plain
+        # attitude PIDs (the firmware defaults); `_fused_setpoint` is the setpoint it may fly
+        self._fusable = type(self.controller) is ControllerPid and self.controller.attitude.plain
+        self._fused_setpoint: Setpoint | None = None
         unknown = self.controller.param_names - set(fwparams.PARAMS)
         assert not unknown, f"controller params not in the param table: {unknown}"
         for name in self.controller.param_names:
@@ -431,7 +438,215 @@ class FirmwareEmulator:
 
         Runs every 1 kHz stabilizer tick up to `now` (ticks counted from the first call) with this
         call's sensors: the 100 Hz system work (estimator prediction, supervisor, battery, commander)
-        on every 10th tick, the controller and power distribution on every tick."""
+        on every 10th tick, the controller and power distribution on every tick.
+
+        This is the FUSED path: `_sense_attitude`, the gyro low-pass (`Lpf2p3.apply`), the 500 Hz
+        attitude tick of `ControllerPid.update` (attitude and rate PIDs, int16 saturation) and the
+        legacy mixer written out in one function, because the simulator runs it 500 times per
+        simulated second and Python's calls and attribute look-ups were most of its cost.  It takes
+        the fused route only on the ticks where the arithmetic is plain -- the emulator's own
+        controller with the firmware's default PID structure (no D filter or output limit on the
+        attitude PIDs), an absolute-yaw setpoint the reference path has already seen once, and not a
+        100 Hz tick; every other tick goes through the per-module code (`ControllerPid.update`),
+        which is what tests/test_firmware_vectors.py holds against the firmware's C code.
+        `update_reference` is the same loop with every tick through the modules;
+        tests/test_firmware_fused.py holds the two bit-identical over scripted flights."""
+        if not self._fused:
+            return self.update_reference(now, pos, orn, vel, avel)
+        self._now = now
+        origin = self._tick_origin_s
+        if origin is None:
+            origin = self._tick_origin_s = now
+        last_tick = int((now - origin) * MAIN_LOOP_RATE_HZ + 1e-6)
+        tick = self._fw_tick
+        if tick >= last_tick:
+            return self._motors
+        # --- _sense_attitude, written out (same arithmetic)
+        qx, qy, qz, qw = orn
+        r00 = 1.0 - 2.0 * (qy * qy + qz * qz); r01 = 2.0 * (qx * qy - qz * qw); r02 = 2.0 * (qx * qz + qy * qw)
+        r10 = 2.0 * (qx * qy + qz * qw); r11 = 1.0 - 2.0 * (qx * qx + qz * qz); r12 = 2.0 * (qy * qz - qx * qw)
+        r20 = 2.0 * (qx * qz - qy * qw); r21 = 2.0 * (qy * qz + qx * qw); r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        k = _RAD2DEG
+        sinp = -r20
+        pitch = (1.5707963267948966 if sinp > 0 else -1.5707963267948966) if abs(sinp) >= 1.0 else _asin(sinp)
+        yaw_true = _atan2(r10, r00) * k
+        self._true_yaw_deg = yaw_true
+        roll = _atan2(r21, r22) * k + self._att_err_roll
+        pitch_rh = pitch * k + self._att_err_pitch
+        yaw = (yaw_true + self._yaw_err + 180.0) % 360.0 - 180.0
+        self._att_deg = (roll, pitch_rh, yaw)
+        wx, wy, wz = avel
+        gx_raw = (r00 * wx + r10 * wy + r20 * wz) * k
+        gy_raw = (r01 * wx + r11 * wy + r21 * wz) * k
+        gz_raw = (r02 * wx + r12 * wy + r22 * wz) * k + self._gyro_bias_z_dps
+        gyro_raw = self._gyro_dps = (gx_raw, gy_raw, gz_raw)
+        pitch = -pitch_rh  # state_t carries the legacy pitch sign
+        controller, control, setpoint, state = self.controller, self._control, self._setpoint, self._state_est
+        state.attitude_deg = (roll, pitch, yaw)
+        gyro_lpf = self._gyro_lpf
+        b0, b1, b2, a1, a2 = gyro_lpf.coefficients
+        dl = gyro_lpf.delay
+        att_des = controller.attitude_desired_deg
+        fused_setpoint = self._fused_setpoint
+        filtered_to = tick  # the gyro low-pass has run through this tick
+        while tick < last_tick:
+            tick += 1
+            # An odd tick changes nothing here: it runs neither loop, the setpoint (so its modes) only
+            # changes on a 100 Hz tick, and its thrust-0 reset is repeated by the next even tick.
+            if tick & 1:
+                continue
+            if setpoint is not fused_setpoint or tick % POSITION_DIVIDER == 0:
+                # the reference path: a 100 Hz tick, or a setpoint the fused path does not take
+                if tick % POSITION_DIVIDER == 0:
+                    self._system_tick(now, pos, orn, vel)
+                    setpoint = self._setpoint
+                    state.position = tuple(self.estimator.p)  # type: ignore[assignment]
+                    state.velocity = tuple(self.estimator.v)  # type: ignore[assignment]
+                gyro = gyro_lpf.apply(gyro_raw, tick - filtered_to)
+                filtered_to = tick
+                controller.update(control, setpoint, gyro, state, tick)
+                # the controller has now read this setpoint's modes: later ticks on it may be fused
+                fused_setpoint = setpoint if (self._fusable and setpoint.mode_yaw == _A) else None
+                continue
+            # --- the fused 500 Hz tick.  Gyro low-pass (Lpf2p3.apply): the held sample for the
+            # ticks since the last filtered one, then the output step
+            for _ in range(tick - filtered_to - 1):
+                e = gx_raw - dl[0] * a1 - dl[1] * a2
+                dl[1] = dl[0]; dl[0] = e  # noqa: E702
+                e = gy_raw - dl[2] * a1 - dl[3] * a2
+                dl[3] = dl[2]; dl[2] = e  # noqa: E702
+                e = gz_raw - dl[4] * a1 - dl[5] * a2
+                dl[5] = dl[4]; dl[4] = e  # noqa: E702
+            filtered_to = tick
+            e = gx_raw - dl[0] * a1 - dl[1] * a2
+            gx = e * b0 + dl[0] * b1 + dl[1] * b2
+            dl[1] = dl[0]; dl[0] = e  # noqa: E702
+            e = gy_raw - dl[2] * a1 - dl[3] * a2
+            gy = -(e * b0 + dl[2] * b1 + dl[3] * b2)  # the rate loop runs pitch on -gyro.y
+            dl[3] = dl[2]; dl[2] = e  # noqa: E702
+            e = gz_raw - dl[4] * a1 - dl[5] * a2
+            gz = e * b0 + dl[4] * b1 + dl[5] * b2
+            dl[5] = dl[4]; dl[4] = e  # noqa: E702
+            # ControllerPid.update on an attitude tick that is not a position tick, absolute yaw
+            yd = setpoint.attitude_deg[2]
+            if not -180.0 <= yd <= 180.0:
+                yd = cap_angle(yd)
+            att_des[2] = yd
+            if setpoint.mode_z == _D:
+                controller.actuator_thrust = setpoint.thrust
+            if setpoint.mode_x == _D or setpoint.mode_y == _D:
+                att_des[0] = setpoint.attitude_deg[0]
+                att_des[1] = setpoint.attitude_deg[1]
+            rd, pd, yd = att_des
+            ac = controller.attitude
+            # attitude PIDs (pid.c without D filter or output limit; yaw wrapped to ±180°)
+            pid = ac.pid_roll
+            dt = pid.dt
+            e = rd - roll
+            i = pid.integ + e * dt
+            lim = pid.i_limit
+            if lim != 0.0:
+                i = lim if i > lim else (-lim if i < -lim else i)
+            pid.integ = i
+            r_rate = pid.kp * e + pid.kd * ((pid.prev_measured - roll) / dt) + pid.ki * i + pid.kff * rd
+            pid.desired, pid.prev_measured = rd, roll
+            pid = ac.pid_pitch
+            dt = pid.dt
+            e = pd - pitch
+            i = pid.integ + e * dt
+            lim = pid.i_limit
+            if lim != 0.0:
+                i = lim if i > lim else (-lim if i < -lim else i)
+            pid.integ = i
+            p_rate = pid.kp * e + pid.kd * ((pid.prev_measured - pitch) / dt) + pid.ki * i + pid.kff * pd
+            pid.desired, pid.prev_measured = pd, pitch
+            pid = ac.pid_yaw
+            dt = pid.dt
+            e = yd - yaw
+            e = e - 360.0 if e > 180.0 else (e + 360.0 if e < -180.0 else e)
+            dm = pid.prev_measured - yaw
+            dm = dm - 360.0 if dm > 180.0 else (dm + 360.0 if dm < -180.0 else dm)
+            i = pid.integ + e * dt
+            lim = pid.i_limit
+            if lim != 0.0:
+                i = lim if i > lim else (-lim if i < -lim else i)
+            pid.integ = i
+            y_rate = pid.kp * e + pid.kd * (dm / dt) + pid.ki * i + pid.kff * yd
+            pid.desired, pid.prev_measured = yd, yaw
+            if setpoint.mode_roll == _V:
+                r_rate = setpoint.attitude_rate_dps[0]
+            if setpoint.mode_pitch == _V:
+                p_rate = setpoint.attitude_rate_dps[1]
+            rate = controller.rate_desired_dps
+            rate[0], rate[1], rate[2] = r_rate, p_rate, y_rate
+            # rate PIDs on the filtered gyro
+            pid = ac.pid_roll_rate
+            dt = pid.dt
+            e = r_rate - gx
+            i = pid.integ + e * dt
+            lim = pid.i_limit
+            if lim != 0.0:
+                i = lim if i > lim else (-lim if i < -lim else i)
+            pid.integ = i
+            r_out = pid.kp * e + pid.kd * ((pid.prev_measured - gx) / dt) + pid.ki * i + pid.kff * r_rate
+            pid.desired, pid.prev_measured = r_rate, gx
+            pid = ac.pid_pitch_rate
+            dt = pid.dt
+            e = p_rate - gy
+            i = pid.integ + e * dt
+            lim = pid.i_limit
+            if lim != 0.0:
+                i = lim if i > lim else (-lim if i < -lim else i)
+            pid.integ = i
+            p_out = pid.kp * e + pid.kd * ((pid.prev_measured - gy) / dt) + pid.ki * i + pid.kff * p_rate
+            pid.desired, pid.prev_measured = p_rate, gy
+            pid = ac.pid_yaw_rate
+            dt = pid.dt
+            e = y_rate - gz
+            i = pid.integ + e * dt
+            lim = pid.i_limit
+            if lim != 0.0:
+                i = lim if i > lim else (-lim if i < -lim else i)
+            pid.integ = i
+            y_out = pid.kp * e + pid.kd * ((pid.prev_measured - gz) / dt) + pid.ki * i + pid.kff * y_rate
+            pid.desired, pid.prev_measured = y_rate, gz
+            # saturateSignedInt16; yaw output negated
+            control.roll = INT16_MAX if r_out > INT16_MAX else (-INT16_MAX if r_out < -INT16_MAX else int(r_out))
+            control.pitch = INT16_MAX if p_out > INT16_MAX else (-INT16_MAX if p_out < -INT16_MAX else int(p_out))
+            control.yaw = -(INT16_MAX if y_out > INT16_MAX else (-INT16_MAX if y_out < -INT16_MAX else int(y_out)))
+            thrust = control.thrust = controller.actuator_thrust
+            if thrust == 0.0:
+                control.roll = control.pitch = control.yaw = 0
+                controller.reinitialize(state)
+                att_des[2] = yaw
+        self._fused_setpoint = fused_setpoint
+        if filtered_to < tick:
+            gyro_lpf.apply(gyro_raw, tick - filtered_to)
+        # only the last tick's motors reach the world before its next step
+        sup = self.supervisor
+        if sup.state in _MOTORS_ALLOWED and not sup.estop:
+            if self._c_motors:
+                self._motors = controller.motors  # type: ignore[attr-defined]
+            else:
+                # mix_legacy, written out; cap_motors only when a motor leaves 0..65535
+                t = control.thrust
+                r = int(control.roll / 2.0)
+                p = int(control.pitch / 2.0)
+                y = control.yaw
+                m = (int(t - r + p + y), int(t - r - p - y), int(t + r - p + y), int(t + r + p - y))
+                in_range = 0 <= min(m) and max(m) <= UINT16_MAX
+                self._motors = m if in_range else cap_motors(m)  # type: ignore[assignment]
+        else:
+            self._motors = (0, 0, 0, 0)
+        self._fw_tick = tick
+        return self._motors
+
+    def update_reference(self, now: float, pos: tuple[float, float, float],
+                         orn: tuple[float, float, float, float], vel: tuple[float, float, float],
+                         avel: tuple[float, float, float]) -> tuple[int, int, int, int]:
+        """`update_raw` with every tick through the modules (`_sense_attitude`, `Lpf2p3`,
+        `ControllerPid.update`, the mixer): the readable reference the fused path is tested equal to
+        (FirmwareEmulator(fused=False) runs only this)."""
         self._now = now
         origin = self._tick_origin_s
         if origin is None:
@@ -687,3 +902,4 @@ class FirmwareEmulator:
         self._motors = (h, h, h, h)
         self._tick_origin_s = now
         self._fw_tick = -1
+        self._fused_setpoint = None

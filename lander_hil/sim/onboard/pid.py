@@ -46,18 +46,21 @@ class Lpf2p:
 class Lpf2p3:
     """Three `Lpf2p` channels with one set of coefficients (a 3-axis sensor), in one call."""
 
-    __slots__ = ("_c", "_d")
+    __slots__ = ("coefficients", "delay")
 
     def __init__(self, sample_hz: float, cutoff_hz: float) -> None:
         f = Lpf2p(sample_hz, cutoff_hz)
-        self._c = (f.b0, f.b1, f.b2, f.a1, f.a2)
-        self._d = [0.0] * 6  # (delay 1, delay 2) per axis
+        #: (b0, b1, b2, a1, a2), shared by the three axes
+        self.coefficients = (f.b0, f.b1, f.b2, f.a1, f.a2)
+        #: the delay lines, (delay 1, delay 2) per axis: public for the emulator's fused hot path
+        #: (lander_hil/sim/firmware.py), which steps this filter inline
+        self.delay = [0.0] * 6
 
     def apply(self, sample: tuple[float, float, float], times: int = 1) -> tuple[float, float, float]:
         """Filter `sample` (held for `times` samples, e.g. a sensor read once for several ticks);
         the output after the last one."""
-        b0, b1, b2, a1, a2 = self._c
-        d = self._d
+        b0, b1, b2, a1, a2 = self.coefficients
+        d = self.delay
         x, y, z = sample
         for _ in range(times - 1):
             e = x - d[0] * a1 - d[1] * a2
