@@ -100,6 +100,7 @@ EXTPOSE_YAW_GAIN = 0.1
 
 
 _RAD2DEG = 180.0 / math.pi
+_INT16_MAX_F = float(INT16_MAX)
 _TICK_S = 1.0 / MAIN_LOOP_RATE_HZ
 _D, _A, _V = StabMode.DISABLE, StabMode.ABS, StabMode.VELOCITY
 _atan2, _asin = math.atan2, math.asin
@@ -125,7 +126,9 @@ ERRNO_OK, ERRNO_EBUSY, ERRNO_EINVAL = 0, 16, 22
 
 
 def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
+    # a sum of floats is finite only if every term is (inf or nan in any term propagates); only
+    # an overflowing sum of huge finite values needs the value-by-value check
+    return math.isfinite(sum(values)) or all(math.isfinite(v) for v in values)
 
 
 class FirmwareEmulator:
@@ -461,11 +464,13 @@ class FirmwareEmulator:
         tick = self._fw_tick
         if tick >= last_tick:
             return self._motors
-        # --- _sense_attitude, written out (same arithmetic)
+        # --- _sense_attitude, written out (same arithmetic, each quaternion product computed once)
         qx, qy, qz, qw = orn
-        r00 = 1.0 - 2.0 * (qy * qy + qz * qz); r01 = 2.0 * (qx * qy - qz * qw); r02 = 2.0 * (qx * qz + qy * qw)
-        r10 = 2.0 * (qx * qy + qz * qw); r11 = 1.0 - 2.0 * (qx * qx + qz * qz); r12 = 2.0 * (qy * qz - qx * qw)
-        r20 = 2.0 * (qx * qz - qy * qw); r21 = 2.0 * (qy * qz + qx * qw); r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        xx = qx * qx; yy = qy * qy; zz = qz * qz; xy = qx * qy; zw = qz * qw  # noqa: E702
+        xz = qx * qz; yw = qy * qw; yz = qy * qz; xw = qx * qw  # noqa: E702
+        r00 = 1.0 - 2.0 * (yy + zz); r01 = 2.0 * (xy - zw); r02 = 2.0 * (xz + yw)
+        r10 = 2.0 * (xy + zw); r11 = 1.0 - 2.0 * (xx + zz); r12 = 2.0 * (yz - xw)
+        r20 = 2.0 * (xz - yw); r21 = 2.0 * (yz + xw); r22 = 1.0 - 2.0 * (xx + yy)
         k = _RAD2DEG
         sinp = -r20
         pitch = (1.5707963267948966 if sinp > 0 else -1.5707963267948966) if abs(sinp) >= 1.0 else _asin(sinp)
@@ -495,29 +500,36 @@ class FirmwareEmulator:
             # changes on a 100 Hz tick, and its thrust-0 reset is repeated by the next even tick.
             if tick & 1:
                 continue
-            if setpoint is not fused_setpoint or tick % POSITION_DIVIDER == 0:
-                # the reference path: a 100 Hz tick, or a setpoint the fused path does not take
-                if tick % POSITION_DIVIDER == 0:
-                    self._system_tick(now, pos, orn, vel)
-                    setpoint = self._setpoint
-                    state.position = tuple(self.estimator.p)  # type: ignore[assignment]
-                    state.velocity = tuple(self.estimator.v)  # type: ignore[assignment]
+            position_tick = tick % POSITION_DIVIDER == 0
+            if position_tick:
+                self._system_tick(now, pos, orn, vel)
+                setpoint = self._setpoint
+                state.position = tuple(self.estimator.p)  # type: ignore[assignment]
+                state.velocity = tuple(self.estimator.v)  # type: ignore[assignment]
+                if self._fusable and setpoint.mode_yaw == _A:
+                    controller.read_modes(setpoint, state)  # step (1) of ControllerPid.update
+                    fused_setpoint = setpoint
+            if setpoint is not fused_setpoint:
+                # the reference path: a setpoint the fused path does not take
                 gyro = gyro_lpf.apply(gyro_raw, tick - filtered_to)
                 filtered_to = tick
                 controller.update(control, setpoint, gyro, state, tick)
                 # the controller has now read this setpoint's modes: later ticks on it may be fused
-                fused_setpoint = setpoint if (self._fusable and setpoint.mode_yaw == _A) else None
+                if self._fusable and setpoint.mode_yaw == _A:
+                    fused_setpoint = setpoint
                 continue
             # --- the fused 500 Hz tick.  Gyro low-pass (Lpf2p3.apply): the held sample for the
             # ticks since the last filtered one, then the output step
-            for _ in range(tick - filtered_to - 1):
+            held = tick - filtered_to
+            filtered_to = tick
+            while held > 1:
+                held -= 1
                 e = gx_raw - dl[0] * a1 - dl[1] * a2
                 dl[1] = dl[0]; dl[0] = e  # noqa: E702
                 e = gy_raw - dl[2] * a1 - dl[3] * a2
                 dl[3] = dl[2]; dl[2] = e  # noqa: E702
                 e = gz_raw - dl[4] * a1 - dl[5] * a2
                 dl[5] = dl[4]; dl[4] = e  # noqa: E702
-            filtered_to = tick
             e = gx_raw - dl[0] * a1 - dl[1] * a2
             gx = e * b0 + dl[0] * b1 + dl[1] * b2
             dl[1] = dl[0]; dl[0] = e  # noqa: E702
@@ -527,11 +539,13 @@ class FirmwareEmulator:
             e = gz_raw - dl[4] * a1 - dl[5] * a2
             gz = e * b0 + dl[4] * b1 + dl[5] * b2
             dl[5] = dl[4]; dl[4] = e  # noqa: E702
-            # ControllerPid.update on an attitude tick that is not a position tick, absolute yaw
+            # ControllerPid.update on an attitude tick, absolute yaw
             yd = setpoint.attitude_deg[2]
             if not -180.0 <= yd <= 180.0:
                 yd = cap_angle(yd)
             att_des[2] = yd
+            if position_tick:
+                controller.actuator_thrust, att_des[0], att_des[1] = controller.position.update(setpoint, state)
             if setpoint.mode_z == _D:
                 controller.actuator_thrust = setpoint.thrust
             if setpoint.mode_x == _D or setpoint.mode_y == _D:
@@ -611,9 +625,10 @@ class FirmwareEmulator:
             y_out = pid.kp * e + pid.kd * ((pid.prev_measured - gz) / dt) + pid.ki * i + pid.kff * y_rate
             pid.desired, pid.prev_measured = y_rate, gz
             # saturateSignedInt16; yaw output negated
-            control.roll = INT16_MAX if r_out > INT16_MAX else (-INT16_MAX if r_out < -INT16_MAX else int(r_out))
-            control.pitch = INT16_MAX if p_out > INT16_MAX else (-INT16_MAX if p_out < -INT16_MAX else int(p_out))
-            control.yaw = -(INT16_MAX if y_out > INT16_MAX else (-INT16_MAX if y_out < -INT16_MAX else int(y_out)))
+            # (compared with the float bound: a float-float comparison is the interpreter's fast one)
+            control.roll = INT16_MAX if r_out > _INT16_MAX_F else (-INT16_MAX if r_out < -_INT16_MAX_F else int(r_out))
+            control.pitch = INT16_MAX if p_out > _INT16_MAX_F else (-INT16_MAX if p_out < -_INT16_MAX_F else int(p_out))
+            control.yaw = -(INT16_MAX if y_out > _INT16_MAX_F else (-INT16_MAX if y_out < -_INT16_MAX_F else int(y_out)))
             thrust = control.thrust = controller.actuator_thrust
             if thrust == 0.0:
                 control.roll = control.pitch = control.yaw = 0
@@ -633,9 +648,12 @@ class FirmwareEmulator:
                 r = int(control.roll / 2.0)
                 p = int(control.pitch / 2.0)
                 y = control.yaw
-                m = (int(t - r + p + y), int(t - r - p - y), int(t + r - p + y), int(t + r + p - y))
-                in_range = 0 <= min(m) and max(m) <= UINT16_MAX
-                self._motors = m if in_range else cap_motors(m)  # type: ignore[assignment]
+                m1, m2, m3, m4 = int(t - r + p + y), int(t - r - p - y), int(t + r - p + y), int(t + r + p - y)
+                if (0 <= m1 <= UINT16_MAX and 0 <= m2 <= UINT16_MAX and 0 <= m3 <= UINT16_MAX
+                        and 0 <= m4 <= UINT16_MAX):
+                    self._motors = (m1, m2, m3, m4)
+                else:
+                    self._motors = cap_motors((m1, m2, m3, m4))
         else:
             self._motors = (0, 0, 0, 0)
         self._fw_tick = tick

@@ -97,13 +97,15 @@ class PositionController:
 
     def reset(self, x: float, y: float, z: float) -> None:
         """positionControllerResetAllPID + ResetAllfilters (position PIDs: previous = actual)."""
-        self.pid_x.reset(x)
-        self.pid_y.reset(y)
-        self.pid_z.reset(z)
-        for pid in (self.pid_vx, self.pid_vy, self.pid_vz):
-            pid.reset(0.0)
-        for pid in self.pids():
-            pid.reset_filter()
+        # written out (pidReset: integral 0, previous = actual; filterReset: delay line 0): every
+        # attitude tick without thrust runs this
+        for pid, actual in ((self.pid_x, x), (self.pid_y, y), (self.pid_z, z), (self.pid_vx, 0.0),
+                            (self.pid_vy, 0.0), (self.pid_vz, 0.0)):
+            pid.integ = 0.0
+            pid.prev_measured = actual
+            f = pid.d_filter
+            if f is not None:
+                f.d1 = f.d2 = 0.0
 
     def update(self, setpoint: Setpoint, state: State) -> tuple[float, float, float]:
         """One 100 Hz step: returns (thrust 0..65535, desired roll, desired pitch (legacy sign), deg)."""
@@ -263,15 +265,21 @@ class ControllerPid:
             vz.integ = (hover_thrust - self.position.thrust_base) / THRUST_SCALE / vz.ki
         self.actuator_thrust = hover_thrust
 
-    def update(self, control: Control, setpoint: Setpoint, gyro_dps: tuple[float, float, float],
-               state: State, tick: int) -> None:
-        """One 1 kHz tick; writes `control` (kept between ticks, as the firmware's)."""
-        if setpoint is not self._modes_of:  # the modes of one setpoint object are read once
+    def read_modes(self, setpoint: Setpoint, state: State) -> None:
+        """Step (1) of `update`: a setpoint whose modes differ from the last one's resets every PID
+        (the modes of one setpoint object are read once)."""
+        if setpoint is not self._modes_of:
             self._modes_of = setpoint
             modes = setpoint.modes()
             if modes != self._previous_modes:
                 self._previous_modes = modes
                 self.reinitialize(state)
+
+    def update(self, control: Control, setpoint: Setpoint, gyro_dps: tuple[float, float, float],
+               state: State, tick: int) -> None:
+        """One 1 kHz tick; writes `control` (kept between ticks, as the firmware's)."""
+        if setpoint is not self._modes_of:
+            self.read_modes(setpoint, state)
         att_des = self.attitude_desired_deg
         attitude_tick = tick % ATTITUDE_DIVIDER == 0
         if attitude_tick:
