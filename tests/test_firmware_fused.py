@@ -94,9 +94,8 @@ def test_fused_path_flies_bit_identical_to_the_reference(physics_hz):
     assert cf.rate_desired_dps == cr.rate_desired_dps
     for pf, pr in zip(cf.attitude.pids(), cr.attitude.pids()):
         assert (pf.integ, pf.prev_measured, pf.desired) == (pr.integ, pr.prev_measured, pr.desired)
-    # the flight exercised the fused path (most attitude ticks), the saturation and the stop
-    attitude_ticks = n_steps * 1000.0 / physics_hz / 2.0
-    assert calls["n"] < 0.7 * attitude_ticks
+    # the flight took the fused path (ControllerPid.update runs no tick of it), saturated, stopped
+    assert calls["n"] == 0
     assert seen_saturated and seen_stopped
     assert fused.supervisor_state == "Flying"
 

@@ -65,7 +65,8 @@ from lander_hil.firmware import params as fwparams
 from lander_hil.firmware.watchdogs import COMMANDER_WDT_SHUTDOWN_S
 from lander_hil.sim.crazyflie_model import GRAVITY_MPS2, load_model
 from lander_hil.sim.onboard import FIRMWARE_CONTROLLERS
-from lander_hil.sim.onboard.controller_pid import INT16_MAX, MAIN_LOOP_RATE_HZ, POSITION_DIVIDER, ControllerPid
+from lander_hil.sim.onboard.controller_pid import (INT16_MAX, MAIN_LOOP_RATE_HZ, POSITION_DIVIDER, ControllerPid,
+                                                   integrate_yaw_rate)
 from lander_hil.sim.onboard.estimator import PositionEstimator
 from lander_hil.sim.onboard.supervisor import (CAN_FLY as _CAN_FLY, MOTORS_ALLOWED as _MOTORS_ALLOWED,
                                               FLYING, LOCKED, WARNING_LEVEL_OUT, SUPERVISOR_STATE_NAMES, Supervisor)
@@ -174,7 +175,8 @@ class FirmwareEmulator:
         # update_raw's fused path (False: every tick through the modules, `update_reference`)
         self._fused = fused
         # ... which writes out this controller's arithmetic: only the emulator's own with plain
-        # attitude PIDs (the firmware defaults); `_fused_setpoint` is the setpoint it may fly
+        # attitude PIDs (the firmware defaults); `_fused_setpoint` is the setpoint whose modes the
+        # controller has read, which it may fly
         self._fusable = type(self.controller) is ControllerPid and self.controller.attitude.plain
         self._fused_setpoint: Setpoint | None = None
         unknown = self.controller.param_names - set(fwparams.PARAMS)
@@ -444,16 +446,18 @@ class FirmwareEmulator:
         on every 10th tick, the controller and power distribution on every tick.
 
         This is the FUSED path: `_sense_attitude`, the gyro low-pass (`Lpf2p3.apply`), the 500 Hz
-        attitude tick of `ControllerPid.update` (attitude and rate PIDs, int16 saturation) and the
-        legacy mixer written out in one function, because the simulator runs it 500 times per
-        simulated second and Python's calls and attribute look-ups were most of its cost.  It takes
-        the fused route only on the ticks where the arithmetic is plain -- the emulator's own
-        controller with the firmware's default PID structure (no D filter or output limit on the
-        attitude PIDs), an absolute-yaw setpoint the reference path has already seen once, and not a
-        100 Hz tick; every other tick goes through the per-module code (`ControllerPid.update`),
-        which is what tests/test_firmware_vectors.py holds against the firmware's C code.
-        `update_reference` is the same loop with every tick through the modules;
-        tests/test_firmware_fused.py holds the two bit-identical over scripted flights."""
+        attitude tick of `ControllerPid.update` (desired yaw, attitude and rate PIDs, int16
+        saturation) and the legacy mixer are written out in one function, because the simulator runs
+        it 500 times per simulated second and Python's calls and look-ups were a large part of its
+        cost; the position loop (`PositionController.update`), the mode check
+        (`ControllerPid.read_modes`), the yaw-rate step (`integrate_yaw_rate`) and the 100 Hz system
+        work stay calls into their modules.  It is taken for the emulator's own controller with the
+        firmware's default PID structure (no D filter or output limit on the attitude PIDs) and any
+        setpoint but a quaternion one; anything else goes through `ControllerPid.update`, which is
+        what tests/test_firmware_vectors.py holds against the firmware's C code.
+        `update_reference` is the same loop with every tick through the modules
+        (FirmwareEmulator(fused=False)); tests/test_firmware_fused.py holds the two bit-identical
+        over scripted flights with every setpoint type."""
         if not self._fused:
             return self.update_reference(now, pos, orn, vel, avel)
         self._now = now
@@ -506,7 +510,7 @@ class FirmwareEmulator:
                 setpoint = self._setpoint
                 state.position = tuple(self.estimator.p)  # type: ignore[assignment]
                 state.velocity = tuple(self.estimator.v)  # type: ignore[assignment]
-                if self._fusable and setpoint.mode_yaw == _A:
+                if self._fusable and setpoint.mode_quat != _A:
                     controller.read_modes(setpoint, state)  # step (1) of ControllerPid.update
                     fused_setpoint = setpoint
             if setpoint is not fused_setpoint:
@@ -515,7 +519,7 @@ class FirmwareEmulator:
                 filtered_to = tick
                 controller.update(control, setpoint, gyro, state, tick)
                 # the controller has now read this setpoint's modes: later ticks on it may be fused
-                if self._fusable and setpoint.mode_yaw == _A:
+                if self._fusable and setpoint.mode_quat != _A:
                     fused_setpoint = setpoint
                 continue
             # --- the fused 500 Hz tick.  Gyro low-pass (Lpf2p3.apply): the held sample for the
@@ -539,11 +543,16 @@ class FirmwareEmulator:
             e = gz_raw - dl[4] * a1 - dl[5] * a2
             gz = e * b0 + dl[4] * b1 + dl[5] * b2
             dl[5] = dl[4]; dl[4] = e  # noqa: E702
-            # ControllerPid.update on an attitude tick, absolute yaw
-            yd = setpoint.attitude_deg[2]
+            # ControllerPid.update on an attitude tick: the desired yaw
+            mode_yaw = setpoint.mode_yaw
+            if mode_yaw == _A:
+                att_des[2] = setpoint.attitude_deg[2]
+            elif mode_yaw == _V:
+                integrate_yaw_rate(att_des, setpoint.attitude_rate_dps[2], yaw,
+                                   controller.attitude.yaw_max_delta_deg)
+            yd = att_des[2]
             if not -180.0 <= yd <= 180.0:
-                yd = cap_angle(yd)
-            att_des[2] = yd
+                att_des[2] = cap_angle(yd)
             if position_tick:
                 controller.actuator_thrust, att_des[0], att_des[1] = controller.position.update(setpoint, state)
             if setpoint.mode_z == _D:

@@ -64,6 +64,21 @@ def _f32(value: float) -> float:
 _ATTITUDE_DT_F32 = _f32(ATTITUDE_DT_S)
 
 
+def integrate_yaw_rate(attitude_desired_deg: list[float], yaw_rate_dps: float, yaw_deg: float,
+                       max_delta_deg: float) -> None:
+    """The 500 Hz yaw-rate step of controllerPid: the desired yaw (deg, float32 as the firmware's)
+    advanced by one attitude period at `yaw_rate_dps`, wrapped, and kept within `max_delta_deg` of
+    the measured yaw when that is not 0 (YAW_MAX_DELTA)."""
+    step = _f32(_f32(yaw_rate_dps) * _ATTITUDE_DT_F32)
+    attitude_desired_deg[2] = _f32(cap_angle(_f32(_f32(attitude_desired_deg[2]) + step)))
+    if max_delta_deg != 0.0:
+        delta = cap_angle(attitude_desired_deg[2] - yaw_deg)
+        if delta > max_delta_deg:
+            attitude_desired_deg[2] = yaw_deg + max_delta_deg
+        elif delta < -max_delta_deg:
+            attitude_desired_deg[2] = yaw_deg - max_delta_deg
+
+
 def saturate_int16(value: float) -> int:
     """attitude_pid_controller.c's saturateSignedInt16: ±32767, then truncated toward zero."""
     if value > INT16_MAX:
@@ -284,16 +299,8 @@ class ControllerPid:
         attitude_tick = tick % ATTITUDE_DIVIDER == 0
         if attitude_tick:
             if setpoint.mode_yaw == _VEL:
-                step = _f32(_f32(setpoint.attitude_rate_dps[2]) * _ATTITUDE_DT_F32)
-                att_des[2] = _f32(cap_angle(_f32(_f32(att_des[2]) + step)))
-                max_delta = self.attitude.yaw_max_delta_deg
-                if max_delta != 0.0:
-                    yaw = state.attitude_deg[2]
-                    delta = cap_angle(att_des[2] - yaw)
-                    if delta > max_delta:
-                        att_des[2] = yaw + max_delta
-                    elif delta < -max_delta:
-                        att_des[2] = yaw - max_delta
+                integrate_yaw_rate(att_des, setpoint.attitude_rate_dps[2], state.attitude_deg[2],
+                                   self.attitude.yaw_max_delta_deg)
             elif setpoint.mode_yaw == _ABS:
                 att_des[2] = setpoint.attitude_deg[2]
             elif setpoint.mode_quat == _ABS:
