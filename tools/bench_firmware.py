@@ -1,10 +1,12 @@
 """CPU cost of one FirmwareEmulator physics-rate update (the simulated drone's onboard loop).
 
-    taskset -c 0 python tools/bench_firmware.py [--controller emulator|cffirmware] [--physics-hz 500]
+    taskset -c 0 python tools/bench_firmware.py [--controller emulator|cffirmware] [--physics-hz 500] [--reference]
 
 Hovers on a position setpoint refreshed at 100 Hz, as eval's episodes do, and prints the best of 5
 runs of 5000 updates in µs of CPU per update (each update runs the 1 kHz stabilizer ticks up to its
 time: 2 at 500 Hz physics).  `cffirmware` needs the firmware's bindings (tools/build_cffirmware.sh).
+`--reference` times the per-module reference path (`FirmwareEmulator(fused=False)`) instead of the
+fused hot path the simulator runs.
 """
 
 from __future__ import annotations
@@ -26,8 +28,9 @@ def main() -> int:
     ap.add_argument("--controller", default="emulator", choices=("emulator", "cffirmware"))
     ap.add_argument("--physics-hz", type=float, default=500.0)
     ap.add_argument("--updates", type=int, default=5000)
+    ap.add_argument("--reference", action="store_true", help="the per-module reference path (fused=False)")
     args = ap.parse_args()
-    fw = FirmwareEmulator(seed=1, controller=args.controller)
+    fw = FirmwareEmulator(seed=1, controller=args.controller, fused=not args.reference)
     pos, orn, zero = (0.0, 0.0, 0.5), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0)
     fw.initialise_hovering(0.0, RigidState(Vec3(*pos), orn, Vec3(*zero), Vec3(*zero)))
     dt = 1.0 / args.physics_hz
@@ -41,7 +44,8 @@ def main() -> int:
                 fw.command_position(now, 0.1, 0.0, 0.5, 0.0)
             fw.update_raw(now, pos, orn, zero, zero)
         best = min(best, (time.process_time() - t0) / args.updates)
-    print(f"FirmwareEmulator(controller={args.controller!r}) at {args.physics_hz:g} Hz physics: "
+    path = "reference" if args.reference else "fused"
+    print(f"FirmwareEmulator(controller={args.controller!r}, {path} path) at {args.physics_hz:g} Hz physics: "
           f"{best * 1e6:.1f} us CPU per update (best of 5 x {args.updates})")
     return 0
 
