@@ -28,6 +28,14 @@ from cflib.crazyflie.syncCrazyflie import SyncCrazyflie  # noqa: E402
 
 cflib_crtp.init_drivers()
 NEEDS = json.loads((Path(__file__).parent / "data" / "cfclient_2026.8.1_needs.json").read_text())
+#: cfclient's log variables the emulator models (every one must stream a number)
+COVERED = [*(f"controller.{n}" for n in ("roll", "pitch", "yaw", "rollRate", "pitchRate", "yawRate")),
+           *(f"gyro.{a}" for a in "xyz"), *(f"posCtl.target{a}" for a in ("VX", "VY", "VZ"))]
+LOG_BLOCKS = {
+    "cfclient flight tab": ["sys.canfly", "posCtl.targetZ", "ctrltarget.z", *COVERED[:3]],
+    "cfclient rates and gyro": COVERED[3:9],
+    "cfclient velocity setpoint": COVERED[9:],
+}
 
 
 def test_cflib_finds_every_param_and_log_variable_cfclient_uses() -> None:
@@ -47,17 +55,23 @@ def test_cflib_finds_every_param_and_log_variable_cfclient_uses() -> None:
                     got["althold"] = cf.param.get_value("flightmode.althold")
                     got["default_kp"] = []
                     cf.param.get_default_value("posCtlPid.xKp", lambda name, v: got["default_kp"].append(v))
-                    rows: list[dict] = []
-                    lc = LogConfig("cfclient motors", 50)
-                    for name in ("sys.canfly", "posCtl.targetZ", "ctrltarget.z", "controller.roll", "gyro.x"):
-                        lc.add_variable(name)
-                    lc.data_received_cb.add_callback(lambda ts, data, conf: rows.append(dict(data)))
-                    cf.log.add_config(lc)
-                    lc.start()
+                    rows: dict[str, list[dict]] = {}
+                    configs = []
+                    for block, names in LOG_BLOCKS.items():   # a log block carries <= 26 bytes
+                        lc = LogConfig(block, 50)
+                        for name in names:
+                            lc.add_variable(name)
+                        rows[block] = []
+                        lc.data_received_cb.add_callback(lambda ts, data, conf: rows[conf.name].append(dict(data)))
+                        cf.log.add_config(lc)
+                        lc.start()
+                        configs.append(lc)
                     t0 = time.monotonic()
-                    while (len(rows) < 3 or not got["default_kp"]) and time.monotonic() - t0 < 5:
+                    while ((min(len(r) for r in rows.values()) < 3 or not got["default_kp"])
+                           and time.monotonic() - t0 < 5):
                         time.sleep(0.02)
-                    lc.stop()
+                    for lc in configs:
+                        lc.stop()
                     got["rows"] = rows
                 return got
             got = bounded(session, 30, "cflib session")
@@ -71,10 +85,14 @@ def test_cflib_finds_every_param_and_log_variable_cfclient_uses() -> None:
     assert got["althold"] == "0"
     assert got["default_kp"] and float(got["default_kp"][0]) == pytest.approx(2.0)
     # the supervisor says the grounded drone can fly; the position target is the controller's
-    last = got["rows"][-1]
+    last = {k: v for block in got["rows"].values() for k, v in block[-1].items()}
     assert last["sys.canfly"] == 1
     assert last["posCtl.targetZ"] == pytest.approx(last["ctrltarget.z"])
-    assert math.isnan(last["controller.roll"]) and math.isnan(last["gyro.x"])   # not modelled: no fake number
+    # the attitude/rate setpoints, the filtered gyro and the velocity setpoint are the emulator's:
+    # numbers (a NaN is a gap in cfclient's plots), the resting drone's gyro near 0 deg/s
+    not_numbers = sorted(name for name in COVERED if not math.isfinite(last[name]))
+    assert not not_numbers, not_numbers
+    assert all(abs(last[f"gyro.{a}"]) < 5.0 for a in "xyz")
 
 
 def test_added_params_keep_writes_and_refuse_read_only_ones() -> None:
@@ -84,5 +102,6 @@ def test_added_params_keep_writes_and_refuse_read_only_ones() -> None:
         backend.set_param("deck.bcFlow2", 0)
     assert backend.set_param("posCtlPid.xKp", 3.0) == 3.0          # the emulator's own params still its own
     assert backend.log_value("sys.isFlying") == 0.0
+    assert all(math.isfinite(backend.log_value(name)) for name in COVERED)   # the emulator's, not NaN
     with pytest.raises(KeyError):
         backend.log_value("nothing.here")

@@ -18,7 +18,9 @@ from lander_hil.sim.firmware import FirmwareEmulator
 from lander_hil.sim.world import RigidState
 
 LOGGED = ("stabilizer.roll", "stabilizer.pitch", "stabilizer.yaw", "stabilizer.thrust", "stateEstimate.x",
-          "stateEstimate.vz", "ctrltarget.z", "ctrltarget.yaw", "motor.m1", "motor.m4", "pm.vbat", "supervisor.info")
+          "stateEstimate.vz", "ctrltarget.z", "ctrltarget.yaw", "motor.m1", "motor.m4", "pm.vbat", "supervisor.info",
+          "gyro.x", "gyro.y", "gyro.z", "controller.roll", "controller.yaw", "controller.rollRate",
+          "controller.yawRate", "controller.cmd_pitch", "posCtl.targetVX", "posCtl.targetVZ")
 
 
 def truth_at(t: float) -> tuple[tuple, tuple, tuple, tuple]:

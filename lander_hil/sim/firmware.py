@@ -145,6 +145,14 @@ class FirmwareEmulator:
         **{f"motor.m{i}": "uint32" for i in range(1, 5)},
         **{f"ctrltarget.{n}": "float" for n in ("x", "y", "z", "yaw")},
         **{f"locSrv.{n}": "float" for n in ("x", "y", "z", "qx", "qy", "qz", "qw")},
+        # controller_pid.c's log group: desired attitude (deg, pitch with the legacy sign), desired
+        # rates (deg/s), the control outputs and the position loop's thrust
+        **{f"controller.{n}": "float" for n in ("roll", "pitch", "yaw", "rollRate", "pitchRate", "yawRate",
+                                                 "cmd_thrust", "cmd_roll", "cmd_pitch", "cmd_yaw", "actuatorThrust")},
+        # the IMU driver's gyro after its low-pass (deg/s, body frame), as the rate loop reads it
+        **{f"gyro.{a}": "float" for a in "xyz"},
+        # position_controller_pid.c: the velocity setpoint (m/s, x/y yaw-aligned body frame)
+        **{f"posCtl.target{a}": "float" for a in ("VX", "VY", "VZ")},
     }
 
     def __init__(self, params: Mapping[str, float] | None = None, seed: int = 0, *,
@@ -186,7 +194,8 @@ class FirmwareEmulator:
         self._control = Control()
         self._state_est = State()
         self._gyro_lpf = Lpf2p3(MAIN_LOOP_RATE_HZ, GYRO_LPF_CUTOFF_HZ)
-        self._gyro_dps = (0.0, 0.0, 0.0)
+        self._gyro_dps = (0.0, 0.0, 0.0)       # this update's gyro, before the low-pass
+        self._gyro_filtered_dps = (0.0, 0.0, 0.0)  # after it, at the last tick run (the gyro.* log)
 
         # sensors / estimator error model (drawn once per seed)
         g = rng.gauss
@@ -497,6 +506,7 @@ class FirmwareEmulator:
         dl = gyro_lpf.delay
         att_des = controller.attitude_desired_deg
         fused_setpoint = self._fused_setpoint
+        gyro = self._gyro_filtered_dps
         filtered_to = tick  # the gyro low-pass has run through this tick
         while tick < last_tick:
             tick += 1
@@ -538,11 +548,13 @@ class FirmwareEmulator:
             gx = e * b0 + dl[0] * b1 + dl[1] * b2
             dl[1] = dl[0]; dl[0] = e  # noqa: E702
             e = gy_raw - dl[2] * a1 - dl[3] * a2
-            gy = -(e * b0 + dl[2] * b1 + dl[3] * b2)  # the rate loop runs pitch on -gyro.y
+            gyro_y = e * b0 + dl[2] * b1 + dl[3] * b2
+            gy = -gyro_y  # the rate loop runs pitch on -gyro.y
             dl[3] = dl[2]; dl[2] = e  # noqa: E702
             e = gz_raw - dl[4] * a1 - dl[5] * a2
             gz = e * b0 + dl[4] * b1 + dl[5] * b2
             dl[5] = dl[4]; dl[4] = e  # noqa: E702
+            gyro = (gx, gyro_y, gz)
             # ControllerPid.update on an attitude tick: the desired yaw
             mode_yaw = setpoint.mode_yaw
             if mode_yaw == _A:
@@ -645,7 +657,8 @@ class FirmwareEmulator:
                 att_des[2] = yaw
         self._fused_setpoint = fused_setpoint
         if filtered_to < tick:
-            gyro_lpf.apply(gyro_raw, tick - filtered_to)
+            gyro = gyro_lpf.apply(gyro_raw, tick - filtered_to)
+        self._gyro_filtered_dps = gyro
         # only the last tick's motors reach the world before its next step
         sup = self.supervisor
         if sup.state in _MOTORS_ALLOWED and not sup.estop:
@@ -688,6 +701,7 @@ class FirmwareEmulator:
         gyro_raw = self._gyro_dps
         roll, pitch_rh, yaw = self._att_deg
         state.attitude_deg = (roll, -pitch_rh, yaw)  # state_t carries the legacy pitch sign
+        gyro = self._gyro_filtered_dps
         filtered_to = tick  # the gyro low-pass has run through this tick
         while tick < last_tick:
             tick += 1
@@ -704,7 +718,8 @@ class FirmwareEmulator:
             filtered_to = tick
             controller.update(control, setpoint, gyro, state, tick)
         if filtered_to < tick:
-            gyro_lpf.apply(gyro_raw, tick - filtered_to)
+            gyro = gyro_lpf.apply(gyro_raw, tick - filtered_to)
+        self._gyro_filtered_dps = gyro
         # only the last tick's motors reach the world before its next step
         if self._state in _MOTORS_ALLOWED and not self._estop:
             if self._c_motors:
@@ -892,7 +907,32 @@ class FirmwareEmulator:
             return float(self._motors[int(var[1]) - 1])
         if group == "ctrltarget":
             return self._target["xyzw".index(var[0]) if var != "yaw" else 3]
+        if group == "controller":
+            return self._controller_log(var)
+        if group == "gyro":
+            return self._gyro_filtered_dps["xyz".index(var)]
+        if group == "posCtl":
+            return self.velocity_setpoint_mps["XYZ".index(var[-1])]
         return self._locsrv[("x", "y", "z", "qx", "qy", "qz", "qw").index(var)]
+
+    @property
+    def velocity_setpoint_mps(self) -> tuple[float, float, float]:
+        """The position loop's velocity setpoint (m/s, x/y yaw-aligned body frame); NaN where the
+        controller does not expose it (the firmware's C controller through its bindings)."""
+        v = getattr(self.controller, "velocity_setpoint_mps", None)
+        return v if v is not None else (math.nan, math.nan, math.nan)
+
+    def _controller_log(self, var: str) -> float:
+        """controller.*: desired attitude and rates, control outputs, the position loop's thrust."""
+        c, control = self.controller, self._control
+        if var in ("roll", "pitch", "yaw"):
+            return float(c.attitude_desired_deg[("roll", "pitch", "yaw").index(var)])
+        if var.endswith("Rate"):
+            return float(c.rate_desired_dps[("rollRate", "pitchRate", "yawRate").index(var)])
+        if var == "actuatorThrust":
+            return float(c.actuator_thrust)
+        return float({"cmd_thrust": control.thrust, "cmd_roll": control.roll, "cmd_pitch": control.pitch,
+                      "cmd_yaw": control.yaw}[var])
 
     # ------------------------------------------------------------------ start states
     def initialise_hovering(self, now: float, truth: RigidState) -> None:

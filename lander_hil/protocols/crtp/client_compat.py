@@ -15,8 +15,8 @@ kept as test data (`tests/data/cfclient_2026.8.1_needs.json`).
 * log variables: `sys.canfly`, `sys.isFlying`, `sys.isTumbled` from the supervisor's bits (as the
   firmware derives them); `posCtl.targetX/Y/Z` = the position controller's target
   (`ctrltarget.*`); `controller.*` (the attitude and rate setpoints), `gyro.*` and
-  `posCtl.targetVX/VY/VZ` are not modelled by the emulator and read NaN: a plot shows a gap,
-  never a made-up number.
+  `posCtl.targetVX/VY/VZ` are the emulator's own log variables (served from it as they are); a
+  backend that lacks one reads NaN here: a plot shows a gap, never a made-up number.
 """
 
 from __future__ import annotations
@@ -127,5 +127,5 @@ class ClientCompatBackend:
         if alias is not None and alias in self._backend.LOG_VARIABLES:
             return self._backend.log_value(alias)
         if name in CLIENT_LOG_VARIABLES:
-            return math.nan                      # not modelled by the emulator: a gap, not a number
+            return math.nan                      # not modelled by this backend: a gap, not a number
         raise KeyError(name)

@@ -243,6 +243,13 @@ class ControllerPid:
         return t
 
     @property
+    def velocity_setpoint_mps(self) -> tuple[float, float, float]:
+        """The position loop's last velocity setpoint (m/s; x/y in the yaw-aligned body frame): the
+        velocity PIDs' desired values, what the firmware logs as posCtl.targetVX/VY/VZ."""
+        pc = self.position
+        return pc.pid_vx.desired, pc.pid_vy.desired, pc.pid_vz.desired
+
+    @property
     def param_names(self) -> frozenset[str]:
         """The firmware params this controller reads."""
         return frozenset(self._targets)
