@@ -25,6 +25,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated shipped scenario names or flight files (default: all four)")
     parser.add_argument("--trials", type=int, default=None, help="episodes per scenario (default: 10, or the grid's)")
     parser.add_argument("--seed", type=int, default=None, help="base seed; same seed, same numbers (default 0, or the grid's)")
+    parser.add_argument("--assurance", choices=("on", "off"), default=None,
+                        help="runtime assurance of --controller policy (the tracker takes over outside the flight "
+                             "file's controller.assurance envelope); default: the flight file's (on)")
     parser.add_argument("--grid", metavar="FILE", default=None,
                         help="a robustness grid (grids/robustness.yaml): every drone variant x scenario, a table "
                              "(grid.md) and a heatmap (grid.png) of success and precision, and the failure kinds")
@@ -107,6 +110,10 @@ def run(args: argparse.Namespace) -> int:
         except ClusterError as exc:
             raise UserError(str(exc)) from None
     flights = _load_scenarios(args.scenarios, args.drone)
+    if args.assurance is not None:
+        from lander_hil.core.assurance import with_assurance
+
+        flights = {n: with_assurance(f, args.assurance) for n, f in flights.items()}
     policy_path = None
     if args.controller == "policy":
         from lander_hil.policy.model_file import PolicyFileError, load_policy
@@ -194,6 +201,9 @@ def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()
 
     label = "EKF-PID tracker" if args.controller == "tracker" else f"policy {Path(args.policy or '').name}"
     summary = {name: summarise_scenario([e for e in episodes if e["scenario"] == name]) for name in flights}
+    for name, s in summary.items():   # runtime-assurance hand-overs (policy -> tracker) per scenario
+        eps = [e for e in episodes if e["scenario"] == name]
+        s["assurance_handovers"] = sum(1 for e in eps if any(ev["kind"] == "assurance_handover" for ev in e["events"]))
     sim_s = sum(e["sim_time_s"] for e in episodes)
     command = "lander-hil eval " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
         if len(sys.argv) > 1 and sys.argv[1] == "eval" else "lander-hil eval"

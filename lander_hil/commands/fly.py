@@ -55,6 +55,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     from lander_hil.config.drone import DRONE_ARG_HELP
 
     parser.add_argument("--drone", metavar="NAME|FILE", default=None, help="dry run: " + DRONE_ARG_HELP)
+    parser.add_argument("--assurance", choices=("on", "off"), default=None,
+                        help="runtime assurance of a --policy: the tracker takes over when the policy leaves the "
+                             "flight file's controller.assurance envelope (default: the flight file's, on)")
     out = parser.add_mutually_exclusive_group()
     out.add_argument("--viewer", action="store_true", help="spawn the rerun viewer (recording kept too)")
     out.add_argument("--rrd", metavar="FILE", help="save the rerun recording here (default: in the log folder)")
@@ -95,7 +98,12 @@ def build_controller(args: argparse.Namespace, flight: Any) -> tuple[Any, str]:
         except PolicyFileError as exc:
             raise UserError(f"--policy: {exc}") from None
         try:
-            return PolicyController(policy), f"policy {args.policy}"
+            from lander_hil.core.assurance import assured, with_assurance
+
+            assured_flight = with_assurance(flight, getattr(args, "assurance", None))
+            controller = assured(PolicyController(policy), assured_flight)
+            label = f"policy {args.policy}" + ("" if controller.__class__ is PolicyController else " (runtime assurance on)")
+            return controller, label
         except ValueError as exc:
             raise UserError(f"--policy {args.policy}: {exc}") from None
     name = args.controller

@@ -235,9 +235,34 @@ class PolicyConfig(_Section):
     touchdown_height_m: float = Field(0.03, gt=0.0, le=0.3)
 
 
+class AssuranceConfig(_Section):
+    """Runtime assurance (simplex): the envelope a learned policy flies in, checked every control
+    tick (core/assurance.py); leaving it hands the flight to the EKF-PID tracker for good.
+    Defaults: the shipped policy's peaks on the nominal drone (8 landings, tools-free measurement
+    in README) are 17 deg, 70 deg/s, 1.3 m/s and 0.47 m, so each limit leaves it a margin; the
+    tilt-rate limit is as low as that allows because a heavy drone with 150 ms motors caught
+    at 180 deg/s is already beyond what the tracker can recover (tests/test_assurance.py)."""
+
+    enabled: bool = Field(True, description="check the envelope when a learned policy flies "
+                                            "(--assurance off on eval/fly --dry-run turns it off)")
+    max_tilt_deg: float = Field(30.0, gt=0.0, le=90.0, description="estimated tilt from level (deg)")
+    max_tilt_rate_dps: float = Field(120.0, gt=0.0, le=5000.0,
+                                     description="roll/pitch rate, norm of the horizontal angular velocity (deg/s)")
+    max_speed_mps: float = Field(2.0, gt=0.0, le=20.0, description="estimated speed (m/s)")
+    max_setpoint_jump_m: float = Field(0.7, gt=0.0, le=10.0,
+                                       description="largest change of the policy's setpoint between two ticks (m)")
+    cone_slope: float = Field(0.3, ge=0.0, le=10.0,
+                              description="height above the pad top (m) required per metre of horizontal "
+                                          "offset beyond the pad edge + cone_margin_m: the drone must not be "
+                                          "low while far from the pad")
+    cone_margin_m: float = Field(0.1, ge=0.0, le=5.0, description="offset beyond the pad edge with no height "
+                                                                   "requirement (m)")
+
+
 class ControllerConfig(_Section):
     tracker: TrackerConfig = TrackerConfig()
     policy: PolicyConfig = PolicyConfig()
+    assurance: AssuranceConfig = AssuranceConfig()
 
 
 class FlightConfig(_Section):

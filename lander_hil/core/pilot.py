@@ -109,6 +109,8 @@ class Pilot:
         self.last_setpoint: PositionSetpoint | None = None
         self.drone: DroneEstimate | None = None
         self.pad: PadEstimate | None = None
+        #: A controller that takes decisions of its own (core/assurance.py) hands them over here.
+        self._controller_events = getattr(controller, "drain_events", None)
         controller.reset()
 
     # ------------------------------------------------------------------ inputs
@@ -428,6 +430,9 @@ class Pilot:
                             height_m=round(h, 3))
         try:
             sp = self.controller.command(now, d, p)
+            if self._controller_events is not None:   # e.g. a runtime-assurance hand-over
+                for ev in self._controller_events():
+                    self._emit(ev.t, ev.kind, ev.reason, **ev.data)
             return self._shape(now, sp)
         except Exception as exc:  # noqa: BLE001 - any controller failure must end in a safe hold
             self._hold_for_fault = True

@@ -100,5 +100,7 @@ def markdown_report(summary: dict[str, dict[str, Any]], controller_label: str, m
              "## Failures", ""]
     for n, s in summary.items():
         fails = ", ".join(f"{k} ({v})" for k, v in s["failures"].items()) or "none"
-        lines.append(f"- {n.upper()}: {fails}")
+        handovers = s.get("assurance_handovers")
+        lines.append(f"- {n.upper()}: {fails}" + (f"; runtime-assurance hand-overs to the tracker in {handovers} of "
+                                                   f"{s['trials']} episodes" if handovers else ""))
     return "\n".join(lines) + "\n"

@@ -59,7 +59,8 @@ def make_controller(kind: str, flight: FlightConfig, policy_path: str | None,
                 raise ValueError("the policy controller needs a model file (--policy model.pt)")
             from lander_hil.policy.model_file import load_policy
             policy = load_policy(path)
-        return PolicyController(policy)
+        from lander_hil.core.assurance import assured
+        return assured(PolicyController(policy), flight)
     raise ValueError(f"unknown controller {kind!r}; known: {', '.join(CONTROLLERS)}")
 
 

@@ -108,6 +108,8 @@ class FlightReport:
     link_lost: bool = False
     emergency_stop: bool = False
     events: int = 0
+    #: runtime-assurance hand-overs from the learned policy to the tracker (core/assurance.py)
+    assurance_handovers: int = 0
     #: flight-log files switched off because they could not be written, and whether summary.json was
     log_failures: list[str] = field(default_factory=list)
     summary_written: bool = True
@@ -680,7 +682,8 @@ class FlightService:
         return FlightReport(outcome=outcome, exit_code=EXIT_LANDED if landed_on_pad else EXIT_FAILED,
                             final_state=state.value, log_dir=self.plan.log_dir, rrd_path=rrd,
                             landing=landing, timing=self._timing_summary(shift), link_lost=self._link_lost,
-                            emergency_stop=self._emergency, events=len(pilot.events))
+                            emergency_stop=self._emergency, events=len(pilot.events),
+                            assurance_handovers=sum(1 for e in pilot.events if e.kind == "assurance_handover"))
 
     def _timing_summary(self, shift: float) -> dict[str, Any]:
         t = dict(self.timing.summary(shift))
