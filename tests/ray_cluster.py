@@ -28,6 +28,15 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _terminate_with_parent() -> None:
+    """In the child before exec: SIGTERM it when the test process dies (a crashed or killed pytest
+    leaves no cluster behind: `ray start --block` stops what it started on SIGTERM)."""
+    import ctypes
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 def _descendants(pid: int) -> list[int]:
     """Every live process whose chain of parents reaches `pid`."""
     parents: dict[int, int] = {}
@@ -60,6 +69,7 @@ class LocalRayCluster:
     """Head node with `num_cpus` CPUs on 127.0.0.1; `address` for `--ray`, `stop()` to end it."""
 
     def __init__(self, num_cpus: int = 2) -> None:
+        self.stopped = False
         self.port = _free_port()
         self.address = f"127.0.0.1:{self.port}"
         self.temp_dir = tempfile.mkdtemp(prefix="lhray", dir="/tmp")   # short: Ray's unix sockets live here
@@ -76,7 +86,7 @@ class LocalRayCluster:
         env = dict(os.environ, **self.client_env)
         self.log = open(Path(self.temp_dir) / "ray-start.log", "w")
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT, env=env,
-                                     start_new_session=True)
+                                     start_new_session=True, preexec_fn=_terminate_with_parent)
         self._wait_ready()
 
     def _wait_ready(self) -> None:
@@ -103,6 +113,9 @@ class LocalRayCluster:
 
     def stop(self) -> None:
         """Terminate `ray start --block` (it stops what it started); kill what is left of ours."""
+        if self.stopped:
+            return
+        self.stopped = True
         family = _descendants(self.proc.pid)
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)

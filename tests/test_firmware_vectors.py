@@ -17,7 +17,7 @@ import pytest
 
 from lander_hil.firmware import params as fwparams
 from lander_hil.sim.onboard.controller_pid import ControllerPid
-from lander_hil.sim.onboard.pid import Lpf2p
+from lander_hil.sim.onboard.pid import Lpf2p, Lpf2p3
 from lander_hil.sim.onboard.power_distribution import (BatteryCompensation, THRUST_MAX_N, VMOTOR2THRUST,
                                                        cap_motors, mix_legacy)
 from lander_hil.sim.onboard.types import Control, Setpoint, StabMode, State
@@ -38,10 +38,11 @@ def _meta(vectors) -> dict:
     return json.loads(str(vectors["meta"]))
 
 
-def replay(vectors, name: str) -> dict[str, np.ndarray]:
-    """Feed the recorded inputs of one scenario to a fresh emulated controller; its outputs per tick."""
+def replay(vectors, name: str, ctrl=None) -> dict[str, np.ndarray]:
+    """Feed the recorded inputs of one scenario to a fresh controller (the emulated one unless
+    given); its outputs per tick."""
     g = {k.split("/", 1)[1]: v for k, v in vectors.items() if k.startswith(name + "/")}
-    ctrl = ControllerPid(fwparams.defaults())
+    ctrl = ControllerPid(fwparams.defaults()) if ctrl is None else ctrl
     control = Control()
     n = len(g["tick"])
     out = {"attitude_desired": np.zeros((n, 3)), "rate_desired": np.zeros((n, 3)),
@@ -54,6 +55,7 @@ def replay(vectors, name: str) -> dict[str, np.ndarray]:
                                                      "st_attitude", "gyro")}
     thrust, body, ticks = g["sp_thrust"].astype(float).tolist(), g["sp_velocity_body"].tolist(), g["tick"].tolist()
     for i in range(n):
+        sp = Setpoint()  # a setpoint is not changed once handed over (its modes are read once)
         (sp.mode_x, sp.mode_y, sp.mode_z, sp.mode_roll, sp.mode_pitch, sp.mode_yaw,
          sp.mode_quat) = (StabMode(m) for m in modes[i])
         sp.position, sp.velocity = tuple(cols["sp_position"][i]), tuple(cols["sp_velocity"][i])
@@ -67,7 +69,7 @@ def replay(vectors, name: str) -> dict[str, np.ndarray]:
         out["actuator_thrust"][i] = ctrl.actuator_thrust
         out["control_thrust"][i] = control.thrust
         out["control_rpy"][i] = (control.roll, control.pitch, control.yaw)
-        out["motors"][i] = cap_motors(mix_legacy(control))
+        out["motors"][i] = getattr(ctrl, "motors", None) or cap_motors(mix_legacy(control))
     return {**out, "_golden": g}
 
 
@@ -123,6 +125,17 @@ def test_sensor_low_pass_matches_the_firmware(vectors, key, cutoff_hz):
     lpf = Lpf2p(1000.0, cutoff_hz)
     out = np.array([lpf.apply(float(x)) for x in vectors["filter_input"]])
     np.testing.assert_allclose(out, vectors[f"filter_{key}"], atol=1e-3, rtol=1e-5)
+    # the 3-axis form the emulator runs, fed each sample held for two ticks, as a 500 Hz physics
+    # step feeds the 1 kHz filter: the same as the single filter stepped twice
+    three = Lpf2p3(1000.0, cutoff_hz)
+    singles = [Lpf2p(1000.0, cutoff_hz) for _ in range(3)]
+    for x in vectors["filter_input"][:300].astype(float):
+        sample = (x, -x, 2.0 * x)
+        expected = []
+        for f, v in zip(singles, sample):
+            f.apply(v)
+            expected.append(f.apply(v))
+        assert three.apply(sample, times=2) == pytest.approx(tuple(expected), rel=1e-12, abs=1e-12)
 
 
 def test_battery_compensation_gives_the_commanded_force():
@@ -140,3 +153,53 @@ def test_battery_compensation_gives_the_commanded_force():
     fresh = BatteryCompensation()  # 4.2 V
     assert comp.pwm(38000) > fresh.pwm(38000)
     assert comp.pwm(1000) == 0.0  # below the fit's minimum force: motor off
+
+
+@pytest.mark.parametrize("name", ["position_steps", "mode_changes", "saturated"])
+def test_cffirmware_backend_reproduces_the_vectors(vectors, name):
+    """Where the bindings are built: `--firmware cffirmware`'s adapter (setpoint/state marshalling,
+    the reset that takes the C controller over) gives the C code's recorded outputs exactly."""
+    pytest.importorskip("cffirmware", reason="the firmware's bindings are not built (tools/build_cffirmware.sh)")
+    from lander_hil.sim.onboard.cffirmware_controller import CffirmwareControllerPid
+
+    r = replay(vectors, name, CffirmwareControllerPid(fwparams.defaults()))
+    g = r["_golden"]
+    assert np.array_equal(r["motors"], g["motors"])
+    assert np.array_equal(r["actuator_thrust"].astype(np.float32), g["actuator_thrust"])
+
+
+def test_estimator_covariance_is_bounded_as_the_kalman_core():
+    """kalman_core.c caps every covariance entry at 100 after each update (tools/compare_estimator.py
+    measured kalman.varPX = 100, not 10⁴, right after a reset) and keeps the diagonal above 1e-6."""
+    from lander_hil.sim.onboard.estimator import PositionEstimator
+
+    est = PositionEstimator()
+    est.predict(0.0, 0.0, 0.0, 0.01)
+    assert est.cov_xy[0] == 100.0 and est.cov_z[0] == pytest.approx(1.0, rel=1e-3)
+    for _ in range(2000):  # a long stream of very precise positions
+        est.predict(0.0, 0.0, 0.0, 0.01)
+        est.correct(0.1, 0.2, 0.3, 1e-12)
+    assert est.cov_xy[0] >= 1e-6 and est.cov_z[0] >= 1e-6
+    assert est.p == pytest.approx([0.1, 0.2, 0.3], abs=1e-6)
+
+
+def test_high_level_planner_follows_the_firmware_planner(vectors):
+    """takeoff and go-to through the emulated high-level commander trace the firmware planner's
+    setpoints (its 7th-order no-jerk polynomial) to within 0.1 mm and 0.01°, every 10 ms."""
+    from lander_hil.sim.firmware import FirmwareEmulator
+
+    golden = vectors["planner_pos_yaw"].astype(float)
+    fw = FirmwareEmulator(seed=0)
+    rest = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    got = []
+    for k in range(len(vectors["planner_t"])):
+        t = k / 100.0  # the planner's 100 Hz (the vectors' planner_t)
+        if k == 0:
+            assert fw.hl_takeoff(t, 1.0, 2.0, yaw_rad=0.0) == 0
+        if k == 300:
+            assert fw.hl_go_to(t, 1.0, -0.5, 1.2, 0.5, 1.5) == 0
+        fw.update_raw(t, *rest)
+        got.append([fw.log_value(f"ctrltarget.{n}") for n in ("x", "y", "z", "yaw")])
+    got = np.array(got)
+    assert np.abs(got[:, :3] - golden[:, :3]).max() < 1e-4
+    assert np.abs(got[:, 3] - np.degrees(golden[:, 3])).max() < 0.01

@@ -11,11 +11,18 @@ import time
 from pathlib import Path
 
 from lander_hil.cli import UserError
+from lander_hil.commands.firmware_option import add_firmware_argument, check_firmware_argument
 
 HELP = "evaluate a controller over the paper's scenarios in simulation (Tables I-III, plots)"
 
 #: Trajectory plots written per scenario (the first trials).
 PLOTS_PER_SCENARIO = 3
+
+
+#: What eval's metrics measure, unlike a flight's or dry run's: printed with the tables.
+EVAL_START_NOTE = ("Each episode starts with the drone airborne at the scenario's start point (no takeoff), so "
+                   "time to land counts from there; `lander-hil fly --dry-run` takes off from the floor first "
+                   "and its figures are not comparable with these.")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -39,6 +46,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     from lander_hil.config.drone import DRONE_ARG_HELP
 
     parser.add_argument("--drone", metavar="NAME|FILE", default=None, help=DRONE_ARG_HELP)
+    add_firmware_argument(parser)
     _configure_cluster(parser)
 
 
@@ -109,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
             require_ray()
         except ClusterError as exc:
             raise UserError(str(exc)) from None
+    check_firmware_argument(args.firmware)
     flights = _load_scenarios(args.scenarios, args.drone)
     if args.assurance is not None:
         from lander_hil.core.assurance import with_assurance
@@ -140,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
     if grid is not None:
         return _run_grid(args, grid, flights, policy_path, out)
     tasks = [EpisodeTask(name, trial, args.seed, flight, args.controller, policy_path,
-                         keep_trajectory=trial < args.plots)
+                         keep_trajectory=trial < args.plots, firmware=args.firmware)
              for name, flight in flights.items() for trial in range(args.trials)]
     workers = min(args.workers, len(tasks), os.cpu_count() or 1) if args.workers > 1 else 1
     if args.ray is not None:
@@ -196,11 +205,13 @@ def _dispatch(args: argparse.Namespace, flights, tasks, backend, out: Path) -> i
 
 
 def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()) -> int:
-    from lander_hil.evaluation.plots import plot_trajectory
+    from lander_hil.evaluation.plots import plot_precision_cdf, plot_touchdowns, plot_trajectory, trial_title
     from lander_hil.evaluation.report import format_tables, markdown_report, summarise_scenario
 
     label = "EKF-PID tracker" if args.controller == "tracker" else f"policy {Path(args.policy or '').name}"
-    summary = {name: summarise_scenario([e for e in episodes if e["scenario"] == name]) for name in flights}
+    # a scenario whose every episode is missing (lost on the cluster) has no row: stderr names them
+    summary = {name: summarise_scenario([e for e in episodes if e["scenario"] == name]) for name in flights
+               if any(e["scenario"] == name for e in episodes)}
     for name, s in summary.items():   # runtime-assurance hand-overs (policy -> tracker) per scenario
         eps = [e for e in episodes if e["scenario"] == name]
         s["assurance_handovers"] = sum(1 for e in eps if any(ev["kind"] == "assurance_handover" for ev in e["events"]))
@@ -217,16 +228,20 @@ def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()
     for e in episodes:
         traj = e.pop("trajectory", None)
         if traj is not None:
-            r = e["result"]
-            title = (f"{e['scenario'].upper()} trial {e['trial']}: "
-                     f"{'landed' if r['success'] else 'failed'} - {r['outcome']}")
-            p = plot_trajectory(traj, title, out / "plots" / f"{e['scenario']}-{e['trial']:03d}.png")
+            p = plot_trajectory(traj, trial_title(e["scenario"], e["trial"], e["result"]),
+                                out / "plots" / f"{e['scenario']}-{e['trial']:03d}.png")
             plots.append(str(p.relative_to(out)))
+    if args.plots > 0:
+        plots.append(str(plot_touchdowns(episodes, {n: f.pad.size_m / 2.0 for n, f in flights.items()}, label,
+                                         out / "plots" / "touchdowns.png").relative_to(out)))
+        plots.append(str(plot_precision_cdf(episodes, list(flights), label,
+                                            out / "plots" / "precision_cdf.png").relative_to(out)))
     doc = {"meta": meta, "summary": summary, "episodes": episodes, "plots": plots}
     (out / "results.json").write_text(json.dumps(doc, indent=1, allow_nan=False, default=str) + "\n",
                                       encoding="utf-8")
     (out / "results.md").write_text(markdown_report(summary, label, meta), encoding="utf-8")
     print(format_tables(summary, label))
+    print(f"\n{EVAL_START_NOTE}")
     print(f"\n{len(episodes)} episodes, {sim_s:.0f} s simulated in {wall:.1f} s wall "
           f"({backend.description}); results in {out}/results.json, "
           f"{out}/results.md, {len(plots)} plots in {out}/plots/")

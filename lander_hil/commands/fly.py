@@ -7,7 +7,9 @@ examples:
 
 Every input (flight file, parameter file, model file, controller, URIs, log folder) is checked
 before anything is sent to the drone; a bad one is one clear error and exit code 2.
-Exit codes: 0 landed on the pad, 1 flown (or started) but not landed on the pad, 2 bad input.
+Exit codes: 0 landed on the pad, 1 flown (or started) but not landed on the pad, or refused by the
+drone's own state (locked, crashed, tumbled, already flying, held by another ground station),
+2 bad input, 130 stopped by the operator (Ctrl-C or SIGTERM: never a success, wherever it came down).
 """
 
 from __future__ import annotations
@@ -15,10 +17,13 @@ from __future__ import annotations
 import argparse
 import asyncio
 import importlib
+import os
 import re
 import sys
 from pathlib import Path
 from typing import Any
+
+from lander_hil.commands.firmware_option import add_firmware_argument, check_firmware_argument
 
 HELP = "fly onto the pad (real drone, or --dry-run against the simulator over the same protocols)"
 
@@ -58,9 +63,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--assurance", choices=("on", "off"), default=None,
                         help="runtime assurance of a --policy: the tracker takes over when the policy leaves the "
                              "flight file's controller.assurance envelope (default: the flight file's, on)")
+    add_firmware_argument(parser)
     out = parser.add_mutually_exclusive_group()
     out.add_argument("--viewer", action="store_true", help="spawn the rerun viewer (recording kept too)")
     out.add_argument("--rrd", metavar="FILE", help="save the rerun recording here (default: in the log folder)")
+    parser.add_argument("--viewer-port", metavar="PORT", type=int, default=None,
+                        help="with --viewer: the spawned rerun viewer's port (default 9876)")
     parser.add_argument("--log-dir", default=DEFAULT_LOG_DIR, metavar="DIR",
                         help=f"folder for flight logs (default {DEFAULT_LOG_DIR}/)")
     parser.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
@@ -94,7 +102,7 @@ def build_controller(args: argparse.Namespace, flight: Any) -> tuple[Any, str]:
         from lander_hil.policy.model_file import PolicyFileError, load_policy
 
         try:
-            policy = load_policy(args.policy)
+            policy = load_policy(args.policy, inference_budget_s=flight.controller_budget_s)
         except PolicyFileError as exc:
             raise UserError(f"--policy: {exc}") from None
         try:
@@ -133,6 +141,26 @@ def build_controller(args: argparse.Namespace, flight: Any) -> tuple[Any, str]:
     return controller, f"controller {name}"
 
 
+def provenance(args: argparse.Namespace, ready: dict[str, Any]) -> dict[str, Any]:
+    """What meta.json records so the log says what flew: the flight file as loaded (path, SHA-256;
+    its validated content is meta's flight_config), the param set, the model file (SHA-256 and its
+    embedded metadata: training command, steps, seed) and the software (version, git describe)."""
+    import json
+
+    from lander_hil.provenance import file_record, software_version
+
+    out: dict[str, Any] = {"flight_file": file_record(ready["flight_path"]),
+                           "params_file": {**file_record(ready["params_path"]),
+                                           "values": dict(ready["params"])},
+                           "software": software_version()}
+    if args.policy:
+        policy = getattr(ready["controller"], "policy", None)
+        metadata = getattr(getattr(policy, "metadata", None), "to_json", None)
+        out["policy"] = {**file_record(args.policy),
+                         "metadata": json.loads(metadata()) if callable(metadata) else None}
+    return out
+
+
 def prepare(args: argparse.Namespace) -> dict[str, Any]:
     """Check every input; return what the flight needs.  Nothing touches the drone here."""
     from lander_hil.cli import UserError, check_positive_seconds
@@ -149,10 +177,13 @@ def prepare(args: argparse.Namespace) -> dict[str, Any]:
         params_path = resolve_param_file(params_name)
         params = load_param_file(str(params_path))
     except ParamError as exc:
-        raise UserError(f"{'--params' if args.params else 'firmware params'}: {exc}") from None
+        raise UserError(f"{'--params' if args.params is not None else 'firmware params'}: {exc}") from None
     controller, label = build_controller(args, flight)
+    if args.firmware != "emulator" and not args.dry_run:
+        raise UserError("--firmware chooses the simulated drone's controller: it needs --dry-run")
     drone = None
     if args.dry_run:
+        check_firmware_argument(args.firmware)
         from lander_hil.config.drone import DroneConfigError, drone_reference
 
         try:
@@ -189,6 +220,8 @@ def prepare(args: argparse.Namespace) -> dict[str, Any]:
         probe.unlink()
     except OSError as exc:
         raise UserError(f"--log-dir {root}: cannot write there: {exc.strerror or exc}") from None
+    if args.viewer_port is not None and not (args.viewer and 1 <= args.viewer_port <= 65535):
+        raise UserError(f"--viewer-port {args.viewer_port}: needs --viewer and a port between 1 and 65535")
     rrd = Path(args.rrd) if args.rrd else None
     if rrd is not None and (rrd.is_dir() or not rrd.parent.exists()):
         raise UserError(f"--rrd {rrd}: give a file name in an existing folder")
@@ -207,15 +240,15 @@ async def _fly(args: argparse.Namespace, ready: dict[str, Any]) -> int:
 
     log_dir: Path = ready["log_dir"]
     log_dir.mkdir(parents=True, exist_ok=True)
-    meta: dict[str, Any] = {"command": sys.argv, "flight_file": str(ready["flight_path"]),
-                            "params_file": str(ready["params_path"]), "dry_run": bool(args.dry_run)}
+    meta: dict[str, Any] = {"command": sys.argv, **provenance(args, ready), "dry_run": bool(args.dry_run)}
     sim = None
     uri, mocap = ready["uri"], ready["mocap"]
     try:
         if args.dry_run:
             sim = SimulatorProcess(str(ready["flight_path"]), seed=args.seed, output=log_dir / "sim.log",
-                                   extra_args=("--drone", ready["drone"]))
+                                   extra_args=("--drone", ready["drone"], "--firmware", args.firmware))
             meta["drone"] = ready["drone"]
+            meta["firmware"] = args.firmware
             print(f"dry run: starting the simulator for {ready['flight_path']} (seed {args.seed}) ...",
                   flush=True)
             try:
@@ -227,7 +260,8 @@ async def _fly(args: argparse.Namespace, ready: dict[str, Any]) -> int:
             print(f"dry run: simulated Crazyflie at {uri}, VRPN mocap at {mocap}", flush=True)
         plan = FlightPlan(flight=ready["flight"], controller=ready["controller"],
                           controller_label=ready["label"], uri=uri, mocap_uri=mocap, params=ready["params"],
-                          log_dir=log_dir, rrd_path=ready["rrd"], spawn_viewer=bool(args.viewer), meta=meta,
+                          log_dir=log_dir, rrd_path=ready["rrd"], spawn_viewer=bool(args.viewer),
+                          viewer_port=args.viewer_port, meta=meta,
                           connect_timeout_s=args.connect_timeout)
         service = FlightService(plan, say=lambda line: print(line, flush=True))
         report = await service.run()
@@ -242,10 +276,30 @@ def run(args: argparse.Namespace) -> int:
     import logging
 
     if not getattr(args, "verbose", False):
-        logging.getLogger("cflib").setLevel(logging.WARNING)  # its INFO lines drown the flight's events
-    ready = prepare(args)
+        # its INFO lines drown the flight's events; a lost link is the service's own event
+        logging.getLogger("cflib").setLevel(logging.ERROR)
+    from lander_hil.cli import UserError
+    from lander_hil.policy.model_file import probes_stuck
+
+    try:
+        ready = prepare(args)
+    except UserError as exc:
+        if probes_stuck():   # a model that never answered its probes: see _end_now
+            print(f"lander-hil fly: error: {exc}", file=sys.stderr, flush=True)
+            os._exit(2)
+        raise
     print(f"flight {ready['flight'].name!r} with {ready['label']}; log {ready['log_dir']}", flush=True)
     # cflib's receive threads and the control loop share the GIL; a thread holding it keeps the
     # loop waiting up to the switch interval (5 ms by default) when a mocap frame arrives
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
-    return asyncio.run(_fly(args, ready))
+    code = asyncio.run(_fly(args, ready))
+    from lander_hil.service.controller_worker import any_stuck
+
+    if any_stuck():
+        # a controller call never came back (a policy looping in TorchScript): the thread cannot be
+        # stopped, and the interpreter's shutdown would tear torch down under it; the log is closed
+        print("lander-hil fly: the controller never returned from its last call; ending the process",
+              file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(code)
+    return code

@@ -29,42 +29,49 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 async def _apply(uri: str, values: dict, timeout_s: float) -> None:
-    from lander_hil.link import CrazyflieLink
+    from lander_hil.core.drone_state import FLYING_REASON, is_flying
+    from lander_hil.link import CrazyflieLink, LinkError
 
     link = CrazyflieLink(uri)
     await link.connect(timeout_s)
     try:
+        # changing gains or resetting anything under another station's flight can drop the drone
+        if is_flying(await link.wait_for_supervisor()):
+            raise LinkError(f"not changing any parameter: {FLYING_REASON}")
         await link.apply_params(values)
         kept = link.param_values()
         for name in values:
             print(f"{name} = {kept.get(name, '?')}  (verified)")
     finally:
-        await link.close()
+        await link.close(command_motors=False)   # this command never flies: never touch the motors
 
 
 async def _dump(uri: str, timeout_s: float) -> None:
     from lander_hil.firmware.params import PARAMS
     from lander_hil.link import CrazyflieLink
+    from lander_hil.protocols.crtp.client_compat import CLIENT_PARAMS
 
+    client_param_names = {s.full_name for s in CLIENT_PARAMS}
     link = CrazyflieLink(uri)
     await link.connect(timeout_s)
     try:
         values = link.param_values()
         for name in link.param_names():
-            known = "" if name in PARAMS else "   # not in lander-hil's table"
+            known = ("" if name in PARAMS else "   # for cfclient (simulator only)" if name in client_param_names
+                     else "   # not in lander-hil's table")
             print(f"{name}: {values.get(name, '?')}{known}")
     finally:
-        await link.close()
+        await link.close(command_motors=False)   # a flying drone (another station's) flies on
 
 
 def run(args: argparse.Namespace) -> int:
     from lander_hil.cli import UserError, check_positive_seconds
-    from lander_hil.commands.fly import check_crazyflie_uri
     from lander_hil.firmware.params import ParamError, load_param_file
     from lander_hil.link import LinkError
 
     check_positive_seconds(args.timeout, "--timeout")
-    check_crazyflie_uri(args.uri)
+    if not args.uri.strip():
+        raise UserError("--uri is empty; give the drone's URI, e.g. radio://0/80/2M/E7E7E7E7E7 or udp://127.0.0.1:19850")
     try:
         if args.params_action == "apply":
             values = load_param_file(args.file)          # all errors before connecting

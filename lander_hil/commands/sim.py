@@ -10,6 +10,8 @@ import argparse
 import asyncio
 import signal
 
+from lander_hil.commands.firmware_option import add_firmware_argument, check_firmware_argument
+
 HELP = "run the simulated Crazyflie (udp://) and simulated VRPN mocap in real time"
 
 
@@ -24,11 +26,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="feed the drone's estimator only from the extpose a client sends "
                         "(as on a real drone), not from the simulated mocap")
     parser.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
+    parser.add_argument("--upside-down", action="store_true",
+                        help="fault injection: the drone starts on its back on the floor, as one put "
+                        "down the wrong way up (its supervisor reports it tumbled)")
     parser.add_argument("--gui", action="store_true", help="show the pybullet window")
     parser.add_argument("--no-vrpn", action="store_true", help="serve CRTP only")
     from lander_hil.config.drone import DRONE_ARG_HELP
 
     parser.add_argument("--drone", metavar="NAME|FILE", default=None, help=DRONE_ARG_HELP)
+    add_firmware_argument(parser)
 
 
 def _check_port(name: str, port: int) -> None:
@@ -39,12 +45,13 @@ def _check_port(name: str, port: int) -> None:
 
 
 async def _serve(args: argparse.Namespace, flight) -> None:
-    from lander_hil.sim.crtp_server import RealTimeSimulator
+    from lander_hil.sim.crtp_server import CLIENT_SILENCE_S, RealTimeSimulator
     from lander_hil.sim.rig import SimRig
 
     rig = SimRig(flight, args.seed, gui=args.gui, airborne_start=False,
                  firmware_params=None,
-                 estimator_source="extpose" if args.extpose_only else "mocap")
+                 estimator_source="extpose" if args.extpose_only else "mocap", firmware=args.firmware,
+                 start_upside_down=args.upside_down)
     vrpn_factory = None
     if not args.no_vrpn:
         try:
@@ -76,6 +83,8 @@ async def _serve(args: argparse.Namespace, flight) -> None:
               f"'{flight.mocap.drone_body}' (drone), '{flight.mocap.pad_body}' (pad) at "
               f"{flight.mocap.rate_hz:g} Hz", flush=True)
     print(f"  estimator fed from {source}; Ctrl-C stops", flush=True)
+    print(f"  one ground station at a time: another is answered once the current one has been "
+          f"silent {CLIENT_SILENCE_S:g} s", flush=True)
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
@@ -86,13 +95,15 @@ async def _serve(args: argparse.Namespace, flight) -> None:
     st = sim.crazyflie.stats
     print(f"lander-hil sim: stopped after {rig.t:.1f} s sim time; {sim.crtp.connections} "
           f"connection(s), {st.datagrams} datagrams, {st.malformed} malformed, "
-          f"{st.unsupported} unsupported, {sim.behind_events} fall-behind events", flush=True)
+          f"{st.unsupported} unsupported, {sim.crtp.refused_datagrams} refused from a second client, "
+          f"{sim.behind_events} fall-behind events", flush=True)
 
 
 def run(args: argparse.Namespace) -> int:
     from lander_hil.cli import UserError
     from lander_hil.config.flight import FlightConfigError, load_flight
 
+    check_firmware_argument(args.firmware)
     _check_port("--port", args.port)
     _check_port("--vrpn-port", args.vrpn_port)
     from lander_hil.config.drone import DroneConfigError, with_drone

@@ -22,6 +22,7 @@ setpoint is discarded while the policy flies.  Sans-I/O: estimates and `now` in,
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Any
 
 from lander_hil.config.flight import AssuranceConfig
@@ -52,7 +53,7 @@ class AssuredController:
         self.handed_over = False
         self.handover: Event | None = None
         self._last_sp: PositionSetpoint | None = None
-        self._events: list[Event] = []
+        self._events: deque[Event] = deque()   # appended by command(), drained by the Pilot: thread-safe
         #: The largest value each check has seen while the policy flew (for choosing limits).
         self.peaks = {"tilt_deg": 0.0, "tilt_rate_dps": 0.0, "speed_mps": 0.0, "setpoint_jump_m": 0.0,
                       "cone_deficit_m": -math.inf}
@@ -64,7 +65,9 @@ class AssuredController:
 
     def drain_events(self) -> list[Event]:
         """Events since the last call (the Pilot logs them as its own)."""
-        out, self._events = self._events, []
+        out = []
+        while self._events:
+            out.append(self._events.popleft())
         return out
 
     def command(self, now: float, drone: DroneEstimate, pad: PadEstimate) -> PositionSetpoint:

@@ -15,10 +15,14 @@ import difflib
 import logging
 import math
 import struct
+import threading
 import time
+from collections import deque
 from dataclasses import dataclass
-from typing import Callable, Mapping
+from typing import Any, Callable, Mapping, NamedTuple
 
+from lander_hil.core.drone_state import (SUP_ARMED, SUP_CAN_BE_ARMED, SUP_CAN_FLY, SUP_CRASHED,
+                                         SUP_FLYING, SUP_LOCKED, SUP_TUMBLED)
 from lander_hil.core.types import Quat, Vec3
 from lander_hil.firmware.params import ParamError, check_set, lookup
 
@@ -33,15 +37,39 @@ STATUS_VARIABLES = (("pm.vbat", "float"), ("pm.state", "int8_t"),
                     ("supervisor.info", "uint16_t"), ("stabilizer.roll", "float"),
                     ("stabilizer.pitch", "float"), ("stabilizer.yaw", "float"))
 KALMAN_VARIANCES = ("kalman.varPX", "kalman.varPY", "kalman.varPZ")
+#: The motor block, for identifying the airframe from a flight log (`lander-hil identify`): the
+#: four motor commands and the battery voltage at 100 Hz, stamped with the drone's own clock.
+#:
+#: Radio budget.  A log packet carries a 1-byte CRTP header, the block id (1), the drone's 24-bit
+#: millisecond timestamp (3) and at most 26 data bytes.  This block fetches motor.m1..m4 (uint32
+#: on the drone, at most 65535) as uint16 (4 x 2 = 8 bytes) and pm.vbat as float (4): 12 data
+#: bytes, a 17-byte packet, 100 packets/s.  With the state block (6 floats = 24 bytes, 50 Hz) and
+#: the status block (float, int8, uint16, 3 floats = 19 bytes, 10 Hz) the drone sends 160 log
+#: packets/s (about 4.6 kB/s including headers).  On the radio each exchange is one packet from
+#: the ground station and the drone's reply in its acknowledgement; the ground station sends 200
+#: packets/s (setpoint and extpose at 100 Hz each) and cflib's radio driver polls with empty packets
+#: when it has nothing to send, so the 160 telemetry packets ride in acknowledgements that flow
+#: anyway: the 200 exchanges a second carry them (at most one telemetry packet each) with 20 %
+#: to spare.  An exchange takes on the order of 1 ms (mostly the USB round trip; an estimate, not a
+#: figure measured here), so the channel has room for several hundred more.
+#: `motor_period_ms=None` leaves the block out (e.g. on a congested channel).
+MOTOR_VARIABLES = (("motor.m1", "uint16_t"), ("motor.m2", "uint16_t"), ("motor.m3", "uint16_t"),
+                   ("motor.m4", "uint16_t"), ("pm.vbat", "float"))
+#: Motor samples kept until the owner drains them (10 s at 100 Hz).
+MOTOR_QUEUE_LEN = 1000
 
-#: `supervisor.info` bits (crtp.md §7).
-SUP_CAN_BE_ARMED, SUP_ARMED, SUP_CAN_FLY, SUP_FLYING, SUP_TUMBLED, SUP_LOCKED, SUP_CRASHED = (
-    0, 1, 3, 4, 5, 6, 7)
+# `supervisor.info` bits (crtp.md §7): SUP_* from core/drone_state.py, re-exported here.
+__all__ = ["CrazyflieLink", "LinkError", "Telemetry", "SUP_CAN_BE_ARMED", "SUP_ARMED", "SUP_CAN_FLY",
+           "SUP_FLYING", "SUP_TUMBLED", "SUP_LOCKED", "SUP_CRASHED"]
 
 RADIO_HINT = ("for radio:// check that the Crazyradio is plugged in, that its firmware is "
               "current, that your user may open it (udev rule, see README), and that the "
               "Crazyflie is on and uses the same channel/address")
 UDP_HINT = "for udp:// check that `lander-hil sim` (or another simulator) is running on that port"
+#: Said when the drone never answered at all: the simulator serves one ground station at a time,
+#: and a radio drone in use answers the station that holds it.
+SILENT_HINT = ("if it is up, another ground station (lander-hil fly, a cflib script, cfclient) "
+               "may hold it: `lander-hil sim` serves one client at a time and ignores the others")
 
 
 class LinkError(RuntimeError):
@@ -86,6 +114,23 @@ class Telemetry:
     def locked(self) -> bool | None:
         return self._bit(SUP_LOCKED)
 
+    @property
+    def crashed(self) -> bool | None:
+        return self._bit(SUP_CRASHED)
+
+
+class MotorSample(NamedTuple):
+    """One packet of the motor block: the drone's timestamp (ms since boot), the local monotonic
+    receive time (s), the four motor commands (0..65535) and the battery voltage (V)."""
+
+    drone_time_ms: int
+    received_t: float
+    m1: int
+    m2: int
+    m3: int
+    m4: int
+    vbat: float
+
 
 def _same_on_the_wire(spec_type: str, asked: float, echoed: str) -> bool:
     """Whether the drone's echo equals what was asked, after the firmware type's rounding."""
@@ -99,21 +144,79 @@ def _same_on_the_wire(spec_type: str, asked: float, echoed: str) -> bool:
     return got == int(asked)
 
 
+#: How long closing cflib may take before the link gives up on it (s): it joins cflib's receive
+#: thread, about 1 s over UDP; a deadlocked cflib thread is abandoned after this, not waited for.
+CLOSE_TIMEOUT_S = 3.0
+
+
+def _without_latency_pings(cf: Any) -> None:
+    """Switch off cflib's latency ping thread (LinkStatistics) on this Crazyflie.
+
+    cflib 0.1.34 deadlocks when a send fails while that thread waits for the send lock: the failing
+    sender holds the lock and its link-error callback joins the ping thread, which waits for the
+    lock (seen when the simulated drone vanished: `close_link` then hung for ever and the process
+    could not exit).  lander-hil does not use cflib's latency figures (the link measures its own
+    silence, `link_lost_after_s`), so the thread is never started; the statistics object stays.
+    """
+    stats = getattr(cf, "link_statistics", None)
+    if stats is not None:
+        stats.start = lambda: None
+        stats.stop = lambda: None
+
+
+async def _in_daemon_thread(fn: Callable[..., Any], *args: Any, what: str, timeout_s: float | None = None) -> Any:
+    """Run a blocking cflib call in a daemon thread of its own and await it (at most `timeout_s`).
+
+    Not the event loop's default executor: asyncio.run() joins that executor's threads at exit,
+    so one cflib call that never returns (a cflib deadlock, a radio that stopped answering USB)
+    would freeze the ground station at the end of a flight, Ctrl-C included.  A daemon thread that
+    hangs is abandoned with a warning and dies with the process.
+    """
+    loop = asyncio.get_running_loop()
+    done: asyncio.Future = loop.create_future()
+
+    def settle(result: Any, exc: BaseException | None) -> None:
+        if not done.done():
+            done.set_exception(exc) if exc is not None else done.set_result(result)
+
+    def work() -> None:
+        try:
+            result, error = fn(*args), None
+        except BaseException as exc:  # noqa: BLE001 - handed to the awaiting task
+            result, error = None, exc
+        try:
+            loop.call_soon_threadsafe(settle, result, error)
+        except RuntimeError:   # the loop is gone: nobody waits for this call any more
+            pass
+
+    threading.Thread(target=work, name=f"cflib: {what}", daemon=True).start()
+    if timeout_s is None:
+        return await done
+    try:
+        return await asyncio.wait_for(asyncio.shield(done), timeout_s)
+    except asyncio.TimeoutError:
+        log.warning("%s did not finish within %g s (cflib is stuck): going on without it", what, timeout_s)
+        return None
+
+
 class CrazyflieLink:
     """One Crazyflie over cflib; use from one asyncio loop (see docs/interfaces.md)."""
 
     def __init__(self, uri: str, *, cache_dir: str | None = None, state_period_ms: int = 20,
                  status_period_ms: int = 100, link_lost_after_s: float = 0.25,
-                 on_link_lost: Callable[[str], None] | None = None) -> None:
+                 on_link_lost: Callable[[str], None] | None = None, motor_period_ms: int | None = 10) -> None:
         if not uri.startswith(("radio://", "udp://", "usb://", "debug://")):
             raise LinkError(f"unsupported Crazyflie URI {uri!r}: use radio://0/80/2M/E7E7E7E7E7 "
                             "or udp://127.0.0.1:19850")
-        for period in (state_period_ms, status_period_ms):
+        for period in (state_period_ms, status_period_ms) + ((motor_period_ms,) if motor_period_ms else ()):
             if not 10 <= period <= 2540:
                 raise LinkError(f"log period {period} ms outside cflib's 10..2540 ms")
         self.uri = uri
         self._cache_dir = cache_dir
         self._state_period_ms, self._status_period_ms = state_period_ms, status_period_ms
+        self._motor_period_ms = motor_period_ms
+        #: Motor-block samples not yet taken by the owner (`drain_motor_samples`), oldest first.
+        self.motor_samples: deque[MotorSample] = deque(maxlen=MOTOR_QUEUE_LEN)
         self._lost_after_s = link_lost_after_s
         self._on_link_lost = on_link_lost
         self.telemetry = Telemetry()
@@ -138,6 +241,7 @@ class CrazyflieLink:
         loop = self._loop = asyncio.get_running_loop()
         cflib.crtp.init_drivers()
         cf = self._cf = Crazyflie(rw_cache=self._cache_dir)
+        _without_latency_pings(cf)
         ready: asyncio.Future = loop.create_future()
 
         def resolve(exc: Exception | None) -> None:
@@ -151,14 +255,18 @@ class CrazyflieLink:
             self._lost, f"cflib reports the connection lost: {msg.splitlines()[0]}"))
         cf.packet_received.add_callback(self._packet_seen)
         try:
-            await loop.run_in_executor(None, cf.open_link, self.uri)
+            await _in_daemon_thread(cf.open_link, self.uri, what="opening the link")
             await asyncio.wait_for(ready, timeout_s)
         except asyncio.TimeoutError:
-            await self._shutdown_cflib()
+            heard = self._last_rx > 0.0
+            await self._shutdown_cflib(command_motors=False)
+            if not heard:
+                raise LinkError(f"the drone at {self.uri} never answered within {timeout_s:g} s; "
+                                f"{self._hint()}; {SILENT_HINT}") from None
             raise LinkError(f"no complete answer from {self.uri} within {timeout_s:g} s; "
                             f"{self._hint()}") from None
         except BaseException:
-            await self._shutdown_cflib()
+            await self._shutdown_cflib(command_motors=False)
             raise
         self._connected = True
         self._last_rx = time.monotonic()
@@ -170,11 +278,16 @@ class CrazyflieLink:
     def _hint(self) -> str:
         return RADIO_HINT if self.uri.startswith(("radio://", "usb://")) else UDP_HINT
 
-    async def close(self) -> None:
-        """Stop cleanly: stop setpoint, notify-setpoint-stop, stop the logs, close cflib."""
+    async def close(self, *, command_motors: bool = True) -> None:
+        """Stop cleanly: stop setpoint, notify-setpoint-stop, stop the logs, close cflib.
+
+        `command_motors=False` lets go of a drone this link never flew (refused in preflight, e.g.
+        flying under another ground station): nothing that touches the motors is sent, not even
+        the all-zero setpoint cflib's close_link sends (crtp.md §0.10), which would cut them.
+        """
         if self._cf is None:
             return
-        if self._connected and not self.link_lost:
+        if command_motors and self._connected and not self.link_lost:
             self.send_stop()
             self.send_notify_setpoint_stop()
             for lc in self._log_configs:
@@ -186,14 +299,19 @@ class CrazyflieLink:
         if self._watchdog is not None:
             self._watchdog.cancel()
             self._watchdog = None
-        await self._shutdown_cflib()
+        await self._shutdown_cflib(command_motors=command_motors)
 
-    async def _shutdown_cflib(self) -> None:
+    async def _shutdown_cflib(self, *, command_motors: bool = True) -> None:
         cf, self._cf, self._connected = self._cf, None, False
         self._log_configs = []
         if cf is not None:
-            # close_link joins cflib's receive thread (about 1 s over UDP): keep the loop free.
-            await asyncio.get_running_loop().run_in_executor(None, cf.close_link)
+            if not command_motors and cf.link is not None:
+                # close the driver first: close_link then skips its all-zero setpoint
+                driver, cf.link = cf.link, None
+                await _in_daemon_thread(driver.close, what="closing the radio driver", timeout_s=CLOSE_TIMEOUT_S)
+            # close_link joins cflib's receive thread (about 1 s over UDP): keep the loop free, and
+            # never let a cflib thread that hangs keep the process from ending (see _in_daemon_thread).
+            await _in_daemon_thread(cf.close_link, what="closing cflib", timeout_s=CLOSE_TIMEOUT_S)
 
     async def __aenter__(self) -> "CrazyflieLink":
         await self.connect()
@@ -236,9 +354,15 @@ class CrazyflieLink:
         from cflib.crazyflie.log import LogConfig
 
         available = self._log_names()
-        for name, variables, period, handler in (
-                ("lander_state", STATE_VARIABLES, self._state_period_ms, self._on_state),
-                ("lander_status", STATUS_VARIABLES, self._status_period_ms, self._on_status)):
+        blocks = [("lander_state", STATE_VARIABLES, self._state_period_ms, self._on_state),
+                  ("lander_status", STATUS_VARIABLES, self._status_period_ms, self._on_status)]
+        if self._motor_period_ms:
+            blocks.append(("lander_motors", MOTOR_VARIABLES, self._motor_period_ms, self._on_motors))
+        for name, variables, period, handler in blocks:
+            if name == "lander_motors" and not all(v in available for v, _ in variables[:4]):
+                log.warning("the drone has no motor.m1..m4 log variables; the flight log will have no "
+                            "motors.csv (lander-hil identify needs it)")
+                continue
             lc = LogConfig(name=name, period_in_ms=period)
             for var, fetch in variables:
                 if var in available:
@@ -268,6 +392,17 @@ class CrazyflieLink:
             tel.velocity = Vec3(d["stateEstimate.vx"], d.get("stateEstimate.vy", math.nan),
                                 d.get("stateEstimate.vz", math.nan))
         tel.estimate_t, tel.drone_time_ms = t, stamp
+
+    def _on_motors(self, stamp: int, d: dict, t: float) -> None:
+        self.motor_samples.append(MotorSample(
+            int(stamp), t, int(d.get("motor.m1", 0)), int(d.get("motor.m2", 0)), int(d.get("motor.m3", 0)),
+            int(d.get("motor.m4", 0)), float(d.get("pm.vbat", math.nan))))
+
+    def drain_motor_samples(self) -> list[MotorSample]:
+        """The motor samples received since the last call, oldest first."""
+        out = list(self.motor_samples)
+        self.motor_samples.clear()
+        return out
 
     def _on_status(self, stamp: int, d: dict, t: float) -> None:
         tel = self.telemetry
@@ -319,11 +454,13 @@ class CrazyflieLink:
         finally:
             cf.param.remove_update_callback(group=group, name=short, cb=on_update)
 
-    async def apply_params(self, values: Mapping[str, float], *, timeout_s: float = 2.0) -> None:
+    async def apply_params(self, values: Mapping[str, float], *,
+                           timeout_s: float = 2.0) -> dict[str, str]:
         """Validate the whole set, then write each value and verify the drone's read-back.
 
         Nothing is written if any name is unknown (to our table or to this drone) or any value
         has the wrong type or range; the error names every problem and the closest real names.
+        Returns the drone's read-back of each name (the strings it echoed), for the flight log.
         """
         checked = check_set(values)                          # ParamError before any write
         on_drone = self.param_names()
@@ -336,12 +473,36 @@ class CrazyflieLink:
                              (f" (closest: {', '.join(close)})" if close else ""))
             raise ParamError("; ".join(hints))
         problems = []
+        read_back: dict[str, str] = {}
         for name, value in checked.items():
-            echoed = await self._write_param(name, value, timeout_s)
+            echoed = read_back[name] = await self._write_param(name, value, timeout_s)
             if not _same_on_the_wire(lookup(name).type, value, echoed):
                 problems.append(f"{name}: wrote {value!r}, the drone kept {echoed}")
         if problems:
             raise ParamError("read-back verification failed: " + "; ".join(problems))
+        return read_back
+
+    # ------------------------------------------------------------------ drone state
+    def logs_variable(self, name: str) -> bool:
+        """Whether the drone's log TOC has `name` (older firmware has no supervisor.info)."""
+        return self._cf is not None and name in self._log_names()
+
+    async def wait_for_supervisor(self, timeout_s: float = 2.0) -> int | None:
+        """The drone's `supervisor.info` from the telemetry block, waiting for its first sample.
+
+        None if this firmware logs no supervisor.info; LinkError if it does but nothing came.
+        """
+        self._require()
+        if not self.logs_variable("supervisor.info"):
+            return None
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while self.telemetry.supervisor_t is None:
+            if loop.time() >= deadline:
+                raise LinkError(f"the drone at {self.uri} sent no supervisor state within "
+                                f"{timeout_s:g} s")
+            await asyncio.sleep(0.02)
+        return self.telemetry.supervisor_info
 
     # ------------------------------------------------------------------ estimator
     async def reset_estimator(self, timeout_s: float = 5.0, *, variance_threshold_m2: float = 1e-3,

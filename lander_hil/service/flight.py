@@ -3,16 +3,23 @@
 What it owns (and nothing else: every control and safety decision is the Pilot's)::
 
     mocap source --sample--> Pilot.on_mocap ; drone pose --extpose--> link   (as samples arrive)
-    100 Hz schedule --tick--> Pilot.tick(now) --Decision--> link.send_position_setpoint / send_stop
-    link.telemetry --> Pilot.on_telemetry (battery, link up)
-    SIGINT / SIGTERM --> Pilot.request_land ; a second one --> link.emergency_stop
+    100 Hz schedule --tick--> Pilot.begin_tick(now) [-> ControllerWorker.ask: the controller in its
+        own thread, waited for at most safety.controller_budget_s; inline if it cannot block]
+        -> Pilot.finish_tick
+        --Decision--> link.send_position_setpoint / send_stop
+    link.telemetry --> Pilot.on_telemetry (battery, link up, the onboard estimate)
+    SIGINT / SIGTERM --> Pilot.request_land ; a second one --> link.emergency_stop, sent again every
+        tick for ESTOP_RESEND_S, and the log kept for ESTOP_RECORD_S
 
-The order of a flight: mocap first (so the drone's estimator gets extpose), both bodies seen,
-link up, firmware params applied and read back, the onboard estimator reset and converged, then
-the Pilot's own preflight (mocap rates, battery, volume) -> takeoff -> ... -> DONE.  Anything that
-fails before the first setpoint ends the flight with nothing but extpose and params sent.
+The order of a flight: mocap first, both bodies seen, link up, the drone's own state checked
+(supervisor bits and stabilizer.stop: a locked, crashed, tumbled or already flying drone is refused
+before anything is sent to it, and let go without a stop that could cut another station's flight),
+then extpose streamed, firmware params applied and read back, the onboard estimator reset and
+converged, the drone's state checked again, then the Pilot's own preflight (mocap rates, battery,
+volume, supervisor bits) -> takeoff -> ... -> DONE.  Anything that fails before the first setpoint
+ends the flight with nothing but extpose and params sent.
 
-The hot path is: tick -> Pilot.tick -> link call.  Logging (flight log, rerun) happens after the
+The hot path is: tick -> Pilot.begin_tick -> controller (worker thread, or inline) -> Pilot.finish_tick -> link call.  Logging (flight log, rerun) happens after the
 datagram has gone, and a failure there never stops the control loop: a flight-log stream that
 cannot be written (disk full, a file-size limit, the folder gone) is switched off with a
 `log_sink_failed` event (on stderr and in every sink that still works), a rerun recording that
@@ -37,6 +44,7 @@ from typing import Any, Callable, Mapping
 
 from lander_hil.config.flight import FlightConfig
 from lander_hil.core.events import Decision, MissionState
+from lander_hil.service.controller_worker import ControllerWorker, InlineController, controller_runner
 from lander_hil.service.flight_log import RRD_FILE, FlightLogWriter, LogSinkFailure
 from lander_hil.service.memory_probe import MemoryProbe
 from lander_hil.service.scheduler import FixedRateScheduler
@@ -58,8 +66,16 @@ TELEMETRY_LOG_PERIOD_S = 0.1
 PHASE_LOCK_RATE_TOLERANCE = 0.005
 
 EXIT_LANDED, EXIT_FAILED = 0, 1
+#: After an emergency stop: it is sent again (with a stop setpoint) every tick for this long (s), one
+#: lost datagram must not leave the motors running, and the loop keeps recording (mocap, telemetry,
+#: the supervisor's locked bit that confirms it) for this long (s) before the service shuts down.
+ESTOP_RESEND_S = 0.5
+ESTOP_RECORD_S = 1.5
 #: How often the rerun recording's sink is checked for a failed write (s); off the control loop.
 VIEWER_CHECK_PERIOD_S = 1.0
+#: The operator stopped the flight (Ctrl-C, SIGTERM): 128 + SIGINT, as a shell reports an
+#: interrupted command.  Never 0, even when the drone happened to come down on the pad.
+EXIT_OPERATOR_ABORT = 130
 
 #: One row of the judge's trace per tick: time, drone pose/velocity, pad position/velocity, cut.
 #: It is the only thing kept for the end-of-flight judge that grows with the flight: 18 doubles =
@@ -72,6 +88,19 @@ TRACE_FIELDS = ("t", "dx", "dy", "dz", "dqx", "dqy", "dqz", "dqw", "dvx", "dvy",
 
 class FlightSetupError(RuntimeError):
     """Something needed before takeoff failed (link, params, estimator, mocap): nothing was flown."""
+
+    stage = "setup"
+
+
+class DroneRefusedError(FlightSetupError):
+    """The drone's own state forbids taking it over (locked, crashed, tumbled, already flying)."""
+
+    stage = "drone_state"
+
+
+#: Longest wait (s) for the drone's first supervisor state after the link is up (the status log
+#: block comes every 0.1 s).
+SUPERVISOR_WAIT_S = 2.0
 
 
 @dataclass
@@ -87,6 +116,7 @@ class FlightPlan:
     log_dir: Path                             # this flight's folder
     rrd_path: Path | None = None              # None: <log_dir>/flight.rrd
     spawn_viewer: bool = False
+    viewer_port: int | None = None            # the spawned viewer's port (None: rerun's 9876)
     meta: dict[str, Any] = field(default_factory=dict)
     connect_timeout_s: float = 10.0
     estimator_timeout_s: float = 5.0
@@ -107,6 +137,7 @@ class FlightReport:
     timing: dict[str, Any]
     link_lost: bool = False
     emergency_stop: bool = False
+    operator_abort: bool = False
     events: int = 0
     #: runtime-assurance hand-overs from the learned policy to the tracker (core/assurance.py)
     assurance_handovers: int = 0
@@ -198,18 +229,25 @@ class FlightService:
         self._signals = 0
         self._setup_task: asyncio.Task[Any] | None = None
         self._emergency = False
+        self._estop_at = self._estop_record_until = 0.0
+        self._estop_sent = 0
+        self._estop_confirmed = False
+        self._loop_done = False
         self._link_lost = False
         self._phase_lock = False
         self._outcome = ""
         self._tel_last: dict[str, tuple[float, float]] = {}
         self._log_errors = 0
         self._mocap_error: str | None = None
+        self._mocap_source: Any = None
         self._flying = False
+        self._drone_cleared = False   # the drone's state was checked: extpose may go to it
         # the judge's trace, one row per tick (TRACE_FIELDS); array('d') keeps it at 8 bytes a value
         self._trace = array("d")
         self._unlogged: list[Any] = []
         self._viewer_stop = threading.Event()
         self._viewer_failure: str | None = None
+        self.worker: ControllerWorker | InlineController | None = None
 
     # --------------------------------------------------------------------------- logging
     def _event(self, now: float, kind: str, reason: str = "", data: Mapping[str, Any] | None = None,
@@ -311,18 +349,60 @@ class FlightService:
 
     def _emergency_stop(self, now: float, reason: str) -> None:
         if self._emergency:
+            if self._signals > 2 and self._estop_record_until > now:
+                self._estop_record_until = now      # a third Ctrl-C: stop recording, shut down now
             return
         self._emergency = True
+        self._estop_at, self._estop_record_until = now, now + ESTOP_RECORD_S
         if self.link is not None:
             try:
-                self.link.emergency_stop()
-            except Exception as exc:  # noqa: BLE001 - we still record that we tried
+                self._send_estop()
+            except Exception as exc:  # noqa: BLE001 - we still record that we tried (and try again)
                 reason += f" (sending it failed: {exc})"
-        self._event(now, "emergency_stop", reason)
+        self._event(now, "emergency_stop", reason + f"; sent again every tick for {ESTOP_RESEND_S:g} s")
+
+    def _send_estop(self) -> None:
+        self.link.emergency_stop()
+        self.link.send_stop()
+        self._estop_sent += 1
+
+    def _estop_tick(self, now: float, tick: Any) -> bool:
+        """One tick after an emergency stop: send it again, watch for the drone's lock, record."""
+        link = self.link
+        since = now - self._estop_at
+        sent_at = self._clock()
+        if link is not None and not self._link_lost and since <= ESTOP_RESEND_S:
+            try:
+                self._send_estop()
+                sent_at = self._clock()
+            except Exception:  # noqa: BLE001 - the next tick tries again
+                pass
+        self._feed_telemetry(now)
+        tel = getattr(link, "telemetry", None)
+        if not self._estop_confirmed and tel is not None and getattr(tel, "locked", None) \
+                and (getattr(tel, "supervisor_t", None) or 0.0) >= self._estop_at:
+            self._estop_confirmed = True
+            self._event(now, "emergency_stop_confirmed", f"the drone reports its supervisor locked "
+                        f"{since:.2f} s after the emergency stop", {"sent": self._estop_sent})
+        decision = Decision(None, True, [], self.pilot.state)
+        tt = self.timing.on_tick(deadline=tick.deadline, woke_at=tick.woke_at, sent_at=sent_at,
+                                 missed=tick.missed, setpoint_sent=False)
+        self._trace_row(now, True)
+        self._log_telemetry_now(now)
+        self._guard(self._record_tick, now, decision, tt)
+        self.flog.flush_if_due(sent_at)  # type: ignore[union-attr]
+        if now < self._estop_record_until:
+            return True
+        if not self._estop_confirmed:
+            self._event(now, "emergency_stop_unconfirmed",
+                        f"sent {self._estop_sent} times; no telemetry showed the drone locked "
+                        f"within {since:.2f} s: check that its motors are off", {"sent": self._estop_sent})
+        return False
 
     # --------------------------------------------------------------------------- mocap
     async def _pump_mocap(self, source: Any) -> None:
         """Every sample: Pilot, timing, extpose to the drone, then log."""
+        self._mocap_source = source   # for the names it announced, if a body never comes
         drone = self.drone_body
         try:
             async for sample in source:
@@ -330,7 +410,7 @@ class FlightService:
                 pose = sample.pose
                 on_lock = None
                 if sample.body == drone:
-                    if self.link is not None and not self._emergency and not self._link_lost:
+                    if self._drone_cleared and not self._emergency and not self._link_lost:
                         self.link.send_extpose(pose.position, pose.orientation)
                     if self._phase_lock and self.scheduler is not None:
                         sched = self.scheduler
@@ -341,7 +421,7 @@ class FlightService:
                     self.scheduler.frame_arrived(sample.received_at)   # its tick runs on it
                 if sample.body in self._seen:
                     self._seen[sample.body] += 1
-                if self._flying:
+                if self._flying and not self._loop_done:
                     self._unlogged.append(sample)   # logged after the next tick's setpoint has gone
                 else:
                     self._guard(self._log_mocap, sample)
@@ -373,8 +453,10 @@ class FlightService:
             await asyncio.sleep(0.02)
         missing = [b for b, n in self._seen.items() if not n]
         why = f" ({self._mocap_error})" if self._mocap_error else ""
+        summary = getattr(self._mocap_source, "announced_summary", None)
+        has = f"; the mocap system has: {summary()}" if callable(summary) else ""
         raise FlightSetupError(f"no pose of {', '.join(repr(b) for b in missing)} from {self.plan.mocap_uri} "
-                               f"within {self.plan.mocap_wait_s:g} s{why}: is the mocap running and are the "
+                               f"within {self.plan.mocap_wait_s:g} s{why}{has}: is the mocap running and are the "
                                f"rigid bodies named like mocap.drone_body / mocap.pad_body in the flight file?")
 
     # --------------------------------------------------------------------------- setup
@@ -388,18 +470,54 @@ class FlightService:
         except Exception as exc:  # noqa: BLE001
             raise FlightSetupError(f"cannot connect to the Crazyflie at {self.plan.uri}: {exc}") from exc
         self._event(now(), "link_up", f"connected to {self.plan.uri}")
+        await self._check_drone_state("before configuring it")
+        self._drone_cleared = True
         if self.plan.params:
             try:
-                await link.apply_params(dict(self.plan.params))
+                read_back = await link.apply_params(dict(self.plan.params))
             except Exception as exc:  # noqa: BLE001
                 raise FlightSetupError(f"firmware params were not applied: {exc}") from exc
+            applied = {"params": dict(self.plan.params), "read_back": dict(read_back or {})}
             self._event(now(), "params_applied", f"{len(self.plan.params)} firmware params set and read back",
-                        {"params": dict(self.plan.params)})
+                        applied)
+            if self.flog is not None:
+                self._guard(self.flog.update_meta, firmware_params_applied=applied)
         try:
             await link.reset_estimator(timeout_s=self.plan.estimator_timeout_s)
         except Exception as exc:  # noqa: BLE001
             raise FlightSetupError(f"the drone's estimator did not converge on the mocap pose: {exc}") from exc
         self._event(now(), "estimator_converged", "onboard estimator reset and converged on extpose")
+        await self._check_drone_state("after configuring it")
+
+    async def _check_drone_state(self, when: str) -> None:
+        """Refuse a drone whose supervisor says it is locked, crashed, tumbled or already flying."""
+        from lander_hil.core.drone_state import refusal_reasons
+
+        link = self.link
+        try:
+            info = await link.wait_for_supervisor(SUPERVISOR_WAIT_S)
+        except Exception as exc:  # noqa: BLE001
+            raise DroneRefusedError(f"cannot read the drone's state: {exc}") from exc
+        stop_value = None
+        try:
+            raw = link.param_values().get("stabilizer.stop")
+            stop_value = int(float(raw)) if raw not in (None, "") else None
+        except Exception:  # noqa: BLE001 - a drone without the param: the supervisor bits decide
+            pass
+        if info is None:
+            self._event(self._clock(), "drone_state_unknown",
+                        "the drone logs no supervisor.info (old firmware?): lock, crash and "
+                        "flying state not checked")
+        # a plain "cannot fly" may pass by itself: the Pilot's preflight waits for it (up to
+        # safety.preflight_timeout_s); lock, crash, tumble and flying refuse now
+        reasons = refusal_reasons(info, stabilizer_stop=stop_value, include_cannot_fly=False)
+        data = {"supervisor_info": info, "stabilizer_stop": stop_value, "when": when}
+        if reasons:
+            self._event(self._clock(), "drone_refused", "; ".join(reasons), {**data, "reasons": reasons})
+            raise DroneRefusedError("the drone refused " + when + ": " + "; ".join(reasons))
+        self._event(self._clock(), "drone_state_ok",
+                    f"the drone may fly ({when}; supervisor.info "
+                    f"{'unknown' if info is None else f'0x{info:04x}'})", data, say=False)
 
     # --------------------------------------------------------------------------- control
     def _feed_telemetry(self, now: float) -> None:
@@ -409,7 +527,15 @@ class FlightService:
         battery = getattr(tel, "battery_v", None) if tel is not None else None
         if battery is not None and not (isinstance(battery, (int, float)) and math.isfinite(battery)):
             battery = None
-        self.pilot.on_telemetry(now, battery_v=battery, link_ok=not lost)
+        info = getattr(tel, "supervisor_info", None) if tel is not None else None
+        onboard = None
+        if tel is not None:
+            est_t, pos, vel = (getattr(tel, "estimate_t", None), getattr(tel, "position", None),
+                               getattr(tel, "velocity", None))
+            if est_t is not None and pos is not None and vel is not None:
+                onboard = (est_t, pos, vel)
+        self.pilot.on_telemetry(now, battery_v=battery, link_ok=not lost,
+                                supervisor_info=info if isinstance(info, int) else None, onboard=onboard)
         if lost and not self._link_lost:
             self._link_lost = True
 
@@ -418,6 +544,17 @@ class FlightService:
         tel = getattr(self.link, "telemetry", None)
         if self.flog is not None and tel is not None:
             self._guard(self._log_telemetry, now, tel)
+        if self.flog is not None:
+            self._guard(self._log_motors)
+
+    def _log_motors(self) -> None:
+        """The motor block's samples since the last tick, one row each (link.drain_motor_samples)."""
+        drain = getattr(self.link, "drain_motor_samples", None)
+        if drain is None or self.flog is None:
+            return
+        for s in drain():
+            self.flog.write("motors", s.received_t, drone_time_ms=s.drone_time_ms, m1=s.m1, m2=s.m2, m3=s.m3,
+                            m4=s.m4, vbat=round(s.vbat, 4))
 
     def _log_telemetry(self, now: float, tel: Any) -> None:
         for name, value in _telemetry_values(tel).items():
@@ -509,13 +646,23 @@ class FlightService:
         assert sched is not None and self.flog is not None
         self._flying = True
         probe = MemoryProbe.from_env(self.plan.log_dir)   # off unless LANDER_HIL_MEMPROBE is set
+        # the controller answers within the budget (from its own thread unless it cannot block), or
+        # the Pilot holds / lands
+        worker = self.worker = controller_runner(pilot.controller, clock=self._clock)
+        budget = self.flight.controller_budget_s
         while True:
             tick = await sched.next_tick()
             now = tick.woke_at
             if self._emergency:
+                if self._estop_tick(now, tick):
+                    continue
                 break
             self._feed_telemetry(now)
-            decision = pilot.tick(now)
+            if pilot.begin_tick(now):
+                answer, error, late_since = worker.ask(now, pilot.drone, pilot.pad, budget)
+                decision = pilot.finish_tick(now, answer, error=error, late_since=late_since)
+            else:
+                decision = pilot.finish_tick(now)
             sp = decision.setpoint
             if self._link_lost:
                 sent_at = self._clock()
@@ -564,7 +711,7 @@ class FlightService:
             from lander_hil.service.viewer import FlightViewer
 
             try:
-                self.viewer = FlightViewer(rrd_path=rrd, spawn=plan.spawn_viewer,
+                self.viewer = FlightViewer(rrd_path=rrd, spawn=plan.spawn_viewer, viewer_port=plan.viewer_port,
                                            recording_name=f"{self.flight.name} {plan.controller_label}")
                 self.viewer.scene(volume_min_m=self.flight.volume.min_m, volume_max_m=self.flight.volume.max_m,
                                   pad_size_m=self.flight.pad.size_m)
@@ -573,7 +720,9 @@ class FlightService:
                 self.viewer, rrd = None, None
         else:
             rrd = None
-        if self.viewer is not None:
+        if self.viewer is not None and not plan.spawn_viewer:
+            # file only: a failed write shows at a flush.  (With a live viewer a flush also waits on
+            # the viewer, and closing its window must not drop the recording.)
             threading.Thread(target=self._watch_viewer, args=(loop,), name="rerun sink check",
                              daemon=True).start()
         handled = []
@@ -608,11 +757,14 @@ class FlightService:
             try:
                 await self._control_loop()
             finally:
+                self._loop_done = True      # mocap is logged as it comes until the source closes
                 gc.unfreeze()
+                if self.worker is not None:
+                    self.worker.close()
         except FlightSetupError as exc:
             self._outcome = f"not flown: {exc}"
             # the same kind as the Pilot's failed checks (battery, rates, volume); stage tells them apart
-            self._event(self._clock(), "preflight_failed", str(exc), {"stage": "setup"})
+            self._event(self._clock(), "preflight_failed", str(exc), {"stage": exc.stage})
         except Exception as exc:  # noqa: BLE001
             if not self._flying:  # e.g. the mocap client refused to start: nothing was flown
                 self._outcome = f"not flown: {type(exc).__name__}: {exc}"
@@ -639,7 +791,9 @@ class FlightService:
                     log.warning("closing the mocap source: %s", exc)
             if self.link is not None:
                 try:
-                    await asyncio.wait_for(self.link.close(), 5.0)
+                    # a drone this service never flew is let go without a stop: it may be flying
+                    # under another ground station, and a stop would cut its motors
+                    await asyncio.wait_for(self.link.close(command_motors=self._flying), 5.0)
                 except Exception as exc:  # noqa: BLE001
                     log.warning("closing the link: %s", exc)
         self._viewer_stop.set()
@@ -678,15 +832,30 @@ class FlightService:
             outcome = pilot.outcome or state.value
         landed_on_pad = (state == MissionState.DONE and pilot.touchdown_where == "pad"
                          and not self._emergency and not self._link_lost)
+        aborted = self._signals > 0 and not self._emergency   # (an emergency stop says so itself)
+        exit_code = EXIT_LANDED if landed_on_pad else EXIT_FAILED
+        if aborted:
+            # an operator abort is not a landing, wherever the drone came down
+            outcome = f"operator abort ({outcome})"
+            exit_code = EXIT_OPERATOR_ABORT
+            if landing and "error" not in landing:
+                landing = {**landing, "success": False, "operator_abort": True,
+                           "outcome": f"operator abort: {landing.get('outcome', '')}".rstrip(": ")}
         shift = self.scheduler.phase_shift_total_s if self.scheduler else 0.0
-        return FlightReport(outcome=outcome, exit_code=EXIT_LANDED if landed_on_pad else EXIT_FAILED,
+        return FlightReport(outcome=outcome, exit_code=exit_code,
                             final_state=state.value, log_dir=self.plan.log_dir, rrd_path=rrd,
                             landing=landing, timing=self._timing_summary(shift), link_lost=self._link_lost,
-                            emergency_stop=self._emergency, events=len(pilot.events),
+                            emergency_stop=self._emergency, operator_abort=aborted, events=len(pilot.events),
                             assurance_handovers=sum(1 for e in pilot.events if e.kind == "assurance_handover"))
 
     def _timing_summary(self, shift: float) -> dict[str, Any]:
         t = dict(self.timing.summary(shift))
+        w = self.worker
+        if w is not None:
+            t.update(controller_budget_ms=round(self.flight.controller_budget_s * 1e3, 3),
+                     controller_calls=w.calls, controller_overruns=self.pilot.controller_overruns,
+                     controller_longest_in_budget_ms=round(w.longest_s * 1e3, 3),
+                     controller_stuck_at_end=w.stuck, controller_thread=isinstance(w, ControllerWorker))
         sched = self.scheduler
         if self._phase_lock and sched is not None:
             t.update(phase_locked_at_end=sched.locked, phase_lock_losses=sched.lock_losses,
@@ -734,6 +903,12 @@ def judge_rows(rows: Any, flight: FlightConfig, mission_start: float | None,
     return result.as_dict()
 
 
+#: What a flight's (and a dry run's) landing metrics measure, unlike eval's: said with them.
+FLIGHT_METRICS_NOTE = ("from the takeoff off the floor, with the service's own takeoff and approach; "
+                       "lander-hil eval starts each episode airborne, so its times and precisions are "
+                       "not comparable with these")
+
+
 def format_report(report: FlightReport) -> str:
     """The end-of-flight text for the person at the bench."""
     lines = [f"flight: {report.outcome} (final state {report.final_state}, exit {report.exit_code})"]
@@ -746,7 +921,10 @@ def format_report(report: FlightReport) -> str:
             if m.get(key) is not None:
                 parts.append(f"{label} {fmt.format(m[key])}")
         if parts:
-            lines.append("landing: " + ", ".join(parts))
+            lines.append("landing: " + ", ".join(parts)
+                         + (" (operator abort: not a landing, wherever it came down)" if report.operator_abort
+                            else ""))
+            lines.append(f"  ({FLIGHT_METRICS_NOTE})")
     elif m:
         lines.append(f"landing: metrics unavailable ({m['error']})")
     if report.timing.get("ticks"):

@@ -13,6 +13,8 @@ A flight log is one folder (by default `flight_logs/<YYYYmmdd-HHMMSS>-<flight na
     telemetry.csv     t, name, value            (onboard values: battery_v, position.x, supervisor_info ...,
                                                  a row when a value changes, at most 10 Hz each)
     timing.csv        t, period_s, latency_s, compute_s, drone_age_s, pad_age_s
+    motors.csv        t, drone_time_ms, m1, m2, m3, m4, vbat   (the drone's motor commands 0..65535
+                      and battery voltage at 100 Hz, t = receive time; for `lander-hil identify`)
     events.jsonl      one JSON object a line: {"t", "kind", "reason", "data"} (every decision)
     summary.json      written at the end: outcome, landing metrics, timing figures
     flight.rrd        the rerun recording (see service/viewer.py)
@@ -65,6 +67,7 @@ STREAM_COLUMNS: dict[str, tuple[str, ...]] = {
     "setpoint": ("t", "x", "y", "z", "yaw", "stop"),
     "telemetry": ("t", "name", "value"),
     "timing": ("t", "period_s", "latency_s", "compute_s", "drone_age_s", "pad_age_s"),
+    "motors": ("t", "drone_time_ms", "m1", "m2", "m3", "m4", "vbat"),
 }
 
 
@@ -173,7 +176,8 @@ class FlightLogWriter:
                      "t0_monotonic_s": self.t0, "started_at": time.time(),
                      "wall_minus_monotonic_s": _wall_minus_monotonic(),
                      "streams": {k: list(v) for k, v in STREAM_COLUMNS.items()}, **dict(meta)}
-        (self.folder / META_FILE).write_text(dumps(full_meta) + "\n", encoding="utf-8")
+        self._meta = full_meta
+        self._write_meta()
         self._events: io.TextIOWrapper | None = open(self.folder / EVENTS_FILE, "a", encoding="utf-8",
                                                      buffering=1 << 16)
 
@@ -190,6 +194,8 @@ class FlightLogWriter:
         fh: Any
         if sink == EVENTS_FILE:
             fh, self._events = self._events, None
+        elif sink == META_FILE:
+            fh = None
         else:
             stream = sink.removesuffix(".csv")
             fh = self._files.pop(stream, None)
@@ -282,6 +288,21 @@ class FlightLogWriter:
                 self._events.flush()
             except OSError as exc:
                 self._fail(EVENTS_FILE, exc)
+
+    def update_meta(self, **values: Any) -> None:
+        """Add facts learnt during set-up (the params' read-back) to meta.json."""
+        self._meta.update(values)
+        try:
+            self._write_meta()
+        except OSError as exc:   # the flight goes on without the addition (reported like any sink)
+            self._fail(META_FILE, exc)
+
+    def _write_meta(self) -> None:
+        """meta.json, atomically: a reader (replay, a watching test) never sees half of it."""
+        path = self.folder / META_FILE
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(dumps(self._meta) + "\n", encoding="utf-8")
+        os.replace(tmp, path)
 
     def write_summary(self, summary: Mapping[str, Any]) -> Path:
         """Write summary.json atomically (a reader never sees half of it); OSError if the disk refuses it."""

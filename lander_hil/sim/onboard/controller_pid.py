@@ -163,6 +163,9 @@ class AttitudeController:
         self.pid_pitch_rate = Pid(250.0, 500.0, 2.5, 0.0, dt, i_limit=r["pitch"])
         self.pid_yaw_rate = Pid(120.0, 16.7, 0.0, 0.0, dt, i_limit=r["yaw"])
         self.yaw_max_delta_deg = 0.0  # YAW_MAX_DELTA: 0 = the yaw setpoint may run away from the yaw
+        # no D filter and no output limit on any of the six (the firmware defaults, fixed at
+        # construction): their pid.c arithmetic can be written out (`_angle_pids`, `_rate_pids`)
+        self.plain = all(pid.d_filter is None and pid.output_limit == 0.0 for pid in self.pids())
 
     def pids(self) -> tuple[Pid, ...]:
         return (self.pid_roll, self.pid_pitch, self.pid_yaw, self.pid_roll_rate,
@@ -185,7 +188,6 @@ class ControllerPid:
     `actuator_thrust`.
     """
 
-    #: firmware param → (sub-controller attribute path) for every gain and limit it reads live
     def __init__(self, params: Mapping[str, float] | None = None) -> None:
         self.position = PositionController()
         self.attitude = AttitudeController()
@@ -193,6 +195,7 @@ class ControllerPid:
         self.rate_desired_dps = [0.0, 0.0, 0.0]
         self.actuator_thrust = 0.0
         self._previous_modes: tuple[int, ...] = (0,) * 7  # zero-init: reset on the first tick
+        self._modes_of: Setpoint | None = None  # the setpoint object _previous_modes was read from
         self._targets = self._param_targets()
         if params:
             for name, value in params.items():
@@ -227,6 +230,10 @@ class ControllerPid:
         """The firmware params this controller reads."""
         return frozenset(self._targets)
 
+    def param_targets(self) -> dict[str, tuple[object, str]]:
+        """firmware param → (object, attribute) holding it (gains on the PIDs, limits on the loops)."""
+        return dict(self._targets)
+
     def set_param(self, name: str, value: float) -> bool:
         """Apply one firmware param if this controller reads it; False otherwise."""
         target = self._targets.get(name)
@@ -244,13 +251,27 @@ class ControllerPid:
         self.attitude_desired_deg[0] = roll
         self.attitude_desired_deg[1] = pitch
 
+    def initialise(self, state: State, setpoint: Setpoint, hover_thrust: float) -> None:
+        """Start already flying `setpoint` at `state` (the simulator's airborne start): no reset on
+        the first tick, the vz integrator carrying `hover_thrust` (0..65535) as in steady hover."""
+        self.reinitialize(state)
+        self._previous_modes = setpoint.modes()
+        self._modes_of = setpoint
+        self.attitude_desired_deg[2] = state.attitude_deg[2]
+        vz = self.position.pid_vz
+        if vz.ki > 0.0:
+            vz.integ = (hover_thrust - self.position.thrust_base) / THRUST_SCALE / vz.ki
+        self.actuator_thrust = hover_thrust
+
     def update(self, control: Control, setpoint: Setpoint, gyro_dps: tuple[float, float, float],
                state: State, tick: int) -> None:
         """One 1 kHz tick; writes `control` (kept between ticks, as the firmware's)."""
-        modes = setpoint.modes()
-        if modes != self._previous_modes:
-            self._previous_modes = modes
-            self.reinitialize(state)
+        if setpoint is not self._modes_of:  # the modes of one setpoint object are read once
+            self._modes_of = setpoint
+            modes = setpoint.modes()
+            if modes != self._previous_modes:
+                self._previous_modes = modes
+                self.reinitialize(state)
         att_des = self.attitude_desired_deg
         attitude_tick = tick % ATTITUDE_DIVIDER == 0
         if attitude_tick:
@@ -269,7 +290,9 @@ class ControllerPid:
                 att_des[2] = setpoint.attitude_deg[2]
             elif setpoint.mode_quat == _ABS:
                 raise NotImplementedError("quaternion attitude setpoints are not emulated")
-            att_des[2] = cap_angle(att_des[2])
+            y = att_des[2]
+            if not -180.0 <= y <= 180.0:
+                att_des[2] = cap_angle(y)
         if tick % POSITION_DIVIDER == 0:
             self.actuator_thrust, att_des[0], att_des[1] = self.position.update(setpoint, state)
         if attitude_tick:
@@ -278,22 +301,101 @@ class ControllerPid:
             if setpoint.mode_x == _DISABLE or setpoint.mode_y == _DISABLE:
                 att_des[0] = setpoint.attitude_deg[0]
                 att_des[1] = setpoint.attitude_deg[1]
-            ac = self.attitude
             roll, pitch, yaw = state.attitude_deg
             rate = self.rate_desired_dps
-            rate[0] = ac.pid_roll.update(att_des[0], roll)
-            rate[1] = ac.pid_pitch.update(att_des[1], pitch)
-            rate[2] = ac.pid_yaw.update(att_des[2], yaw)
+            rate[0], rate[1], rate[2] = _angle_pids(self.attitude, att_des[0], att_des[1], att_des[2],
+                                                    roll, pitch, yaw)
             if setpoint.mode_roll == _VEL:
                 rate[0] = setpoint.attitude_rate_dps[0]
             if setpoint.mode_pitch == _VEL:
                 rate[1] = setpoint.attitude_rate_dps[1]
             gx, gy, gz = gyro_dps
-            control.roll = saturate_int16(ac.pid_roll_rate.update(rate[0], gx))
-            control.pitch = saturate_int16(ac.pid_pitch_rate.update(rate[1], -gy))
-            control.yaw = -saturate_int16(ac.pid_yaw_rate.update(rate[2], gz))
+            r_out, p_out, y_out = _rate_pids(self.attitude, rate[0], rate[1], rate[2], gx, -gy, gz)
+            # saturate_int16, written out (hot path)
+            control.roll = INT16_MAX if r_out > INT16_MAX else (-INT16_MAX if r_out < -INT16_MAX else int(r_out))
+            control.pitch = INT16_MAX if p_out > INT16_MAX else (-INT16_MAX if p_out < -INT16_MAX else int(p_out))
+            control.yaw = -(INT16_MAX if y_out > INT16_MAX else (-INT16_MAX if y_out < -INT16_MAX else int(y_out)))
         control.thrust = self.actuator_thrust
         if control.thrust == 0.0:
             control.roll = control.pitch = control.yaw = 0
             self.reinitialize(state)
             att_des[2] = state.attitude_deg[2]
+
+
+
+def _angle_pids(ac: AttitudeController, roll_d: float, pitch_d: float, yaw_d: float, roll: float,
+                pitch: float, yaw: float) -> tuple[float, float, float]:
+    """attitudeControllerCorrectAttitudePID: desired angles (deg) → desired rates (deg/s).  For
+    PIDs without D filter or output limit (the firmware defaults) pid.c's arithmetic is written out
+    here: it runs 1500 times per simulated second."""
+    pr, pp, py = ac.pid_roll, ac.pid_pitch, ac.pid_yaw
+    if not ac.plain:
+        return pr.update(roll_d, roll), pp.update(pitch_d, pitch), py.update(yaw_d, yaw)
+    dt = pr.dt
+    e = roll_d - roll
+    i = pr.integ + e * dt
+    lim = pr.i_limit
+    if lim != 0.0:
+        i = lim if i > lim else (-lim if i < -lim else i)
+    pr.integ = i
+    out_r = pr.kp * e + pr.kd * ((pr.prev_measured - roll) / dt) + pr.ki * i + pr.kff * roll_d
+    pr.desired, pr.prev_measured = roll_d, roll
+    dt = pp.dt
+    e = pitch_d - pitch
+    i = pp.integ + e * dt
+    lim = pp.i_limit
+    if lim != 0.0:
+        i = lim if i > lim else (-lim if i < -lim else i)
+    pp.integ = i
+    out_p = pp.kp * e + pp.kd * ((pp.prev_measured - pitch) / dt) + pp.ki * i + pp.kff * pitch_d
+    pp.desired, pp.prev_measured = pitch_d, pitch
+    dt = py.dt
+    e = yaw_d - yaw
+    e = e - 360.0 if e > 180.0 else (e + 360.0 if e < -180.0 else e)
+    d = py.prev_measured - yaw
+    d = d - 360.0 if d > 180.0 else (d + 360.0 if d < -180.0 else d)
+    i = py.integ + e * dt
+    lim = py.i_limit
+    if lim != 0.0:
+        i = lim if i > lim else (-lim if i < -lim else i)
+    py.integ = i
+    out_y = py.kp * e + py.kd * (d / dt) + py.ki * i + py.kff * yaw_d
+    py.desired, py.prev_measured = yaw_d, yaw
+    return out_r, out_p, out_y
+
+
+def _rate_pids(ac: AttitudeController, roll_d: float, pitch_d: float, yaw_d: float, roll: float,
+               pitch: float, yaw: float) -> tuple[float, float, float]:
+    """attitudeControllerCorrectRatePID before the int16 saturation: desired rates → outputs
+    (pid.c's arithmetic written out, as in `_angle_pids`)."""
+    pr, pp, py = ac.pid_roll_rate, ac.pid_pitch_rate, ac.pid_yaw_rate
+    if not ac.plain:
+        return pr.update(roll_d, roll), pp.update(pitch_d, pitch), py.update(yaw_d, yaw)
+    dt = pr.dt
+    e = roll_d - roll
+    i = pr.integ + e * dt
+    lim = pr.i_limit
+    if lim != 0.0:
+        i = lim if i > lim else (-lim if i < -lim else i)
+    pr.integ = i
+    out_r = pr.kp * e + pr.kd * ((pr.prev_measured - roll) / dt) + pr.ki * i + pr.kff * roll_d
+    pr.desired, pr.prev_measured = roll_d, roll
+    dt = pp.dt
+    e = pitch_d - pitch
+    i = pp.integ + e * dt
+    lim = pp.i_limit
+    if lim != 0.0:
+        i = lim if i > lim else (-lim if i < -lim else i)
+    pp.integ = i
+    out_p = pp.kp * e + pp.kd * ((pp.prev_measured - pitch) / dt) + pp.ki * i + pp.kff * pitch_d
+    pp.desired, pp.prev_measured = pitch_d, pitch
+    dt = py.dt
+    e = yaw_d - yaw
+    i = py.integ + e * dt
+    lim = py.i_limit
+    if lim != 0.0:
+        i = lim if i > lim else (-lim if i < -lim else i)
+    py.integ = i
+    out_y = py.kp * e + py.kd * ((py.prev_measured - yaw) / dt) + py.ki * i + py.kff * yaw_d
+    py.desired, py.prev_measured = yaw_d, yaw
+    return out_r, out_p, out_y
