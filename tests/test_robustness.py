@@ -126,6 +126,9 @@ def test_bad_recipe_and_bad_grid_are_one_line_errors(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, "-m", "lander_hil", "train", "--recipe", str(bad), "--out",
                            str(tmp_path / "r")], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.returncode == 2 and "mass_sprad" in proc.stderr and not (tmp_path / "r").exists()
+    proc = subprocess.run([sys.executable, "-m", "lander_hil", "train", "--recipe", "recipes/lander.yaml", "--steps",
+                           "5", "--out", str(tmp_path / "r")], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 2 and "--steps" in proc.stderr and not (tmp_path / "r").exists()
     grid = tmp_path / "grid.yaml"
     grid.write_text("variants:\n  - {name: slow, motor_tau_s: 3}\n")
     with pytest.raises(GridError, match="motor_tau_s"):

@@ -51,6 +51,15 @@ def _run_recipe(args: argparse.Namespace) -> int:
     from lander_hil.policy.model_file import PolicyFileError
     from lander_hil.policy.recipe import RecipeError, StageUnfinished, load_recipe, run_recipe
 
+    fresh = argparse.ArgumentParser()
+    configure(fresh)
+    defaults = vars(fresh.parse_args([]))           # the parser's own defaults: one source of truth
+    free = {"recipe", "out", "seed", "envs", "func", "command"}
+    clash = [k for k, v in defaults.items() if k not in free and getattr(args, k, v) != v]
+    if clash:
+        raise UserError(f"--recipe sets everything a run depends on; edit the recipe instead of passing "
+                        f"{', '.join('--' + k.replace('_', '-') for k in clash)} (only --out, --seed and --envs "
+                        "go with it; run the same command again to resume)")
     try:
         recipe = load_recipe(args.recipe, seed=args.seed)
         out = args.out or Path("runs") / str(recipe.doc.get("name") or args.recipe.stem)
