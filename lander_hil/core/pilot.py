@@ -154,6 +154,8 @@ class Pilot:
         self.last_setpoint: PositionSetpoint | None = None
         self.drone: DroneEstimate | None = None
         self.pad: PadEstimate | None = None
+        #: A controller that takes decisions of its own (core/assurance.py) hands them over here.
+        self._controller_events = getattr(controller, "drain_events", None)
         controller.reset()
 
     # ------------------------------------------------------------------ inputs
@@ -362,6 +364,9 @@ class Pilot:
         return self._decide(now)
 
     def _end(self, now: float, setpoint: PositionSetpoint | None) -> Decision:
+        if self._controller_events is not None:   # decisions of the controller's own (runtime assurance)
+            for ev in self._controller_events():
+                self._emit(ev.t, ev.kind, ev.reason, **ev.data)
         st = self.state
         stop = st is _TOUCHDOWN or st is _DONE or (st is _ABORTED and self.mission_start is not None)
         if stop:
