@@ -31,19 +31,20 @@ Modelled after `bitcraze/crazyflie-firmware@2a18fc29` (crazyflie-facts.md §2.3,
   level out, x/y off, z kept; > 2 s: motors off, Locked); legacy RPYT with the thrust lock (until
   a thrust-0 packet) — all-zero RPYT cuts thrust; stop = null setpoint; notify-setpoint-stop hands
   over to the high-level planner, which emits a null setpoint (motors off) while idle.
-* High-level commander: takeoff / land / go_to / stop as smooth trajectories (the firmware
-  planner's 7th-order polynomial: zero velocity, acceleration and jerk at both ends); accepted only while no low-level stream owns the
-  commander (crtp.md §5), EBUSY when flying is not allowed.  `commander.enHighLevel` is stored but,
+* High-level commander (`onboard/planner.py`): takeoff / land / go_to / stop as smooth trajectories (the firmware
+  planner's 7th-order polynomial: zero velocity, acceleration and jerk at both ends); accepted
+  only while no low-level stream owns the commander (crtp.md §5), EBUSY when flying is not allowed.  `commander.enHighLevel` is stored but,
   as in the current firmware, has no effect (crtp.md §3: deprecated).
-* Supervisor (crtp.md §7), updated at 25 Hz as the firmware's (so a lock shows up to 40 ms after
+* Supervisor (`onboard/supervisor.py`, crtp.md §7), updated at 25 Hz as the firmware's (so a lock shows up to 40 ms after
   its cause; the motors stop at once): auto-arm (CF2.1), Flying/Landed from motor activity, tumble check
   (acc z < 0.5 g for 1 s or < -0.2 g for 0.1 s; free fall resets) → Crashed, motors off;
   emergency stop (packet, watchdog after first keep-alive 1 s, `stabilizer.stop` ≠ 0) → Locked
   until reboot (a new FirmwareEmulator); `supervisor.info` bitfield.
-* Battery: a 250 mAh LiPo; open-circuit voltage from state of charge, sag through 0.12 Ω
-  internal resistance under a current that grows with the motor commands (≈ 2.1 A at hover,
-  ≈ 7 min of hover from full), updated at 10 Hz; pm.state 3 (low power) after 5 s below 3.2 V.
-  Thrust does not depend on the battery voltage (the CF2.1 builds compensate it).
+* Battery (`onboard/power_management.py`): a 250 mAh LiPo; open-circuit voltage from state of
+  charge, sag through 0.12 Ω internal resistance under a current that grows with the motor
+  commands (≈ 2.1 A at hover, ≈ 7 min of hover from full), updated at 10 Hz; pm.state 3 (low
+  power) after 5 s below 3.2 V.  The CF2.1 build's thrust battery compensation is
+  `onboard/power_distribution.BatteryCompensation`, for a world that models PWM and voltage.
 
 Each update runs the 1 kHz stabilizer ticks up to `now` (s), counted from the first update, so any
 physics rate keeps the firmware's loop rates (a physics step longer than 1 ms runs several ticks on
@@ -54,18 +55,22 @@ from __future__ import annotations
 
 import math
 import random
-from enum import Enum, IntEnum
+from enum import Enum
 from typing import Mapping
 
 import numpy as np
 
 from lander_hil.core.types import Quat, Vec3, euler_from_quat
 from lander_hil.firmware import params as fwparams
-from lander_hil.firmware.watchdogs import COMMANDER_WDT_SHUTDOWN_S, COMMANDER_WDT_STABILIZE_S, ESTOP_WATCHDOG_S
+from lander_hil.firmware.watchdogs import COMMANDER_WDT_SHUTDOWN_S
 from lander_hil.sim.crazyflie_model import GRAVITY_MPS2, load_model
 from lander_hil.sim.onboard import FIRMWARE_CONTROLLERS
 from lander_hil.sim.onboard.controller_pid import MAIN_LOOP_RATE_HZ, POSITION_DIVIDER, ControllerPid
 from lander_hil.sim.onboard.estimator import PositionEstimator
+from lander_hil.sim.onboard.supervisor import (CAN_FLY as _CAN_FLY, MOTORS_ALLOWED as _MOTORS_ALLOWED,
+                                              FLYING, LOCKED, WARNING_LEVEL_OUT, SUPERVISOR_STATE_NAMES, Supervisor)
+from lander_hil.sim.onboard.planner import Planner, PlannerState
+from lander_hil.sim.onboard.power_management import BATTERY_CAPACITY_AH, PowerManagement
 from lander_hil.sim.onboard.pid import Lpf2p3
 from lander_hil.sim.onboard.power_distribution import cap_motors
 from lander_hil.sim.onboard.types import Control, Setpoint, StabMode, State
@@ -79,13 +84,7 @@ RPYT_MAX_THRUST = 60000
 #: the IMU driver's low-pass on the gyro (sensors_bmi088: 80 Hz at the 1 kHz sample rate)
 GYRO_LPF_CUTOFF_HZ = 80.0
 
-TUMBLE_TILT_ACC_Z_G = 0.5
-TUMBLE_TILT_S = 1.0
-TUMBLE_UPSIDE_DOWN_ACC_Z_G = -0.2
-TUMBLE_UPSIDE_DOWN_S = 0.1
 FREE_FALL_ACC_G = 0.1
-IS_FLYING_HOLD_S = 2.0
-LANDED_RESET_S = 3.0
 
 PRIO_DISABLE, PRIO_HIGHLEVEL, PRIO_CRTP = 0, 1, 2
 #: Position ticks (100 Hz) per supervisor update (25 Hz, as the firmware's) and per battery update.
@@ -99,18 +98,6 @@ GYRO_BIAS_SIGMA_DPS = 0.2
 ATT_ERROR_SIGMA_DEG = 0.1  # IMU mounting misalignment
 EXTPOSE_YAW_GAIN = 0.1
 
-# battery
-BATTERY_CAPACITY_AH = 0.250
-BATTERY_R_OHM = 0.12
-BATTERY_IDLE_A = 0.08
-BATTERY_MOTOR_FULL_A = 4.4  # all four motors at 65535 together: I = idle + full * mean(duty^1.5)
-BATTERY_START_SOC = 0.93
-BATTERY_LOW_V = 3.2
-BATTERY_LOW_S = 5.0
-#: (state of charge, open-circuit volts) of a 1S LiPo, linearly interpolated.
-LIPO_OCV = ((0.0, 3.0), (0.05, 3.45), (0.15, 3.62), (0.3, 3.72), (0.5, 3.82), (0.7, 3.93),
-            (0.85, 4.04), (0.93, 4.12), (1.0, 4.2))
-
 
 _RAD2DEG = 180.0 / math.pi
 _TICK_S = 1.0 / MAIN_LOOP_RATE_HZ
@@ -121,23 +108,6 @@ _NULL_SETPOINT = Setpoint()
 
 class FirmwareError(ValueError):
     """A command the emulated firmware cannot take (non-finite values, unknown log variable)."""
-
-
-class SupervisorState(IntEnum):
-    """supervisor.c's states (crtp.md §7), in the firmware's order."""
-
-    NOT_INITIALIZED = 0
-    PREFL_NOT_PASSED = 1
-    PREFL_PASSED = 2
-    ARMING = 3
-    READY_TO_FLY = 4
-    FLYING = 5
-    WARNING_LEVEL_OUT = 6
-    LANDED = 7
-    RESET = 8
-    EXCEPT_FREE_FALL = 9
-    LOCKED = 10
-    CRASHED = 11
 
 
 class CommanderMode(Enum):
@@ -151,30 +121,7 @@ class CommanderMode(Enum):
     RPYT = "rpyt"          # legacy roll/pitch/yaw-rate/thrust
 
 
-(NOT_INITIALIZED, PREFL_NOT_PASSED, PREFL_PASSED, ARMING, READY_TO_FLY, FLYING, WARNING_LEVEL_OUT,
- LANDED, RESET, EXCEPT_FREE_FALL, LOCKED, CRASHED) = tuple(SupervisorState)
-SUPERVISOR_STATE_NAMES = ("NotInitialized", "PreFlChecksNotPassed", "PreFlChecksPassed", "Arming",
-                          "ReadyToFly", "Flying", "WarningLevelOut", "Landed", "Reset",
-                          "ExceptFreeFall", "Locked", "Crashed")
-_MOTORS_ALLOWED = frozenset((ARMING, READY_TO_FLY, FLYING, WARNING_LEVEL_OUT, LANDED))
-_CAN_FLY = frozenset((READY_TO_FLY, FLYING, WARNING_LEVEL_OUT, LANDED))
-
 ERRNO_OK, ERRNO_EBUSY, ERRNO_EINVAL = 0, 16, 22
-
-
-def _no_jerk_profile(s: float) -> float:
-    """0..1 with zero velocity, acceleration and jerk at both ends: the 7th-order polynomial of the
-    firmware planner's takeoff/land/go-to (planner.c; matched to 3 µm per metre, test_firmware_vectors)."""
-    if s <= 0.0:
-        return 0.0
-    if s >= 1.0:
-        return 1.0
-    s4 = s * s * s * s
-    return s4 * (35.0 + s * (-84.0 + s * (70.0 - 20.0 * s)))
-
-
-def _wrap_deg(a: float) -> float:
-    return (a + 180.0) % 360.0 - 180.0
 
 
 def _finite(*values: float) -> bool:
@@ -239,7 +186,6 @@ class FirmwareEmulator:
         self._true_yaw_deg = 0.0
         self.estimator = PositionEstimator()
         self._prev_truth_vel: tuple[float, float, float] | None = None
-        self._acc_body_z_g = 1.0
 
         # timing: the firmware's 1 kHz stabilizer ticks, counted from the first update
         self._tick = 0           # 100 Hz system ticks done (supervisor/battery dividers)
@@ -256,23 +202,11 @@ class FirmwareEmulator:
         self._thrust_locked = True
         self._setpoint = Setpoint()     # what the controller flies this tick (after the supervisor)
         # high-level planner
-        self._hl_state = "idle"  # idle|flying|landing
-        self._hl_from = (0.0, 0.0, 0.0, 0.0)
-        self._hl_to = (0.0, 0.0, 0.0, 0.0)
-        self._hl_t0 = 0.0
-        self._hl_duration = 1.0
-        self._hl_last = (0.0, 0.0, 0.0, 0.0)
+        self.planner = Planner()
 
-        # supervisor
-        self._state = READY_TO_FLY  # auto-arm build: PreFlChecksPassed -> Arming -> ReadyToFly at boot
-        self._armed = True
-        self._estop = False
-        self._estop_wdt_last: float | None = None
-        self._tumbled = False
-        self._tilt_since: float | None = None
-        self._upside_since: float | None = None
-        self._last_motor_active = -math.inf
-        self._landed_since = 0.0
+        # supervisor (supervisor.c): its state is the Supervisor's; the facade reads it through
+        # the properties below
+        self.supervisor = Supervisor()
 
         # outputs
         self._motors = (0, 0, 0, 0)
@@ -281,11 +215,7 @@ class FirmwareEmulator:
         self._locsrv = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 
         # battery
-        self._battery_capacity_ah = float(battery_capacity_ah)
-        self._soc = BATTERY_START_SOC
-        self._vbat = self._ocv(self._soc) - BATTERY_R_OHM * BATTERY_IDLE_A
-        self._low_since: float | None = None
-        self._pm_state = 0
+        self.power = PowerManagement(battery_capacity_ah)
 
     # ------------------------------------------------------------------ params
     def set_param(self, name: str, value: object) -> float | int:
@@ -310,7 +240,7 @@ class FirmwareEmulator:
         if self._priority > PRIO_CRTP:
             return False
         self._priority = PRIO_CRTP
-        self._hl_state = "idle"  # a low-level setpoint stops the planner
+        self.planner.stop()  # a low-level setpoint stops the planner
         self._sp_mode = mode
         self._sp_lowlevel = setpoint
         self._sp_time = now
@@ -379,7 +309,7 @@ class FirmwareEmulator:
             self._priority = PRIO_HIGHLEVEL
             self._sp_time = now
             x, y, z, yaw = self._target
-            self._hl_last = (x, y, z, yaw)
+            self.planner.last = (x, y, z, yaw)
 
     def _fuse_position(self, position: Vec3) -> tuple[float, float, float]:
         """One position measurement (m) into the estimator, weight locSrv.extPosStdDev."""
@@ -412,29 +342,15 @@ class FirmwareEmulator:
 
     def emergency_stop_watchdog(self, now: float) -> None:
         """Keep-alive: once sent, it must come again within 1 s or the drone emergency-stops."""
-        self._estop_wdt_last = now
+        self.supervisor.estop_watchdog_last = now
 
     def arm(self, now: float, armed: bool) -> tuple[bool, bool]:
         """Arming request; returns (success, is_armed).  Arming works only in PreFlChecksPassed."""
-        if armed:
-            if self._state == PREFL_PASSED:
-                self._armed = True
-                self._state = READY_TO_FLY
-                return True, True
-            return self._armed and self._state in _CAN_FLY, self._armed
-        if self._state in (LOCKED, CRASHED):
-            return False, False
-        self._armed = False
-        self._state = PREFL_PASSED
-        return True, False
+        return self.supervisor.arm(armed)
 
     def crash_recovery(self, now: float) -> bool:
         """Clears Crashed when the drone is not tumbled (crtp.md §7); True when recovered."""
-        if self._state == CRASHED and not self._tumbled:
-            self._state = READY_TO_FLY
-            self._armed = True
-            return True
-        return self._state != CRASHED
+        return self.supervisor.crash_recovery()
 
     # high-level commander ------------------------------------------------------
     def _hl_accept(self, now: float, *values: float) -> int:
@@ -444,18 +360,15 @@ class FirmwareEmulator:
             return ERRNO_EBUSY
         return ERRNO_OK
 
-    def _hl_start(self, now: float, goal: tuple[float, float, float, float], duration_s: float, state: str) -> None:
+    def _hl_start(self, now: float, goal: tuple[float, float, float, float], duration_s: float,
+                  state: PlannerState) -> None:
         # from the last planner setpoint, or from the state estimate when the planner is idle
-        if self._hl_state == "idle":
+        if self.planner.idle:
             x, y, z = self.estimator.p
             start = (x, y, z, math.radians(self._att_deg[2]))
         else:
-            start = self._hl_last
-        self._hl_from = start
-        self._hl_to = goal
-        self._hl_t0 = now
-        self._hl_duration = max(duration_s, 1e-3)
-        self._hl_state = state
+            start = self.planner.last
+        self.planner.start(now, start, goal, duration_s, state)
         self._priority = PRIO_HIGHLEVEL
         self._sp_time = now
 
@@ -466,7 +379,7 @@ class FirmwareEmulator:
             return err
         x, y, _ = self.estimator.p
         yaw = math.radians(self._att_deg[2]) if yaw_rad is None else float(yaw_rad)
-        self._hl_start(now, (x, y, float(height_m), yaw), float(duration_s), "flying")
+        self._hl_start(now, (x, y, float(height_m), yaw), float(duration_s), PlannerState.FLYING)
         return ERRNO_OK
 
     def hl_land(self, now: float, height_m: float, duration_s: float, yaw_rad: float | None = None) -> int:
@@ -474,9 +387,9 @@ class FirmwareEmulator:
         err = self._hl_accept(now, height_m, duration_s)
         if err:
             return err
-        start = self._hl_last if self._hl_state != "idle" else (*self.estimator.p, math.radians(self._att_deg[2]))
+        start = self.planner.last if not self.planner.idle else (*self.estimator.p, math.radians(self._att_deg[2]))
         yaw = start[3] if yaw_rad is None else float(yaw_rad)
-        self._hl_start(now, (start[0], start[1], float(height_m), yaw), float(duration_s), "landing")
+        self._hl_start(now, (start[0], start[1], float(height_m), yaw), float(duration_s), PlannerState.LANDING)
         return ERRNO_OK
 
     def hl_go_to(self, now: float, x: float, y: float, z: float, yaw_rad: float, duration_s: float,
@@ -485,34 +398,20 @@ class FirmwareEmulator:
         err = self._hl_accept(now, x, y, z, yaw_rad, duration_s)
         if err:
             return err
-        if self._hl_state == "idle":
+        if self.planner.idle:
             return ERRNO_EBUSY  # the planner must be flying (after a takeoff)
-        base = self._hl_last if relative else (0.0, 0.0, 0.0, 0.0)
+        base = self.planner.last if relative else (0.0, 0.0, 0.0, 0.0)
         goal = (base[0] + x, base[1] + y, base[2] + z, base[3] + yaw_rad)
-        self._hl_start(now, goal, float(duration_s), "flying")
+        self._hl_start(now, goal, float(duration_s), PlannerState.FLYING)
         return ERRNO_OK
 
     def hl_stop(self, now: float) -> int:
         """STOP: planner idle, null setpoint, motors off."""
         if self._priority <= PRIO_HIGHLEVEL:
-            self._hl_state = "idle"
+            self.planner.stop()
             self._priority = PRIO_HIGHLEVEL
             self._sp_time = now
         return ERRNO_OK
-
-    def _hl_setpoint(self, now: float) -> tuple[float, float, float, float] | None:
-        if self._hl_state == "idle":
-            return None
-        s = (now - self._hl_t0) / self._hl_duration
-        if s >= 1.0 and self._hl_state == "landing":
-            self._hl_state = "idle"
-            return None
-        k = _no_jerk_profile(s)
-        a, b = self._hl_from, self._hl_to
-        sp = (a[0] + (b[0] - a[0]) * k, a[1] + (b[1] - a[1]) * k, a[2] + (b[2] - a[2]) * k,
-              a[3] + (b[3] - a[3]) * k)
-        self._hl_last = sp
-        return sp
 
     # ------------------------------------------------------------------ estimator
     def _reset_estimate(self) -> None:
@@ -575,7 +474,8 @@ class FirmwareEmulator:
                 p = int(control.pitch / 2.0)
                 y = control.yaw
                 m = (int(t - r + p + y), int(t - r - p - y), int(t + r - p + y), int(t + r + p - y))
-                self._motors = m if (0 <= min(m) and max(m) <= UINT16_MAX) else cap_motors(m)  # type: ignore[assignment]
+                in_range = 0 <= min(m) and max(m) <= UINT16_MAX
+                self._motors = m if in_range else cap_motors(m)  # type: ignore[assignment]
         else:
             self._motors = (0, 0, 0, 0)
         self._fw_tick = tick
@@ -636,12 +536,12 @@ class FirmwareEmulator:
         if self._tick % SUPERVISOR_DIVIDER == 0:
             qx, qy, qz, qw = orn
             spec_z = az + GRAVITY_MPS2  # specific force (world frame) on the accelerometer
-            self._acc_body_z_g = (ax * 2.0 * (qx * qz + qy * qw) + ay * 2.0 * (qy * qz - qx * qw)
+            self.supervisor.acc_body_z_g = (ax * 2.0 * (qx * qz + qy * qw) + ay * 2.0 * (qy * qz - qx * qw)
                                   + spec_z * (1.0 - 2.0 * (qx * qx + qy * qy))) / GRAVITY_MPS2
             ff = FREE_FALL_ACC_G * GRAVITY_MPS2
             self._supervise(now, abs(ax) < ff and abs(ay) < ff and abs(spec_z) < ff)
         if self._tick % BATTERY_DIVIDER == 0:
-            self._battery(dt * BATTERY_DIVIDER)
+            self.power.update(self._motors, dt * BATTERY_DIVIDER, now)
         self._setpoint = self._select_setpoint(now)
 
     def _select_setpoint(self, now: float) -> Setpoint:
@@ -652,7 +552,7 @@ class FirmwareEmulator:
         sp: Setpoint | None = None
         if self._state in _MOTORS_ALLOWED and not self._estop:
             if self._priority == PRIO_HIGHLEVEL:
-                hl = self._hl_setpoint(now)
+                hl = self.planner.setpoint(now)
                 self._sp_time = now  # the HL commander refreshes the timestamp while it owns
                 if hl is not None:
                     sp = Setpoint()
@@ -681,86 +581,20 @@ class FirmwareEmulator:
 
     # ------------------------------------------------------------------ supervisor, battery
     def _supervise(self, now: float, free_fall: bool) -> None:
-        if self._params["stabilizer.stop"]:
-            self._estop = True
-        if self._estop_wdt_last is not None and now - self._estop_wdt_last > ESTOP_WATCHDOG_S:
-            self._estop = True
-        # tumble check
-        acc_z = self._acc_body_z_g
-        if free_fall:
-            self._tilt_since = self._upside_since = None
-        else:
-            if acc_z < TUMBLE_TILT_ACC_Z_G:
-                self._tilt_since = now if self._tilt_since is None else self._tilt_since
-            else:
-                self._tilt_since = None
-            if acc_z < TUMBLE_UPSIDE_DOWN_ACC_Z_G:
-                self._upside_since = now if self._upside_since is None else self._upside_since
-            else:
-                self._upside_since = None
-        self._tumbled = ((self._tilt_since is not None and now - self._tilt_since > TUMBLE_TILT_S)
-                         or (self._upside_since is not None and now - self._upside_since > TUMBLE_UPSIDE_DOWN_S))
-        if max(self._motors) > 0:
-            self._last_motor_active = now
-        is_flying = now - self._last_motor_active < IS_FLYING_HOLD_S
-        st = self._state
-        if self._estop:
-            if st != LOCKED:
-                self._state = LOCKED
-                self._armed = False
-            return
-        if st == LOCKED:
-            return
-        if st == CRASHED:
-            return
-        if self._tumbled and st in (FLYING, WARNING_LEVEL_OUT):
-            self._state = CRASHED
-            self._armed = False
+        age = now - self._sp_time if self._priority == PRIO_CRTP else None
+        if self.supervisor.update(now, free_fall, self._motors, bool(self._params["stabilizer.stop"]), age):
             self._motors = (0, 0, 0, 0)
-            return
-        if st in (FLYING, WARNING_LEVEL_OUT) and self._priority == PRIO_CRTP:
-            age = now - self._sp_time
-            if age > COMMANDER_WDT_SHUTDOWN_S:
-                self._state = LOCKED  # via ExceptFreeFall
-                self._armed = False
-                self._motors = (0, 0, 0, 0)
-                return
-            st = WARNING_LEVEL_OUT if age > COMMANDER_WDT_STABILIZE_S else FLYING
-            self._state = st
-        if st == READY_TO_FLY and is_flying:
-            self._state = FLYING
-        elif st in (FLYING, WARNING_LEVEL_OUT) and not is_flying:
-            self._state = LANDED
-            self._landed_since = now
-        elif st == LANDED:
-            if is_flying:
-                self._state = FLYING
-            elif now - self._landed_since > LANDED_RESET_S:
-                self._state = READY_TO_FLY  # Reset -> PreFlChecks -> auto-arm
-        if self._tumbled and self._state == PREFL_PASSED:
-            self._state = PREFL_NOT_PASSED
 
-    @staticmethod
-    def _ocv(soc: float) -> float:
-        table = LIPO_OCV
-        if soc <= table[0][0]:
-            return table[0][1]
-        for (s0, v0), (s1, v1) in zip(table, table[1:]):
-            if soc <= s1:
-                return v0 + (v1 - v0) * (soc - s0) / (s1 - s0)
-        return table[-1][1]
-
-    def _battery(self, dt: float) -> None:
-        m = self._motors
-        duty = sum((mi / UINT16_MAX) ** 1.5 for mi in m) / 4.0
-        current = BATTERY_IDLE_A + BATTERY_MOTOR_FULL_A * duty
-        self._soc = max(0.0, self._soc - current * dt / 3600.0 / self._battery_capacity_ah)
-        self._vbat = self._ocv(self._soc) - BATTERY_R_OHM * current
-        if self._vbat < BATTERY_LOW_V:
-            self._low_since = self._now if self._low_since is None else self._low_since
-        else:
-            self._low_since = None
-        self._pm_state = 3 if self._low_since is not None and self._now - self._low_since > BATTERY_LOW_S else 0
+    # supervisor state, as the rest of the facade reads and sets it
+    _state = property(lambda self: self.supervisor.state,
+                      lambda self, v: setattr(self.supervisor, "state", v))
+    _armed = property(lambda self: self.supervisor.armed,
+                      lambda self, v: setattr(self.supervisor, "armed", v))
+    _estop = property(lambda self: self.supervisor.estop,
+                      lambda self, v: setattr(self.supervisor, "estop", v))
+    _tumbled = property(lambda self: self.supervisor.tumbled)
+    _last_motor_active = property(lambda self: self.supervisor.last_motor_active,
+                                  lambda self, v: setattr(self.supervisor, "last_motor_active", v))
 
     # ------------------------------------------------------------------ reporting
     @property
@@ -783,28 +617,8 @@ class FirmwareEmulator:
         return tuple(self.estimator.p), tuple(self.estimator.v)  # type: ignore[return-value]
 
     def supervisor_info(self) -> int:
-        st = self._state
-        bits = 0
-        if st == PREFL_PASSED:
-            bits |= 1 << 0
-        if self._armed:
-            bits |= 1 << 1
-        bits |= 1 << 2  # auto-arm build (CF2.1)
-        if st in _CAN_FLY:
-            bits |= 1 << 3
-        if st in (FLYING, WARNING_LEVEL_OUT):
-            bits |= 1 << 4
-        if self._tumbled:
-            bits |= 1 << 5
-        if st == LOCKED:
-            bits |= 1 << 6
-        if st == CRASHED:
-            bits |= 1 << 7
-        if self._hl_state != "idle":
-            bits |= 1 << 8
-        else:
-            bits |= 1 << 9
-        return bits
+        """supervisor.info: the firmware's bitfield (crtp.md §7)."""
+        return self.supervisor.info(not self.planner.idle)
 
     def log_value(self, name: str) -> float:
         """The value the firmware would log under `name` (units as the firmware's: deg, m, V)."""
@@ -825,8 +639,9 @@ class FirmwareEmulator:
                 return yaw
             return self._control.thrust  # stabilizer.thrust
         if group == "pm":
-            return {"vbat": self._vbat, "vbatMV": float(int(self._vbat * 1000.0)), "state": float(self._pm_state),
-                    "batteryLevel": float(int(round(self._soc * 100.0)))}[var]
+            pm = self.power
+            return {"vbat": pm.vbat_v, "vbatMV": float(int(pm.vbat_v * 1000.0)), "state": float(pm.pm_state),
+                    "batteryLevel": float(int(round(pm.soc * 100.0)))}[var]
         if group == "supervisor":
             return float(self.supervisor_info())
         if group == "kalman":
