@@ -65,13 +65,14 @@ from lander_hil.firmware import params as fwparams
 from lander_hil.firmware.watchdogs import COMMANDER_WDT_SHUTDOWN_S
 from lander_hil.sim.crazyflie_model import GRAVITY_MPS2, load_model
 from lander_hil.sim.onboard import FIRMWARE_CONTROLLERS
-from lander_hil.sim.onboard.controller_pid import MAIN_LOOP_RATE_HZ, POSITION_DIVIDER, ControllerPid
+from lander_hil.sim.onboard.controller_pid import (INT16_MAX, MAIN_LOOP_RATE_HZ, POSITION_DIVIDER, ControllerPid,
+                                                   integrate_yaw_rate)
 from lander_hil.sim.onboard.estimator import PositionEstimator
 from lander_hil.sim.onboard.supervisor import (CAN_FLY as _CAN_FLY, MOTORS_ALLOWED as _MOTORS_ALLOWED,
                                               FLYING, LOCKED, WARNING_LEVEL_OUT, SUPERVISOR_STATE_NAMES, Supervisor)
 from lander_hil.sim.onboard.planner import Planner, PlannerState
 from lander_hil.sim.onboard.power_management import BATTERY_CAPACITY_AH, PowerManagement
-from lander_hil.sim.onboard.pid import Lpf2p3
+from lander_hil.sim.onboard.pid import Lpf2p3, cap_angle
 from lander_hil.sim.onboard.power_distribution import cap_motors
 from lander_hil.sim.onboard.types import Control, Setpoint, StabMode, State
 from lander_hil.sim.world import RigidState
@@ -100,6 +101,7 @@ EXTPOSE_YAW_GAIN = 0.1
 
 
 _RAD2DEG = 180.0 / math.pi
+_INT16_MAX_F = float(INT16_MAX)
 _TICK_S = 1.0 / MAIN_LOOP_RATE_HZ
 _D, _A, _V = StabMode.DISABLE, StabMode.ABS, StabMode.VELOCITY
 _atan2, _asin = math.atan2, math.asin
@@ -125,7 +127,9 @@ ERRNO_OK, ERRNO_EBUSY, ERRNO_EINVAL = 0, 16, 22
 
 
 def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
+    # a sum of floats is finite only if every term is (inf or nan in any term propagates); only
+    # an overflowing sum of huge finite values needs the value-by-value check
+    return math.isfinite(sum(values)) or all(math.isfinite(v) for v in values)
 
 
 class FirmwareEmulator:
@@ -141,10 +145,19 @@ class FirmwareEmulator:
         **{f"motor.m{i}": "uint32" for i in range(1, 5)},
         **{f"ctrltarget.{n}": "float" for n in ("x", "y", "z", "yaw")},
         **{f"locSrv.{n}": "float" for n in ("x", "y", "z", "qx", "qy", "qz", "qw")},
+        # controller_pid.c's log group: desired attitude (deg, pitch with the legacy sign), desired
+        # rates (deg/s), the control outputs and the position loop's thrust
+        **{f"controller.{n}": "float" for n in ("roll", "pitch", "yaw", "rollRate", "pitchRate", "yawRate",
+                                                 "cmd_thrust", "cmd_roll", "cmd_pitch", "cmd_yaw", "actuatorThrust")},
+        # the IMU driver's gyro after its low-pass (deg/s, body frame), as the rate loop reads it
+        **{f"gyro.{a}": "float" for a in "xyz"},
+        # position_controller_pid.c: the velocity setpoint (m/s, x/y yaw-aligned body frame)
+        **{f"posCtl.target{a}": "float" for a in ("VX", "VY", "VZ")},
     }
 
     def __init__(self, params: Mapping[str, float] | None = None, seed: int = 0, *,
-                 battery_capacity_ah: float = BATTERY_CAPACITY_AH, controller: str = "emulator") -> None:
+                 battery_capacity_ah: float = BATTERY_CAPACITY_AH, controller: str = "emulator",
+                 fused: bool = True) -> None:
         if controller not in FIRMWARE_CONTROLLERS:
             raise FirmwareError(f"unknown firmware controller {controller!r}; choose one of: "
                                 f"{', '.join(FIRMWARE_CONTROLLERS)}")
@@ -167,6 +180,13 @@ class FirmwareEmulator:
             self.controller = ControllerPid()
         self.controller_name = controller
         self._c_motors = controller == "cffirmware"  # the C code's own power distribution too
+        # update_raw's fused path (False: every tick through the modules, `update_reference`)
+        self._fused = fused
+        # ... which writes out this controller's arithmetic: only the emulator's own with plain
+        # attitude PIDs (the firmware defaults); `_fused_setpoint` is the setpoint whose modes the
+        # controller has read, which it may fly
+        self._fusable = type(self.controller) is ControllerPid and self.controller.attitude.plain
+        self._fused_setpoint: Setpoint | None = None
         unknown = self.controller.param_names - set(fwparams.PARAMS)
         assert not unknown, f"controller params not in the param table: {unknown}"
         for name in self.controller.param_names:
@@ -174,7 +194,8 @@ class FirmwareEmulator:
         self._control = Control()
         self._state_est = State()
         self._gyro_lpf = Lpf2p3(MAIN_LOOP_RATE_HZ, GYRO_LPF_CUTOFF_HZ)
-        self._gyro_dps = (0.0, 0.0, 0.0)
+        self._gyro_dps = (0.0, 0.0, 0.0)       # this update's gyro, before the low-pass
+        self._gyro_filtered_dps = (0.0, 0.0, 0.0)  # after it, at the last tick run (the gyro.* log)
 
         # sensors / estimator error model (drawn once per seed)
         g = rng.gauss
@@ -431,7 +452,241 @@ class FirmwareEmulator:
 
         Runs every 1 kHz stabilizer tick up to `now` (ticks counted from the first call) with this
         call's sensors: the 100 Hz system work (estimator prediction, supervisor, battery, commander)
-        on every 10th tick, the controller and power distribution on every tick."""
+        on every 10th tick, the controller and power distribution on every tick.
+
+        This is the FUSED path: `_sense_attitude`, the gyro low-pass (`Lpf2p3.apply`), the 500 Hz
+        attitude tick of `ControllerPid.update` (desired yaw, attitude and rate PIDs, int16
+        saturation) and the legacy mixer are written out in one function, because the simulator runs
+        it 500 times per simulated second and Python's calls and look-ups were a large part of its
+        cost; the position loop (`PositionController.update`), the mode check
+        (`ControllerPid.read_modes`), the yaw-rate step (`integrate_yaw_rate`) and the 100 Hz system
+        work stay calls into their modules.  It is taken for the emulator's own controller with the
+        firmware's default PID structure (no D filter or output limit on the attitude PIDs) and any
+        setpoint but a quaternion one; anything else goes through `ControllerPid.update`, which is
+        what tests/test_firmware_vectors.py holds against the firmware's C code.
+        `update_reference` is the same loop with every tick through the modules
+        (FirmwareEmulator(fused=False)); tests/test_firmware_fused.py holds the two bit-identical
+        over scripted flights with every setpoint type."""
+        if not self._fused:
+            return self.update_reference(now, pos, orn, vel, avel)
+        self._now = now
+        origin = self._tick_origin_s
+        if origin is None:
+            origin = self._tick_origin_s = now
+        last_tick = int((now - origin) * MAIN_LOOP_RATE_HZ + 1e-6)
+        tick = self._fw_tick
+        if tick >= last_tick:
+            return self._motors
+        # --- _sense_attitude, written out (same arithmetic, each quaternion product computed once)
+        qx, qy, qz, qw = orn
+        xx = qx * qx; yy = qy * qy; zz = qz * qz; xy = qx * qy; zw = qz * qw  # noqa: E702
+        xz = qx * qz; yw = qy * qw; yz = qy * qz; xw = qx * qw  # noqa: E702
+        r00 = 1.0 - 2.0 * (yy + zz); r01 = 2.0 * (xy - zw); r02 = 2.0 * (xz + yw)
+        r10 = 2.0 * (xy + zw); r11 = 1.0 - 2.0 * (xx + zz); r12 = 2.0 * (yz - xw)
+        r20 = 2.0 * (xz - yw); r21 = 2.0 * (yz + xw); r22 = 1.0 - 2.0 * (xx + yy)
+        k = _RAD2DEG
+        sinp = -r20
+        pitch = (1.5707963267948966 if sinp > 0 else -1.5707963267948966) if abs(sinp) >= 1.0 else _asin(sinp)
+        yaw_true = _atan2(r10, r00) * k
+        self._true_yaw_deg = yaw_true
+        roll = _atan2(r21, r22) * k + self._att_err_roll
+        pitch_rh = pitch * k + self._att_err_pitch
+        yaw = (yaw_true + self._yaw_err + 180.0) % 360.0 - 180.0
+        self._att_deg = (roll, pitch_rh, yaw)
+        wx, wy, wz = avel
+        gx_raw = (r00 * wx + r10 * wy + r20 * wz) * k
+        gy_raw = (r01 * wx + r11 * wy + r21 * wz) * k
+        gz_raw = (r02 * wx + r12 * wy + r22 * wz) * k + self._gyro_bias_z_dps
+        gyro_raw = self._gyro_dps = (gx_raw, gy_raw, gz_raw)
+        pitch = -pitch_rh  # state_t carries the legacy pitch sign
+        controller, control, setpoint, state = self.controller, self._control, self._setpoint, self._state_est
+        state.attitude_deg = (roll, pitch, yaw)
+        gyro_lpf = self._gyro_lpf
+        b0, b1, b2, a1, a2 = gyro_lpf.coefficients
+        dl = gyro_lpf.delay
+        att_des = controller.attitude_desired_deg
+        fused_setpoint = self._fused_setpoint
+        gyro = self._gyro_filtered_dps
+        filtered_to = tick  # the gyro low-pass has run through this tick
+        while tick < last_tick:
+            tick += 1
+            # An odd tick changes nothing here: it runs neither loop, the setpoint (so its modes) only
+            # changes on a 100 Hz tick, and its thrust-0 reset is repeated by the next even tick.
+            if tick & 1:
+                continue
+            position_tick = tick % POSITION_DIVIDER == 0
+            if position_tick:
+                self._system_tick(now, pos, orn, vel)
+                setpoint = self._setpoint
+                state.position = tuple(self.estimator.p)  # type: ignore[assignment]
+                state.velocity = tuple(self.estimator.v)  # type: ignore[assignment]
+                if self._fusable and setpoint.mode_quat != _A:
+                    controller.read_modes(setpoint, state)  # step (1) of ControllerPid.update
+                    fused_setpoint = setpoint
+            if setpoint is not fused_setpoint:
+                # the reference path: a setpoint the fused path does not take
+                gyro = gyro_lpf.apply(gyro_raw, tick - filtered_to)
+                filtered_to = tick
+                controller.update(control, setpoint, gyro, state, tick)
+                # the controller has now read this setpoint's modes: later ticks on it may be fused
+                if self._fusable and setpoint.mode_quat != _A:
+                    fused_setpoint = setpoint
+                continue
+            # --- the fused 500 Hz tick.  Gyro low-pass (Lpf2p3.apply): the held sample for the
+            # ticks since the last filtered one, then the output step
+            held = tick - filtered_to
+            filtered_to = tick
+            while held > 1:
+                held -= 1
+                e = gx_raw - dl[0] * a1 - dl[1] * a2
+                dl[1] = dl[0]; dl[0] = e  # noqa: E702
+                e = gy_raw - dl[2] * a1 - dl[3] * a2
+                dl[3] = dl[2]; dl[2] = e  # noqa: E702
+                e = gz_raw - dl[4] * a1 - dl[5] * a2
+                dl[5] = dl[4]; dl[4] = e  # noqa: E702
+            e = gx_raw - dl[0] * a1 - dl[1] * a2
+            gx = e * b0 + dl[0] * b1 + dl[1] * b2
+            dl[1] = dl[0]; dl[0] = e  # noqa: E702
+            e = gy_raw - dl[2] * a1 - dl[3] * a2
+            gyro_y = e * b0 + dl[2] * b1 + dl[3] * b2
+            gy = -gyro_y  # the rate loop runs pitch on -gyro.y
+            dl[3] = dl[2]; dl[2] = e  # noqa: E702
+            e = gz_raw - dl[4] * a1 - dl[5] * a2
+            gz = e * b0 + dl[4] * b1 + dl[5] * b2
+            dl[5] = dl[4]; dl[4] = e  # noqa: E702
+            gyro = (gx, gyro_y, gz)
+            # ControllerPid.update on an attitude tick: the desired yaw
+            mode_yaw = setpoint.mode_yaw
+            if mode_yaw == _A:
+                att_des[2] = setpoint.attitude_deg[2]
+            elif mode_yaw == _V:
+                integrate_yaw_rate(att_des, setpoint.attitude_rate_dps[2], yaw,
+                                   controller.attitude.yaw_max_delta_deg)
+            yd = att_des[2]
+            if not -180.0 <= yd <= 180.0:
+                att_des[2] = cap_angle(yd)
+            if position_tick:
+                controller.actuator_thrust, att_des[0], att_des[1] = controller.position.update(setpoint, state)
+            if setpoint.mode_z == _D:
+                controller.actuator_thrust = setpoint.thrust
+            if setpoint.mode_x == _D or setpoint.mode_y == _D:
+                att_des[0] = setpoint.attitude_deg[0]
+                att_des[1] = setpoint.attitude_deg[1]
+            rd, pd, yd = att_des
+            ac = controller.attitude
+            # attitude PIDs (pid.c without D filter or output limit; yaw wrapped to ±180°)
+            pid = ac.pid_roll
+            dt = pid.dt
+            e = rd - roll
+            i = pid.integ + e * dt
+            lim = pid.i_limit
+            if lim != 0.0:
+                i = lim if i > lim else (-lim if i < -lim else i)
+            pid.integ = i
+            r_rate = pid.kp * e + pid.kd * ((pid.prev_measured - roll) / dt) + pid.ki * i + pid.kff * rd
+            pid.desired, pid.prev_measured = rd, roll
+            pid = ac.pid_pitch
+            dt = pid.dt
+            e = pd - pitch
+            i = pid.integ + e * dt
+            lim = pid.i_limit
+            if lim != 0.0:
+                i = lim if i > lim else (-lim if i < -lim else i)
+            pid.integ = i
+            p_rate = pid.kp * e + pid.kd * ((pid.prev_measured - pitch) / dt) + pid.ki * i + pid.kff * pd
+            pid.desired, pid.prev_measured = pd, pitch
+            pid = ac.pid_yaw
+            dt = pid.dt
+            e = yd - yaw
+            e = e - 360.0 if e > 180.0 else (e + 360.0 if e < -180.0 else e)
+            dm = pid.prev_measured - yaw
+            dm = dm - 360.0 if dm > 180.0 else (dm + 360.0 if dm < -180.0 else dm)
+            i = pid.integ + e * dt
+            lim = pid.i_limit
+            if lim != 0.0:
+                i = lim if i > lim else (-lim if i < -lim else i)
+            pid.integ = i
+            y_rate = pid.kp * e + pid.kd * (dm / dt) + pid.ki * i + pid.kff * yd
+            pid.desired, pid.prev_measured = yd, yaw
+            if setpoint.mode_roll == _V:
+                r_rate = setpoint.attitude_rate_dps[0]
+            if setpoint.mode_pitch == _V:
+                p_rate = setpoint.attitude_rate_dps[1]
+            rate = controller.rate_desired_dps
+            rate[0], rate[1], rate[2] = r_rate, p_rate, y_rate
+            # rate PIDs on the filtered gyro
+            pid = ac.pid_roll_rate
+            dt = pid.dt
+            e = r_rate - gx
+            i = pid.integ + e * dt
+            lim = pid.i_limit
+            if lim != 0.0:
+                i = lim if i > lim else (-lim if i < -lim else i)
+            pid.integ = i
+            r_out = pid.kp * e + pid.kd * ((pid.prev_measured - gx) / dt) + pid.ki * i + pid.kff * r_rate
+            pid.desired, pid.prev_measured = r_rate, gx
+            pid = ac.pid_pitch_rate
+            dt = pid.dt
+            e = p_rate - gy
+            i = pid.integ + e * dt
+            lim = pid.i_limit
+            if lim != 0.0:
+                i = lim if i > lim else (-lim if i < -lim else i)
+            pid.integ = i
+            p_out = pid.kp * e + pid.kd * ((pid.prev_measured - gy) / dt) + pid.ki * i + pid.kff * p_rate
+            pid.desired, pid.prev_measured = p_rate, gy
+            pid = ac.pid_yaw_rate
+            dt = pid.dt
+            e = y_rate - gz
+            i = pid.integ + e * dt
+            lim = pid.i_limit
+            if lim != 0.0:
+                i = lim if i > lim else (-lim if i < -lim else i)
+            pid.integ = i
+            y_out = pid.kp * e + pid.kd * ((pid.prev_measured - gz) / dt) + pid.ki * i + pid.kff * y_rate
+            pid.desired, pid.prev_measured = y_rate, gz
+            # saturateSignedInt16; yaw output negated
+            # (compared with the float bound: a float-float comparison is the interpreter's fast one)
+            control.roll = INT16_MAX if r_out > _INT16_MAX_F else (-INT16_MAX if r_out < -_INT16_MAX_F else int(r_out))
+            control.pitch = INT16_MAX if p_out > _INT16_MAX_F else (-INT16_MAX if p_out < -_INT16_MAX_F else int(p_out))
+            control.yaw = -(INT16_MAX if y_out > _INT16_MAX_F else (-INT16_MAX if y_out < -_INT16_MAX_F else int(y_out)))
+            thrust = control.thrust = controller.actuator_thrust
+            if thrust == 0.0:
+                control.roll = control.pitch = control.yaw = 0
+                controller.reinitialize(state)
+                att_des[2] = yaw
+        self._fused_setpoint = fused_setpoint
+        if filtered_to < tick:
+            gyro = gyro_lpf.apply(gyro_raw, tick - filtered_to)
+        self._gyro_filtered_dps = gyro
+        # only the last tick's motors reach the world before its next step
+        sup = self.supervisor
+        if sup.state in _MOTORS_ALLOWED and not sup.estop:
+            if self._c_motors:
+                self._motors = controller.motors  # type: ignore[attr-defined]
+            else:
+                # mix_legacy, written out; cap_motors only when a motor leaves 0..65535
+                t = control.thrust
+                r = int(control.roll / 2.0)
+                p = int(control.pitch / 2.0)
+                y = control.yaw
+                m1, m2, m3, m4 = int(t - r + p + y), int(t - r - p - y), int(t + r - p + y), int(t + r + p - y)
+                if (0 <= m1 <= UINT16_MAX and 0 <= m2 <= UINT16_MAX and 0 <= m3 <= UINT16_MAX
+                        and 0 <= m4 <= UINT16_MAX):
+                    self._motors = (m1, m2, m3, m4)
+                else:
+                    self._motors = cap_motors((m1, m2, m3, m4))
+        else:
+            self._motors = (0, 0, 0, 0)
+        self._fw_tick = tick
+        return self._motors
+
+    def update_reference(self, now: float, pos: tuple[float, float, float],
+                         orn: tuple[float, float, float, float], vel: tuple[float, float, float],
+                         avel: tuple[float, float, float]) -> tuple[int, int, int, int]:
+        """`update_raw` with every tick through the modules (`_sense_attitude`, `Lpf2p3`,
+        `ControllerPid.update`, the mixer): the readable reference the fused path is tested equal to
+        (FirmwareEmulator(fused=False) runs only this)."""
         self._now = now
         origin = self._tick_origin_s
         if origin is None:
@@ -446,6 +701,7 @@ class FirmwareEmulator:
         gyro_raw = self._gyro_dps
         roll, pitch_rh, yaw = self._att_deg
         state.attitude_deg = (roll, -pitch_rh, yaw)  # state_t carries the legacy pitch sign
+        gyro = self._gyro_filtered_dps
         filtered_to = tick  # the gyro low-pass has run through this tick
         while tick < last_tick:
             tick += 1
@@ -462,7 +718,8 @@ class FirmwareEmulator:
             filtered_to = tick
             controller.update(control, setpoint, gyro, state, tick)
         if filtered_to < tick:
-            gyro_lpf.apply(gyro_raw, tick - filtered_to)
+            gyro = gyro_lpf.apply(gyro_raw, tick - filtered_to)
+        self._gyro_filtered_dps = gyro
         # only the last tick's motors reach the world before its next step
         if self._state in _MOTORS_ALLOWED and not self._estop:
             if self._c_motors:
@@ -650,7 +907,32 @@ class FirmwareEmulator:
             return float(self._motors[int(var[1]) - 1])
         if group == "ctrltarget":
             return self._target["xyzw".index(var[0]) if var != "yaw" else 3]
+        if group == "controller":
+            return self._controller_log(var)
+        if group == "gyro":
+            return self._gyro_filtered_dps["xyz".index(var)]
+        if group == "posCtl":
+            return self.velocity_setpoint_mps["XYZ".index(var[-1])]
         return self._locsrv[("x", "y", "z", "qx", "qy", "qz", "qw").index(var)]
+
+    @property
+    def velocity_setpoint_mps(self) -> tuple[float, float, float]:
+        """The position loop's velocity setpoint (m/s, x/y yaw-aligned body frame); NaN where the
+        controller does not expose it (the firmware's C controller through its bindings)."""
+        v = getattr(self.controller, "velocity_setpoint_mps", None)
+        return v if v is not None else (math.nan, math.nan, math.nan)
+
+    def _controller_log(self, var: str) -> float:
+        """controller.*: desired attitude and rates, control outputs, the position loop's thrust."""
+        c, control = self.controller, self._control
+        if var in ("roll", "pitch", "yaw"):
+            return float(c.attitude_desired_deg[("roll", "pitch", "yaw").index(var)])
+        if var.endswith("Rate"):
+            return float(c.rate_desired_dps[("rollRate", "pitchRate", "yawRate").index(var)])
+        if var == "actuatorThrust":
+            return float(c.actuator_thrust)
+        return float({"cmd_thrust": control.thrust, "cmd_roll": control.roll, "cmd_pitch": control.pitch,
+                      "cmd_yaw": control.yaw}[var])
 
     # ------------------------------------------------------------------ start states
     def initialise_hovering(self, now: float, truth: RigidState) -> None:
@@ -687,3 +969,4 @@ class FirmwareEmulator:
         self._motors = (h, h, h, h)
         self._tick_origin_s = now
         self._fw_tick = -1
+        self._fused_setpoint = None

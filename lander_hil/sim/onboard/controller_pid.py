@@ -64,6 +64,21 @@ def _f32(value: float) -> float:
 _ATTITUDE_DT_F32 = _f32(ATTITUDE_DT_S)
 
 
+def integrate_yaw_rate(attitude_desired_deg: list[float], yaw_rate_dps: float, yaw_deg: float,
+                       max_delta_deg: float) -> None:
+    """The 500 Hz yaw-rate step of controllerPid: the desired yaw (deg, float32 as the firmware's)
+    advanced by one attitude period at `yaw_rate_dps`, wrapped, and kept within `max_delta_deg` of
+    the measured yaw when that is not 0 (YAW_MAX_DELTA)."""
+    step = _f32(_f32(yaw_rate_dps) * _ATTITUDE_DT_F32)
+    attitude_desired_deg[2] = _f32(cap_angle(_f32(_f32(attitude_desired_deg[2]) + step)))
+    if max_delta_deg != 0.0:
+        delta = cap_angle(attitude_desired_deg[2] - yaw_deg)
+        if delta > max_delta_deg:
+            attitude_desired_deg[2] = yaw_deg + max_delta_deg
+        elif delta < -max_delta_deg:
+            attitude_desired_deg[2] = yaw_deg - max_delta_deg
+
+
 def saturate_int16(value: float) -> int:
     """attitude_pid_controller.c's saturateSignedInt16: ±32767, then truncated toward zero."""
     if value > INT16_MAX:
@@ -97,13 +112,15 @@ class PositionController:
 
     def reset(self, x: float, y: float, z: float) -> None:
         """positionControllerResetAllPID + ResetAllfilters (position PIDs: previous = actual)."""
-        self.pid_x.reset(x)
-        self.pid_y.reset(y)
-        self.pid_z.reset(z)
-        for pid in (self.pid_vx, self.pid_vy, self.pid_vz):
-            pid.reset(0.0)
-        for pid in self.pids():
-            pid.reset_filter()
+        # written out (pidReset: integral 0, previous = actual; filterReset: delay line 0): every
+        # attitude tick without thrust runs this
+        for pid, actual in ((self.pid_x, x), (self.pid_y, y), (self.pid_z, z), (self.pid_vx, 0.0),
+                            (self.pid_vy, 0.0), (self.pid_vz, 0.0)):
+            pid.integ = 0.0
+            pid.prev_measured = actual
+            f = pid.d_filter
+            if f is not None:
+                f.d1 = f.d2 = 0.0
 
     def update(self, setpoint: Setpoint, state: State) -> tuple[float, float, float]:
         """One 100 Hz step: returns (thrust 0..65535, desired roll, desired pitch (legacy sign), deg)."""
@@ -226,6 +243,13 @@ class ControllerPid:
         return t
 
     @property
+    def velocity_setpoint_mps(self) -> tuple[float, float, float]:
+        """The position loop's last velocity setpoint (m/s; x/y in the yaw-aligned body frame): the
+        velocity PIDs' desired values, what the firmware logs as posCtl.targetVX/VY/VZ."""
+        pc = self.position
+        return pc.pid_vx.desired, pc.pid_vy.desired, pc.pid_vz.desired
+
+    @property
     def param_names(self) -> frozenset[str]:
         """The firmware params this controller reads."""
         return frozenset(self._targets)
@@ -263,29 +287,27 @@ class ControllerPid:
             vz.integ = (hover_thrust - self.position.thrust_base) / THRUST_SCALE / vz.ki
         self.actuator_thrust = hover_thrust
 
-    def update(self, control: Control, setpoint: Setpoint, gyro_dps: tuple[float, float, float],
-               state: State, tick: int) -> None:
-        """One 1 kHz tick; writes `control` (kept between ticks, as the firmware's)."""
-        if setpoint is not self._modes_of:  # the modes of one setpoint object are read once
+    def read_modes(self, setpoint: Setpoint, state: State) -> None:
+        """Step (1) of `update`: a setpoint whose modes differ from the last one's resets every PID
+        (the modes of one setpoint object are read once)."""
+        if setpoint is not self._modes_of:
             self._modes_of = setpoint
             modes = setpoint.modes()
             if modes != self._previous_modes:
                 self._previous_modes = modes
                 self.reinitialize(state)
+
+    def update(self, control: Control, setpoint: Setpoint, gyro_dps: tuple[float, float, float],
+               state: State, tick: int) -> None:
+        """One 1 kHz tick; writes `control` (kept between ticks, as the firmware's)."""
+        if setpoint is not self._modes_of:
+            self.read_modes(setpoint, state)
         att_des = self.attitude_desired_deg
         attitude_tick = tick % ATTITUDE_DIVIDER == 0
         if attitude_tick:
             if setpoint.mode_yaw == _VEL:
-                step = _f32(_f32(setpoint.attitude_rate_dps[2]) * _ATTITUDE_DT_F32)
-                att_des[2] = _f32(cap_angle(_f32(_f32(att_des[2]) + step)))
-                max_delta = self.attitude.yaw_max_delta_deg
-                if max_delta != 0.0:
-                    yaw = state.attitude_deg[2]
-                    delta = cap_angle(att_des[2] - yaw)
-                    if delta > max_delta:
-                        att_des[2] = yaw + max_delta
-                    elif delta < -max_delta:
-                        att_des[2] = yaw - max_delta
+                integrate_yaw_rate(att_des, setpoint.attitude_rate_dps[2], state.attitude_deg[2],
+                                   self.attitude.yaw_max_delta_deg)
             elif setpoint.mode_yaw == _ABS:
                 att_des[2] = setpoint.attitude_deg[2]
             elif setpoint.mode_quat == _ABS:
