@@ -154,7 +154,9 @@ def provenance(args: argparse.Namespace, ready: dict[str, Any]) -> dict[str, Any
                                            "values": dict(ready["params"])},
                            "software": software_version()}
     if args.policy:
-        policy = getattr(ready["controller"], "policy", None)
+        controller = ready["controller"]
+        controller = getattr(controller, "primary", controller)     # inside runtime assurance
+        policy = getattr(controller, "policy", None)
         metadata = getattr(getattr(policy, "metadata", None), "to_json", None)
         out["policy"] = {**file_record(args.policy),
                          "metadata": json.loads(metadata()) if callable(metadata) else None}
