@@ -110,8 +110,7 @@ def build_controller(args: argparse.Namespace, flight: Any) -> tuple[Any, str]:
 
             assured_flight = with_assurance(flight, getattr(args, "assurance", None))
             controller = assured(PolicyController(policy), assured_flight)
-            label = f"policy {args.policy}" + ("" if controller.__class__ is PolicyController else " (runtime assurance on)")
-            return controller, label
+            return controller, f"policy {args.policy}"
         except ValueError as exc:
             raise UserError(f"--policy {args.policy}: {exc}") from None
     name = args.controller

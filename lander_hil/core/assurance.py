@@ -63,6 +63,16 @@ class AssuredController:
         """Who flies now: the primary's name, or 'tracker' after a hand-over."""
         return getattr(self.fallback, "name", "tracker") if self.handed_over else self.name
 
+    @property
+    def last_observation(self) -> Any:
+        """The policy's last observation while it flies (the flight log's observation stream)."""
+        return None if self.handed_over else getattr(self.primary, "last_observation", None)
+
+    @property
+    def last_action(self) -> Any:
+        """The policy's last action while it flies (None after the hand-over)."""
+        return None if self.handed_over else getattr(self.primary, "last_action", None)
+
     def drain_events(self) -> list[Event]:
         """Events since the last call (the Pilot logs them as its own)."""
         out = []
