@@ -110,8 +110,7 @@ def build_controller(args: argparse.Namespace, flight: Any) -> tuple[Any, str]:
 
             assured_flight = with_assurance(flight, getattr(args, "assurance", None))
             controller = assured(PolicyController(policy), assured_flight)
-            label = f"policy {args.policy}" + ("" if controller.__class__ is PolicyController else " (runtime assurance on)")
-            return controller, label
+            return controller, f"policy {args.policy}"
         except ValueError as exc:
             raise UserError(f"--policy {args.policy}: {exc}") from None
     name = args.controller
@@ -154,7 +153,9 @@ def provenance(args: argparse.Namespace, ready: dict[str, Any]) -> dict[str, Any
                                            "values": dict(ready["params"])},
                            "software": software_version()}
     if args.policy:
-        policy = getattr(ready["controller"], "policy", None)
+        controller = ready["controller"]
+        controller = getattr(controller, "primary", controller)     # inside runtime assurance
+        policy = getattr(controller, "policy", None)
         metadata = getattr(getattr(policy, "metadata", None), "to_json", None)
         out["policy"] = {**file_record(args.policy),
                          "metadata": json.loads(metadata()) if callable(metadata) else None}
