@@ -267,3 +267,23 @@ def test_operator_landing_request_and_time_cap():
     pilot2 = _pilot(flight)
     fly(pilot2, PointMassRig(pad_velocity=(0.4, 0.4, 0)), duration_s=3.0)
     assert "timeout" in _kinds(pilot2)
+
+
+def test_a_safety_landing_that_is_never_confirmed_down_cuts_the_motors_at_its_time_bound():
+    """A drone that stops following the descent while mocap still sees it (resting tilted on the
+    pad's edge, caught on something) must not keep a safety landing going for ever (seen in a dry
+    run: 114 s in landing_safe until the operator's Ctrl-C): motors off at landing_bound_s."""
+
+    class StuckRig(PointMassRig):
+        def command_position(self, t, x, y, z, yaw_deg=0.0):   # the drone no longer follows them
+            pass
+
+    pilot, rig = _pilot(), StuckRig(drone=(0.6, 0.0, 0.9))
+    fly(pilot, rig, duration_s=1.0)
+    pilot.request_land(rig.t, "operator test")
+    started = rig.t
+    fly(pilot, rig, duration_s=30.0)
+    cut = next(e for e in pilot.events if e.kind == "motor_cut")
+    assert "not confirmed down" in cut.reason
+    assert cut.t - started == pytest.approx(pilot.landing_bound_s(), abs=0.05)
+    assert pilot.state.finished and pilot.touchdown_where is None

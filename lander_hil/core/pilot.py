@@ -422,6 +422,14 @@ class Pilot:
                     self.outcome = self.outcome or f"safety landing on the {where}"
                     self._cut(now, where, f"touchdown on the {where} during a safety landing")
                     return None
+                if self._landing_started is not None and now - self._landing_started > self.landing_bound_s():
+                    # The setpoint has been at the floor for the whole margin and the drone is still
+                    # not confirmed down (resting tilted on the pad's edge, say): a safety landing
+                    # never goes on for ever: motors off.
+                    self.outcome = self.outcome or "safety landing: motors cut at its time bound"
+                    self._cut(now, None, f"safety landing not confirmed down {self.landing_bound_s():.1f} s "
+                                         "after it started (the descent to the floor and its margin): motors off")
+                    return None
             elif self._landed_without_mocap(now, age):
                 return None
             sp = landing_setpoint(self._landing_from or d.position, self._landing_started, now,
@@ -452,8 +460,9 @@ class Pilot:
         return self._fly(now)
 
     def landing_bound_s(self) -> float:
-        """Longest a landing without mocap lasts (s from its start): the descent from the height it
-        started at to the floor at land_descent_speed_mps, plus safety.mocap_landing_margin_s."""
+        """Longest a safety landing lasts (s from its start), with mocap or without: the descent from
+        the height it started at to the floor at land_descent_speed_mps, plus
+        safety.mocap_landing_margin_s."""
         start_z = self._landing_from[2] if self._landing_from is not None else self.flight.volume.max_m[2]
         drop_m = max(start_z - self.flight.volume.min_m[2], 0.0)
         return drop_m / self.safety.land_descent_speed_mps + self.safety.mocap_landing_margin_s
