@@ -12,23 +12,14 @@ import pytest
 import yaml
 
 from lander_hil.cli import main
-from lander_hil.config.drone import load_drone, shipped_drone_path
+from lander_hil.config.drone import load_drone, varied_drone_doc
 from lander_hil.identification.excite import fly_identification_log
 from lander_hil.sim.crazyflie_model import load_model
 
 
 def _truth(tmp_path: Path, base: str, *, thrust: float = 1.0, mass: float = 1.0, tau_s: float, drag: float) -> Path:
     """`base` with a stronger/weaker thrust, another mass, motor time constant and drag."""
-    doc = yaml.safe_load(shipped_drone_path(base).read_text(encoding="utf-8"))
-    doc["name"] = "truth"
-    if doc["thrust_map"]["kind"] == "pwm_rpm_quadratic":
-        doc["thrust_n_per_rpm2"] *= thrust
-        doc["thrust_n_per_rpm"] *= thrust
-    else:
-        doc["thrust_map"]["max_force_per_motor_n"] *= thrust
-    doc["mass_kg"] *= mass
-    doc["motor_time_constant"] = {"spin_up_s": tau_s, "spin_down_s": tau_s}
-    doc["rotor_drag"]["xy"] *= drag
+    doc = varied_drone_doc(base, thrust=thrust, mass=mass, tau_s=tau_s, drag=drag)
     p = tmp_path / "truth.yaml"
     p.write_text(yaml.safe_dump(doc), encoding="utf-8")
     return p

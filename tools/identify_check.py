@@ -16,7 +16,7 @@ from pathlib import Path
 
 import yaml
 
-from lander_hil.config.drone import shipped_drone_path
+from lander_hil.config.drone import varied_drone_doc
 from lander_hil.identification.excite import fly_identification_log
 from lander_hil.identification.fit import fit_drone
 from lander_hil.identification.flight_data import flight_data_from_log
@@ -35,16 +35,7 @@ def main() -> int:
           f"{'drag err':>8} | R² z / xy | s")
     with tempfile.TemporaryDirectory() as tmp:
         for base, thrust, mass, tau, drag, solve in CASES:
-            doc = yaml.safe_load(shipped_drone_path(base).read_text(encoding="utf-8"))
-            doc["name"] = "truth"
-            if doc["thrust_map"]["kind"] == "pwm_rpm_quadratic":
-                doc["thrust_n_per_rpm2"] *= thrust
-                doc["thrust_n_per_rpm"] *= thrust
-            else:
-                doc["thrust_map"]["max_force_per_motor_n"] *= thrust
-            doc["mass_kg"] *= mass
-            doc["motor_time_constant"] = {"spin_up_s": tau, "spin_down_s": tau}
-            doc["rotor_drag"]["xy"] *= drag
+            doc = varied_drone_doc(base, thrust=thrust, mass=mass, tau_s=tau, drag=drag)
             truth_path = Path(tmp) / "truth.yaml"
             truth_path.write_text(yaml.safe_dump(doc), encoding="utf-8")
             truth = load_model(truth_path)

@@ -266,3 +266,24 @@ def dump_drone(drone: DroneConfig, path: str | Path, header: str = "") -> Path:
     p.write_text("".join(f"# {line}\n" for line in header.splitlines()) + text, encoding="utf-8")
     parse_drone(yaml.safe_load(p.read_text(encoding="utf-8")), str(p))  # what we wrote reads back
     return p
+
+
+def varied_drone_doc(base: str, *, thrust: float = 1.0, mass: float = 1.0, tau_s: float,
+                     drag: float = 1.0, name: str = "truth") -> dict[str, Any]:
+    """The shipped drone `base` as a YAML document with its thrust scaled (either thrust map), its mass
+    scaled, one motor time constant `tau_s` (s, spin-up and spin-down) and its horizontal rotor drag
+    scaled: a drone with known parameters to identify (tests, tools/identify_check.py)."""
+    path = shipped_drone_path(base)
+    if path is None:
+        raise DroneConfigError(f"no shipped drone {base!r}; shipped drones: {', '.join(shipped_drone_names())}")
+    doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    doc["name"] = name
+    if doc["thrust_map"]["kind"] == "pwm_rpm_quadratic":
+        doc["thrust_n_per_rpm2"] *= thrust
+        doc["thrust_n_per_rpm"] *= thrust
+    else:
+        doc["thrust_map"]["max_force_per_motor_n"] *= thrust
+    doc["mass_kg"] *= mass
+    doc["motor_time_constant"] = {"spin_up_s": tau_s, "spin_down_s": tau_s}
+    doc["rotor_drag"]["xy"] *= drag
+    return doc
