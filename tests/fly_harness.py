@@ -19,7 +19,7 @@ from typing import Any, Callable
 
 import yaml
 
-from lander_hil.service.flight_log import FlightLog, read_flight_log
+from lander_hil.recording.flight_log import FlightLog, read_flight_log
 
 REPO = Path(__file__).resolve().parents[1]
 

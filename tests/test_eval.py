@@ -80,7 +80,7 @@ def test_eval_writes_tables_and_same_seed_gives_same_numbers(tmp_path, capsys):
     assert sorted(p.name for p in (tmp_path / "a" / "plots").iterdir()) == [
         "lmpl-000.png", "precision_cdf.png", "spl-000.png", "touchdowns.png"]
     # the plotted trials overlaid in one recording
-    from lander_hil.service.viewer import read_recording
+    from lander_hil.recording.viewer import read_recording
     trials = read_recording(tmp_path / "a" / "trials.rrd")
     assert trials["world/flights/spl-000/drone"] and trials["world/flights/lmpl-000/pad"]
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from lander_hil.service.flight_log import (FlightLogError, FlightLogWriter,
+from lander_hil.recording.flight_log import (FlightLogError, FlightLogWriter,
                                            read_flight_log)
 
 
@@ -55,7 +55,7 @@ def test_not_a_log_is_a_clear_error(tmp_path: Path) -> None:
 
 _CHILD = """
 import sys, time
-from lander_hil.service.flight_log import FlightLogWriter
+from lander_hil.recording.flight_log import FlightLogWriter
 log = FlightLogWriter(sys.argv[1], {"flight": "killed"})
 print("ready", flush=True)
 i = 0

@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from fly_harness import REPO, fly, write_flight
-from lander_hil.service.flight_log import read_flight_log
+from lander_hil.recording.flight_log import read_flight_log
 
 pytestmark = pytest.mark.slow
 TESTS = Path(__file__).resolve().parent

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from fly_harness import fly, write_flight
-from lander_hil.service.viewer import read_recording
+from lander_hil.recording.viewer import read_recording
 
 pytestmark = pytest.mark.slow
 

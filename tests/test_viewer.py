@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from lander_hil.core.observation import OBSERVATION_COLUMNS, OBSERVATION_GROUPS, OBSERVATION_LAYOUT
-from lander_hil.service.viewer import (EVENT_LEVELS, FlightViewer, _rerun_cli, event_level, read_recording,
+from lander_hil.recording.viewer import (EVENT_LEVELS, FlightViewer, _rerun_cli, event_level, read_recording,
                                        recording_view_names)
 
 
@@ -85,7 +85,7 @@ def test_recording_is_finished_and_verifies_without_warnings(tmp_path: Path) -> 
     rrd = tmp_path / "flight.rrd"
     script = (
         "import sys\n"
-        "from lander_hil.service.viewer import FlightViewer\n"
+        "from lander_hil.recording.viewer import FlightViewer\n"
         "v = FlightViewer(rrd_path=sys.argv[1])\n"
         "v.scene(volume_min_m=(-2, -2, 0), volume_max_m=(2, 2, 2), pad_size_m=0.5)\n"
         "for i in range(300):\n"
@@ -142,7 +142,7 @@ def test_event_levels_are_decided_per_kind() -> None:
 
 
 def _synthetic_log(folder: Path, *, complete: bool = True) -> None:
-    from lander_hil.service.flight_log import FlightLogWriter
+    from lander_hil.recording.flight_log import FlightLogWriter
 
     with FlightLogWriter(folder, {"flight": "spl", "controller": "tracker", "bodies": {"drone": "cf1", "pad": "pad"},
                                   "flight_config": {"pad": {"size_m": 0.5}}}, t0=0.0) as log:
@@ -163,7 +163,7 @@ def _synthetic_log(folder: Path, *, complete: bool = True) -> None:
 
 def test_replay_writes_a_recording_and_every_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from lander_hil.cli import main
-    from lander_hil.commands.replay import OPTIONAL_PLOTS, PLOT_FILES
+    from lander_hil.recording.plots import OPTIONAL_PLOTS, PLOT_FILES
 
     _synthetic_log(tmp_path / "flights" / "one")
     before = sorted(p.name for p in (tmp_path / "flights" / "one").iterdir())

@@ -217,7 +217,7 @@ TRIALS_RRD = "trials.rrd"
 
 def _write_trials_recording(kept, flight, path: Path) -> None:
     """Every plotted trial's drone and pad paths and its touchdown, in one recording to compare them."""
-    from lander_hil.service.viewer import FlightViewer
+    from lander_hil.recording.viewer import FlightViewer
 
     viewer = FlightViewer(rrd_path=path, recording_name=f"eval trials ({len(kept)})")
     try:

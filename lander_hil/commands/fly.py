@@ -211,7 +211,7 @@ def prepare(args: argparse.Namespace) -> dict[str, Any]:
         except MocapError as exc:
             raise UserError(f"--mocap: {exc}") from None
     check_positive_seconds(args.connect_timeout, "--connect-timeout")
-    from lander_hil.service.flight_log import new_log_dir
+    from lander_hil.recording.flight_log import new_log_dir
 
     root = Path(args.log_dir)
     try:

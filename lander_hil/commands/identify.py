@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     from lander_hil.config.drone import DroneConfigError, dump_drone, load_drone
     from lander_hil.identification.fit import IdentificationError, fit_drone
     from lander_hil.identification.flight_data import base_drone_of, flight_data_from_log, identified_drone
-    from lander_hil.service.flight_log import FlightLogError
+    from lander_hil.recording.flight_log import FlightLogError
     from lander_hil.sim.crazyflie_model import model_from_config
 
     out = Path(args.out)

@@ -17,7 +17,7 @@ import numpy as np
 
 from lander_hil.config.drone import DroneConfig
 from lander_hil.identification.fit import FitResult, FlightData, IdentificationError
-from lander_hil.service.flight_log import FlightLog, read_flight_log
+from lander_hil.recording.flight_log import FlightLog, read_flight_log
 
 
 #: Window (s) over which the least delay between two clocks is taken (drift slower than this is followed).

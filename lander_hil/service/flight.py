@@ -45,7 +45,7 @@ from typing import Any, Callable, Mapping
 from lander_hil.config.flight import FlightConfig
 from lander_hil.core.events import Decision, MissionState
 from lander_hil.service.controller_worker import ControllerWorker, InlineController, controller_runner
-from lander_hil.service.flight_log import RRD_FILE, FlightLogWriter, LogSinkFailure
+from lander_hil.recording.flight_log import RRD_FILE, FlightLogWriter, LogSinkFailure
 from lander_hil.service.memory_probe import MemoryProbe
 from lander_hil.service.scheduler import FixedRateScheduler
 from lander_hil.service.timing import TimingMonitor, format_timing
@@ -708,7 +708,7 @@ class FlightService:
         self.flog = FlightLogWriter(plan.log_dir, meta, t0=start, on_failure=self._on_log_failure)
         rrd = plan.rrd_path or (plan.log_dir / RRD_FILE)
         if plan.use_viewer:
-            from lander_hil.service.viewer import FlightViewer
+            from lander_hil.recording.viewer import FlightViewer
 
             try:
                 self.viewer = FlightViewer(rrd_path=rrd, spawn=plan.spawn_viewer, viewer_port=plan.viewer_port,

@@ -17,7 +17,7 @@ A flight log is one folder (by default `flight_logs/<YYYYmmdd-HHMMSS>-<flight na
                       and battery voltage at 100 Hz, t = receive time; for `lander-hil identify`)
     events.jsonl      one JSON object a line: {"t", "kind", "reason", "data"} (every decision)
     summary.json      written at the end: outcome, landing metrics, timing figures
-    flight.rrd        the rerun recording (see service/viewer.py)
+    flight.rrd        the rerun recording (see recording/viewer.py)
 
 Times: `t` is seconds since the log was opened, on the monotonic clock; `meta.json` holds that
 origin as `t0_monotonic_s` (and the wall clock `started_at`), so every row maps back to
