@@ -244,17 +244,17 @@ def test_drone_outside_the_volume_lands():
     assert "outside_volume" in _kinds(pilot) and pilot.touchdown_at is not None
 
 
-def test_battery_low_in_flight_lands_and_link_loss_is_recorded():
+def test_battery_low_in_flight_lands():
     pilot, rig = _pilot(), PointMassRig()
-    for k in range(200):
+    for _ in range(200):
         for s in rig.advance(0.01):
             pilot.on_mocap(s)
-        pilot.on_telemetry(rig.t, battery_v=3.1, link_ok=k < 50)
+        pilot.on_telemetry(rig.t, battery_v=3.1)
         d = pilot.tick(rig.t)
         if d.setpoint:
             rig.command_position(rig.t, d.setpoint.x, d.setpoint.y, d.setpoint.z)
-    kinds = _kinds(pilot)
-    assert "link_lost" in kinds and "battery_low" in kinds
+    low = next(e for e in pilot.events if e.kind == "battery_low")
+    assert low.t == pytest.approx(1.0, abs=0.02)          # safety.battery_low_for_s after the first reading
     assert pilot.state == MissionState.LANDING_SAFE
 
 

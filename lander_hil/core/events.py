@@ -24,6 +24,7 @@ class MissionState(str, enum.Enum):
     HOLD = "hold"                  # safety: holding position (stale mocap, controller fault)
     LANDING_SAFE = "landing_safe"  # safety: slow vertical landing (mocap lost, battery, operator)
     TOUCHDOWN = "touchdown"        # touchdown detected, motors cut, settling
+    EMERGENCY_STOP = "emergency_stop"  # operator's emergency stop: sent, confirmed, recorded
     DONE = "done"                  # finished with the motors off
     ABORTED = "aborted"            # finished without a landing (preflight failed, motors cut in air)
 
@@ -47,9 +48,11 @@ class Event:
 
 @dataclass(slots=True)
 class Decision:
-    """What the shell must do now: send `setpoint` (if any), send stop if `stop_motors`."""
+    """What the shell must do now: send the emergency stop if `emergency_stop` (it locks the drone
+    until it is rebooted), else `setpoint` (if any), else stop if `stop_motors`."""
 
     setpoint: PositionSetpoint | None
     stop_motors: bool
     events: list[Event]
     state: MissionState = MissionState.PREFLIGHT
+    emergency_stop: bool = False

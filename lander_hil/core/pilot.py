@@ -43,7 +43,8 @@ from lander_hil.core.safety import (BatteryMonitor, MocapVerdict, SetpointShaper
                                     landing_setpoint, mocap_verdict)
 from lander_hil.core.types import MocapSample, PositionSetpoint, PoseRejected, Vec3, euler_from_quat
 
-__all__ = ["Pilot", "Decision", "Event", "MissionState", "TOUCHDOWN_EDGE_MARGIN_M"]
+__all__ = ["Pilot", "Decision", "Event", "MissionState", "TOUCHDOWN_EDGE_MARGIN_M", "ESTOP_RESEND_S",
+           "ESTOP_RECORD_S"]
 
 #: The drone's centre must be this far inside the pad's edge for a touchdown on the pad (m).
 TOUCHDOWN_EDGE_MARGIN_M = 0.02
@@ -78,6 +79,11 @@ ONBOARD_DESCENT_SEEN_MPS = 0.2
 ONBOARD_FRESH_S = 0.25
 #: Window (s) over which controller overruns are counted against safety.controller_overruns_to_land.
 OVERRUN_WINDOW_S = 1.0
+#: Emergency stop: every tick tells the shell to send it again for ESTOP_RESEND_S (a lost packet
+#: must not leave the motors running), and the flight goes on being recorded (the drone's fall in
+#: mocap and telemetry, the supervisor's locked bit that confirms it) until ESTOP_RECORD_S (s).
+ESTOP_RESEND_S = 0.5
+ESTOP_RECORD_S = 1.5
 
 
 class _AskController:
@@ -91,7 +97,7 @@ _ASK = _AskController()
 _PREFLIGHT, _TAKEOFF, _APPROACH, _DESCEND = (MissionState.PREFLIGHT, MissionState.TAKEOFF,
                                              MissionState.APPROACH, MissionState.DESCEND)
 _HOLD, _LANDING_SAFE, _TOUCHDOWN = MissionState.HOLD, MissionState.LANDING_SAFE, MissionState.TOUCHDOWN
-_DONE, _ABORTED = MissionState.DONE, MissionState.ABORTED
+_DONE, _ABORTED, _ESTOP = MissionState.DONE, MissionState.ABORTED, MissionState.EMERGENCY_STOP
 _V_OK, _V_HOLD, _V_LAND, _V_CUT = MocapVerdict.OK, MocapVerdict.HOLD, MocapVerdict.LAND, MocapVerdict.CUT
 
 _ACTIVE = (MissionState.TAKEOFF, MissionState.APPROACH, MissionState.DESCEND, MissionState.HOLD,
@@ -122,7 +128,12 @@ class Pilot:
         self.mission_start: float | None = None   # left PREFLIGHT
         self.touchdown_at: float | None = None     # motor cut time
         self.touchdown_where: str | None = None    # "pad" / "floor" / None
-        self.outcome: str = ""
+        self._result = ""                          # what ended the flight (see `outcome`)
+        self._operator_abort = False               # the operator asked for the landing
+        self._estop_at: float | None = None        # emergency stop: when it was asked for
+        self._estop_record_until = 0.0
+        self._estop_sent = 0                       # ticks that told the shell to send it
+        self._estop_confirmed = False
         self._touch_count = 0
         self._takeoff_from: Vec3 | None = None
         self._lifted_off = False
@@ -212,9 +223,17 @@ class Pilot:
                     and self.state is not _LANDING_SAFE:
                 self._start_landing(now, f"battery low: {battery_v:.2f} V below "
                                          f"{self.safety.battery_land_v:.2f} V", "battery_low")
+        if supervisor_info is not None and self.state is _ESTOP:
+            self._watch_estop(now, int(supervisor_info))
         if not link_ok and not self.link_lost:
             self.link_lost = True
             self._emit(now, "link_lost", "radio link lost: the firmware watchdog will bring the drone down")
+            if not self.state.finished and self.state is not _ESTOP:
+                # nothing the ground station sends reaches the drone now: the flight is over
+                self._result = "radio link lost"
+                self._emit(now, "flight_ended", "radio link lost: the firmware watchdog brings the drone "
+                           "down; check the radio and the drone")
+                self._set_state(now, MissionState.ABORTED, "radio link lost")
         elif link_ok and self.link_lost:
             self.link_lost = False
             self._emit(now, "link_restored", "radio link back")
@@ -226,14 +245,70 @@ class Pilot:
         for number, kind, what in ((SUP_LOCKED, "drone_locked", "the drone locked itself"),
                                    (SUP_CRASHED, "drone_crashed", "the drone reports a crash")):
             if bit(info, number) and not (before is not None and bit(before, number)):
-                self.outcome = f"motors off: {what}"
+                self._result = f"motors off: {what}"
                 self._emit(now, kind, f"{what} (supervisor.info 0x{info:04x}): its motors are off; "
                            "sending stop", supervisor_info=info)
                 self._cut(now, None, f"{what}: motors off")
                 return
 
-    def request_land(self, now: float, reason: str) -> None:
-        """Operator (Ctrl-C) or service asks for a landing now."""
+    def _watch_estop(self, now: float, info: int) -> None:
+        """The drone's supervisor reports locked after the emergency stop: it has taken it."""
+        if not self._estop_confirmed and bit(info, SUP_LOCKED) and self._estop_at is not None:
+            self._estop_confirmed = True
+            self._emit(now, "emergency_stop_confirmed", f"the drone reports its supervisor locked "
+                       f"{now - self._estop_at:.2f} s after the emergency stop", sent=self._estop_sent)
+
+    @property
+    def outcome(self) -> str:
+        """The flight's final outcome once `state.finished` (what it is so far before that): an
+        emergency stop, a lost link, a landing or safety landing, a refusal; an operator's landing
+        request says so first ("operator abort (...)"): it is not a landing, wherever it came down."""
+        result = self._result or (self.state.value if self.state.finished else "")
+        if self._operator_abort and result != "emergency stop":
+            return f"operator abort ({result})" if result else "operator abort"
+        return result
+
+    @property
+    def operator_abort(self) -> bool:
+        """The operator asked for the landing (request_land) and no emergency stop followed."""
+        return self._operator_abort and self._result != "emergency stop"
+
+    def emergency_stop(self, now: float, reason: str) -> None:
+        """The operator's emergency stop (a second Ctrl-C): from the next tick on, every Decision
+        says `emergency_stop` for ESTOP_RESEND_S; the drone's locked bit in `supervisor_info` is
+        watched (`emergency_stop_confirmed`, else `emergency_stop_unconfirmed` at ESTOP_RECORD_S),
+        then the flight is finished.  Asked again while it lasts (a third Ctrl-C): finish now."""
+        if self.state is _ESTOP:
+            self._estop_record_until = min(self._estop_record_until, now)
+            return
+        self._result = "emergency stop"
+        self._emit(now, "emergency_stop", reason + f"; sent again every tick for {ESTOP_RESEND_S:g} s")
+        if self.state.finished:
+            return          # the flight was over: the shell sends it once, nothing is left to fly
+        self._estop_at, self._estop_record_until = now, now + ESTOP_RECORD_S
+        self._set_state(now, MissionState.EMERGENCY_STOP, reason)
+
+    def _estop_tick(self, now: float) -> Decision:
+        """A tick after the emergency stop: send it again (while ESTOP_RESEND_S lasts and the link is
+        up), keep recording, finish at ESTOP_RECORD_S."""
+        at = self._estop_at if self._estop_at is not None else now
+        send = now - at <= ESTOP_RESEND_S and not self.link_lost
+        if send:
+            self._estop_sent += 1
+        if now >= self._estop_record_until:
+            if not self._estop_confirmed:
+                self._emit(now, "emergency_stop_unconfirmed",
+                           f"sent {self._estop_sent} times; no telemetry showed the drone locked "
+                           f"within {now - at:.2f} s: check that its motors are off", sent=self._estop_sent)
+            self._set_state(now, MissionState.ABORTED, "emergency stop recorded")
+        events, self._pending = self._pending, []
+        return Decision(None, True, events, self.state, send)
+
+    def request_land(self, now: float, reason: str, *, operator: bool = True) -> None:
+        """Ask for a landing now: the operator (Ctrl-C; the outcome then says "operator abort"), or
+        the service itself (`operator=False`)."""
+        if operator and not self.state.finished:
+            self._operator_abort = True
         if self.state is _PREFLIGHT:
             self._finish(now, MissionState.ABORTED, f"landing requested before takeoff: {reason}",
                          "aborted")
@@ -249,7 +324,7 @@ class Pilot:
                        old=old.value, new=new.value, **data)
 
     def _finish(self, now: float, state: MissionState, reason: str, outcome: str) -> None:
-        self.outcome = outcome
+        self._result = outcome
         self._set_state(now, state, reason)
 
     def _cut(self, now: float, where: str | None, reason: str) -> None:
@@ -319,6 +394,8 @@ class Pilot:
     # ------------------------------------------------------------------ tick
     def tick(self, now: float) -> Decision:
         """Decide what to send now (call once per control period); the controller is asked inline."""
+        if self.state is _ESTOP:
+            return self._estop_tick(now)
         setpoint = self._begin(now)
         if setpoint is _ASK:
             d, p = self.drone, self.pad
@@ -333,6 +410,9 @@ class Pilot:
 
         True: ask `controller.command(now, self.drone, self.pad)`, then call `finish_tick`
         with what came back.  False: no controller this tick; call `finish_tick(now)`."""
+        if self.state is _ESTOP:
+            self._tick_setpoint = None
+            return False
         self._tick_setpoint = self._begin(now)
         return self._tick_setpoint is _ASK
 
@@ -343,6 +423,8 @@ class Pilot:
         time (same clock as `now`) of the call that has not answered yet (this tick's or an older one);
         `overran`: that call used more than its budget itself (False: it was only kept waiting)."""
         sp, self._tick_setpoint = self._tick_setpoint, None
+        if self.state is _ESTOP:          # asked for between begin_tick and finish_tick
+            return self._estop_tick(now)
         if sp is _ASK:
             if late_since is not None:
                 sp = self._controller_late(now, late_since, overran)
@@ -384,7 +466,7 @@ class Pilot:
             if self.touchdown_at is not None and now - self.touchdown_at >= SETTLE_AFTER_CUT_S:
                 done = self.touchdown_where is not None
                 self._finish(now, MissionState.DONE if done else MissionState.ABORTED,
-                             "motors off, settled", self.outcome or "landed")
+                             "motors off, settled", self._result or "landed")
             return None
         if st is _PREFLIGHT:
             return self._preflight(now)
@@ -393,11 +475,11 @@ class Pilot:
         age = now - d.sample_t if d is not None else None
         verdict = mocap_verdict(age, self.safety)
         if verdict is _V_CUT and st is not _LANDING_SAFE:   # a landing decides its own cut (below)
-            self.outcome = "motors cut: no drone mocap"
+            self._result = "motors cut: no drone mocap"
             self._emit(now, "mocap_lost", f"no drone pose for {age if age is not None else math.inf:.2f} s "
                        f"(> {self.safety.mocap_cut_after_s} s): motors off", age_s=age)
             self.touchdown_at = now
-            self._finish(now, MissionState.ABORTED, "drone mocap lost: motors off", self.outcome)
+            self._finish(now, MissionState.ABORTED, "drone mocap lost: motors off", self._result)
             return None
         # time cap
         if self.mission_start is not None and now - self.mission_start > self.flight.episode_s \
@@ -419,14 +501,14 @@ class Pilot:
                 self._onboard_down_since = None
                 where = self._touchdown_check(now)
                 if where:
-                    self.outcome = self.outcome or f"safety landing on the {where}"
+                    self._result = self._result or f"safety landing on the {where}"
                     self._cut(now, where, f"touchdown on the {where} during a safety landing")
                     return None
                 if self._landing_started is not None and now - self._landing_started > self.landing_bound_s():
                     # The setpoint has been at the floor for the whole margin and the drone is still
                     # not confirmed down (resting tilted on the pad's edge, say): a safety landing
                     # never goes on for ever: motors off.
-                    self.outcome = self.outcome or "safety landing: motors cut at its time bound"
+                    self._result = self._result or "safety landing: motors cut at its time bound"
                     self._cut(now, None, f"safety landing not confirmed down {self.landing_bound_s():.1f} s "
                                          "after it started (the descent to the floor and its margin): motors off")
                     return None
@@ -500,7 +582,7 @@ class Pilot:
         else:
             why = f"the descent from {self._landing_from[2] if self._landing_from else 0.0:.2f} m is over by now " \
                   f"({bound_s:.1f} s)"
-        self.outcome = "landed without mocap on the onboard estimate"
+        self._result = "landed without mocap on the onboard estimate"
         self._emit(now, "mocap_lost", f"no drone pose for {age_text}: {why}: motors off", **data)
         self._cut(now, None, f"landing without mocap ended: {why}")
         return True
@@ -578,7 +660,7 @@ class Pilot:
             reason = (f"takeoff: the drone rose only {risen:.3f} m in {self.safety.liftoff_timeout_s:g} s "
                       f"(needs {self.safety.liftoff_height_m:g} m): motors off; check the propellers, "
                       "motors, battery and firmware params")
-            self.outcome = "takeoff failed: never left the ground"
+            self._result = "takeoff failed: never left the ground"
             self._emit(now, "takeoff_failed", reason, risen_m=round(risen, 4),
                        supervisor_info=self.supervisor_info)
             self._cut(now, None, reason)
@@ -593,7 +675,7 @@ class Pilot:
         assert d is not None
         where = self._touchdown_check(now)
         if where:
-            self.outcome = "landed on the pad" if where == "pad" else "missed the pad: on the floor"
+            self._result = "landed on the pad" if where == "pad" else "missed the pad: on the floor"
             self._cut(now, where, f"touchdown on the {where}: motors off")
             return None
         pad_age = now - p.sample_t if p is not None else math.inf
