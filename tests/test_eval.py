@@ -10,7 +10,8 @@ from lander_hil.cli import main
 from lander_hil.config.flight import load_flight
 from lander_hil.core.observation import OBSERVATION_LAYOUT
 from lander_hil.evaluation.judge import WorldFacts, judge_episode
-from lander_hil.evaluation.runner import episode_seed, make_controller, run_episode_in_rig
+from lander_hil.controller_spec import build_controller
+from lander_hil.evaluation.runner import episode_seed, run_episode_in_rig
 
 
 def test_tracker_lands_on_a_moving_pad_in_the_simulator():
@@ -18,7 +19,7 @@ def test_tracker_lands_on_a_moving_pad_in_the_simulator():
     flight = load_flight("lmpl")
     rig = SimRig(flight, episode_seed(1, "lmpl", 0), airborne_start=True)
     try:
-        run = run_episode_in_rig(rig, flight, make_controller("tracker", flight, None))
+        run = run_episode_in_rig(rig, flight, build_controller("tracker", flight))
         result = judge_episode(run.trace, WorldFacts(rig.world.pad_half_size_m, flight.episode_s))
     finally:
         rig.close()
@@ -44,7 +45,7 @@ def test_a_policy_controller_flies_the_same_loop_and_is_judged():
     flight = load_flight("spl")
     rig = SimRig(flight, 7, airborne_start=True)
     try:
-        run = run_episode_in_rig(rig, flight, make_controller("policy", flight, None, policy=TowardsPad()))
+        run = run_episode_in_rig(rig, flight, build_controller("policy", flight, policy=TowardsPad()))
         result = judge_episode(run.trace, WorldFacts(rig.world.pad_half_size_m, flight.episode_s))
     finally:
         rig.close()

@@ -29,6 +29,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from lander_hil.config.flight import load_flight  # noqa: E402
+from lander_hil.controller_spec import ControllerSpec  # noqa: E402
 from lander_hil.evaluation.runner import EpisodeTask, run_episode_task  # noqa: E402
 
 
@@ -56,8 +57,8 @@ def _tasks(scenarios: str, n: int, first_trial: int) -> list[EpisodeTask]:
     names = [s.strip() for s in scenarios.split(",") if s.strip()]
     for name in names:
         _FLIGHTS.setdefault(name, load_flight(name))
-    return [EpisodeTask(names[i % len(names)], first_trial + i, 1, _FLIGHTS[names[i % len(names)]], "tracker",
-                        None, keep_trajectory=False) for i in range(n)]
+    return [EpisodeTask(names[i % len(names)], first_trial + i, 1, _FLIGHTS[names[i % len(names)]],
+                        ControllerSpec("tracker"), keep_trajectory=False) for i in range(n)]
 
 
 def _load() -> str:

@@ -13,8 +13,8 @@ Prints, in one run on one core (500 Hz physics, 100 Hz control by default):
   full-loop episode are replayed through a fresh Pilot (sans-I/O, so it takes exactly the same
   decisions) with a timer around each part -- estimator (samples in, estimates out), the tracker's
   Kalman filter (filterpy), the landing guidance, the rest of the Pilot (mission, touchdown,
-  safety, events) -- and the runner's trace recording and the firmware commands are timed on the
-  rig.  Timers cost a little themselves; the un-instrumented replay total is printed beside them.
+  safety, events, and `control_tick` around it) -- and the lockstep loop's trace recording and the
+  firmware commands (through its DronePort, `evaluation/lockstep.py`) are timed on the rig.  Timers cost a little themselves; the un-instrumented replay total is printed beside them.
   A replay runs with warm caches, so its parts add up to less than the loop's ground station.
 
 Real-time factors are given from wall time and from the thread's CPU time; on a shared machine
@@ -36,9 +36,14 @@ import pstats
 import time
 
 from lander_hil.config.flight import load_flight
+from lander_hil.controller_spec import build_controller
+from lander_hil.core.control_step import control_tick
+from lander_hil.core.drone_port import Telemetry
 from lander_hil.core.pilot import Pilot
-from lander_hil.evaluation import runner
-from lander_hil.evaluation.runner import TELEMETRY_EVERY, run_episode_in_rig, make_controller
+from lander_hil.core.types import PositionSetpoint
+from lander_hil.evaluation.lockstep import LockstepDrone
+from lander_hil.evaluation.runner import run_episode_in_rig
+from lander_hil.evaluation.trace import TraceRecorder, WorldTruth
 from lander_hil.sim.rig import SimRig
 
 
@@ -68,7 +73,7 @@ def _record_inputs(flight, seed: int, physics_hz: float) -> list[tuple[list, flo
         return v
 
     rig.advance, rig.firmware.log_value = recording_advance, recording_log_value  # type: ignore[method-assign]
-    run_episode_in_rig(rig, flight, make_controller("tracker", flight, None))
+    run_episode_in_rig(rig, flight, build_controller("tracker", flight))
     rig.close()
     return inputs
 
@@ -92,9 +97,27 @@ class _Timer:
             self.calls += 1
 
 
+class _ReplayDrone:
+    """The DronePort of a replay: the recorded battery reading of the tick; commands go nowhere."""
+
+    battery_v: float | None = None
+
+    def send_setpoint(self, now, setpoint) -> None:
+        pass
+
+    def send_stop(self, now) -> None:
+        pass
+
+    def send_emergency_stop(self, now) -> None:
+        pass
+
+    def telemetry(self, now) -> Telemetry | None:
+        return None if self.battery_v is None else Telemetry(battery_v=self.battery_v)
+
+
 def _replay(flight, inputs, *, timed: bool) -> dict[str, float]:
     """Feed the recorded inputs to a fresh Pilot; seconds per part (or just the total)."""
-    ctl = make_controller("tracker", flight, None)
+    ctl = build_controller("tracker", flight)
     pilot = Pilot(flight, ctl, airborne_start=True)
     timers: dict[str, _Timer] = {}
     if timed:
@@ -117,7 +140,7 @@ def _replay(flight, inputs, *, timed: bool) -> dict[str, float]:
         ctl.guidance.setpoint = t_g  # type: ignore[method-assign]
         timers["controller"] = t_c = _Timer(ctl.command)
         ctl.command = t_c  # type: ignore[method-assign]
-    on_mocap, tick = pilot.on_mocap, pilot.tick
+    on_mocap, port = pilot.on_mocap, _ReplayDrone()
     t_on = t_tick = 0.0
     pc = _cpu
     t_start = pc()
@@ -126,9 +149,8 @@ def _replay(flight, inputs, *, timed: bool) -> dict[str, float]:
         for s in samples:
             on_mocap(s)
         t1 = pc()
-        if battery_v is not None:
-            pilot.on_telemetry(now, battery_v=battery_v)
-        tick(now)
+        port.battery_v = battery_v
+        control_tick(pilot, port, now)
         t2 = pc()
         t_on += t1 - t0
         t_tick += t2 - t1
@@ -153,20 +175,19 @@ def _time_rig_side(flight, seed: int, physics_hz: float, ticks: int) -> dict[str
     """Seconds for `ticks` trace records and firmware commands on a hovering rig (per-tick costs)."""
     rig = SimRig(flight, seed, physics_hz=physics_hz, airborne_start=True)
     rig.advance(0.1)
-    fw = rig.firmware
     pc = _cpu
     best_rec = best_cmd = float("inf")
     for _ in range(5):
-        rec = runner.TraceRecorder(rig.world)
+        rec = TraceRecorder(WorldTruth(rig.world))
         t0 = pc()
         for _ in range(ticks):
             rec.record(rig.t, False)
         best_rec = min(best_rec, pc() - t0)
+        port, hover = LockstepDrone(rig), PositionSetpoint(0.0, 0.0, 1.0, 0.0)
         t0 = pc()
-        for i in range(ticks):
-            fw.command_position(rig.t, 0.0, 0.0, 1.0, 0.0)
-            if i % TELEMETRY_EVERY == 0:
-                fw.log_value("pm.vbat")
+        for _ in range(ticks):
+            port.telemetry(rig.t)
+            port.send_setpoint(rig.t, hover)
         best_cmd = min(best_cmd, pc() - t0)
     # the trace's arrays once at the end of the episode (one episode's rows)
     t0 = pc()
@@ -194,7 +215,7 @@ def main() -> None:
     for r in range(args.repeat):
         rig = SimRig(flight, args.seed, physics_hz=args.physics_hz, airborne_start=True)
         t0, c0 = wall(), cpu()
-        ep = run_episode_in_rig(rig, flight, make_controller("tracker", flight, None))
+        ep = run_episode_in_rig(rig, flight, build_controller("tracker", flight))
         dt, dc = wall() - t0, cpu() - c0
         rig.close()
         cpu_full = min(cpu_full, dc)
@@ -210,7 +231,7 @@ def main() -> None:
         timed_advance = _Timer(rig.advance)
         rig.advance = timed_advance  # type: ignore[method-assign]
         c0 = cpu()
-        ep = run_episode_in_rig(rig, flight, make_controller("tracker", flight, None))
+        ep = run_episode_in_rig(rig, flight, build_controller("tracker", flight))
         dc = cpu() - c0
         rig.close()
         if dc / ep.ticks < split_sim + split_rest:   # the least-disturbed run, both parts from it
@@ -271,7 +292,7 @@ def main() -> None:
           f"{(best_plain + sum(rig_side.values())) / n * 1e6:6.1f}")
     if args.profile:
         rig = SimRig(flight, args.seed, physics_hz=args.physics_hz, airborne_start=True)
-        ctl = make_controller("tracker", flight, None)
+        ctl = build_controller("tracker", flight)
         prof = cProfile.Profile()
         prof.enable()
         run_episode_in_rig(rig, flight, ctl)

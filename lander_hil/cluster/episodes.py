@@ -50,8 +50,10 @@ def fly_episode(task: EpisodeTask, flight: Any, policy_blob: bytes | None,
     if drone_blob is not None:
         flight = flight.model_copy(update={"drone": flight.drone.model_copy(
             update={"model": _local_copy(drone_blob, ".yaml")})})
-    task = dataclasses.replace(task, flight=flight,
-                               policy_path=_local_copy(policy_blob, ".pt") if policy_blob is not None else None)
+    controller = task.controller
+    if policy_blob is not None:
+        controller = dataclasses.replace(controller, policy_path=_local_copy(policy_blob, ".pt"))
+    task = dataclasses.replace(task, flight=flight, controller=controller)
     return run_episode_task(task)
 
 
@@ -95,12 +97,14 @@ class RayBackend:
                     flights[id(task.flight)] = ray.put(task.flight)
                 flight_ref = flights[id(task.flight)]
                 policy_ref = drone_ref = None
-                if task.policy_path:
-                    policy_ref = _file_ref(ray, blobs, Path(task.policy_path))
+                policy_path = getattr(task.controller, "policy_path", None)
+                if policy_path:
+                    policy_ref = _file_ref(ray, blobs, Path(policy_path))
                 drone = _drone_file(task.flight)
                 if drone is not None:
                     drone_ref = _file_ref(ray, blobs, drone)
-                light = dataclasses.replace(task, flight=None, policy_path=None)
+                light = dataclasses.replace(task, flight=None, controller=dataclasses.replace(
+                    task.controller, policy_path=None) if policy_path else task.controller)
                 pending[remote.remote(light, flight_ref, policy_ref, drone_ref)] = index
             while pending:
                 done, _ = ray.wait(list(pending), num_returns=len(pending), timeout=WAIT_S, fetch_local=True)

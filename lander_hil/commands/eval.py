@@ -88,7 +88,8 @@ def _load_scenarios(spec: str, drone: str | None = None):
 
 
 def run(args: argparse.Namespace) -> int:
-    from lander_hil.evaluation.runner import CONTROLLERS, EpisodeTask, make_controller
+    from lander_hil.controller_spec import CONTROLLERS, ControllerSpec, build_controller
+    from lander_hil.evaluation.runner import EpisodeTask
 
     grid = None
     if args.grid is not None:
@@ -135,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
             raise UserError("--controller policy needs --policy model.pt")
         try:
             policy = load_policy(policy_path)        # fail here, once, not in every worker
-            make_controller("policy", next(iter(flights.values())), policy_path, policy=policy)
+            build_controller("policy", next(iter(flights.values())), policy=policy)
         except (PolicyFileError, ValueError) as exc:
             raise UserError(f"{policy_path}: {exc}") from None
         policy_path = str(Path(policy_path).resolve())
@@ -148,9 +149,10 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise UserError(f"cannot create output folder {out}: {exc.strerror}") from None
 
+    spec = ControllerSpec(args.controller, policy_path)
     if grid is not None:
-        return _run_grid(args, grid, flights, policy_path, out)
-    tasks = [EpisodeTask(name, trial, args.seed, flight, args.controller, policy_path,
+        return _run_grid(args, grid, flights, spec, out)
+    tasks = [EpisodeTask(name, trial, args.seed, flight, spec,
                          keep_trajectory=trial < args.plots, firmware=args.firmware)
              for name, flight in flights.items() for trial in range(args.trials)]
     workers = min(args.workers, len(tasks), os.cpu_count() or 1) if args.workers > 1 else 1
@@ -278,7 +280,7 @@ def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()
     return 0
 
 
-def _run_grid(args: argparse.Namespace, grid, flights, policy_path, out: Path) -> int:
+def _run_grid(args: argparse.Namespace, grid, flights, spec, out: Path) -> int:
     """Every variant x scenario x trial on the same seeds; grid.json, grid.md, grid.png."""
     from tqdm import tqdm
 
@@ -291,7 +293,7 @@ def _run_grid(args: argparse.Namespace, grid, flights, policy_path, out: Path) -
             f = flight
             if variant.mocap:
                 f = flight.model_copy(update={"mocap": flight.mocap.model_copy(update=variant.mocap)})
-            tasks += [EpisodeTask(name, trial, args.seed, f, args.controller, policy_path, keep_trajectory=False,
+            tasks += [EpisodeTask(name, trial, args.seed, f, spec, keep_trajectory=False,
                                   airframe=None if variant.airframe.is_nominal else variant.airframe,
                                   variant=variant.name)
                       for trial in range(args.trials)]
@@ -304,6 +306,7 @@ def _run_grid(args: argparse.Namespace, grid, flights, policy_path, out: Path) -
     finally:
         bar.close()
     wall = time.perf_counter() - t0
+    policy_path = spec.policy_path
     cells = {v.name: {s: summarise_cell([e for e in ran.results if e["variant"] == v.name and e["scenario"] == s])
                       for s in flights} for v in grid.variants}
     label = "EKF-PID tracker" if args.controller == "tracker" else f"policy {Path(policy_path or '').name}"

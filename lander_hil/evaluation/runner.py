@@ -1,9 +1,10 @@
 """Lockstep evaluation: the Pilot flies a SimRig exactly as the flight service flies a drone.
 
-Per control period (1 / flight.control_rate_hz): the rig advances the physics (500 Hz) and returns
-the mocap samples that arrived; they go to `Pilot.on_mocap`; `Pilot.tick(rig.t)` decides; a
-setpoint goes to `rig.firmware.command_position`, a stop to `rig.firmware.command_stop`.  No
-sleeping, no sockets.  The trace for the judge is the simulation's truth at every tick.
+Per control period (1 / flight.control_rate_hz), the lockstep loop (evaluation/lockstep.py, the one
+the gymnasium env and the benchmark run too): the rig advances the physics (500 Hz) and the mocap
+samples that arrived go to `Pilot.on_mocap`; `control_tick` at the rig's time feeds the drone's
+telemetry, ticks the Pilot and sends its decision to the emulated firmware; the tick is recorded
+(evaluation/trace.py: the simulation's truth) for the judge.  No sleeping, no sockets.
 
 Episodes are independent and seeded from (seed, scenario, trial) only, so the same seed gives the
 same numbers whatever the number of workers, the backend (local processes or a Ray cluster:
@@ -14,34 +15,29 @@ its own pybullet World (a pybullet client cannot cross a process boundary).
 from __future__ import annotations
 
 import logging
-import math
 import multiprocessing as mp
 import time
 import zlib
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator, Protocol
+from dataclasses import dataclass
+from typing import Any, Callable, Iterator, Protocol
 
 import numpy as np
 
 from lander_hil.config.flight import FlightConfig
-from lander_hil.core.controllers import Controller, PolicyController, TrackerController
-from lander_hil.core.events import MissionState
+from lander_hil.core.controllers import Controller
 from lander_hil.core.pilot import SETTLE_AFTER_CUT_S, Pilot
-from lander_hil.evaluation.judge import EpisodeTrace, LandingResult, WorldFacts, judge_episode
+from lander_hil.evaluation.judge import EpisodeTrace, WorldFacts, judge_episode
+from lander_hil.evaluation.lockstep import LockstepLoop
 from lander_hil.sim.variation import AirframeVariation
 
-__all__ = ["episode_seed", "make_controller", "run_episode_in_rig", "EpisodeRun", "EpisodeTask",
+__all__ = ["episode_seed", "ControllerFactory", "run_episode_in_rig", "EpisodeRun", "EpisodeTask",
            "run_episode_task", "run_tasks", "run_episodes", "EpisodeBackend", "ProcessBackend",
-           "MissingEpisode", "EpisodeResults", "CONTROLLERS", "TRAJECTORY_EVERY", "TraceRecorder"]
+           "MissingEpisode", "EpisodeResults", "TRAJECTORY_EVERY"]
 
 log = logging.getLogger("lander_hil.eval")
 
-CONTROLLERS = ("tracker", "policy")
 #: Keep every n-th tick of the trajectories returned for plots (100 Hz -> 20 Hz).
 TRAJECTORY_EVERY = 5
-#: Battery telemetry is fed to the Pilot this often (ticks), as a 10 Hz log block would.
-TELEMETRY_EVERY = 10
 
 
 def episode_seed(seed: int, scenario: str, trial: int) -> int:
@@ -50,21 +46,15 @@ def episode_seed(seed: int, scenario: str, trial: int) -> int:
     return int(ss.generate_state(1)[0])
 
 
-def make_controller(kind: str, flight: FlightConfig, policy_path: str | None,
-                    policy: Any | None = None) -> Controller:
-    """The controller named `kind` for this flight (a policy is loaded from `policy_path`)."""
-    if kind == "tracker":
-        return TrackerController(flight.controller.tracker)
-    if kind == "policy":
-        if policy is None:
-            path = policy_path or flight.controller.policy.model_path
-            if not path:
-                raise ValueError("the policy controller needs a model file (--policy model.pt)")
-            from lander_hil.policy.model_file import load_policy
-            policy = load_policy(path)
-        from lander_hil.core.assurance import assured
-        return assured(PolicyController(policy), flight)
-    raise ValueError(f"unknown controller {kind!r}; known: {', '.join(CONTROLLERS)}")
+class ControllerFactory(Protocol):
+    """What an episode's controller is made from (picklable: it crosses to the worker); e.g.
+    lander_hil.controller_spec.ControllerSpec.  Evaluation only calls it: it loads no policy files."""
+
+    kind: str
+
+    def build(self, flight: FlightConfig) -> Controller:
+        """A fresh controller for one episode of `flight`."""
+        ...
 
 
 @dataclass
@@ -79,82 +69,15 @@ class EpisodeRun:
     wall_s: float
 
 
-#: Contact with the pad is only asked of pybullet when the drone's centre is within this distance (m)
-#: of the pad's top face (vertically) or edges (horizontally): the airframe's collision cylinder has a
-#: 0.06 m radius, so beyond it there cannot be a contact point and the flag is False without the call.
-CONTACT_QUERY_MARGIN_M = 0.25
-
-
-class TraceRecorder:
-    """The simulation's truth at every control tick, for the judge (evaluation/judge.py).
-
-    Per tick it keeps one row of what the world already holds (the drone's raw pose and velocity
-    tuples, the pad's state, the motors-cut and contact flags) and builds the trace's arrays once
-    at the end: no per-tick arrays or conversions.
-    """
-
-    __slots__ = ("world", "_rows", "_margin")
-
-    def __init__(self, world: Any) -> None:
-        self.world = world
-        self._rows: list[tuple] = []
-        self._margin = world.pad_half_size_m + CONTACT_QUERY_MARGIN_M
-
-    def __len__(self) -> int:
-        return len(self._rows)
-
-    def record(self, now: float, motors_off: bool) -> None:
-        world = self.world
-        pos, orn, vel, _ = world.drone_raw()
-        pp, pv = world.pad_raw()
-        m = self._margin
-        contact = (pos[2] - pp[2] < CONTACT_QUERY_MARGIN_M and abs(pos[0] - pp[0]) < m
-                   and abs(pos[1] - pp[1]) < m and world.drone_on_pad())
-        self._rows.append((now, pos, vel, orn, pp, pv, motors_off, contact))
-
-    def trace(self, events: list[dict[str, Any]], mission_start: float | None) -> EpisodeTrace:
-        rows = self._rows
-        t, dpos, dvel, dq, ppos, pvel, cut, contact = zip(*rows) if rows else ((),) * 8
-
-        def arr(col: tuple, width: int) -> np.ndarray:
-            return np.array(col, dtype=float).reshape(-1, width)
-
-        return EpisodeTrace(np.array(t, dtype=float), arr(dpos, 3), arr(dvel, 3), arr(dq, 4),
-                            arr(ppos, 3), arr(pvel, 3), np.array(cut, dtype=bool),
-                            np.array(contact, dtype=bool), events, mission_start)
-
-
 def run_episode_in_rig(rig: Any, flight: FlightConfig, controller: Controller, *,
                        airborne_start: bool = True) -> EpisodeRun:
     """Fly one episode in lockstep in `rig` (a SimRig) and return its trace."""
     t_wall = time.perf_counter()
     pilot = Pilot(flight, controller, airborne_start=airborne_start)
-    fw = rig.firmware
-    period = 1.0 / flight.control_rate_hz
-    t_end = flight.episode_s + SETTLE_AFTER_CUT_S + 2 * period
-    recorder = TraceRecorder(rig.world)
-    on_mocap, tick, record = pilot.on_mocap, pilot.tick, recorder.record
-    motors_off = False
-    ticks = 0
-    finished = (MissionState.DONE, MissionState.ABORTED)   # MissionState.finished, by identity
-    while pilot.state not in finished and rig.t < t_end:
-        for sample in rig.advance(period):
-            on_mocap(sample)
-        now = rig.t
-        if ticks % TELEMETRY_EVERY == 0:
-            pilot.on_telemetry(now, battery_v=fw.log_value("pm.vbat"))
-        decision = tick(now)
-        ticks += 1
-        if decision.stop_motors:
-            fw.command_stop(now)
-            motors_off = True
-        elif decision.setpoint is not None:
-            sp = decision.setpoint
-            fw.command_position(now, sp.x, sp.y, sp.z, math.degrees(sp.yaw))
-        record(now, motors_off)
-    events = [e.as_dict() for e in pilot.events]
-    trace = recorder.trace(events, pilot.mission_start)
-    return EpisodeRun(trace, trace.events, pilot.outcome, rig.t, ticks, time.perf_counter() - t_wall)
+    loop = LockstepLoop(rig, pilot)
+    loop.run(flight.episode_s + SETTLE_AFTER_CUT_S + 2 * loop.period_s)
+    trace = loop.trace()
+    return EpisodeRun(trace, trace.events, pilot.outcome, rig.t, loop.ticks, time.perf_counter() - t_wall)
 
 
 @dataclass(frozen=True)
@@ -165,8 +88,8 @@ class EpisodeTask:
     trial: int
     seed: int
     flight: FlightConfig
-    controller: str
-    policy_path: str | None
+    #: Builds the episode's controller in the worker (lander_hil.controller_spec.ControllerSpec).
+    controller: ControllerFactory
     keep_trajectory: bool
     #: The flight's firmware_params set as values, resolved where the flight file was read (None: the
     #: rig resolves `flight.firmware_params` itself); lets a remote worker fly without the checkout.
@@ -183,7 +106,7 @@ def run_episode_task(task: EpisodeTask) -> dict[str, Any]:
     from lander_hil.sim.rig import SimRig  # pybullet lives in the worker
 
     seed = episode_seed(task.seed, task.scenario, task.trial)
-    controller = make_controller(task.controller, task.flight, task.policy_path)
+    controller = task.controller.build(task.flight)
     rig = SimRig(task.flight, seed, airborne_start=True, firmware_params=task.firmware_params,
                  firmware=task.firmware)
     if task.airframe is not None:

@@ -1,0 +1,115 @@
+"""The control loop in lockstep with a simulated drone: eval, the gymnasium env and the benchmark.
+
+The order is the one of every loop (core/control_step.py), decided once: each control period,
+`advance()` runs the rig for one period (physics, firmware, mocap) and hands that period's mocap
+samples to the Pilot; `tick()` runs `control_tick` at the rig's time (the drone's telemetry in,
+the Pilot's decision out to the emulated firmware) and records the tick for the judge at that same
+time.  No sleeping, no sockets.  The env cuts its steps between the two halves (its agent decides
+after an `advance()`, before the `tick()` that flies the decision).
+
+`LockstepDrone` is the `DronePort` of the simulated drone: commands go to the firmware emulator as
+the radio's setpoints would, and the battery is reported every `TELEMETRY_EVERY` ticks (10 Hz at
+100 Hz, as the flight service's log block does).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from lander_hil.core.control_step import control_tick
+from lander_hil.core.drone_port import Telemetry
+from lander_hil.core.events import Decision, MissionState
+from lander_hil.core.pilot import Pilot
+from lander_hil.core.types import PositionSetpoint
+from lander_hil.evaluation.judge import EpisodeTrace
+from lander_hil.evaluation.trace import TraceRecorder, WorldTruth
+
+__all__ = ["LockstepDrone", "LockstepLoop", "TELEMETRY_EVERY"]
+
+#: Battery telemetry is fed to the Pilot this often (ticks), as a 10 Hz log block would.
+TELEMETRY_EVERY = 10
+
+_FINISHED = (MissionState.DONE, MissionState.ABORTED)   # MissionState.finished, by identity
+
+
+class LockstepDrone:
+    """A SimRig's firmware emulator as a `DronePort` (sim/rig.py, sim/firmware.py)."""
+
+    __slots__ = ("firmware", "_ticks")
+
+    def __init__(self, rig: Any) -> None:
+        self.firmware = rig.firmware
+        self._ticks = 0
+
+    def send_setpoint(self, now: float, setpoint: PositionSetpoint) -> None:
+        self.firmware.command_position(now, setpoint.x, setpoint.y, setpoint.z, math.degrees(setpoint.yaw))
+
+    def send_stop(self, now: float) -> None:
+        self.firmware.command_stop(now)
+
+    def send_emergency_stop(self, now: float) -> None:
+        self.firmware.emergency_stop(now)
+
+    def telemetry(self, now: float) -> Telemetry | None:
+        """The battery voltage on the first tick and every TELEMETRY_EVERY-th after it."""
+        n = self._ticks
+        self._ticks = n + 1
+        if n % TELEMETRY_EVERY:
+            return None
+        return Telemetry(battery_v=self.firmware.log_value("pm.vbat"))
+
+
+class LockstepLoop:
+    """A Pilot flying a SimRig, one control period at a time, recording the world's truth."""
+
+    __slots__ = ("rig", "pilot", "drone", "recorder", "period_s", "motors_off", "ticks", "last_decision")
+
+    def __init__(self, rig: Any, pilot: Pilot, recorder: TraceRecorder | None = None) -> None:
+        self.rig = rig
+        self.pilot = pilot
+        self.drone = LockstepDrone(rig)
+        self.recorder = recorder if recorder is not None else TraceRecorder(WorldTruth(rig.world))
+        self.period_s = 1.0 / pilot.flight.control_rate_hz
+        #: The motors have been stopped (sticky: the trace's motors_cut from the first stop on).
+        self.motors_off = False
+        self.ticks = 0
+        self.last_decision: Decision | None = None
+
+    @property
+    def t(self) -> float:
+        """The rig's time (s)."""
+        return self.rig.t
+
+    @property
+    def finished(self) -> bool:
+        return self.pilot.state in _FINISHED
+
+    def advance(self) -> None:
+        """One control period of the rig; its mocap samples to the Pilot."""
+        on_mocap = self.pilot.on_mocap
+        for sample in self.rig.advance(self.period_s):
+            on_mocap(sample)
+
+    def tick(self) -> Decision:
+        """The Pilot's tick at the rig's time, its decision to the firmware, the tick recorded."""
+        now = self.rig.t
+        decision = control_tick(self.pilot, self.drone, now)
+        self.ticks += 1
+        if decision.stop_motors or getattr(decision, "emergency_stop", False):
+            self.motors_off = True
+        self.recorder.record(now, self.motors_off)
+        self.last_decision = decision
+        return decision
+
+    def run(self, t_end_s: float) -> None:
+        """advance + tick until the Pilot has finished or the rig reaches `t_end_s`."""
+        advance, tick, rig, pilot = self.advance, self.tick, self.rig, self.pilot
+        while pilot.state not in _FINISHED and rig.t < t_end_s:
+            advance()
+            tick()
+
+    def trace(self) -> EpisodeTrace:
+        """The recorded ticks with the Pilot's events, for the judge."""
+        pilot = self.pilot
+        return self.recorder.trace([e.as_dict() for e in pilot.events], pilot.mission_start)
