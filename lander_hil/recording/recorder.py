@@ -265,6 +265,9 @@ class Recorder:
         if sink.switch_off_on_error:
             self.switch_off(sink, f"{type(exc).__name__}: {exc}")
             return
+        self._record_error(exc)
+
+    def _record_error(self, exc: BaseException) -> None:
         self.errors += 1
         if self.errors == 1:
             self._warn(f"writing the flight log failed (control continues): {type(exc).__name__}: {exc}")
@@ -417,7 +420,15 @@ class Recorder:
         estimates with the mission state, the observation and action the controller saw, timing.
 
         `drone`/`pad` are the Pilot's estimates (None until seen); `timing` the TimingMonitor's tick.
+        A failure building the rows is reported like a failed write (once, counted): never raised.
         """
+        try:
+            self._tick(now, decision, drone, pad, controller, timing, drone_body, pad_body)
+        except Exception as exc:  # noqa: BLE001 - recording never stops the control loop
+            self._record_error(exc)
+
+    def _tick(self, now: float, decision: "Decision", drone: Any, pad: Any, controller: Any,
+              timing: Any, drone_body: str, pad_body: str) -> None:
         sp = decision.setpoint
         if sp is not None:
             self.setpoint(now, sp)

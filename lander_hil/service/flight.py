@@ -1,29 +1,33 @@
 """The flight service: a thin asyncio shell that runs the sans-I/O Pilot against a real drone and mocap.
 
-What it owns (and nothing else: every control and safety decision is the Pilot's)::
+`run()` reads as the flight does: set up, fly, close, report.
+
+- set up (`service/flight_setup.py`, its own small state machine): mocap -> link -> the drone's
+  own state (a locked, crashed, tumbled or already flying drone is refused before anything is
+  sent to it, and let go without a stop that could cut another station's flight) -> firmware
+  params applied and read back -> onboard estimator reset and converged on extpose -> the drone's
+  state again.  A failure there ends the flight with nothing but extpose and params sent.
+- fly: every control period is one `core.control_step.control_tick(pilot, port, now, ask)` (the
+  drone's telemetry in, the Pilot's tick, its decision out through `link.drone_port.CflibDronePort`)
+  and then one record (`recording.Recorder`: flight log and rerun) and one judge's trace row.
+  Every decision is the Pilot's: the Pilot's own preflight (mocap rates, battery, volume,
+  supervisor bits) -> takeoff -> ... -> a finished state; a lost link (telemetry says so) ends the
+  flight in the Pilot; an emergency stop is the Pilot's to resend and to confirm.
+- close: the final stops, the controller's worker, the mocap source, the link, the recordings.
+- report: the Pilot's outcome (only a set-up failure or a bug in this shell gives its own).
+
+What this shell owns::
 
     mocap source --sample--> Pilot.on_mocap ; drone pose --extpose--> link   (as samples arrive)
-    100 Hz schedule --tick--> Pilot.begin_tick(now) [-> ControllerWorker.ask: the controller in its
-        own thread, waited for at most safety.controller_budget_s; inline if it cannot block]
-        -> Pilot.finish_tick
-        --Decision--> link.send_position_setpoint / send_stop
-    link.telemetry --> Pilot.on_telemetry (battery, link up, the onboard estimate)
-    SIGINT / SIGTERM --> Pilot.request_land ; a second one --> link.emergency_stop, sent again every
-        tick for ESTOP_RESEND_S, and the log kept for ESTOP_RECORD_S
+    100 Hz schedule --tick--> control_tick(pilot, port, now, ask=the controller's worker, waited for
+        at most safety.controller_budget_s; inline if it cannot block) --Decision--> port
+    SIGINT / SIGTERM --> Pilot.request_land ; a second one --> Pilot.emergency_stop (and one sent now)
 
-The order of a flight: mocap first, both bodies seen, link up, the drone's own state checked
-(supervisor bits and stabilizer.stop: a locked, crashed, tumbled or already flying drone is refused
-before anything is sent to it, and let go without a stop that could cut another station's flight),
-then extpose streamed, firmware params applied and read back, the onboard estimator reset and
-converged, the drone's state checked again, then the Pilot's own preflight (mocap rates, battery,
-volume, supervisor bits) -> takeoff -> ... -> DONE.  Anything that fails before the first setpoint
-ends the flight with nothing but extpose and params sent.
-
-The hot path is: tick -> Pilot.begin_tick -> controller (worker thread, or inline) -> Pilot.finish_tick -> link call.  Logging (flight log, rerun) happens after the
-datagram has gone, and a failure there never stops the control loop: a flight-log stream that
-cannot be written (disk full, a file-size limit, the folder gone) is switched off with a
-`log_sink_failed` event (on stderr and in every sink that still works), a rerun recording that
-fails is dropped the same way (`viewer_failed`), and the flight goes on and lands.
+Recording (flight log, rerun) happens after the datagram has gone, and a failure there never stops
+the control loop: a flight-log file that cannot be written (disk full, a file-size limit, the
+folder gone) is switched off with a `log_sink_failed` event (on stderr and in every sink that still
+works), a rerun recording that fails is dropped the same way (`viewer_failed`), and the flight goes
+on and lands (recording/recorder.py).
 """
 
 from __future__ import annotations
@@ -31,24 +35,29 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import gc
-from array import array
 import logging
 import math
 import signal
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from lander_hil.config.flight import FlightConfig
-from lander_hil.core.events import Decision, MissionState
+from lander_hil.core.control_step import control_tick
+from lander_hil.core.events import MissionState
+from lander_hil.link.drone_port import CflibDronePort
+from lander_hil.recording.flight_log import RRD_FILE, FlightLogWriter
+from lander_hil.recording.recorder import FlightLogSink, Recorder, RerunSink
 from lander_hil.service.controller_worker import ControllerWorker, InlineController, controller_runner
-from lander_hil.recording.flight_log import RRD_FILE, FlightLogWriter, LogSinkFailure
+from lander_hil.service.flight_setup import DroneRefusedError, FlightSetup, FlightSetupError
 from lander_hil.service.memory_probe import MemoryProbe
 from lander_hil.service.scheduler import FixedRateScheduler
 from lander_hil.service.timing import TimingMonitor, format_timing
+
+__all__ = ["FlightPlan", "FlightReport", "FlightService", "FlightSetupError", "DroneRefusedError",
+           "format_report", "FLIGHT_METRICS_NOTE"]
 
 log = logging.getLogger(__name__)
 
@@ -56,8 +65,6 @@ log = logging.getLogger(__name__)
 MOCAP_WAIT_S = 5.0
 #: Stops sent after the Pilot finishes, so a lost datagram cannot leave the motors running.
 FINAL_STOPS = 5
-#: Telemetry log rows are written at most this often per value (s).
-TELEMETRY_LOG_PERIOD_S = 0.1
 #: Phase-lock the schedule to the drone's mocap frames (and run each tick on its frame) when the
 #: mocap's rate is within this fraction of the control rate: a 100 Hz mocap and a 100 Hz loop.
 #: Half the lock's largest slew (scheduler.MAX_PHASE_STEP_S per period, 1 %), so the lock keeps
@@ -66,41 +73,11 @@ TELEMETRY_LOG_PERIOD_S = 0.1
 PHASE_LOCK_RATE_TOLERANCE = 0.005
 
 EXIT_LANDED, EXIT_FAILED = 0, 1
-#: After an emergency stop: it is sent again (with a stop setpoint) every tick for this long (s), one
-#: lost datagram must not leave the motors running, and the loop keeps recording (mocap, telemetry,
-#: the supervisor's locked bit that confirms it) for this long (s) before the service shuts down.
-ESTOP_RESEND_S = 0.5
-ESTOP_RECORD_S = 1.5
-#: How often the rerun recording's sink is checked for a failed write (s); off the control loop.
-VIEWER_CHECK_PERIOD_S = 1.0
 #: The operator stopped the flight (Ctrl-C, SIGTERM): 128 + SIGINT, as a shell reports an
 #: interrupted command.  Never 0, even when the drone happened to come down on the pad.
 EXIT_OPERATOR_ABORT = 130
-
-#: One row of the judge's trace per tick: time, drone pose/velocity, pad position/velocity, cut.
-#: It is the only thing kept for the end-of-flight judge that grows with the flight: 18 doubles =
-#: 144 bytes a tick, 0.82 MiB a minute at 100 Hz, bounded by the flight's time cap (episode_s,
-#: at most 600 s: 8.2 MiB, plus the landing after it).  The timing figures are bounded rings
-#: (service/timing.py); the Pilot's events are one per decision, not per tick.
-TRACE_FIELDS = ("t", "dx", "dy", "dz", "dqx", "dqy", "dqz", "dqw", "dvx", "dvy", "dvz",
-                "px", "py", "pz", "pvx", "pvy", "pvz", "cut")
-
-
-class FlightSetupError(RuntimeError):
-    """Something needed before takeoff failed (link, params, estimator, mocap): nothing was flown."""
-
-    stage = "setup"
-
-
-class DroneRefusedError(FlightSetupError):
-    """The drone's own state forbids taking it over (locked, crashed, tumbled, already flying)."""
-
-    stage = "drone_state"
-
-
-#: Longest wait (s) for the drone's first supervisor state after the link is up (the status log
-#: block comes every 0.1 s).
-SUPERVISOR_WAIT_S = 2.0
+#: Outcome of an emergency stop (the Pilot's words, core/pilot.py).
+EMERGENCY_STOP_OUTCOME = "emergency stop"
 
 
 @dataclass
@@ -208,10 +185,10 @@ class FlightService:
                  clock: Callable[[], float] = time.monotonic,
                  say: Callable[[str], None] = print) -> None:
         from lander_hil.core.pilot import Pilot
+        from lander_hil.evaluation.trace import PilotEstimates, TraceRecorder
 
         self.plan = plan
         self.flight = plan.flight
-        self._link_factory = link_factory or _default_link_factory
         self._mocap_factory = mocap_factory or _default_mocap_factory
         self._clock = clock
         self._say = say
@@ -221,46 +198,36 @@ class FlightService:
         self.pilot = Pilot(self.flight, plan.controller, airborne_start=False)
         self.timing = TimingMonitor(1.0 / self.flight.control_rate_hz, self.drone_body,
                                     (self.drone_body, self.pad_body))
+        #: the judge's trace from what the mocap saw (the Pilot's estimates), one row a tick
+        self.trace = TraceRecorder(PilotEstimates(self.pilot))
         self.scheduler: FixedRateScheduler | None = None
-        self.link: Any = None
+        self.recorder = Recorder(clock=clock, warn=self._warn)
         self.flog: FlightLogWriter | None = None
-        self.viewer: Any = None
         self._seen: dict[str, int] = {self.drone_body: 0, self.pad_body: 0}
-        self._signals = 0
+        self.setup = FlightSetup(plan, link_factory=link_factory or _default_link_factory, seen=self._seen,
+                                 mocap_error=lambda: self._mocap_error, mocap_names=self._mocap_names,
+                                 event=self._event, say=self._tell, meta=self.recorder.meta, clock=clock)
+        self.link: Any = None
+        self.port: CflibDronePort | None = None
+        self.worker: ControllerWorker | InlineController | None = None
+        self._signals = 0                 # SIGINT/SIGTERM so far: 1 lands, 2 emergency stop, 3 ends it
         self._setup_task: asyncio.Task[Any] | None = None
-        self._emergency = False
-        self._estop_at = self._estop_record_until = 0.0
-        self._estop_sent = 0
-        self._estop_confirmed = False
-        self._loop_done = False
-        self._link_lost = False
+        self._emergency = False           # the operator asked for the emergency stop: no extpose after it
         self._phase_lock = False
-        self._outcome = ""
-        self._tel_last: dict[str, tuple[float, float]] = {}
-        self._log_errors = 0
+        self._flying = False              # the control loop has commanded the drone
+        self._loop_done = False
+        self._shell_outcome = ""          # a set-up failure or a bug in this shell (not the Pilot's)
         self._mocap_error: str | None = None
         self._mocap_source: Any = None
-        self._flying = False
-        self._drone_cleared = False   # the drone's state was checked: extpose may go to it
-        # the judge's trace, one row per tick (TRACE_FIELDS); array('d') keeps it at 8 bytes a value
-        self._trace = array("d")
-        self._unlogged: list[Any] = []
-        self._viewer_stop = threading.Event()
-        self._viewer_failure: str | None = None
-        self.worker: ControllerWorker | InlineController | None = None
+        self._unlogged: list[Any] = []    # mocap samples to record after the next tick's datagram
 
-    # --------------------------------------------------------------------------- logging
+    # --------------------------------------------------------------------------- messages
     def _event(self, now: float, kind: str, reason: str = "", data: Mapping[str, Any] | None = None,
                *, say: bool = True) -> None:
-        """A decision of the shell itself (link up, params, signals): logged like the Pilot's."""
-        flog = self.flog
-        t = flog.rel(now) if flog is not None else 0.0
-        if flog is not None:
-            self._guard(flog.event, now, kind, reason, data)
-        if self.viewer is not None:
-            self._guard_viewer(self.viewer.event, t, kind, reason)
+        """A decision of the shell itself (link up, params, signals): recorded like the Pilot's."""
+        self.recorder.event(now, kind, reason, data)
         if say:
-            self._tell(f"[{t:7.2f} s] {kind}: {reason}")
+            self._tell(f"[{self.recorder.rel(now):7.2f} s] {kind}: {reason}")
 
     def _tell(self, line: str) -> None:
         """A line for the person at the bench; a closed or full stdout does not stop the flight."""
@@ -276,64 +243,10 @@ class FlightService:
         except Exception:  # noqa: BLE001
             pass
 
-    def _guard(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
-        """Logging must never stop the control loop: report its first failure, then count them."""
-        try:
-            fn(*args, **kwargs)
-        except Exception as exc:  # noqa: BLE001
-            self._log_errors += 1
-            if self._log_errors == 1:
-                self._warn(f"writing the flight log failed (control continues): {type(exc).__name__}: {exc}")
-                log.debug("flight log write failed", exc_info=True)
-
-    def _guard_viewer(self, fn: Callable[..., Any], *args: Any) -> None:
-        """A rerun call; if it fails the recording is dropped for the rest of the flight."""
-        try:
-            fn(*args)
-        except Exception as exc:  # noqa: BLE001
-            self._viewer_failed(f"{type(exc).__name__}: {exc}")
-
-    def _viewer_failed(self, reason: str) -> None:
-        """Drop the rerun recording (its sink failed); the flight log and the flight go on."""
-        viewer, self.viewer = self.viewer, None
-        if viewer is None:
-            return
-        self._viewer_failure = reason
-        self._viewer_stop.set()
-        try:
-            viewer.abandon()
-        except Exception:  # noqa: BLE001
-            pass
-        now = self._clock()
-        message = (f"rerun recording {viewer.rrd_path or ''} failed ({reason}); "
-                   "it is off for the rest of the flight, which goes on")
-        self._warn(message)
-        self._event(now, "viewer_failed", message, {"reason": reason}, say=False)
-
-    def _on_log_failure(self, failure: LogSinkFailure) -> None:
-        """FlightLogWriter switched a file off: say so on stderr and in every sink still working."""
-        self._warn(failure.sentence())
-        flog = self.flog
-        if flog is not None:
-            now = self._clock()
-            flog.event(now, "log_sink_failed", failure.sentence(), {"sink": failure.sink, "reason": failure.reason})
-            if self.viewer is not None:
-                self._guard_viewer(self.viewer.event, flog.rel(now), "log_sink_failed", failure.sentence())
-
-    def _watch_viewer(self, loop: asyncio.AbstractEventLoop) -> None:
-        """Thread: rerun reports a failed file write only to a flush; flush it here, off the loop."""
-        while not self._viewer_stop.wait(VIEWER_CHECK_PERIOD_S):
-            viewer = self.viewer
-            if viewer is None:
-                return
-            try:
-                viewer.check_sink()
-            except Exception as exc:  # noqa: BLE001
-                try:
-                    loop.call_soon_threadsafe(self._viewer_failed, str(exc))
-                except RuntimeError:
-                    pass   # the loop is gone: the flight is over
-                return
+    def _mocap_names(self) -> str | None:
+        """The names the mocap system announced (for a body that never comes), if it says."""
+        summary = getattr(self._mocap_source, "announced_summary", None)
+        return summary() if callable(summary) else None
 
     # --------------------------------------------------------------------------- signals
     def _on_signal(self, signame: str) -> None:
@@ -344,387 +257,172 @@ class FlightService:
             self.pilot.request_land(now, f"operator {signame}")
             if not self._flying and self._setup_task is not None:
                 self._setup_task.cancel()
-        else:
-            self._emergency_stop(now, f"second {signame}: emergency stop")
-
-    def _emergency_stop(self, now: float, reason: str) -> None:
-        if self._emergency:
-            if self._signals > 2 and self._estop_record_until > now:
-                self._estop_record_until = now      # a third Ctrl-C: stop recording, shut down now
             return
+        first = not self._emergency
         self._emergency = True
-        self._estop_at, self._estop_record_until = now, now + ESTOP_RECORD_S
-        if self.link is not None:
-            try:
-                self._send_estop()
-            except Exception as exc:  # noqa: BLE001 - we still record that we tried (and try again)
-                reason += f" (sending it failed: {exc})"
-        self._event(now, "emergency_stop", reason + f"; sent again every tick for {ESTOP_RESEND_S:g} s")
-
-    def _send_estop(self) -> None:
-        self.link.emergency_stop()
-        self.link.send_stop()
-        self._estop_sent += 1
-
-    def _estop_tick(self, now: float, tick: Any) -> bool:
-        """One tick after an emergency stop: send it again, watch for the drone's lock, record."""
-        link = self.link
-        since = now - self._estop_at
-        sent_at = self._clock()
-        if link is not None and not self._link_lost and since <= ESTOP_RESEND_S:
-            try:
-                self._send_estop()
-                sent_at = self._clock()
-            except Exception:  # noqa: BLE001 - the next tick tries again
-                pass
-        self._feed_telemetry(now)
-        tel = getattr(link, "telemetry", None)
-        if not self._estop_confirmed and tel is not None and getattr(tel, "locked", None) \
-                and (getattr(tel, "supervisor_t", None) or 0.0) >= self._estop_at:
-            self._estop_confirmed = True
-            self._event(now, "emergency_stop_confirmed", f"the drone reports its supervisor locked "
-                        f"{since:.2f} s after the emergency stop", {"sent": self._estop_sent})
-        decision = Decision(None, True, [], self.pilot.state)
-        tt = self.timing.on_tick(deadline=tick.deadline, woke_at=tick.woke_at, sent_at=sent_at,
-                                 missed=tick.missed, setpoint_sent=False)
-        self._trace_row(now, True)
-        self._log_telemetry_now(now)
-        self._guard(self._record_tick, now, decision, tt)
-        self.flog.flush_if_due(sent_at)  # type: ignore[union-attr]
-        if now < self._estop_record_until:
-            return True
-        if not self._estop_confirmed:
-            self._event(now, "emergency_stop_unconfirmed",
-                        f"sent {self._estop_sent} times; no telemetry showed the drone locked "
-                        f"within {since:.2f} s: check that its motors are off", {"sent": self._estop_sent})
-        return False
+        before = len(self.pilot.events)
+        self.pilot.emergency_stop(now, f"second {signame}: emergency stop" if first else f"{signame} again")
+        if first and self.port is not None:
+            # at once, not at the next tick; the Pilot has every tick send it again for ESTOP_RESEND_S
+            self.port.send_emergency_stop(now)
+        if not self._flying or self._loop_done or self.pilot.state.finished:
+            # no tick will hand the Pilot's events over: record them now
+            self._record_events(self.pilot.events[before:])
 
     # --------------------------------------------------------------------------- mocap
     async def _pump_mocap(self, source: Any) -> None:
-        """Every sample: Pilot, timing, extpose to the drone, then log."""
+        """Every sample: Pilot, timing, extpose to the drone, then record it."""
         self._mocap_source = source   # for the names it announced, if a body never comes
         drone = self.drone_body
+        setup, pilot, timing = self.setup, self.pilot, self.timing
         try:
             async for sample in source:
-                self.pilot.on_mocap(sample)
-                pose = sample.pose
+                pilot.on_mocap(sample)
                 on_lock = None
                 if sample.body == drone:
-                    if self._drone_cleared and not self._emergency and not self._link_lost:
-                        self.link.send_extpose(pose.position, pose.orientation)
-                    if self._phase_lock and self.scheduler is not None:
-                        sched = self.scheduler
-                        error = sched.lock_to(sample.received_at)
-                        on_lock = sched.on_lock(error)
-                self.timing.on_mocap(sample.body, sample.received_at, on_lock=on_lock)
+                    link = setup.link
+                    if setup.drone_cleared and not self._emergency and not link.link_lost:
+                        pose = sample.pose
+                        link.send_extpose(pose.position, pose.orientation)
+                    sched = self.scheduler
+                    if self._phase_lock and sched is not None:
+                        on_lock = sched.on_lock(sched.lock_to(sample.received_at))
+                timing.on_mocap(sample.body, sample.received_at, on_lock=on_lock)
                 if on_lock is not None and self.scheduler is not None:
                     self.scheduler.frame_arrived(sample.received_at)   # its tick runs on it
                 if sample.body in self._seen:
                     self._seen[sample.body] += 1
                 if self._flying and not self._loop_done:
-                    self._unlogged.append(sample)   # logged after the next tick's setpoint has gone
+                    self._unlogged.append(sample)   # recorded after the next tick's setpoint has gone
                 else:
-                    self._guard(self._log_mocap, sample)
+                    self._record_mocap(sample)
         except asyncio.CancelledError:
             raise
         except Exception as exc:  # noqa: BLE001 - the Pilot sees the mocap go stale and acts
             self._mocap_error = str(exc)
             self._event(self._clock(), "mocap_source_error", f"mocap stopped: {exc}")
 
-    def _log_mocap(self, sample: Any) -> None:
-        flog, pose = self.flog, sample.pose
-        if flog is None:
-            return
-        p, q = pose.position, pose.orientation
-        flog.write("mocap", pose.t, body=sample.body, x=p[0], y=p[1], z=p[2], qx=q[0], qy=q[1], qz=q[2],
-                   qw=q[3], received_at=round(flog.rel(sample.received_at), 6),
-                   source_time=sample.source_time)
-        if self.viewer is not None:
-            which = "drone" if sample.body == self.drone_body else "pad"
-            self._guard_viewer(self.viewer.pose, flog.rel(pose.t), which, p, q)
-
-    async def _wait_for_bodies(self) -> None:
-        deadline = self._clock() + self.plan.mocap_wait_s
-        while self._clock() < deadline:
-            if all(self._seen.values()):
-                return
-            if self._mocap_error:
-                break
-            await asyncio.sleep(0.02)
-        missing = [b for b, n in self._seen.items() if not n]
-        why = f" ({self._mocap_error})" if self._mocap_error else ""
-        summary = getattr(self._mocap_source, "announced_summary", None)
-        has = f"; the mocap system has: {summary()}" if callable(summary) else ""
-        raise FlightSetupError(f"no pose of {', '.join(repr(b) for b in missing)} from {self.plan.mocap_uri} "
-                               f"within {self.plan.mocap_wait_s:g} s{why}{has}: is the mocap running and are the "
-                               f"rigid bodies named like mocap.drone_body / mocap.pad_body in the flight file?")
-
-    # --------------------------------------------------------------------------- setup
-    async def _setup_link(self) -> None:
-        now = self._clock
-        link = self._link_factory(self.plan.uri, self.flight)
-        self.link = link
-        self._say(f"connecting to {self.plan.uri} ...")
-        try:
-            await link.connect(timeout_s=self.plan.connect_timeout_s)
-        except Exception as exc:  # noqa: BLE001
-            raise FlightSetupError(f"cannot connect to the Crazyflie at {self.plan.uri}: {exc}") from exc
-        self._event(now(), "link_up", f"connected to {self.plan.uri}")
-        await self._check_drone_state("before configuring it")
-        self._drone_cleared = True
-        if self.plan.params:
-            try:
-                read_back = await link.apply_params(dict(self.plan.params))
-            except Exception as exc:  # noqa: BLE001
-                raise FlightSetupError(f"firmware params were not applied: {exc}") from exc
-            applied = {"params": dict(self.plan.params), "read_back": dict(read_back or {})}
-            self._event(now(), "params_applied", f"{len(self.plan.params)} firmware params set and read back",
-                        applied)
-            if self.flog is not None:
-                self._guard(self.flog.update_meta, firmware_params_applied=applied)
-        try:
-            await link.reset_estimator(timeout_s=self.plan.estimator_timeout_s)
-        except Exception as exc:  # noqa: BLE001
-            raise FlightSetupError(f"the drone's estimator did not converge on the mocap pose: {exc}") from exc
-        self._event(now(), "estimator_converged", "onboard estimator reset and converged on extpose")
-        await self._check_drone_state("after configuring it")
-
-    async def _check_drone_state(self, when: str) -> None:
-        """Refuse a drone whose supervisor says it is locked, crashed, tumbled or already flying."""
-        from lander_hil.core.drone_state import refusal_reasons
-
-        link = self.link
-        try:
-            info = await link.wait_for_supervisor(SUPERVISOR_WAIT_S)
-        except Exception as exc:  # noqa: BLE001
-            raise DroneRefusedError(f"cannot read the drone's state: {exc}") from exc
-        stop_value = None
-        try:
-            raw = link.param_values().get("stabilizer.stop")
-            stop_value = int(float(raw)) if raw not in (None, "") else None
-        except Exception:  # noqa: BLE001 - a drone without the param: the supervisor bits decide
-            pass
-        if info is None:
-            self._event(self._clock(), "drone_state_unknown",
-                        "the drone logs no supervisor.info (old firmware?): lock, crash and "
-                        "flying state not checked")
-        # a plain "cannot fly" may pass by itself: the Pilot's preflight waits for it (up to
-        # safety.preflight_timeout_s); lock, crash, tumble and flying refuse now
-        reasons = refusal_reasons(info, stabilizer_stop=stop_value, include_cannot_fly=False)
-        data = {"supervisor_info": info, "stabilizer_stop": stop_value, "when": when}
-        if reasons:
-            self._event(self._clock(), "drone_refused", "; ".join(reasons), {**data, "reasons": reasons})
-            raise DroneRefusedError("the drone refused " + when + ": " + "; ".join(reasons))
-        self._event(self._clock(), "drone_state_ok",
-                    f"the drone may fly ({when}; supervisor.info "
-                    f"{'unknown' if info is None else f'0x{info:04x}'})", data, say=False)
+    def _record_mocap(self, sample: Any) -> None:
+        pose = sample.pose
+        self.recorder.mocap(pose.t, sample.body, pose.position, pose.orientation, sample.received_at,
+                            sample.source_time)
 
     # --------------------------------------------------------------------------- control
-    def _feed_telemetry(self, now: float) -> None:
-        link = self.link
-        lost = bool(getattr(link, "link_lost", False))
-        tel = getattr(link, "telemetry", None)
-        battery = getattr(tel, "battery_v", None) if tel is not None else None
-        if battery is not None and not (isinstance(battery, (int, float)) and math.isfinite(battery)):
-            battery = None
-        info = getattr(tel, "supervisor_info", None) if tel is not None else None
-        onboard = None
-        if tel is not None:
-            est_t, pos, vel = (getattr(tel, "estimate_t", None), getattr(tel, "position", None),
-                               getattr(tel, "velocity", None))
-            if est_t is not None and pos is not None and vel is not None:
-                onboard = (est_t, pos, vel)
-        self.pilot.on_telemetry(now, battery_v=battery, link_ok=not lost,
-                                supervisor_info=info if isinstance(info, int) else None, onboard=onboard)
-        if lost and not self._link_lost:
-            self._link_lost = True
+    def _record_events(self, events: list[Any]) -> None:
+        """The Pilot's events: recorded, and told to the person at the bench."""
+        rec = self.recorder
+        for ev in events:
+            rec.event(ev.t, ev.kind, ev.reason, ev.data)
+            self._tell(f"[{rec.rel(ev.t):7.2f} s] {ev.kind}: {ev.reason}")
 
-    def _log_telemetry_now(self, now: float) -> None:
-        """Telemetry rows, after the tick's datagram has gone (writing them is not latency)."""
-        tel = getattr(self.link, "telemetry", None)
-        if self.flog is not None and tel is not None:
-            self._guard(self._log_telemetry, now, tel)
-        if self.flog is not None:
-            self._guard(self._log_motors)
-
-    def _log_motors(self) -> None:
-        """The motor block's samples since the last tick, one row each (link.drain_motor_samples)."""
-        drain = getattr(self.link, "drain_motor_samples", None)
-        if drain is None or self.flog is None:
-            return
-        for s in drain():
-            self.flog.write("motors", s.received_t, drone_time_ms=s.drone_time_ms, m1=s.m1, m2=s.m2, m3=s.m3,
-                            m4=s.m4, vbat=round(s.vbat, 4))
-
-    def _log_telemetry(self, now: float, tel: Any) -> None:
-        for name, value in _telemetry_values(tel).items():
-            last = self._tel_last.get(name)
-            if last is not None and (now - last[0] < TELEMETRY_LOG_PERIOD_S or last[1] == value):
-                continue
-            self._tel_last[name] = (now, value)
-            self.flog.write("telemetry", now, name=name, value=value)  # type: ignore[union-attr]
-            if self.viewer is not None:
-                self._guard_viewer(self.viewer.telemetry, self.flog.rel(now), name, value)  # type: ignore[union-attr]
-
-    def _record_tick(self, now: float, decision: Decision, tick_timing: Any) -> None:
-        """Everything about one tick, after the datagram has gone: flight log, then rerun."""
-        flog = self.flog
-        assert flog is not None
+    def _record_tick(self, now: float, decision: Any, tick_timing: Any) -> None:
+        """Everything about one tick, after the datagram has gone: mocap that came, the Pilot's
+        events, the tick, the drone's telemetry and motor samples (each through every sink once)."""
+        rec = self.recorder
         unlogged, self._unlogged = self._unlogged, []
         for sample in unlogged:
-            self._log_mocap(sample)
-        for ev in decision.events:
-            flog.event(ev.t, ev.kind, ev.reason, ev.data)
-            self._tell(f"[{flog.rel(ev.t):7.2f} s] {ev.kind}: {ev.reason}")
-        sp = decision.setpoint
-        if sp is not None:
-            flog.write("setpoint", now, x=sp.x, y=sp.y, z=sp.z, yaw=sp.yaw, stop=0)
-        elif decision.stop_motors:
-            flog.write("setpoint", now, x=None, y=None, z=None, yaw=None, stop=1)
-        d, p = self.pilot.drone, self.pilot.pad
-        obs = action = None
-        if d is not None and p is not None:
-            row = {}
-            for who, e in (("drone", d), ("pad", p)):
-                for a, v in zip("xyz", e.position):
-                    row[f"{who}_{a}"] = v
-                for a, v in zip("xyz", e.velocity):
-                    row[f"{who}_v{a}"] = v
-                for a, v in zip("xyz", e.angular_velocity):
-                    row[f"{who}_w{a}"] = v
-                row[f"{who}_age_s"] = round(e.age(now), 6)
-            for a, v in zip(("qx", "qy", "qz", "qw"), d.orientation):
-                row[f"drone_{a}"] = v
-            row["state"] = decision.state.value
-            row["cut"] = int(decision.stop_motors)
-            flog.write("estimate", now, **row)
-            obs = getattr(self.pilot.controller, "last_observation", None)
-            if obs is None:
-                from lander_hil.core.observation import build_observation
-                obs = build_observation(d, p)
-            flog.write_observation(now, obs)
-            action = getattr(self.pilot.controller, "last_action", None)
-            if action is not None:
-                flog.write_vector("action", now, "a", action)
-        tt = tick_timing
-        ages = tt.ages_s
-        flog.write("timing", now, period_s=tt.period_s, latency_s=tt.latency_s, compute_s=round(tt.compute_s, 7),
-                   drone_age_s=ages.get(self.drone_body), pad_age_s=ages.get(self.pad_body))
-        if self.viewer is not None:
-            self._guard_viewer(self._view_tick, flog.rel(now), decision, obs, action, tt)
-
-    def _view_tick(self, t: float, decision: Decision, obs: Any, action: Any, tt: Any) -> None:
-        """The rerun side of one tick (a failure here drops only the recording)."""
-        viewer, flog = self.viewer, self.flog
-        assert viewer is not None and flog is not None
-        for ev in decision.events:
-            viewer.event(flog.rel(ev.t), ev.kind, ev.reason)
-        sp = decision.setpoint
-        if sp is not None:
-            viewer.setpoint(t, sp.x, sp.y, sp.z, sp.yaw)
-        elif decision.stop_motors:
-            viewer.setpoint(t, math.nan, math.nan, math.nan, math.nan, stop=True)
-        d, p = self.pilot.drone, self.pilot.pad
-        if obs is not None and d is not None and p is not None:
-            viewer.observation(t, obs)
-            if action is not None:
-                viewer.vector(t, "action", action, "a")
-            viewer.velocities(t, d.velocity, p.velocity)
-        viewer.timing(t, latency_s=tt.latency_s, period_s=tt.period_s, compute_s=tt.compute_s,
-                      drone_age_s=tt.ages_s.get(self.drone_body))
-
-    def _trace_row(self, now: float, cut: bool) -> None:
-        d, p = self.pilot.drone, self.pilot.pad
-        if d is None or p is None or self.pilot.mission_start is None:
-            return
-        self._trace.extend((now, *d.position, *d.orientation, *d.velocity, *p.position, *p.velocity,
-                            1.0 if cut else 0.0))
+            self._record_mocap(sample)
+        self._record_events(decision.events)
+        pilot = self.pilot
+        rec.tick(now, decision, pilot.drone, pilot.pad, pilot.controller, tick_timing,
+                 self.drone_body, self.pad_body)
+        link = self.link
+        rec.telemetry_values(now, _telemetry_values(getattr(link, "telemetry", None)))
+        drain = getattr(link, "drain_motor_samples", None)
+        if drain is not None:
+            for s in drain():
+                rec.motors(s.received_t, s.drone_time_ms, s.m1, s.m2, s.m3, s.m4, s.vbat)
 
     async def _control_loop(self) -> None:
-        link, pilot = self.link, self.pilot
-        sched = self.scheduler
-        assert sched is not None and self.flog is not None
+        """Tick -> send (control_tick), then record; until the Pilot says the flight is finished."""
+        pilot, port, sched, rec = self.pilot, self.port, self.scheduler, self.recorder
+        assert sched is not None and port is not None
         self._flying = True
         probe = MemoryProbe.from_env(self.plan.log_dir)   # off unless LANDER_HIL_MEMPROBE is set
         # the controller answers within the budget (from its own thread unless it cannot block), or
         # the Pilot holds / lands
         worker = self.worker = controller_runner(pilot.controller, clock=self._clock)
         budget = self.flight.controller_budget_s
+
+        def ask(now: float, drone: Any, pad: Any) -> Any:
+            return worker.ask(now, drone, pad, budget)
+
         while True:
             tick = await sched.next_tick()
             now = tick.woke_at
-            if self._emergency:
-                if self._estop_tick(now, tick):
-                    continue
-                break
-            self._feed_telemetry(now)
-            if pilot.begin_tick(now):
-                answer, error, late_since, overran = worker.ask(now, pilot.drone, pilot.pad, budget)
-                decision = pilot.finish_tick(now, answer, error=error, late_since=late_since, overran=overran)
-            else:
-                decision = pilot.finish_tick(now)
-            sp = decision.setpoint
-            if self._link_lost:
-                sent_at = self._clock()
-            elif sp is not None:
-                link.send_position_setpoint(sp.x, sp.y, sp.z, math.degrees(sp.yaw))
-                sent_at = self._clock()
-            elif decision.stop_motors:
-                link.send_stop()
-                sent_at = self._clock()
-            else:
-                sent_at = self._clock()
+            decision = control_tick(pilot, port, now, ask)
+            sent_at = self._clock()
             tt = self.timing.on_tick(deadline=tick.deadline, woke_at=tick.woke_at, sent_at=sent_at,
-                                     missed=tick.missed, setpoint_sent=sp is not None and not self._link_lost)
-            self._trace_row(now, decision.stop_motors)
-            self._log_telemetry_now(now)
-            self._guard(self._record_tick, now, decision, tt)
-            self.flog.flush_if_due(sent_at)
+                                     missed=tick.missed, setpoint_sent=port.sent_setpoint)
+            self.trace.record(now, decision.stop_motors)
+            self._record_tick(now, decision, tt)
+            rec.flush_if_due(sent_at)
             if probe is not None:
                 probe.poll(sent_at)
-            if self._link_lost:
-                self._outcome = "radio link lost"
-                self._event(self._clock(), "flight_ended", "radio link lost: the firmware watchdog "
-                            "brings the drone down; check the radio and the drone")
-                break
             if decision.state.finished:
                 for _ in range(FINAL_STOPS):
-                    link.send_stop()
+                    port.send_stop(self._clock())
                     await asyncio.sleep(0.01)
                 break
 
     # --------------------------------------------------------------------------- run
     async def run(self) -> FlightReport:
         """Fly the plan; always returns a report (and leaves a readable log)."""
-        plan = self.plan
         loop = asyncio.get_running_loop()
-        start = self._clock()
+        rrd = self._open_recording(loop)
+        handled = self._handle_signals(loop)
+        source = None
+        pump: asyncio.Task[None] | None = None
+        try:
+            source = self._mocap_factory(self.plan.mocap_uri, [self.drone_body, self.pad_body])
+            await source.__aenter__()
+            pump = asyncio.create_task(self._pump_mocap(source), name="mocap pump")
+            await self._set_up()
+            await self._fly()
+        except FlightSetupError as exc:
+            self._shell_outcome = f"not flown: {exc}"
+            # the same kind as the Pilot's failed checks (battery, rates, volume); stage tells them apart
+            self._event(self._clock(), "preflight_failed", str(exc), {"stage": exc.stage})
+        except Exception as exc:  # noqa: BLE001 - whatever it is, the drone is brought down and it is recorded
+            self._shell_failed(exc)
+        finally:
+            for sig in handled:
+                loop.remove_signal_handler(sig)
+            await self._close(pump, source)
+        return self._finish(rrd)
+
+    def _open_recording(self, loop: asyncio.AbstractEventLoop) -> Path | None:
+        """The flight log (always) and the rerun recording (unless off or unavailable)."""
+        plan = self.plan
         meta = {"flight": self.flight.name, "scenario": self.flight.scenario,
                 "controller": plan.controller_label, "uri": plan.uri, "mocap": plan.mocap_uri,
                 "bodies": {"drone": self.drone_body, "pad": self.pad_body},
                 "control_rate_hz": self.flight.control_rate_hz,
                 "flight_config": self.flight.model_dump(mode="json"),
                 "firmware_params": dict(plan.params), **plan.meta}
-        self.flog = FlightLogWriter(plan.log_dir, meta, t0=start, on_failure=self._on_log_failure)
+        start = self._clock()
+        rec = self.recorder
+        rec.t0 = start
+        self.flog = FlightLogWriter(plan.log_dir, meta, t0=start, on_failure=rec.log_file_failed)
+        self._log_sink = rec.add(FlightLogSink(self.flog))
+        if not plan.use_viewer:
+            return None
         rrd = plan.rrd_path or (plan.log_dir / RRD_FILE)
-        if plan.use_viewer:
-            from lander_hil.recording.viewer import FlightViewer
+        from lander_hil.recording.viewer import FlightViewer
 
-            try:
-                self.viewer = FlightViewer(rrd_path=rrd, spawn=plan.spawn_viewer, viewer_port=plan.viewer_port,
-                                           recording_name=f"{self.flight.name} {plan.controller_label}")
-                self.viewer.scene(volume_min_m=self.flight.volume.min_m, volume_max_m=self.flight.volume.max_m,
-                                  pad_size_m=self.flight.pad.size_m)
-            except Exception as exc:  # noqa: BLE001 - no viewer is no reason not to fly safely
-                log.warning("rerun unavailable (%s): flying without a recording", exc)
-                self.viewer, rrd = None, None
-        else:
-            rrd = None
-        if self.viewer is not None and not plan.spawn_viewer:
-            # file only: a failed write shows at a flush.  (With a live viewer a flush also waits on
-            # the viewer, and closing its window must not drop the recording.)
-            threading.Thread(target=self._watch_viewer, args=(loop,), name="rerun sink check",
-                             daemon=True).start()
+        try:
+            viewer = FlightViewer(rrd_path=rrd, spawn=plan.spawn_viewer, viewer_port=plan.viewer_port,
+                                  recording_name=f"{self.flight.name} {plan.controller_label}")
+            viewer.scene(volume_min_m=self.flight.volume.min_m, volume_max_m=self.flight.volume.max_m,
+                         pad_size_m=self.flight.pad.size_m)
+        except Exception as exc:  # noqa: BLE001 - no viewer is no reason not to fly safely
+            log.warning("rerun unavailable (%s): flying without a recording", exc)
+            return None
+        rec.add(RerunSink(viewer, t0=start, drone_body=self.drone_body, watch=not plan.spawn_viewer))
+        rec.watch(loop)
+        return rrd
+
+    def _handle_signals(self, loop: asyncio.AbstractEventLoop) -> list[signal.Signals]:
         handled = []
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
@@ -732,111 +430,114 @@ class FlightService:
                 handled.append(sig)
             except (NotImplementedError, RuntimeError, ValueError):
                 pass
+        return handled
+
+    async def _set_up(self) -> None:
+        """The set-up state machine (service/flight_setup.py), the schedule its preflight locks."""
         rate = self.flight.mocap.rate_hz
         self._phase_lock = abs(rate - self.flight.control_rate_hz) <= PHASE_LOCK_RATE_TOLERANCE * self.flight.control_rate_hz
         self.scheduler = FixedRateScheduler(self.flight.control_rate_hz, clock=self._clock,
                                             frame_trigger=self._phase_lock)
-        pump: asyncio.Task[None] | None = None
-        source = None
+        self._setup_task = asyncio.create_task(self._run_setup(), name="flight setup")
         try:
-            source = self._mocap_factory(plan.mocap_uri, [self.drone_body, self.pad_body])
-            await source.__aenter__()
-            pump = asyncio.create_task(self._pump_mocap(source), name="mocap pump")
-            self._setup_task = asyncio.create_task(self._setup(), name="flight setup")
-            try:
-                await self._setup_task
-            except asyncio.CancelledError:
-                if self._signals == 0:
-                    raise
-                raise FlightSetupError("stopped by the operator before takeoff") from None
-            # A full garbage collection walks every object torch, cflib and rerun made (~200,000,
-            # 60 ms here): collect once now, then freeze them so none lands in the flight.
-            gc.collect()
-            gc.freeze()
-            self.scheduler.resume()   # the phase lock made in preflight carries on
-            try:
-                await self._control_loop()
-            finally:
-                self._loop_done = True      # mocap is logged as it comes until the source closes
-                gc.unfreeze()
-                if self.worker is not None:
-                    self.worker.close()
-        except FlightSetupError as exc:
-            self._outcome = f"not flown: {exc}"
-            # the same kind as the Pilot's failed checks (battery, rates, volume); stage tells them apart
-            self._event(self._clock(), "preflight_failed", str(exc), {"stage": exc.stage})
-        except Exception as exc:  # noqa: BLE001
-            if not self._flying:  # e.g. the mocap client refused to start: nothing was flown
-                self._outcome = f"not flown: {type(exc).__name__}: {exc}"
-                self._event(self._clock(), "preflight_failed", self._outcome, {"stage": "setup"})
-            else:  # a bug in the shell while flying: motors off, record it
-                log.exception("flight service failed")
-                self._outcome = f"service error: {type(exc).__name__}: {exc}"
-                if self.link is not None and not self._link_lost:
-                    try:
-                        self.link.send_stop()
-                    except Exception:  # noqa: BLE001
-                        pass
-                self._event(self._clock(), "service_error", self._outcome + " (motors stopped)")
+            await self._setup_task
+        except asyncio.CancelledError:
+            if self._signals == 0:
+                raise
+            raise FlightSetupError("stopped by the operator before takeoff", self.setup.failed_stage()) from None
+
+    async def _run_setup(self) -> None:
+        try:
+            await self.setup.run()
         finally:
-            for sig in handled:
-                loop.remove_signal_handler(sig)
-            if pump is not None:
-                pump.cancel()
-                await asyncio.gather(pump, return_exceptions=True)
-            if source is not None:
-                try:
-                    await source.__aexit__(None, None, None)
-                except Exception as exc:  # noqa: BLE001
-                    log.warning("closing the mocap source: %s", exc)
-            if self.link is not None:
-                try:
-                    # a drone this service never flew is let go without a stop: it may be flying
-                    # under another ground station, and a stop would cut its motors
-                    await asyncio.wait_for(self.link.close(command_motors=self._flying), 5.0)
-                except Exception as exc:  # noqa: BLE001
-                    log.warning("closing the link: %s", exc)
-        self._viewer_stop.set()
-        if self.viewer is not None:
-            viewer = self.viewer
-            self._guard_viewer(viewer.close)
-        report = self._report(rrd)
-        report.log_failures = sorted(self.flog.failed) + ([rrd.name] if rrd and self._viewer_failure else [])
+            # the link is made in the LINK stage: it must be closed whatever happens after
+            self.link = self.setup.link
+            if self.link is not None and self.port is None:
+                self.port = CflibDronePort(self.link)
+
+    async def _fly(self) -> None:
+        # A full garbage collection walks every object torch, cflib and rerun made (~200,000,
+        # 60 ms here): collect once now, then freeze them so none lands in the flight.
+        gc.collect()
+        gc.freeze()
+        assert self.scheduler is not None
+        self.scheduler.resume()   # the phase lock made in preflight carries on
         try:
-            self.flog.write_summary(report.as_dict())
+            await self._control_loop()
+        finally:
+            self._loop_done = True      # mocap is recorded as it comes until the source closes
+            gc.unfreeze()
+            if self.worker is not None:
+                self.worker.close()
+
+    def _shell_failed(self, exc: BaseException) -> None:
+        """Not the Pilot's decision: a failure of this shell (or of the mocap client starting)."""
+        if not self._flying:  # e.g. the mocap client refused to start: nothing was flown
+            self._shell_outcome = f"not flown: {type(exc).__name__}: {exc}"
+            self._event(self._clock(), "preflight_failed", self._shell_outcome, {"stage": "setup"})
+            return
+        log.exception("flight service failed")   # a bug in the shell while flying: motors off, record it
+        self._shell_outcome = f"service error: {type(exc).__name__}: {exc}"
+        if self.port is not None:
+            try:
+                self.port.send_stop(self._clock())
+            except Exception:  # noqa: BLE001 - the link's own watchdog is the last resort
+                pass
+        self._event(self._clock(), "service_error", self._shell_outcome + " (motors stopped)")
+
+    async def _close(self, pump: asyncio.Task[None] | None, source: Any) -> None:
+        if pump is not None:
+            pump.cancel()
+            await asyncio.gather(pump, return_exceptions=True)
+        if source is not None:
+            try:
+                await source.__aexit__(None, None, None)
+            except Exception as exc:  # noqa: BLE001
+                log.warning("closing the mocap source: %s", exc)
+        if self.link is not None:
+            try:
+                # a drone this service never flew is let go without a stop: it may be flying
+                # under another ground station, and a stop would cut its motors
+                await asyncio.wait_for(self.link.close(command_motors=self._flying), 5.0)
+            except Exception as exc:  # noqa: BLE001
+                log.warning("closing the link: %s", exc)
+
+    def _finish(self, rrd: Path | None) -> FlightReport:
+        """Close the recordings, write the summary; the report."""
+        rec, flog = self.recorder, self.flog
+        assert flog is not None
+        rec.close(leave_open=[self._log_sink])     # the rerun recording first: its failure is reported
+        report = self._report(rrd)
+        report.log_failures = rec.failed_parts()
+        try:
+            flog.write_summary(report.as_dict())
         except OSError as exc:
             report.summary_written = False
             self._warn(f"flight log: summary.json cannot be written ({exc.strerror or exc}); "
                        f"the outcome is printed below only")
-        self.flog.close()
+        rec.close()
         return report
-
-    async def _setup(self) -> None:
-        await self._wait_for_bodies()
-        self._event(self._clock(), "mocap_up", f"both bodies seen on {self.plan.mocap_uri}",
-                    {b: n for b, n in self._seen.items()})
-        await self._setup_link()
 
     # --------------------------------------------------------------------------- report
     def _report(self, rrd: Path | None) -> FlightReport:
         pilot = self.pilot
         state = pilot.state
         landing = self._landing_metrics()
-        if self._emergency:
-            outcome = "emergency stop"
-        elif self._link_lost:
-            outcome = "radio link lost"
-        elif self._outcome:
-            outcome = self._outcome
+        estop = pilot.outcome == EMERGENCY_STOP_OUTCOME
+        if self._shell_outcome:
+            outcome = self._shell_outcome
+            aborted = pilot.operator_abort
+            if aborted:
+                outcome = f"operator abort ({outcome})"
         else:
             outcome = pilot.outcome or state.value
+            aborted = pilot.operator_abort
+        link_lost = pilot.link_lost
         landed_on_pad = (state == MissionState.DONE and pilot.touchdown_where == "pad"
-                         and not self._emergency and not self._link_lost)
-        aborted = self._signals > 0 and not self._emergency   # (an emergency stop says so itself)
+                         and not estop and not link_lost and not self._shell_outcome)
         exit_code = EXIT_LANDED if landed_on_pad else EXIT_FAILED
         if aborted:
             # an operator abort is not a landing, wherever the drone came down
-            outcome = f"operator abort ({outcome})"
             exit_code = EXIT_OPERATOR_ABORT
             if landing and "error" not in landing:
                 landing = {**landing, "success": False, "operator_abort": True,
@@ -844,8 +545,8 @@ class FlightService:
         shift = self.scheduler.phase_shift_total_s if self.scheduler else 0.0
         return FlightReport(outcome=outcome, exit_code=exit_code,
                             final_state=state.value, log_dir=self.plan.log_dir, rrd_path=rrd,
-                            landing=landing, timing=self._timing_summary(shift), link_lost=self._link_lost,
-                            emergency_stop=self._emergency, operator_abort=aborted, events=len(pilot.events),
+                            landing=landing, timing=self._timing_summary(shift), link_lost=link_lost,
+                            emergency_stop=estop, operator_abort=aborted, events=len(pilot.events),
                             assurance_handovers=sum(1 for e in pilot.events if e.kind == "assurance_handover"))
 
     def _timing_summary(self, shift: float) -> dict[str, Any]:
@@ -866,42 +567,17 @@ class FlightService:
 
     def _landing_metrics(self) -> dict[str, Any] | None:
         """The eval metrics (evaluation/judge.py) from what the mocap saw during the flight."""
-        n = len(TRACE_FIELDS)
-        if len(self._trace) < n:
+        if len(self.trace) == 0:
             return None
         try:
-            import numpy as np
+            from lander_hil.evaluation.judge import WorldFacts, judge_episode
 
-            rows = np.frombuffer(self._trace, dtype=np.float64).reshape(-1, n)
-            return judge_rows(rows, self.flight, self.pilot.mission_start,
-                              [e.as_dict() for e in self.pilot.events])
+            trace = self.trace.trace([e.as_dict() for e in self.pilot.events], self.pilot.mission_start)
+            facts = WorldFacts(pad_half_size_m=self.flight.pad.size_m / 2.0, episode_s=self.flight.episode_s)
+            return judge_episode(trace, facts).as_dict()
         except Exception as exc:  # noqa: BLE001 - a summary problem must not hide the flight's end
             log.warning("landing metrics unavailable: %s", exc)
             return {"error": str(exc)}
-
-
-def judge_rows(rows: Any, flight: FlightConfig, mission_start: float | None,
-               events: list[dict[str, Any]] | None = None) -> dict[str, Any]:
-    """Judge a flight from trace rows (columns TRACE_FIELDS) with the eval's judge; a dict of metrics."""
-    import numpy as np
-
-    from lander_hil.evaluation.judge import EpisodeTrace, WorldFacts, judge_episode
-
-    r = np.asarray(rows, dtype=np.float64)
-    col = {name: i for i, name in enumerate(TRACE_FIELDS)}
-
-    def cols(*names: str) -> Any:
-        return r[:, [col[n] for n in names]]
-
-    trace = EpisodeTrace(t=r[:, col["t"]], drone_position=cols("dx", "dy", "dz"),
-                         drone_velocity=cols("dvx", "dvy", "dvz"),
-                         drone_orientation=cols("dqx", "dqy", "dqz", "dqw"),
-                         pad_position=cols("px", "py", "pz"), pad_velocity=cols("pvx", "pvy", "pvz"),
-                         motors_cut=r[:, col["cut"]] > 0.5, on_pad_contact=None,
-                         events=list(events or []), mission_start=mission_start)
-    result = judge_episode(trace, WorldFacts(pad_half_size_m=flight.pad.size_m / 2.0,
-                                             episode_s=flight.episode_s))
-    return result.as_dict()
 
 
 #: What a flight's (and a dry run's) landing metrics measure, unlike eval's: said with them.
