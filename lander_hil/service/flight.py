@@ -8,7 +8,7 @@
   params applied and read back -> onboard estimator reset and converged on extpose -> the drone's
   state again.  A failure there ends the flight with nothing but extpose and params sent.
 - fly: every control period is one `core.control_step.control_tick(pilot, port, now, ask)` (the
-  drone's telemetry in, the Pilot's tick, its decision out through `link.drone_port.CflibDronePort`)
+  drone's telemetry in, the Pilot's tick, its decision out through `service.link_port.CflibDronePort`)
   and then one record (`recording.Recorder`: flight log and rerun) and one judge's trace row.
   Every decision is the Pilot's: the Pilot's own preflight (mocap rates, battery, volume,
   supervisor bits) -> takeoff -> ... -> a finished state; a lost link (telemetry says so) ends the
@@ -47,7 +47,7 @@ from typing import Any, Callable, Mapping
 from lander_hil.config.flight import FlightConfig
 from lander_hil.core.control_step import control_tick
 from lander_hil.core.events import MissionState
-from lander_hil.link.drone_port import CflibDronePort
+from lander_hil.service.link_port import CflibDronePort
 from lander_hil.recording.flight_log import RRD_FILE, FlightLogWriter
 from lander_hil.recording.recorder import FlightLogSink, Recorder, RerunSink
 from lander_hil.service.controller_worker import ControllerWorker, InlineController, controller_runner

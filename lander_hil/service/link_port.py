@@ -7,6 +7,9 @@ degrees), the link's latest telemetry and its lost-link flag into one `Telemetry
 
 While the link is down nothing is sent (the link itself drops such sends and counts them:
 `CrazyflieLink.dropped_sends`); the Pilot, told `link_ok=False`, ends the flight.
+
+It lives with the service, not in `lander_hil/link`: the link stands on the vocabulary types
+alone (the import contracts keep it off the control core, where the port's `Telemetry` is).
 """
 
 from __future__ import annotations
