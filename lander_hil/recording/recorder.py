@@ -176,8 +176,9 @@ class RerunSink:
             self.viewer.setpoint(now - self.t0, sp.x, sp.y, sp.z, sp.yaw)
 
     def estimate(self, now: float, row: Mapping[str, Any]) -> None:
-        self.viewer.velocities(now - self.t0, [row.get(f"drone_v{a}") for a in "xyz"],
-                               [row.get(f"pad_v{a}") for a in "xyz"])
+        g = row.get
+        self.viewer.velocities(now - self.t0, (g("drone_vx"), g("drone_vy"), g("drone_vz")),
+                               (g("pad_vx"), g("pad_vy"), g("pad_vz")))
 
     def observation(self, now: float, values: Vector) -> None:
         self.viewer.observation(now - self.t0, values)
@@ -241,6 +242,8 @@ class Recorder:
         self._warn = warn
         self.sinks: list[RecordSink] = list(sinks)
         self._all: list[RecordSink] = list(self.sinks)
+        #: the sinks still on, as a tuple a record call iterates over (no copy per call)
+        self._live: tuple[RecordSink, ...] = tuple(self.sinks)
         #: exceptions from record calls of sinks that stay on (a bug in a row), counted
         self.errors = 0
         #: sink name -> why it was switched off
@@ -252,6 +255,7 @@ class Recorder:
     def add(self, sink: RecordSink) -> RecordSink:
         self.sinks.append(sink)
         self._all.append(sink)
+        self._live = tuple(self.sinks)
         return sink
 
     def rel(self, now: float) -> float:
@@ -278,6 +282,7 @@ class Recorder:
         if sink not in self.sinks:
             return
         self.sinks.remove(sink)
+        self._live = tuple(self.sinks)
         self.switched_off[sink.name] = reason
         try:
             sink.abandon()
@@ -323,7 +328,7 @@ class Recorder:
 
     # ------------------------------------------------------------------ records
     def scene(self, volume_min_m: Vector, volume_max_m: Vector, pad_size_m: float) -> None:
-        for sink in list(self.sinks):
+        for sink in self._live:
             try:
                 sink.scene(volume_min_m, volume_max_m, pad_size_m)
             except Exception as exc:  # noqa: BLE001
@@ -331,14 +336,14 @@ class Recorder:
 
     def mocap(self, now: float, body: str, position: Vector, orientation: Vector,
               received_at: float | None = None, source_time: float | None = None) -> None:
-        for sink in list(self.sinks):
+        for sink in self._live:
             try:
                 sink.mocap(now, body, position, orientation, received_at, source_time)
             except Exception as exc:  # noqa: BLE001
                 self._failed(sink, exc)
 
     def event(self, now: float, kind: str, reason: str = "", data: Mapping[str, Any] | None = None) -> None:
-        for sink in list(self.sinks):
+        for sink in self._live:
             try:
                 sink.event(now, kind, reason, data)
             except Exception as exc:  # noqa: BLE001
@@ -346,28 +351,28 @@ class Recorder:
 
     def setpoint(self, now: float, setpoint: "PositionSetpoint | None") -> None:
         """What went to the drone: a position setpoint, or None for the motor stop."""
-        for sink in list(self.sinks):
+        for sink in self._live:
             try:
                 sink.setpoint(now, setpoint)
             except Exception as exc:  # noqa: BLE001
                 self._failed(sink, exc)
 
     def estimate(self, now: float, row: Mapping[str, Any]) -> None:
-        for sink in list(self.sinks):
+        for sink in self._live:
             try:
                 sink.estimate(now, row)
             except Exception as exc:  # noqa: BLE001
                 self._failed(sink, exc)
 
     def observation(self, now: float, values: Vector) -> None:
-        for sink in list(self.sinks):
+        for sink in self._live:
             try:
                 sink.observation(now, values)
             except Exception as exc:  # noqa: BLE001
                 self._failed(sink, exc)
 
     def action(self, now: float, values: Vector) -> None:
-        for sink in list(self.sinks):
+        for sink in self._live:
             try:
                 sink.action(now, values)
             except Exception as exc:  # noqa: BLE001
@@ -376,14 +381,14 @@ class Recorder:
     def timing(self, now: float, *, period_s: float | None = None, latency_s: float | None = None,
                compute_s: float | None = None, drone_age_s: float | None = None,
                pad_age_s: float | None = None) -> None:
-        for sink in list(self.sinks):
+        for sink in self._live:
             try:
                 sink.timing(now, period_s, latency_s, compute_s, drone_age_s, pad_age_s)
             except Exception as exc:  # noqa: BLE001
                 self._failed(sink, exc)
 
     def telemetry(self, now: float, name: str, value: float) -> None:
-        for sink in list(self.sinks):
+        for sink in self._live:
             try:
                 sink.telemetry(now, name, value)
             except Exception as exc:  # noqa: BLE001
@@ -400,7 +405,7 @@ class Recorder:
             self.telemetry(now, name, value)
 
     def motors(self, now: float, drone_time_ms: int, m1: int, m2: int, m3: int, m4: int, vbat: float) -> None:
-        for sink in list(self.sinks):
+        for sink in self._live:
             try:
                 sink.motors(now, drone_time_ms, m1, m2, m3, m4, vbat)
             except Exception as exc:  # noqa: BLE001
@@ -408,7 +413,7 @@ class Recorder:
 
     def meta(self, **values: Any) -> None:
         """Facts learnt during set-up (the params' read-back), for the log's meta.json."""
-        for sink in list(self.sinks):
+        for sink in self._live:
             try:
                 sink.meta(values)
             except Exception as exc:  # noqa: BLE001
@@ -462,7 +467,7 @@ class Recorder:
                     drone_age_s=ages.get(drone_body), pad_age_s=ages.get(pad_body))
 
     def flush_if_due(self, now: float) -> None:
-        for sink in list(self.sinks):
+        for sink in self._live:
             try:
                 sink.flush_if_due(now)
             except Exception as exc:  # noqa: BLE001
@@ -480,3 +485,4 @@ class Recorder:
                 self._failed(sink, exc)
             if sink in self.sinks:
                 self.sinks.remove(sink)
+                self._live = tuple(self.sinks)
