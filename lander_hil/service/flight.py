@@ -21,7 +21,7 @@ What this shell owns::
     mocap source --sample--> Pilot.on_mocap ; drone pose --extpose--> link   (as samples arrive)
     100 Hz schedule --tick--> control_tick(pilot, port, now, ask=the controller's worker, waited for
         at most safety.controller_budget_s; inline if it cannot block) --Decision--> port
-    SIGINT / SIGTERM --> Pilot.request_land ; a second one --> Pilot.emergency_stop (and one sent now)
+    SIGINT / SIGTERM --> Pilot.request_land ; a second one --> Pilot.emergency_stop (sent from the next tick)
 
 Recording (flight log, rerun) happens after the datagram has gone, and a failure there never stops
 the control loop: a flight-log file that cannot be written (disk full, a file-size limit, the
@@ -262,11 +262,11 @@ class FlightService:
         self._emergency = True
         before = len(self.pilot.events)
         self.pilot.emergency_stop(now, f"second {signame}: emergency stop" if first else f"{signame} again")
-        if first and self.port is not None:
-            # at once, not at the next tick; the Pilot has every tick send it again for ESTOP_RESEND_S
-            self.port.send_emergency_stop(now)
         if not self._flying or self._loop_done or self.pilot.state.finished:
-            # no tick will hand the Pilot's events over: record them now
+            # no tick will come: send it once now and record the Pilot's events here.  (In flight the
+            # next tick, within one control period, sends it and again every tick for ESTOP_RESEND_S.)
+            if first and self.port is not None:
+                self.port.send_emergency_stop(now)
             self._record_events(self.pilot.events[before:])
 
     # --------------------------------------------------------------------------- mocap
@@ -524,14 +524,11 @@ class FlightService:
         state = pilot.state
         landing = self._landing_metrics()
         estop = pilot.outcome == EMERGENCY_STOP_OUTCOME
-        if self._shell_outcome:
-            outcome = self._shell_outcome
-            aborted = pilot.operator_abort
-            if aborted:
-                outcome = f"operator abort ({outcome})"
+        aborted = pilot.operator_abort        # an emergency stop says so itself
+        if self._shell_outcome and not estop:
+            outcome = f"operator abort ({self._shell_outcome})" if aborted else self._shell_outcome
         else:
             outcome = pilot.outcome or state.value
-            aborted = pilot.operator_abort
         link_lost = pilot.link_lost
         landed_on_pad = (state == MissionState.DONE and pilot.touchdown_where == "pad"
                          and not estop and not link_lost and not self._shell_outcome)
