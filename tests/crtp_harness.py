@@ -10,7 +10,7 @@ from typing import Any, Callable
 import pytest
 
 from lander_hil.firmware.params import check_value, defaults
-from lander_hil.sim.crtp_server import RealTimeSimulator
+from lander_hil.lab.crtp_server import RealTimeSimulator
 
 
 class FakeFirmware:

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 from lander_hil.core.controllers import TrackerController
-from lander_hil.core.types import PositionSetpoint
+from lander_hil.types import PositionSetpoint
 
 FAIL_AFTER_S = 1.0
 #: What the slow controller takes per call once it has turned slow (s): the issue's 40-50 ms policy.

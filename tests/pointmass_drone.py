@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import random
 
-from lander_hil.core.types import IDENTITY_QUAT, MocapSample, Pose, Vec3
+from lander_hil.types import IDENTITY_QUAT, MocapSample, Pose, Vec3
 
 
 class PointMassRig:

@@ -18,7 +18,7 @@ from fly_harness import fly
 from lander_hil.config.flight import load_flight
 from lander_hil.core.assurance import HANDOVER_EVENT, AssuredController, assured, with_assurance
 from lander_hil.core.controllers import PolicyController, TrackerController
-from lander_hil.core.types import tilt_from_quat
+from lander_hil.types import tilt_from_quat
 from lander_hil.evaluation.judge import WorldFacts, judge_episode
 from lander_hil.evaluation.runner import episode_seed, run_episode_in_rig
 from lander_hil.sim.rig import SimRig

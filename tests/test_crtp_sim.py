@@ -326,7 +326,7 @@ def test_emergency_stop_watchdog_through_cflib(sim):
 def test_simulator_publishes_each_mocap_frame_on_the_rigs_clock():
     """With an externally-driven VRPN server, frames go out when the rig produces them: steady at
     the mocap rate, each at its wall time (capture + latency on the rig's clock), none skipped."""
-    from lander_hil.sim.crtp_server import RealTimeSimulator
+    from lander_hil.lab.crtp_server import RealTimeSimulator
 
     flight = load_flight("spl")
     period = 1.0 / flight.mocap.rate_hz

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from lander_hil.core.drone_state import (CRASHED_REASON, FLYING_REASON, LOCKED_REASON, TUMBLED_REASON,
+from lander_hil.firmware.supervisor import (CRASHED_REASON, FLYING_REASON, LOCKED_REASON, TUMBLED_REASON,
                                          refusal_reasons)
-from lander_hil.core.types import Quat, Vec3
+from lander_hil.types import Quat, Vec3
 from lander_hil.sim.firmware import FirmwareEmulator
 from lander_hil.sim.world import RigidState
 

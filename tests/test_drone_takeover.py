@@ -14,10 +14,10 @@ import time
 import pytest
 
 from crtp_harness import FakeFirmware, FakeRig, SimThread
-from lander_hil.core.drone_state import FLYING_REASON, LOCKED_REASON, refusal_reasons
-from lander_hil.core.types import Quat, Vec3
+from lander_hil.firmware.supervisor import FLYING_REASON, LOCKED_REASON, refusal_reasons
+from lander_hil.types import Quat, Vec3
 from lander_hil.link import CrazyflieLink, LinkError
-from lander_hil.sim.crtp_server import CLIENT_SILENCE_S
+from lander_hil.lab.crtp_server import CLIENT_SILENCE_S
 
 
 def run(coro, timeout_s: float = 30.0):

@@ -6,7 +6,7 @@ import random
 import pytest
 
 from lander_hil.core.estimator import BodyEstimator, DroneEstimate, StateEstimator
-from lander_hil.core.types import MocapSample, Pose, PoseRejected, Quat, Vec3, quat_from_euler
+from lander_hil.types import MocapSample, Pose, PoseRejected, Quat, Vec3, quat_from_euler
 
 
 def _pose(t, x, y=0.0, z=1.0, yaw=0.0):

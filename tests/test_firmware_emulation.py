@@ -12,7 +12,7 @@ import math
 import pytest
 
 from lander_hil.config.flight import FlightConfig
-from lander_hil.core.types import Quat, Vec3, quat_from_euler
+from lander_hil.types import Quat, Vec3, quat_from_euler
 from lander_hil.firmware.params import ParamError
 from lander_hil.sim.firmware import FirmwareEmulator, FirmwareError
 from lander_hil.sim.rig import SimRig

@@ -13,7 +13,7 @@ import math
 
 import pytest
 
-from lander_hil.core.types import Vec3, quat_from_euler
+from lander_hil.types import Vec3, quat_from_euler
 from lander_hil.sim.firmware import FirmwareEmulator
 from lander_hil.sim.world import RigidState
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from lander_hil.core.types import quat_from_euler
+from lander_hil.types import quat_from_euler
 from lander_hil.evaluation.judge import (EpisodeTrace, WorldFacts, judge_episode,
                                          velocity_correlation)
 

@@ -13,7 +13,7 @@ import time
 import pytest
 
 from crtp_harness import FakeFirmware, FakeRig, SimThread
-from lander_hil.core.types import Quat, Vec3
+from lander_hil.types import Quat, Vec3
 from lander_hil.firmware.params import ParamError
 from lander_hil.link import CrazyflieLink, LinkError
 

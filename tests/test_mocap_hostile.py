@@ -20,10 +20,10 @@ from pathlib import Path
 
 import pytest
 
-from lander_hil.core.types import Pose, Vec3
+from lander_hil.types import Pose, Vec3
 from lander_hil.mocap import open_mocap
 from lander_hil.mocap.source import MAX_ANNOUNCED_BODIES, WARNING_INTERVAL_S, WarningLimiter
-from lander_hil.mocap.vrpn_server import VrpnServer
+from lander_hil.lab.vrpn_server import VrpnServer
 from lander_hil.protocols.vrpn.connection import SenderDescribed, VrpnEndpoint
 
 REPO = Path(__file__).resolve().parents[1]

@@ -12,7 +12,7 @@ import statistics
 import pytest
 
 from lander_hil.config.flight import MocapConfig
-from lander_hil.core.types import Quat, Vec3, euler_from_quat
+from lander_hil.types import Quat, Vec3, euler_from_quat
 from lander_hil.sim.mocap_model import SimulatedMocap
 from lander_hil.sim.world import RigidState
 

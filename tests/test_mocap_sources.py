@@ -11,12 +11,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lander_hil.core.types import Pose, Quat, Vec3
+from lander_hil.types import Pose, Quat, Vec3
 from lander_hil.mocap import MocapError, open_mocap
 from lander_hil.mocap.source import BodyMonitor
 from lander_hil.mocap.udp import FrameError, UdpSource, decode_frame, encode_frame
 from lander_hil.mocap.vrpn_client import VrpnSource
-from lander_hil.mocap.vrpn_server import VrpnServer
+from lander_hil.lab.vrpn_server import VrpnServer
 
 
 def run(coro, timeout_s: float = 20.0):

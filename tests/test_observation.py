@@ -8,7 +8,7 @@ import pytest
 from lander_hil.core.estimator import DroneEstimate, PadEstimate
 from lander_hil.core.observation import (OBSERVATION_BOUNDS, OBSERVATION_LAYOUT, build_observation,
                                          denormalise, observation_from_arrays)
-from lander_hil.core.types import IDENTITY_QUAT, Vec3, quat_from_euler
+from lander_hil.types import IDENTITY_QUAT, Vec3, quat_from_euler
 
 
 def _drone(pos=(0.0, 0.0, 1.0), vel=(0.0, 0.0, 0.0), q=IDENTITY_QUAT, w=(0.0, 0.0, 0.0)):

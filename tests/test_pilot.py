@@ -8,7 +8,7 @@ from lander_hil.config.flight import load_flight, parse_flight
 from lander_hil.core.controllers import TrackerController
 from lander_hil.core.events import MissionState
 from lander_hil.core.pilot import Pilot
-from lander_hil.core.types import MocapSample, Pose, Quat, Vec3
+from lander_hil.types import MocapSample, Pose, Quat, Vec3
 
 from pointmass_drone import PointMassRig, fly
 
@@ -49,7 +49,7 @@ def test_missing_the_pad_ends_on_the_floor_with_motors_cut():
             pass
 
         def command(self, now, drone, pad):
-            from lander_hil.core.types import PositionSetpoint
+            from lander_hil.types import PositionSetpoint
             return PositionSetpoint(drone.position.x, drone.position.y, -1.0)
 
     pilot, rig = _pilot(controller=Down()), PointMassRig(drone=(1.5, 1.5, 1.0))
@@ -227,7 +227,7 @@ def test_setpoints_are_clamped_to_the_volume_and_rate_limited():
             pass
 
         def command(self, now, drone, pad):
-            from lander_hil.core.types import PositionSetpoint
+            from lander_hil.types import PositionSetpoint
             return PositionSetpoint(50.0, 0.0, 9.0)
     pilot, rig = _pilot(flight, controller=FarAway()), PointMassRig(drone=(0.0, 0.5, 1.5))
     decisions = fly(pilot, rig, duration_s=3.0)

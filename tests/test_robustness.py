@@ -46,7 +46,7 @@ def test_slow_motors_spin_up_slower_and_motor_factors_unbalance_thrust() -> None
         world.set_motor_thrust_factors((1.2, 0.8, 0.8, 1.2))   # M1, M4 (+x side) push harder
         for _ in range(100):
             world.step((36000,) * 4)
-        from lander_hil.core.types import tilt_from_quat
+        from lander_hil.types import tilt_from_quat
         assert tilt_from_quat(world.drone_state().orientation) > 0.2
         with pytest.raises(ValueError, match="four numbers"):
             world.set_motor_thrust_factors((1.0, 1.0, 1.0))

@@ -10,7 +10,7 @@ import math
 import pytest
 
 from lander_hil.config.flight import PAD_SPEED_LIMIT_MPS, FlightConfig, PadPathConfig, parse_flight
-from lander_hil.core.types import Vec3
+from lander_hil.types import Vec3
 from lander_hil.sim.crazyflie_model import load_model
 from lander_hil.sim.pad_paths import PadPath, PadPathError
 from lander_hil.sim.rig import SimRig

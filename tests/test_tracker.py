@@ -12,7 +12,7 @@ from lander_hil.core.controllers import ControllerError, PolicyController, Track
 from lander_hil.core.estimator import DroneEstimate, PadEstimate
 from lander_hil.core.observation import OBSERVATION_LAYOUT
 from lander_hil.core.tracker import DEFAULT_POSITION_KP, FINAL_HEIGHT_M, FINAL_HOLD_HEIGHT_M, PadTracker
-from lander_hil.core.types import IDENTITY_QUAT, Vec3
+from lander_hil.types import IDENTITY_QUAT, Vec3
 
 Z3 = Vec3(0.0, 0.0, 0.0)
 

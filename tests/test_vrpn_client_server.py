@@ -10,10 +10,10 @@ from typing import Awaitable, TypeVar
 
 import pytest
 
-from lander_hil.core.types import Pose, Quat, Vec3
+from lander_hil.types import Pose, Quat, Vec3
 from lander_hil.mocap import open_mocap
 from lander_hil.mocap.vrpn_client import VrpnSource
-from lander_hil.mocap.vrpn_server import VrpnServer
+from lander_hil.lab.vrpn_server import VrpnServer
 from lander_hil.protocols.vrpn import wire
 
 T = TypeVar("T")

@@ -16,8 +16,8 @@ import time
 
 import pytest
 
-from lander_hil.core.types import Pose, Quat, Vec3, quat_from_euler
-from lander_hil.mocap.vrpn_server import VrpnServer
+from lander_hil.types import Pose, Quat, Vec3, quat_from_euler
+from lander_hil.lab.vrpn_server import VrpnServer
 
 motioncapture = pytest.importorskip("motioncapture")
 

@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from lander_hil.sim.firmware import FirmwareEmulator  # noqa: E402
 from lander_hil.sim.world import RigidState  # noqa: E402
-from lander_hil.core.types import Vec3  # noqa: E402
+from lander_hil.types import Vec3  # noqa: E402
 
 
 def main() -> int:

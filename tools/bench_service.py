@@ -42,7 +42,7 @@ HOVER_HEIGHT_M = 0.5
 
 def hover(flight):  # noqa: ANN001, ANN201 - `--controller bench_service:hover`
     """A controller that holds HOVER_HEIGHT_M above the pad for ever (soak tests)."""
-    from lander_hil.core.types import PositionSetpoint
+    from lander_hil.types import PositionSetpoint
 
     class Hover:
         name = "hover"

@@ -17,9 +17,9 @@ import math
 import statistics
 import time
 
-from lander_hil.core.types import Pose, Quat, Vec3
+from lander_hil.types import Pose, Quat, Vec3
 from lander_hil.mocap import open_mocap
-from lander_hil.mocap.vrpn_server import VrpnServer
+from lander_hil.lab.vrpn_server import VrpnServer
 from lander_hil.protocols.vrpn import wire
 from lander_hil.protocols.vrpn.connection import TrackerPose, VrpnEndpoint
 

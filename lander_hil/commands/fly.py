@@ -236,7 +236,7 @@ GIL_SWITCH_INTERVAL_S = 0.0005
 
 
 async def _fly(args: argparse.Namespace, ready: dict[str, Any]) -> int:
-    from lander_hil.service.dry_run import SimulatorError, SimulatorProcess
+    from lander_hil.lab.dry_run import SimulatorError, SimulatorProcess
     from lander_hil.service.flight import FlightPlan, FlightService, format_report
 
     log_dir: Path = ready["log_dir"]

@@ -43,7 +43,7 @@ def _fmt_ms(value: float | None) -> str:
 
 def render(stats: dict, now_label: str) -> list[str]:
     """Table lines of per-body statistics (pure, for the live view and the tests)."""
-    from lander_hil.core.types import euler_from_quat
+    from lander_hil.types import euler_from_quat
     lines = [f"{now_label}  {'body':<12} {'rate Hz':>8} {'lat ms':>7} {'age ms':>8} {'drops':>6} {'jumps':>6} "
              f"{'bad':>5}  last pose x y z (m), yaw (deg)"]
     for body, s in stats.items():

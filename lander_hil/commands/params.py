@@ -29,7 +29,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 async def _apply(uri: str, values: dict, timeout_s: float) -> None:
-    from lander_hil.core.drone_state import FLYING_REASON, is_flying
+    from lander_hil.firmware.supervisor import FLYING_REASON, is_flying
     from lander_hil.link import CrazyflieLink, LinkError
 
     link = CrazyflieLink(uri)

@@ -45,7 +45,7 @@ def _check_port(name: str, port: int) -> None:
 
 
 async def _serve(args: argparse.Namespace, flight) -> None:
-    from lander_hil.sim.crtp_server import CLIENT_SILENCE_S, RealTimeSimulator
+    from lander_hil.lab.crtp_server import CLIENT_SILENCE_S, RealTimeSimulator
     from lander_hil.sim.rig import SimRig
 
     rig = SimRig(flight, args.seed, gui=args.gui, airborne_start=False,
@@ -55,9 +55,9 @@ async def _serve(args: argparse.Namespace, flight) -> None:
     vrpn_factory = None
     if not args.no_vrpn:
         try:
-            from lander_hil.mocap.vrpn_server import VrpnServer
+            from lander_hil.lab.vrpn_server import VrpnServer
         except ImportError:
-            print("warning: lander_hil.mocap.vrpn_server is not available; serving CRTP only")
+            print("warning: lander_hil.lab.vrpn_server is not available; serving CRTP only")
         else:
             names = {flight.mocap.drone_body, flight.mocap.pad_body}
 

@@ -28,7 +28,7 @@ from typing import Any
 from lander_hil.config.flight import AssuranceConfig
 from lander_hil.core.estimator import DroneEstimate, PadEstimate
 from lander_hil.core.events import Event
-from lander_hil.core.types import PositionSetpoint, tilt_from_quat
+from lander_hil.types import PositionSetpoint, tilt_from_quat
 
 #: Event kind of a hand-over from the learned policy to the tracker.
 HANDOVER_EVENT = "assurance_handover"

@@ -16,7 +16,7 @@ from lander_hil.config.flight import TrackerConfig
 from lander_hil.core.estimator import DroneEstimate, PadEstimate
 from lander_hil.core.observation import OBSERVATION_LAYOUT, build_observation
 from lander_hil.core.tracker import DEFAULT_POSITION_KP, LandingGuidance, PadTracker
-from lander_hil.core.types import PositionSetpoint, euler_from_quat
+from lander_hil.types import PositionSetpoint, euler_from_quat
 
 __all__ = ["Controller", "TrackerController", "PolicyController", "ControllerError"]
 

@@ -26,7 +26,7 @@ from math import atan2, isfinite, sqrt
 from math import dist as _dist
 from dataclasses import dataclass
 
-from lander_hil.core.types import (IDENTITY_QUAT, MocapSample, Pose, PoseRejected, Quat, Vec3,
+from lander_hil.types import (IDENTITY_QUAT, MocapSample, Pose, PoseRejected, Quat, Vec3,
                                    euler_from_quat)
 
 __all__ = ["BodyEstimate", "DroneEstimate", "PadEstimate", "BodyEstimator", "StateEstimator",
@@ -57,7 +57,7 @@ class BodyEstimate:
 
     @property
     def euler(self) -> Vec3:
-        """Roll, pitch, yaw (rad), see core/types.py for the convention."""
+        """Roll, pitch, yaw (rad), see lander_hil/types.py for the convention."""
         return euler_from_quat(self.orientation)
 
     def age(self, now: float) -> float:

@@ -11,7 +11,7 @@ import enum
 from dataclasses import dataclass, field
 from typing import Any
 
-from lander_hil.core.types import PositionSetpoint
+from lander_hil.types import PositionSetpoint
 
 
 class MissionState(str, enum.Enum):

@@ -8,7 +8,7 @@ normalized to a range of -1 to 1".  Here, exactly:
 ====  =================  ==========================================  ===========
 idx   name               quantity (world frame)                      bound
 ====  =================  ==========================================  ===========
-0-2   roll, pitch, yaw   drone attitude (rad), ZYX, core/types.py    pi
+0-2   roll, pitch, yaw   drone attitude (rad), ZYX, lander_hil/types.py    pi
 3-5   vx, vy, vz         drone velocity (m/s)                        3, 3, 2
 6-8   wx, wy, wz         drone angular velocity (rad/s)              2 pi
 9-11  dx, dy, dz         pad top-face centre - drone position (m)    3, 3, 2
@@ -35,7 +35,7 @@ import math
 import numpy as np
 
 from lander_hil.core.estimator import DroneEstimate, PadEstimate
-from lander_hil.core.types import euler_from_quat
+from lander_hil.types import euler_from_quat
 
 __all__ = ["OBSERVATION_LAYOUT", "OBSERVATION_BOUNDS", "OBSERVATION_SIZE", "OBSERVATION_GROUPS",
            "OBSERVATION_COLUMNS", "build_observation", "observation_from_arrays", "denormalise"]

@@ -36,12 +36,12 @@ from collections import deque
 
 from lander_hil.config.flight import FlightConfig
 from lander_hil.core.controllers import Controller
-from lander_hil.core.drone_state import SUP_CRASHED, SUP_LOCKED, bit, refusal_reasons
+from lander_hil.firmware.supervisor import SUP_CRASHED, SUP_LOCKED, bit, refusal_reasons
 from lander_hil.core.estimator import DroneEstimate, PadEstimate, StateEstimator
 from lander_hil.core.events import Decision, Event, MissionState
 from lander_hil.core.safety import (BatteryMonitor, MocapVerdict, SetpointShaper, inside_volume,
                                     landing_setpoint, mocap_verdict)
-from lander_hil.core.types import MocapSample, PositionSetpoint, PoseRejected, Vec3, euler_from_quat
+from lander_hil.types import MocapSample, PositionSetpoint, PoseRejected, Vec3, euler_from_quat
 
 __all__ = ["Pilot", "Decision", "Event", "MissionState", "TOUCHDOWN_EDGE_MARGIN_M"]
 

@@ -22,7 +22,7 @@ import math
 from math import isfinite, sqrt
 
 from lander_hil.config.flight import SafetyConfig, VolumeConfig
-from lander_hil.core.types import PositionSetpoint, Vec3
+from lander_hil.types import PositionSetpoint, Vec3
 
 __all__ = ["MocapVerdict", "mocap_verdict", "SetpointShaper", "inside_volume", "BatteryMonitor",
            "landing_setpoint"]

@@ -42,7 +42,7 @@ from filterpy.kalman import KalmanFilter
 
 from lander_hil.config.flight import TrackerConfig
 from lander_hil.core.estimator import DroneEstimate, PadEstimate
-from lander_hil.core.types import PositionSetpoint, Vec3
+from lander_hil.types import PositionSetpoint, Vec3
 from lander_hil.firmware.params import PARAMS
 
 __all__ = ["PadTracker", "LandingGuidance", "GuidancePhase", "FINAL_HEIGHT_M", "FINAL_PUSH_M",

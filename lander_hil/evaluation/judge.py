@@ -37,7 +37,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from lander_hil.core.types import tilt_from_quat
+from lander_hil.types import tilt_from_quat
 
 __all__ = ["EpisodeTrace", "WorldFacts", "LandingResult", "judge_episode", "velocity_correlation",
            "REST_HEIGHT_MAX_M", "UPRIGHT_TILT_RAD", "CRASH_TILT_RAD"]

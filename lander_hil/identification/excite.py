@@ -25,7 +25,7 @@ from lander_hil.config.drone import drone_reference, with_drone
 from lander_hil.config.flight import FlightConfig, load_flight
 from lander_hil.core.controllers import TrackerController
 from lander_hil.core.estimator import DroneEstimate, PadEstimate
-from lander_hil.core.types import PositionSetpoint, euler_from_quat
+from lander_hil.types import PositionSetpoint, euler_from_quat
 from lander_hil.service.flight_log import FlightLogWriter
 from lander_hil.sim.rig import SimRig
 

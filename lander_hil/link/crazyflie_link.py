@@ -21,9 +21,9 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, NamedTuple
 
-from lander_hil.core.drone_state import (SUP_ARMED, SUP_CAN_BE_ARMED, SUP_CAN_FLY, SUP_CRASHED,
+from lander_hil.firmware.supervisor import (SUP_ARMED, SUP_CAN_BE_ARMED, SUP_CAN_FLY, SUP_CRASHED,
                                          SUP_FLYING, SUP_LOCKED, SUP_TUMBLED)
-from lander_hil.core.types import Quat, Vec3
+from lander_hil.types import Quat, Vec3
 from lander_hil.firmware.params import ParamError, check_set, lookup
 
 log = logging.getLogger(__name__)
@@ -58,7 +58,7 @@ MOTOR_VARIABLES = (("motor.m1", "uint16_t"), ("motor.m2", "uint16_t"), ("motor.m
 #: Motor samples kept until the owner drains them (10 s at 100 Hz).
 MOTOR_QUEUE_LEN = 1000
 
-# `supervisor.info` bits (crtp.md §7): SUP_* from core/drone_state.py, re-exported here.
+# `supervisor.info` bits (crtp.md §7): SUP_* from firmware/supervisor.py, re-exported here.
 __all__ = ["CrazyflieLink", "LinkError", "Telemetry", "SUP_CAN_BE_ARMED", "SUP_ARMED", "SUP_CAN_FLY",
            "SUP_FLYING", "SUP_TUMBLED", "SUP_LOCKED", "SUP_CRASHED"]
 

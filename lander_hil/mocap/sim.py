@@ -13,7 +13,7 @@ import asyncio
 import time
 from typing import Any, Iterable, Sequence
 
-from lander_hil.core.types import MocapSample
+from lander_hil.types import MocapSample
 from lander_hil.mocap.source import MocapError, MocapSource
 
 

@@ -28,7 +28,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import AsyncIterator, Sequence
 
-from lander_hil.core.types import MocapSample, Pose, PoseRejected, validated_pose
+from lander_hil.types import MocapSample, Pose, PoseRejected, validated_pose
 
 log = logging.getLogger(__name__)
 

@@ -54,7 +54,7 @@ from lander_hil.core.controllers import PolicyController
 from lander_hil.core.events import MissionState
 from lander_hil.core.observation import OBSERVATION_LAYOUT, OBSERVATION_SIZE, build_observation
 from lander_hil.core.pilot import Pilot
-from lander_hil.core.types import tilt_from_quat
+from lander_hil.types import tilt_from_quat
 from lander_hil.evaluation.judge import CRASH_TILT_RAD, EpisodeTrace, WorldFacts, judge_episode
 from lander_hil.policy.reward import RewardParams, step_reward, terminal_reward
 from lander_hil.sim.rig import SimRig

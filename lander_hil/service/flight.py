@@ -491,7 +491,7 @@ class FlightService:
 
     async def _check_drone_state(self, when: str) -> None:
         """Refuse a drone whose supervisor says it is locked, crashed, tumbled or already flying."""
-        from lander_hil.core.drone_state import refusal_reasons
+        from lander_hil.firmware.supervisor import refusal_reasons
 
         link = self.link
         try:

@@ -60,7 +60,7 @@ from typing import Mapping
 
 import numpy as np
 
-from lander_hil.core.types import Quat, Vec3, euler_from_quat
+from lander_hil.types import Quat, Vec3, euler_from_quat
 from lander_hil.firmware import params as fwparams
 from lander_hil.firmware.watchdogs import COMMANDER_WDT_SHUTDOWN_S
 from lander_hil.sim.crazyflie_model import GRAVITY_MPS2, load_model

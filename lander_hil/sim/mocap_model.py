@@ -18,7 +18,7 @@ from collections import deque
 import numpy as np
 
 from lander_hil.config.flight import MocapConfig
-from lander_hil.core.types import MocapSample, Pose, Quat, Vec3
+from lander_hil.types import MocapSample, Pose, Quat, Vec3
 from lander_hil.sim.world import RigidState
 
 _new_tuple = tuple.__new__   # Vec3 / Quat without the NamedTuple's Python-level __new__ (hot path)
@@ -28,7 +28,7 @@ _new_object = object.__new__
 def _slot_setters(cls: type, names: tuple[str, ...]) -> tuple:
     """The slot setters of a frozen slotted dataclass, in field order: built this way a sample costs
     half of what the frozen __init__ (object.__setattr__ per field) does.  Checked against the
-    class's fields, so a field added in core/types.py fails here at import, not silently later."""
+    class's fields, so a field added in lander_hil/types.py fails here at import, not silently later."""
     fields = tuple(f.name for f in dataclasses.fields(cls))
     if fields != names:
         raise ImportError(f"{cls.__name__} fields are {fields}, mocap_model builds {names}")

@@ -15,7 +15,7 @@ from collections import deque
 from typing import Literal, Mapping
 
 from lander_hil.config.flight import FlightConfig
-from lander_hil.core.types import IDENTITY_QUAT, MocapSample, Vec3
+from lander_hil.types import IDENTITY_QUAT, MocapSample, Vec3
 from lander_hil.firmware.params import load_param_file
 from lander_hil.sim.crazyflie_model import load_model
 from lander_hil.sim.firmware import FirmwareEmulator

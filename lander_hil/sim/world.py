@@ -36,7 +36,7 @@ import random
 from dataclasses import dataclass, replace
 
 from lander_hil.config.flight import FlightConfig
-from lander_hil.core.types import IDENTITY_QUAT, Quat, Vec3, quat_from_euler
+from lander_hil.types import IDENTITY_QUAT, Quat, Vec3, quat_from_euler
 from lander_hil.sim.crazyflie_model import (GRAVITY_MPS2, MOTOR_LAYOUT, MOTOR_YAW_SIGN, RPM_TO_RADPS,
                                             CrazyflieModel, load_model)
 from lander_hil.sim.pad_paths import PadPath

@@ -20,7 +20,7 @@ import struct
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Mapping, Protocol
 
-from lander_hil.core.types import Quat, Vec3
+from lander_hil.types import Quat, Vec3
 from lander_hil.firmware.params import PARAMS, ParamSpec
 from lander_hil.protocols.crtp import codec as c
 from lander_hil.protocols.crtp.codec import Errno, MalformedPacket, Packet, Port

@@ -29,7 +29,7 @@ import socket
 import time
 from typing import Callable, Mapping
 
-from lander_hil.core.types import Pose
+from lander_hil.types import Pose
 from lander_hil.protocols.vrpn import wire
 from lander_hil.protocols.vrpn.connection import BadMessage, State, UdpDescribed, VrpnEndpoint
 

@@ -25,7 +25,7 @@ import time
 from collections import deque
 from typing import Any, Callable, Mapping
 
-from lander_hil.core.types import Pose
+from lander_hil.types import Pose
 from lander_hil.protocols.crtp.client_compat import ClientCompatBackend
 from lander_hil.protocols.crtp.simulated_crazyflie import SimulatedCrazyflie
 
