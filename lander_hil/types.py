@@ -12,6 +12,7 @@ Conventions used everywhere in lander-hil (one place to read them):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -33,6 +34,9 @@ class Quat(NamedTuple):
 
 
 IDENTITY_QUAT = Quat(0.0, 0.0, 0.0, 1.0)
+
+#: A mocap body name never contains this: mocap servers cut tracker names at '@' (VRPN's name@host).
+BODY_NAME_FORBIDDEN = "@"
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,6 +64,42 @@ class MocapSample:
     pose: Pose
     received_at: float
     source_time: float | None = None
+
+
+def _slot_setters(cls: type, names: tuple[str, ...]) -> tuple:
+    """The slot setters of a frozen slotted dataclass, in field order, checked against its fields
+    (a field added above fails here, at import, rather than leaving `new_mocap_sample` short)."""
+    fields = tuple(f.name for f in dataclasses.fields(cls))
+    if fields != names:
+        raise ImportError(f"{cls.__name__} fields are {fields}, new_mocap_sample sets {names}")
+    return tuple(getattr(cls, n).__set__ for n in names)
+
+
+_POSE_SET = _slot_setters(Pose, ("t", "position", "orientation"))
+_SAMPLE_SET = _slot_setters(MocapSample, ("body", "pose", "received_at", "source_time"))
+_new_object = object.__new__
+
+
+def new_mocap_sample(body: str, t: float, position: Vec3, orientation: Quat, received_at: float,
+                     source_time: float | None = None) -> MocapSample:
+    """`MocapSample(body, Pose(t, position, orientation), received_at, source_time)`, equal to it in
+    every way, for a producer whose values are already checked (the simulated mocap, per frame).
+
+    Built through the slots: half of what the frozen `__init__` (one `object.__setattr__` per
+    field) costs.  Nothing is validated here: a pose from outside goes through `validated_pose`.
+    """
+    set_t, set_position, set_orientation = _POSE_SET
+    pose = _new_object(Pose)
+    set_t(pose, t)
+    set_position(pose, position)
+    set_orientation(pose, orientation)
+    set_body, set_pose, set_received, set_source_time = _SAMPLE_SET
+    sample = _new_object(MocapSample)
+    set_body(sample, body)
+    set_pose(sample, pose)
+    set_received(sample, received_at)
+    set_source_time(sample, source_time)
+    return sample
 
 
 class PoseRejected(ValueError):

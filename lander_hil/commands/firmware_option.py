@@ -9,13 +9,11 @@ from __future__ import annotations
 
 import argparse
 
-from lander_hil.sim.onboard import FIRMWARE_CONTROLLERS
+from lander_hil.sim.onboard import FIRMWARE_ARG_HELP, FIRMWARE_CONTROLLERS
 
 
 def add_firmware_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--firmware", default="emulator", choices=FIRMWARE_CONTROLLERS,
-                        help="simulated drone's PID controller: this project's emulation (default) or "
-                             "the firmware's own C code through its Python bindings (cffirmware)")
+    parser.add_argument("--firmware", default="emulator", choices=FIRMWARE_CONTROLLERS, help=FIRMWARE_ARG_HELP)
 
 
 def check_firmware_argument(name: str) -> None:

@@ -247,7 +247,7 @@ async def _fly(args: argparse.Namespace, ready: dict[str, Any]) -> int:
     try:
         if args.dry_run:
             sim = SimulatorProcess(str(ready["flight_path"]), seed=args.seed, output=log_dir / "sim.log",
-                                   extra_args=("--drone", ready["drone"], "--firmware", args.firmware))
+                                   drone=ready["drone"], firmware=args.firmware)
             meta["drone"] = ready["drone"]
             meta["firmware"] = args.firmware
             print(f"dry run: starting the simulator for {ready['flight_path']} (seed {args.seed}) ...",

@@ -25,8 +25,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from lander_hil.config.yaml_file import YamlFileError, clip, load_yaml_file, shorten
 from lander_hil.firmware.watchdogs import (COMMANDER_WDT_STABILIZE_S, MIN_SETPOINT_RATE_HZ,
                                           SETPOINTS_PER_STABILIZE_WINDOW)
-from lander_hil.mocap import BODY_NAME_FORBIDDEN
 from lander_hil.shipped import resolve_user_or_shipped, shipped_names
+from lander_hil.types import BODY_NAME_FORBIDDEN
 
 #: The paper's pad speed bound (m/s per axis), Methodology §A.
 PAD_SPEED_LIMIT_MPS = 0.46

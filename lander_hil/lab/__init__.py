@@ -12,3 +12,6 @@ exactly those protocols, so the flight service and unmodified cflib scripts cann
 
 The sans-I/O protocol cores it drives live in `lander_hil.protocols`.
 """
+
+#: The simulated Crazyflie's default CRTP/UDP port (`udp://127.0.0.1:19850`).
+DEFAULT_CRTP_PORT = 19850

@@ -25,6 +25,7 @@ import time
 from collections import deque
 from typing import Any, Callable, Mapping
 
+from lander_hil.lab import DEFAULT_CRTP_PORT
 from lander_hil.types import Pose
 from lander_hil.protocols.crtp.client_compat import ClientCompatBackend
 from lander_hil.protocols.crtp.simulated_crazyflie import SimulatedCrazyflie
@@ -44,7 +45,6 @@ MAX_WAITING_SENDERS = 4
 MAX_WAITING_DATAGRAMS = 64
 #: Least time (s) between two probes of the current client (see `_probe_client`).
 PROBE_PERIOD_S = 0.1
-DEFAULT_CRTP_PORT = 19850
 
 
 class CrtpUdpServer(asyncio.DatagramProtocol):
@@ -267,17 +267,10 @@ class RealTimeSimulator:
         The earliest captured-but-undelivered sample's `received_at`, else the next capture plus
         the mocap latency.
         """
-        mocap = getattr(self.rig, "mocap", None)
+        mocap = getattr(self.rig, "mocap", None)    # a rig without mocap (CRTP only) has none
         if mocap is None:
             return None
-        pending = getattr(mocap, "_pending", None)
-        if pending:
-            return float(pending[0].received_at)
-        next_capture = getattr(mocap, "next_capture_t", None)
-        if next_capture is None:
-            return None
-        latency = float(getattr(getattr(mocap, "cfg", None), "latency_s", 0.0) or 0.0)
-        return float(next_capture) + latency
+        return float(mocap.next_frame_t())
 
     async def run(self) -> None:
         """Advance the rig with the wall clock until stop(); serve CRTP meanwhile.

@@ -1,10 +1,12 @@
-"""The dry run's simulator: `lander-hil sim` as a child process on loopback, for `fly --dry-run`.
+"""The dry run's simulator: the simulated lab as a child process on loopback, for `fly --dry-run`.
 
-`SimulatorProcess` starts `python -m lander_hil sim --flight F --port 0 --vrpn-port 0
---extpose-only --seed N` (free ports, and the drone's estimator fed only by the extpose the
-service sends, as on a real drone), reads the URIs it announces on stdout, and then copies the
-rest of its output to a file (the flight log's `sim.log`).  The flight service is then started
-with those URIs exactly as it would be with a real radio and mocap: it never knows.
+`SimulatorProcess` starts the lab's own entry point, `python -m lander_hil.lab` (lab/serve.py),
+with the arguments of its `LabSettings`: free ports (0) and the drone's estimator fed only by the
+extpose the service sends, as on a real drone.  It reads the URIs the lab announces on stdout
+(`serve.CRAZYFLIE_LINE`, `serve.VRPN_LINE`), and then copies the rest of its output to a file (the
+flight log's `sim.log`).  The flight service is then started with those URIs exactly as it would
+be with a real radio and mocap: it never knows.  A child process, not a task: the lab's real-time
+loop then never shares the GIL with the flight's control loop.
 """
 
 from __future__ import annotations
@@ -16,13 +18,16 @@ import signal
 import sys
 from pathlib import Path
 
+from lander_hil.lab.serve import CRAZYFLIE_LINE, VRPN_LINE, LabSettings
+
 #: Longest wait for the simulator to announce its servers (s); pybullet and torch imports are slow
 #: on a loaded machine.
 READY_TIMEOUT_S = 60.0
 STOP_TIMEOUT_S = 5.0
 
-_CRTP_RE = re.compile(r"\b(udp://[0-9.]+:\d+)")
-_VRPN_RE = re.compile(r"\b(vrpn://[0-9.]+:\d+)")
+#: The URIs in the lab's announcements (the text before `{uri}` in its line, then the URI).
+_CRTP_RE = re.compile(re.escape(CRAZYFLIE_LINE.split("{uri}")[0]) + r"(udp://[0-9.]+:\d+)")
+_VRPN_RE = re.compile(re.escape(VRPN_LINE.split("{uri}")[0]) + r"(vrpn://[0-9.]+:\d+)")
 
 
 class SimulatorError(RuntimeError):
@@ -30,15 +35,14 @@ class SimulatorError(RuntimeError):
 
 
 class SimulatorProcess:
-    """One `lander-hil sim` child process; `await start()` returns (crtp_uri, vrpn_uri)."""
+    """One simulated-lab child process; `await start()` returns (crtp_uri, vrpn_uri)."""
 
     def __init__(self, flight: str, *, seed: int = 0, output: Path | None = None,
-                 host: str = "127.0.0.1", extra_args: tuple[str, ...] = ()) -> None:
-        self.flight = flight
-        self.seed = seed
+                 host: str = "127.0.0.1", drone: str | None = None, firmware: str = "emulator") -> None:
+        #: what the child serves: free ports, the estimator fed by the client's extpose only
+        self.settings = LabSettings(flight=flight, drone=drone, seed=seed, host=host, crtp_port=0, vrpn_port=0,
+                                    extpose_only=True, firmware=firmware)
         self.output = output
-        self.host = host
-        self.extra_args = extra_args
         self.proc: asyncio.subprocess.Process | None = None
         self.crtp_uri: str | None = None
         self.vrpn_uri: str | None = None
@@ -50,9 +54,8 @@ class SimulatorProcess:
         return self.proc.pid if self.proc is not None else None
 
     def command(self) -> list[str]:
-        return [sys.executable, "-m", "lander_hil", "sim", "--flight", self.flight, "--host", self.host,
-                "--port", "0", "--vrpn-port", "0", "--extpose-only", "--seed", str(self.seed),
-                *self.extra_args]
+        """The child's command line: this interpreter, the lab's entry point, the settings."""
+        return [sys.executable, "-m", "lander_hil.lab", *self.settings.argv()]
 
     async def start(self, timeout_s: float = READY_TIMEOUT_S) -> tuple[str, str]:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -85,7 +88,7 @@ class SimulatorProcess:
             self._tail = (self._tail + [line])[-20:]
             if sink is not None:
                 sink.write(line + "\n")  # type: ignore[attr-defined]
-            if self.crtp_uri is None and (m := _CRTP_RE.search(line)) and "Crazyflie" in line:
+            if self.crtp_uri is None and (m := _CRTP_RE.search(line)):
                 self.crtp_uri = m.group(1)
             if self.vrpn_uri is None and (m := _VRPN_RE.search(line)):
                 self.vrpn_uri = m.group(1)

@@ -26,14 +26,13 @@ from urllib.parse import parse_qs, urlsplit
 
 from lander_hil.mocap.source import BodyStats, MocapError, MocapSource
 from lander_hil.protocols.vrpn.wire import DEFAULT_PORT as VRPN_DEFAULT_PORT
+from lander_hil.types import BODY_NAME_FORBIDDEN
 
 __all__ = ["BodyStats", "MocapError", "MocapSource", "open_mocap", "check_body_names", "SCHEMES"]
 
 SCHEMES = ("vrpn", "vrpn+tcp", "udp", "vicon", "optitrack", "qualisys", "sim")
 #: Schemes whose sockets are AF_INET only (VRPN's lob carries a dotted IPv4 address).
 IPV4_ONLY_SCHEMES = ("vrpn", "vrpn+tcp", "udp")
-#: A body name never contains this: mocap servers cut tracker names at '@' (VRPN's name@host).
-BODY_NAME_FORBIDDEN = "@"
 
 
 def check_body_names(bodies: Sequence[str]) -> list[str]:

@@ -10,7 +10,6 @@ time, `received_at` = capture time + latency.  Deterministic for a seed.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import random
 from collections import deque
@@ -18,41 +17,10 @@ from collections import deque
 import numpy as np
 
 from lander_hil.config.flight import MocapConfig
-from lander_hil.types import MocapSample, Pose, Quat, Vec3
+from lander_hil.types import MocapSample, Quat, Vec3, new_mocap_sample
 from lander_hil.sim.world import RigidState
 
 _new_tuple = tuple.__new__   # Vec3 / Quat without the NamedTuple's Python-level __new__ (hot path)
-_new_object = object.__new__
-
-
-def _slot_setters(cls: type, names: tuple[str, ...]) -> tuple:
-    """The slot setters of a frozen slotted dataclass, in field order: built this way a sample costs
-    half of what the frozen __init__ (object.__setattr__ per field) does.  Checked against the
-    class's fields, so a field added in lander_hil/types.py fails here at import, not silently later."""
-    fields = tuple(f.name for f in dataclasses.fields(cls))
-    if fields != names:
-        raise ImportError(f"{cls.__name__} fields are {fields}, mocap_model builds {names}")
-    return tuple(getattr(cls, n).__set__ for n in names)
-
-
-_POSE_SET = _slot_setters(Pose, ("t", "position", "orientation"))
-_SAMPLE_SET = _slot_setters(MocapSample, ("body", "pose", "received_at", "source_time"))
-
-
-def _sample(body: str, t: float, position: Vec3, orientation: Quat, received_at: float) -> MocapSample:
-    """MocapSample(body, Pose(t, position, orientation), received_at), built through the slots."""
-    set_t, set_position, set_orientation = _POSE_SET
-    pose = _new_object(Pose)
-    set_t(pose, t)
-    set_position(pose, position)
-    set_orientation(pose, orientation)
-    set_body, set_pose, set_received, set_source_time = _SAMPLE_SET
-    sample = _new_object(MocapSample)
-    set_body(sample, body)
-    set_pose(sample, pose)
-    set_received(sample, received_at)
-    set_source_time(sample, None)
-    return sample
 
 
 class SimulatedMocap:
@@ -69,6 +37,9 @@ class SimulatedMocap:
         self.next_capture_t = 0.0
         self._frame = 0
         self._pending: deque[MocapSample] = deque()
+        #: `received_at` (s) of the oldest captured, undelivered sample; inf when none waits.
+        #: The rig's physics loop reads it to call `poll` only when a sample is due.
+        self.next_delivery_t = math.inf
         self.frames_captured = 0
         self.frames_dropped = 0
 
@@ -107,7 +78,8 @@ class SimulatedMocap:
                                   dw * qw - ex * qx - ey * qy - ez * qz)
             n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
             qx, qy, qz, qw = qx / n, qy / n, qz / n, qw / n
-        return _sample(body, t, _new_tuple(Vec3, (x, y, z)), _new_tuple(Quat, (qx, qy, qz, qw)), t + cfg.latency_s)
+        return new_mocap_sample(body, t, _new_tuple(Vec3, (x, y, z)), _new_tuple(Quat, (qx, qy, qz, qw)),
+                                t + cfg.latency_s)
 
     def observe(self, now: float, drone: RigidState, pad: RigidState) -> None:
         """Offer the true states at time `now` (s); a frame is captured when one is due."""
@@ -132,6 +104,8 @@ class SimulatedMocap:
             self.frames_dropped += 1
         if not (cfg.drop_probability and rnd() < cfg.drop_probability):
             self._pending.append(self._measure(cfg.pad_body, now, pad_pos, pad_orn))
+        if self._pending:
+            self.next_delivery_t = self._pending[0].received_at
 
     def poll(self, now: float) -> list[MocapSample]:
         """Samples whose `received_at` ≤ now (s), oldest first."""
@@ -139,4 +113,12 @@ class SimulatedMocap:
         pending = self._pending
         while pending and pending[0].received_at <= now + 1e-9:
             out.append(pending.popleft())
+        self.next_delivery_t = pending[0].received_at if pending else math.inf
         return out
+
+    def next_frame_t(self) -> float:
+        """Sim time (s) at which the next sample becomes available: the oldest waiting sample's
+        `received_at`, else the next capture plus the latency."""
+        if self._pending:
+            return self._pending[0].received_at
+        return self.next_capture_t + self.cfg.latency_s

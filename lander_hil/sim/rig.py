@@ -98,7 +98,6 @@ class SimRig:
         feed = self.estimator_source == "mocap"
         drone_body = self.flight.mocap.drone_body
         to_est = self._to_estimator
-        pending = mocap._pending
         half = world.pad_half_size_m
         out: list[MocapSample] = []
         steps, target = self._steps, self._target_steps
@@ -110,18 +109,18 @@ class SimRig:
         # waits for the earliest of them (the same steps as testing each one every step).
         next_event = self._next_event()
         while steps < target:
-            # the world's cached truth (World.drone_raw's tuples, read without the call: hot path)
+            # the world's truth after the last step, its plain tuples (World.raw_*: no call, no allocation)
             if sag:
                 world.battery_v = fw.log_value("pm.vbat")
-            step(update(steps * dt, world._pos, world._orn, world._vel, world._avel))
+            step(update(steps * dt, world.raw_pos, world.raw_orn, world.raw_vel, world.raw_avel))
             steps += 1
             t = steps * dt
             if t + 1e-9 < next_event:
                 continue
             if t + 1e-9 >= mocap.next_capture_t:
                 path = world.path
-                mocap.capture(t, world._pos, world._orn, (path.x, path.y, path.z + half), IDENTITY_QUAT)
-            if pending and pending[0].received_at <= t + 1e-9:
+                mocap.capture(t, world.raw_pos, world.raw_orn, (path.x, path.y, path.z + half), IDENTITY_QUAT)
+            if mocap.next_delivery_t <= t + 1e-9:
                 for s in mocap.poll(t):
                     out.append(s)
                     if feed and s.body == drone_body:
@@ -130,8 +129,8 @@ class SimRig:
                 _, s = to_est.popleft()
                 fw.external_pose(t, s.pose.position, s.pose.orientation)
             next_event = mocap.next_capture_t       # self._next_event(), inlined
-            if pending and pending[0].received_at < next_event:
-                next_event = pending[0].received_at
+            if mocap.next_delivery_t < next_event:
+                next_event = mocap.next_delivery_t
             if to_est and to_est[0][0] < next_event:
                 next_event = to_est[0][0]
         self._steps = steps
@@ -140,10 +139,7 @@ class SimRig:
 
     def _next_event(self) -> float:
         """Sim time (s) of the next mocap capture, mocap delivery or estimator delivery."""
-        t = self.mocap.next_capture_t
-        pending = self.mocap._pending
-        if pending and pending[0].received_at < t:
-            t = pending[0].received_at
+        t = min(self.mocap.next_capture_t, self.mocap.next_delivery_t)
         if self._to_estimator and self._to_estimator[0][0] < t:
             t = self._to_estimator[0][0]
         return t

@@ -80,7 +80,18 @@ class WorldError(ValueError):
 
 
 class World:
-    """pybullet scene with the drone, the landing cube and the floor; `step` advances one physics step."""
+    """pybullet scene with the drone, the landing cube and the floor; `step` advances one physics step.
+
+    After every `reset` and `step` the drone's true state is also held as pybullet's own plain
+    tuples, for hot paths that must not allocate (the rig's physics loop): `raw_pos` (m),
+    `raw_orn` (x, y, z, w), `raw_vel` (m/s, world), `raw_avel` (rad/s, world).  Read them, never
+    assign them; `drone_state()` is the same as a RigidState, `drone_raw()` as one tuple.
+    """
+
+    raw_pos: tuple[float, float, float]
+    raw_orn: tuple[float, float, float, float]
+    raw_vel: tuple[float, float, float]
+    raw_avel: tuple[float, float, float]
 
     def __init__(self, flight: FlightConfig, seed: int, *, physics_hz: float = 500.0, gui: bool = False,
                  model: CrazyflieModel | None = None) -> None:
@@ -207,8 +218,8 @@ class World:
 
     def _read_drone(self) -> None:
         c = self._client
-        self._pos, self._orn = pb.getBasePositionAndOrientation(self.drone_id, physicsClientId=c)
-        self._vel, self._avel = pb.getBaseVelocity(self.drone_id, physicsClientId=c)
+        self.raw_pos, self.raw_orn = pb.getBasePositionAndOrientation(self.drone_id, physicsClientId=c)
+        self.raw_vel, self.raw_avel = pb.getBaseVelocity(self.drone_id, physicsClientId=c)
 
     # ---------------------------------------------------------------- stepping
     def step(self, motor_pwm: tuple[int, int, int, int]) -> None:
@@ -244,9 +255,9 @@ class World:
         rpm[0] = w1; rpm[1] = w2; rpm[2] = w3; rpm[3] = w4
         s1 = w1 * w1; s2 = w2 * w2; s3 = w3 * w3; s4 = w4 * w4
         # the body z axis in the world (third column of the rotation matrix), from the cached quaternion
-        qx, qy, qz, qw = self._orn
+        qx, qy, qz, qw = self.raw_orn
         r02 = 2.0 * (qx * qz + qy * qw); r12 = 2.0 * (qy * qz - qx * qw); r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        pos = self._pos
+        pos = self.raw_pos
         px, py, pz = pos
         t1 = kf * s1; t2 = kf * s2; t3 = kf * s3; t4 = kf * s4
         if kf1:
@@ -300,7 +311,7 @@ class World:
         # thrust along the body z axis, rotor drag proportional to the summed rotor speed (rad/s):
         # F_body = (cxy v_bx, cxy v_by, thrust + cz v_bz) with v_b = R^T v, cxy = -cd_xy omega,
         # cz = -cd_z omega; in the world R F_body = cxy v + (thrust + (cz - cxy) v_bz) z_body
-        vx, vy, vz = self._vel
+        vx, vy, vz = self.raw_vel
         omega_sum = (w1 + w2 + w3 + w4) * _RPM_TO_RADPS
         cxy = -cdxy * omega_sum
         along = thrust + (cdxy - cdz) * omega_sum * (r02 * vx + r12 * vy + r22 * vz)
@@ -330,18 +341,18 @@ class World:
                             _ZERO3, c)
         _step_simulation(c)
         self.t = n * dt
-        self._pos, self._orn = _get_pose(d, c)
-        self._vel, self._avel = _get_velocity(d, c)
+        self.raw_pos, self.raw_orn = _get_pose(d, c)
+        self.raw_vel, self.raw_avel = _get_velocity(d, c)
 
     # ---------------------------------------------------------------- truth
     def drone_state(self) -> RigidState:
         """The drone's true state after the last step."""
-        return RigidState(Vec3(*self._pos), Quat(*self._orn), Vec3(*self._vel), Vec3(*self._avel))
+        return RigidState(Vec3(*self.raw_pos), Quat(*self.raw_orn), Vec3(*self.raw_vel), Vec3(*self.raw_avel))
 
     def drone_raw(self) -> tuple[tuple[float, float, float], tuple[float, float, float, float],
                                  tuple[float, float, float], tuple[float, float, float]]:
         """The same as plain tuples (position, orientation, velocity, angular velocity): the hot path."""
-        return self._pos, self._orn, self._vel, self._avel
+        return self.raw_pos, self.raw_orn, self.raw_vel, self.raw_avel
 
     def pad_state(self) -> RigidState:
         """The pad's top-face centre (m) and velocity (m/s); the cube never rotates."""

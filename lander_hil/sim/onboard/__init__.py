@@ -17,3 +17,6 @@ planner, estimator, supervisor and power management.
 #: which PID controller the simulated drone flies: this package's emulation, or the firmware's own
 #: C code through its Python bindings (`cffirmware_controller`)
 FIRMWARE_CONTROLLERS = ("emulator", "cffirmware")
+#: what `--firmware` says about that choice (sim, eval, fly --dry-run)
+FIRMWARE_ARG_HELP = ("simulated drone's PID controller: this project's emulation (default) or "
+                     "the firmware's own C code through its Python bindings (cffirmware)")
