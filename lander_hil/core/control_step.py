@@ -16,7 +16,7 @@ from lander_hil.core.estimator import DroneEstimate, PadEstimate
 from lander_hil.core.events import Decision
 from lander_hil.core.pilot import Pilot
 
-__all__ = ["AskController", "control_tick"]
+__all__ = ["AskController", "control_tick", "begin_control_tick", "finish_control_tick"]
 
 #: The shell's way of asking the controller (its worker with a deadline):
 #: (now, drone, pad) -> (setpoint or None, the exception it raised or None, the time of the call
@@ -30,17 +30,39 @@ def control_tick(pilot: Pilot, drone: DronePort, now: float, ask: AskController 
     telemetry in (pilot.on_telemetry), the Pilot ticks (inline: pilot.tick; with `ask`: begin_tick /
     ask / finish_tick, the service's worker with its deadline), the decision out to the drone
     (emergency stop, else setpoint, else stop)."""
+    if ask is None:
+        _telemetry_in(pilot, drone, now)
+        return _decision_out(drone, now, pilot.tick(now))
+    if begin_control_tick(pilot, drone, now):
+        answer, error, late_since, overran = ask(now, pilot.drone, pilot.pad)
+        return finish_control_tick(pilot, drone, now, answer, error=error, late_since=late_since, overran=overran)
+    return finish_control_tick(pilot, drone, now)
+
+
+def begin_control_tick(pilot: Pilot, drone: DronePort, now: float) -> bool:
+    """`control_tick` cut in two, for a caller that answers for the controller itself between the
+    halves (the training env's agent): the telemetry in and `pilot.begin_tick`; True when the
+    controller must answer for this tick (`pilot.drone`, `pilot.pad` are what it is asked about)."""
+    _telemetry_in(pilot, drone, now)
+    return pilot.begin_tick(now)
+
+
+def finish_control_tick(pilot: Pilot, drone: DronePort, now: float, answer: Any = None, *,
+                        error: BaseException | None = None, late_since: float | None = None,
+                        overran: bool = True) -> Decision:
+    """The second half: the controller's answer to `pilot.finish_tick` (as there), the decision out."""
+    return _decision_out(drone, now, pilot.finish_tick(now, answer, error=error, late_since=late_since,
+                                                       overran=overran))
+
+
+def _telemetry_in(pilot: Pilot, drone: DronePort, now: float) -> None:
     tel = drone.telemetry(now)
     if tel is not None:
         pilot.on_telemetry(now, battery_v=tel.battery_v, link_ok=tel.link_ok,
                            supervisor_info=tel.supervisor_info, onboard=tel.onboard)
-    if ask is None:
-        decision = pilot.tick(now)
-    elif pilot.begin_tick(now):
-        answer, error, late_since, overran = ask(now, pilot.drone, pilot.pad)
-        decision = pilot.finish_tick(now, answer, error=error, late_since=late_since, overran=overran)
-    else:
-        decision = pilot.finish_tick(now)
+
+
+def _decision_out(drone: DronePort, now: float, decision: Decision) -> Decision:
     # Decision.emergency_stop is the mission part's (issue #11); read it softly until it is merged
     if getattr(decision, "emergency_stop", False):
         drone.send_emergency_stop(now)

@@ -109,12 +109,17 @@ class PolicyController:
         self._yaw = None
         self.last_observation = self.last_action = None
 
+    def due(self, now: float) -> bool:
+        """Whether `command(now, ...)` evaluates the policy (else it holds the last setpoint); the
+        training env hands its agent a decision exactly at these ticks."""
+        # tolerance of 1 % of a period: a 100 Hz tick that is a hair early still evaluates
+        return self._held is None or self._next_eval_t is None or now >= self._next_eval_t - 0.01 * self._period_s
+
     def command(self, now: float, drone: DroneEstimate, pad: PadEstimate) -> PositionSetpoint:
         if self._yaw is None:
             self._yaw = euler_from_quat(drone.orientation)[2]
-        # tolerance of 1 % of a period: a 100 Hz tick that is a hair early still evaluates
-        if self._held is not None and self._next_eval_t is not None and now < self._next_eval_t - 0.01 * self._period_s:
-            return self._held
+        if not self.due(now):
+            return self._held        # type: ignore[return-value]
         obs = build_observation(drone, pad)
         action = np.asarray(self.policy.act(obs), dtype=np.float64).reshape(-1)
         if action.shape != (3,):

@@ -4,8 +4,9 @@ The order is the one of every loop (core/control_step.py), decided once: each co
 `advance()` runs the rig for one period (physics, firmware, mocap) and hands that period's mocap
 samples to the Pilot; `tick()` runs `control_tick` at the rig's time (the drone's telemetry in,
 the Pilot's decision out to the emulated firmware) and records the tick for the judge at that same
-time.  No sleeping, no sockets.  The env cuts its steps between the two halves (its agent decides
-after an `advance()`, before the `tick()` that flies the decision).
+time.  No sleeping, no sockets.  The env cuts its steps inside a tick: `begin_tick()` (telemetry
+in, the Pilot's estimates and whether it asks the controller), its agent decides, `finish_tick()`
+(the controller's answer, the decision out, the record), exactly what `tick()` does in one go.
 
 `LockstepDrone` is the `DronePort` of the simulated drone: commands go to the firmware emulator as
 the radio's setpoints would, and the battery is reported every `TELEMETRY_EVERY` ticks (10 Hz at
@@ -17,7 +18,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from lander_hil.core.control_step import control_tick
+from lander_hil.core.control_step import begin_control_tick, control_tick, finish_control_tick
 from lander_hil.core.drone_port import Telemetry
 from lander_hil.core.events import Decision, MissionState
 from lander_hil.core.pilot import Pilot
@@ -63,7 +64,8 @@ class LockstepDrone:
 class LockstepLoop:
     """A Pilot flying a SimRig, one control period at a time, recording the world's truth."""
 
-    __slots__ = ("rig", "pilot", "drone", "recorder", "period_s", "motors_off", "ticks", "last_decision")
+    __slots__ = ("rig", "pilot", "drone", "recorder", "period_s", "motors_off", "ticks", "last_decision",
+                 "_begun")
 
     def __init__(self, rig: Any, pilot: Pilot, recorder: TraceRecorder | None = None) -> None:
         self.rig = rig
@@ -75,6 +77,7 @@ class LockstepLoop:
         self.motors_off = False
         self.ticks = 0
         self.last_decision: Decision | None = None
+        self._begun: bool | None = None     # a tick begun (begin_tick): whether it asks the controller
 
     @property
     def t(self) -> float:
@@ -93,12 +96,42 @@ class LockstepLoop:
 
     def tick(self) -> Decision:
         """The Pilot's tick at the rig's time, its decision to the firmware, the tick recorded."""
-        now = self.rig.t
-        decision = control_tick(self.pilot, self.drone, now)
+        if self._begun is not None:
+            raise RuntimeError("a tick was begun (begin_tick): finish it with finish_tick")
+        return self._recorded(control_tick(self.pilot, self.drone, self.rig.t))
+
+    def begin_tick(self) -> bool:
+        """`tick` cut in two, for the env (its agent decides between the halves): the telemetry in and
+        the Pilot's begin_tick; True when this tick asks the controller (about pilot.drone, pilot.pad)."""
+        if self._begun is not None:
+            raise RuntimeError("begin_tick twice without finish_tick")
+        self._begun = begin_control_tick(self.pilot, self.drone, self.rig.t)
+        return self._begun
+
+    @property
+    def tick_begun(self) -> bool:
+        return self._begun is not None
+
+    def finish_tick(self) -> Decision:
+        """The begun tick's second half: the controller asked inline (as Pilot.tick asks it), the
+        decision to the firmware, the tick recorded."""
+        asks, self._begun = self._begun, None
+        if asks is None:
+            raise RuntimeError("finish_tick without begin_tick")
+        pilot, now = self.pilot, self.rig.t
+        if not asks:
+            return self._recorded(finish_control_tick(pilot, self.drone, now))
+        try:
+            answer = pilot.controller.command(now, pilot.drone, pilot.pad)
+        except Exception as exc:  # noqa: BLE001 - the Pilot holds, then lands (as in Pilot.tick)
+            return self._recorded(finish_control_tick(pilot, self.drone, now, error=exc))
+        return self._recorded(finish_control_tick(pilot, self.drone, now, answer))
+
+    def _recorded(self, decision: Decision) -> Decision:
         self.ticks += 1
         if decision.stop_motors or getattr(decision, "emergency_stop", False):
             self.motors_off = True
-        self.recorder.record(now, self.motors_off)
+        self.recorder.record(self.rig.t, self.motors_off)
         self.last_decision = decision
         return decision
 

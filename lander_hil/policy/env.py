@@ -51,11 +51,12 @@ import numpy as np
 from lander_hil.config.drone import with_drone
 from lander_hil.config.flight import SCENARIOS, FlightConfig, load_flight
 from lander_hil.core.controllers import PolicyController
-from lander_hil.core.events import MissionState
+from lander_hil.core.events import Decision, MissionState
 from lander_hil.core.observation import OBSERVATION_LAYOUT, OBSERVATION_SIZE, build_observation
 from lander_hil.core.pilot import Pilot
-from lander_hil.core.types import tilt_from_quat
+from lander_hil.core.types import PositionSetpoint, tilt_from_quat
 from lander_hil.evaluation.judge import CRASH_TILT_RAD, EpisodeTrace, WorldFacts, judge_episode
+from lander_hil.evaluation.lockstep import LockstepLoop
 from lander_hil.policy.reward import RewardParams, step_reward, terminal_reward
 from lander_hil.sim.rig import SimRig
 from lander_hil.sim.variation import AirframeVariation
@@ -64,8 +65,8 @@ from lander_hil.sim.variation import AirframeVariation
 DEFAULT_ACTION_SCALE_M = 0.5
 #: Default policy rate (Hz): 4 ticks of the 100 Hz control loop per decision.
 DEFAULT_POLICY_RATE_HZ = 25.0
-#: Mocap samples gathered before the first decision (s), so the estimators have velocities.
-WARMUP_S = 0.06
+#: Shortest randomised start manoeuvre (s): mocap samples gathered before the Pilot's first tick.
+MANOEUVRE_MIN_S = 0.06
 #: Height (m) of the drone's centre above the floor below which it has hit the floor.
 FLOOR_HIT_HEIGHT_M = 0.04
 #: Longest the env waits after the motor cut for the Pilot to finish settling (s).
@@ -175,27 +176,6 @@ class _ActionSlot:
         return self.action
 
 
-class _Trace:
-    """The per-tick truth the judge reads (appended as plain tuples: cheap)."""
-
-    def __init__(self) -> None:
-        self.rows: list[tuple] = []
-
-    def add(self, t: float, rig: SimRig, cut: bool) -> None:
-        pos, orn, vel, _ = rig.world.drone_raw()
-        pad = rig.world.pad_state()
-        self.rows.append((t, pos, vel, orn, pad.position, pad.velocity, cut, rig.world.drone_on_pad()))
-
-    def to_trace(self, mission_start: float | None, events: list[dict[str, Any]]) -> EpisodeTrace:
-        r = self.rows
-        return EpisodeTrace(
-            t=np.array([x[0] for x in r]), drone_position=np.array([x[1] for x in r]),
-            drone_velocity=np.array([x[2] for x in r]), drone_orientation=np.array([x[3] for x in r]),
-            pad_position=np.array([x[4] for x in r]), pad_velocity=np.array([x[5] for x in r]),
-            motors_cut=np.array([x[6] for x in r], dtype=bool), on_pad_contact=np.array([x[7] for x in r], dtype=bool),
-            events=events, mission_start=mission_start)
-
-
 class LanderEnv(gym.Env):
     """Land on the (moving) pad; observation (15,) in [-1, 1], action (3,) in [-1, 1]."""
 
@@ -230,7 +210,8 @@ class LanderEnv(gym.Env):
         self.scenario = ""
         self.episode_seed = 0
         self._slot = _ActionSlot(cfg.action_scale_m, cfg.policy_rate_hz)
-        self._trace = _Trace()
+        self.loop: LockstepLoop | None = None
+        self._controller: PolicyController | None = None
         self._t = 0.0
         self._prev_distance: float | None = None
         self._done = True
@@ -308,55 +289,73 @@ class LanderEnv(gym.Env):
         self.airframe = self._randomise_airframe(self.rig, ep_rng) if self.config.randomise else {}
         controller = PolicyController(self._slot, action_scale_m=self.config.action_scale_m,
                                       control_rate_hz=self.config.policy_rate_hz)
+        self._controller = controller
         self.pilot = Pilot(self.flight, controller, airborne_start=True)
+        self.loop = loop = LockstepLoop(self.rig, self.pilot)
         self._slot.action = np.zeros(3)
-        self._trace = _Trace()
-        # hover at the start pose while the mocap fills the estimators (randomised: fly towards a
-        # nearby setpoint for a while first, so the policy takes over a moving drone)
         rig = self.rig
-        start = rig.world.drone_state().position
-        yaw_deg = math.degrees(rig.start_yaw_rad)
-        target, warmup = start, WARMUP_S
-        if self.config.randomise and self.config.start_offset_m > 0:
+        # randomised: the drone flies towards a nearby setpoint for a while first (the Pilot sees
+        # the mocap but does not tick yet), so the policy takes over a moving drone, as in a flight
+        # right after the takeoff climb.  Otherwise the episode starts as eval's does: the Pilot
+        # ticks from the first control period and hands over once the mocap has both bodies.
+        manoeuvre = self.config.randomise and self.config.start_offset_m > 0
+        if manoeuvre:
+            start = rig.world.drone_state().position
             off = ep_rng.uniform(-self.config.start_offset_m, self.config.start_offset_m, 3)
-            target = (start[0] + off[0], start[1] + off[1], start[2] + off[2])
-            warmup = max(WARMUP_S, float(ep_rng.uniform(*self.config.start_manoeuvre_s)))
-        while rig.t < warmup - 1e-9:
-            rig.firmware.command_position(rig.t, target[0], target[1], target[2], yaw_deg)
-            self._feed(rig.advance(self.control_dt))
-        self._t = rig.t
+            target = PositionSetpoint(start[0] + off[0], start[1] + off[1], start[2] + off[2], rig.start_yaw_rad)
+            until = max(MANOEUVRE_MIN_S, float(ep_rng.uniform(*self.config.start_manoeuvre_s)))
+            while rig.t < until - 1e-9:
+                loop.drone.send_setpoint(rig.t, target)
+                loop.advance()
         self._prev_distance = None
         self._done = False
         self._steps = 0
+        if self._to_next_decision(advance_first=not manoeuvre) is not None or not loop.tick_begun:
+            raise RuntimeError(f"the Pilot never handed the drone to the policy: {self.pilot.outcome or self.pilot.state.value}")
         return self._observation(), {"scenario": scenario, "episode_seed": self.episode_seed, **self.airframe}
 
-    def _feed(self, samples: list) -> None:
-        on_mocap = self.pilot.on_mocap  # type: ignore[union-attr]
-        for s in samples:
-            on_mocap(s)
-
     def _observation(self) -> np.ndarray:
-        """What the PolicyController will build at the next tick (same estimates, same builder)."""
-        est = self.pilot.estimator  # type: ignore[union-attr]
-        drone, pad = est.drone_estimate(self._t), est.pad_estimate(self._t)
-        if drone is None or pad is None:
+        """What the PolicyController builds in the begun tick (the same estimates, the same builder)."""
+        pilot = self.pilot
+        assert pilot is not None
+        if pilot.drone is None or pilot.pad is None:
             return np.zeros(OBSERVATION_SIZE, dtype=np.float32)
-        return build_observation(drone, pad)
+        return build_observation(pilot.drone, pilot.pad)
 
     # ------------------------------------------------------------------ stepping
-    def _tick(self) -> None:
-        rig, pilot = self.rig, self.pilot
-        assert rig is not None and pilot is not None
-        now = self._t
-        dec = pilot.tick(now)
-        if dec.stop_motors:
-            rig.firmware.command_stop(now)
-        elif dec.setpoint is not None:
-            sp = dec.setpoint
-            rig.firmware.command_position(now, sp.x, sp.y, sp.z, math.degrees(sp.yaw))
-        self._feed(rig.advance(self.control_dt))
-        self._t = rig.t
-        self._trace.add(self._t, rig, dec.stop_motors)
+    def _to_next_decision(self, *, advance_first: bool = True) -> tuple[str, str] | None:
+        """Run control periods until a tick asks the policy for a new action (left begun: the agent
+        answers in the next step), or the episode ends: ("landed" | "failed", why)."""
+        loop, pilot, controller = self.loop, self.pilot, self._controller
+        assert loop is not None and pilot is not None and controller is not None and self.flight is not None
+        advance = advance_first
+        while True:
+            if advance:
+                loop.advance()
+                self._t = loop.t
+            advance = True
+            if loop.begin_tick() and controller.due(loop.t):
+                return None
+            outcome = self._check(loop.finish_tick())
+            if outcome is not None:
+                return outcome
+            if pilot.mission_start is not None and self._t - pilot.mission_start >= self.flight.episode_s - 1e-9:
+                return None        # the time cap, between two decisions: step() says truncated
+
+    def _check(self, decision: Decision) -> tuple[str, str] | None:
+        """After a tick: the episode's end, if this tick ended it."""
+        st = decision.state
+        if st is MissionState.TOUCHDOWN or st.finished:
+            return self._settle_and_judge()
+        if st is MissionState.LANDING_SAFE:
+            pilot = self.pilot
+            return "failed", "safety layer took over: " + (pilot.events[-1].reason if pilot.events else "")  # type: ignore[union-attr]
+        pos, orn, _, _ = self.rig.world.drone_raw()  # type: ignore[union-attr]
+        if tilt_from_quat(orn) > CRASH_TILT_RAD:
+            return "failed", f"crash: tilted over {math.degrees(CRASH_TILT_RAD):.0f} deg"
+        if pos[2] < FLOOR_HIT_HEIGHT_M:
+            return "failed", "hit the floor"
+        return None
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._done or self.rig is None or self.pilot is None:
@@ -367,27 +366,15 @@ class LanderEnv(gym.Env):
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action has non-finite values: {a.tolist()}")
         self._slot.action = np.clip(a, -1.0, 1.0)
-        rig, pilot = self.rig, self.pilot
+        rig, pilot, loop = self.rig, self.pilot, self.loop
+        assert loop is not None and loop.tick_begun
         if self._sag:
             self._apply_motor_gains()
-        outcome: str | None = None      # "landed" / "failed" -> terminated
-        why = ""
-        for _ in range(self.ticks_per_step):
-            self._tick()
-            st = pilot.state
-            if st in (MissionState.TOUCHDOWN, MissionState.DONE, MissionState.ABORTED):
-                outcome, why = self._settle_and_judge()
-                break
-            if st == MissionState.LANDING_SAFE:
-                outcome, why = "failed", "safety layer took over: " + (pilot.events[-1].reason if pilot.events else "")
-                break
-            pos, orn, _, _ = rig.world.drone_raw()
-            if tilt_from_quat(orn) > CRASH_TILT_RAD:
-                outcome, why = "failed", f"crash: tilted over {math.degrees(CRASH_TILT_RAD):.0f} deg"
-                break
-            if pos[2] < FLOOR_HIT_HEIGHT_M:
-                outcome, why = "failed", "hit the floor"
-                break
+        # the begun tick flies this action; then control periods up to the next decision
+        result = self._check(loop.finish_tick())
+        if result is None:
+            result = self._to_next_decision()
+        outcome, why = result if result is not None else (None, "")   # "landed" / "failed" -> terminated
         self._steps += 1
         dstate = rig.world.drone_state()
         pstate = rig.world.pad_state()
@@ -413,15 +400,22 @@ class LanderEnv(gym.Env):
 
     def _settle_and_judge(self) -> tuple[str, str]:
         """Keep ticking (motors off) until the Pilot is done settling, then judge the trace."""
-        pilot = self.pilot
-        assert pilot is not None and self.rig is not None
+        pilot, loop = self.pilot, self.loop
+        assert pilot is not None and loop is not None and self.rig is not None
         deadline = self._t + MAX_SETTLE_S
         while not pilot.state.finished and self._t < deadline:
-            self._tick()
-        trace = self._trace.to_trace(pilot.mission_start, [e.as_dict() for e in pilot.events])
-        self._result = judge_episode(trace, WorldFacts(self.rig.world.pad_half_size_m,
-                                                       self.flight.episode_s))  # type: ignore[union-attr]
+            loop.advance()
+            self._t = loop.t
+            loop.tick()
+        self._result = judge_episode(loop.trace(), WorldFacts(self.rig.world.pad_half_size_m,
+                                                              self.flight.episode_s))  # type: ignore[union-attr]
         return ("landed" if self._result.success else "failed"), self._result.outcome
+
+    def episode_trace(self) -> EpisodeTrace:
+        """The judge's trace of the episode so far (one row per control tick, at the tick's time)."""
+        if self.loop is None:
+            raise RuntimeError("no episode yet: call reset() first")
+        return self.loop.trace()
 
     def close(self) -> None:
         if self.rig is not None:

@@ -1,0 +1,71 @@
+"""One loop: the gymnasium env and eval fly the same lockstep loop, so a seed is a trajectory."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import lander_hil
+from lander_hil.config.flight import load_flight
+from lander_hil.core.controllers import PolicyController
+from lander_hil.evaluation.runner import episode_seed, run_episode_in_rig
+from lander_hil.policy.env import EnvConfig, LanderEnv
+from lander_hil.policy.model_file import load_policy
+from lander_hil.sim.rig import SimRig
+
+SHIPPED_MODEL = Path(lander_hil.__file__).parent / "data" / "model.pt"
+TRACE_ARRAYS = ("t", "drone_position", "drone_velocity", "drone_orientation", "pad_position", "pad_velocity",
+                "motors_cut", "on_pad_contact")
+
+
+@pytest.fixture(scope="module")
+def shipped_policy():
+    return load_policy(SHIPPED_MODEL)
+
+
+@pytest.mark.parametrize("scenario", ["spl", "lmpl"])
+def test_same_seed_same_trajectory_through_eval_and_through_the_env(shipped_policy, scenario):
+    policy, meta = shipped_policy, shipped_policy.metadata
+    flight = load_flight(scenario)
+    seed = episode_seed(1, scenario, 0)
+
+    # the env, randomisation off (no start manoeuvre), the shipped policy choosing every action
+    env = LanderEnv(EnvConfig(scenarios=(scenario,), randomise=False, action_scale_m=meta.action_scale_m,
+                              policy_rate_hz=meta.control_rate_hz), flights=[flight])
+    try:
+        obs, _ = env.reset(seed=0, options={"scenario": scenario, "episode_seed": seed})
+        done, info = False, {}
+        while not done:
+            obs, _, term, trunc, info = env.step(policy.act(obs))
+            done = term or trunc
+        assert term and info["is_success"], info      # a whole episode, to the motor cut and settling
+        env_trace = env.episode_trace()
+    finally:
+        env.close()
+
+    # eval's runner: the same flight and seed, PolicyController on the same policy, no assurance
+    rig = SimRig(flight, seed, airborne_start=True)
+    try:
+        run = run_episode_in_rig(rig, flight, PolicyController(policy))
+    finally:
+        rig.close()
+    eval_trace = run.trace
+
+    assert len(env_trace.t) == len(eval_trace.t) > 100
+    for name in TRACE_ARRAYS:                            # bit for bit
+        np.testing.assert_array_equal(getattr(env_trace, name), getattr(eval_trace, name), err_msg=name)
+    assert env_trace.mission_start == eval_trace.mission_start
+    assert env_trace.events == eval_trace.events
+    assert run.outcome == "landed on the pad"
+
+
+def test_the_env_feeds_the_drones_battery_to_the_pilot():
+    # as eval does (evaluation/lockstep.py): a reading on the first tick and every TELEMETRY_EVERY after
+    env = LanderEnv(EnvConfig(scenarios=("spl",), randomise=False))
+    try:
+        env.reset(seed=0)
+        assert env.pilot.battery.last_v is not None and 3.0 < env.pilot.battery.last_v < 4.3
+    finally:
+        env.close()
