@@ -69,3 +69,21 @@ def test_the_env_feeds_the_drones_battery_to_the_pilot():
         assert env.pilot.battery.last_v is not None and 3.0 < env.pilot.battery.last_v < 4.3
     finally:
         env.close()
+
+
+def test_the_simulated_drone_port_reports_the_battery_at_10_hz_and_takes_the_emergency_stop():
+    from lander_hil.core.types import PositionSetpoint
+    from lander_hil.evaluation.lockstep import TELEMETRY_EVERY, LockstepDrone
+
+    flight = load_flight("spl")
+    with SimRig(flight, 3, airborne_start=True) as rig:
+        port = LockstepDrone(rig)
+        got = [port.telemetry(0.01 * i) for i in range(2 * TELEMETRY_EVERY + 1)]
+        assert [i for i, tel in enumerate(got) if tel is not None] == [0, TELEMETRY_EVERY, 2 * TELEMETRY_EVERY]
+        assert got[0].battery_v == rig.firmware.log_value("pm.vbat")
+        port.send_setpoint(rig.t, PositionSetpoint(0.0, 0.0, 1.0))
+        rig.advance(0.05)
+        assert not rig.firmware.locked and not rig.firmware.motors_cut
+        port.send_emergency_stop(rig.t)
+        rig.advance(0.05)
+        assert rig.firmware.locked and rig.firmware.motors_cut

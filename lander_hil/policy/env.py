@@ -1,15 +1,18 @@
 """Gymnasium environment for training the landing policy: the real control core over a `SimRig`.
 
-One env step = one policy decision.  Underneath, each step runs the *same* loop as eval and the
-flight service: the `Pilot` ticks at the flight's control rate (100 Hz) around a `PolicyController`
-whose policy is the action the agent just chose; its decisions go to the emulated firmware
-(`command_position` / `command_stop`), the rig advances physics + firmware + mocap, and the mocap
-samples go back into the Pilot.  So the observation (`core.observation.build_observation` on the
-Pilot's own estimates), the setpoint (estimated drone position + action_scale_m * action, shaped by
-the safety layer), the touchdown detector and motor cut, and the landing judgement
+One env step = one policy decision.  Underneath runs eval's own lockstep loop
+(`evaluation/lockstep.py`: per control period the rig advances and its mocap samples reach the
+Pilot, then `control_tick` feeds the drone's telemetry, ticks the Pilot around a
+`PolicyController` and sends its decision to the emulated firmware, and the tick is recorded for
+the judge at its own time).  The env cuts its steps inside the tick at which the PolicyController
+is due for a new action (`LockstepLoop.begin_tick`: the Pilot's estimates are made, the agent
+gets the observation the controller builds from them; the next step's `finish_tick` flies the
+agent's action).  So the observation (`core.observation.build_observation` on the Pilot's own
+estimates), the setpoint (estimated drone position + action_scale_m * action, shaped by the safety
+layer), the touchdown detector and motor cut, and the landing judgement
 (`evaluation.judge.judge_episode` on the episode's trace) are exactly what `lander-hil eval
---controller policy` will see.  The agent's observation for its next step is built from the
-Pilot's estimates at the time of the next policy tick, which is what the controller then builds.
+--controller policy` sees: with randomisation off, an episode is bit for bit eval's episode of
+the same flight and seed (tests/test_one_loop.py).
 
 Action scale (measured, `python tools/policy_keepup.py`): a held setpoint `scale` metres ahead
 of the drone gives it a top speed of about 1.85 * scale m/s per axis under the firmware's default
@@ -18,8 +21,8 @@ paper's scale 0.1 gives 0.18 m/s: the drone cannot follow a 0.46 m/s pad.  We us
 (0.93 m/s per axis: a 0.46 m/s pad is caught up from 1.5 m in about 3 s) and keep the firmware's
 default gains; the scale is recorded in the model file.
 
-Policy rate: 25 Hz (4 control ticks of 10 ms per step; the setpoint is held between decisions,
-as `PolicyController` does in flight).  Episodes last the flight's `episode_s` (20 s).
+Policy rate: 25 Hz (4 control ticks of 10 ms per step while the controller flies; the setpoint is
+held between decisions, as `PolicyController` does in flight).  Episodes last the flight's `episode_s` (20 s).
 
 Domain randomisation per episode (when `EnvConfig.randomise`): the scenario (pad path kind) from
 `scenarios`, the flight's seeded pad path, start pose and the paper's wind (by the episode seed),
@@ -29,8 +32,11 @@ motor time constants (`motor_tau_s`, spin-up and spin-down apart), rotor drag
 (`rotor_drag_factor`), per-motor thrust asymmetry (`motor_asymmetry`), battery sag over the
 episode (`battery_sag`; `World.vary_dynamics`, `World.set_motor_thrust_factors`), mocap position
 noise, latency and frame drops within the configured ranges, and the drone's motion at hand-over
-(it flies towards a setpoint up to `start_offset_m` away for up to 0.6 s before the first decision:
-in a real flight the policy takes over straight from the takeoff climb).
+(the start manoeuvre: it flies towards a setpoint up to `start_offset_m` away for
+`start_manoeuvre_s`, at least `MANOEUVRE_MIN_S`, before the Pilot's first tick: in a real flight
+the policy takes over straight from the takeoff climb).  Without randomisation (or with
+`start_offset_m` 0) an episode starts as eval's does: the Pilot ticks from the first control
+period and hands over to the policy once the mocap has both bodies.
 
 Episode ends: `terminated` when the Pilot has cut the motors and the drone has settled (landed or
 not: judged), when the drone crashed (tilt over the judge's crash angle, or hit the floor), or
