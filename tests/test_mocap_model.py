@@ -82,3 +82,24 @@ def test_same_seed_same_samples():
     c = [s for _, s in run(cfg, 0.5, seed=4)]
     assert a == b
     assert a != c
+
+
+def test_the_announced_delivery_times_say_exactly_when_poll_has_samples():
+    """The rig polls only when `next_delivery_t` has come, and the lab releases each VRPN frame at
+    `next_frame_t()`: with drops, a dropout window and a latency over one frame, neither may miss a
+    sample nor announce one that is not there."""
+    cfg = MocapConfig(latency_s=0.013, drop_probability=0.3, dropouts=[[0.2, 0.15]])
+    m = SimulatedMocap(cfg, seed=4)
+    delivered = 0
+    for k in range(1, 501):
+        t = k / 500.0
+        m.observe(t, DRONE, PAD)
+        announced, due = m.next_frame_t(), m.next_delivery_t <= t + 1e-9
+        got = m.poll(t)
+        assert bool(got) == due, t
+        if got:
+            assert got[0].received_at == pytest.approx(announced, abs=1e-12)
+        assert m.next_delivery_t == math.inf or m.next_delivery_t > t + 1e-9
+        delivered += len(got)
+    assert 0 < delivered < 2 * m.frames_captured             # some dropped, the rest all delivered
+    assert m.frames_dropped > 0
