@@ -56,7 +56,7 @@ def measure(flight, args) -> tuple[float, float, float, float, float]:
     """One measurement: (bare CPU s, bare wall s, rig CPU s, rig wall s, hover error m)."""
     rig = SimRig(flight, args.seed, physics_hz=args.physics_hz)
     n = int(round(args.seconds * args.physics_hz))
-    client = rig.world._client
+    client = rig.world.physics_client
     t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(n):
         pb.stepSimulation(physicsClientId=client)

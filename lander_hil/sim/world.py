@@ -420,6 +420,11 @@ class World:
         """Current rotor speeds M1..M4 (rpm), after the motor lag."""
         return tuple(self.rpm)  # type: ignore[return-value]
 
+    @property
+    def physics_client(self) -> int:
+        """The pybullet client id this world steps (-1 once closed): for tools that time bare pybullet."""
+        return self._client
+
     def close(self) -> None:
         """Release the physics client (idempotent).  A headless client is emptied and kept for the
         next World in this process: connecting costs ~25 ms, as much as a few seconds of simulation."""
