@@ -103,3 +103,20 @@ def test_the_announced_delivery_times_say_exactly_when_poll_has_samples():
         delivered += len(got)
     assert 0 < delivered < 2 * m.frames_captured             # some dropped, the rest all delivered
     assert m.frames_dropped > 0
+
+
+def test_the_fast_sample_builder_makes_the_same_frozen_sample_as_the_constructor():
+    """The simulated mocap builds its samples with `types.new_mocap_sample` (the hot path): every
+    consumer must get what the public constructor makes, equal, hashable and frozen."""
+    import dataclasses
+
+    from lander_hil.types import MocapSample, Pose, new_mocap_sample
+
+    fast = new_mocap_sample("cf1", 1.25, Vec3(0.1, 0.2, 0.3), Quat(0.0, 0.0, 0.0, 1.0), 1.262, 99.0)
+    slow = MocapSample("cf1", Pose(1.25, Vec3(0.1, 0.2, 0.3), Quat(0.0, 0.0, 0.0, 1.0)), 1.262, 99.0)
+    assert fast == slow and hash(fast) == hash(slow) and repr(fast) == repr(slow)
+    assert new_mocap_sample("pad", 0.0, Vec3(0, 0, 0), Quat(0, 0, 0, 1), 0.01).source_time is None
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.received_at = 0.0  # type: ignore[misc]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.pose.t = 0.0  # type: ignore[misc]
