@@ -10,10 +10,10 @@ from lander_hil.config.flight import load_flight
 from lander_hil.core.control_step import control_tick
 from lander_hil.core.controllers import TrackerController
 from lander_hil.core.drone_port import Telemetry
-from lander_hil.core.drone_state import SUP_LOCKED
+from lander_hil.firmware.supervisor import SUP_LOCKED
 from lander_hil.core.events import Decision, MissionState
 from lander_hil.core.pilot import Pilot
-from lander_hil.core.types import PositionSetpoint
+from lander_hil.types import PositionSetpoint
 
 from pointmass_drone import PointMassRig
 

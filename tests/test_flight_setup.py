@@ -6,8 +6,8 @@ import asyncio
 import socket
 from pathlib import Path
 
-from lander_hil.core.types import Pose, Vec3
-from lander_hil.mocap.vrpn_server import VrpnServer
+from lander_hil.types import Pose, Vec3
+from lander_hil.lab.vrpn_server import VrpnServer
 from lander_hil.recording.flight_log import read_flight_log
 from lander_hil.service.flight_setup import TRANSITIONS, SetupStage
 

@@ -5,7 +5,7 @@ import pytest
 
 from lander_hil.config.flight import load_flight
 from lander_hil.core.controllers import TrackerController
-from lander_hil.core.drone_state import SUP_CAN_FLY, SUP_LOCKED
+from lander_hil.firmware.supervisor import SUP_CAN_FLY, SUP_LOCKED
 from lander_hil.core.events import MissionState
 from lander_hil.core.pilot import ESTOP_RECORD_S, ESTOP_RESEND_S, Pilot
 

@@ -9,7 +9,7 @@ import pytest
 
 from lander_hil.core.estimator import BodyEstimate
 from lander_hil.core.events import Decision, Event, MissionState
-from lander_hil.core.types import PositionSetpoint, Vec3
+from lander_hil.types import PositionSetpoint, Vec3
 from lander_hil.recording.flight_log import FlightLogWriter, read_flight_log
 from lander_hil.recording.recorder import FlightLogSink, Recorder, RerunSink
 from lander_hil.recording.replay import replay_log

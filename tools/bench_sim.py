@@ -40,7 +40,7 @@ from lander_hil.controller_spec import build_controller
 from lander_hil.core.control_step import control_tick
 from lander_hil.core.drone_port import Telemetry
 from lander_hil.core.pilot import Pilot
-from lander_hil.core.types import PositionSetpoint
+from lander_hil.types import PositionSetpoint
 from lander_hil.evaluation.lockstep import LockstepDrone
 from lander_hil.evaluation.runner import run_episode_in_rig
 from lander_hil.evaluation.trace import TraceRecorder, WorldTruth

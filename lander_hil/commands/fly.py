@@ -236,7 +236,7 @@ GIL_SWITCH_INTERVAL_S = 0.0005
 
 
 async def _fly(args: argparse.Namespace, ready: dict[str, Any]) -> int:
-    from lander_hil.service.dry_run import SimulatorError, SimulatorProcess
+    from lander_hil.lab.dry_run import SimulatorError, SimulatorProcess
     from lander_hil.service.flight import FlightPlan, FlightService, format_report
 
     log_dir: Path = ready["log_dir"]
@@ -247,7 +247,7 @@ async def _fly(args: argparse.Namespace, ready: dict[str, Any]) -> int:
     try:
         if args.dry_run:
             sim = SimulatorProcess(str(ready["flight_path"]), seed=args.seed, output=log_dir / "sim.log",
-                                   extra_args=("--drone", ready["drone"], "--firmware", args.firmware))
+                                   drone=ready["drone"], firmware=args.firmware)
             meta["drone"] = ready["drone"]
             meta["firmware"] = args.firmware
             print(f"dry run: starting the simulator for {ready['flight_path']} (seed {args.seed}) ...",

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping, Protocol, Se
 
 if TYPE_CHECKING:
     from lander_hil.core.events import Decision
-    from lander_hil.core.types import PositionSetpoint
+    from lander_hil.types import PositionSetpoint
     from lander_hil.recording.flight_log import FlightLogWriter, LogSinkFailure
     from lander_hil.recording.viewer import FlightViewer
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from lander_hil.core.types import PositionSetpoint
+from lander_hil.types import PositionSetpoint
 from lander_hil.recording.recorder import Recorder
 
 

@@ -19,7 +19,7 @@ import math
 from typing import Any
 
 from lander_hil.core.drone_port import Telemetry
-from lander_hil.core.types import PositionSetpoint
+from lander_hil.types import PositionSetpoint
 
 __all__ = ["CflibDronePort"]
 
