@@ -98,14 +98,7 @@ class LockstepLoop:
         """The Pilot's tick at the rig's time, its decision to the firmware, the tick recorded."""
         if self._begun is not None:
             raise RuntimeError("a tick was begun (begin_tick): finish it with finish_tick")
-        now = self.rig.t
-        decision = control_tick(self.pilot, self.drone, now)
-        self.ticks += 1          # _recorded, inlined (the hot path)
-        if decision.stop_motors or getattr(decision, "emergency_stop", False):
-            self.motors_off = True
-        self.recorder.record(now, self.motors_off)
-        self.last_decision = decision
-        return decision
+        return self._recorded(control_tick(self.pilot, self.drone, self.rig.t))
 
     def begin_tick(self) -> bool:
         """`tick` cut in two, for the env (its agent decides between the halves): the telemetry in and
@@ -135,6 +128,7 @@ class LockstepLoop:
         return self._recorded(finish_control_tick(pilot, self.drone, now, answer))
 
     def _recorded(self, decision: Decision) -> Decision:
+        """The tick counted, the motors' state kept, the tick recorded at its own time."""
         self.ticks += 1
         if decision.stop_motors or getattr(decision, "emergency_stop", False):
             self.motors_off = True
