@@ -137,11 +137,27 @@ class LockstepLoop:
         return decision
 
     def run(self, t_end_s: float) -> None:
-        """advance + tick until the Pilot has finished or the rig reaches `t_end_s`."""
-        advance, tick, rig, pilot = self.advance, self.tick, self.rig, self.pilot
-        while pilot.state not in _FINISHED and rig.t < t_end_s:
-            advance()
-            tick()
+        """advance + tick until the Pilot has finished or the rig reaches `t_end_s`.
+
+        The two halves are written out here with local names (eval's hot path: three calls a tick
+        less); tests/test_one_loop.py checks it flies what advance + begin_tick / finish_tick fly."""
+        if self._begun is not None:
+            raise RuntimeError("a tick was begun (begin_tick): finish it with finish_tick")
+        rig, pilot, drone, period = self.rig, self.pilot, self.drone, self.period_s
+        rig_advance, on_mocap, record = rig.advance, pilot.on_mocap, self.recorder.record
+        ticks, motors_off, decision = self.ticks, self.motors_off, self.last_decision
+        try:
+            while pilot.state not in _FINISHED and rig.t < t_end_s:
+                for sample in rig_advance(period):              # advance()
+                    on_mocap(sample)
+                now = rig.t                                     # tick()
+                decision = control_tick(pilot, drone, now)
+                ticks += 1
+                if decision.stop_motors or getattr(decision, "emergency_stop", False):
+                    motors_off = True
+                record(now, motors_off)
+        finally:
+            self.ticks, self.motors_off, self.last_decision = ticks, motors_off, decision
 
     def trace(self) -> EpisodeTrace:
         """The recorded ticks with the Pilot's events, for the judge."""
