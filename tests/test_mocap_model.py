@@ -12,7 +12,7 @@ import statistics
 import pytest
 
 from lander_hil.config.flight import MocapConfig
-from lander_hil.core.types import Quat, Vec3, euler_from_quat
+from lander_hil.types import Quat, Vec3, euler_from_quat
 from lander_hil.sim.mocap_model import SimulatedMocap
 from lander_hil.sim.world import RigidState
 
@@ -82,3 +82,41 @@ def test_same_seed_same_samples():
     c = [s for _, s in run(cfg, 0.5, seed=4)]
     assert a == b
     assert a != c
+
+
+def test_the_announced_delivery_times_say_exactly_when_poll_has_samples():
+    """The rig polls only when `next_delivery_t` has come, and the lab releases each VRPN frame at
+    `next_frame_t()`: with drops, a dropout window and a latency over one frame, neither may miss a
+    sample nor announce one that is not there."""
+    cfg = MocapConfig(latency_s=0.013, drop_probability=0.3, dropouts=[[0.2, 0.15]])
+    m = SimulatedMocap(cfg, seed=4)
+    delivered = 0
+    for k in range(1, 501):
+        t = k / 500.0
+        m.observe(t, DRONE, PAD)
+        announced, due = m.next_frame_t(), m.next_delivery_t <= t + 1e-9
+        got = m.poll(t)
+        assert bool(got) == due, t
+        if got:
+            assert got[0].received_at == pytest.approx(announced, abs=1e-12)
+        assert m.next_delivery_t == math.inf or m.next_delivery_t > t + 1e-9
+        delivered += len(got)
+    assert 0 < delivered < 2 * m.frames_captured             # some dropped, the rest all delivered
+    assert m.frames_dropped > 0
+
+
+def test_the_fast_sample_builder_makes_the_same_frozen_sample_as_the_constructor():
+    """The simulated mocap builds its samples with `types.new_mocap_sample` (the hot path): every
+    consumer must get what the public constructor makes, equal, hashable and frozen."""
+    import dataclasses
+
+    from lander_hil.types import MocapSample, Pose, new_mocap_sample
+
+    fast = new_mocap_sample("cf1", 1.25, Vec3(0.1, 0.2, 0.3), Quat(0.0, 0.0, 0.0, 1.0), 1.262, 99.0)
+    slow = MocapSample("cf1", Pose(1.25, Vec3(0.1, 0.2, 0.3), Quat(0.0, 0.0, 0.0, 1.0)), 1.262, 99.0)
+    assert fast == slow and hash(fast) == hash(slow) and repr(fast) == repr(slow)
+    assert new_mocap_sample("pad", 0.0, Vec3(0, 0, 0), Quat(0, 0, 0, 1), 0.01).source_time is None
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.received_at = 0.0  # type: ignore[misc]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.pose.t = 0.0  # type: ignore[misc]

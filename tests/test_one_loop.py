@@ -72,7 +72,7 @@ def test_the_env_feeds_the_drones_battery_to_the_pilot():
 
 
 def test_the_simulated_drone_port_reports_the_battery_at_10_hz_and_takes_the_emergency_stop():
-    from lander_hil.core.types import PositionSetpoint
+    from lander_hil.types import PositionSetpoint
     from lander_hil.evaluation.lockstep import TELEMETRY_EVERY, LockstepDrone
 
     flight = load_flight("spl")

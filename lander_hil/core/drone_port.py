@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
-from lander_hil.core.types import PositionSetpoint, Vec3
+from lander_hil.types import PositionSetpoint, Vec3
 
 __all__ = ["Telemetry", "DronePort"]
 
