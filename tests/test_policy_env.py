@@ -122,3 +122,17 @@ def test_bad_actions_and_configs_are_refused(env: LanderEnv) -> None:
         EnvConfig(scenarios=("moon",))
     with pytest.raises(ValueError, match="must divide"):
         LanderEnv(EnvConfig(policy_rate_hz=30.0))
+
+
+def test_the_time_cap_truncates_before_the_pilots_own_time_cap_landing(env: LanderEnv) -> None:
+    # seed 12 (cmpl) reaches the cap at a mission time a hair over 20 s (float sums of 10 ms
+    # ticks), where the Pilot would start its time-cap landing in that very tick: the episode is
+    # truncated (the time ran out), not failed by the safety layer
+    env.reset(seed=12)
+    rng = np.random.default_rng(12)
+    done = False
+    while not done:
+        _, _, term, trunc, info = env.step(rng.uniform(-0.3, 0.3, 3).astype(np.float32))
+        done = term or trunc
+    assert trunc and not term, info
+    assert info["time_s"] >= 20.0 and "timeout" not in [e.kind for e in env.pilot.events]

@@ -321,12 +321,18 @@ class LanderEnv(gym.Env):
         return self._observation(), {"scenario": scenario, "episode_seed": self.episode_seed, **self.airframe}
 
     def _observation(self) -> np.ndarray:
-        """What the PolicyController builds in the begun tick (the same estimates, the same builder)."""
-        pilot = self.pilot
-        assert pilot is not None
-        if pilot.drone is None or pilot.pad is None:
+        """What the PolicyController builds in the begun tick (the same estimates, the same builder);
+        at the time cap (no tick begun) what it would build at this time."""
+        pilot, loop = self.pilot, self.loop
+        assert pilot is not None and loop is not None
+        if loop.tick_begun:
+            drone, pad = pilot.drone, pilot.pad
+        else:
+            est = pilot.estimator
+            drone, pad = est.drone_estimate(self._t), est.pad_estimate(self._t)
+        if drone is None or pad is None:
             return np.zeros(OBSERVATION_SIZE, dtype=np.float32)
-        return build_observation(pilot.drone, pilot.pad)
+        return build_observation(drone, pad)
 
     # ------------------------------------------------------------------ stepping
     def _to_next_decision(self, *, advance_first: bool = True) -> tuple[str, str] | None:
@@ -339,14 +345,15 @@ class LanderEnv(gym.Env):
             if advance:
                 loop.advance()
                 self._t = loop.t
+                if pilot.mission_start is not None and self._t - pilot.mission_start >= self.flight.episode_s - 1e-9:
+                    return None    # the time cap: step() says truncated; this tick (where the Pilot's
+                                   # own time-cap landing would begin) is not flown
             advance = True
             if loop.begin_tick() and controller.due(loop.t):
                 return None
             outcome = self._check(loop.finish_tick())
             if outcome is not None:
                 return outcome
-            if pilot.mission_start is not None and self._t - pilot.mission_start >= self.flight.episode_s - 1e-9:
-                return None        # the time cap, between two decisions: step() says truncated
 
     def _check(self, decision: Decision) -> tuple[str, str] | None:
         """After a tick: the episode's end, if this tick ended it."""
