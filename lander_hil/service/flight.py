@@ -836,7 +836,8 @@ class FlightService:
         exit_code = EXIT_LANDED if landed_on_pad else EXIT_FAILED
         if aborted:
             # an operator abort is not a landing, wherever the drone came down
-            outcome = f"operator abort ({outcome})"
+            if not outcome.startswith("operator abort"):   # Pilot.outcome says so already
+                outcome = f"operator abort ({outcome})"
             exit_code = EXIT_OPERATOR_ABORT
             if landing and "error" not in landing:
                 landing = {**landing, "success": False, "operator_abort": True,
