@@ -5,7 +5,8 @@ import random
 
 import pytest
 
-from lander_hil.core.estimator import BodyEstimator, DroneEstimate, StateEstimator
+from lander_hil.core.estimator import (RATE_WINDOW_S, BodyEstimator, DroneEstimate, SampleVerdict,
+                                       StateEstimator)
 from lander_hil.core.types import MocapSample, Pose, PoseRejected, Quat, Vec3, quat_from_euler
 
 
@@ -35,8 +36,8 @@ def test_duplicate_and_out_of_order_stamps_are_ignored():
     est = BodyEstimator()
     for i in range(10):
         est.add(_pose(i * 0.01, 0.5 * i * 0.01))
-    assert est.add(_pose(0.09, 5.0)) is False            # duplicate stamp, wrong value
-    assert est.add(_pose(0.05, -5.0)) is False           # late frame
+    assert est.add(_pose(0.09, 5.0)) is SampleVerdict.DUPLICATE       # duplicate stamp, wrong value
+    assert est.add(_pose(0.05, -5.0)) is SampleVerdict.OUT_OF_ORDER   # late frame
     assert est.stats.duplicates == 1 and est.stats.out_of_order == 1
     assert est.estimate(0.09).velocity.x == pytest.approx(0.5, abs=1e-6)
 
@@ -64,7 +65,7 @@ def test_single_frame_jump_is_flagged_and_not_believed():
     est = BodyEstimator()
     for i in range(10):
         est.add(_pose(i * 0.01, 0.0))
-    assert est.add(_pose(0.10, 2.0)) is False              # 2 m in 10 ms: no drone does that
+    assert est.add(_pose(0.10, 2.0)) is SampleVerdict.JUMP  # 2 m in 10 ms: no drone does that
     assert est.stats.jumps == 1
     est.add(_pose(0.11, 0.0))
     e = est.estimate(0.11)
@@ -75,8 +76,8 @@ def test_a_confirmed_jump_is_accepted_as_the_new_position():
     est = BodyEstimator(jump_confirm_samples=3)
     for i in range(10):
         est.add(_pose(i * 0.01, 0.0))
-    for k in range(3):
-        est.add(_pose(0.10 + k * 0.01, 1.0))
+    verdicts = [est.add(_pose(0.10 + k * 0.01, 1.0)) for k in range(3)]
+    assert verdicts == [SampleVerdict.JUMP, SampleVerdict.HELD, SampleVerdict.ACCEPTED]
     assert est.estimate(0.12).position.x == pytest.approx(1.0)
 
 
@@ -94,6 +95,34 @@ def test_state_estimator_routes_by_body_name():
     s = StateEstimator("cf1", "pad")
     s.on_mocap(MocapSample("cf1", _pose(0.0, 1.0), 0.0))
     s.on_mocap(MocapSample("pad", _pose(0.0, -1.0, z=0.5), 0.0))
-    assert s.on_mocap(MocapSample("other", _pose(0.0, 9.0), 0.0)) is False
+    assert s.on_mocap(MocapSample("other", _pose(0.0, 9.0), 0.0)).verdict is SampleVerdict.UNKNOWN_BODY
     assert isinstance(s.drone_estimate(0.0), DroneEstimate)
     assert s.drone_estimate(0.0).position.x == 1.0 and s.pad_estimate(0.0).position.z == 0.5
+
+
+def test_state_estimator_says_what_it_did_with_each_sample():
+    s = StateEstimator("cf1", "pad")
+    verdicts = [s.on_mocap(MocapSample("cf1", _pose(i * 0.01, 0.0), i * 0.01)) for i in range(10)]
+    assert all(o.verdict is SampleVerdict.ACCEPTED and o.used and o.body == "cf1" for o in verdicts)
+    assert s.on_mocap(MocapSample("cf1", _pose(0.09, 0.0), 0.1)).verdict is SampleVerdict.DUPLICATE
+    jump = s.on_mocap(MocapSample("cf1", _pose(0.10, 2.0), 0.1))
+    assert jump.verdict is SampleVerdict.JUMP and not jump.used
+    assert jump.jump_m == pytest.approx(2.0) and jump.count == 1
+    bad = s.on_mocap(MocapSample("pad", Pose(0.1, Vec3(math.nan, 0, 0), Quat(0, 0, 0, 1)), 0.1))
+    assert bad.verdict is SampleVerdict.REJECTED and not bad.used
+    assert "non-finite" in bad.detail and bad.count == 1
+
+
+def test_state_estimator_owns_each_bodys_rate_of_used_samples():
+    s = StateEstimator("cf1", "pad")
+    for i in range(200):                      # 2 s of drone poses at 100 Hz, pad at 50 Hz
+        t = i * 0.01
+        s.on_mocap(MocapSample("cf1", _pose(t, 0.0), t))
+        s.on_mocap(MocapSample("cf1", _pose(t, 0.0), t))          # duplicates do not count
+        if i % 2 == 0:
+            s.on_mocap(MocapSample("pad", _pose(t, 0.0, z=0.0), t))
+    assert s.rate_hz("cf1") == pytest.approx(100.0, rel=1e-6)
+    assert s.rate_hz("pad") == pytest.approx(50.0, rel=1e-6)
+    assert s.rate_hz("other") == 0.0
+    assert StateEstimator("cf1", "pad").rate_hz("cf1") == 0.0      # no samples: no rate
+    assert RATE_WINDOW_S == 0.5

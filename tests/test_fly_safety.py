@@ -69,7 +69,7 @@ def test_controller_failure_holds_then_lands(tmp_path: Path, factory: str) -> No
     fault = run.first("controller_fault")
     assert ("injected controller failure" if factory == "raising" else "non-finite") in fault["reason"]
     states = run.states()
-    assert states.index("hold") < states.index("landing_safe")
+    assert states.index("hold_fault") < states.index("landing_safe")
     land = run.first("fault_land")
     assert land["t"] - fault["t"] == pytest.approx(0.5, abs=0.1)  # safety.controller_fault_hold_s
     assert all(r["stop"] or r["x"] == r["x"] for r in run.log.rows("setpoint"))  # never sent a NaN

@@ -12,12 +12,20 @@ path in the file and what is allowed there, e.g.::
 Every float must be finite (`.inf` or `.nan` anywhere is refused: an infinite volume has no
 geofence), the file must be UTF-8 without YAML aliases (`config/yaml_file.py`), and the shipped
 flights are found by name wherever lander-hil is installed (`lander_hil/shipped.py`).
+
+Who reads what: the mission core (the Pilot) gets a `MissionConfig` (`MissionConfig.from_flight`):
+safety, volume, landing (approach and touchdown heights), the two mocap body names, the control
+rate, the pad's size and the time cap -- the same on a real drone and in the simulator.  Only the
+simulator reads the pad's path, the wind, the mocap imperfections (noise, latency, drops,
+dropouts) and the drone's start pose and model.  Each controller's settings are its own section
+under `controller:` (tracker, policy, assurance); nothing in the mission depends on which one flies.
 """
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
+from dataclasses import dataclass
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -236,6 +244,18 @@ class SafetyConfig(_Section):
         return self
 
 
+class LandingConfig(_Section):
+    """The mission's landing geometry (core/pilot.py), the same whichever controller flies."""
+
+    approach_height_m: float = Field(
+        0.35, gt=0.0, le=3.0,
+        description="height above the pad top the takeoff climbs to (plus 0.2 m clearance); over the pad "
+                    "and below it the mission is in descend, else approach (m)")
+    touchdown_height_m: float = Field(
+        0.03, gt=0.0, le=0.3,
+        description="over the pad, this close above its top and still: touchdown, motors cut (m)")
+
+
 class TrackerConfig(_Section):
     """The EKF-PID target tracker (the paper's baseline, made honest and strong)."""
 
@@ -246,14 +266,12 @@ class TrackerConfig(_Section):
     descent_speed_mps: float = Field(0.35, gt=0.0, le=2.0)
     lead_time_s: float = Field(0.05, ge=0.0, le=2.0,
                                description="predict the pad this far ahead (s): mocap latency + control period")
-    touchdown_height_m: float = Field(0.03, gt=0.0, le=0.3, description="cut motors below this over the pad (m)")
 
 
 class PolicyConfig(_Section):
     """Settings for a learned policy; the action scale and observation bounds come from the model file."""
 
     model_path: str | None = Field(None, description="default model when --policy gives none")
-    touchdown_height_m: float = Field(0.03, gt=0.0, le=0.3)
 
 
 class AssuranceConfig(_Section):
@@ -304,6 +322,7 @@ class FlightConfig(_Section):
     mocap: MocapConfig = MocapConfig()
     volume: VolumeConfig = VolumeConfig()
     safety: SafetyConfig = SafetyConfig()
+    landing: LandingConfig = LandingConfig()
     controller: ControllerConfig = ControllerConfig()
 
     @field_validator("control_rate_hz")
@@ -327,8 +346,67 @@ class FlightConfig(_Section):
     @property
     def controller_budget_s(self) -> float:
         """The time (s) one controller call may take in a tick: the flight file's, or its default."""
-        budget = self.safety.controller_budget_s
-        return budget if budget is not None else CONTROLLER_BUDGET_SHARE / self.control_rate_hz
+        return controller_budget_s(self.safety, self.control_rate_hz)
+
+
+def controller_budget_s(safety: SafetyConfig, control_rate_hz: float) -> float:
+    """The time (s) one controller call may take in a tick: safety.controller_budget_s, or by
+    default CONTROLLER_BUDGET_SHARE of the control period."""
+    budget = safety.controller_budget_s
+    return budget if budget is not None else CONTROLLER_BUDGET_SHARE / control_rate_hz
+
+
+@dataclass(frozen=True, slots=True)
+class MissionConfig:
+    """What the mission core (the Pilot) needs from a flight, and nothing only the simulator uses.
+
+    Built from a validated flight by `from_flight`; `drone_body`/`pad_body` are the mocap rigid
+    bodies, `control_rate_hz` the setpoint rate (Hz), `pad_size_m` the pad's edge (m), `episode_s`
+    the time cap on the landing (s)."""
+
+    safety: SafetyConfig = SafetyConfig()
+    volume: VolumeConfig = VolumeConfig()
+    landing: LandingConfig = LandingConfig()
+    drone_body: str = "cf1"
+    pad_body: str = "pad"
+    control_rate_hz: float = 100.0
+    pad_size_m: float = 0.5
+    episode_s: float = 20.0
+
+    @classmethod
+    def from_flight(cls, flight: FlightConfig) -> "MissionConfig":
+        return cls(safety=flight.safety, volume=flight.volume, landing=flight.landing,
+                   drone_body=flight.mocap.drone_body, pad_body=flight.mocap.pad_body,
+                   control_rate_hz=flight.control_rate_hz, pad_size_m=flight.pad.size_m,
+                   episode_s=flight.episode_s)
+
+    @property
+    def controller_budget_s(self) -> float:
+        """The time (s) one controller call may take in a tick (see `controller_budget_s`)."""
+        return controller_budget_s(self.safety, self.control_rate_hz)
+
+
+#: Keys that moved, and where they live now: an old flight file is told where to write them.
+MOVED_KEYS = {
+    ("controller", "tracker", "touchdown_height_m"):
+        "landing.touchdown_height_m (one touchdown height for every controller)",
+    ("controller", "policy", "touchdown_height_m"):
+        "landing.touchdown_height_m (one touchdown height for every controller)",
+}
+
+
+def _moved_key_errors(doc: dict[str, Any], source: str) -> list[str]:
+    errors = []
+    for path, now_at in MOVED_KEYS.items():
+        node: Any = doc
+        for part in path:
+            node = node.get(part, _MISSING) if isinstance(node, dict) else _MISSING
+        if node is not _MISSING:
+            errors.append(f"{source}: {'.'.join(path)}: this key has moved; write it as {now_at}")
+    return errors
+
+
+_MISSING = object()
 
 
 def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:
@@ -365,6 +443,9 @@ def parse_flight(doc: Any, source: str = "<flight>") -> FlightConfig:
         doc = {}
     if not isinstance(doc, dict):
         raise FlightConfigError(f"{source}: a flight file must be a YAML mapping, got {type(doc).__name__}")
+    moved = _moved_key_errors(doc, source)
+    if moved:
+        raise FlightConfigError("\n".join(moved))
     try:
         return FlightConfig.model_validate(doc)
     except ValidationError as exc:

@@ -15,11 +15,17 @@ velocities.  `BodyEstimator` turns a stream of timestamped poses into a `BodyEst
   `max_speed_mps` from the previous sample) is flagged and held back until a few consecutive
   samples confirm the new position (a mislabelled marker set produces single-frame jumps).
 
+`StateEstimator` routes samples by body name and says what it did with each one
+(`on_mocap(sample) -> SampleOutcome`: accepted, duplicate, out of order, jump, held, rejected,
+unknown body, with what a log line needs), and owns each body's rate of used samples
+(`rate_hz(body)`, over `RATE_WINDOW_S`, a `RateWindow`).
+
 Everything is plain Python floats: this runs twice per mocap frame and must stay cheap.
 """
 
 from __future__ import annotations
 
+import enum
 import math
 from collections import deque
 from math import atan2, isfinite, sqrt
@@ -30,9 +36,79 @@ from lander_hil.core.types import (IDENTITY_QUAT, MocapSample, Pose, PoseRejecte
                                    euler_from_quat)
 
 __all__ = ["BodyEstimate", "DroneEstimate", "PadEstimate", "BodyEstimator", "StateEstimator",
-           "PoseRejected", "EstimatorStats"]
+           "PoseRejected", "EstimatorStats", "SampleVerdict", "SampleOutcome", "RateWindow",
+           "RATE_WINDOW_S"]
 
 ZERO3 = Vec3(0.0, 0.0, 0.0)
+#: Window (s) over which a body's mocap rate is measured (the Pilot's preflight check reads it).
+RATE_WINDOW_S = 0.5
+
+
+class RateWindow:
+    """Arrival times of the last `window_s` seconds, and the rate (Hz) they show.
+
+    `add(t)` keeps the times no older than `window_s` before the newest one; `rate_hz()` is the
+    mean rate between the first and the last of them ((n - 1) / span; 0 below two), so it does
+    not depend on when it is read.  `count_rate_hz(now)` is the count over the window ending at
+    `now` divided by the window (it falls to 0 when the samples stop: a live status line)."""
+
+    __slots__ = ("window_s", "_times")
+
+    def __init__(self, window_s: float = RATE_WINDOW_S) -> None:
+        if not window_s > 0:
+            raise ValueError(f"window_s must be > 0, got {window_s}")
+        self.window_s = window_s
+        self._times: deque[float] = deque()
+
+    def add(self, t: float) -> None:
+        times = self._times
+        times.append(t)
+        oldest = t - self.window_s
+        while times[0] < oldest:
+            times.popleft()
+
+    def rate_hz(self) -> float:
+        times = self._times
+        if len(times) < 2:
+            return 0.0
+        return (len(times) - 1) / max(times[-1] - times[0], 1e-9)
+
+    def count_rate_hz(self, now: float) -> float:
+        times = self._times
+        oldest = now - self.window_s
+        while times and times[0] < oldest:
+            times.popleft()
+        return len(times) / self.window_s
+
+
+class SampleVerdict(str, enum.Enum):
+    """What the estimator did with one mocap sample."""
+
+    ACCEPTED = "accepted"            # used: the estimate rests on it (also a confirmed jump)
+    DUPLICATE = "duplicate"          # the same stamp as the last used sample: ignored
+    OUT_OF_ORDER = "out_of_order"    # older than the last used sample: ignored
+    JUMP = "jump"                    # a new implausible jump: held back until samples confirm it
+    HELD = "held"                    # a further sample of a held-back jump, not confirmed yet
+    REJECTED = "rejected"            # non-finite pose or zero-norm quaternion: never used
+    UNKNOWN_BODY = "unknown_body"    # neither the drone's nor the pad's body
+
+
+_ACCEPTED, _DUPLICATE, _OUT_OF_ORDER = SampleVerdict.ACCEPTED, SampleVerdict.DUPLICATE, SampleVerdict.OUT_OF_ORDER
+_JUMP, _HELD, _REJECTED = SampleVerdict.JUMP, SampleVerdict.HELD, SampleVerdict.REJECTED
+
+
+@dataclass(frozen=True, slots=True)
+class SampleOutcome:
+    """`verdict` for a sample of `body`; `used`: the estimate now rests on it.  For JUMP: `jump_m`
+    (m from the last used position) and `count` (jumps of this body so far); for REJECTED:
+    `detail` (why) and `count` (rejections so far)."""
+
+    verdict: SampleVerdict
+    body: str
+    used: bool = False
+    detail: str = ""
+    jump_m: float = 0.0
+    count: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -158,8 +234,15 @@ class BodyEstimator:
     def last_pose(self) -> Pose | None:
         return self._history[-1] if self._history else None
 
-    def add(self, pose: Pose) -> bool:
-        """Take one pose; return True if it was used (False: duplicate, out of order, held jump).
+    @property
+    def pending_jump(self) -> bool:
+        """A jump is being held back, waiting for samples that confirm it."""
+        return bool(self._pending_jump)
+
+    def add(self, pose: Pose) -> SampleVerdict:
+        """Take one pose and say what became of it: ACCEPTED (used), DUPLICATE, OUT_OF_ORDER, JUMP
+        (a new implausible jump, held back; used only if `jump_confirm_samples` is 1), HELD (a
+        further sample of a held-back jump; ACCEPTED once enough of them confirm it).
 
         Raises PoseRejected for a non-finite pose or a zero-norm quaternion.
         """
@@ -181,10 +264,10 @@ class BodyEstimator:
             lt = last.t
             if t == lt:
                 self.stats.duplicates += 1
-                return False
+                return _DUPLICATE
             if t < lt:
                 self.stats.out_of_order += 1
-                return False
+                return _OUT_OF_ORDER
             dt = t - lt
             if dt > self.max_gap_s:
                 # After a long gap the old samples say nothing about the velocity now.
@@ -199,14 +282,16 @@ class BodyEstimator:
         if self._pending_jump:
             self._pending_jump.clear()
         self._accept(pose)
-        return True
+        return _ACCEPTED
 
-    def _held_jump(self, pose: Pose, dist: float) -> bool:
+    def _held_jump(self, pose: Pose, dist: float) -> SampleVerdict:
         """A jump is flagged; it is believed once `jump_confirm_samples` samples agree with it."""
-        if not self._pending_jump:
+        pend = self._pending_jump
+        verdict = _HELD
+        if not pend:
             self.stats.jumps += 1
             self.last_jump_m = dist
-        pend = self._pending_jump
+            verdict = _JUMP
         if pend:
             prev = pend[-1]
             dt = max(pose.t - prev.t, 1e-6)
@@ -220,8 +305,8 @@ class BodyEstimator:
             self._clear_rates()
             for p in confirmed:
                 self._accept(p)
-            return True
-        return False
+            return verdict if verdict is _JUMP else _ACCEPTED
+        return verdict
 
     def _accept(self, pose: Pose) -> None:
         self.stats.accepted += 1
@@ -302,23 +387,54 @@ class BodyEstimator:
 
 
 class StateEstimator:
-    """The drone's and the pad's estimators, fed by MocapSamples addressed by body name."""
+    """The drone's and the pad's estimators, fed by MocapSamples addressed by body name; each
+    body's rate of used samples over `rate_window_s`."""
 
-    def __init__(self, drone_body: str, pad_body: str, **options: float) -> None:
+    def __init__(self, drone_body: str, pad_body: str, *, rate_window_s: float = RATE_WINDOW_S,
+                 **options: float) -> None:
         self.drone_body, self.pad_body = drone_body, pad_body
         self.drone = BodyEstimator(**options)  # type: ignore[arg-type]
         self.pad = BodyEstimator(**options)  # type: ignore[arg-type]
+        self._rates = {pad_body: RateWindow(rate_window_s), drone_body: RateWindow(rate_window_s)}
+        # body -> (its estimator, its rate window, its outcomes without details); the drone wins
+        # if both names are equal
+        self._route: dict[str, tuple[BodyEstimator, RateWindow, dict[SampleVerdict, SampleOutcome]]] = {}
+        for body, est in ((pad_body, self.pad), (drone_body, self.drone)):
+            plain = {v: SampleOutcome(v, body, used=v is SampleVerdict.ACCEPTED)
+                     for v in (SampleVerdict.ACCEPTED, SampleVerdict.DUPLICATE, SampleVerdict.OUT_OF_ORDER,
+                               SampleVerdict.HELD)}
+            self._route[body] = (est, self._rates[body], plain)
+        self._unknown: dict[str, SampleOutcome] = {}
 
-    def on_mocap(self, sample: MocapSample) -> bool:
-        """Route a sample to its body; False if the body is unknown or the pose was not used.
+    def on_mocap(self, sample: MocapSample) -> SampleOutcome:
+        """Route a sample to its body's estimator and say what became of it (never raises)."""
+        route = self._route.get(sample.body)
+        if route is None:
+            out = self._unknown.get(sample.body)
+            if out is None:
+                out = SampleOutcome(SampleVerdict.UNKNOWN_BODY, sample.body)
+                if len(self._unknown) < 64:       # names are few; a hostile stream gets no memory
+                    self._unknown[sample.body] = out
+            return out
+        est, rate, plain = route
+        try:
+            verdict = est.add(sample.pose)
+        except PoseRejected as exc:
+            return SampleOutcome(_REJECTED, sample.body, detail=str(exc), count=est.stats.rejected)
+        if verdict is _ACCEPTED:
+            rate.add(sample.pose.t)
+            return plain[_ACCEPTED]
+        if verdict is _JUMP:
+            used = not est.pending_jump          # confirmed at once (jump_confirm_samples 1)
+            if used:
+                rate.add(sample.pose.t)
+            return SampleOutcome(_JUMP, sample.body, used=used, jump_m=est.last_jump_m, count=est.stats.jumps)
+        return plain[verdict]
 
-        Raises PoseRejected for an unusable pose (the caller logs it as an event).
-        """
-        if sample.body == self.drone_body:
-            return self.drone.add(sample.pose)
-        if sample.body == self.pad_body:
-            return self.pad.add(sample.pose)
-        return False
+    def rate_hz(self, body: str) -> float:
+        """Rate (Hz) of the used samples of `body` over the rate window; 0 for an unknown body."""
+        window = self._rates.get(body)
+        return window.rate_hz() if window is not None else 0.0
 
     def drone_estimate(self, now: float) -> DroneEstimate | None:
         return self.drone.estimate(now, DroneEstimate)  # type: ignore[return-value]

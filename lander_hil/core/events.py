@@ -21,7 +21,8 @@ class MissionState(str, enum.Enum):
     TAKEOFF = "takeoff"            # climbing from the floor to the approach height
     APPROACH = "approach"          # controller flying towards / lining up above the pad
     DESCEND = "descend"            # controller above the pad and below the approach height
-    HOLD = "hold"                  # safety: holding position (stale mocap, controller fault)
+    HOLD_MOCAP = "hold_mocap"      # safety: holding position while the drone's mocap is stale; resumes
+    HOLD_FAULT = "hold_fault"      # safety: holding position after a controller fault; then lands
     LANDING_SAFE = "landing_safe"  # safety: slow vertical landing (mocap lost, battery, operator)
     TOUCHDOWN = "touchdown"        # touchdown detected, motors cut, settling
     EMERGENCY_STOP = "emergency_stop"  # operator's emergency stop: sent, confirmed, recorded

@@ -1,15 +1,30 @@
 """The Pilot: the sans-I/O mission core that the flight service and the eval runner both drive.
 
 Mocap samples go in (`on_mocap`), telemetry goes in (`on_telemetry`), and once per control period
-`tick(now)` returns a `Decision`: the position setpoint to send, whether to stop the motors, and
-the events that explain it.  The Pilot never reads a clock and never touches a socket, so the
-asyncio service (real time, cflib) and the lockstep eval runner (SimRig) run it unchanged.
+`tick(now)` returns a `Decision`: the emergency stop to send, or the position setpoint to send,
+or whether to stop the motors, and the events that explain it.  The Pilot never reads a clock and
+never touches a socket, so the asyncio service (real time, cflib) and the lockstep eval runner
+(SimRig) run it unchanged.  It also decides how the flight ends and says so in `outcome`.
 
-Mission::
+The mission is an explicit state machine (in the manner of h11's `_state.py`): `TRANSITIONS` lists,
+for every state, the states it may go to; every change is checked against it, and each state has
+one handler (`_HANDLERS`).  Mission::
 
     PREFLIGHT -> TAKEOFF -> APPROACH <-> DESCEND -> TOUCHDOWN (motors cut) -> DONE
-         |  (airborne_start skips TAKEOFF)      \\-> HOLD -> (back, or) LANDING_SAFE -> TOUCHDOWN
-         \\-> ABORTED (preflight failed / motors cut in the air because the mocap was lost)
+         |  (airborne_start skips TAKEOFF)     |  \\-> HOLD_MOCAP (stale drone mocap) -> back
+         |                                      \\-> HOLD_FAULT (controller fault) -> LANDING_SAFE
+         |                        any of these -> LANDING_SAFE (safety landing) -> TOUCHDOWN
+         \\-> ABORTED (preflight failed, motors cut in the air because the mocap was lost, radio
+              link lost, an emergency stop recorded)
+    any unfinished state -> EMERGENCY_STOP (the operator's) -> ABORTED
+
+HOLD_MOCAP holds position while the drone's mocap is stale and goes back to the state it
+interrupted when the mocap is fresh again; HOLD_FAULT holds after a controller fault and lands
+without the controller after `safety.controller_fault_hold_s`.  A transition the table does not
+allow is a bug: with `Pilot.strict_transitions` (the test suite sets it) it raises
+`IllegalTransition`; in flight the transition is made anyway (the handler that asked for it has
+already decided what to send, and a drone is never left without a decision) and an
+`illegal_transition` event says so.
 
 The controller is asked from inside a tick.  `tick(now)` asks it inline (eval, training: lockstep,
 deterministic).  The flight service instead splits the tick: `begin_tick(now)` says whether the
@@ -23,9 +38,16 @@ the cores) holds the tick without counting (`controller_late`, rate-limited).
 `safety.controller_fault_hold_s`, land the drone without the controller (`controller_overruns`,
 `controller_hung`: the safety layer's own vertical landing).
 
+How a flight ends is decided here too: a radio link lost (`on_telemetry(link_ok=False)`) ends it at
+once (`flight_ended`, outcome "radio link lost": nothing the ground station sends reaches the
+drone, whose firmware watchdog brings it down); the operator's emergency stop
+(`emergency_stop(now, reason)`) is sent every tick for ESTOP_RESEND_S, confirmed by the drone's
+locked bit, and recorded until ESTOP_RECORD_S; an operator's landing request (`request_land`) makes
+the outcome an "operator abort (...)".
+
 The touchdown detector decides the motor cut for every controller: the drone over the pad (its
-centre inside the top face by `TOUCHDOWN_EDGE_MARGIN_M`), within the touchdown height of the top
-face and not moving vertically relative to it (`TOUCHDOWN_MAX_REL_VZ_MPS`) for
+centre inside the top face by `TOUCHDOWN_EDGE_MARGIN_M`), within `landing.touchdown_height_m` of
+the top face and not moving vertically relative to it (`TOUCHDOWN_MAX_REL_VZ_MPS`) for
 `TOUCHDOWN_CONFIRM_TICKS` ticks; or anywhere near the floor if it missed the pad.
 """
 
@@ -33,18 +55,19 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import Callable
 
-from lander_hil.config.flight import FlightConfig
+from lander_hil.config.flight import FlightConfig, MissionConfig
 from lander_hil.core.controllers import Controller
 from lander_hil.core.drone_state import SUP_CRASHED, SUP_LOCKED, bit, refusal_reasons
-from lander_hil.core.estimator import DroneEstimate, PadEstimate, StateEstimator
+from lander_hil.core.estimator import (DroneEstimate, PadEstimate, SampleVerdict, StateEstimator)
 from lander_hil.core.events import Decision, Event, MissionState
 from lander_hil.core.safety import (BatteryMonitor, MocapVerdict, SetpointShaper, inside_volume,
                                     landing_setpoint, mocap_verdict)
-from lander_hil.core.types import MocapSample, PositionSetpoint, PoseRejected, Vec3, euler_from_quat
+from lander_hil.core.types import MocapSample, PositionSetpoint, Vec3, euler_from_quat
 
 __all__ = ["Pilot", "Decision", "Event", "MissionState", "TOUCHDOWN_EDGE_MARGIN_M", "ESTOP_RESEND_S",
-           "ESTOP_RECORD_S"]
+           "ESTOP_RECORD_S", "TRANSITIONS", "IllegalTransition"]
 
 #: The drone's centre must be this far inside the pad's edge for a touchdown on the pad (m).
 TOUCHDOWN_EDGE_MARGIN_M = 0.02
@@ -60,8 +83,6 @@ SETTLE_AFTER_CUT_S = 0.5
 #: Takeoff: climb speed (m/s) and clearance (m) above the approach height over the pad top.
 TAKEOFF_SPEED_MPS = 0.5
 TAKEOFF_CLEARANCE_M = 0.2
-#: Window (s) over which the mocap rate is measured for the preflight check.
-RATE_WINDOW_S = 0.5
 #: Least time (s) between two events of the same noisy kind (rejected poses, jumps).
 NOISY_EVENT_PERIOD_S = 1.0
 #: Landing without mocap, on the onboard estimate: the drone is down once it has stopped following
@@ -94,39 +115,71 @@ _ASK = _AskController()
 
 # Enum members are singletons: the hot path compares them by identity (`is`), module aliases
 # save the class attribute look-ups.
-_PREFLIGHT, _TAKEOFF, _APPROACH, _DESCEND = (MissionState.PREFLIGHT, MissionState.TAKEOFF,
-                                             MissionState.APPROACH, MissionState.DESCEND)
-_HOLD, _LANDING_SAFE, _TOUCHDOWN = MissionState.HOLD, MissionState.LANDING_SAFE, MissionState.TOUCHDOWN
-_DONE, _ABORTED, _ESTOP = MissionState.DONE, MissionState.ABORTED, MissionState.EMERGENCY_STOP
+_S = MissionState
+_PREFLIGHT, _TAKEOFF, _APPROACH, _DESCEND = _S.PREFLIGHT, _S.TAKEOFF, _S.APPROACH, _S.DESCEND
+_HOLD_MOCAP, _HOLD_FAULT, _LANDING_SAFE = _S.HOLD_MOCAP, _S.HOLD_FAULT, _S.LANDING_SAFE
+_TOUCHDOWN, _DONE, _ABORTED, _ESTOP = _S.TOUCHDOWN, _S.DONE, _S.ABORTED, _S.EMERGENCY_STOP
 _V_OK, _V_HOLD, _V_LAND, _V_CUT = MocapVerdict.OK, MocapVerdict.HOLD, MocapVerdict.LAND, MocapVerdict.CUT
+_ACCEPTED, _JUMP, _REJECTED = SampleVerdict.ACCEPTED, SampleVerdict.JUMP, SampleVerdict.REJECTED
 
-_ACTIVE = (MissionState.TAKEOFF, MissionState.APPROACH, MissionState.DESCEND, MissionState.HOLD,
-           MissionState.LANDING_SAFE)
+#: The mission's transition table: from each state, the states it may go to.  Every state change
+#: is checked against it (`Pilot._set_state`); a finished state goes nowhere.
+TRANSITIONS: dict[MissionState, frozenset[MissionState]] = {
+    _PREFLIGHT: frozenset({_TAKEOFF, _APPROACH, _ABORTED, _ESTOP}),
+    _TAKEOFF: frozenset({_APPROACH, _HOLD_MOCAP, _LANDING_SAFE, _TOUCHDOWN, _ABORTED, _ESTOP}),
+    _APPROACH: frozenset({_DESCEND, _HOLD_MOCAP, _HOLD_FAULT, _LANDING_SAFE, _TOUCHDOWN, _ABORTED, _ESTOP}),
+    _DESCEND: frozenset({_APPROACH, _HOLD_MOCAP, _HOLD_FAULT, _LANDING_SAFE, _TOUCHDOWN, _ABORTED, _ESTOP}),
+    # back to the state the stale mocap interrupted
+    _HOLD_MOCAP: frozenset({_TAKEOFF, _APPROACH, _DESCEND, _LANDING_SAFE, _TOUCHDOWN, _ABORTED, _ESTOP}),
+    _HOLD_FAULT: frozenset({_LANDING_SAFE, _TOUCHDOWN, _ABORTED, _ESTOP}),
+    _LANDING_SAFE: frozenset({_TOUCHDOWN, _ABORTED, _ESTOP}),
+    _TOUCHDOWN: frozenset({_DONE, _ABORTED, _ESTOP}),
+    _ESTOP: frozenset({_ABORTED}),
+    _DONE: frozenset(),
+    _ABORTED: frozenset(),
+}
+
+#: In the air under the ground station's control: battery, supervisor and landing requests act here.
+_ACTIVE = frozenset({_TAKEOFF, _APPROACH, _DESCEND, _HOLD_MOCAP, _HOLD_FAULT, _LANDING_SAFE})
+
+
+class IllegalTransition(RuntimeError):
+    """The Pilot tried a state change its transition table does not allow: a bug in the Pilot."""
 
 
 class Pilot:
-    """Mission state machine + touchdown detector + safety around one Controller."""
+    """Mission state machine + touchdown detector + safety around one Controller.
 
-    def __init__(self, flight: FlightConfig, controller: Controller, *, airborne_start: bool) -> None:
-        self.flight = flight
+    `mission` is the Pilot's own configuration (`MissionConfig`), or a whole `FlightConfig` it takes
+    that from (`MissionConfig.from_flight`)."""
+
+    #: Raise IllegalTransition on a transition TRANSITIONS does not allow (tests) instead of
+    #: logging it and going on (flight).
+    strict_transitions = False
+
+    def __init__(self, mission: MissionConfig | FlightConfig, controller: Controller, *,
+                 airborne_start: bool) -> None:
+        if isinstance(mission, FlightConfig):
+            mission = MissionConfig.from_flight(mission)
+        self.mission = mission
         self.controller = controller
         self.airborne_start = airborne_start
-        self.safety = flight.safety
-        self.estimator = StateEstimator(flight.mocap.drone_body, flight.mocap.pad_body)
-        self.shaper = SetpointShaper(flight.volume, flight.safety.max_setpoint_speed_mps)
-        self.battery = BatteryMonitor(flight.safety)
-        ctl = flight.controller
-        self.touchdown_height_m = (ctl.policy.touchdown_height_m
-                                   if getattr(controller, "name", "") == "policy"
-                                   else ctl.tracker.touchdown_height_m)
-        self.approach_height_m = ctl.tracker.approach_height_m
-        self.pad_half_size_m = flight.pad.size_m / 2.0
+        self.safety = mission.safety
+        self.volume = mission.volume
+        self.drone_body, self.pad_body = mission.drone_body, mission.pad_body
+        self.estimator = StateEstimator(mission.drone_body, mission.pad_body)
+        self.shaper = SetpointShaper(mission.volume, mission.safety.max_setpoint_speed_mps)
+        self.battery = BatteryMonitor(mission.safety)
+        self.touchdown_height_m = mission.landing.touchdown_height_m
+        self.approach_height_m = mission.landing.approach_height_m
+        self.pad_half_size_m = mission.pad_size_m / 2.0
+        self.controller_budget_s = mission.controller_budget_s
         self.state = MissionState.PREFLIGHT
         self.events: list[Event] = []          # every event of the flight
         self._pending: list[Event] = []        # not yet returned by tick()
         self._first_tick: float | None = None
         self.mission_start: float | None = None   # left PREFLIGHT
-        self.touchdown_at: float | None = None     # motor cut time
+        self.touchdown_at: float | None = None     # motor cut time (set by _motors_cut only)
         self.touchdown_where: str | None = None    # "pad" / "floor" / None
         self._result = ""                          # what ended the flight (see `outcome`)
         self._operator_abort = False               # the operator asked for the landing
@@ -138,18 +191,11 @@ class Pilot:
         self._takeoff_from: Vec3 | None = None
         self._lifted_off = False
         self._takeoff_target_z = 0.0
-        self._hold_since: float | None = None
-        self._hold_for_fault = False
-        self._resume_state = MissionState.APPROACH
+        self._hold_since: float | None = None      # HOLD_FAULT: when the fault hold began
+        self._held_from = _APPROACH                # HOLD_MOCAP: the state it interrupted, to go back to
         self._landing_from: Vec3 | None = None
         self._landing_started = 0.0
         self._yaw = 0.0
-        self._arrivals = {flight.mocap.drone_body: deque(), flight.mocap.pad_body: deque()}
-        # body name -> (its estimator, its arrival times); the drone wins if both names are equal,
-        # as in StateEstimator.on_mocap
-        self._route = {flight.mocap.pad_body: (self.estimator.pad, self._arrivals[flight.mocap.pad_body]),
-                       flight.mocap.drone_body: (self.estimator.drone,
-                                                 self._arrivals[flight.mocap.drone_body])}
         self._noisy_last: dict[str, float] = {}
         self._tick_setpoint: object = None       # begin_tick's decision, for finish_tick
         self._overruns: deque[float] = deque()   # tick times of recent controller overruns
@@ -165,6 +211,17 @@ class Pilot:
         self.last_setpoint: PositionSetpoint | None = None
         self.drone: DroneEstimate | None = None
         self.pad: PadEstimate | None = None
+        #: One handler per state but EMERGENCY_STOP (whose tick is `_estop_tick`).
+        self._handlers: dict[MissionState, Callable[[float], PositionSetpoint | None]] = {
+            _PREFLIGHT: self._on_preflight, _TAKEOFF: self._in_air, _APPROACH: self._in_air,
+            _DESCEND: self._in_air, _HOLD_MOCAP: self._in_air, _HOLD_FAULT: self._in_air,
+            _LANDING_SAFE: self._in_air, _TOUCHDOWN: self._on_touchdown,
+            _DONE: self._on_finished, _ABORTED: self._on_finished}
+        #: What each airborne state does once the checks common to all of them have passed.
+        self._airborne: dict[MissionState, Callable[[float, MocapVerdict, float | None], PositionSetpoint | None]] = {
+            _TAKEOFF: self._on_takeoff, _APPROACH: self._on_flying, _DESCEND: self._on_flying,
+            _HOLD_MOCAP: self._on_hold_mocap, _HOLD_FAULT: self._on_hold_fault,
+            _LANDING_SAFE: self._on_landing_safe}
         #: A controller that takes decisions of its own (core/assurance.py) hands them over here.
         self._controller_events = getattr(controller, "drain_events", None)
         controller.reset()
@@ -182,37 +239,29 @@ class Pilot:
             self._emit(t, kind, reason, **data)
 
     def on_mocap(self, sample: MocapSample) -> None:
-        """Feed one mocap sample (any body; unknown bodies are ignored)."""
-        route = self._route.get(sample.body)
-        if route is None:
+        """Feed one mocap sample (any body; unknown bodies are ignored): the estimator takes it and
+        says what it did; a rejected pose or a new jump is an event (at most one a second each)."""
+        out = self.estimator.on_mocap(sample)
+        verdict = out.verdict
+        if verdict is _ACCEPTED:
             return
-        est, arrivals = route        # the same routing as StateEstimator.on_mocap
-        stats = est.stats
-        jumps = stats.jumps
-        try:
-            used = est.add(sample.pose)
-        except PoseRejected as exc:
-            self._noisy(sample.received_at, "pose_rejected", f"{sample.body}: {exc}",
-                        body=sample.body, count=est.stats.rejected)
-            return
-        if stats.jumps != jumps:
+        if verdict is _JUMP:
             self._noisy(sample.received_at, "pose_jump",
-                        f"{sample.body}: implausible jump of {est.last_jump_m:.2f} m held back",
-                        body=sample.body, jump_m=est.last_jump_m, count=est.stats.jumps)
-        if used:
-            t = sample.pose.t
-            arrivals.append(t)
-            oldest = t - RATE_WINDOW_S
-            while arrivals and arrivals[0] < oldest:
-                arrivals.popleft()
+                        f"{out.body}: implausible jump of {out.jump_m:.2f} m held back",
+                        body=out.body, jump_m=out.jump_m, count=out.count)
+        elif verdict is _REJECTED:
+            self._noisy(sample.received_at, "pose_rejected", f"{out.body}: {out.detail}",
+                        body=out.body, count=out.count)
 
     def on_telemetry(self, now: float, *, battery_v: float | None = None, link_ok: bool = True,
                      supervisor_info: int | None = None,
                      onboard: tuple[float, Vec3, Vec3] | None = None) -> None:
-        """Feed what the drone reports: battery voltage (V), whether the radio link is up, its
-        supervisor bits (`supervisor.info`: preflight refuses a locked/crashed/tumbled/flying drone;
-        a lock or crash in the air ends the flight, as the firmware has stopped the motors), and its
-        own state estimate `onboard` = (time received, position m, velocity m/s), same frame as mocap."""
+        """Feed what the drone reports: battery voltage (V), whether the radio link is up (lost:
+        the flight ends, see the module docstring), its supervisor bits (`supervisor.info`:
+        preflight refuses a locked/crashed/tumbled/flying drone; a lock or crash in the air ends the
+        flight, as the firmware has stopped the motors; after an emergency stop the locked bit
+        confirms it), and its own state estimate `onboard` = (time received, position m, velocity
+        m/s), same frame as mocap."""
         if supervisor_info is not None:
             self._on_supervisor(now, int(supervisor_info))
         if onboard is not None:
@@ -233,7 +282,7 @@ class Pilot:
                 self._result = "radio link lost"
                 self._emit(now, "flight_ended", "radio link lost: the firmware watchdog brings the drone "
                            "down; check the radio and the drone")
-                self._set_state(now, MissionState.ABORTED, "radio link lost")
+                self._set_state(now, _ABORTED, "radio link lost")
         elif link_ok and self.link_lost:
             self.link_lost = False
             self._emit(now, "link_restored", "radio link back")
@@ -286,23 +335,7 @@ class Pilot:
         if self.state.finished:
             return          # the flight was over: the shell sends it once, nothing is left to fly
         self._estop_at, self._estop_record_until = now, now + ESTOP_RECORD_S
-        self._set_state(now, MissionState.EMERGENCY_STOP, reason)
-
-    def _estop_tick(self, now: float) -> Decision:
-        """A tick after the emergency stop: send it again (while ESTOP_RESEND_S lasts and the link is
-        up), keep recording, finish at ESTOP_RECORD_S."""
-        at = self._estop_at if self._estop_at is not None else now
-        send = now - at <= ESTOP_RESEND_S and not self.link_lost
-        if send:
-            self._estop_sent += 1
-        if now >= self._estop_record_until:
-            if not self._estop_confirmed:
-                self._emit(now, "emergency_stop_unconfirmed",
-                           f"sent {self._estop_sent} times; no telemetry showed the drone locked "
-                           f"within {now - at:.2f} s: check that its motors are off", sent=self._estop_sent)
-            self._set_state(now, MissionState.ABORTED, "emergency stop recorded")
-        events, self._pending = self._pending, []
-        return Decision(None, True, events, self.state, send)
+        self._set_state(now, _ESTOP, reason)
 
     def request_land(self, now: float, reason: str, *, operator: bool = True) -> None:
         """Ask for a landing now: the operator (Ctrl-C; the outcome then says "operator abort"), or
@@ -310,26 +343,36 @@ class Pilot:
         if operator and not self.state.finished:
             self._operator_abort = True
         if self.state is _PREFLIGHT:
-            self._finish(now, MissionState.ABORTED, f"landing requested before takeoff: {reason}",
-                         "aborted")
+            self._finish(now, _ABORTED, f"landing requested before takeoff: {reason}", "aborted")
         elif self.state in _ACTIVE and self.state is not _LANDING_SAFE:
             self._start_landing(now, f"landing requested: {reason}", "land_requested")
 
-    # ------------------------------------------------------------------ helpers
+    # ------------------------------------------------------------------ transitions
     def _set_state(self, now: float, new: MissionState, reason: str, **data: object) -> None:
-        if new != self.state:
-            old = self.state
-            self.state = new
-            self._emit(now, "state", f"{old.value} -> {new.value}: {reason}",
-                       old=old.value, new=new.value, **data)
+        """The one place the state changes: checked against TRANSITIONS, logged as a `state` event."""
+        old = self.state
+        if new is old:
+            return
+        if new not in TRANSITIONS[old]:
+            what = f"illegal mission transition {old.value} -> {new.value} ({reason})"
+            if self.strict_transitions:
+                raise IllegalTransition(what)
+            self._emit(now, "illegal_transition", f"BUG: {what}; made anyway, the drone is not left "
+                       "without a decision: report this", old=old.value, new=new.value)
+        self.state = new
+        self._emit(now, "state", f"{old.value} -> {new.value}: {reason}", old=old.value, new=new.value, **data)
 
     def _finish(self, now: float, state: MissionState, reason: str, outcome: str) -> None:
         self._result = outcome
         self._set_state(now, state, reason)
 
-    def _cut(self, now: float, where: str | None, reason: str) -> None:
+    def _motors_cut(self, now: float, where: str | None) -> None:
+        """The one place the motor cut is recorded (touchdown_at, touchdown_where)."""
         self.touchdown_at = now
         self.touchdown_where = where
+
+    def _cut(self, now: float, where: str | None, reason: str) -> None:
+        self._motors_cut(now, where)
         data: dict[str, object] = {"where": where}
         d, p = self.drone, self.pad
         if d is not None and p is not None:
@@ -337,7 +380,7 @@ class Pilot:
                         height_m=round(d.position[2] - p.position[2], 4),
                         rel_vz_mps=round(d.velocity[2] - p.velocity[2], 3))
         self._emit(now, "motor_cut", reason, **data)
-        self._set_state(now, MissionState.TOUCHDOWN, reason)
+        self._set_state(now, _TOUCHDOWN, reason)
 
     def _start_landing(self, now: float, reason: str, kind: str) -> None:
         d = self.drone
@@ -352,14 +395,11 @@ class Pilot:
         self._landing_started = now
         self._onboard_down_since, self._onboard_descended = None, False
         self._emit(now, kind, reason, from_position=list(start))
-        self._set_state(now, MissionState.LANDING_SAFE, reason)
+        self._set_state(now, _LANDING_SAFE, reason)
 
     def mocap_rate_hz(self, body: str) -> float:
-        """Rate (Hz) of used samples of `body` over the last RATE_WINDOW_S."""
-        a = self._arrivals.get(body)
-        if not a or len(a) < 2:
-            return 0.0
-        return (len(a) - 1) / max(a[-1] - a[0], 1e-9)
+        """Rate (Hz) of used samples of `body` (the estimator's, over its RATE_WINDOW_S)."""
+        return self.estimator.rate_hz(body)
 
     def _hold_setpoint(self) -> PositionSetpoint | None:
         if self.last_setpoint is not None:
@@ -443,7 +483,7 @@ class Pilot:
         est = self.estimator      # StateEstimator.drone_estimate / pad_estimate, one call less
         self.drone = est.drone.estimate(now, DroneEstimate)  # type: ignore[assignment]
         self.pad = est.pad.estimate(now, PadEstimate)  # type: ignore[assignment]
-        return self._decide(now)
+        return self._handlers[self.state](now)
 
     def _end(self, now: float, setpoint: PositionSetpoint | None) -> Decision:
         if self._controller_events is not None:   # decisions of the controller's own (runtime assurance)
@@ -458,95 +498,125 @@ class Pilot:
         events, self._pending = self._pending, []
         return Decision(setpoint, stop, events, st)
 
-    def _decide(self, now: float) -> PositionSetpoint | None:
-        st = self.state
-        if st is _DONE or st is _ABORTED:
-            return None
-        if st is _TOUCHDOWN:
-            if self.touchdown_at is not None and now - self.touchdown_at >= SETTLE_AFTER_CUT_S:
-                done = self.touchdown_where is not None
-                self._finish(now, MissionState.DONE if done else MissionState.ABORTED,
-                             "motors off, settled", self._result or "landed")
-            return None
-        if st is _PREFLIGHT:
-            return self._preflight(now)
+    # ------------------------------------------------------------------ one handler per state
+    def _on_finished(self, now: float) -> None:
+        return None
 
+    def _on_touchdown(self, now: float) -> None:
+        """Motors cut: keep sending stop while it settles, then DONE (or ABORTED off any surface)."""
+        if self.touchdown_at is not None and now - self.touchdown_at >= SETTLE_AFTER_CUT_S:
+            done = self.touchdown_where is not None
+            self._finish(now, _DONE if done else _ABORTED, "motors off, settled", self._result or "landed")
+        return None
+
+    def _estop_tick(self, now: float) -> Decision:
+        """EMERGENCY_STOP's handler: send it again (while ESTOP_RESEND_S lasts and the link is up),
+        keep recording, finish at ESTOP_RECORD_S."""
+        at = self._estop_at if self._estop_at is not None else now
+        send = now - at <= ESTOP_RESEND_S and not self.link_lost
+        if send:
+            self._estop_sent += 1
+        if now >= self._estop_record_until:
+            if not self._estop_confirmed:
+                self._emit(now, "emergency_stop_unconfirmed",
+                           f"sent {self._estop_sent} times; no telemetry showed the drone locked "
+                           f"within {now - at:.2f} s: check that its motors are off", sent=self._estop_sent)
+            self._set_state(now, _ABORTED, "emergency stop recorded")
+        events, self._pending = self._pending, []
+        return Decision(None, True, events, self.state, send)
+
+    def _in_air(self, now: float) -> PositionSetpoint | None:
+        """The checks every airborne state shares (drone mocap age, time cap, flight volume), then
+        the state's own handler (`_airborne`)."""
+        st = self.state
         d = self.drone
         age = now - d.sample_t if d is not None else None
         verdict = mocap_verdict(age, self.safety)
-        if verdict is _V_CUT and st is not _LANDING_SAFE:   # a landing decides its own cut (below)
-            self._result = "motors cut: no drone mocap"
-            self._emit(now, "mocap_lost", f"no drone pose for {age if age is not None else math.inf:.2f} s "
-                       f"(> {self.safety.mocap_cut_after_s} s): motors off", age_s=age)
-            self.touchdown_at = now
-            self._finish(now, MissionState.ABORTED, "drone mocap lost: motors off", self._result)
-            return None
-        # time cap
-        if self.mission_start is not None and now - self.mission_start > self.flight.episode_s \
-                and st is not _LANDING_SAFE:
-            self._start_landing(now, f"time cap of {self.flight.episode_s:g} s reached", "timeout")
-            st = self.state
-        if verdict is _V_LAND and st is not _LANDING_SAFE:
-            self._start_landing(now, f"no drone pose for {age:.2f} s (> {self.safety.mocap_land_after_s} s): "
-                                     "landing on the onboard estimate", "mocap_stale_land")
-            st = self.state
-        if d is not None and verdict is _V_OK and st is not _LANDING_SAFE \
-                and not inside_volume(d.position, self.flight.volume):
-            self._start_landing(now, f"drone at {tuple(round(v, 2) for v in d.position)} is outside "
-                                     "the flight volume", "outside_volume")
-            st = self.state
-
-        if st is _LANDING_SAFE:
-            if verdict is _V_OK:
-                self._onboard_down_since = None
-                where = self._touchdown_check(now)
-                if where:
-                    self._result = self._result or f"safety landing on the {where}"
-                    self._cut(now, where, f"touchdown on the {where} during a safety landing")
-                    return None
-                if self._landing_started is not None and now - self._landing_started > self.landing_bound_s():
-                    # The setpoint has been at the floor for the whole margin and the drone is still
-                    # not confirmed down (resting tilted on the pad's edge, say): a safety landing
-                    # never goes on for ever: motors off.
-                    self._result = self._result or "safety landing: motors cut at its time bound"
-                    self._cut(now, None, f"safety landing not confirmed down {self.landing_bound_s():.1f} s "
-                                         "after it started (the descent to the floor and its margin): motors off")
-                    return None
-            elif self._landed_without_mocap(now, age):
+        if st is not _LANDING_SAFE:           # a landing decides its own cut and ignores the rest
+            if verdict is _V_CUT:
+                self._result = "motors cut: no drone mocap"
+                self._emit(now, "mocap_lost", f"no drone pose for {age if age is not None else math.inf:.2f} s "
+                           f"(> {self.safety.mocap_cut_after_s} s): motors off", age_s=age)
+                self._motors_cut(now, None)
+                self._finish(now, _ABORTED, "drone mocap lost: motors off", self._result)
                 return None
-            sp = landing_setpoint(self._landing_from or d.position, self._landing_started, now,
-                                  self.safety.land_descent_speed_mps, self.flight.volume.min_m[2],
-                                  self._yaw)
-            return self._shape(now, sp)
+            if self.mission_start is not None and now - self.mission_start > self.mission.episode_s:
+                self._start_landing(now, f"time cap of {self.mission.episode_s:g} s reached", "timeout")
+            elif verdict is _V_LAND:
+                self._start_landing(now, f"no drone pose for {age:.2f} s (> {self.safety.mocap_land_after_s} s): "
+                                         "landing on the onboard estimate", "mocap_stale_land")
+            elif d is not None and verdict is _V_OK and not inside_volume(d.position, self.volume):
+                self._start_landing(now, f"drone at {tuple(round(v, 2) for v in d.position)} is outside "
+                                         "the flight volume", "outside_volume")
+        return self._airborne[self.state](now, verdict, age)
 
+    def _enter_hold_mocap(self, now: float, age: float | None) -> PositionSetpoint | None:
+        self._held_from = self.state
+        self._emit(now, "mocap_stale_hold", f"no drone pose for {age:.2f} s: holding position", age_s=age)
+        self._set_state(now, _HOLD_MOCAP, "drone mocap stale")
+        return self._hold_setpoint()
+
+    def _on_takeoff(self, now: float, verdict: MocapVerdict, age: float | None) -> PositionSetpoint | None:
         if verdict is _V_HOLD:
-            if st is not _HOLD:
-                self._resume_state = st if st is not _HOLD else self._resume_state
-                self._hold_since = now
-                self._hold_for_fault = False
-                self._emit(now, "mocap_stale_hold", f"no drone pose for {age:.2f} s: holding position",
-                           age_s=age)
-                self._set_state(now, MissionState.HOLD, "drone mocap stale")
-            return self._hold_setpoint()
-        if st is _HOLD:
-            if self._hold_for_fault:
-                if now - (self._hold_since or now) >= self.safety.controller_fault_hold_s:
-                    self._start_landing(now, "controller fault: landing after holding", "fault_land")
-                    return self._decide_landing(now)
-                return self._hold_setpoint()
-            self._set_state(now, self._resume_state, "drone mocap back")
-            st = self.state
+            return self._enter_hold_mocap(now, age)
+        return self._takeoff(now)
 
-        if st is _TAKEOFF:
+    def _on_flying(self, now: float, verdict: MocapVerdict, age: float | None) -> PositionSetpoint | None:
+        """APPROACH and DESCEND: the controller flies."""
+        if verdict is _V_HOLD:
+            return self._enter_hold_mocap(now, age)
+        return self._fly(now)
+
+    def _on_hold_mocap(self, now: float, verdict: MocapVerdict, age: float | None) -> PositionSetpoint | None:
+        """Stale drone mocap: hold; fresh again: back to the state it interrupted."""
+        if verdict is _V_HOLD:
+            return self._hold_setpoint()
+        self._set_state(now, self._held_from, "drone mocap back")
+        if self.state is _TAKEOFF:
             return self._takeoff(now)
         return self._fly(now)
+
+    def _on_hold_fault(self, now: float, verdict: MocapVerdict, age: float | None) -> PositionSetpoint | None:
+        """After a controller fault: hold for safety.controller_fault_hold_s, then land without it."""
+        if verdict is not _V_HOLD and now - (self._hold_since or now) >= self.safety.controller_fault_hold_s:
+            self._start_landing(now, "controller fault: landing after holding", "fault_land")
+            return self._decide_landing(now)
+        return self._hold_setpoint()
+
+    def _on_landing_safe(self, now: float, verdict: MocapVerdict, age: float | None) -> PositionSetpoint | None:
+        """The safety layer's own vertical landing, with mocap (touchdown detector, time bound) or
+        without it (the onboard estimate, time bound)."""
+        d = self.drone
+        if verdict is _V_OK:
+            self._onboard_down_since = None
+            where = self._touchdown_check(now)
+            if where:
+                self._result = self._result or f"safety landing on the {where}"
+                self._cut(now, where, f"touchdown on the {where} during a safety landing")
+                return None
+            if self._landing_started is not None and now - self._landing_started > self.landing_bound_s():
+                # The setpoint has been at the floor for the whole margin and the drone is still
+                # not confirmed down (resting tilted on the pad's edge, say): a safety landing
+                # never goes on for ever: motors off.
+                self._result = self._result or "safety landing: motors cut at its time bound"
+                self._cut(now, None, f"safety landing not confirmed down {self.landing_bound_s():.1f} s "
+                                     "after it started (the descent to the floor and its margin): motors off")
+                return None
+        elif self._landed_without_mocap(now, age):
+            return None
+        sp = landing_setpoint(self._landing_from or d.position, self._landing_started, now,  # type: ignore[union-attr]
+                              self.safety.land_descent_speed_mps, self.volume.min_m[2], self._yaw)
+        return self._shape(now, sp)
+
+    def _on_preflight(self, now: float) -> PositionSetpoint | None:
+        return self._preflight(now)
 
     def landing_bound_s(self) -> float:
         """Longest a safety landing lasts (s from its start), with mocap or without: the descent from
         the height it started at to the floor at land_descent_speed_mps, plus
         safety.mocap_landing_margin_s."""
-        start_z = self._landing_from[2] if self._landing_from is not None else self.flight.volume.max_m[2]
-        drop_m = max(start_z - self.flight.volume.min_m[2], 0.0)
+        start_z = self._landing_from[2] if self._landing_from is not None else self.volume.max_m[2]
+        drop_m = max(start_z - self.volume.min_m[2], 0.0)
         return drop_m / self.safety.land_descent_speed_mps + self.safety.mocap_landing_margin_s
 
     def _landed_without_mocap(self, now: float, age: float | None) -> bool:
@@ -557,7 +627,7 @@ class Pilot:
         down = False
         if onboard is not None and sp is not None and now - onboard[0] <= ONBOARD_FRESH_S:
             _, (ox, oy, oz), (ovx, ovy, ovz) = onboard
-            floor_z = self.flight.volume.min_m[2]
+            floor_z = self.volume.min_m[2]
             if ovz < -ONBOARD_DESCENT_SEEN_MPS:
                 self._onboard_descended = True
             resting = self._onboard_descended and (oz - sp.z >= ONBOARD_DOWN_GAP_M
@@ -589,7 +659,7 @@ class Pilot:
 
     def _decide_landing(self, now: float) -> PositionSetpoint:
         sp = landing_setpoint(self._landing_from or Vec3(0, 0, 0), self._landing_started, now,
-                              self.safety.land_descent_speed_mps, self.flight.volume.min_m[2], self._yaw)
+                              self.safety.land_descent_speed_mps, self.volume.min_m[2], self._yaw)
         return self._shape(now, sp)
 
     def _shape(self, now: float, sp: PositionSetpoint) -> PositionSetpoint:
@@ -601,11 +671,11 @@ class Pilot:
         waited = now - (self._first_tick or now)
         problems: list[str] = []
         if d is None or d.age(now) > self.safety.mocap_hold_after_s:
-            problems.append(f"no fresh pose of the drone body {self.flight.mocap.drone_body!r}")
+            problems.append(f"no fresh pose of the drone body {self.drone_body!r}")
         if p is None or p.age(now) > self.safety.mocap_hold_after_s:
-            problems.append(f"no fresh pose of the pad body {self.flight.mocap.pad_body!r}")
+            problems.append(f"no fresh pose of the pad body {self.pad_body!r}")
         if not self.airborne_start:
-            for body in self._arrivals:
+            for body in (self.drone_body, self.pad_body):
                 rate = self.mocap_rate_hz(body)
                 if rate < self.safety.min_mocap_rate_hz:
                     problems.append(f"{body!r} tracked at {rate:.0f} Hz (< {self.safety.min_mocap_rate_hz:g} Hz)")
@@ -616,20 +686,20 @@ class Pilot:
                                 f"{self.safety.battery_min_takeoff_v:.2f} V needed to take off")
             if self.link_lost:
                 problems.append("radio link down")
-            if d is not None and not inside_volume(d.position, self.flight.volume):
+            if d is not None and not inside_volume(d.position, self.volume):
                 problems.append("drone outside the flight volume")
             if self.supervisor_info is not None:
                 refused = refusal_reasons(self.supervisor_info, include_cannot_fly=False)
                 problems += [r for r in refusal_reasons(self.supervisor_info) if r not in refused]
                 if refused:   # none of these clears by waiting: refuse at once
-                    self._finish(now, MissionState.ABORTED, "preflight failed: " + "; ".join(refused),
+                    self._finish(now, _ABORTED, "preflight failed: " + "; ".join(refused),
                                  "preflight failed")
                     self._emit(now, "preflight_failed", "; ".join(refused), problems=refused,
                                stage="drone_state", supervisor_info=self.supervisor_info)
                     return None
         if problems:
             if waited >= self.safety.preflight_timeout_s:
-                self._finish(now, MissionState.ABORTED, "preflight failed: " + "; ".join(problems),
+                self._finish(now, _ABORTED, "preflight failed: " + "; ".join(problems),
                              "preflight failed")
                 self._emit(now, "preflight_failed", "; ".join(problems), problems=problems, stage="checks")
             return None
@@ -637,15 +707,15 @@ class Pilot:
         self._yaw = euler_from_quat(d.orientation)[2]
         self.mission_start = now
         self._emit(now, "preflight_ok", "mocap, battery and link ready",
-                   drone_rate_hz=self.mocap_rate_hz(self.flight.mocap.drone_body),
-                   pad_rate_hz=self.mocap_rate_hz(self.flight.mocap.pad_body),
+                   drone_rate_hz=self.mocap_rate_hz(self.drone_body),
+                   pad_rate_hz=self.mocap_rate_hz(self.pad_body),
                    battery_v=self.battery.last_v)
         if self.airborne_start:
-            self._set_state(now, MissionState.APPROACH, "airborne start: controller takes over")
+            self._set_state(now, _APPROACH, "airborne start: controller takes over")
             return self._fly(now)
         self._takeoff_from = d.position
         self._takeoff_target_z = max(d.position[2], p.position[2]) + self.approach_height_m + TAKEOFF_CLEARANCE_M
-        self._set_state(now, MissionState.TAKEOFF, f"taking off to {self._takeoff_target_z:.2f} m")
+        self._set_state(now, _TAKEOFF, f"taking off to {self._takeoff_target_z:.2f} m")
         return self._takeoff(now)
 
     def _takeoff(self, now: float) -> PositionSetpoint | None:
@@ -666,7 +736,7 @@ class Pilot:
             self._cut(now, None, reason)
             return None
         if d is not None and d.position[2] >= self._takeoff_target_z - 0.1:
-            self._set_state(now, MissionState.APPROACH, "takeoff height reached: controller takes over")
+            self._set_state(now, _APPROACH, "takeoff height reached: controller takes over")
             return self._fly(now)
         return self._shape(now, PositionSetpoint(start[0], start[1], z, self._yaw))
 
@@ -692,11 +762,11 @@ class Pilot:
         h = dz - pz
         if self.state is _APPROACH and horiz < self.pad_half_size_m \
                 and h < self.approach_height_m + 0.05:
-            self._set_state(now, MissionState.DESCEND, "over the pad, below the approach height",
+            self._set_state(now, _DESCEND, "over the pad, below the approach height",
                             offset_m=round(horiz, 3), height_m=round(h, 3))
         elif self.state is _DESCEND and (horiz > self.pad_half_size_m + 0.1
                                                      or h > self.approach_height_m + 0.15):
-            self._set_state(now, MissionState.APPROACH, "off the pad again", offset_m=round(horiz, 3),
+            self._set_state(now, _APPROACH, "off the pad again", offset_m=round(horiz, 3),
                             height_m=round(h, 3))
         return _ASK   # type: ignore[return-value]  # the controller decides this tick
 
@@ -706,11 +776,10 @@ class Pilot:
 
     def _controller_fault(self, now: float, exc: BaseException) -> PositionSetpoint | None:
         """The controller raised or gave a setpoint that cannot be flown: hold, then land."""
-        self._hold_for_fault = True
         self._hold_since = now
         self._emit(now, "controller_fault", f"{self.controller_name} failed: {type(exc).__name__}: {exc}; "
                    "holding position")
-        self._set_state(now, MissionState.HOLD, "controller fault")
+        self._set_state(now, _HOLD_FAULT, "controller fault")
         return self._hold_setpoint()
 
     def _controller_late(self, now: float, asked_at: float, overran: bool = True) -> PositionSetpoint | None:
@@ -725,7 +794,7 @@ class Pilot:
         if not overran:
             self.controller_waits += 1
             self._noisy(now, "controller_late", f"{name} had no answer within its "
-                        f"{self.flight.controller_budget_s * 1e3:.1f} ms budget, having used less CPU than "
+                        f"{self.controller_budget_s * 1e3:.1f} ms budget, having used less CPU than "
                         f"that: the machine is busy; holding this tick ({self.controller_waits} so far)",
                         controller=name, total=self.controller_waits)
             return self._hold_setpoint()
@@ -736,10 +805,10 @@ class Pilot:
             window.append(now)
             while window and window[0] <= now - OVERRUN_WINDOW_S:
                 window.popleft()
-            budget_ms = self.flight.controller_budget_s * 1e3
+            budget_ms = self.controller_budget_s * 1e3
             self._noisy(now, "controller_overrun", f"{name} did not answer within its {budget_ms:.1f} ms budget "
                         f"({len(window)} in the last {OVERRUN_WINDOW_S:g} s): holding this tick",
-                        controller=name, budget_s=self.flight.controller_budget_s, in_window=len(window),
+                        controller=name, budget_s=self.controller_budget_s, in_window=len(window),
                         total=self.controller_overruns)
             if len(window) >= self.safety.controller_overruns_to_land:
                 self._start_landing(now, f"{name} overran its {budget_ms:.1f} ms budget {len(window)} times "
