@@ -173,3 +173,12 @@ def test_shipped_flight_by_folder_and_name_from_any_folder(tmp_path, monkeypatch
     own.parent.mkdir()
     own.write_text("scenario: spl\nname: mine\n")
     assert load_flight("flights/lmpl.yaml").name == "mine"
+
+
+@pytest.mark.parametrize("section", ["tracker", "policy"])
+def test_a_moved_touchdown_height_names_its_new_place(section: str) -> None:
+    with pytest.raises(FlightConfigError) as err:
+        parse_flight({"scenario": "spl", "controller": {section: {"touchdown_height_m": 0.04}}}, "f.yaml")
+    assert str(err.value) == (f"f.yaml: controller.{section}.touchdown_height_m: this key has moved; write it "
+                              "as landing.touchdown_height_m (one touchdown height for every controller)")
+    assert parse_flight({"landing": {"touchdown_height_m": 0.04}}).landing.touchdown_height_m == 0.04

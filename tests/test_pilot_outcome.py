@@ -132,3 +132,12 @@ def test_landing_request_before_takeoff_aborts_the_flight():
     pilot = Pilot(flight, TrackerController(flight.controller.tracker), airborne_start=False)
     pilot.request_land(0.0, "operator SIGINT")
     assert pilot.state is MissionState.ABORTED and pilot.outcome == "operator abort (aborted)"
+
+
+def test_a_link_lost_before_takeoff_ends_the_flight_with_nothing_sent():
+    flight = load_flight("spl")
+    pilot = Pilot(flight, TrackerController(flight.controller.tracker), airborne_start=False)
+    pilot.on_telemetry(0.0, battery_v=4.1, link_ok=False)
+    d = pilot.tick(0.01)
+    assert pilot.state is MissionState.ABORTED and pilot.outcome == "radio link lost"
+    assert d.setpoint is None and not d.stop_motors and not d.emergency_stop

@@ -684,8 +684,6 @@ class Pilot:
             elif self.battery.last_v is not None and self.battery.last_v < self.safety.battery_min_takeoff_v:
                 problems.append(f"battery {self.battery.last_v:.2f} V below "
                                 f"{self.safety.battery_min_takeoff_v:.2f} V needed to take off")
-            if self.link_lost:
-                problems.append("radio link down")
             if d is not None and not inside_volume(d.position, self.volume):
                 problems.append("drone outside the flight volume")
             if self.supervisor_info is not None:

@@ -24,10 +24,10 @@ import asyncio
 import logging
 import math
 import time
-from collections import deque
 from dataclasses import dataclass
 from typing import AsyncIterator, Sequence
 
+from lander_hil.core.estimator import RateWindow
 from lander_hil.core.types import MocapSample, Pose, PoseRejected, validated_pose
 
 log = logging.getLogger(__name__)
@@ -86,7 +86,7 @@ class BodyMonitor:
         self.last_pose: Pose | None = None
         self._last_at: float | None = None
         self._typical_interval_s: float | None = None
-        self._times: deque[float] = deque()
+        self._rate = RateWindow(RATE_WINDOW_S)      # arrival times (now), the same class as the estimator's
 
     def accept(self, now: float, pose: Pose, latency_s: float | None = None) -> bool:
         """Record a valid sample; return True when it is an implausible jump from the last one."""
@@ -107,21 +107,15 @@ class BodyMonitor:
         self.last_pose = pose
         self.latency_s = latency_s
         self._last_at = now
-        self._times.append(now)
-        self._trim(now)
+        self._rate.add(now)
         return jump
 
     def reject(self) -> None:
         self.rejected += 1
 
-    def _trim(self, now: float) -> None:
-        while self._times and self._times[0] < now - RATE_WINDOW_S:
-            self._times.popleft()
-
     def snapshot(self, now: float) -> BodyStats:
-        self._trim(now)
         age = math.inf if self._last_at is None else max(0.0, now - self._last_at)
-        return BodyStats(rate_hz=len(self._times) / RATE_WINDOW_S, age_s=age, count=self.count,
+        return BodyStats(rate_hz=self._rate.count_rate_hz(now), age_s=age, count=self.count,
                          dropouts=self.dropouts, jumps=self.jumps, rejected=self.rejected,
                          latency_s=self.latency_s, last_pose=self.last_pose)
 
