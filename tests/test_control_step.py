@@ -125,7 +125,7 @@ def test_ask_path_exception_holds_the_last_setpoint():
     held = pilot.last_setpoint
     _advance(pilot, rig)
     decision = control_tick(pilot, port, rig.t, lambda now, d, p: (None, RuntimeError("boom"), None, False))
-    assert decision.state is MissionState.HOLD and decision.setpoint == held
+    assert decision.state is MissionState.HOLD_FAULT and decision.setpoint == held
     assert port.sent == [("setpoint", rig.t, held)]
     fault = [e for e in decision.events if e.kind == "controller_fault"]
     assert fault and "boom" in fault[0].reason

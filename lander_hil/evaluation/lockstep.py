@@ -72,7 +72,7 @@ class LockstepLoop:
         self.pilot = pilot
         self.drone = LockstepDrone(rig)
         self.recorder = recorder if recorder is not None else TraceRecorder(WorldTruth(rig.world))
-        self.period_s = 1.0 / pilot.flight.control_rate_hz
+        self.period_s = 1.0 / pilot.mission.control_rate_hz
         #: The motors have been stopped (sticky: the trace's motors_cut from the first stop on).
         self.motors_off = False
         self.ticks = 0
