@@ -261,7 +261,9 @@ class TrackerConfig(_Section):
 
     process_noise: float = Field(0.5, gt=0.0, description="white acceleration noise of the pad (m/s^2)")
     measurement_noise_m: float = Field(0.002, gt=0.0, description="mocap position noise (m)")
-    approach_height_m: float = Field(0.35, gt=0.0, le=3.0, description="height above the pad to line up at (m)")
+    approach_height_m: float = Field(0.35, gt=0.0, le=3.0,
+                                     description="height above the pad the tracker lines up at (m); the "
+                                                 "mission's own (takeoff, approach/descend) is landing.approach_height_m")
     capture_radius_m: float = Field(0.06, gt=0.0, le=0.5, description="horizontal error that allows descent (m)")
     descent_speed_mps: float = Field(0.35, gt=0.0, le=2.0)
     lead_time_s: float = Field(0.05, ge=0.0, le=2.0,
@@ -269,7 +271,8 @@ class TrackerConfig(_Section):
 
 
 class PolicyConfig(_Section):
-    """Settings for a learned policy; the action scale and observation bounds come from the model file."""
+    """Settings for a learned policy; the action scale and observation bounds come from the model file
+    (its touchdown height is the mission's: landing.touchdown_height_m)."""
 
     model_path: str | None = Field(None, description="default model when --policy gives none")
 
