@@ -141,3 +141,17 @@ def test_a_link_lost_before_takeoff_ends_the_flight_with_nothing_sent():
     d = pilot.tick(0.01)
     assert pilot.state is MissionState.ABORTED and pilot.outcome == "radio link lost"
     assert d.setpoint is None and not d.stop_motors and not d.emergency_stop
+
+
+def test_a_link_lost_during_the_emergency_stop_stops_the_resends_not_the_record():
+    pilot, rig = _flying_pilot()
+    at = rig.t
+    pilot.emergency_stop(at, "second SIGINT: emergency stop")
+    assert _step(pilot, rig).emergency_stop
+    d = _step(pilot, rig, link_ok=False)
+    assert not d.emergency_stop and pilot.state is MissionState.EMERGENCY_STOP   # still recording
+    while not pilot.state.finished:
+        assert not _step(pilot, rig).emergency_stop
+    assert rig.t - at == pytest.approx(ESTOP_RECORD_S, abs=DT_S * 1.5)
+    assert pilot.outcome == "emergency stop"
+    assert "flight_ended" not in [e.kind for e in pilot.events]
