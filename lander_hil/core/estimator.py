@@ -31,6 +31,7 @@ from collections import deque
 from math import atan2, isfinite, sqrt
 from math import dist as _dist
 from dataclasses import dataclass
+from typing import Callable
 
 from lander_hil.core.types import (IDENTITY_QUAT, MocapSample, Pose, PoseRejected, Quat, Vec3,
                                    euler_from_quat)
@@ -396,14 +397,15 @@ class StateEstimator:
         self.drone = BodyEstimator(**options)  # type: ignore[arg-type]
         self.pad = BodyEstimator(**options)  # type: ignore[arg-type]
         self._rates = {pad_body: RateWindow(rate_window_s), drone_body: RateWindow(rate_window_s)}
-        # body -> (its estimator, its rate window, its outcomes without details); the drone wins
-        # if both names are equal
-        self._route: dict[str, tuple[BodyEstimator, RateWindow, dict[SampleVerdict, SampleOutcome]]] = {}
+        # body -> (its estimator, its rate window's add, its ACCEPTED outcome, its outcomes without
+        # details); the drone wins if both names are equal.  Hot path: twice per mocap frame.
+        self._route: dict[str, tuple[BodyEstimator, Callable[[float], None], SampleOutcome,
+                                     dict[SampleVerdict, SampleOutcome]]] = {}
         for body, est in ((pad_body, self.pad), (drone_body, self.drone)):
             plain = {v: SampleOutcome(v, body, used=v is SampleVerdict.ACCEPTED)
                      for v in (SampleVerdict.ACCEPTED, SampleVerdict.DUPLICATE, SampleVerdict.OUT_OF_ORDER,
                                SampleVerdict.HELD)}
-            self._route[body] = (est, self._rates[body], plain)
+            self._route[body] = (est, self._rates[body].add, plain[SampleVerdict.ACCEPTED], plain)
         self._unknown: dict[str, SampleOutcome] = {}
 
     def on_mocap(self, sample: MocapSample) -> SampleOutcome:
@@ -416,18 +418,19 @@ class StateEstimator:
                 if len(self._unknown) < 64:       # names are few; a hostile stream gets no memory
                     self._unknown[sample.body] = out
             return out
-        est, rate, plain = route
+        est, rate_add, accepted, plain = route
+        pose = sample.pose
         try:
-            verdict = est.add(sample.pose)
+            verdict = est.add(pose)
         except PoseRejected as exc:
             return SampleOutcome(_REJECTED, sample.body, detail=str(exc), count=est.stats.rejected)
         if verdict is _ACCEPTED:
-            rate.add(sample.pose.t)
-            return plain[_ACCEPTED]
+            rate_add(pose.t)
+            return accepted
         if verdict is _JUMP:
             used = not est.pending_jump          # confirmed at once (jump_confirm_samples 1)
             if used:
-                rate.add(sample.pose.t)
+                rate_add(pose.t)
             return SampleOutcome(_JUMP, sample.body, used=used, jump_m=est.last_jump_m, count=est.stats.jumps)
         return plain[verdict]
 

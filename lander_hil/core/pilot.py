@@ -168,6 +168,7 @@ class Pilot:
         self.volume = mission.volume
         self.drone_body, self.pad_body = mission.drone_body, mission.pad_body
         self.estimator = StateEstimator(mission.drone_body, mission.pad_body)
+        self._estimator_on_mocap = self.estimator.on_mocap      # hot path: twice per mocap frame
         self.shaper = SetpointShaper(mission.volume, mission.safety.max_setpoint_speed_mps)
         self.battery = BatteryMonitor(mission.safety)
         self.touchdown_height_m = mission.landing.touchdown_height_m
@@ -241,7 +242,7 @@ class Pilot:
     def on_mocap(self, sample: MocapSample) -> None:
         """Feed one mocap sample (any body; unknown bodies are ignored): the estimator takes it and
         says what it did; a rejected pose or a new jump is an event (at most one a second each)."""
-        out = self.estimator.on_mocap(sample)
+        out = self._estimator_on_mocap(sample)
         verdict = out.verdict
         if verdict is _ACCEPTED:
             return
@@ -548,7 +549,12 @@ class Pilot:
             elif d is not None and verdict is _V_OK and not inside_volume(d.position, self.volume):
                 self._start_landing(now, f"drone at {tuple(round(v, 2) for v in d.position)} is outside "
                                          "the flight volume", "outside_volume")
-        return self._airborne[self.state](now, verdict, age)
+        st = self.state
+        if st is _APPROACH or st is _DESCEND:     # the hot path: `_on_flying`, inlined
+            if verdict is _V_HOLD:
+                return self._enter_hold_mocap(now, age)
+            return self._fly(now)
+        return self._airborne[st](now, verdict, age)
 
     def _enter_hold_mocap(self, now: float, age: float | None) -> PositionSetpoint | None:
         self._held_from = self.state
