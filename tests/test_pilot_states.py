@@ -7,7 +7,7 @@ from lander_hil.config.flight import MissionConfig, load_flight, parse_flight
 from lander_hil.core.controllers import TrackerController
 from lander_hil.core.events import MissionState
 from lander_hil.core.pilot import TRANSITIONS, IllegalTransition, Pilot
-from lander_hil.core.types import PositionSetpoint
+from lander_hil.types import PositionSetpoint
 
 from pointmass_drone import PointMassRig, fly
 

@@ -33,8 +33,7 @@ from math import dist as _dist
 from dataclasses import dataclass
 from typing import Callable
 
-from lander_hil.core.types import (IDENTITY_QUAT, MocapSample, Pose, PoseRejected, Quat, Vec3,
-                                   euler_from_quat)
+from lander_hil.types import IDENTITY_QUAT, MocapSample, Pose, PoseRejected, Quat, Vec3, euler_from_quat
 
 __all__ = ["BodyEstimate", "DroneEstimate", "PadEstimate", "BodyEstimator", "StateEstimator",
            "PoseRejected", "EstimatorStats", "SampleVerdict", "SampleOutcome", "RateWindow",
@@ -134,7 +133,7 @@ class BodyEstimate:
 
     @property
     def euler(self) -> Vec3:
-        """Roll, pitch, yaw (rad), see core/types.py for the convention."""
+        """Roll, pitch, yaw (rad), see lander_hil/types.py for the convention."""
         return euler_from_quat(self.orientation)
 
     def age(self, now: float) -> float:

@@ -22,7 +22,7 @@ from lander_hil.core.control_step import begin_control_tick, control_tick, finis
 from lander_hil.core.drone_port import Telemetry
 from lander_hil.core.events import Decision, MissionState
 from lander_hil.core.pilot import Pilot
-from lander_hil.core.types import PositionSetpoint
+from lander_hil.types import PositionSetpoint
 from lander_hil.evaluation.judge import EpisodeTrace
 from lander_hil.evaluation.trace import TraceRecorder, WorldTruth
 

@@ -60,7 +60,7 @@ from lander_hil.core.controllers import PolicyController
 from lander_hil.core.events import Decision, MissionState
 from lander_hil.core.observation import OBSERVATION_LAYOUT, OBSERVATION_SIZE, build_observation
 from lander_hil.core.pilot import Pilot
-from lander_hil.core.types import PositionSetpoint, tilt_from_quat
+from lander_hil.types import PositionSetpoint, tilt_from_quat
 from lander_hil.evaluation.judge import CRASH_TILT_RAD, EpisodeTrace, WorldFacts, judge_episode
 from lander_hil.evaluation.lockstep import LockstepLoop
 from lander_hil.policy.reward import RewardParams, step_reward, terminal_reward
