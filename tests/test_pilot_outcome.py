@@ -69,6 +69,7 @@ def test_emergency_stop_is_sent_every_tick_for_its_resend_time_then_recorded_unc
     assert events[1].data["sent"] == len(sent) and "check that its motors are off" in events[1].reason
     assert events[1].t - at == pytest.approx(ESTOP_RECORD_S, abs=DT_S * 1.5)
     assert pilot.outcome == "emergency stop" and pilot.state is MissionState.ABORTED
+    assert pilot.emergency_stopped and not pilot.operator_abort
 
 
 def test_the_drones_locked_bit_confirms_the_emergency_stop():

@@ -67,7 +67,7 @@ from lander_hil.core.safety import (BatteryMonitor, MocapVerdict, SetpointShaper
 from lander_hil.types import MocapSample, PositionSetpoint, Vec3, euler_from_quat
 
 __all__ = ["Pilot", "Decision", "Event", "MissionState", "TOUCHDOWN_EDGE_MARGIN_M", "ESTOP_RESEND_S",
-           "ESTOP_RECORD_S", "TRANSITIONS", "IllegalTransition"]
+           "ESTOP_RECORD_S", "TRANSITIONS", "IllegalTransition", "EMERGENCY_STOP_OUTCOME", "LINK_LOST_OUTCOME"]
 
 #: The drone's centre must be this far inside the pad's edge for a touchdown on the pad (m).
 TOUCHDOWN_EDGE_MARGIN_M = 0.02
@@ -105,6 +105,9 @@ OVERRUN_WINDOW_S = 1.0
 #: mocap and telemetry, the supervisor's locked bit that confirms it) until ESTOP_RECORD_S (s).
 ESTOP_RESEND_S = 0.5
 ESTOP_RECORD_S = 1.5
+#: `Pilot.outcome` of a flight ended by the operator's emergency stop, and by a lost radio link.
+EMERGENCY_STOP_OUTCOME = "emergency stop"
+LINK_LOST_OUTCOME = "radio link lost"
 
 
 class _AskController:
@@ -280,7 +283,7 @@ class Pilot:
             self._emit(now, "link_lost", "radio link lost: the firmware watchdog will bring the drone down")
             if not self.state.finished and self.state is not _ESTOP:
                 # nothing the ground station sends reaches the drone now: the flight is over
-                self._result = "radio link lost"
+                self._result = LINK_LOST_OUTCOME
                 self._emit(now, "flight_ended", "radio link lost: the firmware watchdog brings the drone "
                            "down; check the radio and the drone")
                 self._set_state(now, _ABORTED, "radio link lost")
@@ -314,14 +317,19 @@ class Pilot:
         emergency stop, a lost link, a landing or safety landing, a refusal; an operator's landing
         request says so first ("operator abort (...)"): it is not a landing, wherever it came down."""
         result = self._result or (self.state.value if self.state.finished else "")
-        if self._operator_abort and result != "emergency stop":
+        if self._operator_abort and result != EMERGENCY_STOP_OUTCOME:
             return f"operator abort ({result})" if result else "operator abort"
         return result
 
     @property
     def operator_abort(self) -> bool:
         """The operator asked for the landing (request_land) and no emergency stop followed."""
-        return self._operator_abort and self._result != "emergency stop"
+        return self._operator_abort and self._result != EMERGENCY_STOP_OUTCOME
+
+    @property
+    def emergency_stopped(self) -> bool:
+        """The operator's emergency stop was asked for (its outcome is EMERGENCY_STOP_OUTCOME)."""
+        return self._result == EMERGENCY_STOP_OUTCOME
 
     def emergency_stop(self, now: float, reason: str) -> None:
         """The operator's emergency stop (a second Ctrl-C): from the next tick on, every Decision
@@ -331,7 +339,7 @@ class Pilot:
         if self.state is _ESTOP:
             self._estop_record_until = min(self._estop_record_until, now)
             return
-        self._result = "emergency stop"
+        self._result = EMERGENCY_STOP_OUTCOME
         self._emit(now, "emergency_stop", reason + f"; sent again every tick for {ESTOP_RESEND_S:g} s")
         if self.state.finished:
             return          # the flight was over: the shell sends it once, nothing is left to fly
