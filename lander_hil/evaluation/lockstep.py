@@ -72,7 +72,7 @@ class LockstepLoop:
         self.pilot = pilot
         self.drone = LockstepDrone(rig)
         self.recorder = recorder if recorder is not None else TraceRecorder(WorldTruth(rig.world))
-        self.period_s = 1.0 / pilot.flight.control_rate_hz
+        self.period_s = 1.0 / pilot.mission.control_rate_hz
         #: The motors have been stopped (sticky: the trace's motors_cut from the first stop on).
         self.motors_off = False
         self.ticks = 0
@@ -98,7 +98,14 @@ class LockstepLoop:
         """The Pilot's tick at the rig's time, its decision to the firmware, the tick recorded."""
         if self._begun is not None:
             raise RuntimeError("a tick was begun (begin_tick): finish it with finish_tick")
-        return self._recorded(control_tick(self.pilot, self.drone, self.rig.t))
+        now = self.rig.t
+        decision = control_tick(self.pilot, self.drone, now)
+        self.ticks += 1          # _recorded, inlined (the hot path)
+        if decision.stop_motors or getattr(decision, "emergency_stop", False):
+            self.motors_off = True
+        self.recorder.record(now, self.motors_off)
+        self.last_decision = decision
+        return decision
 
     def begin_tick(self) -> bool:
         """`tick` cut in two, for the env (its agent decides between the halves): the telemetry in and
