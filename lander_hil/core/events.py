@@ -21,9 +21,11 @@ class MissionState(str, enum.Enum):
     TAKEOFF = "takeoff"            # climbing from the floor to the approach height
     APPROACH = "approach"          # controller flying towards / lining up above the pad
     DESCEND = "descend"            # controller above the pad and below the approach height
-    HOLD = "hold"                  # safety: holding position (stale mocap, controller fault)
+    HOLD_MOCAP = "hold_mocap"      # safety: holding position while the drone's mocap is stale; resumes
+    HOLD_FAULT = "hold_fault"      # safety: holding position after a controller fault; then lands
     LANDING_SAFE = "landing_safe"  # safety: slow vertical landing (mocap lost, battery, operator)
     TOUCHDOWN = "touchdown"        # touchdown detected, motors cut, settling
+    EMERGENCY_STOP = "emergency_stop"  # operator's emergency stop: sent, confirmed, recorded
     DONE = "done"                  # finished with the motors off
     ABORTED = "aborted"            # finished without a landing (preflight failed, motors cut in air)
 
@@ -47,9 +49,11 @@ class Event:
 
 @dataclass(slots=True)
 class Decision:
-    """What the shell must do now: send `setpoint` (if any), send stop if `stop_motors`."""
+    """What the shell must do now: send the emergency stop if `emergency_stop` (it locks the drone
+    until it is rebooted), else `setpoint` (if any), else stop if `stop_motors`."""
 
     setpoint: PositionSetpoint | None
     stop_motors: bool
     events: list[Event]
     state: MissionState = MissionState.PREFLIGHT
+    emergency_stop: bool = False
