@@ -87,3 +87,23 @@ def test_the_simulated_drone_port_reports_the_battery_at_10_hz_and_takes_the_eme
         port.send_emergency_stop(rig.t)
         rig.advance(0.05)
         assert rig.firmware.locked and rig.firmware.motors_cut
+
+
+def test_an_emergency_stop_in_lockstep_reaches_the_firmware_and_the_trace():
+    from lander_hil.core.pilot import EMERGENCY_STOP_OUTCOME, Pilot
+    from lander_hil.core.controllers import TrackerController
+    from lander_hil.evaluation.lockstep import LockstepLoop
+
+    flight = load_flight("spl")
+    with SimRig(flight, 5, airborne_start=True) as rig:
+        pilot = Pilot(flight, TrackerController(flight.controller.tracker), airborne_start=True)
+        loop = LockstepLoop(rig, pilot)
+        loop.run(1.0)
+        assert not rig.firmware.locked and not loop.motors_off
+        stopped_at = rig.t
+        pilot.emergency_stop(stopped_at, "operator: second Ctrl-C")
+        loop.run(stopped_at + 5.0)
+        assert rig.firmware.locked and rig.firmware.motors_cut
+        assert pilot.state.finished and pilot.outcome == EMERGENCY_STOP_OUTCOME
+        tr = loop.trace()
+        assert not tr.motors_cut[tr.t <= stopped_at].any() and tr.motors_cut[tr.t > stopped_at].all()

@@ -36,7 +36,7 @@ def control_tick(pilot: Pilot, drone: DronePort, now: float, ask: AskController 
             pilot.on_telemetry(now, battery_v=tel.battery_v, link_ok=tel.link_ok,
                                supervisor_info=tel.supervisor_info, onboard=tel.onboard)
         decision = pilot.tick(now)
-        if getattr(decision, "emergency_stop", False):
+        if decision.emergency_stop:
             drone.send_emergency_stop(now)
         elif decision.setpoint is not None:
             drone.send_setpoint(now, decision.setpoint)
@@ -73,8 +73,7 @@ def _telemetry_in(pilot: Pilot, drone: DronePort, now: float) -> None:
 
 
 def _decision_out(drone: DronePort, now: float, decision: Decision) -> Decision:
-    # Decision.emergency_stop is the mission part's (issue #11); read it softly until it is merged
-    if getattr(decision, "emergency_stop", False):
+    if decision.emergency_stop:
         drone.send_emergency_stop(now)
     elif decision.setpoint is not None:
         drone.send_setpoint(now, decision.setpoint)

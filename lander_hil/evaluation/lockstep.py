@@ -130,7 +130,7 @@ class LockstepLoop:
     def _recorded(self, decision: Decision) -> Decision:
         """The tick counted, the motors' state kept, the tick recorded at its own time."""
         self.ticks += 1
-        if decision.stop_motors or getattr(decision, "emergency_stop", False):
+        if decision.stop_motors or decision.emergency_stop:
             self.motors_off = True
         self.recorder.record(self.rig.t, self.motors_off)
         self.last_decision = decision
@@ -153,7 +153,7 @@ class LockstepLoop:
                 now = rig.t                                     # tick()
                 decision = control_tick(pilot, drone, now)
                 ticks += 1
-                if decision.stop_motors or getattr(decision, "emergency_stop", False):
+                if decision.stop_motors or decision.emergency_stop:
                     motors_off = True
                 record(now, motors_off)
         finally:
