@@ -69,6 +69,7 @@ def test_emergency_stop_is_sent_every_tick_for_its_resend_time_then_recorded_unc
     assert events[1].data["sent"] == len(sent) and "check that its motors are off" in events[1].reason
     assert events[1].t - at == pytest.approx(ESTOP_RECORD_S, abs=DT_S * 1.5)
     assert pilot.outcome == "emergency stop" and pilot.state is MissionState.ABORTED
+    assert pilot.emergency_stopped and not pilot.operator_abort
 
 
 def test_the_drones_locked_bit_confirms_the_emergency_stop():
@@ -132,3 +133,26 @@ def test_landing_request_before_takeoff_aborts_the_flight():
     pilot = Pilot(flight, TrackerController(flight.controller.tracker), airborne_start=False)
     pilot.request_land(0.0, "operator SIGINT")
     assert pilot.state is MissionState.ABORTED and pilot.outcome == "operator abort (aborted)"
+
+
+def test_a_link_lost_before_takeoff_ends_the_flight_with_nothing_sent():
+    flight = load_flight("spl")
+    pilot = Pilot(flight, TrackerController(flight.controller.tracker), airborne_start=False)
+    pilot.on_telemetry(0.0, battery_v=4.1, link_ok=False)
+    d = pilot.tick(0.01)
+    assert pilot.state is MissionState.ABORTED and pilot.outcome == "radio link lost"
+    assert d.setpoint is None and not d.stop_motors and not d.emergency_stop
+
+
+def test_a_link_lost_during_the_emergency_stop_stops_the_resends_not_the_record():
+    pilot, rig = _flying_pilot()
+    at = rig.t
+    pilot.emergency_stop(at, "second SIGINT: emergency stop")
+    assert _step(pilot, rig).emergency_stop
+    d = _step(pilot, rig, link_ok=False)
+    assert not d.emergency_stop and pilot.state is MissionState.EMERGENCY_STOP   # still recording
+    while not pilot.state.finished:
+        assert not _step(pilot, rig).emergency_stop
+    assert rig.t - at == pytest.approx(ESTOP_RECORD_S, abs=DT_S * 1.5)
+    assert pilot.outcome == "emergency stop"
+    assert "flight_ended" not in [e.kind for e in pilot.events]
