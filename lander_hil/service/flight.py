@@ -76,8 +76,6 @@ EXIT_LANDED, EXIT_FAILED = 0, 1
 #: The operator stopped the flight (Ctrl-C, SIGTERM): 128 + SIGINT, as a shell reports an
 #: interrupted command.  Never 0, even when the drone happened to come down on the pad.
 EXIT_OPERATOR_ABORT = 130
-#: Outcome of an emergency stop (the Pilot's words, core/pilot.py).
-EMERGENCY_STOP_OUTCOME = "emergency stop"
 
 
 @dataclass
@@ -212,7 +210,6 @@ class FlightService:
         self.worker: ControllerWorker | InlineController | None = None
         self._signals = 0                 # SIGINT/SIGTERM so far: 1 lands, 2 emergency stop, 3 ends it
         self._setup_task: asyncio.Task[Any] | None = None
-        self._emergency = False           # the operator asked for the emergency stop: no extpose after it
         self._phase_lock = False
         self._flying = False              # the control loop has commanded the drone
         self._loop_done = False
@@ -258,8 +255,7 @@ class FlightService:
             if not self._flying and self._setup_task is not None:
                 self._setup_task.cancel()
             return
-        first = not self._emergency
-        self._emergency = True
+        first = not self.pilot.emergency_stopped
         before = len(self.pilot.events)
         self.pilot.emergency_stop(now, f"second {signame}: emergency stop" if first else f"{signame} again")
         if not self._flying or self._loop_done or self.pilot.state.finished:
@@ -281,7 +277,7 @@ class FlightService:
                 on_lock = None
                 if sample.body == drone:
                     link = setup.link
-                    if setup.drone_cleared and not self._emergency and not link.link_lost:
+                    if setup.drone_cleared and not link.link_lost and not pilot.emergency_stopped:
                         pose = sample.pose
                         link.send_extpose(pose.position, pose.orientation)
                     sched = self.scheduler
@@ -523,7 +519,7 @@ class FlightService:
         pilot = self.pilot
         state = pilot.state
         landing = self._landing_metrics()
-        estop = pilot.outcome == EMERGENCY_STOP_OUTCOME
+        estop = pilot.emergency_stopped
         aborted = pilot.operator_abort        # an emergency stop says so itself
         if self._shell_outcome and not estop:
             outcome = f"operator abort ({self._shell_outcome})" if aborted else self._shell_outcome
