@@ -201,6 +201,7 @@ class FlightService:
         self.scheduler: FixedRateScheduler | None = None
         self.recorder = Recorder(clock=clock, warn=self._warn)
         self.flog: FlightLogWriter | None = None
+        self._log_sink: FlightLogSink | None = None
         self._seen: dict[str, int] = {self.drone_body: 0, self.pad_body: 0}
         self.setup = FlightSetup(plan, link_factory=link_factory or _default_link_factory, seen=self._seen,
                                  mocap_error=lambda: self._mocap_error, mocap_names=self._mocap_names,
@@ -500,9 +501,9 @@ class FlightService:
 
     def _finish(self, rrd: Path | None) -> FlightReport:
         """Close the recordings, write the summary; the report."""
-        rec, flog = self.recorder, self.flog
-        assert flog is not None
-        rec.close(leave_open=[self._log_sink])     # the rerun recording first: its failure is reported
+        rec, flog, log_sink = self.recorder, self.flog, self._log_sink
+        assert flog is not None and log_sink is not None
+        rec.close(leave_open=[log_sink])     # the rerun recording first: its failure is reported
         report = self._report(rrd)
         report.log_failures = rec.failed_parts()
         try:
