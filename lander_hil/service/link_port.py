@@ -32,13 +32,17 @@ class CflibDronePort:
     `sent_setpoint` says whether the last call put a position setpoint on the radio (the timing
     figures count only those)."""
 
-    __slots__ = ("link", "sent_setpoint", "emergency_stops_sent")
+    __slots__ = ("link", "sent_setpoint", "emergency_stops_sent", "_last_key", "_last")
 
     def __init__(self, link: Any) -> None:
         self.link = link
         self.sent_setpoint = False
         #: emergency-stop datagrams handed to the radio (each with a stop setpoint)
         self.emergency_stops_sent = 0
+        # the last Telemetry and what it was made of: most ticks nothing changed (the status block
+        # comes at 10 Hz, the state block at 50 Hz), and the same frozen value is handed on again
+        self._last_key: tuple[Any, ...] | None = None
+        self._last = Telemetry()
 
     @property
     def link_ok(self) -> bool:
@@ -76,15 +80,19 @@ class CflibDronePort:
     def telemetry(self, now: float) -> Telemetry:
         """The link's latest values, every tick (the Pilot ages them itself): battery (finite only),
         link up, supervisor bits, the onboard estimate when it has all three parts."""
-        tel = getattr(self.link, "telemetry", None)
-        link_ok = self.link_ok
+        link = self.link
+        tel = getattr(link, "telemetry", None)
+        link_ok = not getattr(link, "link_lost", False)
         if tel is None:
             return Telemetry(link_ok=link_ok)
-        battery = tel.battery_v
+        battery, info, est_t, pos, vel = tel.battery_v, tel.supervisor_info, tel.estimate_t, tel.position, tel.velocity
+        key = (link_ok, battery, info, est_t, pos, vel)
+        if key == self._last_key:
+            return self._last
         if battery is not None and not (isinstance(battery, (int, float)) and math.isfinite(battery)):
             battery = None
-        info = tel.supervisor_info
-        est_t, pos, vel = tel.estimate_t, tel.position, tel.velocity
         onboard = (est_t, pos, vel) if est_t is not None and pos is not None and vel is not None else None
-        return Telemetry(battery_v=battery, link_ok=link_ok,
-                         supervisor_info=info if isinstance(info, int) else None, onboard=onboard)
+        self._last_key = key
+        self._last = Telemetry(battery_v=battery, link_ok=link_ok,
+                               supervisor_info=info if isinstance(info, int) else None, onboard=onboard)
+        return self._last
