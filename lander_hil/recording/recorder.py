@@ -46,6 +46,7 @@ class RecordSink(Protocol):
     """One place a recording goes.  Every method takes `now` on the recorder's clock."""
 
     name: str                   # for messages: the folder or the .rrd file
+    what: str                   # for messages: "flight log", "rerun recording"
     failure_event: str          # the event kind when it fails: log_sink_failed / viewer_failed
     switch_off_on_error: bool   # an exception from a call switches the whole sink off
 
@@ -75,6 +76,7 @@ class FlightLogSink:
 
     failure_event = "log_sink_failed"
     switch_off_on_error = False
+    what = "flight log"
 
     def __init__(self, writer: "FlightLogWriter") -> None:
         self.writer = writer
@@ -149,6 +151,7 @@ class RerunSink:
 
     failure_event = "viewer_failed"
     switch_off_on_error = True
+    what = "rerun recording"
 
     def __init__(self, viewer: "FlightViewer", *, t0: float, drone_body: str, watch: bool = True) -> None:
         self.viewer = viewer
@@ -230,8 +233,8 @@ def _warn_nowhere(line: str) -> None:
 class Recorder:
     """Fans each record out to its sinks; switches a failing sink off and says so in the others.
 
-    One owner (the event loop) calls it; `watch` adds one thread that only flushes and reports
-    back through the loop.
+    One owner (the event loop) calls it; `watch` adds a thread per sink that reports failures only
+    when flushed, which only flushes it and reports back through the loop.
     """
 
     def __init__(self, sinks: Iterable[RecordSink] = (), *, t0: float = 0.0,
@@ -288,8 +291,7 @@ class Recorder:
             sink.abandon()
         except Exception:  # noqa: BLE001 - it is broken already
             pass
-        what = "rerun recording" if sink.failure_event == "viewer_failed" else "recording"
-        message = (f"{what} {sink.name} failed ({reason}); it is off for the rest of the flight, "
+        message = (f"{sink.what} {sink.name} failed ({reason}); it is off for the rest of the flight, "
                    "which goes on")
         self.report(sink.failure_event, message, {"reason": reason})
 
