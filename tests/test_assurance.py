@@ -17,7 +17,10 @@ from fault_policies import BangBang
 from fly_harness import fly
 from lander_hil.config.flight import load_flight
 from lander_hil.core.assurance import HANDOVER_EVENT, AssuredController, assured, with_assurance
+from lander_hil.config.flight import AssuranceConfig
 from lander_hil.core.controllers import PolicyController, TrackerController
+from lander_hil.core.estimator import DroneEstimate, PadEstimate
+from lander_hil.types import PositionSetpoint
 from lander_hil.types import tilt_from_quat
 from lander_hil.evaluation.judge import WorldFacts, judge_episode
 from lander_hil.evaluation.runner import episode_seed, run_episode_in_rig
@@ -61,7 +64,7 @@ def test_destabilising_policy_flips_the_drone_alone_and_is_caught_inside_the_env
     tilt_at_handover = max(tilt_from_quat(q) for t, q in zip(run.trace.t, run.trace.drone_orientation)
                            if t <= ctl.handover.t)
     assert tilt_at_handover < math.radians(STATED_TILT_DEG)
-    assert late.success, late.outcome        # caught at 120 deg/s the tracker still recovers (at 180 it cannot)
+    assert late.success, late.outcome        # caught at the tilt-rate limit the tracker still recovers
 
 
 def test_a_good_policy_is_never_handed_over_and_off_means_off() -> None:
@@ -81,7 +84,7 @@ def test_a_good_policy_is_never_handed_over_and_off_means_off() -> None:
 @pytest.mark.slow
 def test_dry_run_hands_a_destabilising_policy_to_the_tracker_and_lands(tmp_path: Path) -> None:
     # the real-time loop of `fly` (sim over CRTP + VRPN) on the nominal drone: the policy's first
-    # side-to-side throw of its setpoint is outside the envelope
+    # side-to-side throw of its setpoint at the approach height is outside the envelope
     run = fly(tmp_path, "--flight", "spl", "--controller", "fault_policies:destabilising_assured", extra_path=TESTS)
     handover = run.first(HANDOVER_EVENT)
     assert "left the envelope" in handover["reason"] and handover["data"]["check"] == "setpoint jump"
@@ -90,3 +93,58 @@ def test_dry_run_hands_a_destabilising_policy_to_the_tracker_and_lands(tmp_path:
     assert tilts and max(tilts) < math.radians(STATED_TILT_DEG)
     assert run.log.summary["assurance_handovers"] == 1
     assert run.rc == 0, run.output[-2000:]
+
+
+class _Fixed:
+    """A controller that returns the setpoint it is told to (for sans-I/O checks of the envelope)."""
+
+    def __init__(self, name: str, x: float = 0.0) -> None:
+        self.name, self.x = name, x
+
+    def reset(self) -> None:
+        pass
+
+    def command(self, now, drone, pad):  # noqa: ANN001, ANN201
+        return PositionSetpoint(self.x, 0.0, 1.0, 0.0)
+
+
+def _estimate(t: float, roll_rate_dps: float = 0.0, z: float = 1.0) -> DroneEstimate:
+    return DroneEstimate(t, (0.0, 0.0, z), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0),
+                         (math.radians(roll_rate_dps), 0.0, 0.0), t)
+
+
+_PAD = PadEstimate(0.0, (0.0, 0.0, 0.1), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+
+
+def test_the_default_envelope_hands_over_past_75_deg_s_of_tilt_rate_and_the_tracker_flies_from_then() -> None:
+    # a heavy drone with weak propellers and slow motors oscillates past ~100 deg/s by itself once it
+    # passes ~80: the default limit must catch it before (handed over at 80-120 it flipped)
+    cfg = AssuranceConfig()
+    assert cfg.max_tilt_rate_dps == 75.0
+    ctl = AssuredController(_Fixed("policy", 0.3), _Fixed("tracker", -0.2), cfg, pad_half_size_m=0.15)
+    assert ctl.command(0.00, _estimate(0.00, 74.0), _PAD).x == 0.3 and not ctl.handed_over
+    assert ctl.command(0.01, _estimate(0.01, 76.0), _PAD).x == -0.2
+    assert ctl.handed_over and ctl.active == "tracker"
+    assert ctl.handover is not None and ctl.handover.data == {"check": "tilt rate", "value": 76.0, "limit": 75.0,
+                                                              "unit": "deg/s"}
+    assert [e.kind for e in ctl.drain_events()] == [HANDOVER_EVENT]
+    assert ctl.command(0.02, _estimate(0.02, 0.0), _PAD).x == -0.2     # for good, even once calm again
+    assert ctl.drain_events() == []
+
+
+def test_setpoint_jumps_hand_over_high_above_the_pad_but_not_in_the_last_corrections_over_it() -> None:
+    # with 30 ms mocap latency and 3 mm noise the shipped policy's setpoint moves 0.6-1.1 m between
+    # decisions in its last 0.4 m over the pad, and it lands: no reason to hand over there
+    cfg = AssuranceConfig()
+    assert (cfg.max_setpoint_jump_m, cfg.setpoint_jump_min_height_m) == (0.7, 0.5)
+    low = _PAD.position[2] + 0.4
+    policy = _Fixed("policy", 0.0)
+    ctl = AssuredController(policy, _Fixed("tracker"), cfg, pad_half_size_m=0.15)
+    for i, x in enumerate((0.0, 0.55, -0.55, 0.5)):
+        policy.x = x
+        ctl.command(0.01 * i, _estimate(0.01 * i, z=low), _PAD)
+    assert not ctl.handed_over
+    policy.x = -0.3                                   # 0.8 m, with the drone 0.6 m above the pad
+    ctl.command(0.04, _estimate(0.04, z=low + 0.2), _PAD)
+    assert ctl.handed_over and ctl.handover.data["check"] == "setpoint jump"
+    assert ctl.handover.data["value"] == pytest.approx(0.8)

@@ -281,18 +281,32 @@ class AssuranceConfig(_Section):
     """Runtime assurance (simplex): the envelope a learned policy flies in, checked every control
     tick (core/assurance.py); leaving it hands the flight to the EKF-PID tracker for good.
     Defaults: the shipped policy's peaks on the nominal drone (8 landings, tools-free measurement
-    in README) are 17 deg, 70 deg/s, 1.3 m/s and 0.47 m, so each limit leaves it a margin; the
-    tilt-rate limit is as low as that allows because a heavy drone with 150 ms motors caught
-    at 180 deg/s is already beyond what the tracker can recover (tests/test_assurance.py)."""
+    in README) are 17 deg, 70 deg/s, 1.3 m/s and 0.47 m.  The tilt-rate limit is what decides
+    whether a drone that cannot follow the policy is saved: a heavy drone with weak propellers and
+    150 ms motors starts an attitude oscillation that grows by itself past about 100 deg/s; handed
+    over at 120 deg/s it flipped in 4 of 40 development episodes (seeds 101, 202), at 90 in 3, at 80
+    in 1 of 80 (seeds 101-404), at 75 in none of 80.  75 deg/s costs hand-overs of landings the
+    policy would have made (the tracker then lands them).  Setpoint jumps are checked only above
+    setpoint_jump_min_height_m: with a laggy, noisy mocap the policy's setpoint moves 0.6-1.1 m
+    between decisions in its last 0.4 m over the pad (and it lands), which handed over 11 of 20
+    such landings at seed 7."""
 
     enabled: bool = Field(True, description="check the envelope when a learned policy flies "
                                             "(--assurance off on eval/fly --dry-run turns it off)")
     max_tilt_deg: float = Field(30.0, gt=0.0, le=90.0, description="estimated tilt from level (deg)")
-    max_tilt_rate_dps: float = Field(120.0, gt=0.0, le=5000.0,
+    max_tilt_rate_dps: float = Field(75.0, gt=0.0, le=5000.0,
                                      description="roll/pitch rate, norm of the horizontal angular velocity (deg/s)")
     max_speed_mps: float = Field(2.0, gt=0.0, le=20.0, description="estimated speed (m/s)")
     max_setpoint_jump_m: float = Field(0.7, gt=0.0, le=10.0,
-                                       description="largest change of the policy's setpoint between two ticks (m)")
+                                       description="largest change of the policy's setpoint between two ticks (m), "
+                                                   "checked while the drone is higher than "
+                                                   "setpoint_jump_min_height_m above the pad top")
+    setpoint_jump_min_height_m: float = Field(0.5, ge=0.0, le=10.0,
+                                              description="below this height above the pad top (m) setpoint jumps "
+                                                          "are not checked: the policy's last corrections over the "
+                                                          "pad move its setpoint 0.6-1.1 m between decisions with "
+                                                          "a laggy, noisy mocap, and it lands; the attitude checks "
+                                                          "still guard that part")
     cone_slope: float = Field(0.3, ge=0.0, le=10.0,
                               description="height above the pad top (m) required per metre of horizontal "
                                           "offset beyond the pad edge + cone_margin_m: the drone must not be "

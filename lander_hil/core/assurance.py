@@ -6,8 +6,10 @@ estimates and on the policy's setpoint:
 
 * tilt (deg from level) and tilt rate (roll/pitch angular velocity, deg/s) of the drone;
 * the drone's speed (m/s);
-* the jump of the policy's setpoint between two ticks (m): a policy that throws its setpoint
-  around is out of what it was trained for, whatever the drone does yet;
+* the jump of the policy's setpoint between two ticks (m), while the drone is higher than
+  `setpoint_jump_min_height_m` above the pad: a policy that throws its setpoint around is out of
+  what it was trained for, whatever the drone does yet (over the pad, its last corrections do
+  that with a laggy mocap, and it lands);
 * height versus horizontal offset over the pad: beyond the pad edge + `cone_margin_m`, the drone
   must be at least `cone_slope` x (that extra offset) above the pad top, so it never flies low
   towards a pad it could hit from the side.
@@ -107,10 +109,10 @@ class AssuredController:
         vx, vy, vz = drone.velocity
         speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         jump = 0.0
-        if self._last_sp is not None:
+        (dx, dy, dz), (px, py, pz) = drone.position, pad.position
+        if self._last_sp is not None and dz - pz > cfg.setpoint_jump_min_height_m:
             last = self._last_sp
             jump = math.sqrt((sp.x - last.x) ** 2 + (sp.y - last.y) ** 2 + (sp.z - last.z) ** 2)
-        (dx, dy, dz), (px, py, pz) = drone.position, pad.position
         beyond = math.hypot(dx - px, dy - py) - self.pad_half_size_m - cfg.cone_margin_m
         deficit = cfg.cone_slope * beyond - (dz - pz) if beyond > 0 else -math.inf
         peaks["tilt_deg"] = max(peaks["tilt_deg"], math.degrees(tilt))
