@@ -148,3 +148,16 @@ def test_setpoint_jumps_hand_over_high_above_the_pad_but_not_in_the_last_correct
     ctl.command(0.04, _estimate(0.04, z=low + 0.2), _PAD)
     assert ctl.handed_over and ctl.handover.data["check"] == "setpoint jump"
     assert ctl.handover.data["value"] == pytest.approx(0.8)
+
+
+def test_a_rate_spike_while_the_drone_touches_down_on_the_pad_is_not_a_hand_over() -> None:
+    # contact with the pad top shakes the rate estimate in the ticks before the motor cut (eval seed 1,
+    # CTL: 77-83 deg/s 30-40 ms before the cut); off the pad, or higher, the same rate hands over
+    flight = load_flight("ctl")
+    top, touchdown = _PAD.position[2], flight.landing.touchdown_height_m
+    ctl = assured(PolicyController(BangBang()), flight)
+    ctl.primary, ctl.fallback = _Fixed("policy", 0.0), _Fixed("tracker")    # sans-I/O stand-ins
+    ctl.command(0.00, _estimate(0.00, 200.0, z=top + touchdown / 2), _PAD)
+    assert not ctl.handed_over
+    ctl.command(0.01, _estimate(0.01, 200.0, z=top + 2 * touchdown), _PAD)
+    assert ctl.handed_over and ctl.handover.data["check"] == "tilt rate"

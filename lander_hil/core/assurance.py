@@ -4,7 +4,8 @@
 tick it checks the envelope of the flight file's `controller.assurance` on the Pilot's own
 estimates and on the policy's setpoint:
 
-* tilt (deg from level) and tilt rate (roll/pitch angular velocity, deg/s) of the drone;
+* tilt (deg from level) and tilt rate (roll/pitch angular velocity, deg/s) of the drone (the
+  rate not while it touches down on the pad: contact shakes the estimate);
 * the drone's speed (m/s);
 * the jump of the policy's setpoint between two ticks (m), while the drone is higher than
   `setpoint_jump_min_height_m` above the pad: a policy that throws its setpoint around is out of
@@ -41,10 +42,14 @@ __all__ = ["AssuredController", "HANDOVER_EVENT"]
 class AssuredController:
     """The learned `primary` inside the envelope, the verified `fallback` once it is left."""
 
-    def __init__(self, primary: Any, fallback: Any, cfg: AssuranceConfig, *, pad_half_size_m: float) -> None:
+    def __init__(self, primary: Any, fallback: Any, cfg: AssuranceConfig, *, pad_half_size_m: float,
+                 touchdown_height_m: float = 0.0) -> None:
         self.primary, self.fallback, self.cfg = primary, fallback, cfg
         self.name = getattr(primary, "name", "policy")
         self.pad_half_size_m = float(pad_half_size_m)
+        #: Over the pad and this close above its top (the mission's landing.touchdown_height_m) the
+        #: drone is touching down: contact shakes its rate estimate, so the tilt rate is not checked.
+        self.touchdown_height_m = float(touchdown_height_m)
         self._max_tilt = math.radians(cfg.max_tilt_deg)
         self._max_rate = math.radians(cfg.max_tilt_rate_dps)
         self.reset()
@@ -116,6 +121,9 @@ class AssuredController:
         beyond = math.hypot(dx - px, dy - py) - self.pad_half_size_m - cfg.cone_margin_m
         deficit = cfg.cone_slope * beyond - (dz - pz) if beyond > 0 else -math.inf
         peaks["tilt_deg"] = max(peaks["tilt_deg"], math.degrees(tilt))
+        if (abs(dx - px) <= self.pad_half_size_m and abs(dy - py) <= self.pad_half_size_m
+                and dz - pz < self.touchdown_height_m):
+            rate = 0.0                                   # touching down: not the policy's doing
         peaks["tilt_rate_dps"] = max(peaks["tilt_rate_dps"], math.degrees(rate))
         peaks["speed_mps"] = max(peaks["speed_mps"], speed)
         peaks["setpoint_jump_m"] = max(peaks["setpoint_jump_m"], jump)
@@ -142,7 +150,8 @@ def assured(policy_controller: Any, flight: Any) -> Any:
     from lander_hil.core.controllers import TrackerController
 
     return AssuredController(policy_controller, TrackerController(flight.controller.tracker), cfg,
-                             pad_half_size_m=flight.pad.size_m / 2.0)
+                             pad_half_size_m=flight.pad.size_m / 2.0,
+                             touchdown_height_m=flight.landing.touchdown_height_m)
 
 
 def with_assurance(flight: Any, choice: str | None) -> Any:
