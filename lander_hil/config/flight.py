@@ -284,12 +284,12 @@ class AssuranceConfig(_Section):
     in README) are 17 deg, 70 deg/s, 1.3 m/s and 0.47 m.  The tilt-rate limit is what decides
     whether a drone that cannot follow the policy is saved: a heavy drone with weak propellers and
     150 ms motors starts an attitude oscillation that grows by itself past about 100 deg/s; handed
-    over at 120 deg/s it flipped in 4 of 40 development episodes (seeds 101, 202), at 90 in 3, at 80
-    in 1 of 80 (seeds 101-404), at 75 in none of 80.  75 deg/s costs hand-overs of landings the
-    policy would have made (the tracker then lands them).  Setpoint jumps are checked only above
-    setpoint_jump_min_height_m: with a laggy, noisy mocap the policy's setpoint moves 0.6-1.1 m
-    between decisions in its last 0.4 m over the pad (and it lands), which handed over 11 of 20
-    such landings at seed 7."""
+    over at 120 deg/s it flipped in 4 of 40 development episodes (seeds 101, 202), at 80 in 1 of 80
+    (seeds 101-404), at 75 in none of 80.  75 deg/s costs hand-overs of landings the policy would
+    have made (43 of 400 nominal ones at seed 1; the tracker then lands them).  Setpoint jumps are
+    checked only above setpoint_jump_min_height_m: with a laggy, noisy mocap the policy's setpoint
+    moves 0.6-1.1 m between decisions in its last 0.4 m over the pad (and it lands), which handed
+    over 11 of 20 such landings at seed 7."""
 
     enabled: bool = Field(True, description="check the envelope when a learned policy flies "
                                             "(--assurance off on eval/fly --dry-run turns it off)")
