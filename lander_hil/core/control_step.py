@@ -30,19 +30,9 @@ def control_tick(pilot: Pilot, drone: DronePort, now: float, ask: AskController 
     telemetry in (pilot.on_telemetry), the Pilot ticks (inline: pilot.tick; with `ask`: begin_tick /
     ask / finish_tick, the service's worker with its deadline), the decision out to the drone
     (emergency stop, else setpoint, else stop)."""
-    if ask is None:      # the lockstep hot path: _telemetry_in and _decision_out, inlined
-        tel = drone.telemetry(now)
-        if tel is not None:
-            pilot.on_telemetry(now, battery_v=tel.battery_v, link_ok=tel.link_ok,
-                               supervisor_info=tel.supervisor_info, onboard=tel.onboard)
-        decision = pilot.tick(now)
-        if decision.emergency_stop:
-            drone.send_emergency_stop(now)
-        elif decision.setpoint is not None:
-            drone.send_setpoint(now, decision.setpoint)
-        elif decision.stop_motors:
-            drone.send_stop(now)
-        return decision
+    if ask is None:
+        _telemetry_in(pilot, drone, now)
+        return _decision_out(drone, now, pilot.tick(now))
     if begin_control_tick(pilot, drone, now):
         answer, error, late_since, overran = ask(now, pilot.drone, pilot.pad)
         return finish_control_tick(pilot, drone, now, answer, error=error, late_since=late_since, overran=overran)
