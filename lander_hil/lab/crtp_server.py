@@ -298,8 +298,13 @@ class RealTimeSimulator:
                 release_at: float | None = None
                 if self._vrpn_driven:
                     frame = self._next_frame(dt, wall0, sim0)
-                    if frame is not None and frame[1] - time.monotonic() <= self.PRECISE_WAKE_S \
-                            and steps < frame[0] <= max_steps:
+                    if frame is not None and steps >= frame[0]:
+                        # behind real time (a busy CPU): run to the frame that is due and publish it
+                        # now, the next one on the next turn, so that every frame goes out on its
+                        # own and none is folded into a later one
+                        steps = frame[0]
+                    elif frame is not None and frame[1] - time.monotonic() <= self.PRECISE_WAKE_S \
+                            and frame[0] <= max_steps:
                         steps, release_at = frame[0], frame[1]   # run ahead to the frame, hold it
                 if steps > 0:
                     samples = self.rig.advance(steps * dt)
