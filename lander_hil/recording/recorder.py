@@ -268,6 +268,14 @@ class Recorder:
     def _now(self) -> float:
         return self._clock() if self._clock is not None else self.t0
 
+    def _each(self, method: str, *args: Any, **kwargs: Any) -> None:
+        """Call `method` on every live sink; a sink that raises is switched off, the others go on."""
+        for sink in self._live:
+            try:
+                getattr(sink, method)(*args, **kwargs)
+            except Exception as exc:  # noqa: BLE001
+                self._failed(sink, exc)
+
     def _failed(self, sink: RecordSink, exc: BaseException) -> None:
         if sink.switch_off_on_error:
             self.switch_off(sink, f"{type(exc).__name__}: {exc}")
@@ -330,71 +338,35 @@ class Recorder:
 
     # ------------------------------------------------------------------ records
     def scene(self, volume_min_m: Vector, volume_max_m: Vector, pad_size_m: float) -> None:
-        for sink in self._live:
-            try:
-                sink.scene(volume_min_m, volume_max_m, pad_size_m)
-            except Exception as exc:  # noqa: BLE001
-                self._failed(sink, exc)
+        self._each("scene", volume_min_m, volume_max_m, pad_size_m)
 
     def mocap(self, now: float, body: str, position: Vector, orientation: Vector,
               received_at: float | None = None, source_time: float | None = None) -> None:
-        for sink in self._live:
-            try:
-                sink.mocap(now, body, position, orientation, received_at, source_time)
-            except Exception as exc:  # noqa: BLE001
-                self._failed(sink, exc)
+        self._each("mocap", now, body, position, orientation, received_at, source_time)
 
     def event(self, now: float, kind: str, reason: str = "", data: Mapping[str, Any] | None = None) -> None:
-        for sink in self._live:
-            try:
-                sink.event(now, kind, reason, data)
-            except Exception as exc:  # noqa: BLE001
-                self._failed(sink, exc)
+        self._each("event", now, kind, reason, data)
 
     def setpoint(self, now: float, setpoint: "PositionSetpoint | None") -> None:
         """What went to the drone: a position setpoint, or None for the motor stop."""
-        for sink in self._live:
-            try:
-                sink.setpoint(now, setpoint)
-            except Exception as exc:  # noqa: BLE001
-                self._failed(sink, exc)
+        self._each("setpoint", now, setpoint)
 
     def estimate(self, now: float, row: Mapping[str, Any]) -> None:
-        for sink in self._live:
-            try:
-                sink.estimate(now, row)
-            except Exception as exc:  # noqa: BLE001
-                self._failed(sink, exc)
+        self._each("estimate", now, row)
 
     def observation(self, now: float, values: Vector) -> None:
-        for sink in self._live:
-            try:
-                sink.observation(now, values)
-            except Exception as exc:  # noqa: BLE001
-                self._failed(sink, exc)
+        self._each("observation", now, values)
 
     def action(self, now: float, values: Vector) -> None:
-        for sink in self._live:
-            try:
-                sink.action(now, values)
-            except Exception as exc:  # noqa: BLE001
-                self._failed(sink, exc)
+        self._each("action", now, values)
 
     def timing(self, now: float, *, period_s: float | None = None, latency_s: float | None = None,
                compute_s: float | None = None, drone_age_s: float | None = None,
                pad_age_s: float | None = None) -> None:
-        for sink in self._live:
-            try:
-                sink.timing(now, period_s, latency_s, compute_s, drone_age_s, pad_age_s)
-            except Exception as exc:  # noqa: BLE001
-                self._failed(sink, exc)
+        self._each("timing", now, period_s, latency_s, compute_s, drone_age_s, pad_age_s)
 
     def telemetry(self, now: float, name: str, value: float) -> None:
-        for sink in self._live:
-            try:
-                sink.telemetry(now, name, value)
-            except Exception as exc:  # noqa: BLE001
-                self._failed(sink, exc)
+        self._each("telemetry", now, name, value)
 
     def telemetry_values(self, now: float, values: Mapping[str, float]) -> None:
         """The drone's onboard values, each when it changed and at most every TELEMETRY_RECORD_PERIOD_S."""
@@ -407,19 +379,11 @@ class Recorder:
             self.telemetry(now, name, value)
 
     def motors(self, now: float, drone_time_ms: int, m1: int, m2: int, m3: int, m4: int, vbat: float) -> None:
-        for sink in self._live:
-            try:
-                sink.motors(now, drone_time_ms, m1, m2, m3, m4, vbat)
-            except Exception as exc:  # noqa: BLE001
-                self._failed(sink, exc)
+        self._each("motors", now, drone_time_ms, m1, m2, m3, m4, vbat)
 
     def meta(self, **values: Any) -> None:
         """Facts learnt during set-up (the params' read-back), for the log's meta.json."""
-        for sink in self._live:
-            try:
-                sink.meta(values)
-            except Exception as exc:  # noqa: BLE001
-                self._failed(sink, exc)
+        self._each("meta", values)
 
     def tick(self, now: float, decision: "Decision", drone: Any, pad: Any, controller: Any,
              timing: Any, drone_body: str, pad_body: str) -> None:
@@ -469,11 +433,7 @@ class Recorder:
                     drone_age_s=ages.get(drone_body), pad_age_s=ages.get(pad_body))
 
     def flush_if_due(self, now: float) -> None:
-        for sink in self._live:
-            try:
-                sink.flush_if_due(now)
-            except Exception as exc:  # noqa: BLE001
-                self._failed(sink, exc)
+        self._each("flush_if_due", now)
 
     def close(self, *, leave_open: Sequence[RecordSink] = ()) -> None:
         """Close every sink (the last added first) but `leave_open`; a failure at close is reported."""
