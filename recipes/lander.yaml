@@ -1,11 +1,12 @@
-# The landing policy's training recipe: `lander-hil train --recipe recipes/lander.yaml --out runs/lander`.
+# The landing policy's training recipe: `lander-hil train --recipe recipes/lander.yaml --out runs/lander-f`.
 # Everything the run depends on is here; run.json of each stage and the exported model.pt's metadata
 # record what was used.  Rerun the same command to resume (a finished stage is not redone).
 name: lander-robust
 description: >-
-  Fine-tune the shipped PPO policy (ppo-s6) over the spread of real Crazyflies: the actor is
-  initialised from lander_hil/data/model.pt, the critic (not in a policy file) is warmed up with
-  the actor held, then both train over the full domain randomisation.
+  Fine-tune the shipped PPO policy (ppo-s6) over the spread of real Crazyflies, with a 0.15 s
+  low-pass on its setpoint offset in the loop (model file format 2): the actor is initialised from
+  lander_hil/data/model.pt, the critic (not in a policy file) is warmed up with the actor held,
+  then both train over the full domain randomisation.
 algo: ppo
 seed: 1
 envs: 2                      # a shared 2-core machine; more envs = more steps/s where cores allow
@@ -33,6 +34,7 @@ randomisation:
 env:
   action_scale_m: 0.5
   policy_rate_hz: 25.0
+  action_filter_tau_s: 0.15          # the setpoint offset's low-pass (s): heavy, slow drones are not shaken by 25 Hz steps
 reward:                              # policy/reward.py RewardParams overrides (ppo-s6's constants)
   landing_precision_scale_m: 0.03
   failure_penalty: 500

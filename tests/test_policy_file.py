@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from lander_hil.core.observation import OBSERVATION_BOUNDS, OBSERVATION_LAYOUT
-from lander_hil.policy.model_file import (METADATA_NAME, PolicyFileError, PolicyMetadata, TrainingInfo,
-                                          load_policy, save_policy)
+from lander_hil.policy.model_file import (FORMAT_VERSION, METADATA_NAME, SHIPPED_MODEL_PATH, PolicyFileError,
+                                          PolicyMetadata, TrainingInfo, load_policy, save_policy)
 from lander_hil.policy.network import PolicyNetwork
 
 # torch 2.13 deprecates torch.jit; TorchScript is the policy-file format on purpose (model_file.py).
@@ -57,7 +57,8 @@ def test_metadata_is_plain_json_inside_the_archive(tmp_path: Path) -> None:
     with zipfile.ZipFile(path) as zf:
         entry = next(n for n in zf.namelist() if n.endswith(f"extra/{METADATA_NAME}"))
         doc = json.loads(zf.read(entry))
-    assert doc["format_version"] == 1
+    assert doc["format_version"] == FORMAT_VERSION == 2
+    assert doc["action_filter_tau_s"] == 0.0
     assert doc["observation_bounds"] == pytest.approx(list(OBSERVATION_BOUNDS))
     assert set(doc["training"]) >= {"algorithm", "command", "seed", "steps", "date"}
 
@@ -119,6 +120,9 @@ def test_corrupt_weights_are_refused(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("change, message", [
     ({"format_version": 99}, "format_version 99 is not supported"),
+    ({"action_filter_tau_s": -0.1}, "action_filter_tau_s"),
+    ({"action_filter_tau_s": "slow"}, "action_filter_tau_s"),
+    ({"format_version": 1, "action_filter_tau_s": 0.15}, r"unknown key\(s\) \['action_filter_tau_s'\]"),
     ({"action_scale_m": -0.1}, "action_scale_m"),
     ({"control_rate_hz": "fast"}, "control_rate_hz"),
     ({"observation_layout": list(reversed(OBSERVATION_LAYOUT))}, "observation layout"),
@@ -170,3 +174,17 @@ def test_shipped_policy_loads_and_steers_towards_the_pad() -> None:
             obs[11] = -0.5 / OBSERVATION_BOUNDS[11]                       # and 0.5 m below
             action = policy.act(obs)
             assert np.sign(action[axis]) == sign, (axis, sign, action)
+
+
+def test_a_version_2_file_carries_its_action_filter_and_a_version_1_file_still_flies_without_one(
+        tmp_path: Path) -> None:
+    filtered = load_policy(save_policy(PolicyNetwork(), tmp_path / "f.pt", _meta(action_filter_tau_s=0.15)))
+    assert filtered.metadata.action_filter_tau_s == 0.15 and filtered.metadata.format_version == 2
+    assert "action filter 0.15 s" in repr(filtered)
+    # a version-1 file (written before the filter existed) is read as "no filter"
+    doc = json.loads(_meta().to_json())
+    doc["format_version"] = 1
+    del doc["action_filter_tau_s"]
+    old = load_policy(_script_with(tmp_path, PolicyNetwork(), json.dumps(doc), "v1.pt"))
+    assert old.metadata.action_filter_tau_s == 0.0 and old.metadata.format_version == 1
+    assert load_policy(SHIPPED_MODEL_PATH).metadata.format_version in (1, 2)

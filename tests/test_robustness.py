@@ -14,6 +14,7 @@ import yaml
 
 from lander_hil.config.flight import load_flight
 from lander_hil.evaluation.grid import GridError, failure_kind, load_grid
+from lander_hil.evaluation.hover_check import hover_check
 from lander_hil.policy.env import EnvConfig, LanderEnv
 from lander_hil.policy.model_file import load_policy
 from lander_hil.policy.recipe import RecipeError, load_recipe, run_recipe
@@ -160,3 +161,21 @@ def test_grid_eval_flies_each_variant_on_the_same_seeds(tmp_path: Path) -> None:
     assert eps["nominal"]["result"]["peak_tilt_rad"] != eps["heavy-slow"]["result"]["peak_tilt_rad"]
     assert doc["meta"]["variants"]["heavy-slow"]["airframe"]["motor_tau_up_s"] == 0.2
     assert (out / "grid.png").stat().st_size > 10_000 and "| heavy-slow |" in (out / "grid.md").read_text()
+    # each variant's controller-free hover check is in the file and the table
+    assert doc["meta"]["variants"]["nominal"]["hover_check"]["hovers"] is True
+    assert doc["meta"]["variants"]["heavy-slow"]["hover_check"]["hovers"] is False
+    table = (out / "grid.md").read_text()
+    assert "| hovers |" in table and "no: past 30°" in table and "firmware's own PID" in table
+
+
+def test_hover_check_tells_a_drone_the_firmware_cannot_fly_from_one_it_can() -> None:
+    flight = load_flight("spl")
+    nominal = hover_check(flight, None)
+    assert nominal.hovers and nominal.peak_tilt_deg < 15 and nominal.final_error_m < 0.1
+    assert nominal.describe().startswith("yes")
+    # 35 % heavier, 10 % weaker, 200 ms motors: the firmware's attitude loop at its default gains
+    # starts a growing oscillation in plain hover; no setpoint controller could land it
+    heavy_slow = hover_check(flight, AirframeVariation(mass_factor=1.35, kf_factor=0.9,
+                                                       motor_tau_up_s=0.2, motor_tau_down_s=0.2))
+    assert not heavy_slow.hovers and heavy_slow.diverged_at_s is not None and heavy_slow.diverged_at_s > 1.0
+    assert heavy_slow.describe().startswith("no: past 30°")

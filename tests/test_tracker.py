@@ -103,9 +103,11 @@ def test_final_descent_backs_up_when_the_pad_reverses_under_the_drone_then_lands
 
 
 class FakePolicy:
-    def __init__(self, action=(0.5, -1.0, 0.2), rate_hz=25.0, layout=OBSERVATION_LAYOUT):
+    def __init__(self, action=(0.5, -1.0, 0.2), rate_hz=25.0, layout=OBSERVATION_LAYOUT, filter_tau_s=None):
         self.metadata = SimpleNamespace(action_scale_m=0.1, control_rate_hz=rate_hz,
                                         observation_layout=list(layout))
+        if filter_tau_s is not None:
+            self.metadata.action_filter_tau_s = filter_tau_s
         self.action = np.array(action)
         self.calls = []
 
@@ -124,6 +126,36 @@ def test_policy_setpoint_is_drone_position_plus_scaled_action_held_at_model_rate
     assert sps[1] == sps[0] and sps[3] == sps[0]      # held between evaluations
     assert sps[4].x == pytest.approx(1.04 + 0.05)
     assert pol.calls[0].shape == (15,)
+
+
+def test_a_policy_files_action_filter_moves_the_setpoint_smoothly_from_the_drones_latest_position():
+    tau = 0.1
+    pol = FakePolicy(action=(0.0, 0.0, 0.0), filter_tau_s=tau)
+    ctl = PolicyController(pol)
+    assert ctl.action_filter_tau_s == tau
+    pad = _pad(0.0, (0, 0, 0.5))
+    first = ctl.command(0.0, _drone(0.0, (1.0, 0.0, 1.0)), pad)
+    assert (first.x, first.y, first.z) == pytest.approx((1.0, 0.0, 1.0))   # the filter starts at the first offset
+    for k in (1, 2, 3):
+        ctl.command(k * 0.01, _drone(k * 0.01, (1.0, 0.0, 1.0)), pad)
+    pol.action = np.array([1.0, -1.0, 0.0])            # a full step at 0.04 s: a 0.1 m offset after the filter
+    offsets = []
+    for k in range(4, 44):
+        t = k * 0.01
+        x = 1.0 + 0.002 * k                           # the drone drifts: the setpoint follows it every tick
+        sp = ctl.command(t, _drone(t, (x, 0.0, 1.0)), pad)
+        offsets.append((t, sp.x - x, sp.y))
+    assert len(pol.calls) == 11                        # still evaluated at 25 Hz
+    for t, dx, y in offsets:   # first-order response, the tick of the step included: 0.1 * (1 - exp(-(t - 0.03) / tau))
+        expected = 0.1 * (1.0 - math.exp(-(t - 0.03) / tau))
+        assert dx == pytest.approx(expected, abs=1e-9) and y == pytest.approx(-expected, abs=1e-9)
+    assert 0.0 < offsets[1][1] < offsets[5][1] < offsets[-1][1] < 0.1    # no step: it rises every tick
+    ctl.reset()
+    pol.action = np.array([0.0, 0.0, 0.0])
+    again = ctl.command(2.0, _drone(2.0, (0.0, 0.0, 1.0)), pad)
+    assert again.x == pytest.approx(0.0)               # a reset forgets the filtered offset
+    with pytest.raises(ValueError, match="action_filter_tau_s"):
+        PolicyController(FakePolicy(filter_tau_s=-1.0))
 
 
 def test_policy_non_finite_or_wrong_size_actions_raise():

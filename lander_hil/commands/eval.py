@@ -280,6 +280,19 @@ def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()
     return 0
 
 
+def _hover_checks(grid, flights, args: argparse.Namespace) -> dict:
+    """Each variant's controller-free hover check (evaluation/hover_check.py) in the grid's first
+    scenario, with the variant's mocap: does the firmware's PID fly this drone at all?"""
+    from lander_hil.evaluation.hover_check import hover_check
+
+    first = next(iter(flights.values()))
+    out = {}
+    for v in grid.variants:
+        f = first.model_copy(update={"mocap": first.mocap.model_copy(update=v.mocap)}) if v.mocap else first
+        out[v.name] = hover_check(f, v.airframe, seed=args.seed, firmware=args.firmware)
+    return out
+
+
 def _run_grid(args: argparse.Namespace, grid, flights, spec, out: Path) -> int:
     """Every variant x scenario x trial on the same seeds; grid.json, grid.md, grid.png."""
     from tqdm import tqdm
@@ -307,6 +320,7 @@ def _run_grid(args: argparse.Namespace, grid, flights, spec, out: Path) -> int:
         bar.close()
     wall = time.perf_counter() - t0
     policy_path = spec.policy_path
+    hovers = _hover_checks(grid, flights, args)
     cells = {v.name: {s: summarise_cell([e for e in ran.results if e["variant"] == v.name and e["scenario"] == s])
                       for s in flights} for v in grid.variants}
     label = "EKF-PID tracker" if args.controller == "tracker" else f"policy {Path(policy_path or '').name}"
@@ -314,7 +328,8 @@ def _run_grid(args: argparse.Namespace, grid, flights, spec, out: Path) -> int:
         if len(sys.argv) > 1 and sys.argv[1] == "eval" else "lander-hil eval"
     meta = {"command": command, "grid": str(args.grid), "controller": args.controller, "policy": policy_path,
             "drone": args.drone or "cf2", "trials": args.trials, "seed": args.seed, "wall_s": wall,
-            "variants": {v.name: {"description": v.description, "airframe": v.airframe.as_dict(), "mocap": v.mocap}
+            "variants": {v.name: {"description": v.description, "airframe": v.airframe.as_dict(), "mocap": v.mocap,
+                                  "hover_check": hovers[v.name].as_dict()}
                          for v in grid.variants},
             "missing": [{"scenario": m.scenario, "trial": m.trial, "reason": m.reason} for m in ran.missing]}
     doc = {"meta": meta, "cells": cells,
@@ -322,7 +337,7 @@ def _run_grid(args: argparse.Namespace, grid, flights, spec, out: Path) -> int:
                         | {"handovers": [ev for ev in e["events"] if ev.get("kind") == "assurance_handover"]}
                         for e in ran.results]}
     (out / "grid.json").write_text(json.dumps(doc, indent=1, default=str) + "\n", encoding="utf-8")
-    table = grid_table(cells, list(flights), label)
+    table = grid_table(cells, list(flights), label, hovers={k: h.describe() for k, h in hovers.items()})
     (out / "grid.md").write_text(f"`{command}`\n\n{args.trials} trials per cell, seed {args.seed}, "
                                  f"wall {wall:.0f} s.\n\n" + table, encoding="utf-8")
     plot_heatmap(cells, list(flights), f"{grid.name}: {label}, {args.trials} trials per cell, seed {args.seed}",

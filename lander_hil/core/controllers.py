@@ -76,12 +76,18 @@ class PolicyController:
     ``action_scale_m`` and ``control_rate_hz``, e.g. policy/model_file.py's LoadedPolicy).  It is
     evaluated at the model's control rate and its setpoint is held between evaluations, so a
     model trained at 30 Hz flies at 30 Hz even though the Pilot ticks at 100 Hz.
+
+    With an action filter (``action_filter_tau_s`` > 0, the model file's, format 2) the offset
+    ``action_scale_m * action`` is low-passed every tick (time constant tau, s) and added to the
+    drone's latest position: the setpoint moves smoothly instead of in 25 Hz steps, which a heavy
+    drone with slow motors answers with a growing attitude oscillation.  The policy was trained
+    with the filter in its loop (policy/env.py uses this class), so it is part of the policy.
     """
 
     name = "policy"
 
     def __init__(self, policy: Any, *, action_scale_m: float | None = None,
-                 control_rate_hz: float | None = None) -> None:
+                 control_rate_hz: float | None = None, action_filter_tau_s: float | None = None) -> None:
         meta = getattr(policy, "metadata", None)
         self.policy = policy
         self.action_scale_m = float(action_scale_m if action_scale_m is not None
@@ -92,6 +98,10 @@ class PolicyController:
             raise ValueError(f"action_scale_m must be a positive number, got {self.action_scale_m}")
         if not (self.control_rate_hz > 0 and math.isfinite(self.control_rate_hz)):
             raise ValueError(f"control_rate_hz must be a positive number, got {self.control_rate_hz}")
+        self.action_filter_tau_s = float(action_filter_tau_s if action_filter_tau_s is not None
+                                         else getattr(meta, "action_filter_tau_s", 0.0))
+        if not (self.action_filter_tau_s >= 0 and math.isfinite(self.action_filter_tau_s)):
+            raise ValueError(f"action_filter_tau_s must be a number of seconds >= 0, got {self.action_filter_tau_s}")
         layout = getattr(meta, "observation_layout", None)
         if layout is not None and tuple(layout) != OBSERVATION_LAYOUT:
             raise ValueError(f"the policy expects observation layout {list(layout)}, "
@@ -102,12 +112,16 @@ class PolicyController:
         self._yaw: float | None = None
         self.last_observation: np.ndarray | None = None
         self.last_action: np.ndarray | None = None
+        self._offset_target = (0.0, 0.0, 0.0)        # action_scale_m * action (m), the filter's input
+        self._offset: tuple[float, float, float] | None = None   # the filtered offset (m)
+        self._offset_t = 0.0                          # when the filtered offset was last updated (s)
 
     def reset(self) -> None:
         self._next_eval_t = None
         self._held = None
         self._yaw = None
         self.last_observation = self.last_action = None
+        self._offset = None
 
     def due(self, now: float) -> bool:
         """Whether `command(now, ...)` evaluates the policy (else it holds the last setpoint); the
@@ -119,6 +133,8 @@ class PolicyController:
         if self._yaw is None:
             self._yaw = euler_from_quat(drone.orientation)[2]
         if not self.due(now):
+            if self.action_filter_tau_s > 0.0:
+                return self._filtered(now, drone)
             return self._held        # type: ignore[return-value]
         obs = build_observation(drone, pad)
         action = np.asarray(self.policy.act(obs), dtype=np.float64).reshape(-1)
@@ -134,4 +150,22 @@ class PolicyController:
                                       p[2] + k * float(action[2]), self._yaw)
         self._next_eval_t = now + self._period_s if self._next_eval_t is None else max(
             self._next_eval_t + self._period_s, now)
+        if self.action_filter_tau_s > 0.0:
+            self._offset_target = (k * float(action[0]), k * float(action[1]), k * float(action[2]))
+            return self._filtered(now, drone)
+        return self._held
+
+    def _filtered(self, now: float, drone: DroneEstimate) -> PositionSetpoint:
+        """The drone's latest position + the offset low-passed up to `now` (the first action's
+        offset is taken as it is: the filter starts where the policy starts)."""
+        tx, ty, tz = self._offset_target
+        if self._offset is None:
+            ox, oy, oz = tx, ty, tz
+        else:
+            ox, oy, oz = self._offset
+            g = 1.0 - math.exp(-max(0.0, now - self._offset_t) / self.action_filter_tau_s)
+            ox, oy, oz = ox + g * (tx - ox), oy + g * (ty - oy), oz + g * (tz - oz)
+        self._offset, self._offset_t = (ox, oy, oz), now
+        p = drone.position
+        self._held = PositionSetpoint(p[0] + ox, p[1] + oy, p[2] + oz, self._yaw)   # type: ignore[arg-type]
         return self._held

@@ -161,9 +161,17 @@ def summarise_cell(episodes: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "episodes_with_handover": sum(1 for h in handovers if h), "handovers": sum(handovers)}
 
 
-def grid_table(cells: dict[str, dict[str, dict[str, Any]]], scenarios: Sequence[str], label: str) -> str:
-    """Markdown: one row per variant, per scenario 'success % / precision m', then failure kinds."""
-    head = ["variant"] + [s.upper() for s in scenarios] + ["failures", "hand-overs"]
+#: Said under a grid table that has hover checks (evaluation/hover_check.py).
+HOVER_NOTE = ("hovers: the firmware's own PID holding a fixed setpoint, then a 0.2 m step, with no ground-station "
+              "controller (evaluation/hover_check.py). A variant that does not hover is beyond what its firmware "
+              "gains fly: no setpoint controller can land it, its cells measure the firmware.")
+
+
+def grid_table(cells: dict[str, dict[str, dict[str, Any]]], scenarios: Sequence[str], label: str,
+               hovers: dict[str, str] | None = None) -> str:
+    """Markdown: one row per variant, per scenario 'success % / precision m', then failure kinds,
+    hand-overs and (given `hovers`: variant -> one line) whether the firmware's PID hovers it."""
+    head = ["variant"] + [s.upper() for s in scenarios] + ["failures", "hand-overs"] + (["hovers"] if hovers else [])
     lines = [f"Robustness grid, {label}: success rate / mean precision (m) of the successful landings", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for variant, per in cells.items():
@@ -180,7 +188,11 @@ def grid_table(cells: dict[str, dict[str, dict[str, Any]]], scenarios: Sequence[
             trials += c["trials"]
         row.append(", ".join(f"{k} {fails[k]}" for k in FAILURE_KINDS if fails[k]) or "none")
         row.append(f"{eps}/{trials} episodes ({ho})")
+        if hovers:
+            row.append(hovers.get(variant, "not checked"))
         lines.append("| " + " | ".join(row) + " |")
+    if hovers:
+        lines += ["", HOVER_NOTE]
     return "\n".join(lines) + "\n"
 
 

@@ -92,6 +92,9 @@ class EnvConfig:
     scenarios: tuple[str, ...] = SCENARIOS
     action_scale_m: float = DEFAULT_ACTION_SCALE_M
     policy_rate_hz: float = DEFAULT_POLICY_RATE_HZ
+    #: Low-pass time constant (s) of the setpoint offset, every control tick (0: none, the setpoint
+    #: held between decisions); core/controllers.py PolicyController, recorded in the model file.
+    action_filter_tau_s: float = 0.0
     physics_hz: float = 500.0
     randomise: bool = True
     mass_spread: float = 0.10                     # +- fraction of the airframe's mass
@@ -133,6 +136,8 @@ class EnvConfig:
             raise ValueError(f"action_scale_m must be in (0, 2] m, got {self.action_scale_m!r}")
         if not (math.isfinite(self.policy_rate_hz) and self.policy_rate_hz > 0):
             raise ValueError(f"policy_rate_hz must be positive, got {self.policy_rate_hz!r}")
+        if not (math.isfinite(self.action_filter_tau_s) and 0.0 <= self.action_filter_tau_s <= 1.0):
+            raise ValueError(f"action_filter_tau_s must be in [0, 1] s, got {self.action_filter_tau_s!r}")
         for name in ("mass_spread", "kf_spread"):
             if not 0.0 <= getattr(self, name) < 0.5:
                 raise ValueError(f"{name} must be in [0, 0.5), got {getattr(self, name)!r}")
@@ -169,8 +174,9 @@ class EnvConfig:
 class _ActionSlot:
     """The 'policy' the PolicyController calls: it returns the action the agent set for this step."""
 
-    def __init__(self, scale: float, rate: float) -> None:
+    def __init__(self, scale: float, rate: float, filter_tau_s: float = 0.0) -> None:
         self.metadata = SimpleNamespace(action_scale_m=scale, control_rate_hz=rate,
+                                        action_filter_tau_s=filter_tau_s,
                                         observation_layout=OBSERVATION_LAYOUT)
         self.action = np.zeros(3)
         self.calls = 0
@@ -215,7 +221,7 @@ class LanderEnv(gym.Env):
         self.flight: FlightConfig | None = None
         self.scenario = ""
         self.episode_seed = 0
-        self._slot = _ActionSlot(cfg.action_scale_m, cfg.policy_rate_hz)
+        self._slot = _ActionSlot(cfg.action_scale_m, cfg.policy_rate_hz, cfg.action_filter_tau_s)
         self.loop: LockstepLoop | None = None
         self._controller: PolicyController | None = None
         self._t = 0.0
@@ -294,7 +300,8 @@ class LanderEnv(gym.Env):
         self._motor_gains, self._sag = (1.0, 1.0, 1.0, 1.0), 0.0
         self.airframe = self._randomise_airframe(self.rig, ep_rng) if self.config.randomise else {}
         controller = PolicyController(self._slot, action_scale_m=self.config.action_scale_m,
-                                      control_rate_hz=self.config.policy_rate_hz)
+                                      control_rate_hz=self.config.policy_rate_hz,
+                                      action_filter_tau_s=self.config.action_filter_tau_s)
         self._controller = controller
         self.pilot = Pilot(self.flight, controller, airborne_start=True)
         self.loop = loop = LockstepLoop(self.rig, self.pilot)

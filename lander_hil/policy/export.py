@@ -175,6 +175,7 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, run_file: str 
                             seed=int(seed) if seed is not None else -1, steps=steps,
                             notes=(notes + "; " if notes else "") + auto_notes, randomisation=randomisation)
     meta = PolicyMetadata(action_scale_m=float(scale), control_rate_hz=float(rate), training=training,
+                          action_filter_tau_s=float(env.get("action_filter_tau_s", 0.0)),
                           hidden_sizes=tuple(facts["hidden_sizes"]),
                           output_bound=_ACTOR_PREFIXES[facts["algorithm"]][2])
     return save_policy(net, out, meta)

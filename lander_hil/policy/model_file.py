@@ -3,11 +3,17 @@
 A policy file is a TorchScript archive (`torch.jit.save`) of `policy.network.PolicyNetwork`, with
 one JSON document in the archive's extra files (`extra/lander_hil_policy.json`):
 
-* ``format_version`` - this module's `FORMAT_VERSION`; a newer or older file is refused;
+* ``format_version`` - this module's `FORMAT_VERSION` (or one of `READABLE_FORMAT_VERSIONS`); any
+  other is refused, so an older lander-hil never flies a file whose contract it does not know;
 * ``observation_layout`` and ``observation_bounds`` - the names and clip bounds the policy was
   trained on; they must equal `core.observation`'s, or the policy would see wrongly scaled inputs;
 * ``action_scale_m`` - setpoint = drone position + action_scale_m * action (m per unit action);
 * ``control_rate_hz`` - how often the policy was queried in training (setpoints held between);
+* ``action_filter_tau_s`` (version 2) - the time constant (s) of the first-order low-pass its
+  setpoint offset ``action_scale_m * action`` goes through, every control tick (100 Hz), before it is
+  added to the drone's latest position; 0 = no filter, the setpoint held between evaluations as in
+  version 1.  The policy was trained with this filter in its loop, so it is part of the policy: a
+  slow-motor, heavy drone's attitude loop is not stirred by the 25 Hz steps of the raw action;
 * ``hidden_sizes``, ``output_bound`` - the network's shape (for the fast inference path);
 * ``training`` - how it was made: command, algorithm, seed, steps, date, and free-form notes.
 
@@ -40,11 +46,13 @@ import numpy as np
 
 from lander_hil.core.observation import OBSERVATION_BOUNDS, OBSERVATION_LAYOUT
 
-__all__ = ["FORMAT_VERSION", "METADATA_NAME", "SHIPPED_MODEL_PATH", "PolicyFileError", "TrainingInfo", "PolicyMetadata",
+__all__ = ["FORMAT_VERSION", "READABLE_FORMAT_VERSIONS", "METADATA_NAME", "SHIPPED_MODEL_PATH", "PolicyFileError", "TrainingInfo", "PolicyMetadata",
            "LoadedPolicy", "load_policy", "save_policy"]
 
-#: Version of the policy-file contract written and accepted by this code.
-FORMAT_VERSION = 1
+#: Version of the policy-file contract written by this code (2: ``action_filter_tau_s``).
+FORMAT_VERSION = 2
+#: Versions this code reads: a version-1 file (no action filter) flies as it always did.
+READABLE_FORMAT_VERSIONS = (1, 2)
 #: Name of the metadata entry in the TorchScript archive's extra files.
 METADATA_NAME = "lander_hil_policy.json"
 #: The trained policy shipped in the package (`lander-hil fly --policy` without a file uses it).
@@ -112,6 +120,8 @@ class PolicyMetadata:
     hidden_sizes: tuple[int, ...] = (512, 512, 256, 128)
     output_bound: str = "tanh"
     action_size: int = 3
+    #: Low-pass time constant (s) of the setpoint offset, 0 = none (see the module docstring).
+    action_filter_tau_s: float = 0.0
     format_version: int = FORMAT_VERSION
 
     def to_json(self) -> str:
@@ -131,16 +141,18 @@ class PolicyMetadata:
         if not isinstance(doc, dict):
             raise PolicyFileError(f"{source}: metadata must be a JSON object")
         version = doc.get("format_version")
-        if version != FORMAT_VERSION:
+        if isinstance(version, bool) or version not in READABLE_FORMAT_VERSIONS:
+            readable = ", ".join(str(v) for v in READABLE_FORMAT_VERSIONS)
             raise PolicyFileError(f"{source}: policy file format_version {version!r} is not supported "
-                                  f"by this lander-hil (it reads version {FORMAT_VERSION}); "
+                                  f"by this lander-hil (it reads versions {readable}); "
                                   "re-export the policy with this version's `lander-hil export`")
         required = ("action_scale_m", "control_rate_hz", "training", "observation_layout",
                     "observation_bounds", "hidden_sizes", "output_bound", "action_size")
         missing = [k for k in required if k not in doc]
         if missing:
             raise PolicyFileError(f"{source}: metadata lacks {', '.join(missing)}")
-        unknown = set(doc) - set(required) - {"format_version"}
+        optional = {"action_filter_tau_s"} if version >= 2 else set()
+        unknown = set(doc) - set(required) - {"format_version"} - optional
         if unknown:
             raise PolicyFileError(f"{source}: metadata has unknown key(s) {sorted(unknown)}")
 
@@ -152,6 +164,10 @@ class PolicyMetadata:
 
         scale = number("action_scale_m", 0.0, 2.0)
         rate = number("control_rate_hz", 0.0, 1000.0)
+        tau = doc.get("action_filter_tau_s", 0.0)
+        if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not math.isfinite(tau) or not 0.0 <= tau <= 1.0:
+            raise PolicyFileError(f"{source}: metadata action_filter_tau_s={tau!r} must be a number of "
+                                  "seconds in [0, 1] (0: no filter)")
         layout = doc["observation_layout"]
         bounds = doc["observation_bounds"]
         if not (isinstance(layout, list) and all(isinstance(n, str) for n in layout)):
@@ -179,7 +195,8 @@ class PolicyMetadata:
                                   f"steps and date ({exc!r})") from None
         return PolicyMetadata(action_scale_m=scale, control_rate_hz=rate, training=training,
                               observation_layout=tuple(layout), observation_bounds=tuple(float(b) for b in bounds),
-                              hidden_sizes=tuple(hidden), output_bound=doc["output_bound"], action_size=3)
+                              hidden_sizes=tuple(hidden), output_bound=doc["output_bound"], action_size=3,
+                              action_filter_tau_s=float(tau), format_version=int(version))
 
 
 def check_compatible(meta: PolicyMetadata, source: str = "<model>") -> None:
@@ -370,7 +387,8 @@ class LoadedPolicy:
     def __repr__(self) -> str:
         t = self.metadata.training
         return (f"LoadedPolicy({self.path.name}: {t.algorithm}, {t.steps} steps, seed {t.seed}, "
-                f"scale {self.metadata.action_scale_m} m, {self.metadata.control_rate_hz:g} Hz)")
+                f"scale {self.metadata.action_scale_m} m, {self.metadata.control_rate_hz:g} Hz"
+                + (f", action filter {self.metadata.action_filter_tau_s:g} s)" if self.metadata.action_filter_tau_s else ")"))
 
 
 def _probe_in_thread(policy: LoadedPolicy, budget_s: float | None, timeout_s: float) -> None:

@@ -40,7 +40,7 @@ _TOP_KEYS = {"name", "description", "algo", "seed", "envs", "init_from", "export
              "eval_every", "eval_episodes", "progress_every_s", "scenarios", "randomisation", "env", "reward",
              "hyperparameters", "stages"}
 _STAGE_KEYS = {"name", "steps", "freeze_actor", "scenarios", "randomisation", "reward", "hyperparameters"}
-_ENV_KEYS = {"action_scale_m", "policy_rate_hz", "physics_hz"}
+_ENV_KEYS = {"action_scale_m", "policy_rate_hz", "action_filter_tau_s", "physics_hz"}
 #: File a finished stage leaves in its folder (a stage with it is not trained again).
 STAGE_DONE = "stage.json"
 

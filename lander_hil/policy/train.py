@@ -167,6 +167,7 @@ class SB3Policy:
         self.model = model
         self.metadata = SimpleNamespace(action_scale_m=env_config.action_scale_m,
                                         control_rate_hz=env_config.policy_rate_hz,
+                                        action_filter_tau_s=env_config.action_filter_tau_s,
                                         observation_layout=OBSERVATION_LAYOUT)
 
     def act(self, observation: np.ndarray) -> np.ndarray:
