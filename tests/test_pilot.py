@@ -208,7 +208,7 @@ def test_controller_exception_holds_then_lands():
     flight = load_flight("spl")
     pilot = _pilot(flight, controller=Exploding(flight.controller.tracker, 1.0))
     rig = PointMassRig()
-    decisions = fly(pilot, rig)
+    fly(pilot, rig)
     ev = next(e for e in pilot.events if e.kind == "controller_fault")
     assert "ZeroDivisionError" in ev.reason
     land = next(e for e in pilot.events if e.kind == "fault_land")

@@ -158,6 +158,19 @@ def test_a_policy_files_action_filter_moves_the_setpoint_smoothly_from_the_drone
         PolicyController(FakePolicy(filter_tau_s=-1.0))
 
 
+def test_policy_resumed_after_a_long_hold_is_evaluated_once_then_at_its_rate():
+    pol = FakePolicy()
+    ctl = PolicyController(pol)
+    pad = _pad(0.0, (0, 0, 0.5))
+    for k in range(8):                                  # 25 Hz: evaluations at 0.00 and 0.04 s
+        ctl.command(k * 0.01, _drone(k * 0.01, (0, 0, 1)), pad)
+    assert len(pol.calls) == 2
+    t0 = 1.5                                            # the Pilot held (no command calls) for 1.4 s
+    for k in range(8):
+        ctl.command(t0 + k * 0.01, _drone(t0 + k * 0.01, (0, 0, 1)), pad)
+    assert len(pol.calls) == 4                          # at 1.50 and 1.54 s: not at 1.50 and 1.51 s
+
+
 def test_policy_non_finite_or_wrong_size_actions_raise():
     with pytest.raises(ControllerError, match="non-finite"):
         PolicyController(FakePolicy(action=(math.nan, 0, 0))).command(0.0, _drone(0, (0, 0, 1)), _pad(0, (0, 0, 0.5)))

@@ -163,7 +163,6 @@ def _replay(flight, inputs, *, timed: bool) -> dict[str, float]:
     estimates = timers["estimates"].total + timers["pad estimate"].total
     ctl_total = timers["controller"].total
     filt = timers["filter update"].total + timers["filter predict"].total
-    guid = timers["guidance"].total
     return {"estimator": est_in + estimates, "estimator: samples in": est_in,
             "estimator: estimates out": estimates, "tracker filter (filterpy)": filt,
             "guidance + controller": ctl_total - filt,

@@ -63,7 +63,6 @@ def main() -> int:
     win.resize(1500, 950)
     win.show()
     win.set_default_theme()
-    steps: list[tuple[float, object]] = []
     t0 = time.monotonic()
 
     def say(line: str) -> None:

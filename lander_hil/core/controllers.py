@@ -148,12 +148,20 @@ class PolicyController:
         k = self.action_scale_m
         self._held = PositionSetpoint(p[0] + k * float(action[0]), p[1] + k * float(action[1]),
                                       p[2] + k * float(action[2]), self._yaw)
-        self._next_eval_t = now + self._period_s if self._next_eval_t is None else max(
-            self._next_eval_t + self._period_s, now)
+        self._next_eval_t = self._next_evaluation(now)
         if self.action_filter_tau_s > 0.0:
             self._offset_target = (k * float(action[0]), k * float(action[1]), k * float(action[2]))
             return self._filtered(now, drone)
         return self._held
+
+    def _next_evaluation(self, now: float) -> float:
+        """When the policy is due next: one period after the last due time (a tick a little late
+        keeps the cadence), or one period from now when a whole period was missed (after a hold:
+        no second evaluation on the very next tick)."""
+        if self._next_eval_t is None:
+            return now + self._period_s
+        nxt = self._next_eval_t + self._period_s
+        return nxt if nxt > now else now + self._period_s
 
     def _filtered(self, now: float, drone: DroneEstimate) -> PositionSetpoint:
         """The drone's latest position + the offset low-passed up to `now` (the first action's

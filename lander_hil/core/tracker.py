@@ -41,7 +41,7 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from lander_hil.config.flight import TrackerConfig
-from lander_hil.core.estimator import DroneEstimate, PadEstimate
+from lander_hil.core.estimator import DroneEstimate
 from lander_hil.types import PositionSetpoint, Vec3
 from lander_hil.firmware.params import PARAMS
 

@@ -136,17 +136,15 @@ async def serve_lab(settings: LabSettings, flight, *, announce: Callable[[str], 
     rig = SimRig(flight, settings.seed, gui=settings.gui, airborne_start=False, firmware_params=None,
                  estimator_source="extpose" if settings.extpose_only else "mocap", firmware=settings.firmware,
                  start_upside_down=settings.upside_down)
-    vrpn_factory = None
-    if settings.serve_vrpn:
-        names = {flight.mocap.drone_body, flight.mocap.pad_body}
+    names = {flight.mocap.drone_body, flight.mocap.pad_body}
 
-        def vrpn_factory(poses):
-            # rate_hz=None: no timer of its own; the simulator publishes each mocap frame
-            # when the rig produces it, on the rig's clock (flight.mocap.rate_hz)
-            return VrpnServer(lambda: {k: v for k, v in poses().items() if k in names},
-                              host=settings.host, port=settings.vrpn_port, rate_hz=None)
+    def serve_vrpn(poses):
+        # rate_hz=None: no timer of its own; the simulator publishes each mocap frame
+        # when the rig produces it, on the rig's clock (flight.mocap.rate_hz)
+        return VrpnServer(lambda: {k: v for k, v in poses().items() if k in names},
+                          host=settings.host, port=settings.vrpn_port, rate_hz=None)
     sim = RealTimeSimulator(rig, host=settings.host, crtp_port=settings.crtp_port, announce=say,
-                            vrpn_factory=vrpn_factory)
+                            vrpn_factory=serve_vrpn if settings.serve_vrpn else None)
     try:
         await sim.start()
     except OSError as exc:
