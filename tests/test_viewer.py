@@ -138,7 +138,25 @@ def test_event_levels_are_decided_per_kind() -> None:
     assert event_level("motor_cut", "touchdown on the pad: motors off") == "INFO"
     assert event_level("motor_cut", "touchdown on the floor: motors off") == "WARN"
     assert event_level("something_new") == "WARN"     # an unclassified kind is worth a look
+    assert event_level("illegal_transition") == "ERROR"          # a bug of ours, said loudly
+    assert event_level("emergency_stop_unconfirmed") == "CRITICAL"
+    assert event_level("assurance_handover") == "WARN"
     assert set(EVENT_LEVELS.values()) <= {"INFO", "WARN", "ERROR", "CRITICAL"}
+
+
+def test_every_event_kind_the_pilot_and_the_shell_emit_has_a_level() -> None:
+    """A kind emitted in the code but missing from EVENT_LEVELS would show at the catch-all level."""
+    import re
+
+    root = Path(__file__).resolve().parents[1] / "lander_hil"
+    emitted: set[str] = set()
+    for path in (root / "core" / "pilot.py", root / "core" / "assurance.py", root / "service" / "flight.py",
+                 root / "service" / "flight_setup.py"):
+        text = path.read_text(encoding="utf-8")
+        emitted |= set(re.findall(r"(?:_emit|_event|_noisy)\(\s*[a-z_.()]+,\s*\"([a-z_]+)\"", text))
+        emitted |= set(re.findall(r'^[A-Z_]+_EVENT = "([a-z_]+)"', text, flags=re.M))
+    assert {"takeoff_failed", "illegal_transition", "assurance_handover", "drone_refused"} <= emitted
+    assert sorted(k for k in emitted if k not in EVENT_LEVELS and k != "motor_cut") == []
 
 
 def _synthetic_log(folder: Path, *, complete: bool = True) -> None:

@@ -94,15 +94,22 @@ EVENT_LEVELS: dict[str, str] = {
     # the normal course of a flight
     "mocap_up": "INFO", "link_up": "INFO", "params_applied": "INFO", "estimator_converged": "INFO",
     "preflight_ok": "INFO", "state": "INFO", "link_restored": "INFO",
+    "drone_state_ok": "INFO",
     # something the safety layer handled, or the operator asked for
     "pose_rejected": "WARN", "pose_jump": "WARN", "mocap_stale_hold": "WARN", "pad_stale_hold": "WARN",
     "operator_land": "WARN", "land_requested": "WARN", "timeout": "WARN", "battery_low": "WARN",
     "mocap_stale_land": "WARN", "pad_lost": "WARN", "outside_volume": "WARN", "fault_land": "WARN",
+    "assurance_handover": "WARN", "controller_late": "WARN", "controller_overrun": "WARN",
+    "drone_state_unknown": "WARN",
     # the flight failed or cannot go on as planned
     "link_lost": "ERROR", "flight_ended": "ERROR", "mocap_lost": "ERROR", "controller_fault": "ERROR",
     "preflight_failed": "ERROR", "service_error": "ERROR", "mocap_source_error": "ERROR",
+    "controller_hung": "ERROR", "takeoff_failed": "ERROR", "drone_refused": "ERROR",
+    "drone_locked": "ERROR", "drone_crashed": "ERROR",
+    # a bug in lander-hil's own state machine (made anyway, said loudly)
+    "illegal_transition": "ERROR",
     # motors stopped at once
-    "emergency_stop": "CRITICAL",
+    "emergency_stop": "CRITICAL", "emergency_stop_unconfirmed": "CRITICAL", "emergency_stop_confirmed": "WARN",
 }
 EVENT_LEVEL_UNKNOWN = "WARN"
 
