@@ -81,6 +81,7 @@ def test_the_simulated_drone_port_reports_the_battery_at_10_hz_and_takes_the_eme
         got = [port.telemetry(0.01 * i) for i in range(2 * TELEMETRY_EVERY + 1)]
         assert [i for i, tel in enumerate(got) if tel is not None] == [0, TELEMETRY_EVERY, 2 * TELEMETRY_EVERY]
         assert got[0].battery_v == rig.firmware.log_value("pm.vbat")
+        assert got[0].supervisor_info == rig.firmware.supervisor_info()
         port.send_setpoint(rig.t, PositionSetpoint(0.0, 0.0, 1.0))
         rig.advance(0.05)
         assert not rig.firmware.locked and not rig.firmware.motors_cut
@@ -107,3 +108,6 @@ def test_an_emergency_stop_in_lockstep_reaches_the_firmware_and_the_trace():
         assert pilot.state.finished and pilot.outcome == EMERGENCY_STOP_OUTCOME
         tr = loop.trace()
         assert not tr.motors_cut[tr.t <= stopped_at].any() and tr.motors_cut[tr.t > stopped_at].all()
+        # the drone's supervisor reports itself locked (10 Hz telemetry): the Pilot confirms the stop
+        kinds = [e.kind for e in pilot.events]
+        assert "emergency_stop_confirmed" in kinds and "emergency_stop_unconfirmed" not in kinds

@@ -9,8 +9,8 @@ in, the Pilot's estimates and whether it asks the controller), its agent decides
 (the controller's answer, the decision out, the record), exactly what `tick()` does in one go.
 
 `LockstepDrone` is the `DronePort` of the simulated drone: commands go to the firmware emulator as
-the radio's setpoints would, and the battery is reported every `TELEMETRY_EVERY` ticks (10 Hz at
-100 Hz, as the flight service's log block does).
+the radio's setpoints would, and the battery and the supervisor's bits are reported every
+`TELEMETRY_EVERY` ticks (10 Hz at 100 Hz, as the flight service's log block does).
 """
 
 from __future__ import annotations
@@ -53,12 +53,15 @@ class LockstepDrone:
         self.firmware.emergency_stop(now)
 
     def telemetry(self, now: float) -> Telemetry | None:
-        """The battery voltage on the first tick and every TELEMETRY_EVERY-th after it."""
+        """The battery voltage and the supervisor's bits (supervisor.info: locked, crashed, ...) on
+        the first tick and every TELEMETRY_EVERY-th after it, as the flight's log block reports them:
+        the Pilot confirms an emergency stop and hears of a crash here as it does over the radio."""
         n = self._ticks
         self._ticks = n + 1
         if n % TELEMETRY_EVERY:
             return None
-        return Telemetry(battery_v=self.firmware.log_value("pm.vbat"))
+        fw = self.firmware
+        return Telemetry(battery_v=fw.log_value("pm.vbat"), supervisor_info=fw.supervisor_info())
 
 
 class LockstepLoop:
