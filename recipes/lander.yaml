@@ -1,4 +1,5 @@
-# The landing policy's training recipe: `lander-hil train --recipe recipes/lander.yaml --out runs/lander-f`.
+# The robust policy's training recipe (lander_hil/data/model_robust.pt, `--policy robust`):
+# `lander-hil train --recipe recipes/lander.yaml --out runs/lander-f`.
 # Everything the run depends on is here; run.json of each stage and the exported model.pt's metadata
 # record what was used.  Rerun the same command to resume (a finished stage is not redone).
 name: lander-robust
@@ -53,4 +54,8 @@ stages:
     freeze_actor: true
     hyperparameters: {learning_rate: 0.0003}
   - name: robust                     # actor and critic over the full randomisation
-    steps: 3000000
+    steps: 1000000                   # robust by 200-600 k steps; nominal precision decays after (docs/robustness)
+  - name: precise                    # the same spread, the landing's precision paid more, smaller steps
+    steps: 200000                    # run to 400 k; the 200 k checkpoint was chosen on the selection seeds (docs/robustness/robust-policy.md)
+    reward: {landed_bonus: 200, landing_precision_scale_m: 0.02}
+    hyperparameters: {learning_rate: 0.00005}

@@ -188,3 +188,14 @@ def test_a_version_2_file_carries_its_action_filter_and_a_version_1_file_still_f
     old = load_policy(_script_with(tmp_path, PolicyNetwork(), json.dumps(doc), "v1.pt"))
     assert old.metadata.action_filter_tau_s == 0.0 and old.metadata.format_version == 1
     assert load_policy(SHIPPED_MODEL_PATH).metadata.format_version in (1, 2)
+
+
+def test_the_shipped_policies_load_by_name_and_the_robust_one_carries_its_filter_and_ranges() -> None:
+    default = load_policy("shipped")
+    assert default.path == SHIPPED_MODEL_PATH
+    robust = load_policy("robust")
+    assert robust.metadata.format_version == 2 and robust.metadata.action_filter_tau_s == 0.15
+    ranges = robust.metadata.training.randomisation
+    assert ranges["mass_spread"] == 0.35 and ranges["motor_tau_s"] == [0.05, 0.2]
+    with pytest.raises(PolicyFileError, match="shipped ones by name: shipped, robust"):
+        load_policy("robustest")

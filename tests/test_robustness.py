@@ -87,8 +87,8 @@ def _tiny_recipe(tmp_path: Path) -> Path:
     doc = yaml.safe_load((ROOT / "recipes" / "lander.yaml").read_text())
     doc.update(envs=1, checkpoint_every=10_000, eval_every=10_000, eval_episodes=1, progress_every_s=3600)
     doc["hyperparameters"].update(n_steps=64, batch_size=64, n_epochs=1)
-    doc["stages"][0]["steps"] = 64
-    doc["stages"][1]["steps"] = 64
+    for stage in doc["stages"]:
+        stage["steps"] = 64
     path = tmp_path / "tiny.yaml"
     path.write_text(yaml.safe_dump(doc))
     return path

@@ -29,7 +29,8 @@ EVAL_START_NOTE = ("Each episode starts with the drone airborne at the scenario'
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", default="tracker", help="tracker | policy (default: tracker)")
-    parser.add_argument("--policy", help="policy file (model.pt) for --controller policy")
+    parser.add_argument("--policy", help="policy file (model.pt) for --controller policy, or a shipped one by "
+                                         "name: shipped (default), robust")
     parser.add_argument("--scenarios", default="spl,lmpl,cmpl,ctl",
                         help="comma-separated shipped scenario names or flight files (default: all four)")
     parser.add_argument("--trials", type=int, default=None, help="episodes per scenario (default: 10, or the grid's)")
@@ -139,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
             build_controller("policy", next(iter(flights.values())), policy=policy)
         except (PolicyFileError, ValueError) as exc:
             raise UserError(f"{policy_path}: {exc}") from None
-        policy_path = str(Path(policy_path).resolve())
+        policy_path = str(Path(policy.path).resolve())    # a shipped name ("robust") becomes its file
     elif args.policy:
         raise UserError("--policy is only used with --controller policy")
 

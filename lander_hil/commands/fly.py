@@ -43,7 +43,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--flight", required=True,
                         help="flight file (flights/*.yaml) or shipped scenario name (spl, lmpl, cmpl, ctl)")
     who = parser.add_mutually_exclusive_group(required=True)
-    who.add_argument("--policy", metavar="MODEL.pt", help="exported policy file (lander-hil export)")
+    who.add_argument("--policy", metavar="MODEL.pt", help="exported policy file (lander-hil export), or a "
+                                                            "shipped one by name: shipped, robust")
     who.add_argument("--controller", metavar="NAME",
                      help="'tracker' (the EKF-PID baseline), or MODULE:FACTORY for your own "
                           "controller class (called with the flight config)")
@@ -157,7 +158,7 @@ def provenance(args: argparse.Namespace, ready: dict[str, Any]) -> dict[str, Any
         controller = getattr(controller, "primary", controller)     # inside runtime assurance
         policy = getattr(controller, "policy", None)
         metadata = getattr(getattr(policy, "metadata", None), "to_json", None)
-        out["policy"] = {**file_record(args.policy),
+        out["policy"] = {**file_record(getattr(policy, "path", None) or args.policy),   # a shipped name: its file
                          "metadata": json.loads(metadata()) if callable(metadata) else None}
     return out
 

@@ -13,7 +13,11 @@ estimates and on the policy's setpoint:
   that with a laggy mocap, and it lands);
 * height versus horizontal offset over the pad: beyond the pad edge + `cone_margin_m`, the drone
   must be at least `cone_slope` x (that extra offset) above the pad top, so it never flies low
-  towards a pad it could hit from the side.
+  towards a pad it could hit from the side.  A drone already below that cone when the policy takes
+  over (a takeoff to 1 m beside a pad 1.5 m away) is not the policy's doing: the deficit it starts
+  with is its allowance, which shrinks to whatever the drone reaches (+ `CONE_SLACK_M` for the
+  estimate's noise) and is gone once it is inside the cone; below the cone it may only climb or
+  close in, never sink deeper.
 
 The first tick outside the envelope hands the flight to the EKF-PID tracker (the verified
 controller) for the rest of the flight, with an `assurance_handover` event that names the check,
@@ -35,6 +39,9 @@ from lander_hil.types import PositionSetpoint, tilt_from_quat
 
 #: Event kind of a hand-over from the learned policy to the tracker.
 HANDOVER_EVENT = "assurance_handover"
+#: Noise (m) the cone allowance of a drone that starts below the cone tolerates on top of the
+#: smallest deficit it has reached (mocap noise and estimator jitter are a few millimetres).
+CONE_SLACK_M = 0.02
 
 __all__ = ["AssuredController", "HANDOVER_EVENT"]
 
@@ -60,6 +67,7 @@ class AssuredController:
         self.handed_over = False
         self.handover: Event | None = None
         self._last_sp: PositionSetpoint | None = None
+        self._cone_allowance_m: float | None = None   # None until the first check (see the module doc)
         self._events: deque[Event] = deque()   # appended by command(), drained by the Pilot: thread-safe
         #: The largest value each check has seen while the policy flew (for choosing limits).
         self.peaks = {"tilt_deg": 0.0, "tilt_rate_dps": 0.0, "speed_mps": 0.0, "setpoint_jump_m": 0.0,
@@ -136,8 +144,12 @@ class AssuredController:
             return "speed", speed, cfg.max_speed_mps, "m/s"
         if jump > cfg.max_setpoint_jump_m:
             return "setpoint jump", jump, cfg.max_setpoint_jump_m, "m"
-        if deficit > 0:
-            return "height below the approach cone", deficit, 0.0, "m"
+        allowance = self._cone_allowance_m
+        if allowance is None:                            # the policy's first tick: where it was handed the drone
+            allowance = deficit + CONE_SLACK_M if deficit > 0 else 0.0
+        if deficit > allowance:
+            return "height below the approach cone", deficit, round(allowance, 4), "m"
+        self._cone_allowance_m = min(allowance, max(0.0, deficit + CONE_SLACK_M)) if allowance > 0 else 0.0
         return None
 
 

@@ -46,7 +46,7 @@ import numpy as np
 
 from lander_hil.core.observation import OBSERVATION_BOUNDS, OBSERVATION_LAYOUT
 
-__all__ = ["FORMAT_VERSION", "READABLE_FORMAT_VERSIONS", "METADATA_NAME", "SHIPPED_MODEL_PATH", "PolicyFileError", "TrainingInfo", "PolicyMetadata",
+__all__ = ["FORMAT_VERSION", "READABLE_FORMAT_VERSIONS", "METADATA_NAME", "SHIPPED_MODEL_PATH", "SHIPPED_POLICIES", "PolicyFileError", "TrainingInfo", "PolicyMetadata",
            "LoadedPolicy", "load_policy", "save_policy"]
 
 #: Version of the policy-file contract written by this code (2: ``action_filter_tau_s``).
@@ -57,6 +57,11 @@ READABLE_FORMAT_VERSIONS = (1, 2)
 METADATA_NAME = "lander_hil_policy.json"
 #: The trained policy shipped in the package (`lander-hil fly --policy` without a file uses it).
 SHIPPED_MODEL_PATH = Path(__file__).resolve().parents[1] / "data" / "model.pt"
+#: The policies shipped in the package, by the names `--policy` takes as well as a path: "shipped"
+#: (the default, the most precise on the nominal drone) and "robust" (trained over the spread of
+#: airframes with the action filter: lands heavy, weak, slow drones alone; see README, Robustness).
+SHIPPED_POLICIES: dict[str, Path] = {"shipped": SHIPPED_MODEL_PATH,
+                                     "robust": SHIPPED_MODEL_PATH.with_name("model_robust.pt")}
 #: Largest |difference| tolerated between the numpy path and the TorchScript graph on probes.
 _PROBE_TOLERANCE = 1e-4
 #: Relative tolerance when comparing the file's observation bounds with this code's.
@@ -426,9 +431,11 @@ def load_policy(path: str | Path, *, inference_budget_s: float | None = None,
     `inference_budget_s`: the flight's controller budget (FlightConfig.controller_budget_s): a
     model whose p99 inference time on the probes exceeds it is refused with the measured figure."""
     path = Path(path)
+    if not path.exists() and str(path) in SHIPPED_POLICIES:
+        path = SHIPPED_POLICIES[str(path)]
     src = str(path)
     if not path.exists():
-        raise PolicyFileError(f"no policy file at {src}")
+        raise PolicyFileError(f"no policy file at {src} (the shipped ones by name: {', '.join(SHIPPED_POLICIES)})")
     if not path.is_file():
         raise PolicyFileError(f"{src} is not a file")
     try:
