@@ -106,7 +106,9 @@ def test_a_ground_station_that_closed_its_link_is_followed_at_once():
             async with CrazyflieLink(sim.uri) as second:
                 await second.wait_for_supervisor(2.0)
             return time.monotonic() - t0
-        assert run(go()) < 3.0
+        # a dropped request would hang the connect until its 10 s timeout; held and answered it takes
+        # 1-2 s (3.1 s seen on a loaded 2-core CI machine)
+        assert run(go()) < 6.0
         assert sim.sim.crtp.connections == 2
 
 
