@@ -108,8 +108,8 @@ class _Fixed:
         return PositionSetpoint(self.x, 0.0, 1.0, 0.0)
 
 
-def _estimate(t: float, roll_rate_dps: float = 0.0, z: float = 1.0) -> DroneEstimate:
-    return DroneEstimate(t, (0.0, 0.0, z), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0),
+def _estimate(t: float, roll_rate_dps: float = 0.0, z: float = 1.0, x: float = 0.0) -> DroneEstimate:
+    return DroneEstimate(t, (x, 0.0, z), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0),
                          (math.radians(roll_rate_dps), 0.0, 0.0), t)
 
 
@@ -163,10 +163,6 @@ def test_a_rate_spike_while_the_drone_touches_down_on_the_pad_is_not_a_hand_over
     assert ctl.handed_over and ctl.handover.data["check"] == "tilt rate"
 
 
-def _at(t: float, x: float, z: float) -> DroneEstimate:
-    return DroneEstimate(t, (x, 0.0, z), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), t)
-
-
 def test_a_drone_handed_over_below_the_approach_cone_may_close_in_but_not_sink_deeper() -> None:
     # a takeoff beside a distant pad hands the policy a drone below the cone (3.6 m away, slope 0.3
     # beyond the pad edge + margin: 1.0 m over the pad top needed; it is 0.2 m lower): that is where
@@ -179,18 +175,18 @@ def test_a_drone_handed_over_below_the_approach_cone_may_close_in_but_not_sink_d
     ctl = AssuredController(_Fixed("policy"), _Fixed("tracker"), cfg, pad_half_size_m=0.15)
     t, x, z = 0.0, start_x, z0
     for _ in range(200):                                 # level flight towards the pad at 1 m/s, 5 mm noise
-        ctl.command(t, _at(t, x, z + 0.005 * math.sin(40 * t)), _PAD)
+        ctl.command(t, _estimate(t, x=x, z=z + 0.005 * math.sin(40 * t)), _PAD)
         t, x = t + 0.01, x - 0.01
     assert not ctl.handed_over                           # closing in: the deficit only shrinks
     for _ in range(100):                                 # then sinking at 1 m/s, still outside the cone
-        ctl.command(t, _at(t, x, z), _PAD)
+        ctl.command(t, _estimate(t, x=x, z=z), _PAD)
         t, z = t + 0.01, z - 0.01
         if ctl.handed_over:
             break
     assert ctl.handed_over and ctl.handover.data["check"] == "height below the approach cone"
     # a drone handed over inside the cone has no allowance at all: below it is outside at once
     strict = AssuredController(_Fixed("policy"), _Fixed("tracker"), cfg, pad_half_size_m=0.15)
-    strict.command(0.0, _at(0.0, start_x, top + need + 0.05), _PAD)
+    strict.command(0.0, _estimate(0.0, x=start_x, z=top + need + 0.05), _PAD)
     assert not strict.handed_over
-    strict.command(0.01, _at(0.01, start_x, top + need - 0.01), _PAD)
+    strict.command(0.01, _estimate(0.01, x=start_x, z=top + need - 0.01), _PAD)
     assert strict.handed_over and strict.handover.data["limit"] == 0.0

@@ -289,8 +289,7 @@ def _hover_checks(grid, flights, args: argparse.Namespace) -> dict:
     first = next(iter(flights.values()))
     out = {}
     for v in grid.variants:
-        f = first.model_copy(update={"mocap": first.mocap.model_copy(update=v.mocap)}) if v.mocap else first
-        out[v.name] = hover_check(f, v.airframe, seed=args.seed, firmware=args.firmware)
+        out[v.name] = hover_check(v.flight(first), v.airframe, seed=args.seed, firmware=args.firmware)
     return out
 
 
@@ -304,10 +303,7 @@ def _run_grid(args: argparse.Namespace, grid, flights, spec, out: Path) -> int:
     tasks = []
     for variant in grid.variants:
         for name, flight in flights.items():
-            f = flight
-            if variant.mocap:
-                f = flight.model_copy(update={"mocap": flight.mocap.model_copy(update=variant.mocap)})
-            tasks += [EpisodeTask(name, trial, args.seed, f, spec, keep_trajectory=False,
+            tasks += [EpisodeTask(name, trial, args.seed, variant.flight(flight), spec, keep_trajectory=False,
                                   airframe=None if variant.airframe.is_nominal else variant.airframe,
                                   variant=variant.name)
                       for trial in range(args.trials)]

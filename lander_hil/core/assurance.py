@@ -149,7 +149,7 @@ class AssuredController:
             allowance = deficit + CONE_SLACK_M if deficit > 0 else 0.0
         if deficit > allowance:
             return "height below the approach cone", deficit, round(allowance, 4), "m"
-        self._cone_allowance_m = min(allowance, max(0.0, deficit + CONE_SLACK_M)) if allowance > 0 else 0.0
+        self._cone_allowance_m = min(allowance, max(0.0, deficit + CONE_SLACK_M))   # only ever shrinks
         return None
 
 

@@ -144,14 +144,14 @@ class PolicyController:
             raise ControllerError(f"policy returned a non-finite action {action.tolist()}")
         action = np.clip(action, -1.0, 1.0)
         self.last_observation, self.last_action = obs, action
-        p = drone.position
         k = self.action_scale_m
-        self._held = PositionSetpoint(p[0] + k * float(action[0]), p[1] + k * float(action[1]),
-                                      p[2] + k * float(action[2]), self._yaw)
+        offset = (k * float(action[0]), k * float(action[1]), k * float(action[2]))
         self._next_eval_t = self._next_evaluation(now)
         if self.action_filter_tau_s > 0.0:
-            self._offset_target = (k * float(action[0]), k * float(action[1]), k * float(action[2]))
+            self._offset_target = offset
             return self._filtered(now, drone)
+        p = drone.position
+        self._held = PositionSetpoint(p[0] + offset[0], p[1] + offset[1], p[2] + offset[2], self._yaw)
         return self._held
 
     def _next_evaluation(self, now: float) -> float:

@@ -42,6 +42,13 @@ class Variant:
     airframe: AirframeVariation
     mocap: dict[str, float]          # FlightConfig.mocap overrides (latency_s, position_noise_m, drop_probability)
 
+    def flight(self, flight: Any) -> Any:
+        """`flight` (a FlightConfig) with this variant's mocap overrides (the airframe is applied to
+        the rig's world, not to the flight)."""
+        if not self.mocap:
+            return flight
+        return flight.model_copy(update={"mocap": flight.mocap.model_copy(update=self.mocap)})
+
 
 @dataclass(frozen=True)
 class Grid:

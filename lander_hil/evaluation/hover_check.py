@@ -30,6 +30,8 @@ __all__ = ["HoverCheck", "hover_check", "HOVER_TILT_LIMIT_DEG"]
 
 #: Tilt (deg) a drone holding a fixed setpoint must stay under (a hovering Crazyflie: a few degrees).
 HOVER_TILT_LIMIT_DEG = 30.0
+#: Below this height (m) the drone has fallen to the floor.
+FLOOR_HEIGHT_M = 0.05
 
 
 @dataclass(frozen=True)
@@ -38,12 +40,13 @@ class HoverCheck:
 
     hovers: bool
     peak_tilt_deg: float
-    #: When the tilt first passed the limit (s from the start; None: it never did).
+    #: When the tilt first passed the limit or the drone fell to the floor (s from the start; None: never).
     diverged_at_s: float | None
     #: Distance (m) from the last setpoint at the end.
     final_error_m: float
     hover_s: float
     step_m: float
+    tilt_limit_deg: float = HOVER_TILT_LIMIT_DEG
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -52,8 +55,10 @@ class HoverCheck:
         """One line for a table: 'yes (peak 4 deg)' or why not."""
         if self.hovers:
             return f"yes (peak {self.peak_tilt_deg:.0f}°)"
+        if self.diverged_at_s is not None and self.peak_tilt_deg > self.tilt_limit_deg:
+            return f"no: past {self.tilt_limit_deg:.0f}° after {self.diverged_at_s:.1f} s"
         if self.diverged_at_s is not None:
-            return f"no: past {HOVER_TILT_LIMIT_DEG:.0f}° after {self.diverged_at_s:.1f} s"
+            return f"no: fell to the floor after {self.diverged_at_s:.1f} s"
         return f"no: {self.final_error_m:.2f} m off the setpoint"
 
 
@@ -85,10 +90,7 @@ def hover_check(flight: FlightConfig, airframe: AirframeVariation | None, *, see
             pos, orn, _, _ = rig.world.drone_raw()
             tilt = tilt_from_quat(orn)
             peak = max(peak, tilt)
-            if tilt > limit and diverged_at is None:
-                diverged_at = rig.t
-                break
-            if pos[2] < 0.05:   # on the floor: it fell
+            if tilt > limit or pos[2] < FLOOR_HEIGHT_M:
                 diverged_at = rig.t
                 break
         pos = rig.world.drone_raw()[0]
@@ -96,4 +98,5 @@ def hover_check(flight: FlightConfig, airframe: AirframeVariation | None, *, see
     finally:
         rig.close()
     return HoverCheck(hovers=diverged_at is None and error <= arrive_m, peak_tilt_deg=math.degrees(peak),
-                      diverged_at_s=diverged_at, final_error_m=error, hover_s=hover_s, step_m=step_m)
+                      diverged_at_s=diverged_at, final_error_m=error, hover_s=hover_s, step_m=step_m,
+                      tilt_limit_deg=tilt_limit_deg)
