@@ -41,6 +41,29 @@ def test_agent_sees_exactly_the_observation_the_policy_controller_builds(env: La
             break
 
 
+def test_an_env_that_observes_the_setpoint_offset_hands_the_agent_the_filters_state() -> None:
+    """Format 3: 18 inputs, the last three the offset the controller is flying (action units), and
+    still exactly what the PolicyController gives its policy."""
+    env = LanderEnv(EnvConfig(observe_setpoint_offset=True, action_filter_tau_s=0.15, scenarios=("lmpl",)))
+    try:
+        assert env.observation_space.shape == (18,)
+        check_env(env, skip_render_check=True)
+        obs, _ = env.reset(seed=4)
+        np.testing.assert_array_equal(obs[15:], 0.0)             # no action yet: no offset
+        for k in range(12):
+            action = np.array([1.0, -1.0, 0.0]) * (1 if k % 2 else -1)
+            nxt, _, term, trunc, _ = env.step(action)
+            np.testing.assert_array_equal(env._slot.last_observation, obs)
+            if k == 0:   # the first action is flown as it is
+                np.testing.assert_allclose(nxt[15:], action, atol=1e-6)
+            else:        # later ones are filtered: the offset lags behind the action, never overshoots
+                assert 0.0 < abs(nxt[15]) < 1.0 and nxt[15] * action[0] > obs[15] * action[0]
+            obs = nxt
+            assert not (term or trunc)
+    finally:
+        env.close()
+
+
 def test_setpoint_is_estimated_position_plus_scaled_action(env: LanderEnv) -> None:
     env.reset(seed=5)
     drone = env.pilot.estimator.drone_estimate(env._t)

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from lander_hil.core.observation import OBSERVATION_BOUNDS, OBSERVATION_LAYOUT
+from lander_hil.core.observation import (OBSERVATION_BOUNDS, OBSERVATION_LAYOUT, OFFSET_OBSERVATION_LAYOUT,
+                                         policy_input_bounds)
 from lander_hil.policy.model_file import (FORMAT_VERSION, METADATA_NAME, SHIPPED_MODEL_PATH, PolicyFileError,
                                           PolicyMetadata, TrainingInfo, load_policy, save_policy)
 from lander_hil.policy.network import PolicyNetwork
@@ -57,7 +58,7 @@ def test_metadata_is_plain_json_inside_the_archive(tmp_path: Path) -> None:
     with zipfile.ZipFile(path) as zf:
         entry = next(n for n in zf.namelist() if n.endswith(f"extra/{METADATA_NAME}"))
         doc = json.loads(zf.read(entry))
-    assert doc["format_version"] == FORMAT_VERSION == 2
+    assert doc["format_version"] == FORMAT_VERSION == 3
     assert doc["action_filter_tau_s"] == 0.0
     assert doc["observation_bounds"] == pytest.approx(list(OBSERVATION_BOUNDS))
     assert set(doc["training"]) >= {"algorithm", "command", "seed", "steps", "date"}
@@ -176,11 +177,14 @@ def test_shipped_policy_loads_and_steers_towards_the_pad() -> None:
             assert np.sign(action[axis]) == sign, (axis, sign, action)
 
 
-def test_a_version_2_file_carries_its_action_filter_and_a_version_1_file_still_flies_without_one(
-        tmp_path: Path) -> None:
+def test_a_file_carries_its_action_filter_and_version_2_and_1_files_still_fly(tmp_path: Path) -> None:
     filtered = load_policy(save_policy(PolicyNetwork(), tmp_path / "f.pt", _meta(action_filter_tau_s=0.15)))
-    assert filtered.metadata.action_filter_tau_s == 0.15 and filtered.metadata.format_version == 2
+    assert filtered.metadata.action_filter_tau_s == 0.15 and filtered.metadata.format_version == FORMAT_VERSION
     assert "action filter 0.15 s" in repr(filtered)
+    doc = json.loads(_meta(action_filter_tau_s=0.15).to_json())
+    doc["format_version"] = 2                            # written by the previous lander-hil
+    v2 = load_policy(_script_with(tmp_path, PolicyNetwork(), json.dumps(doc), "v2.pt"))
+    assert v2.metadata.action_filter_tau_s == 0.15 and v2.metadata.observation_layout == OBSERVATION_LAYOUT
     # a version-1 file (written before the filter existed) is read as "no filter"
     doc = json.loads(_meta().to_json())
     doc["format_version"] = 1
@@ -199,3 +203,25 @@ def test_the_shipped_policies_load_by_name_and_the_robust_one_carries_its_filter
     assert ranges["mass_spread"] == 0.35 and ranges["motor_tau_s"] == [0.05, 0.2]
     with pytest.raises(PolicyFileError, match="shipped ones by name: shipped, robust"):
         load_policy("robustest")
+
+
+def test_a_version_3_file_may_observe_the_setpoint_offset_and_an_older_version_may_not(tmp_path: Path) -> None:
+    layout = OFFSET_OBSERVATION_LAYOUT
+    meta = _meta(observation_layout=layout, observation_bounds=tuple(float(b) for b in policy_input_bounds(layout)),
+                 action_filter_tau_s=0.15)
+    torch.manual_seed(1)
+    net = PolicyNetwork(observation_size=len(layout))
+    policy = load_policy(save_policy(net, tmp_path / "offset.pt", meta))
+    assert policy.metadata.format_version == 3 and policy.metadata.observation_layout == layout
+    x = np.random.default_rng(0).uniform(-1, 1, 18).astype(np.float32)
+    np.testing.assert_allclose(policy.act(x), net(torch.from_numpy(x)[None]).detach().numpy()[0], atol=1e-5)
+    with pytest.raises(ValueError, match=r"\(18,\) observation"):
+        policy.act(x[:15])
+    doc = json.loads(meta.to_json())
+    doc["format_version"] = 2
+    with pytest.raises(PolicyFileError, match="format-2 policy file observes the paper's 15 entries only"):
+        load_policy(_script_with(tmp_path, net, json.dumps(doc), "v2.pt"))
+    doc["format_version"] = 3
+    doc["observation_bounds"] = doc["observation_bounds"][:15] + [0.5, 0.5, 0.5]
+    with pytest.raises(PolicyFileError, match="offset_x: 0.5 vs 1"):
+        load_policy(_script_with(tmp_path, net, json.dumps(doc), "bounds.pt"))

@@ -10,7 +10,7 @@ import pytest
 from lander_hil.config.flight import TrackerConfig
 from lander_hil.core.controllers import ControllerError, PolicyController, TrackerController
 from lander_hil.core.estimator import DroneEstimate, PadEstimate
-from lander_hil.core.observation import OBSERVATION_LAYOUT
+from lander_hil.core.observation import OBSERVATION_LAYOUT, OFFSET_OBSERVATION_LAYOUT, build_observation
 from lander_hil.core.tracker import DEFAULT_POSITION_KP, FINAL_HEIGHT_M, FINAL_HOLD_HEIGHT_M, PadTracker
 from lander_hil.types import IDENTITY_QUAT, Vec3
 
@@ -156,6 +156,30 @@ def test_a_policy_files_action_filter_moves_the_setpoint_smoothly_from_the_drone
     assert again.x == pytest.approx(0.0)               # a reset forgets the filtered offset
     with pytest.raises(ValueError, match="action_filter_tau_s"):
         PolicyController(FakePolicy(filter_tau_s=-1.0))
+
+
+def test_a_policy_that_observes_the_setpoint_offset_is_given_the_offset_it_is_flying():
+    """Format 3: entries 15-17 are (setpoint - drone) / action scale that the controller would fly
+    without a new action - the filter's state - and the first 15 the paper's observation."""
+    tau = 0.1
+    pol = FakePolicy(action=(0.0, 0.0, 0.0), filter_tau_s=tau, layout=OFFSET_OBSERVATION_LAYOUT)
+    ctl = PolicyController(pol)
+    pad = _pad(0.0, (0.3, 0, 0.5))
+    drone = _drone(0.0, (1.0, 0.0, 1.0))
+    ctl.command(0.0, drone, pad)
+    assert pol.calls[0].shape == (18,) and np.all(pol.calls[0][15:] == 0.0)
+    np.testing.assert_array_equal(pol.calls[0][:15], build_observation(drone, pad))
+    assert ctl.last_observation.shape == (15,) and ctl.last_policy_input.shape == (18,)
+    pol.action = np.array([1.0, -0.5, 0.0])                # asked for at 0.04 s
+    for k in range(1, 9):
+        ctl.command(k * 0.01, _drone(k * 0.01, (1.0, 0.0, 1.0)), pad)
+    seen = pol.calls[2][15:]                               # given at 0.08 s, before its new action
+    lag = 1.0 - math.exp(-(0.08 - 0.03) / tau)            # the filtered step at 0.08 s (see above)
+    assert seen == pytest.approx([lag, -0.5 * lag, 0.0], abs=1e-6)
+    held = PolicyController(FakePolicy(action=(1.0, 0.0, 0.0), layout=OFFSET_OBSERVATION_LAYOUT))   # no filter
+    held.command(0.0, _drone(0.0, (1.0, 0.0, 1.0)), pad)
+    held.command(0.04, _drone(0.04, (1.06, 0.0, 1.0)), pad)   # the drone moved 6 cm towards its held setpoint
+    assert held.policy.calls[1][15:] == pytest.approx([0.4, 0.0, 0.0], abs=1e-6)   # (0.1 - 0.06) / 0.1
 
 
 def test_policy_resumed_after_a_long_hold_is_evaluated_once_then_at_its_rate():

@@ -126,3 +126,35 @@ def test_export_cli_explains_a_non_checkpoint(tmp_path: Path, capsys) -> None:
     bad.write_text("nope")
     assert main(["export", str(bad), str(tmp_path / "m.pt")]) == 2
     assert "not a stable-baselines3 checkpoint" in capsys.readouterr().err
+
+
+def test_a_run_that_observes_the_setpoint_offset_starts_from_a_15_input_checkpoint_unchanged(tmp_path: Path) -> None:
+    """Format 3: a paper-observation checkpoint initialises an 18-input run (the new inputs with zero
+    weights), so fine-tuning starts from exactly the policy it had; its export is a format-3 file
+    whose contract says it observes the offset."""
+    from stable_baselines3 import PPO
+
+    from lander_hil.core.observation import OFFSET_OBSERVATION_LAYOUT
+
+    base = _run(tmp_path, "ppo", 64)
+    wide = TrainConfig(algo="ppo", steps=64, envs=1, seed=4, out=tmp_path / "wide", init_from=base.out / "latest.zip",
+                       hyper=SMALL["ppo"] | {"learning_rate": 0.0},
+                       env=EnvConfig(scenarios=("spl",), observe_setpoint_offset=True, action_filter_tau_s=0.1),
+                       checkpoint_every=1000, eval_every=1000, eval_episodes=1, progress_every_s=3600,
+                       command="test widen", evaluate_at_end=False)
+    train(wide)
+    old = PPO.load(base.out / "latest.zip", device="cpu")
+    new = PPO.load(wide.out / "latest.zip", device="cpu")
+    rng = np.random.default_rng(1)
+    obs = rng.uniform(-1, 1, (32, 15)).astype(np.float32)
+    offsets = rng.uniform(-1, 1, (32, 3)).astype(np.float32)
+    a_old, _ = old.predict(obs, deterministic=True)
+    a_new, _ = new.predict(np.concatenate([obs, offsets], axis=1), deterministic=True)
+    assert np.abs(a_old - a_new).max() < 1e-6          # learning rate 0: the widened network is the old one
+    policy = load_policy(export_checkpoint(wide.out / "latest.zip", tmp_path / "wide.pt"))
+    assert policy.metadata.format_version == 3
+    assert policy.metadata.observation_layout == OFFSET_OBSERVATION_LAYOUT
+    assert policy.metadata.action_filter_tau_s == 0.1
+    assert np.abs(policy.act(np.concatenate([obs[0], offsets[0]])) - a_new[0]).max() < 1e-5
+    with pytest.raises(ValueError, match="policy input must be a \\(18,\\)"):
+        policy.act(obs[0])

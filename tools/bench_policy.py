@@ -74,7 +74,7 @@ def main() -> int:
         meta = PolicyMetadata(action_scale_m=DEFAULT_ACTION_SCALE_M, control_rate_hz=DEFAULT_POLICY_RATE_HZ,
                               training=TrainingInfo("none", "tools/bench_policy.py", 0, 0))
         policy = load_policy(save_policy(PolicyNetwork(), os.path.join(tmp, "bench.pt"), meta))
-    obs = np.random.default_rng(0).uniform(-1, 1, 15).astype(np.float32)
+    obs = np.random.default_rng(0).uniform(-1, 1, len(policy.metadata.observation_layout)).astype(np.float32)
     print(f"policy: {policy!r}; numpy fast path: {policy.uses_fast_path}; torch threads: "
           f"{torch.get_num_threads()}; {args.calls} calls each")
     rows = [("LoadedPolicy.act", lambda: policy.act(obs))]

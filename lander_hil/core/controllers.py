@@ -14,7 +14,8 @@ import numpy as np
 
 from lander_hil.config.flight import TrackerConfig
 from lander_hil.core.estimator import DroneEstimate, PadEstimate
-from lander_hil.core.observation import OBSERVATION_LAYOUT, build_observation
+from lander_hil.core.observation import (OBSERVATION_LAYOUT, OFFSET_OBSERVATION_LAYOUT, POLICY_INPUT_LAYOUTS,
+                                         build_observation, with_setpoint_offset)
 from lander_hil.core.tracker import DEFAULT_POSITION_KP, LandingGuidance, PadTracker
 from lander_hil.types import PositionSetpoint, euler_from_quat
 
@@ -82,6 +83,10 @@ class PolicyController:
     drone's latest position: the setpoint moves smoothly instead of in 25 Hz steps, which a heavy
     drone with slow motors answers with a growing attitude oscillation.  The policy was trained
     with the filter in its loop (policy/env.py uses this class), so it is part of the policy.
+
+    A policy whose layout ends in the setpoint offset (format 3, core/observation.py) is given the
+    offset this controller would fly at this tick without a new action (`policy_input`): the
+    filter's state, which it cannot otherwise see.
     """
 
     name = "policy"
@@ -103,14 +108,17 @@ class PolicyController:
         if not (self.action_filter_tau_s >= 0 and math.isfinite(self.action_filter_tau_s)):
             raise ValueError(f"action_filter_tau_s must be a number of seconds >= 0, got {self.action_filter_tau_s}")
         layout = getattr(meta, "observation_layout", None)
-        if layout is not None and tuple(layout) != OBSERVATION_LAYOUT:
-            raise ValueError(f"the policy expects observation layout {list(layout)}, "
-                             f"this build produces {list(OBSERVATION_LAYOUT)}")
+        if layout is not None and tuple(layout) not in POLICY_INPUT_LAYOUTS:
+            raise ValueError(f"the policy expects observation layout {list(layout)}, this build produces "
+                             + " or ".join(str(list(known)) for known in POLICY_INPUT_LAYOUTS))
+        #: whether the policy input carries the setpoint offset (entries 15-17)
+        self.observes_setpoint_offset = layout is not None and tuple(layout) == OFFSET_OBSERVATION_LAYOUT
         self._period_s = 1.0 / self.control_rate_hz
         self._next_eval_t: float | None = None
         self._held: PositionSetpoint | None = None
         self._yaw: float | None = None
-        self.last_observation: np.ndarray | None = None
+        self.last_observation: np.ndarray | None = None     # the paper's 15 entries (logs, viewer)
+        self.last_policy_input: np.ndarray | None = None    # what the policy was given (15 or 18)
         self.last_action: np.ndarray | None = None
         self._offset_target = (0.0, 0.0, 0.0)        # action_scale_m * action (m), the filter's input
         self._offset: tuple[float, float, float] | None = None   # the filtered offset (m)
@@ -120,7 +128,7 @@ class PolicyController:
         self._next_eval_t = None
         self._held = None
         self._yaw = None
-        self.last_observation = self.last_action = None
+        self.last_observation = self.last_policy_input = self.last_action = None
         self._offset = None
 
     def due(self, now: float) -> bool:
@@ -136,14 +144,14 @@ class PolicyController:
             if self.action_filter_tau_s > 0.0:
                 return self._filtered(now, drone)
             return self._held        # type: ignore[return-value]
-        obs = build_observation(drone, pad)
+        obs = self.policy_input(now, drone, pad)
         action = np.asarray(self.policy.act(obs), dtype=np.float64).reshape(-1)
         if action.shape != (3,):
             raise ControllerError(f"policy returned {action.shape[0]} action values, expected 3")
         if not np.all(np.isfinite(action)):
             raise ControllerError(f"policy returned a non-finite action {action.tolist()}")
         action = np.clip(action, -1.0, 1.0)
-        self.last_observation, self.last_action = obs, action
+        self.last_observation, self.last_policy_input, self.last_action = obs[:len(OBSERVATION_LAYOUT)], obs, action
         k = self.action_scale_m
         offset = (k * float(action[0]), k * float(action[1]), k * float(action[2]))
         self._next_eval_t = self._next_evaluation(now)
@@ -153,6 +161,28 @@ class PolicyController:
         p = drone.position
         self._held = PositionSetpoint(p[0] + offset[0], p[1] + offset[1], p[2] + offset[2], self._yaw)
         return self._held
+
+    def policy_input(self, now: float, drone: DroneEstimate, pad: PadEstimate) -> np.ndarray:
+        """What the policy is given at `now` (the training env hands its agent exactly this)."""
+        obs = build_observation(drone, pad)
+        if not self.observes_setpoint_offset:
+            return obs
+        return with_setpoint_offset(obs, self.setpoint_offset(now, drone), self.action_scale_m)
+
+    def setpoint_offset(self, now: float, drone: DroneEstimate) -> tuple[float, float, float]:
+        """Setpoint - drone position (m) that this controller would fly at `now` without a new
+        action: the filtered offset run on to `now`, or the held setpoint's offset from the drone
+        (no filter); zero before the first action.  Changes nothing."""
+        if self.action_filter_tau_s > 0.0:
+            if self._offset is None:
+                return (0.0, 0.0, 0.0)
+            (ox, oy, oz), (tx, ty, tz) = self._offset, self._offset_target
+            g = 1.0 - math.exp(-max(0.0, now - self._offset_t) / self.action_filter_tau_s)
+            return (ox + g * (tx - ox), oy + g * (ty - oy), oz + g * (tz - oz))
+        if self._held is None:
+            return (0.0, 0.0, 0.0)
+        p = drone.position
+        return (self._held.x - p[0], self._held.y - p[1], self._held.z - p[2])
 
     def _next_evaluation(self, now: float) -> float:
         """When the policy is due next: one period after the last due time (a tick a little late
@@ -166,13 +196,7 @@ class PolicyController:
     def _filtered(self, now: float, drone: DroneEstimate) -> PositionSetpoint:
         """The drone's latest position + the offset low-passed up to `now` (the first action's
         offset is taken as it is: the filter starts where the policy starts)."""
-        tx, ty, tz = self._offset_target
-        if self._offset is None:
-            ox, oy, oz = tx, ty, tz
-        else:
-            ox, oy, oz = self._offset
-            g = 1.0 - math.exp(-max(0.0, now - self._offset_t) / self.action_filter_tau_s)
-            ox, oy, oz = ox + g * (tx - ox), oy + g * (ty - oy), oz + g * (tz - oz)
+        ox, oy, oz = self._offset_target if self._offset is None else self.setpoint_offset(now, drone)
         self._offset, self._offset_t = (ox, oy, oz), now
         p = drone.position
         self._held = PositionSetpoint(p[0] + ox, p[1] + oy, p[2] + oz, self._yaw)   # type: ignore[arg-type]

@@ -26,6 +26,14 @@ Each entry is clipped to +-bound and divided by it.  Where the bounds come from:
   0.8-1.2 m above the pad and the flight volume is 2.5 m high.
 * relative velocity: drone bound plus the pad's 0.46 m/s bound (config.flight.PAD_SPEED_LIMIT_MPS),
   rounded up: 3.5 m/s (xy), 2.5 m/s (z).
+
+Policy files of format 3 may also observe the **setpoint offset** they are flying (entries 15-17,
+`OFFSET_OBSERVATION_LAYOUT`): the offset from the drone's position to the setpoint the controller
+would send at this tick without a new action (the action filter's state,
+core/controllers.py `PolicyController`), divided by the policy's action scale (so +-1 is a whole
+action) and clipped to +-1.  With an action filter the setpoint lags the policy's action by about
+the filter's time constant; a memoryless policy that does not see the filter's state can only
+guess how much of its last answer is still to come.
 """
 
 from __future__ import annotations
@@ -38,7 +46,9 @@ from lander_hil.core.estimator import DroneEstimate, PadEstimate
 from lander_hil.types import euler_from_quat
 
 __all__ = ["OBSERVATION_LAYOUT", "OBSERVATION_BOUNDS", "OBSERVATION_SIZE", "OBSERVATION_GROUPS",
-           "OBSERVATION_COLUMNS", "build_observation", "observation_from_arrays", "denormalise"]
+           "OBSERVATION_COLUMNS", "SETPOINT_OFFSET_LAYOUT", "OFFSET_OBSERVATION_LAYOUT", "POLICY_INPUT_LAYOUTS",
+           "policy_input_layout", "policy_input_bounds", "with_setpoint_offset", "build_observation",
+           "observation_from_arrays", "denormalise"]
 
 #: Names of the 15 entries, in order (the policy file's metadata stores and checks this).
 OBSERVATION_LAYOUT: tuple[str, ...] = (
@@ -76,6 +86,42 @@ OBSERVATION_BOUNDS: np.ndarray = np.array(
      3.5, 3.5, 2.5], dtype=np.float64)
 OBSERVATION_BOUNDS.setflags(write=False)
 _INV_BOUNDS = 1.0 / OBSERVATION_BOUNDS
+
+
+#: The setpoint offset a format-3 policy may observe (see the module docstring), in action units.
+SETPOINT_OFFSET_LAYOUT: tuple[str, ...] = ("offset_x", "offset_y", "offset_z")
+#: Its clip bound: one whole action (offset / action_scale_m).
+SETPOINT_OFFSET_BOUND = 1.0
+#: The paper's observation followed by the setpoint offset (18 entries).
+OFFSET_OBSERVATION_LAYOUT: tuple[str, ...] = OBSERVATION_LAYOUT + SETPOINT_OFFSET_LAYOUT
+#: Every policy input this build can produce: the paper's 15, or those + the setpoint offset.
+POLICY_INPUT_LAYOUTS: tuple[tuple[str, ...], ...] = (OBSERVATION_LAYOUT, OFFSET_OBSERVATION_LAYOUT)
+
+
+def policy_input_layout(observe_setpoint_offset: bool) -> tuple[str, ...]:
+    """The policy input's layout: the paper's observation, with the setpoint offset or not."""
+    return OFFSET_OBSERVATION_LAYOUT if observe_setpoint_offset else OBSERVATION_LAYOUT
+
+
+def policy_input_bounds(layout: tuple[str, ...]) -> np.ndarray:
+    """Clip bound of each entry of a known policy-input layout (ValueError for another layout)."""
+    layout = tuple(layout)
+    if layout == OBSERVATION_LAYOUT:
+        return OBSERVATION_BOUNDS
+    if layout == OFFSET_OBSERVATION_LAYOUT:
+        return np.concatenate([OBSERVATION_BOUNDS, np.full(len(SETPOINT_OFFSET_LAYOUT), SETPOINT_OFFSET_BOUND)])
+    raise ValueError(f"unknown policy input layout {list(layout)}; this build produces "
+                     + " or ".join(str(list(known)) for known in POLICY_INPUT_LAYOUTS))
+
+
+def with_setpoint_offset(observation: np.ndarray, offset_m: tuple[float, float, float],
+                         action_scale_m: float) -> np.ndarray:
+    """The (18,) float32 policy input: the paper's observation + offset_m / action_scale_m, clipped."""
+    off = np.asarray(offset_m, dtype=np.float64).reshape(-1)
+    if off.shape != (3,) or not np.all(np.isfinite(off)):
+        raise ValueError(f"setpoint offset must be 3 finite numbers (m), got {off.tolist()}")
+    scaled = np.clip(off / action_scale_m, -SETPOINT_OFFSET_BOUND, SETPOINT_OFFSET_BOUND)
+    return np.concatenate([np.asarray(observation, dtype=np.float32), scaled.astype(np.float32)])
 
 
 def observation_from_arrays(euler_rad: np.ndarray, velocity: np.ndarray, omega: np.ndarray,

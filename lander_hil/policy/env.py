@@ -7,7 +7,7 @@ Pilot, then `control_tick` feeds the drone's telemetry, ticks the Pilot around a
 the judge at its own time).  The env cuts its steps inside the tick at which the PolicyController
 is due for a new action (`LockstepLoop.begin_tick`: the Pilot's estimates are made, the agent
 gets the observation the controller builds from them; the next step's `finish_tick` flies the
-agent's action).  So the observation (`core.observation.build_observation` on the Pilot's own
+agent's action).  So the observation (`PolicyController.policy_input` on the Pilot's own
 estimates), the setpoint (estimated drone position + action_scale_m * action, shaped by the safety
 layer), the touchdown detector and motor cut, and the landing judgement
 (`evaluation.judge.judge_episode` on the episode's trace) are exactly what `lander-hil eval
@@ -58,7 +58,7 @@ from lander_hil.config.drone import with_drone
 from lander_hil.config.flight import SCENARIOS, FlightConfig, load_flight
 from lander_hil.core.controllers import PolicyController
 from lander_hil.core.events import Decision, MissionState
-from lander_hil.core.observation import OBSERVATION_LAYOUT, OBSERVATION_SIZE, build_observation
+from lander_hil.core.observation import policy_input_layout
 from lander_hil.core.pilot import Pilot
 from lander_hil.types import PositionSetpoint, tilt_from_quat
 from lander_hil.evaluation.judge import CRASH_TILT_RAD, EpisodeTrace, WorldFacts, judge_episode
@@ -95,6 +95,9 @@ class EnvConfig:
     #: Low-pass time constant (s) of the setpoint offset, every control tick (0: none, the setpoint
     #: held between decisions); core/controllers.py PolicyController, recorded in the model file.
     action_filter_tau_s: float = 0.0
+    #: The policy also observes the setpoint offset it is flying (the action filter's state;
+    #: 18 inputs, policy file format 3; core/observation.py).
+    observe_setpoint_offset: bool = False
     physics_hz: float = 500.0
     randomise: bool = True
     mass_spread: float = 0.10                     # +- fraction of the airframe's mass
@@ -174,10 +177,10 @@ class EnvConfig:
 class _ActionSlot:
     """The 'policy' the PolicyController calls: it returns the action the agent set for this step."""
 
-    def __init__(self, scale: float, rate: float, filter_tau_s: float = 0.0) -> None:
+    def __init__(self, scale: float, rate: float, filter_tau_s: float = 0.0,
+                 layout: tuple[str, ...] = policy_input_layout(False)) -> None:
         self.metadata = SimpleNamespace(action_scale_m=scale, control_rate_hz=rate,
-                                        action_filter_tau_s=filter_tau_s,
-                                        observation_layout=OBSERVATION_LAYOUT)
+                                        action_filter_tau_s=filter_tau_s, observation_layout=layout)
         self.action = np.zeros(3)
         self.calls = 0
         self.last_observation: np.ndarray | None = None
@@ -189,7 +192,8 @@ class _ActionSlot:
 
 
 class LanderEnv(gym.Env):
-    """Land on the (moving) pad; observation (15,) in [-1, 1], action (3,) in [-1, 1]."""
+    """Land on the (moving) pad; observation (15,) in [-1, 1] (18 with `observe_setpoint_offset`),
+    action (3,) in [-1, 1]."""
 
     metadata = {"render_modes": []}
 
@@ -214,14 +218,16 @@ class LanderEnv(gym.Env):
         self.ticks_per_step = int(round(ticks))
         self.control_dt = 1.0 / self.control_rate_hz
         self.step_dt = self.ticks_per_step * self.control_dt
-        self.observation_space = gym.spaces.Box(-1.0, 1.0, (OBSERVATION_SIZE,), dtype=np.float32)
+        self.observation_layout = policy_input_layout(cfg.observe_setpoint_offset)
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, (len(self.observation_layout),), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
         self.rig: SimRig | None = None
         self.pilot: Pilot | None = None
         self.flight: FlightConfig | None = None
         self.scenario = ""
         self.episode_seed = 0
-        self._slot = _ActionSlot(cfg.action_scale_m, cfg.policy_rate_hz, cfg.action_filter_tau_s)
+        self._slot = _ActionSlot(cfg.action_scale_m, cfg.policy_rate_hz, cfg.action_filter_tau_s,
+                                 self.observation_layout)
         self.loop: LockstepLoop | None = None
         self._controller: PolicyController | None = None
         self._t = 0.0
@@ -328,18 +334,18 @@ class LanderEnv(gym.Env):
         return self._observation(), {"scenario": scenario, "episode_seed": self.episode_seed, **self.airframe}
 
     def _observation(self) -> np.ndarray:
-        """What the PolicyController builds in the begun tick (the same estimates, the same builder);
-        at the time cap (no tick begun) what it would build at this time."""
-        pilot, loop = self.pilot, self.loop
-        assert pilot is not None and loop is not None
+        """What the PolicyController gives its policy in the begun tick (the same estimates, the
+        same `policy_input`); at the time cap (no tick begun) what it would give at this time."""
+        pilot, loop, controller = self.pilot, self.loop, self._controller
+        assert pilot is not None and loop is not None and controller is not None
         if loop.tick_begun:
             drone, pad = pilot.drone, pilot.pad
         else:
             est = pilot.estimator
             drone, pad = est.drone_estimate(self._t), est.pad_estimate(self._t)
         if drone is None or pad is None:
-            return np.zeros(OBSERVATION_SIZE, dtype=np.float32)
-        return build_observation(drone, pad)
+            return np.zeros(len(self.observation_layout), dtype=np.float32)
+        return controller.policy_input(self._t, drone, pad)
 
     # ------------------------------------------------------------------ stepping
     def _to_next_decision(self, *, advance_first: bool = True) -> tuple[str, str] | None:

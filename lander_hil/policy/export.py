@@ -24,6 +24,7 @@ import zipfile
 from pathlib import Path
 from typing import Any, Mapping
 
+from lander_hil.core.observation import POLICY_INPUT_LAYOUTS, policy_input_bounds, policy_input_layout
 from lander_hil.policy.model_file import PolicyFileError, PolicyMetadata, TrainingInfo, save_policy
 from lander_hil.policy.network import PolicyNetwork
 
@@ -121,10 +122,11 @@ def network_from_checkpoint(checkpoint: str | Path) -> tuple[PolicyNetwork, dict
     sizes = [int(w.shape[0]) for w, _ in layers[:-1]]
     in_size = int(layers[0][0].shape[1])
     out_size = int(layers[-1][0].shape[0])
-    if in_size != 15 or out_size != 3:
+    known = sorted({len(layout) for layout in POLICY_INPUT_LAYOUTS})
+    if in_size not in known or out_size != 3:
         raise ExportError(f"{checkpoint}: the actor maps {in_size} inputs to {out_size} outputs; "
-                          "a landing policy maps the 15 observations to 3 actions")
-    net = PolicyNetwork(hidden_sizes=sizes, output_bound=_ACTOR_PREFIXES[algo][2])
+                          f"a landing policy maps {' or '.join(map(str, known))} observations to 3 actions")
+    net = PolicyNetwork(hidden_sizes=sizes, observation_size=in_size, output_bound=_ACTOR_PREFIXES[algo][2])
     with torch.no_grad():
         for lin, (w, b) in zip(net.linear_layers(), layers):
             if tuple(lin.weight.shape) != tuple(w.shape):
@@ -133,7 +135,7 @@ def network_from_checkpoint(checkpoint: str | Path) -> tuple[PolicyNetwork, dict
             lin.weight.copy_(w.float())
             lin.bias.copy_(b.float())
     facts = {"algorithm": algo, "steps": int(data.get("num_timesteps") or 0),
-             "seed": data.get("seed"), "hidden_sizes": sizes}
+             "seed": data.get("seed"), "hidden_sizes": sizes, "observation_size": in_size}
     return net.eval(), facts
 
 
@@ -174,7 +176,14 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, run_file: str 
                             command=run.get("command", f"(checkpoint {checkpoint.name})"),
                             seed=int(seed) if seed is not None else -1, steps=steps,
                             notes=(notes + "; " if notes else "") + auto_notes, randomisation=randomisation)
+    layout = policy_input_layout(bool(env.get("observe_setpoint_offset", False)))
+    if len(layout) != facts["observation_size"]:
+        raise ExportError(f"{checkpoint}: the actor takes {facts['observation_size']} inputs, but its run settings "
+                          f"say the policy observes {len(layout)} (observe_setpoint_offset: "
+                          f"{bool(env.get('observe_setpoint_offset', False))}): wrong run.json for this checkpoint?")
     meta = PolicyMetadata(action_scale_m=float(scale), control_rate_hz=float(rate), training=training,
+                          observation_layout=layout,
+                          observation_bounds=tuple(float(b) for b in policy_input_bounds(layout)),
                           action_filter_tau_s=float(env.get("action_filter_tau_s", 0.0)),
                           hidden_sizes=tuple(facts["hidden_sizes"]),
                           output_bound=_ACTOR_PREFIXES[facts["algorithm"]][2])

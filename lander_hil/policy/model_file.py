@@ -6,7 +6,9 @@ one JSON document in the archive's extra files (`extra/lander_hil_policy.json`):
 * ``format_version`` - this module's `FORMAT_VERSION` (or one of `READABLE_FORMAT_VERSIONS`); any
   other is refused, so an older lander-hil never flies a file whose contract it does not know;
 * ``observation_layout`` and ``observation_bounds`` - the names and clip bounds the policy was
-  trained on; they must equal `core.observation`'s, or the policy would see wrongly scaled inputs;
+  trained on; they must equal one of `core.observation.POLICY_INPUT_LAYOUTS` and its bounds, or the
+  policy would see wrongly scaled inputs: the paper's 15 entries, or (version 3) those followed by
+  the setpoint offset the controller is flying (``offset_x/y/z``, the action filter's state);
 * ``action_scale_m`` - setpoint = drone position + action_scale_m * action (m per unit action);
 * ``control_rate_hz`` - how often the policy was queried in training (setpoints held between);
 * ``action_filter_tau_s`` (version 2) - the time constant (s) of the first-order low-pass its
@@ -44,15 +46,17 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from lander_hil.core.observation import OBSERVATION_BOUNDS, OBSERVATION_LAYOUT
+from lander_hil.core.observation import (OBSERVATION_BOUNDS, OBSERVATION_LAYOUT, POLICY_INPUT_LAYOUTS,
+                                         policy_input_bounds)
 
 __all__ = ["FORMAT_VERSION", "READABLE_FORMAT_VERSIONS", "METADATA_NAME", "SHIPPED_MODEL_PATH", "SHIPPED_POLICIES", "PolicyFileError", "TrainingInfo", "PolicyMetadata",
            "LoadedPolicy", "load_policy", "save_policy"]
 
-#: Version of the policy-file contract written by this code (2: ``action_filter_tau_s``).
-FORMAT_VERSION = 2
+#: Version of the policy-file contract written by this code (2: ``action_filter_tau_s``; 3: the
+#: setpoint offset may be part of the observation).
+FORMAT_VERSION = 3
 #: Versions this code reads: a version-1 file (no action filter) flies as it always did.
-READABLE_FORMAT_VERSIONS = (1, 2)
+READABLE_FORMAT_VERSIONS = (1, 2, 3)
 #: Name of the metadata entry in the TorchScript archive's extra files.
 METADATA_NAME = "lander_hil_policy.json"
 #: The trained policy shipped in the package (`lander-hil fly --policy` without a file uses it).
@@ -206,14 +210,18 @@ class PolicyMetadata:
 
 def check_compatible(meta: PolicyMetadata, source: str = "<model>") -> None:
     """Refuse a policy trained on another observation than the one this code builds."""
-    if tuple(meta.observation_layout) != OBSERVATION_LAYOUT:
+    layout = tuple(meta.observation_layout)
+    if layout not in POLICY_INPUT_LAYOUTS:
         raise PolicyFileError(
-            f"{source}: trained on observation layout {list(meta.observation_layout)}, but this "
-            f"lander-hil builds {list(OBSERVATION_LAYOUT)}; the policy would read the wrong inputs")
-    ours = np.asarray(OBSERVATION_BOUNDS, dtype=float)
+            f"{source}: trained on observation layout {list(layout)}, but this lander-hil builds "
+            + " or ".join(str(list(known)) for known in POLICY_INPUT_LAYOUTS) + "; the policy would read the wrong inputs")
+    if layout != OBSERVATION_LAYOUT and meta.format_version < 3:
+        raise PolicyFileError(f"{source}: a format-{meta.format_version} policy file observes the paper's "
+                              f"{len(OBSERVATION_LAYOUT)} entries only, but declares {len(layout)}: the file is damaged")
+    ours = np.asarray(policy_input_bounds(layout), dtype=float)
     theirs = np.asarray(meta.observation_bounds, dtype=float)
     if not np.allclose(theirs, ours, rtol=_BOUNDS_RTOL, atol=0.0):
-        diff = [f"{n}: {t:g} vs {o:g}" for n, t, o in zip(OBSERVATION_LAYOUT, theirs, ours) if not math.isclose(t, o, rel_tol=_BOUNDS_RTOL)]
+        diff = [f"{n}: {t:g} vs {o:g}" for n, t, o in zip(layout, theirs, ours) if not math.isclose(t, o, rel_tol=_BOUNDS_RTOL)]
         raise PolicyFileError(f"{source}: trained with other observation bounds ({'; '.join(diff)}): "
                               "the policy would see wrongly scaled inputs")
 
@@ -262,7 +270,7 @@ def _archive_kind(path: Path) -> str:
 
 
 class LoadedPolicy:
-    """A checked policy, ready to run: `act(observation (15,)) -> action (3,) in [-1, 1]`."""
+    """A checked policy, ready to run: `act(observation (15,) or (18,)) -> action (3,) in [-1, 1]`."""
 
     def __init__(self, module: Any, metadata: PolicyMetadata, path: Path) -> None:
         self.metadata = metadata
@@ -278,7 +286,7 @@ class LoadedPolicy:
 
     # -- inference ---------------------------------------------------------------------
     def act(self, observation: np.ndarray) -> np.ndarray:
-        """Action in [-1, 1]^3 for one normalised (15,) observation (see core/observation.py).
+        """Action in [-1, 1]^3 for one normalised observation of the file's layout (core/observation.py).
 
         Raises ValueError for a wrong shape or a non-finite entry: nothing silent reaches a drone.
         """

@@ -1,6 +1,6 @@
 """The Lander.AI actor network as a plain torch module (paper, "Lander.AI Agent Architecture").
 
-15 normalised observations -> ReLU(FC 512) -> ReLU(FC 512) -> ReLU(FC 256) -> ReLU(FC 128) -> FC 3,
+15 normalised observations (18 with the setpoint offset, policy file format 3) -> ReLU(FC 512) -> ReLU(FC 512) -> ReLU(FC 256) -> ReLU(FC 128) -> FC 3,
 bounded to [-1, 1].  The same module is what `model.pt` holds (TorchScript), whatever algorithm
 trained the weights: the exporter copies an SB3 actor's layers into it, so the flight service
 never needs stable-baselines3.
@@ -13,10 +13,11 @@ from typing import Literal, Sequence
 import torch
 from torch import nn
 
+from lander_hil.core.observation import OBSERVATION_SIZE
+
 #: The paper's hidden layer widths ("512x2, 256, and 128").
 PAPER_HIDDEN_SIZES: tuple[int, ...] = (512, 512, 256, 128)
-#: Observation and action sizes of the paper: [attitude, v, omega, pad offset, pad relative v] -> dp.
-OBSERVATION_SIZE = 15
+#: Action size of the paper (dp); the observation's, OBSERVATION_SIZE, is core/observation.py's.
 ACTION_SIZE = 3
 
 #: How the last layer is bounded to [-1, 1]: "tanh" (TD3, SAC: the actor squashes) or "clip"
@@ -25,7 +26,7 @@ OutputBound = Literal["tanh", "clip"]
 
 
 class PolicyNetwork(nn.Module):
-    """MLP actor: normalised observation (batch, 15) -> action (batch, 3) in [-1, 1]."""
+    """MLP actor: normalised observation (batch, observation_size) -> action (batch, 3) in [-1, 1]."""
 
     def __init__(self, hidden_sizes: Sequence[int] = PAPER_HIDDEN_SIZES,
                  observation_size: int = OBSERVATION_SIZE, action_size: int = ACTION_SIZE,

@@ -16,10 +16,11 @@ Keys (see recipes/lander.yaml)::
     checkpoint_every, eval_every, eval_episodes, progress_every_s
     scenarios: {spl: 1, lmpl: 2, ...}    # draw weights (integers)
     randomisation: {...}                 # EnvConfig ranges (policy/env.py RANDOMISATION_KEYS)
-    env: {...}                           # other EnvConfig settings (action_scale_m, policy_rate_hz)
+    env: {...}                           # other EnvConfig settings (action_scale_m, policy_rate_hz,
+                                         # action_filter_tau_s, observe_setpoint_offset, physics_hz)
     reward: {...}                        # RewardParams overrides
     hyperparameters: {...}               # algorithm hyperparameter overrides
-    stages: [{name, steps, freeze_actor?, scenarios?, randomisation?, reward?, hyperparameters?}, ...]
+    stages: [{name, steps, freeze_actor?, scenarios?, randomisation?, env?, reward?, hyperparameters?}, ...]
 """
 
 from __future__ import annotations
@@ -39,8 +40,8 @@ log = logging.getLogger("lander_hil.train")
 _TOP_KEYS = {"name", "description", "algo", "seed", "envs", "init_from", "export", "checkpoint_every",
              "eval_every", "eval_episodes", "progress_every_s", "scenarios", "randomisation", "env", "reward",
              "hyperparameters", "stages"}
-_STAGE_KEYS = {"name", "steps", "freeze_actor", "scenarios", "randomisation", "reward", "hyperparameters"}
-_ENV_KEYS = {"action_scale_m", "policy_rate_hz", "action_filter_tau_s", "physics_hz"}
+_STAGE_KEYS = {"name", "steps", "freeze_actor", "scenarios", "randomisation", "env", "reward", "hyperparameters"}
+_ENV_KEYS = {"action_scale_m", "policy_rate_hz", "action_filter_tau_s", "observe_setpoint_offset", "physics_hz"}
 #: File a finished stage leaves in its folder (a stage with it is not trained again).
 STAGE_DONE = "stage.json"
 
@@ -137,10 +138,14 @@ def load_recipe(path: str | Path, *, seed: int | None = None) -> Recipe:
         bad = sorted(set(rand) - set(RANDOMISATION_KEYS))
         if bad:
             raise RecipeError(f"{where}: randomisation: unknown key(s) {bad}")
+        env_doc = {**base_env, **_mapping(st, "env", where)}
+        bad = sorted(set(env_doc) - _ENV_KEYS)
+        if bad:
+            raise RecipeError(f"{where}: env: unknown key(s) {bad}; known: {sorted(_ENV_KEYS)}")
         reward_doc = {**base_reward, **_mapping(st, "reward", where)}
         try:
             reward = RewardParams(**reward_doc)
-            env = EnvConfig(**base_env, **rand, reward=reward,
+            env = EnvConfig(**env_doc, **rand, reward=reward,
                             scenarios=_scenario_list(st.get("scenarios", base_scen), where))
         except (TypeError, ValueError) as exc:
             raise RecipeError(f"{where}: {exc}") from None

@@ -162,13 +162,13 @@ class SB3Policy:
     def __init__(self, model, env_config: EnvConfig) -> None:
         from types import SimpleNamespace
 
-        from lander_hil.core.observation import OBSERVATION_LAYOUT
+        from lander_hil.core.observation import policy_input_layout
 
         self.model = model
         self.metadata = SimpleNamespace(action_scale_m=env_config.action_scale_m,
                                         control_rate_hz=env_config.policy_rate_hz,
                                         action_filter_tau_s=env_config.action_filter_tau_s,
-                                        observation_layout=OBSERVATION_LAYOUT)
+                                        observation_layout=policy_input_layout(env_config.observe_setpoint_offset))
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         action, _ = self.model.predict(observation, deterministic=True)
@@ -399,13 +399,65 @@ def _load_actor_from_policy_file(model, path: Path) -> None:
     src = [(p[0], p[1]) for p in zip(*[iter(list(module.parameters()))] * 2)]  # (weight, bias) in order
     pol = model.policy
     dst = [m for m in pol.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)] + [pol.action_net]
-    if len(src) != len(dst) or any(tuple(w.shape) != tuple(d.weight.shape) for (w, _), d in zip(src, dst)):
+    shapes_ok = len(src) == len(dst) and all(
+        tuple(w.shape) == tuple(d.weight.shape) or (i == 0 and _widens(tuple(w.shape), tuple(d.weight.shape)))
+        for i, ((w, _), d) in enumerate(zip(src, dst)))
+    if not shapes_ok:
         raise ValueError(f"--init-from {path}: its network ({[tuple(w.shape) for w, _ in src]}) does not match "
                          f"the PPO actor ({[tuple(d.weight.shape) for d in dst]})")
     with torch.no_grad():
         for (w, b), d in zip(src, dst):
-            d.weight.copy_(w)
+            d.weight.copy_(_widened(w, d.weight))
             d.bias.copy_(b)
+
+
+#: First-layer weights of SB3's MLP policies: the only tensors whose shape follows the observation's.
+_INPUT_LAYERS = ("mlp_extractor.policy_net.0.weight", "mlp_extractor.value_net.0.weight",
+                 "actor.mu.0.weight", "actor_target.mu.0.weight", "critic.qf0.0.weight", "critic.qf1.0.weight",
+                 "critic_target.qf0.0.weight", "critic_target.qf1.0.weight", "actor.latent_pi.0.weight")
+
+
+def _widens(old: tuple[int, ...], new: tuple[int, ...]) -> bool:
+    """Whether a first-layer weight of shape `old` fits into `new` by zero columns appended (new inputs)."""
+    return len(old) == len(new) == 2 and old[0] == new[0] and old[1] < new[1]
+
+
+def _widened(weight, like):
+    """`weight` with zero columns appended to `like`'s width: the new inputs start without any effect,
+    so the widened network computes exactly what the checkpoint's did."""
+    import torch
+
+    if tuple(weight.shape) == tuple(like.shape):
+        return weight
+    out = torch.zeros_like(like)
+    out[:, :weight.shape[1]] = weight
+    return out
+
+
+def _set_parameters(model, path: Path) -> bool:
+    """Load a checkpoint's weights into `model`; a checkpoint that observed fewer inputs (the paper's
+    15, for an 18-input run) has its first layers widened with zero weights (`_widened`).  Returns
+    whether it was widened (then the optimiser starts afresh: its moments have the old shapes)."""
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    _, params, _ = load_from_zip_file(str(path), device="cpu")
+    state = params["policy"]
+    own = model.policy.state_dict()
+    widened = False
+    for key, tensor in state.items():
+        if key in own and tuple(own[key].shape) != tuple(tensor.shape):
+            if key in _INPUT_LAYERS:
+                if _widens(tuple(tensor.shape), tuple(own[key].shape)):
+                    state[key] = _widened(tensor, own[key])
+                    widened = True
+                    continue
+            raise ValueError(f"--init-from {path}: {key} has shape {tuple(tensor.shape)}, this run's network "
+                             f"{tuple(own[key].shape)} (another network or observation)")
+    if not widened:
+        model.set_parameters(str(path), exact_match=True, device="cpu")
+        return False
+    model.policy.load_state_dict(state, strict=True)
+    return True
 
 
 def _freeze_actor(model) -> None:
@@ -437,6 +489,25 @@ def _write_run_file(cfg: TrainConfig, hyper: dict[str, Any], init_info: dict[str
         if "init_from" in old:
             doc["init_from"] = old["init_from"]
     path.write_text(json.dumps(doc, indent=2, default=str))
+
+
+def _reward_normaliser_from(path: Path, venv, gamma: float):
+    """The previous stage's reward normaliser around `venv` (training on); where that stage observed
+    another number of inputs, a fresh wrapper that keeps its reward statistics (only rewards are
+    normalised here)."""
+    import pickle
+
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    with open(path, "rb") as fh:
+        old = pickle.load(fh)
+    if old.observation_space.shape == venv.observation_space.shape:
+        norm = VecNormalize.load(str(path), venv)
+    else:
+        norm = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=gamma)
+        norm.ret_rms = old.ret_rms
+    norm.training = True
+    return norm
 
 
 def train(cfg: TrainConfig) -> Path:
@@ -476,8 +547,7 @@ def train(cfg: TrainConfig) -> Path:
         if cfg.resume and (out / "vecnormalize.pkl").exists():
             venv = VecNormalize.load(str(out / "vecnormalize.pkl"), venv)
         elif cfg.normalizer_from is not None and Path(cfg.normalizer_from).exists():
-            venv = VecNormalize.load(str(cfg.normalizer_from), venv)
-            venv.training = True
+            venv = _reward_normaliser_from(Path(cfg.normalizer_from), venv, hyper["gamma"])
         else:
             venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=hyper["gamma"])
     if cfg.resume:
@@ -492,8 +562,10 @@ def train(cfg: TrainConfig) -> Path:
             log.info("actor initialised from the policy file %s (%d steps); the critic is new",
                      cfg.init_from, init_info["steps"])
         elif cfg.init_from is not None:
-            model.set_parameters(str(cfg.init_from), exact_match=True, device="cpu")
-            log.info("initialised from %s (%d steps)", cfg.init_from, init_info["steps"])
+            widened = _set_parameters(model, Path(cfg.init_from))
+            log.info("initialised from %s (%d steps)%s", cfg.init_from, init_info["steps"],
+                     "; it observed fewer inputs: the new ones start with zero weights, the optimiser afresh"
+                     if widened else "")
     if cfg.freeze_actor:
         if cfg.algo != "ppo":
             raise ValueError("freeze_actor (the value warm-up) is for PPO only")
