@@ -124,6 +124,10 @@ def test_bad_recipe_and_bad_grid_are_one_line_errors(tmp_path: Path) -> None:
     bad.write_text("algo: ppo\nstages:\n  - {name: a, steps: 10, randomisation: {mass_sprad: 0.3}}\n")
     with pytest.raises(RecipeError, match="mass_sprad"):
         load_recipe(bad)
+    bad_env = tmp_path / "bad_env.yaml"
+    bad_env.write_text("algo: ppo\nstages:\n  - {name: a, steps: 10, env: {observe_offset: true}}\n")
+    with pytest.raises(RecipeError, match=r"stages\[0\]: env: unknown key\(s\) \['observe_offset'\]"):
+        load_recipe(bad_env)
     proc = subprocess.run([sys.executable, "-m", "lander_hil", "train", "--recipe", str(bad), "--out",
                            str(tmp_path / "r")], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.returncode == 2 and "mass_sprad" in proc.stderr and not (tmp_path / "r").exists()
