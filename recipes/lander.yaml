@@ -7,7 +7,8 @@ description: >-
   Fine-tune the shipped PPO policy (ppo-s6) over the spread of real Crazyflies, with a 0.15 s
   low-pass on its setpoint offset in the loop (model file format 2): the actor is initialised from
   lander_hil/data/model.pt, the critic (not in a policy file) is warmed up with the actor held,
-  then both train over the full domain randomisation.
+  then both train over the full domain randomisation, then the landing's precision is paid more,
+  and the last stage narrows the spread so that the nominal drone's precision comes back.
 algo: ppo
 seed: 1
 envs: 2                      # a shared 2-core machine; more envs = more steps/s where cores allow
@@ -56,6 +57,18 @@ stages:
   - name: robust                     # actor and critic over the full randomisation
     steps: 1000000                   # robust by 200-600 k steps; nominal precision decays after (docs/robustness)
   - name: precise                    # the same spread, the landing's precision paid more, smaller steps
-    steps: 200000                    # run to 400 k; the 200 k checkpoint was chosen on the selection seeds (docs/robustness/robust-policy.md)
+    steps: 200000                    # run to 400 k in the first run; its 200 k checkpoint was chosen on the selection seeds (docs/robustness/robust-policy.md)
+    reward: {landed_bonus: 200, landing_precision_scale_m: 0.02}
+    hyperparameters: {learning_rate: 0.00005}
+  - name: polish                     # a narrower spread for the last steps: nominal precision comes back, the grid stays landed
+    steps: 200000                    # run to 300 k in the first run; its 200 k checkpoint was chosen on the selection seeds (docs/robustness/setpoint-offset.md)
+    randomisation:                   # the stages before flew the full ranges above; the model file records these (the last stage's)
+      mass_spread: 0.20
+      kf_spread: 0.06
+      motor_tau_s: [0.05, 0.15]
+      rotor_drag_factor: [0.7, 1.5]
+      mocap_noise_m: [0.0002, 0.002]
+      mocap_latency_s: [0.0, 0.02]
+      mocap_drop_probability: [0.0, 0.02]
     reward: {landed_bonus: 200, landing_precision_scale_m: 0.02}
     hyperparameters: {learning_rate: 0.00005}

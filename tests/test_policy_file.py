@@ -58,7 +58,7 @@ def test_metadata_is_plain_json_inside_the_archive(tmp_path: Path) -> None:
     with zipfile.ZipFile(path) as zf:
         entry = next(n for n in zf.namelist() if n.endswith(f"extra/{METADATA_NAME}"))
         doc = json.loads(zf.read(entry))
-    assert doc["format_version"] == FORMAT_VERSION == 3
+    assert doc["format_version"] == 2 and FORMAT_VERSION == 3   # the lowest version that describes it
     assert doc["action_filter_tau_s"] == 0.0
     assert doc["observation_bounds"] == pytest.approx(list(OBSERVATION_BOUNDS))
     assert set(doc["training"]) >= {"algorithm", "command", "seed", "steps", "date"}
@@ -179,7 +179,7 @@ def test_shipped_policy_loads_and_steers_towards_the_pad() -> None:
 
 def test_a_file_carries_its_action_filter_and_version_2_and_1_files_still_fly(tmp_path: Path) -> None:
     filtered = load_policy(save_policy(PolicyNetwork(), tmp_path / "f.pt", _meta(action_filter_tau_s=0.15)))
-    assert filtered.metadata.action_filter_tau_s == 0.15 and filtered.metadata.format_version == FORMAT_VERSION
+    assert filtered.metadata.action_filter_tau_s == 0.15 and filtered.metadata.format_version == 2
     assert "action filter 0.15 s" in repr(filtered)
     doc = json.loads(_meta(action_filter_tau_s=0.15).to_json())
     doc["format_version"] = 2                            # written by the previous lander-hil
@@ -199,8 +199,11 @@ def test_the_shipped_policies_load_by_name_and_the_robust_one_carries_its_filter
     assert default.path == SHIPPED_MODEL_PATH
     robust = load_policy("robust")
     assert robust.metadata.format_version == 2 and robust.metadata.action_filter_tau_s == 0.15
+    # the ranges of the recipe's last stage, and the notes say so and name every stage
     ranges = robust.metadata.training.randomisation
-    assert ranges["mass_spread"] == 0.35 and ranges["motor_tau_s"] == [0.05, 0.2]
+    assert ranges["mass_spread"] == 0.2 and ranges["motor_tau_s"] == [0.05, 0.15]
+    assert "stages: value-warmup 30000, robust 1000000, precise 200000, polish 200000" in robust.metadata.training.notes
+    assert "the last stage's" in robust.metadata.training.notes
     with pytest.raises(PolicyFileError, match="shipped ones by name: shipped, robust"):
         load_policy("robustest")
 

@@ -108,11 +108,17 @@ def test_recipe_warms_the_critic_on_the_shipped_actor_resumes_and_exports_its_ra
     acts, _ = warm.predict(obs, deterministic=True)
     assert np.abs(acts - np.stack([shipped.act(o) for o in obs])).max() < 1e-5
     meta = load_policy(model).metadata
-    assert meta.training.randomisation["motor_tau_s"] == [0.05, 0.2]
-    assert meta.training.randomisation["mass_spread"] == 0.35
+    last = recipe.stages[-1].env           # the model records the last stage's ranges, and says so
+    assert meta.training.randomisation["motor_tau_s"] == list(last.motor_tau_s)
+    assert meta.training.randomisation["mass_spread"] == last.mass_spread
+    assert "the randomisation recorded is the last stage's" in meta.training.notes
     assert meta.training.steps > shipped.metadata.training.steps
     run = json.loads((out / "02-robust" / "run.json").read_text())
     assert run["randomisation"]["rotor_drag_factor"] == [0.5, 3.0]
+    # every stage trains on its own ranges (a stage may narrow them)
+    for i, stage in enumerate(recipe.stages):
+        folder = next(out.glob(f"{i + 1:02d}-*"))
+        assert json.loads((folder / "run.json").read_text())["randomisation"] == json.loads(json.dumps(stage.env.randomisation()))
     # a second run of the same recipe redoes nothing: both stages are finished
     before = (out / "01-value-warmup" / "latest.zip").stat().st_mtime_ns
     run_recipe(recipe, out, command="test again")

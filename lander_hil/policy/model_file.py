@@ -52,8 +52,8 @@ from lander_hil.core.observation import (OBSERVATION_BOUNDS, OBSERVATION_LAYOUT,
 __all__ = ["FORMAT_VERSION", "READABLE_FORMAT_VERSIONS", "METADATA_NAME", "SHIPPED_MODEL_PATH", "SHIPPED_POLICIES", "PolicyFileError", "TrainingInfo", "PolicyMetadata",
            "LoadedPolicy", "load_policy", "save_policy"]
 
-#: Version of the policy-file contract written by this code (2: ``action_filter_tau_s``; 3: the
-#: setpoint offset may be part of the observation).
+#: Newest version of the policy-file contract (2: ``action_filter_tau_s``; 3: the setpoint offset
+#: may be part of the observation).  A file is written with the lowest version that describes it.
 FORMAT_VERSION = 3
 #: Versions this code reads: a version-1 file (no action filter) flies as it always did.
 READABLE_FORMAT_VERSIONS = (1, 2, 3)
@@ -226,14 +226,25 @@ def check_compatible(meta: PolicyMetadata, source: str = "<model>") -> None:
                               "the policy would see wrongly scaled inputs")
 
 
+def required_format_version(meta: PolicyMetadata) -> int:
+    """The lowest format that describes `meta`: 3 for a policy that observes the setpoint offset,
+    else 2 (version 1 has no ``action_filter_tau_s``, which every file now states)."""
+    return 3 if tuple(meta.observation_layout) != OBSERVATION_LAYOUT else 2
+
+
 def save_policy(network: Any, path: str | Path, metadata: PolicyMetadata) -> Path:
     """Script `network` (a PolicyNetwork) and write it with `metadata` as a policy file.
 
-    The result is loaded back through `load_policy` before this returns, so a file that this
-    function wrote is one the flight service accepts.
+    The file carries the lowest format version that describes it (`required_format_version`), so
+    a lander-hil that predates a feature the policy does not use still flies it.  The result is
+    loaded back through `load_policy` before this returns, so a file that this function wrote is
+    one the flight service accepts.
     """
+    import dataclasses
+
     import torch
 
+    metadata = dataclasses.replace(metadata, format_version=required_format_version(metadata))
     check_compatible(metadata, "export")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

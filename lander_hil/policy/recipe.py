@@ -205,10 +205,18 @@ def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = No
         normalizer = folder / "vecnormalize.pkl"
     last = stage_folder(out, len(recipe.stages) - 1, recipe.stages[-1])
     chosen = last / ("best.zip" if doc.get("export", "best") == "best" and (last / "best.zip").exists() else "latest.zip")
-    model = export_checkpoint(chosen, out / "model.pt", run_file=last / "run.json",
-                              notes=f"recipe {recipe.path.name} ({doc.get('name', '')}), seed {doc.get('seed')}")
+    model = export_checkpoint(chosen, out / "model.pt", run_file=last / "run.json", notes=recipe_notes(recipe))
     log.info("exported %s -> %s", chosen, model)
     return model
+
+
+def recipe_notes(recipe: Recipe) -> str:
+    """What the exported file's training notes say of the recipe: its stages, and that the
+    randomisation the metadata records is the last stage's (a stage may narrow or widen it)."""
+    doc = recipe.doc
+    stages = ", ".join(f"{s.name} {s.steps}" for s in recipe.stages)
+    return (f"recipe {recipe.path.name} ({doc.get('name', '')}), seed {doc.get('seed')}; stages: {stages}; "
+            "the randomisation recorded is the last stage's (the run folder's recipe.yaml has every stage's)")
 
 
 def _steps_of(checkpoint: Path) -> int:
