@@ -411,10 +411,10 @@ def _load_actor_from_policy_file(model, path: Path) -> None:
             d.bias.copy_(b)
 
 
-#: First-layer weights of SB3's MLP policies: the only tensors whose shape follows the observation's.
-_INPUT_LAYERS = ("mlp_extractor.policy_net.0.weight", "mlp_extractor.value_net.0.weight",
-                 "actor.mu.0.weight", "actor_target.mu.0.weight", "critic.qf0.0.weight", "critic.qf1.0.weight",
-                 "critic_target.qf0.0.weight", "critic_target.qf1.0.weight", "actor.latent_pi.0.weight")
+#: First-layer weights of SB3's PPO MLP policy (actor and critic): the only tensors whose shape
+#: follows the observation's.  Not TD3's or SAC's: their critics read [observation, action], where new
+#: observation columns would not go at the end; such a checkpoint is refused by shape.
+_INPUT_LAYERS = ("mlp_extractor.policy_net.0.weight", "mlp_extractor.value_net.0.weight")
 
 
 def _widens(old: tuple[int, ...], new: tuple[int, ...]) -> bool:
