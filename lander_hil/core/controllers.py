@@ -15,7 +15,7 @@ import numpy as np
 from lander_hil.config.flight import TrackerConfig
 from lander_hil.core.estimator import DroneEstimate, PadEstimate
 from lander_hil.core.observation import (OBSERVATION_LAYOUT, OFFSET_OBSERVATION_LAYOUT, POLICY_INPUT_LAYOUTS,
-                                         build_observation, with_setpoint_offset)
+                                         build_observation, known_policy_inputs, with_setpoint_offset)
 from lander_hil.core.tracker import DEFAULT_POSITION_KP, LandingGuidance, PadTracker
 from lander_hil.types import PositionSetpoint, euler_from_quat
 
@@ -110,7 +110,7 @@ class PolicyController:
         layout = getattr(meta, "observation_layout", None)
         if layout is not None and tuple(layout) not in POLICY_INPUT_LAYOUTS:
             raise ValueError(f"the policy expects observation layout {list(layout)}, this build produces "
-                             + " or ".join(str(list(known)) for known in POLICY_INPUT_LAYOUTS))
+                             f"{known_policy_inputs()}")
         #: whether the policy input carries the setpoint offset (entries 15-17)
         self.observes_setpoint_offset = layout is not None and tuple(layout) == OFFSET_OBSERVATION_LAYOUT
         self._period_s = 1.0 / self.control_rate_hz

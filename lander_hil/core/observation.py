@@ -47,7 +47,8 @@ from lander_hil.types import euler_from_quat
 
 __all__ = ["OBSERVATION_LAYOUT", "OBSERVATION_BOUNDS", "OBSERVATION_SIZE", "OBSERVATION_GROUPS",
            "OBSERVATION_COLUMNS", "SETPOINT_OFFSET_LAYOUT", "OFFSET_OBSERVATION_LAYOUT", "POLICY_INPUT_LAYOUTS",
-           "policy_input_layout", "policy_input_bounds", "with_setpoint_offset", "build_observation",
+           "policy_input_layout", "policy_input_bounds", "known_policy_inputs", "with_setpoint_offset",
+           "build_observation",
            "observation_from_arrays", "denormalise"]
 
 #: Names of the 15 entries, in order (the policy file's metadata stores and checks this).
@@ -103,6 +104,11 @@ def policy_input_layout(observe_setpoint_offset: bool) -> tuple[str, ...]:
     return OFFSET_OBSERVATION_LAYOUT if observe_setpoint_offset else OBSERVATION_LAYOUT
 
 
+def known_policy_inputs() -> str:
+    """The layouts this build produces, for error messages: "[...] or [...]"."""
+    return " or ".join(str(list(known)) for known in POLICY_INPUT_LAYOUTS)
+
+
 def policy_input_bounds(layout: tuple[str, ...]) -> np.ndarray:
     """Clip bound of each entry of a known policy-input layout (ValueError for another layout)."""
     layout = tuple(layout)
@@ -110,8 +116,7 @@ def policy_input_bounds(layout: tuple[str, ...]) -> np.ndarray:
         return OBSERVATION_BOUNDS
     if layout == OFFSET_OBSERVATION_LAYOUT:
         return np.concatenate([OBSERVATION_BOUNDS, np.full(len(SETPOINT_OFFSET_LAYOUT), SETPOINT_OFFSET_BOUND)])
-    raise ValueError(f"unknown policy input layout {list(layout)}; this build produces "
-                     + " or ".join(str(list(known)) for known in POLICY_INPUT_LAYOUTS))
+    raise ValueError(f"unknown policy input layout {list(layout)}; this build produces {known_policy_inputs()}")
 
 
 def with_setpoint_offset(observation: np.ndarray, offset_m: tuple[float, float, float],

@@ -176,11 +176,12 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, run_file: str 
                             command=run.get("command", f"(checkpoint {checkpoint.name})"),
                             seed=int(seed) if seed is not None else -1, steps=steps,
                             notes=(notes + "; " if notes else "") + auto_notes, randomisation=randomisation)
-    layout = policy_input_layout(bool(env.get("observe_setpoint_offset", False)))
+    observes_offset = bool(env.get("observe_setpoint_offset", False))
+    layout = policy_input_layout(observes_offset)
     if len(layout) != facts["observation_size"]:
         raise ExportError(f"{checkpoint}: the actor takes {facts['observation_size']} inputs, but its run settings "
-                          f"say the policy observes {len(layout)} (observe_setpoint_offset: "
-                          f"{bool(env.get('observe_setpoint_offset', False))}): wrong run.json for this checkpoint?")
+                          f"say the policy observes {len(layout)} (observe_setpoint_offset: {observes_offset}): "
+                          "wrong run.json for this checkpoint?")
     meta = PolicyMetadata(action_scale_m=float(scale), control_rate_hz=float(rate), training=training,
                           observation_layout=layout,
                           observation_bounds=tuple(float(b) for b in policy_input_bounds(layout)),

@@ -47,7 +47,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from lander_hil.core.observation import (OBSERVATION_BOUNDS, OBSERVATION_LAYOUT, POLICY_INPUT_LAYOUTS,
-                                         policy_input_bounds)
+                                         known_policy_inputs, policy_input_bounds)
 
 __all__ = ["FORMAT_VERSION", "READABLE_FORMAT_VERSIONS", "METADATA_NAME", "SHIPPED_MODEL_PATH", "SHIPPED_POLICIES", "PolicyFileError", "TrainingInfo", "PolicyMetadata",
            "LoadedPolicy", "load_policy", "save_policy"]
@@ -214,7 +214,7 @@ def check_compatible(meta: PolicyMetadata, source: str = "<model>") -> None:
     if layout not in POLICY_INPUT_LAYOUTS:
         raise PolicyFileError(
             f"{source}: trained on observation layout {list(layout)}, but this lander-hil builds "
-            + " or ".join(str(list(known)) for known in POLICY_INPUT_LAYOUTS) + "; the policy would read the wrong inputs")
+            f"{known_policy_inputs()}; the policy would read the wrong inputs")
     if layout != OBSERVATION_LAYOUT and meta.format_version < 3:
         raise PolicyFileError(f"{source}: a format-{meta.format_version} policy file observes the paper's "
                               f"{len(OBSERVATION_LAYOUT)} entries only, but declares {len(layout)}: the file is damaged")

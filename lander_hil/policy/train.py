@@ -454,7 +454,7 @@ def _set_parameters(model, path: Path) -> bool:
             raise ValueError(f"--init-from {path}: {key} has shape {tuple(tensor.shape)}, this run's network "
                              f"{tuple(own[key].shape)} (another network or observation)")
     if not widened:
-        model.set_parameters(str(path), exact_match=True, device="cpu")
+        model.set_parameters(params, exact_match=True, device="cpu")   # the optimiser's state too
         return False
     model.policy.load_state_dict(state, strict=True)
     return True
