@@ -13,7 +13,7 @@ algo: ppo
 seed: 1
 envs: 2                      # a shared 2-core machine; more envs = more steps/s where cores allow
 init_from: shipped           # null: from scratch; "shipped": lander_hil/data/model.pt; or a .zip/.pt path
-export: latest               # which checkpoint of the last stage becomes OUT/model.pt (best | latest)
+export: selected             # which checkpoint of the last stage becomes OUT/model.pt (best | latest | selected: its select: block's choice)
 checkpoint_every: 50000
 eval_every: 100000           # nominal drone, the recipe's scenarios, eval_episodes trials each
 eval_episodes: 10
@@ -49,6 +49,22 @@ hyperparameters:                     # policy/train.py default_hyperparameters o
   batch_size: 256
   n_epochs: 5
   log_std_init: -1.6                 # action std 0.2 (0.1 m setpoint noise): fine-tuning, not exploring afresh
+# How a stage with a `select:` block picks the checkpoint the next stage starts from (and the last one
+# the file to export), policy/selection.py: its checkpoints and the policy it started from are flown on
+# the selection seeds - never the seeds results are reported on (grid 7 and 29, nominal 1) - with
+# runtime assurance off.  Rule: (1) every variant that hovers landed in every grid trial, no flip, and
+# the nominal drone in >= 99 % of each scenario's trials; (2) no hovering cell's mean precision above
+# 0.05 m; (3) of those, the best mean nominal precision; a checkpoint replaces a starting policy that
+# passes only if 10 % better.  None passing: the least bad, marked so in selection.json and the log.
+selection:
+  grid: robustness                   # grids/robustness.yaml: 13 drone variants x the four scenarios
+  grid_seed: 13
+  grid_trials: 5                     # 260 landings
+  nominal_seed: 3
+  nominal_trials: 100                # 400 landings: the LMPL tail is rare
+  max_cell_precision_m: 0.05
+  min_nominal_success: 0.99
+  replace_margin: 0.10
 stages:
   - name: value-warmup               # the critic learns the shipped actor's returns; the actor is held
     steps: 30000
@@ -57,11 +73,12 @@ stages:
   - name: robust                     # actor and critic over the full randomisation
     steps: 1000000                   # robust by 200-600 k steps; nominal precision decays after (docs/robustness)
   - name: precise                    # the same spread, the landing's precision paid more, smaller steps
-    steps: 200000                    # run to 400 k in the first run; its 200 k checkpoint was chosen on the selection seeds (docs/robustness/robust-policy.md)
+    steps: 400000
     reward: {landed_bonus: 200, landing_precision_scale_m: 0.02}
     hyperparameters: {learning_rate: 0.00005}
+    select: {checkpoints: [100000, 200000, 300000, 400000]}   # and the robust stage's last weights (start)
   - name: polish                     # a narrower spread for the last steps: nominal precision comes back, the grid stays landed
-    steps: 200000                    # run to 300 k in the first run; its 200 k checkpoint was chosen on the selection seeds (docs/robustness/setpoint-offset.md)
+    steps: 300000
     randomisation:                   # the stages before flew the full ranges above; the model file records these (the last stage's)
       mass_spread: 0.20
       kf_spread: 0.06
@@ -72,3 +89,4 @@ stages:
       mocap_drop_probability: [0.0, 0.02]
     reward: {landed_bonus: 200, landing_precision_scale_m: 0.02}
     hyperparameters: {learning_rate: 0.00005}
+    select: {checkpoints: [100000, 200000, 300000]}           # and the precise stage's choice (start)

@@ -50,6 +50,8 @@ CASES: dict[str, Case] = {
     "flight empty": Case(FLY, "flight file is empty", flight=b""),
     "flight only comments": Case(FLY, "flight file is empty", flight=b"# scenario: spl\n"),
     "flight alias bomb": Case(FLY, "YAML aliases (*a) are not accepted", flight=ALIAS_BOMB.encode()),
+    "flight key twice": Case(FLY, "key 'scenario' is given twice (first at line 1)",
+                             flight=b"scenario: spl\nname: a\nscenario: ctl\n"),
     "infinite volume": Case(FLY, "volume.max_m.0: must be a finite number",
                             flight=b"scenario: spl\nvolume: {max_m: [.inf, 2.5, 2.5]}\n"),
     "-inf volume": Case(FLY, "volume.min_m.2: must be a finite number",

@@ -143,6 +143,9 @@ def test_control_rate_minimum_comes_from_the_commander_watchdog() -> None:
     (b"scenario: spl\nname: \xff\n", "not UTF-8 text (byte 0xff on line 2)"),
     (b"base: &b {kind: linear}\npad: {path: *b}\n", "YAML aliases (*b) are not accepted"),
     (b"base: &b {kind: linear}\npad: {path: {<<: *b}}\n", "YAML aliases (*b) are not accepted"),
+    # PyYAML keeps the last of two equal keys silently: the first, edited one would not fly
+    (b"scenario: spl\npad:\n  size_m: 0.3\n  speed_mps: 0.2\n  size_m: 0.5\n",
+     "key 'size_m' is given twice (first at line 3): keep one at line 5"),
 ])
 def test_unreadable_flight_files(tmp_path, text: bytes, expected: str) -> None:
     p = tmp_path / "f.yaml"

@@ -85,17 +85,22 @@ def test_env_draws_every_quantity_within_its_range_and_applies_it() -> None:
 
 def _tiny_recipe(tmp_path: Path) -> Path:
     doc = yaml.safe_load((ROOT / "recipes" / "lander.yaml").read_text())
-    doc.update(envs=1, checkpoint_every=10_000, eval_every=10_000, eval_episodes=1, progress_every_s=3600)
+    doc.update(envs=1, checkpoint_every=64, eval_every=10_000, eval_episodes=1, progress_every_s=3600)
     doc["hyperparameters"].update(n_steps=64, batch_size=64, n_epochs=1)
+    grid = tmp_path / "select-grid.yaml"      # the selection's grid, cut to two drones and one scenario
+    grid.write_text("scenarios: [spl]\nvariants:\n  - {name: nominal}\n  - {name: light, mass_factor: 0.65}\n")
+    doc["selection"].update(grid=str(grid), grid_trials=1, nominal_trials=1)
     for stage in doc["stages"]:
-        stage["steps"] = 64
+        stage["steps"] = 128
+        if "select" in stage:
+            stage["select"]["checkpoints"] = [64, 128] if stage is doc["stages"][-1] else [128]
     path = tmp_path / "tiny.yaml"
     path.write_text(yaml.safe_dump(doc))
     return path
 
 
 @pytest.mark.slow
-def test_recipe_warms_the_critic_on_the_shipped_actor_resumes_and_exports_its_ranges(tmp_path: Path) -> None:
+def test_recipe_warms_the_critic_on_the_shipped_actor_selects_resumes_and_exports_its_ranges(tmp_path: Path) -> None:
     recipe = load_recipe(_tiny_recipe(tmp_path))
     out = tmp_path / "run"
     model = run_recipe(recipe, out, command="test")
@@ -107,11 +112,24 @@ def test_recipe_warms_the_critic_on_the_shipped_actor_resumes_and_exports_its_ra
     # the value warm-up held the actor: it still acts exactly as the shipped policy
     acts, _ = warm.predict(obs, deterministic=True)
     assert np.abs(acts - np.stack([shipped.act(o) for o in obs])).max() < 1e-5
+    # the selecting stages scored their starting policy and the checkpoints named, on the selection seeds
+    precise, polish = (json.loads((out / f).read_text()) for f in ("03-precise/selection.json",
+                                                                   "04-polish/selection.json"))
+    assert [s["label"] for s in precise["scores"]] == ["start", "step_128"]
+    assert [s["label"] for s in polish["scores"]] == ["start", "step_64", "step_128"]
+    assert precise["scores"][0]["hovering_trials"] == 2 and polish["rule"]["nominal_seed"] == 3
+    # the next stage started from what the selection chose, and the exported file is the last choice
+    started = json.loads((out / "04-polish" / "run.json").read_text())["init_from"]["checkpoint"]
+    assert Path(started) == Path(precise["chosen"]["checkpoint"])
+    chosen_pt = load_policy(polish["chosen"]["policy_file"])
     meta = load_policy(model).metadata
-    last = recipe.stages[-1].env           # the model records the last stage's ranges, and says so
-    assert meta.training.randomisation["motor_tau_s"] == list(last.motor_tau_s)
-    assert meta.training.randomisation["mass_spread"] == last.mass_spread
-    assert "the randomisation recorded is the last stage's" in meta.training.notes
+    assert np.array_equal(np.stack([chosen_pt.act(o) for o in obs]), np.stack([load_policy(model).act(o) for o in obs]))
+    assert f"precise {precise['chosen']['label']}; polish {polish['chosen']['label']}" in meta.training.notes
+    # the model records the ranges of the stage its weights were trained in, and says which
+    chosen_stage = next(s for s in recipe.stages if s.name == Path(polish["chosen"]["run_file"]).parent.name[3:])
+    assert meta.training.randomisation["motor_tau_s"] == list(chosen_stage.env.motor_tau_s)
+    assert meta.training.randomisation["mass_spread"] == chosen_stage.env.mass_spread
+    assert "the randomisation recorded is" in meta.training.notes
     assert meta.training.steps > shipped.metadata.training.steps
     run = json.loads((out / "02-robust" / "run.json").read_text())
     assert run["randomisation"]["rotor_drag_factor"] == [0.5, 3.0]
@@ -119,10 +137,17 @@ def test_recipe_warms_the_critic_on_the_shipped_actor_resumes_and_exports_its_ra
     for i, stage in enumerate(recipe.stages):
         folder = next(out.glob(f"{i + 1:02d}-*"))
         assert json.loads((folder / "run.json").read_text())["randomisation"] == json.loads(json.dumps(stage.env.randomisation()))
-    # a second run of the same recipe redoes nothing: both stages are finished
-    before = (out / "01-value-warmup" / "latest.zip").stat().st_mtime_ns
+    # a second run of the same recipe redoes nothing: every stage and selection is finished
+    before = {p: p.stat().st_mtime_ns for p in (out / "01-value-warmup" / "latest.zip",
+                                                out / "04-polish" / "selection.json")}
     run_recipe(recipe, out, command="test again")
-    assert (out / "01-value-warmup" / "latest.zip").stat().st_mtime_ns == before
+    assert all(p.stat().st_mtime_ns == t for p, t in before.items())
+    # a selection stopped half way resumes: candidates already flown are not flown again
+    scored = {p: p.stat().st_mtime_ns for p in (out / "04-polish" / "selection").glob("step_*.json")}
+    (out / "04-polish" / "selection.json").unlink()
+    run_recipe(recipe, out, command="resume the selection")
+    assert len(scored) == 2 and all(p.stat().st_mtime_ns == t for p, t in scored.items())
+    assert json.loads((out / "04-polish" / "selection.json").read_text())["chosen"] == polish["chosen"]
 
 
 def test_bad_recipe_and_bad_grid_are_one_line_errors(tmp_path: Path) -> None:

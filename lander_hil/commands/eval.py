@@ -281,32 +281,14 @@ def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()
     return 0
 
 
-def _hover_checks(grid, flights, args: argparse.Namespace) -> dict:
-    """Each variant's controller-free hover check (evaluation/hover_check.py) in the grid's first
-    scenario, with the variant's mocap: does the firmware's PID fly this drone at all?"""
-    from lander_hil.evaluation.hover_check import hover_check
-
-    first = next(iter(flights.values()))
-    out = {}
-    for v in grid.variants:
-        out[v.name] = hover_check(v.flight(first), v.airframe, seed=args.seed, firmware=args.firmware)
-    return out
-
-
 def _run_grid(args: argparse.Namespace, grid, flights, spec, out: Path) -> int:
     """Every variant x scenario x trial on the same seeds; grid.json, grid.md, grid.png."""
     from tqdm import tqdm
 
-    from lander_hil.evaluation.grid import grid_table, plot_heatmap, summarise_cell
-    from lander_hil.evaluation.runner import EpisodeTask, run_episodes
+    from lander_hil.evaluation.grid import grid_cells, grid_table, grid_tasks, hover_checks, plot_heatmap
+    from lander_hil.evaluation.runner import run_episodes
 
-    tasks = []
-    for variant in grid.variants:
-        for name, flight in flights.items():
-            tasks += [EpisodeTask(name, trial, args.seed, variant.flight(flight), spec, keep_trajectory=False,
-                                  airframe=None if variant.airframe.is_nominal else variant.airframe,
-                                  variant=variant.name)
-                      for trial in range(args.trials)]
+    tasks = grid_tasks(grid, flights, spec, seed=args.seed, trials=args.trials, firmware=args.firmware)
     workers = min(args.workers, len(tasks), os.cpu_count() or 1) if args.workers > 1 else 1
     bar = tqdm(total=len(tasks), unit="ep", desc=f"grid {args.controller}", disable=args.no_progress, file=sys.stderr)
     t0 = time.perf_counter()
@@ -317,9 +299,8 @@ def _run_grid(args: argparse.Namespace, grid, flights, spec, out: Path) -> int:
         bar.close()
     wall = time.perf_counter() - t0
     policy_path = spec.policy_path
-    hovers = _hover_checks(grid, flights, args)
-    cells = {v.name: {s: summarise_cell([e for e in ran.results if e["variant"] == v.name and e["scenario"] == s])
-                      for s in flights} for v in grid.variants}
+    hovers = hover_checks(grid, flights, seed=args.seed, firmware=args.firmware)
+    cells = grid_cells(grid, list(flights), ran.results)
     label = "EKF-PID tracker" if args.controller == "tracker" else f"policy {Path(policy_path or '').name}"
     command = "lander-hil eval " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
         if len(sys.argv) > 1 and sys.argv[1] == "eval" else "lander-hil eval"

@@ -7,6 +7,8 @@ only a broken or hostile file contains, before it can cost memory or time:
 * bytes that are not UTF-8 text (say where);
 * YAML aliases (`*name`, and `<<: *name` merges): a 600-byte "billion laughs" file expands to
   hundreds of MB; anchors alone are harmless, reusing them is what is refused;
+* a key given twice in one mapping (PyYAML keeps the last silently: a setting edited in one
+  place and overridden by a forgotten copy below it);
 * an empty document (a file that is empty or only comments would otherwise fly on defaults).
 
 `clip()` shortens any quoted value to `MAX_QUOTED_CHARS`, so an error message stays one line.
@@ -52,6 +54,22 @@ class _NoAliasLoader(yaml.SafeLoader):
                 None, None, f"YAML aliases (*{event.anchor}) are not accepted here: write the value out",
                 event.start_mark)
         return super().compose_node(parent, index)
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:  # noqa: ANN401 - PyYAML's own signature
+        if isinstance(node, yaml.MappingNode):
+            seen: dict[Any, Any] = {}
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    first = seen.get(key)
+                except TypeError:            # an unhashable key: PyYAML's own error says so
+                    break
+                if first is not None:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"key {clip(key)} is given twice (first at line {first.line + 1}): keep one",
+                        key_node.start_mark)
+                seen[key] = key_node.start_mark
+        return super().construct_mapping(node, deep=deep)
 
 
 def _one_line(exc: yaml.YAMLError) -> str:

@@ -168,6 +168,34 @@ def summarise_cell(episodes: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "episodes_with_handover": sum(1 for h in handovers if h), "handovers": sum(handovers)}
 
 
+def grid_tasks(grid: Grid, flights: dict[str, Any], controller: Any, *, seed: int, trials: int,
+               firmware: str = "emulator") -> list[Any]:
+    """Every variant x scenario x trial as episode tasks (`flights`: scenario name -> FlightConfig,
+    already on the grid's drone; `controller`: a ControllerSpec).  Every cell flies the same seeds."""
+    from lander_hil.evaluation.runner import EpisodeTask
+
+    return [EpisodeTask(name, trial, seed, variant.flight(flight), controller, keep_trajectory=False,
+                        airframe=None if variant.airframe.is_nominal else variant.airframe,
+                        variant=variant.name, firmware=firmware)
+            for variant in grid.variants for name, flight in flights.items() for trial in range(trials)]
+
+
+def grid_cells(grid: Grid, scenarios: Sequence[str],
+               episodes: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    """variant -> scenario -> `summarise_cell` of the grid's episodes (results of `grid_tasks`)."""
+    return {v.name: {s: summarise_cell([e for e in episodes if e.get("variant") == v.name and e["scenario"] == s])
+                     for s in scenarios} for v in grid.variants}
+
+
+def hover_checks(grid: Grid, flights: dict[str, Any], *, seed: int, firmware: str = "emulator") -> dict[str, Any]:
+    """Each variant's controller-free hover check (evaluation/hover_check.py) in the grid's first
+    scenario, with the variant's mocap: does the firmware's PID fly this drone at all?"""
+    from lander_hil.evaluation.hover_check import hover_check
+
+    first = next(iter(flights.values()))
+    return {v.name: hover_check(v.flight(first), v.airframe, seed=seed, firmware=firmware) for v in grid.variants}
+
+
 #: Said under a grid table that has hover checks (evaluation/hover_check.py).
 HOVER_NOTE = ("hovers: the firmware's own PID holding a fixed setpoint, then a 0.2 m step, with no ground-station "
               "controller (evaluation/hover_check.py). A variant that does not hover is beyond what its firmware "

@@ -7,12 +7,15 @@ reward constants, the hyperparameters and, per stage, its step count and whateve
 Each stage trains into ``OUT/NN-name`` (a `lander-hil train` run folder: run.json, checkpoints,
 learning curve); a stage that reached its steps writes ``stage.json`` and is never redone; an
 unfinished one is resumed from its latest.zip.  Stage k > 1 starts from stage k-1's latest
-weights and reward normaliser.  The last stage's checkpoint (``export: best`` or ``latest``) is
-exported to ``OUT/model.pt``, whose metadata carries the randomisation ranges.
+weights and reward normaliser - or, when stage k-1 has a ``select:`` block, from the checkpoint its
+selection chose (policy/selection.py: its checkpoints and the policy it started from, flown on the
+selection seeds and judged by a written rule; ``selection.json`` in its folder says why).  The last
+stage's checkpoint (``export: best``, ``latest``, or ``selected`` when the last stage selects) is
+exported to ``OUT/model.pt``, whose metadata carries the randomisation ranges and the selections.
 
 Keys (see recipes/lander.yaml)::
 
-    name, algo, seed, envs, init_from (null | "shipped" | a .zip / .pt path), export (best | latest)
+    name, algo, seed, envs, init_from (null | "shipped" | a .zip / .pt path), export (best | latest | selected)
     checkpoint_every, eval_every, eval_episodes, progress_every_s
     scenarios: {spl: 1, lmpl: 2, ...}    # draw weights (integers)
     randomisation: {...}                 # EnvConfig ranges (policy/env.py RANDOMISATION_KEYS)
@@ -20,7 +23,9 @@ Keys (see recipes/lander.yaml)::
                                          # action_filter_tau_s, observe_setpoint_offset, physics_hz)
     reward: {...}                        # RewardParams overrides
     hyperparameters: {...}               # algorithm hyperparameter overrides
-    stages: [{name, steps, freeze_actor?, scenarios?, randomisation?, env?, reward?, hyperparameters?}, ...]
+    selection: {...}                     # SelectionRule defaults (grid, seeds, trials, thresholds)
+    stages: [{name, steps, freeze_actor?, scenarios?, randomisation?, env?, reward?, hyperparameters?,
+              select?: {checkpoints: [steps, ...], ...}}, ...]
 """
 
 from __future__ import annotations
@@ -34,13 +39,15 @@ from typing import Any
 
 from lander_hil.policy.env import RANDOMISATION_KEYS, EnvConfig
 from lander_hil.policy.reward import RewardParams
+from lander_hil.policy.selection import SelectionError, SelectionRule, read_selection, select_checkpoint, selection_rule
 
 log = logging.getLogger("lander_hil.train")
 
 _TOP_KEYS = {"name", "description", "algo", "seed", "envs", "init_from", "export", "checkpoint_every",
              "eval_every", "eval_episodes", "progress_every_s", "scenarios", "randomisation", "env", "reward",
-             "hyperparameters", "stages"}
-_STAGE_KEYS = {"name", "steps", "freeze_actor", "scenarios", "randomisation", "env", "reward", "hyperparameters"}
+             "hyperparameters", "selection", "stages"}
+_STAGE_KEYS = {"name", "steps", "freeze_actor", "scenarios", "randomisation", "env", "reward", "hyperparameters",
+               "select"}
 _ENV_KEYS = {"action_scale_m", "policy_rate_hz", "action_filter_tau_s", "observe_setpoint_offset", "physics_hz"}
 #: File a finished stage leaves in its folder (a stage with it is not trained again).
 STAGE_DONE = "stage.json"
@@ -61,6 +68,8 @@ class Stage:
     freeze_actor: bool
     env: EnvConfig
     hyper: dict[str, Any]
+    #: How the stage picks the checkpoint the next stage starts from (None: its latest).
+    select: SelectionRule | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,6 +127,7 @@ def load_recipe(path: str | Path, *, seed: int | None = None) -> Recipe:
     base_reward = _mapping(doc, "reward", str(path))
     base_hyper = _mapping(doc, "hyperparameters", str(path))
     base_scen = doc.get("scenarios", {"spl": 1, "lmpl": 1, "cmpl": 1, "ctl": 1})
+    base_select = _mapping(doc, "selection", str(path))
     stages: list[Stage] = []
     names: set[str] = set()
     for i, st in enumerate(stages_doc):
@@ -149,10 +159,25 @@ def load_recipe(path: str | Path, *, seed: int | None = None) -> Recipe:
                             scenarios=_scenario_list(st.get("scenarios", base_scen), where))
         except (TypeError, ValueError) as exc:
             raise RecipeError(f"{where}: {exc}") from None
+        select = None
+        if st.get("select") is not None:
+            try:
+                select = selection_rule(base_select, _mapping(st, "select", where), where, steps)
+            except SelectionError as exc:
+                raise RecipeError(str(exc)) from None
+            checkpoint_every = int(doc.get("checkpoint_every", 50_000))
+            off = [n for n in select.checkpoints if n % checkpoint_every]
+            if off:
+                raise RecipeError(f"{where}: select.checkpoints {off} are not multiples of checkpoint_every "
+                                  f"({checkpoint_every}): no checkpoint is saved there")
         stages.append(Stage(name=name, steps=steps, freeze_actor=bool(st.get("freeze_actor", False)), env=env,
-                            hyper={**base_hyper, **_mapping(st, "hyperparameters", where)}))
-    if doc.get("export", "best") not in ("best", "latest"):
-        raise RecipeError(f"{path}: export must be 'best' or 'latest', got {doc.get('export')!r}")
+                            hyper={**base_hyper, **_mapping(st, "hyperparameters", where)}, select=select))
+    export = doc.get("export", "best")
+    if export not in ("best", "latest", "selected"):
+        raise RecipeError(f"{path}: export must be 'best', 'latest' or 'selected', got {export!r}")
+    if (export == "selected") != (stages[-1].select is not None):
+        raise RecipeError(f"{path}: export: selected goes with a select: block on the last stage "
+                          f"({stages[-1].name}), and such a block with export: selected")
     return Recipe(path=path, doc=doc, stages=tuple(stages))
 
 
@@ -176,14 +201,18 @@ def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = No
     elif init:
         previous = Path(init)
     normalizer: Path | None = None
+    previous_run: Path | None = None     # the run.json the starting checkpoint belongs to
+    selections: list[str] = []          # "stage: candidate" per stage that selects, for the file's notes
+    workers = int(envs if envs is not None else doc.get("envs", 2))
     for i, stage in enumerate(recipe.stages):
         folder = stage_folder(out, i, stage)
         if (folder / STAGE_DONE).exists():
             log.info("stage %s: finished before, not redone", folder.name)
+            _warn_if_started_elsewhere(folder, previous)
         else:
             resume = (folder / "latest.zip").exists()
             cfg = TrainConfig(algo=str(doc.get("algo", "ppo")), steps=stage.steps,
-                              envs=int(envs if envs is not None else doc.get("envs", 2)),
+                              envs=workers,
                               seed=int(doc.get("seed", 0)) + 100 * i, out=folder, resume=resume,
                               init_from=None if resume else previous, freeze_actor=stage.freeze_actor,
                               normalizer_from=None if resume else normalizer,
@@ -201,22 +230,78 @@ def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = No
                 raise StageUnfinished(f"stage {stage.name} stopped at {done}/{stage.steps} steps; "
                                         "run the same command again to resume it")
             (folder / STAGE_DONE).write_text(json.dumps({"stage": stage.name, "steps": done}, indent=2))
-        previous = folder / "latest.zip"
-        normalizer = folder / "vecnormalize.pkl"
-    last = stage_folder(out, len(recipe.stages) - 1, recipe.stages[-1])
+        if stage.select is None:
+            previous, previous_run = folder / "latest.zip", folder / "run.json"
+            normalizer = folder / "vecnormalize.pkl"
+            continue
+        try:
+            chosen = select_checkpoint(
+                folder, stage.select, start=previous, start_run_file=previous_run, workers=workers,
+                export=lambda ckpt, pt, run: export_checkpoint(ckpt, pt, run_file=run, notes=f"selection candidate of {folder.name}"))
+        except SelectionError as exc:
+            raise RecipeError(str(exc)) from None
+        selections.append(f"{stage.name} {chosen.label}{'' if chosen.passed else ' (none passed the rule)'};")
+        if not chosen.is_start:          # the starting policy kept: what the next stage starts from stays
+            previous, previous_run = chosen.checkpoint, folder / "run.json"
+            normalizer = folder / "vecnormalize.pkl"   # the stage's last reward statistics (only kept at its end)
+    last_stage = recipe.stages[-1]
+    last = stage_folder(out, len(recipe.stages) - 1, last_stage)
+    picked = " ".join(selections)
+    if last_stage.select is not None:
+        chosen_sel = read_selection(last)
+        assert chosen_sel is not None
+        if chosen_sel.checkpoint.suffix == ".pt":    # the recipe's starting policy file itself
+            model = out / "model.pt"
+            model.write_bytes(chosen_sel.checkpoint.read_bytes())
+        else:
+            trained_in = _stage_of(recipe, out, chosen_sel.run_file)
+            model = export_checkpoint(chosen_sel.checkpoint, out / "model.pt", run_file=chosen_sel.run_file,
+                                      notes=recipe_notes(recipe, trained_in, picked))
+        log.info("exported the selection %s (%s) -> %s", chosen_sel.label, chosen_sel.checkpoint, model)
+        if not chosen_sel.passed:
+            log.warning("no candidate of the last stage passed the selection rule (%s): %s is the least bad; "
+                        "see %s", chosen_sel.reason, model, last / "selection.json")
+        return model
     chosen = last / ("best.zip" if doc.get("export", "best") == "best" and (last / "best.zip").exists() else "latest.zip")
-    model = export_checkpoint(chosen, out / "model.pt", run_file=last / "run.json", notes=recipe_notes(recipe))
+    model = export_checkpoint(chosen, out / "model.pt", run_file=last / "run.json",
+                              notes=recipe_notes(recipe, last_stage, picked))
     log.info("exported %s -> %s", chosen, model)
     return model
 
 
-def recipe_notes(recipe: Recipe) -> str:
-    """What the exported file's training notes say of the recipe: its stages, and that the
-    randomisation the metadata records is the last stage's (a stage may narrow or widen it)."""
+def _stage_of(recipe: Recipe, out: Path, run_file: Path | None) -> Stage:
+    """The stage whose run folder holds `run_file` (the exported checkpoint's): its ranges are recorded."""
+    for i, stage in enumerate(recipe.stages):
+        if run_file is not None and run_file.parent.resolve() == stage_folder(out, i, stage).resolve():
+            return stage
+    return recipe.stages[-1]
+
+
+def _warn_if_started_elsewhere(folder: Path, previous: Path | None) -> None:
+    """A finished stage that was not started from what the recipe now chooses (e.g. a selection rule
+    that changed): say so, it is not retrained on its own."""
+    try:
+        started = json.loads((folder / "run.json").read_text(encoding="utf-8")).get("init_from") or {}
+    except (OSError, ValueError):
+        return
+    if previous is not None and started.get("checkpoint") and Path(started["checkpoint"]).resolve() != previous.resolve():
+        log.warning("stage %s was started from %s, but the recipe now starts it from %s; delete %s to train it "
+                    "again from there", folder.name, started["checkpoint"], previous, folder)
+
+
+def recipe_notes(recipe: Recipe, trained_in: Stage | None = None, selections: str = "") -> str:
+    """What the exported file's training notes say of the recipe: its stages, which stage's
+    randomisation the metadata records (the one the exported checkpoint was trained in: a stage may
+    narrow or widen it), and what each selecting stage chose."""
     doc = recipe.doc
     stages = ", ".join(f"{s.name} {s.steps}" for s in recipe.stages)
-    return (f"recipe {recipe.path.name} ({doc.get('name', '')}), seed {doc.get('seed')}; stages: {stages}; "
-            "the randomisation recorded is the last stage's (the run folder's recipe.yaml has every stage's)")
+    stage = trained_in or recipe.stages[-1]
+    which = "the last stage's" if stage is recipe.stages[-1] else f"stage {stage.name}'s"
+    notes = (f"recipe {recipe.path.name} ({doc.get('name', '')}), seed {doc.get('seed')}; stages: {stages}; "
+             f"the randomisation recorded is {which} (the run folder's recipe.yaml has every stage's)")
+    if selections:
+        notes += f"; chosen on the selection seeds (selection.json per stage): {selections.rstrip(';')}"
+    return notes
 
 
 def _steps_of(checkpoint: Path) -> int:
