@@ -284,9 +284,13 @@ def _warn_if_started_elsewhere(folder: Path, previous: Path | None) -> None:
         started = json.loads((folder / "run.json").read_text(encoding="utf-8")).get("init_from") or {}
     except (OSError, ValueError):
         return
-    if previous is not None and started.get("checkpoint") and Path(started["checkpoint"]).resolve() != previous.resolve():
-        log.warning("stage %s was started from %s, but the recipe now starts it from %s; delete %s to train it "
-                    "again from there", folder.name, started["checkpoint"], previous, folder)
+    recorded = Path(started["checkpoint"]) if started.get("checkpoint") else None
+    if previous is None or recorded is None or recorded.resolve() == previous.resolve():
+        return
+    if recorded.exists() and previous.exists() and recorded.read_bytes() == previous.read_bytes():
+        return                            # a copied run folder: the same weights under another path
+    log.warning("stage %s was started from %s, but the recipe now starts it from %s; delete %s to train it "
+                "again from there", folder.name, started["checkpoint"], previous, folder)
 
 
 def recipe_notes(recipe: Recipe, trained_in: Stage | None = None, selections: str = "") -> str:
