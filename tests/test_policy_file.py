@@ -58,7 +58,7 @@ def test_metadata_is_plain_json_inside_the_archive(tmp_path: Path) -> None:
     with zipfile.ZipFile(path) as zf:
         entry = next(n for n in zf.namelist() if n.endswith(f"extra/{METADATA_NAME}"))
         doc = json.loads(zf.read(entry))
-    assert doc["format_version"] == 2 and FORMAT_VERSION == 3   # the lowest version that describes it
+    assert doc["format_version"] == 2 and FORMAT_VERSION == 4   # the lowest version that describes it
     assert doc["action_filter_tau_s"] == 0.0
     assert doc["observation_bounds"] == pytest.approx(list(OBSERVATION_BOUNDS))
     assert set(doc["training"]) >= {"algorithm", "command", "seed", "steps", "date"}
@@ -228,3 +228,23 @@ def test_a_version_3_file_may_observe_the_setpoint_offset_and_an_older_version_m
     doc["observation_bounds"] = doc["observation_bounds"][:15] + [0.5, 0.5, 0.5]
     with pytest.raises(PolicyFileError, match="offset_x: 0.5 vs 1"):
         load_policy(_script_with(tmp_path, net, json.dumps(doc), "bounds.pt"))
+
+
+def test_a_version_4_file_may_observe_earlier_frames_and_a_version_3_file_may_not(tmp_path: Path) -> None:
+    from lander_hil.core.observation import policy_input_layout
+
+    layout = policy_input_layout(True, 4)
+    meta = _meta(observation_layout=layout, observation_bounds=tuple(float(b) for b in policy_input_bounds(layout)),
+                 action_filter_tau_s=0.15)
+    net = PolicyNetwork(observation_size=len(layout))
+    policy = load_policy(save_policy(net, tmp_path / "history.pt", meta))
+    assert policy.metadata.format_version == 4 and len(policy.metadata.observation_layout) == 72
+    assert policy.metadata.observation_layout[18:21] == ("roll@t-1", "pitch@t-1", "yaw@t-1")
+    doc = json.loads(meta.to_json())
+    doc["format_version"] = 3
+    with pytest.raises(PolicyFileError, match=r"format-3 policy file observes one frame only \(earlier frames came with format 4\), but declares 72"):
+        load_policy(_script_with(tmp_path, net, json.dumps(doc), "v3.pt"))
+    doc["format_version"] = 4
+    doc["observation_layout"] = layout[:18] + tuple(n.replace("@t-1", "@t-2") for n in layout[18:36]) + layout[36:]
+    with pytest.raises(PolicyFileError, match="observation layout this lander-hil does not build"):
+        load_policy(_script_with(tmp_path, net, json.dumps(doc), "order.pt"))

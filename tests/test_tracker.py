@@ -182,6 +182,38 @@ def test_a_policy_that_observes_the_setpoint_offset_is_given_the_offset_it_is_fl
     assert held.policy.calls[1][15:] == pytest.approx([0.4, 0.0, 0.0], abs=1e-6)   # (0.1 - 0.06) / 0.1
 
 
+def test_a_policy_with_an_observation_history_is_given_its_earlier_decisions_frames_newest_first():
+    """Format 4: the input is the current frame, then the frames of the last k-1 decisions (the
+    oldest known repeated until there are k-1); asking for the input changes nothing; a reset forgets."""
+    from lander_hil.core.observation import policy_input_layout
+
+    pol = FakePolicy(action=(0.0, 0.0, 0.0), layout=policy_input_layout(False, 3))
+    ctl = PolicyController(pol)
+    assert ctl.history_frames == 3
+    pad = _pad(0.0, (0.3, 0, 0.5))
+    frames = []
+    for k in range(12):                                   # 100 Hz ticks, decisions at 0, 0.04, 0.08 s
+        drone = _drone(k * 0.01, (1.0 + 0.01 * k, 0.0, 1.0))
+        if k % 4 == 0:
+            frames.append(build_observation(drone, pad))
+            peek = ctl.policy_input(k * 0.01, drone, pad)
+            assert np.array_equal(peek, ctl.policy_input(k * 0.01, drone, pad))    # pure
+        ctl.command(k * 0.01, drone, pad)
+    first, second, third = pol.calls
+    assert first.shape == (45,) and all(np.array_equal(first[i * 15:(i + 1) * 15], frames[0]) for i in range(3))
+    assert np.array_equal(second[:15], frames[1]) and np.array_equal(second[15:30], frames[0])
+    assert np.array_equal(second[30:], frames[0])          # only one earlier decision: it is repeated
+    assert np.array_equal(third, np.concatenate([frames[2], frames[1], frames[0]]))
+    assert ctl.last_observation.shape == (15,) and np.array_equal(ctl.last_observation, frames[2])
+    ctl.reset()
+    drone = _drone(5.0, (0.0, 0.0, 1.0))
+    ctl.command(5.0, drone, pad)
+    now = build_observation(drone, pad)
+    assert np.array_equal(pol.calls[-1], np.concatenate([now, now, now]))
+    with pytest.raises(ValueError, match="observation layout this build does not produce"):
+        PolicyController(FakePolicy(layout=policy_input_layout(False, 3)[:-1]))
+
+
 def test_policy_resumed_after_a_long_hold_is_evaluated_once_then_at_its_rate():
     pol = FakePolicy()
     ctl = PolicyController(pol)

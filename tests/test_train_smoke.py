@@ -32,6 +32,17 @@ def _run(tmp_path: Path, algo: str, steps: int, **kw) -> TrainConfig:
     return cfg
 
 
+def _fine_tune(tmp_path: Path, name: str, init_from: Path, env: EnvConfig, learning_rate: float | None = None,
+               seed: int = 4) -> TrainConfig:
+    """Train 64 PPO steps from `init_from` into tmp_path/name (learning rate 0: the weights stay put)."""
+    hyper = SMALL["ppo"] | ({} if learning_rate is None else {"learning_rate": learning_rate})
+    cfg = TrainConfig(algo="ppo", steps=64, envs=1, seed=seed, out=tmp_path / name, init_from=init_from, hyper=hyper,
+                      env=env, checkpoint_every=1000, eval_every=1000, eval_episodes=1, progress_every_s=3600,
+                      command=f"test {name}", evaluate_at_end=False)
+    train(cfg)
+    return cfg
+
+
 def _same_actions(checkpoint: Path, policy_path: Path, algo: str) -> float:
     from stable_baselines3 import PPO, SAC, TD3
 
@@ -137,12 +148,8 @@ def test_a_run_that_observes_the_setpoint_offset_starts_from_a_15_input_checkpoi
     from lander_hil.core.observation import OFFSET_OBSERVATION_LAYOUT
 
     base = _run(tmp_path, "ppo", 64)
-    wide = TrainConfig(algo="ppo", steps=64, envs=1, seed=4, out=tmp_path / "wide", init_from=base.out / "latest.zip",
-                       hyper=SMALL["ppo"] | {"learning_rate": 0.0},
-                       env=EnvConfig(scenarios=("spl",), observe_setpoint_offset=True, action_filter_tau_s=0.1),
-                       checkpoint_every=1000, eval_every=1000, eval_episodes=1, progress_every_s=3600,
-                       command="test widen", evaluate_at_end=False)
-    train(wide)
+    wide = _fine_tune(tmp_path, "wide", base.out / "latest.zip",
+                      EnvConfig(scenarios=("spl",), observe_setpoint_offset=True, action_filter_tau_s=0.1), 0.0)
     old = PPO.load(base.out / "latest.zip", device="cpu")
     new = PPO.load(wide.out / "latest.zip", device="cpu")
     rng = np.random.default_rng(1)
@@ -158,3 +165,30 @@ def test_a_run_that_observes_the_setpoint_offset_starts_from_a_15_input_checkpoi
     assert np.abs(policy.act(np.concatenate([obs[0], offsets[0]])) - a_new[0]).max() < 1e-5
     with pytest.raises(ValueError, match="policy input must be a \\(18,\\)"):
         policy.act(obs[0])
+
+
+def test_a_run_with_an_observation_history_starts_from_a_one_frame_checkpoint_unchanged(tmp_path: Path) -> None:
+    """Format 4: a 15-input checkpoint initialises a 3-frame run (45 inputs, the earlier frames with zero
+    weights), so it starts as exactly the old policy; its export is a format-4 file; a checkpoint
+    whose inputs do not start the new layout (the offset's 18 into a run without it) is refused."""
+    from stable_baselines3 import PPO
+
+    from lander_hil.core.observation import policy_input_layout
+
+    base = _run(tmp_path, "ppo", 64)
+    env = EnvConfig(scenarios=("spl",), history_frames=3, action_filter_tau_s=0.1)
+    hist = _fine_tune(tmp_path, "hist", base.out / "latest.zip", env, 0.0)
+    old = PPO.load(base.out / "latest.zip", device="cpu")
+    new = PPO.load(hist.out / "latest.zip", device="cpu")
+    rng = np.random.default_rng(2)
+    obs = rng.uniform(-1, 1, (32, 45)).astype(np.float32)
+    a_old, _ = old.predict(obs[:, :15], deterministic=True)
+    a_new, _ = new.predict(obs, deterministic=True)
+    assert np.abs(a_old - a_new).max() < 1e-6
+    policy = load_policy(export_checkpoint(hist.out / "latest.zip", tmp_path / "hist.pt"))
+    assert policy.metadata.format_version == 4
+    assert policy.metadata.observation_layout == policy_input_layout(False, 3)
+    offset = _fine_tune(tmp_path, "offset", base.out / "latest.zip",
+                        EnvConfig(scenarios=("spl",), observe_setpoint_offset=True), seed=5)
+    with pytest.raises(ValueError, match="another network or observation"):
+        _fine_tune(tmp_path, "wrong", offset.out / "latest.zip", env, seed=6)

@@ -14,8 +14,8 @@ import numpy as np
 
 from lander_hil.config.flight import TrackerConfig
 from lander_hil.core.estimator import DroneEstimate, PadEstimate
-from lander_hil.core.observation import (OBSERVATION_LAYOUT, OFFSET_OBSERVATION_LAYOUT, POLICY_INPUT_LAYOUTS,
-                                         build_observation, known_policy_inputs, with_setpoint_offset)
+from lander_hil.core.observation import (OBSERVATION_LAYOUT, build_observation, policy_input_structure,
+                                         with_setpoint_offset)
 from lander_hil.core.tracker import DEFAULT_POSITION_KP, LandingGuidance, PadTracker
 from lander_hil.types import PositionSetpoint, euler_from_quat
 
@@ -86,7 +86,9 @@ class PolicyController:
 
     A policy whose layout ends in the setpoint offset (format 3, core/observation.py) is given the
     offset this controller would fly at this tick without a new action (`policy_input`): the
-    filter's state, which it cannot otherwise see.
+    filter's state, which it cannot otherwise see.  A policy whose layout stacks earlier frames
+    (format 4) is given the frames of its last decisions after the current one: the controller keeps
+    them, one per decision, and `reset` forgets them.
     """
 
     name = "policy"
@@ -108,11 +110,15 @@ class PolicyController:
         if not (self.action_filter_tau_s >= 0 and math.isfinite(self.action_filter_tau_s)):
             raise ValueError(f"action_filter_tau_s must be a number of seconds >= 0, got {self.action_filter_tau_s}")
         layout = getattr(meta, "observation_layout", None)
-        if layout is not None and tuple(layout) not in POLICY_INPUT_LAYOUTS:
-            raise ValueError(f"the policy expects observation layout {list(layout)}, this build produces "
-                             f"{known_policy_inputs()}")
-        #: whether the policy input carries the setpoint offset (entries 15-17)
-        self.observes_setpoint_offset = layout is not None and tuple(layout) == OFFSET_OBSERVATION_LAYOUT
+        try:
+            offset, frames = (False, 1) if layout is None else policy_input_structure(tuple(layout))
+        except ValueError as exc:
+            raise ValueError(f"the policy expects an observation layout this build does not produce: {exc}") from None
+        #: whether the policy input carries the setpoint offset (entries 15-17 of each frame)
+        self.observes_setpoint_offset = offset
+        #: frames in the policy input: the current one and history_frames - 1 earlier decisions'
+        self.history_frames = frames
+        self._history: list[np.ndarray] = []          # earlier decisions' frames, newest first
         self._period_s = 1.0 / self.control_rate_hz
         self._next_eval_t: float | None = None
         self._held: PositionSetpoint | None = None
@@ -130,6 +136,7 @@ class PolicyController:
         self._yaw = None
         self.last_observation = self.last_policy_input = self.last_action = None
         self._offset = None
+        self._history = []
 
     def due(self, now: float) -> bool:
         """Whether `command(now, ...)` evaluates the policy (else it holds the last setpoint); the
@@ -152,6 +159,8 @@ class PolicyController:
             raise ControllerError(f"policy returned a non-finite action {action.tolist()}")
         action = np.clip(action, -1.0, 1.0)
         self.last_observation, self.last_policy_input, self.last_action = obs[:len(OBSERVATION_LAYOUT)], obs, action
+        if self.history_frames > 1:       # this decision's frame is the newest earlier one at the next
+            self._history = [obs[:len(obs) // self.history_frames], *self._history][:self.history_frames - 1]
         k = self.action_scale_m
         offset = (k * float(action[0]), k * float(action[1]), k * float(action[2]))
         self._next_eval_t = self._next_evaluation(now)
@@ -163,11 +172,16 @@ class PolicyController:
         return self._held
 
     def policy_input(self, now: float, drone: DroneEstimate, pad: PadEstimate) -> np.ndarray:
-        """What the policy is given at `now` (the training env hands its agent exactly this)."""
-        obs = build_observation(drone, pad)
-        if not self.observes_setpoint_offset:
-            return obs
-        return with_setpoint_offset(obs, self.setpoint_offset(now, drone), self.action_scale_m)
+        """What the policy is given at `now` (the training env hands its agent exactly this).
+        Changes nothing: the frame joins the history when `command` decides on it."""
+        frame = build_observation(drone, pad)
+        if self.observes_setpoint_offset:
+            frame = with_setpoint_offset(frame, self.setpoint_offset(now, drone), self.action_scale_m)
+        if self.history_frames == 1:
+            return frame
+        earlier = self._history + [self._history[-1] if self._history else frame] * (
+            self.history_frames - 1 - len(self._history))     # before the first decisions: repeated
+        return np.concatenate([frame, *earlier]).astype(np.float32)
 
     def setpoint_offset(self, now: float, drone: DroneEstimate) -> tuple[float, float, float]:
         """Setpoint - drone position (m) that this controller would fly at `now` without a new

@@ -34,6 +34,14 @@ core/controllers.py `PolicyController`), divided by the policy's action scale (s
 action) and clipped to +-1.  With an action filter the setpoint lags the policy's action by about
 the filter's time constant; a memoryless policy that does not see the filter's state can only
 guess how much of its last answer is still to come.
+
+Policy files of format 4 may also observe their **history**: the policy input is then the current
+frame (the 15 entries, or 18 with the offset) followed by the frames of the k-1 policy decisions
+before it, newest first, named ``<entry>@t-<j>`` (``vx@t-1`` is vx one decision ago; same bounds as
+the entry).  Until k-1 decisions have been made the oldest frame known is repeated (before the
+first, the current one).  A
+memoryless policy cannot tell a heavy drone with slow motors from a nominal one by one look at
+its state; how the drone answered its last few setpoints says which it is.
 """
 
 from __future__ import annotations
@@ -47,7 +55,8 @@ from lander_hil.types import euler_from_quat
 
 __all__ = ["OBSERVATION_LAYOUT", "OBSERVATION_BOUNDS", "OBSERVATION_SIZE", "OBSERVATION_GROUPS",
            "OBSERVATION_COLUMNS", "SETPOINT_OFFSET_LAYOUT", "OFFSET_OBSERVATION_LAYOUT", "POLICY_INPUT_LAYOUTS",
-           "policy_input_layout", "policy_input_bounds", "known_policy_inputs", "with_setpoint_offset",
+           "HISTORY_FRAMES_MAX", "policy_input_layout", "policy_input_bounds", "known_policy_inputs",
+           "policy_input_structure", "with_setpoint_offset",
            "build_observation",
            "observation_from_arrays", "denormalise"]
 
@@ -95,28 +104,47 @@ SETPOINT_OFFSET_LAYOUT: tuple[str, ...] = ("offset_x", "offset_y", "offset_z")
 SETPOINT_OFFSET_BOUND = 1.0
 #: The paper's observation followed by the setpoint offset (18 entries).
 OFFSET_OBSERVATION_LAYOUT: tuple[str, ...] = OBSERVATION_LAYOUT + SETPOINT_OFFSET_LAYOUT
-#: Every policy input this build can produce: the paper's 15, or those + the setpoint offset.
+#: Every single-frame policy input this build can produce: the paper's 15, or those + the setpoint offset.
 POLICY_INPUT_LAYOUTS: tuple[tuple[str, ...], ...] = (OBSERVATION_LAYOUT, OFFSET_OBSERVATION_LAYOUT)
+#: Most frames a policy input may stack (the current one included): 16 decisions, 0.64 s at 25 Hz.
+HISTORY_FRAMES_MAX = 16
 
 
-def policy_input_layout(observe_setpoint_offset: bool) -> tuple[str, ...]:
-    """The policy input's layout: the paper's observation, with the setpoint offset or not."""
-    return OFFSET_OBSERVATION_LAYOUT if observe_setpoint_offset else OBSERVATION_LAYOUT
+def policy_input_layout(observe_setpoint_offset: bool, history_frames: int = 1) -> tuple[str, ...]:
+    """The policy input's layout: the paper's observation, with the setpoint offset or not, followed
+    by `history_frames` - 1 earlier frames (``<entry>@t-<j>``, newest first)."""
+    if isinstance(history_frames, bool) or not isinstance(history_frames, int) \
+            or not 1 <= history_frames <= HISTORY_FRAMES_MAX:
+        raise ValueError(f"history_frames must be an integer from 1 to {HISTORY_FRAMES_MAX}, got {history_frames!r}")
+    frame = OFFSET_OBSERVATION_LAYOUT if observe_setpoint_offset else OBSERVATION_LAYOUT
+    return frame + tuple(f"{name}@t-{j}" for j in range(1, history_frames) for name in frame)
+
+
+def policy_input_structure(layout: tuple[str, ...]) -> tuple[bool, int]:
+    """(observes the setpoint offset, history frames) of a layout this build produces; ValueError
+    naming what it produces for any other layout."""
+    layout = tuple(layout)
+    for offset, frame in ((False, OBSERVATION_LAYOUT), (True, OFFSET_OBSERVATION_LAYOUT)):
+        frames, rest = divmod(len(layout), len(frame))
+        if not rest and 1 <= frames <= HISTORY_FRAMES_MAX and layout == policy_input_layout(offset, frames):
+            return offset, frames
+    raise ValueError(f"unknown policy input layout {list(layout)[:20]}{' ...' if len(layout) > 20 else ''} "
+                     f"({len(layout)} entries); this build produces {known_policy_inputs()}")
 
 
 def known_policy_inputs() -> str:
-    """The layouts this build produces, for error messages: "[...] or [...]"."""
-    return " or ".join(str(list(known)) for known in POLICY_INPUT_LAYOUTS)
+    """The layouts this build produces, for error messages."""
+    return (" or ".join(str(list(known)) for known in POLICY_INPUT_LAYOUTS)
+            + f", each optionally followed by up to {HISTORY_FRAMES_MAX - 1} earlier frames of the same "
+              "entries named '<entry>@t-<j>' (j = 1, 2, ...)")
 
 
 def policy_input_bounds(layout: tuple[str, ...]) -> np.ndarray:
     """Clip bound of each entry of a known policy-input layout (ValueError for another layout)."""
-    layout = tuple(layout)
-    if layout == OBSERVATION_LAYOUT:
-        return OBSERVATION_BOUNDS
-    if layout == OFFSET_OBSERVATION_LAYOUT:
-        return np.concatenate([OBSERVATION_BOUNDS, np.full(len(SETPOINT_OFFSET_LAYOUT), SETPOINT_OFFSET_BOUND)])
-    raise ValueError(f"unknown policy input layout {list(layout)}; this build produces {known_policy_inputs()}")
+    offset, frames = policy_input_structure(layout)
+    frame = OBSERVATION_BOUNDS if not offset else np.concatenate(
+        [OBSERVATION_BOUNDS, np.full(len(SETPOINT_OFFSET_LAYOUT), SETPOINT_OFFSET_BOUND)])
+    return frame if frames == 1 else np.tile(frame, frames)
 
 
 def with_setpoint_offset(observation: np.ndarray, offset_m: tuple[float, float, float],

@@ -98,6 +98,9 @@ class EnvConfig:
     #: The policy also observes the setpoint offset it is flying (the action filter's state;
     #: 18 inputs, policy file format 3; core/observation.py).
     observe_setpoint_offset: bool = False
+    #: Frames in the policy input: the current one and history_frames - 1 earlier decisions' (an
+    #: observation history, policy file format 4; core/observation.py).  1: memoryless.
+    history_frames: int = 1
     physics_hz: float = 500.0
     randomise: bool = True
     mass_spread: float = 0.10                     # +- fraction of the airframe's mass
@@ -141,6 +144,7 @@ class EnvConfig:
             raise ValueError(f"policy_rate_hz must be positive, got {self.policy_rate_hz!r}")
         if not (math.isfinite(self.action_filter_tau_s) and 0.0 <= self.action_filter_tau_s <= 1.0):
             raise ValueError(f"action_filter_tau_s must be in [0, 1] s, got {self.action_filter_tau_s!r}")
+        policy_input_layout(self.observe_setpoint_offset, self.history_frames)   # frames 1..HISTORY_FRAMES_MAX
         for name in ("mass_spread", "kf_spread"):
             if not 0.0 <= getattr(self, name) < 0.5:
                 raise ValueError(f"{name} must be in [0, 0.5), got {getattr(self, name)!r}")
@@ -192,8 +196,8 @@ class _ActionSlot:
 
 
 class LanderEnv(gym.Env):
-    """Land on the (moving) pad; observation (15,) in [-1, 1] (18 with `observe_setpoint_offset`),
-    action (3,) in [-1, 1]."""
+    """Land on the (moving) pad; observation (15,) in [-1, 1] (18 with `observe_setpoint_offset`,
+    times `history_frames`), action (3,) in [-1, 1]."""
 
     metadata = {"render_modes": []}
 
@@ -218,7 +222,7 @@ class LanderEnv(gym.Env):
         self.ticks_per_step = int(round(ticks))
         self.control_dt = 1.0 / self.control_rate_hz
         self.step_dt = self.ticks_per_step * self.control_dt
-        self.observation_layout = policy_input_layout(cfg.observe_setpoint_offset)
+        self.observation_layout = policy_input_layout(cfg.observe_setpoint_offset, cfg.history_frames)
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (len(self.observation_layout),), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
         self.rig: SimRig | None = None

@@ -24,7 +24,8 @@ import zipfile
 from pathlib import Path
 from typing import Any, Mapping
 
-from lander_hil.core.observation import POLICY_INPUT_LAYOUTS, policy_input_bounds, policy_input_layout
+from lander_hil.core.observation import (HISTORY_FRAMES_MAX, POLICY_INPUT_LAYOUTS, policy_input_bounds,
+                                         policy_input_layout)
 from lander_hil.policy.model_file import PolicyFileError, PolicyMetadata, TrainingInfo, save_policy
 from lander_hil.policy.network import PolicyNetwork
 
@@ -122,10 +123,11 @@ def network_from_checkpoint(checkpoint: str | Path) -> tuple[PolicyNetwork, dict
     sizes = [int(w.shape[0]) for w, _ in layers[:-1]]
     in_size = int(layers[0][0].shape[1])
     out_size = int(layers[-1][0].shape[0])
-    known = sorted({len(layout) for layout in POLICY_INPUT_LAYOUTS})
-    if in_size not in known or out_size != 3:
-        raise ExportError(f"{checkpoint}: the actor maps {in_size} inputs to {out_size} outputs; "
-                          f"a landing policy maps {' or '.join(map(str, known))} observations to 3 actions")
+    frames = sorted({len(layout) for layout in POLICY_INPUT_LAYOUTS})
+    if not any(in_size % f == 0 and in_size // f <= HISTORY_FRAMES_MAX for f in frames) or out_size != 3:
+        raise ExportError(f"{checkpoint}: the actor maps {in_size} inputs to {out_size} outputs; a landing "
+                          f"policy maps {' or '.join(map(str, frames))} observations (or up to {HISTORY_FRAMES_MAX} "
+                          "frames of them) to 3 actions")
     net = PolicyNetwork(hidden_sizes=sizes, observation_size=in_size, output_bound=_ACTOR_PREFIXES[algo][2])
     with torch.no_grad():
         for lin, (w, b) in zip(net.linear_layers(), layers):
@@ -177,11 +179,12 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, run_file: str 
                             seed=int(seed) if seed is not None else -1, steps=steps,
                             notes=(notes + "; " if notes else "") + auto_notes, randomisation=randomisation)
     observes_offset = bool(env.get("observe_setpoint_offset", False))
-    layout = policy_input_layout(observes_offset)
+    frames = int(env.get("history_frames", 1))
+    layout = policy_input_layout(observes_offset, frames)
     if len(layout) != facts["observation_size"]:
         raise ExportError(f"{checkpoint}: the actor takes {facts['observation_size']} inputs, but its run settings "
-                          f"say the policy observes {len(layout)} (observe_setpoint_offset: {observes_offset}): "
-                          "wrong run.json for this checkpoint?")
+                          f"say the policy observes {len(layout)} (observe_setpoint_offset: {observes_offset}, "
+                          f"history_frames: {frames}): wrong run.json for this checkpoint?")
     meta = PolicyMetadata(action_scale_m=float(scale), control_rate_hz=float(rate), training=training,
                           observation_layout=layout,
                           observation_bounds=tuple(float(b) for b in policy_input_bounds(layout)),

@@ -6,9 +6,11 @@ one JSON document in the archive's extra files (`extra/lander_hil_policy.json`):
 * ``format_version`` - this module's `FORMAT_VERSION` (or one of `READABLE_FORMAT_VERSIONS`); any
   other is refused, so an older lander-hil never flies a file whose contract it does not know;
 * ``observation_layout`` and ``observation_bounds`` - the names and clip bounds the policy was
-  trained on; they must equal one of `core.observation.POLICY_INPUT_LAYOUTS` and its bounds, or the
-  policy would see wrongly scaled inputs: the paper's 15 entries, or (version 3) those followed by
-  the setpoint offset the controller is flying (``offset_x/y/z``, the action filter's state);
+  trained on; they must be a layout `core.observation.policy_input_structure` knows, with its bounds,
+  or the policy would see wrongly scaled inputs: the paper's 15 entries, or (version 3) those
+  followed by the setpoint offset the controller is flying (``offset_x/y/z``, the action filter's
+  state), and (version 4) either followed by the frames of the policy's earlier decisions
+  (``<entry>@t-<j>``, newest first: an observation history, the controller keeps it);
 * ``action_scale_m`` - setpoint = drone position + action_scale_m * action (m per unit action);
 * ``control_rate_hz`` - how often the policy was queried in training (setpoints held between);
 * ``action_filter_tau_s`` (version 2) - the time constant (s) of the first-order low-pass its
@@ -46,17 +48,18 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from lander_hil.core.observation import (OBSERVATION_BOUNDS, OBSERVATION_LAYOUT, POLICY_INPUT_LAYOUTS,
-                                         known_policy_inputs, policy_input_bounds)
+from lander_hil.core.observation import (OBSERVATION_BOUNDS, OBSERVATION_LAYOUT, policy_input_bounds,
+                                         policy_input_structure)
 
 __all__ = ["FORMAT_VERSION", "READABLE_FORMAT_VERSIONS", "METADATA_NAME", "SHIPPED_MODEL_PATH", "SHIPPED_POLICIES", "PolicyFileError", "TrainingInfo", "PolicyMetadata",
            "LoadedPolicy", "load_policy", "save_policy"]
 
 #: Newest version of the policy-file contract (2: ``action_filter_tau_s``; 3: the setpoint offset
-#: may be part of the observation).  A file is written with the lowest version that describes it.
-FORMAT_VERSION = 3
+#: may be part of the observation; 4: earlier frames may be too).  A file is written with the lowest
+#: version that describes it.
+FORMAT_VERSION = 4
 #: Versions this code reads: a version-1 file (no action filter) flies as it always did.
-READABLE_FORMAT_VERSIONS = (1, 2, 3)
+READABLE_FORMAT_VERSIONS = (1, 2, 3, 4)
 #: Name of the metadata entry in the TorchScript archive's extra files.
 METADATA_NAME = "lander_hil_policy.json"
 #: The trained policy shipped in the package (`lander-hil fly --policy` without a file uses it).
@@ -211,13 +214,16 @@ class PolicyMetadata:
 def check_compatible(meta: PolicyMetadata, source: str = "<model>") -> None:
     """Refuse a policy trained on another observation than the one this code builds."""
     layout = tuple(meta.observation_layout)
-    if layout not in POLICY_INPUT_LAYOUTS:
-        raise PolicyFileError(
-            f"{source}: trained on observation layout {list(layout)}, but this lander-hil builds "
-            f"{known_policy_inputs()}; the policy would read the wrong inputs")
-    if layout != OBSERVATION_LAYOUT and meta.format_version < 3:
-        raise PolicyFileError(f"{source}: a format-{meta.format_version} policy file observes the paper's "
-                              f"{len(OBSERVATION_LAYOUT)} entries only, but declares {len(layout)}: the file is damaged")
+    try:
+        policy_input_structure(layout)
+    except ValueError as exc:
+        raise PolicyFileError(f"{source}: trained on an observation layout this lander-hil does not build: {exc}; "
+                              "the policy would read the wrong inputs") from None
+    if meta.format_version < _version_for_layout(layout):
+        what = (f"the paper's {len(OBSERVATION_LAYOUT)} entries only" if meta.format_version < 3
+                else "one frame only (earlier frames came with format 4)")
+        raise PolicyFileError(f"{source}: a format-{meta.format_version} policy file observes {what}, but declares "
+                              f"{len(layout)} entries: the file is damaged")
     ours = np.asarray(policy_input_bounds(layout), dtype=float)
     theirs = np.asarray(meta.observation_bounds, dtype=float)
     if not np.allclose(theirs, ours, rtol=_BOUNDS_RTOL, atol=0.0):
@@ -226,10 +232,16 @@ def check_compatible(meta: PolicyMetadata, source: str = "<model>") -> None:
                               "the policy would see wrongly scaled inputs")
 
 
+def _version_for_layout(layout: tuple[str, ...]) -> int:
+    offset, frames = policy_input_structure(layout)
+    return 4 if frames > 1 else 3 if offset else 1
+
+
 def required_format_version(meta: PolicyMetadata) -> int:
-    """The lowest format that describes `meta`: 3 for a policy that observes the setpoint offset,
-    else 2 (version 1 has no ``action_filter_tau_s``, which every file now states)."""
-    return 3 if tuple(meta.observation_layout) != OBSERVATION_LAYOUT else 2
+    """The lowest format that describes `meta`: 4 for a policy that observes earlier frames, 3 for
+    one that observes the setpoint offset, else 2 (version 1 has no ``action_filter_tau_s``, which
+    every file now states)."""
+    return max(2, _version_for_layout(tuple(meta.observation_layout)))
 
 
 def save_policy(network: Any, path: str | Path, metadata: PolicyMetadata) -> Path:

@@ -20,7 +20,8 @@ Keys (see recipes/lander.yaml)::
     scenarios: {spl: 1, lmpl: 2, ...}    # draw weights (integers)
     randomisation: {...}                 # EnvConfig ranges (policy/env.py RANDOMISATION_KEYS)
     env: {...}                           # other EnvConfig settings (action_scale_m, policy_rate_hz,
-                                         # action_filter_tau_s, observe_setpoint_offset, physics_hz)
+                                         # action_filter_tau_s, observe_setpoint_offset, history_frames,
+                                         # physics_hz)
     reward: {...}                        # RewardParams overrides
     hyperparameters: {...}               # algorithm hyperparameter overrides
     selection: {...}                     # SelectionRule defaults (grid, seeds, trials, thresholds)
@@ -48,7 +49,8 @@ _TOP_KEYS = {"name", "description", "algo", "seed", "envs", "init_from", "export
              "hyperparameters", "selection", "stages"}
 _STAGE_KEYS = {"name", "steps", "freeze_actor", "scenarios", "randomisation", "env", "reward", "hyperparameters",
                "select"}
-_ENV_KEYS = {"action_scale_m", "policy_rate_hz", "action_filter_tau_s", "observe_setpoint_offset", "physics_hz"}
+_ENV_KEYS = {"action_scale_m", "policy_rate_hz", "action_filter_tau_s", "observe_setpoint_offset", "history_frames",
+             "physics_hz"}
 #: File a finished stage leaves in its folder (a stage with it is not trained again).
 STAGE_DONE = "stage.json"
 

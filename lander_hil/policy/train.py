@@ -168,7 +168,8 @@ class SB3Policy:
         self.metadata = SimpleNamespace(action_scale_m=env_config.action_scale_m,
                                         control_rate_hz=env_config.policy_rate_hz,
                                         action_filter_tau_s=env_config.action_filter_tau_s,
-                                        observation_layout=policy_input_layout(env_config.observe_setpoint_offset))
+                                        observation_layout=policy_input_layout(env_config.observe_setpoint_offset,
+                                                                               env_config.history_frames))
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         action, _ = self.model.predict(observation, deterministic=True)
@@ -387,7 +388,7 @@ def _check_policy_file(cfg: TrainConfig, path: Path) -> dict[str, Any]:
             "command": meta.training.command, "hidden_sizes": list(meta.hidden_sizes)}
 
 
-def _load_actor_from_policy_file(model, path: Path) -> None:
+def _load_actor_from_policy_file(model, path: Path, layout: tuple[str, ...]) -> None:
     """Copy a policy file's MLP into a PPO actor (mlp_extractor.policy_net + action_net); the
     critic stays freshly initialised (warm it up with `freeze_actor`)."""
     import torch
@@ -400,7 +401,7 @@ def _load_actor_from_policy_file(model, path: Path) -> None:
     pol = model.policy
     dst = [m for m in pol.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)] + [pol.action_net]
     shapes_ok = len(src) == len(dst) and all(
-        tuple(w.shape) == tuple(d.weight.shape) or (i == 0 and _widens(tuple(w.shape), tuple(d.weight.shape)))
+        tuple(w.shape) == tuple(d.weight.shape) or (i == 0 and _widens(tuple(w.shape), tuple(d.weight.shape), layout))
         for i, ((w, _), d) in enumerate(zip(src, dst)))
     if not shapes_ok:
         raise ValueError(f"--init-from {path}: its network ({[tuple(w.shape) for w, _ in src]}) does not match "
@@ -417,9 +418,22 @@ def _load_actor_from_policy_file(model, path: Path) -> None:
 _INPUT_LAYERS = ("mlp_extractor.policy_net.0.weight", "mlp_extractor.value_net.0.weight")
 
 
-def _widens(old: tuple[int, ...], new: tuple[int, ...]) -> bool:
-    """Whether a first-layer weight of shape `old` fits into `new` by zero columns appended (new inputs)."""
-    return len(old) == len(new) == 2 and old[0] == new[0] and old[1] < new[1]
+def _layout_of(env: EnvConfig) -> tuple[str, ...]:
+    from lander_hil.core.observation import policy_input_layout
+
+    return policy_input_layout(env.observe_setpoint_offset, env.history_frames)
+
+
+def _widens(old: tuple[int, ...], new: tuple[int, ...], layout: tuple[str, ...]) -> bool:
+    """Whether a first-layer weight of shape `old` fits into `new` by zero columns appended (new
+    inputs): the inputs it read must be the first ones of this run's `layout` (the paper's 15 start
+    every layout; an 18-input policy's offset starts only a layout that observes the offset)."""
+    from lander_hil.core.observation import HISTORY_FRAMES_MAX, policy_input_layout
+
+    if not (len(old) == len(new) == 2 and old[0] == new[0] and old[1] < new[1] == len(layout)):
+        return False
+    known = (policy_input_layout(o, k) for o in (False, True) for k in range(1, HISTORY_FRAMES_MAX + 1))
+    return any(len(k) == old[1] and tuple(layout[:old[1]]) == k for k in known)
 
 
 def _widened(weight, like):
@@ -434,7 +448,7 @@ def _widened(weight, like):
     return out
 
 
-def _set_parameters(model, path: Path) -> bool:
+def _set_parameters(model, path: Path, layout: tuple[str, ...]) -> bool:
     """Load a checkpoint's weights into `model`; a checkpoint that observed fewer inputs (the paper's
     15, for an 18-input run) has its first layers widened with zero weights (`_widened`).  Returns
     whether it was widened (then the optimiser starts afresh: its moments have the old shapes)."""
@@ -447,7 +461,7 @@ def _set_parameters(model, path: Path) -> bool:
     for key, tensor in state.items():
         if key in own and tuple(own[key].shape) != tuple(tensor.shape):
             if key in _INPUT_LAYERS:
-                if _widens(tuple(tensor.shape), tuple(own[key].shape)):
+                if _widens(tuple(tensor.shape), tuple(own[key].shape), layout):
                     state[key] = _widened(tensor, own[key])
                     widened = True
                     continue
@@ -558,11 +572,11 @@ def train(cfg: TrainConfig) -> Path:
     else:
         model = _build_model(cfg, venv, hyper)
         if cfg.init_from is not None and init_info.get("policy_file"):
-            _load_actor_from_policy_file(model, Path(cfg.init_from))
+            _load_actor_from_policy_file(model, Path(cfg.init_from), _layout_of(cfg.env))
             log.info("actor initialised from the policy file %s (%d steps); the critic is new",
                      cfg.init_from, init_info["steps"])
         elif cfg.init_from is not None:
-            widened = _set_parameters(model, Path(cfg.init_from))
+            widened = _set_parameters(model, Path(cfg.init_from), _layout_of(cfg.env))
             log.info("initialised from %s (%d steps)%s", cfg.init_from, init_info["steps"],
                      "; it observed fewer inputs: the new ones start with zero weights, the optimiser afresh"
                      if widened else "")
