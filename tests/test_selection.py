@@ -114,11 +114,10 @@ def test_bad_select_blocks_name_the_key(tmp_path: Path, changes: dict, message: 
     assert message in str(err.value) and "\n" not in str(err.value)
 
 
-def test_a_finished_stage_started_from_other_weights_than_the_recipe_now_chooses_is_reported(tmp_path: Path, caplog) -> None:
+def test_a_stage_started_from_other_weights_than_the_recipe_now_chooses_is_refused(tmp_path: Path) -> None:
     import json
-    import logging
 
-    from lander_hil.policy.recipe import _warn_if_started_elsewhere
+    from lander_hil.policy.recipe import _check_started_from
 
     chosen, other, copy = tmp_path / "chosen.zip", tmp_path / "other.zip", tmp_path / "copy" / "chosen.zip"
     chosen.write_bytes(b"weights A")
@@ -127,9 +126,9 @@ def test_a_finished_stage_started_from_other_weights_than_the_recipe_now_chooses
     copy.write_bytes(b"weights A")
     stage = tmp_path / "04-polish"
     stage.mkdir()
-    with caplog.at_level(logging.WARNING, logger="lander_hil.train"):
-        for started_from in (chosen, copy, other):
-            (stage / "run.json").write_text(json.dumps({"init_from": {"checkpoint": str(started_from)}}))
-            _warn_if_started_elsewhere(stage, chosen)
-    warnings = [r.getMessage() for r in caplog.records]
-    assert len(warnings) == 1 and str(other) in warnings[0] and f"delete {stage}" in warnings[0]
+    for same in (chosen, copy):           # the same weights, here or copied from another run folder
+        (stage / "run.json").write_text(json.dumps({"init_from": {"checkpoint": str(same)}}))
+        _check_started_from(stage, chosen)
+    (stage / "run.json").write_text(json.dumps({"init_from": {"checkpoint": str(other)}}))
+    with pytest.raises(RecipeError, match=f"started from {other}, but the recipe now starts it from {chosen}"):
+        _check_started_from(stage, chosen)

@@ -209,10 +209,12 @@ def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = No
     for i, stage in enumerate(recipe.stages):
         folder = stage_folder(out, i, stage)
         if (folder / STAGE_DONE).exists():
+            _check_started_from(folder, previous)
             log.info("stage %s: finished before, not redone", folder.name)
-            _warn_if_started_elsewhere(folder, previous)
         else:
             resume = (folder / "latest.zip").exists()
+            if resume:
+                _check_started_from(folder, previous)
             cfg = TrainConfig(algo=str(doc.get("algo", "ppo")), steps=stage.steps,
                               envs=workers,
                               seed=int(doc.get("seed", 0)) + 100 * i, out=folder, resume=resume,
@@ -279,9 +281,10 @@ def _stage_of(recipe: Recipe, out: Path, run_file: Path | None) -> Stage:
     return recipe.stages[-1]
 
 
-def _warn_if_started_elsewhere(folder: Path, previous: Path | None) -> None:
-    """A finished stage that was not started from what the recipe now chooses (e.g. a selection rule
-    that changed): say so, it is not retrained on its own."""
+def _check_started_from(folder: Path, previous: Path | None) -> None:
+    """Refuse a stage folder that was started from other weights than the recipe now starts it from
+    (a selection rule or candidate list that changed, a stage copied from another run): its
+    checkpoints would not be what this recipe makes.  A copy of the same weights elsewhere is fine."""
     try:
         started = json.loads((folder / "run.json").read_text(encoding="utf-8")).get("init_from") or {}
     except (OSError, ValueError):
@@ -291,8 +294,9 @@ def _warn_if_started_elsewhere(folder: Path, previous: Path | None) -> None:
         return
     if recorded.exists() and previous.exists() and recorded.read_bytes() == previous.read_bytes():
         return                            # a copied run folder: the same weights under another path
-    log.warning("stage %s was started from %s, but the recipe now starts it from %s; delete %s to train it "
-                "again from there", folder.name, started["checkpoint"], previous, folder)
+    raise RecipeError(f"stage {folder.name} was started from {recorded}, but the recipe now starts it from "
+                      f"{previous} (the stage before chose another checkpoint); move {folder} away to train "
+                      "it again from there")
 
 
 def recipe_notes(recipe: Recipe, trained_in: Stage | None = None, selections: str = "") -> str:
