@@ -148,6 +148,10 @@ def test_recipe_warms_the_critic_on_the_shipped_actor_selects_resumes_and_export
     run_recipe(recipe, out, command="resume the selection")
     assert len(scored) == 2 and all(p.stat().st_mtime_ns == t for p, t in scored.items())
     assert json.loads((out / "04-polish" / "selection.json").read_text())["chosen"] == polish["chosen"]
+    # the developer's table of the selections names every candidate and marks the choice
+    table = subprocess.run([sys.executable, str(ROOT / "tools" / "selection_table.py"), str(out)],
+                           capture_output=True, text=True, timeout=60, check=True).stdout
+    assert "### 03-precise" in table and "### 04-polish" in table and f"| **{polish['chosen']['label']}** |" in table
 
 
 def test_bad_recipe_and_bad_grid_are_one_line_errors(tmp_path: Path) -> None:
