@@ -118,6 +118,10 @@ def test_recipe_warms_the_critic_on_the_shipped_actor_selects_resumes_and_export
     assert [s["label"] for s in precise["scores"]] == ["start", "step_128"]
     assert [s["label"] for s in polish["scores"]] == ["start", "step_64", "step_128"]
     assert precise["scores"][0]["hovering_trials"] == 2 and polish["rule"]["nominal_seed"] == 3
+    # polish's starting policy is precise's choice, flown there already: its figures are reused
+    assert not (out / "04-polish" / "selection" / "start.json").exists()
+    assert polish["scores"][0]["nominal_precision_m"] == next(
+        s for s in precise["scores"] if s["label"] == precise["chosen"]["label"])["nominal_precision_m"]
     # the next stage started from what the selection chose, and the exported file is the last choice
     started = json.loads((out / "04-polish" / "run.json").read_text())["init_from"]["checkpoint"]
     assert Path(started) == Path(precise["chosen"]["checkpoint"])

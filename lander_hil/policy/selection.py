@@ -342,11 +342,12 @@ def select_checkpoint(folder: Path, rule: SelectionRule, *, start: Path | None, 
         digest = _sha256(cand.source)      # the checkpoint's bytes: an exported file carries its export time
         cache = sel_dir / f"{cand.label}.json"
         pt = cand.source if cand.source.suffix == ".pt" else sel_dir / f"{cand.label}.pt"
-        figures = None
-        if cache.exists() and pt.exists():
-            doc = json.loads(cache.read_text(encoding="utf-8"))
-            if doc.get("source_sha256") == digest and doc.get("rule") == _flown_by(rule):
-                figures = doc
+        figures = _scored_before(folder, cache, digest, rule)
+        if figures is not None:
+            log.info("selection %d/%d: %s (%s) was flown on these seeds before (%s)", i + 1, len(candidates),
+                     cand.label, cand.source, figures.get("source"))
+            if not pt.exists():
+                export(cand.source, pt, cand.run_file)
         if figures is None:
             if pt != cand.source:
                 export(cand.source, pt, cand.run_file)
@@ -374,6 +375,20 @@ def select_checkpoint(folder: Path, rule: SelectionRule, *, start: Path | None, 
     log.info("selection of %s: %s (%s)%s", folder.name, chosen.label, reason,
              "" if chosen.passes else " - NOT passing the rule")
     return read_selection(folder)  # type: ignore[return-value]
+
+
+def _scored_before(folder: Path, cache: Path, digest: str, rule: SelectionRule) -> dict[str, Any] | None:
+    """Figures of the same checkpoint flown on the same seeds before: this candidate's own file (a
+    selection stopped half way), or any selection of the run's other stages (the policy a stage starts
+    from is the stage before's choice, flown there already)."""
+    for path in [cache, *sorted(folder.parent.glob("*/selection/*.json"))]:
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        if isinstance(doc, dict) and doc.get("source_sha256") == digest and doc.get("rule") == _flown_by(rule):
+            return doc
+    return None
 
 
 def _flown_by(rule: SelectionRule) -> dict[str, Any]:
