@@ -1,14 +1,16 @@
 # The robust policy's training recipe (lander_hil/data/model_robust.pt, `--policy robust`):
 # `lander-hil train --recipe recipes/lander.yaml --out runs/lander-f`.
-# Everything the run depends on is here; run.json of each stage and the exported model.pt's metadata
-# record what was used.  Rerun the same command to resume (a finished stage is not redone).
+# Everything the run depends on is here; run.json of each stage, selection.json of each stage that
+# selects, and the exported model.pt's metadata record what was used and chosen.  Rerun the same
+# command to resume (a finished stage or selection is not redone).
 name: lander-robust
 description: >-
   Fine-tune the shipped PPO policy (ppo-s6) over the spread of real Crazyflies, with a 0.15 s
   low-pass on its setpoint offset in the loop (model file format 2): the actor is initialised from
   lander_hil/data/model.pt, the critic (not in a policy file) is warmed up with the actor held,
   then both train over the full domain randomisation, then the landing's precision is paid more,
-  and the last stage narrows the spread so that the nominal drone's precision comes back.
+  and the last stage narrows the spread so that the nominal drone's precision comes back; the last
+  two stages each choose their checkpoint on the selection seeds by the written rule below.
 algo: ppo
 seed: 1
 envs: 2                      # a shared 2-core machine; more envs = more steps/s where cores allow
