@@ -192,3 +192,42 @@ def test_a_run_with_an_observation_history_starts_from_a_one_frame_checkpoint_un
                         EnvConfig(scenarios=("spl",), observe_setpoint_offset=True), seed=5)
     with pytest.raises(ValueError, match="another network or observation"):
         _fine_tune(tmp_path, "wrong", offset.out / "latest.zip", env, seed=6)
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_a_two_env_run_between_steps_and_its_checkpoint_resumes(tmp_path: Path) -> None:
+    """Ctrl-C (to the whole process group, as a terminal sends it) stops the run at its next env step
+    - not inside a gradient update, whose half-made optimiser state no resume could load - and the
+    env workers do not die of it first; the saved checkpoint resumes."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "lander_hil", "train", "--algo", "ppo", "--steps", "1000000", "--envs", "2",
+           "--scenarios", "spl", "--out", str(out), "--checkpoint-every", "256", "--eval-every", "1000000",
+           "--hyper", json.dumps({"n_steps": 64, "batch_size": 64, "n_epochs": 8})]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 240
+        while not list(out.glob("checkpoints/step_*.zip")) and time.monotonic() < deadline:
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert "stopping at the next env step" in err and "interrupted at" in err, err[-3000:]
+    assert "Traceback" not in err, err[-3000:]
+    from stable_baselines3 import PPO
+
+    stopped = PPO.load(out / "latest.zip", device="cpu").num_timesteps
+    assert 0 < stopped < 1_000_000
+    resumed = subprocess.run([*cmd[:cmd.index("--steps") + 1], str(stopped + 128), *cmd[cmd.index("--steps") + 2:],
+                              "--resume"], capture_output=True, text=True, timeout=240)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert PPO.load(out / "latest.zip", device="cpu").num_timesteps >= stopped + 128

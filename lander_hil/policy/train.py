@@ -109,7 +109,14 @@ def default_hyperparameters(algo: str, n_envs: int) -> dict[str, Any]:
 
 def _make_env(config: EnvConfig, rank: int, seed: int, monitor_dir: Path | None):
     def thunk():
+        import multiprocessing
+
         from stable_baselines3.common.monitor import Monitor
+
+        if multiprocessing.parent_process() is not None:
+            # an env worker process: Ctrl-C reaches the whole process group, and the run stops at its
+            # next env step only if its envs are still there to answer (the run closes them after)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
 
         env = LanderEnv(config)
         env.reset(seed=seed + 1000 * rank)
@@ -215,7 +222,8 @@ def evaluate(model, env_config: EnvConfig, episodes_per_scenario: int, seed: int
 class _RunCallback:
     """Progress lines, checkpoints, periodic evaluation, best model (an SB3 BaseCallback inside)."""
 
-    def __new__(cls, cfg: TrainConfig, venv, started_steps: int, planned_steps: int | None = None):
+    def __new__(cls, cfg: TrainConfig, venv, started_steps: int, planned_steps: int | None = None,
+                stop: "_DeferredStop | None" = None):
         total = planned_steps if planned_steps is not None else cfg.steps
         from stable_baselines3.common.callbacks import BaseCallback
 
@@ -232,6 +240,8 @@ class _RunCallback:
                 self.last_evaluated_steps: int | None = None
 
             def _on_step(self) -> bool:
+                if stop is not None and stop.requested:
+                    return False              # learn() returns here, between two env steps
                 n = self.num_timesteps
                 now = time.monotonic()
                 if now - self.last_print >= cfg.progress_every_s:
@@ -592,8 +602,9 @@ def train(cfg: TrainConfig) -> Path:
     if planned != cfg.steps and remaining > 0:
         log.info("%s collects %d env steps per iteration (%s): --steps %d runs to %d steps",
                  cfg.algo, unit, _iteration_words(cfg.algo, hyper, cfg.envs), cfg.steps, planned)
-    callback = _RunCallback(cfg, venv, done, planned)
-    previous_handler = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    stop = _DeferredStop()
+    callback = _RunCallback(cfg, venv, done, planned, stop)
+    previous_handlers = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     t_start = time.monotonic()
     try:
         if remaining > 0:
@@ -603,6 +614,8 @@ def train(cfg: TrainConfig) -> Path:
                         progress_bar=False)
         else:
             log.info("%s already has %d >= %d steps: nothing to train", out, done, cfg.steps)
+        if stop.requested:
+            raise KeyboardInterrupt
         if cfg.evaluate_at_end and remaining > 0 and callback.last_evaluated_steps != model.num_timesteps:
             callback._evaluate(int(model.num_timesteps), time.monotonic())
     except KeyboardInterrupt:
@@ -611,7 +624,8 @@ def train(cfg: TrainConfig) -> Path:
     else:
         interrupted = False
     finally:
-        signal.signal(signal.SIGTERM, previous_handler)
+        for sig, handler in previous_handlers.items():
+            signal.signal(sig, handler)
         path = save_checkpoint(model, cfg, venv)
         log.info("saved %s at %d steps; continue with --resume", path, model.num_timesteps)
     _close_envs(venv, interrupted)
@@ -694,10 +708,22 @@ def _lock_run_folder(out: Path):
     return fh
 
 
-def _sigterm_as_interrupt(signum: int, frame: object) -> None:
-    """`kill PID` stops a run like Ctrl-C does: a checkpoint is saved before it exits.  (A process
-    started in the background by a non-interactive shell ignores SIGINT: use plain `kill`.)"""
-    raise KeyboardInterrupt
+class _DeferredStop:
+    """Ctrl-C (SIGINT, also how Ray cancels a sweep's trial) and `kill PID` (SIGTERM) stop a run at
+    its next env step, where its state is whole, and a checkpoint is saved before it exits.  Raised
+    at once, an interrupt could land inside a gradient update and save an optimiser whose state is
+    half made (Adam's moments), which no resume can load.  A second signal stops at once.  (A
+    process started in the background by a non-interactive shell ignores SIGINT: use plain `kill`.)"""
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    def __call__(self, signum: int, frame: object) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        log.warning("stop asked for (signal %d): stopping at the next env step, then saving a checkpoint; "
+                    "send it again to stop at once", signum)
 
 
 def _env_from(doc: dict[str, Any]) -> EnvConfig:
