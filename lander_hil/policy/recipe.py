@@ -40,7 +40,7 @@ from typing import Any
 
 from lander_hil.policy.env import RANDOMISATION_KEYS, EnvConfig
 from lander_hil.policy.reward import RewardParams
-from lander_hil.policy.selection import SelectionError, SelectionRule, read_selection, select_checkpoint, selection_rule
+from lander_hil.policy.selection import SelectionError, SelectionRule, select_checkpoint, selection_rule
 
 log = logging.getLogger("lander_hil.train")
 
@@ -204,7 +204,9 @@ def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = No
         previous = Path(init)
     normalizer: Path | None = None
     previous_run: Path | None = None     # the run.json the starting checkpoint belongs to
-    selections: list[str] = []          # "stage: candidate" per stage that selects, for the file's notes
+    previous_stage: Stage | None = None  # the stage it was trained in (its ranges go in the file)
+    selection = None                     # the last selecting stage's choice
+    selections: list[str] = []          # "stage candidate" per stage that selects, for the file's notes
     workers = int(envs if envs is not None else doc.get("envs", 2))
     for i, stage in enumerate(recipe.stages):
         folder = stage_folder(out, i, stage)
@@ -235,50 +237,39 @@ def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = No
                                         "run the same command again to resume it")
             (folder / STAGE_DONE).write_text(json.dumps({"stage": stage.name, "steps": done}, indent=2))
         if stage.select is None:
-            previous, previous_run = folder / "latest.zip", folder / "run.json"
+            previous, previous_run, previous_stage = folder / "latest.zip", folder / "run.json", stage
             normalizer = folder / "vecnormalize.pkl"
             continue
         try:
-            chosen = select_checkpoint(
+            selection = select_checkpoint(
                 folder, stage.select, start=previous, start_run_file=previous_run, workers=workers,
                 export=lambda ckpt, pt, run: export_checkpoint(ckpt, pt, run_file=run, notes=f"selection candidate of {folder.name}"))
         except SelectionError as exc:
             raise RecipeError(str(exc)) from None
-        selections.append(f"{stage.name} {chosen.label}{'' if chosen.passed else ' (none passed the rule)'};")
-        if not chosen.is_start:          # the starting policy kept: what the next stage starts from stays
-            previous, previous_run = chosen.checkpoint, folder / "run.json"
+        selections.append(f"{stage.name} {selection.label}{'' if selection.passed else ' (none passed the rule)'}")
+        if not selection.is_start:       # the starting policy kept: what the next stage starts from stays
+            previous, previous_run, previous_stage = selection.checkpoint, folder / "run.json", stage
             normalizer = folder / "vecnormalize.pkl"   # the stage's last reward statistics (only kept at its end)
     last_stage = recipe.stages[-1]
     last = stage_folder(out, len(recipe.stages) - 1, last_stage)
-    picked = " ".join(selections)
-    if last_stage.select is not None:
-        chosen_sel = read_selection(last)
-        assert chosen_sel is not None
-        if chosen_sel.checkpoint.suffix == ".pt":    # the recipe's starting policy file itself
-            model = out / "model.pt"
-            model.write_bytes(chosen_sel.checkpoint.read_bytes())
-        else:
-            trained_in = _stage_of(recipe, out, chosen_sel.run_file)
-            model = export_checkpoint(chosen_sel.checkpoint, out / "model.pt", run_file=chosen_sel.run_file,
-                                      notes=recipe_notes(recipe, trained_in, picked))
-        log.info("exported the selection %s (%s) -> %s", chosen_sel.label, chosen_sel.checkpoint, model)
-        if not chosen_sel.passed:
-            log.warning("no candidate of the last stage passed the selection rule (%s): %s is the least bad; "
-                        "see %s", chosen_sel.reason, model, last / "selection.json")
-        return model
-    chosen = last / ("best.zip" if doc.get("export", "best") == "best" and (last / "best.zip").exists() else "latest.zip")
-    model = export_checkpoint(chosen, out / "model.pt", run_file=last / "run.json",
-                              notes=recipe_notes(recipe, last_stage, picked))
+    if last_stage.select is None:
+        chosen = last / ("best.zip" if doc.get("export", "best") == "best" and (last / "best.zip").exists()
+                         else "latest.zip")
+        run_file, trained_in = last / "run.json", last_stage
+    else:                                # the last selection's choice: what a next stage would start from
+        assert previous is not None and selection is not None
+        chosen, run_file, trained_in = previous, previous_run, previous_stage
+    if chosen.suffix == ".pt":           # the recipe's starting policy file itself, kept by every selection
+        model = out / "model.pt"
+        model.write_bytes(chosen.read_bytes())
+    else:
+        model = export_checkpoint(chosen, out / "model.pt", run_file=run_file,
+                                  notes=recipe_notes(recipe, trained_in, "; ".join(selections)))
     log.info("exported %s -> %s", chosen, model)
+    if selection is not None and last_stage.select is not None and not selection.passed:
+        log.warning("no candidate of the last stage passed the selection rule (%s): %s is the least bad; see %s",
+                    selection.reason, model, last / "selection.json")
     return model
-
-
-def _stage_of(recipe: Recipe, out: Path, run_file: Path | None) -> Stage:
-    """The stage whose run folder holds `run_file` (the exported checkpoint's): its ranges are recorded."""
-    for i, stage in enumerate(recipe.stages):
-        if run_file is not None and run_file.parent.resolve() == stage_folder(out, i, stage).resolve():
-            return stage
-    return recipe.stages[-1]
 
 
 def _check_started_from(folder: Path, previous: Path | None) -> None:
@@ -310,7 +301,7 @@ def recipe_notes(recipe: Recipe, trained_in: Stage | None = None, selections: st
     notes = (f"recipe {recipe.path.name} ({doc.get('name', '')}), seed {doc.get('seed')}; stages: {stages}; "
              f"the randomisation recorded is {which} (the run folder's recipe.yaml has every stage's)")
     if selections:
-        notes += f"; chosen on the selection seeds (selection.json per stage): {selections.rstrip(';')}"
+        notes += f"; chosen on the selection seeds (selection.json per stage): {selections}"
     return notes
 
 
