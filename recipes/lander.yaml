@@ -89,6 +89,15 @@ stages:
       mocap_noise_m: [0.0002, 0.002]
       mocap_latency_s: [0.0, 0.02]
       mocap_drop_probability: [0.0, 0.02]
+      # a quarter of the episodes fly a low-thrust-margin drone (heavy, weak propellers, slow motors):
+      # drawn independently from the ranges above, a drone in this box is about 1 in 400 episodes
+      # (and none heavier than +20 %), yet it is the one the firmware has least to spare on.  The box
+      # is the full ranges' hard corner, motors cut at 150 ms: at 35 % heavier and 10 % weaker the
+      # firmware's PID itself stops hovering from 170 ms (hover check).
+      low_margin_fraction: 0.25
+      low_margin_mass_factor: [1.15, 1.35]
+      low_margin_kf_factor: [0.90, 0.95]
+      low_margin_motor_tau_s: [0.10, 0.15]
     reward: {landed_bonus: 200, landing_precision_scale_m: 0.02}
     hyperparameters: {learning_rate: 0.00005}
     select: {checkpoints: [100000, 200000, 300000]}           # and the precise stage's choice (start)

@@ -83,6 +83,37 @@ def test_env_draws_every_quantity_within_its_range_and_applies_it() -> None:
     assert EnvConfig().randomisation()["motor_tau_s"] is None      # off unless asked: old runs unchanged
 
 
+def test_low_margin_episodes_fly_the_heavy_weak_slow_box_and_leave_other_runs_unchanged() -> None:
+    spread = dict(scenarios=("spl",), mass_spread=0.2, kf_spread=0.06, motor_tau_s=(0.05, 0.15))
+    box = dict(low_margin_mass_factor=(1.15, 1.35), low_margin_kf_factor=(0.9, 0.95), low_margin_motor_tau_s=(0.1, 0.15))
+    env = LanderEnv(EnvConfig(**spread, **box, low_margin_fraction=1.0))
+    try:
+        for seed in range(3):
+            _, info = env.reset(seed=seed)
+            assert info["low_margin"] == 1.0
+            assert 1.15 <= info["mass_factor"] <= 1.35          # beyond the +-20 % spread: the box's own
+            assert 0.9 <= info["kf_factor"] <= 0.95
+            model = env.rig.world.model
+            assert model.motor_tau_up_s == info["motor_tau_up_s"] and 0.1 <= model.motor_tau_up_s <= 0.15
+            assert 0.1 <= info["motor_tau_down_s"] <= 0.15
+    finally:
+        env.close()
+    # off (the default), the same seeds draw the same drones as a config that never heard of it
+    plain, off = LanderEnv(EnvConfig(**spread)), LanderEnv(EnvConfig(**spread, **box))
+    try:
+        for seed in range(2):
+            assert plain.reset(seed=seed)[1] == off.reset(seed=seed)[1]
+    finally:
+        plain.close()
+        off.close()
+    with pytest.raises(ValueError, match="low_margin_fraction"):
+        EnvConfig(low_margin_fraction=1.5)
+    with pytest.raises(ValueError, match="low_margin_kf_factor"):
+        EnvConfig(low_margin_kf_factor=(0.95, 0.9))
+    rand = load_recipe(ROOT / "recipes" / "lander.yaml").stages[-1].env.randomisation()
+    assert rand["low_margin_fraction"] > 0 and rand["low_margin_mass_factor"][1] > 1 + rand["mass_spread"]
+
+
 def _tiny_recipe(tmp_path: Path) -> Path:
     doc = yaml.safe_load((ROOT / "recipes" / "lander.yaml").read_text())
     doc.update(envs=1, checkpoint_every=64, eval_every=10_000, eval_episodes=1, progress_every_s=3600)

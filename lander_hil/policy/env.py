@@ -82,7 +82,9 @@ MAX_SETTLE_S = 1.5
 #: The EnvConfig settings that are domain randomisation (recorded in the model file's metadata).
 RANDOMISATION_KEYS = ("randomise", "drone", "mass_spread", "kf_spread", "motor_tau_s", "rotor_drag_factor",
                       "motor_asymmetry", "battery_sag", "mocap_noise_m", "mocap_latency_s",
-                      "mocap_drop_probability", "start_offset_m", "start_manoeuvre_s")
+                      "mocap_drop_probability", "start_offset_m", "start_manoeuvre_s",
+                      "low_margin_fraction", "low_margin_mass_factor", "low_margin_kf_factor",
+                      "low_margin_motor_tau_s")
 
 
 @dataclass(frozen=True)
@@ -123,6 +125,16 @@ class EnvConfig:
     #: too (a flight hands over right after the takeoff climb, at about +0.5 m/s).
     start_offset_m: float = 0.3
     start_manoeuvre_s: tuple[float, float] = (0.0, 0.6)
+    #: Fraction of episodes flown by a low-thrust-margin drone: mass, thrust and motor lags drawn
+    #: from the `low_margin_*` ranges instead of the spreads above (everything else as usual).
+    #: Drawn independently, heavy AND weak AND slow is a fraction of a per cent of the episodes,
+    #: yet it is the drone the firmware's attitude loop has the least to spare on; these episodes
+    #: make it a stated share of training.
+    low_margin_fraction: float = 0.0
+    low_margin_mass_factor: tuple[float, float] = (1.0, 1.0)    # x the airframe's mass
+    low_margin_kf_factor: tuple[float, float] = (1.0, 1.0)      # x the rotor thrust constant
+    #: Motor time constants (s) of a low-margin episode (None: drawn from `motor_tau_s` as usual).
+    low_margin_motor_tau_s: tuple[float, float] | None = None
     reward: RewardParams = field(default_factory=RewardParams)
     #: The drone model trained on (shipped name or absolute drones/*.yaml path; None: each flight's
     #: drone.model, else cf2).  The mass / thrust randomisation is centred on it.
@@ -131,7 +143,8 @@ class EnvConfig:
     def __post_init__(self) -> None:
         # ranges read from JSON/YAML arrive as lists: hold them as tuples (hashable, comparable)
         for name in ("scenarios", "motor_tau_s", "rotor_drag_factor", "battery_sag", "mocap_noise_m",
-                     "mocap_latency_s", "mocap_drop_probability", "start_manoeuvre_s"):
+                     "mocap_latency_s", "mocap_drop_probability", "start_manoeuvre_s",
+                     "low_margin_mass_factor", "low_margin_kf_factor", "low_margin_motor_tau_s"):
             value = getattr(self, name)
             if value is not None and not isinstance(value, tuple):
                 object.__setattr__(self, name, tuple(value))
@@ -166,6 +179,17 @@ class EnvConfig:
             lo, hi = getattr(self, name)
             if not (0.0 <= lo <= hi):
                 raise ValueError(f"{name} must be [low, high] with 0 <= low <= high, got {[lo, hi]}")
+        if not (math.isfinite(self.low_margin_fraction) and 0.0 <= self.low_margin_fraction <= 1.0):
+            raise ValueError(f"low_margin_fraction must be in [0, 1], got {self.low_margin_fraction!r}")
+        for name in ("low_margin_mass_factor", "low_margin_kf_factor"):
+            lo, hi = getattr(self, name)
+            if not (0.3 <= lo <= hi <= 2.0):
+                raise ValueError(f"{name} must be [low, high] factors with 0.3 <= low <= high <= 2, got {[lo, hi]}")
+        if self.low_margin_motor_tau_s is not None:
+            lo, hi = self.low_margin_motor_tau_s
+            if not (0.005 <= lo <= hi <= 1.0):
+                raise ValueError("low_margin_motor_tau_s must be [low, high] s with 0.005 <= low <= high <= 1, "
+                                 f"got {[lo, hi]}")
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -257,14 +281,23 @@ class LanderEnv(gym.Env):
     def _randomise_airframe(self, rig: SimRig, rng: np.random.Generator) -> dict[str, float]:
         """Scale the drone's mass (pybullet body) and thrust constant (the world's rotor model)."""
         cfg = self.config
-        mass_factor = float(rng.uniform(1 - cfg.mass_spread, 1 + cfg.mass_spread))
-        kf_factor = float(rng.uniform(1 - cfg.kf_spread, 1 + cfg.kf_spread))
+        # drawn only where the setting is on, so an EnvConfig without it draws exactly the numbers
+        # it always did (same episodes for a seed)
+        low_margin = cfg.low_margin_fraction > 0 and bool(rng.uniform() < cfg.low_margin_fraction)
+        if low_margin:
+            mass_factor = float(rng.uniform(*cfg.low_margin_mass_factor))
+            kf_factor = float(rng.uniform(*cfg.low_margin_kf_factor))
+        else:
+            mass_factor = float(rng.uniform(1 - cfg.mass_spread, 1 + cfg.mass_spread))
+            kf_factor = float(rng.uniform(1 - cfg.kf_spread, 1 + cfg.kf_spread))
         facts: dict[str, float] = {"mass_factor": mass_factor, "kf_factor": kf_factor}
-        # drawn only where the range is not a point, so an EnvConfig without these settings draws
-        # exactly the numbers it always did (same episodes for a seed)
+        if cfg.low_margin_fraction > 0:
+            facts["low_margin"] = float(low_margin)
+        # drawn only where the range is not a point (as above)
         tau_up = tau_down = None
-        if cfg.motor_tau_s is not None:
-            tau_up, tau_down = (float(v) for v in rng.uniform(*cfg.motor_tau_s, 2))
+        tau_range = cfg.low_margin_motor_tau_s if low_margin and cfg.low_margin_motor_tau_s else cfg.motor_tau_s
+        if tau_range is not None:
+            tau_up, tau_down = (float(v) for v in rng.uniform(*tau_range, 2))
             facts.update(motor_tau_up_s=tau_up, motor_tau_down_s=tau_down)
         drag = 1.0
         if cfg.rotor_drag_factor != (1.0, 1.0):
