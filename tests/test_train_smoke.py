@@ -222,6 +222,7 @@ def test_ctrl_c_stops_a_two_env_run_between_steps_and_its_checkpoint_resumes(tmp
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     assert "stopping at the next env step" in err and "interrupted at" in err, err[-3000:]
+    assert proc.returncode == 130 and "--resume" in err.splitlines()[-1], err[-3000:]   # not "finished" to a script
     assert "Traceback" not in err, err[-3000:]
     from stable_baselines3 import PPO
 
