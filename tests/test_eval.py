@@ -1,6 +1,7 @@
 """`lander-hil eval` and the lockstep runner on the real SimRig (short runs)."""
 
 import json
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -78,12 +79,33 @@ def test_eval_writes_tables_and_same_seed_gives_same_numbers(tmp_path, capsys):
     assert "starts with the drone airborne" in out
     p95 = a["summary"]["spl"]["precision_m"]["p95"]
     assert a["summary"]["spl"]["precision_m"]["median"] <= p95 <= a["summary"]["spl"]["precision_m"]["max"]
-    assert sorted(p.name for p in (tmp_path / "a" / "plots").iterdir()) == [
-        "lmpl-000.png", "precision_cdf.png", "spl-000.png", "touchdowns.png"]
+    # the first trial of each scenario is plotted, and so is each scenario's least precise landing,
+    # flown again for its trajectory (the same episode: its plot is listed beside it in results.md)
+    worst = {n: s["worst"] for n, s in a["summary"].items()}
+    assert all(len(w) == 1 and w[0]["success"] for w in worst.values())
+    for name in ("spl", "lmpl"):
+        eps = [e for e in a["episodes"] if e["scenario"] == name]
+        assert worst[name][0]["precision_m"] == max(e["result"]["precision_m"] for e in eps)
+        assert worst[name][0]["plot"] == f"plots/{name}-{worst[name][0]['trial']:03d}.png"
+        assert f"- {name.upper()} trial {worst[name][0]['trial']} (episode seed {worst[name][0]['episode_seed']})" in md
+    assert sorted(p.name for p in (tmp_path / "a" / "plots").iterdir()) == sorted(
+        {"lmpl-000.png", "spl-000.png", "precision_cdf.png", "touchdowns.png"}
+        | {Path(w[0]["plot"]).name for w in worst.values()})
     # the plotted trials overlaid in one recording
     from lander_hil.recording.viewer import read_recording
     trials = read_recording(tmp_path / "a" / "trials.rrd")
     assert trials["world/flights/spl-000/drone"] and trials["world/flights/lmpl-000/pad"]
+
+
+def test_worst_landings_are_the_failures_then_the_least_precise() -> None:
+    from lander_hil.evaluation.report import worst_landings
+
+    def ep(trial, precision):
+        return {"trial": trial, "result": {"success": precision is not None, "precision_m": precision}}
+    eps = [ep(0, 0.01), ep(1, None), ep(2, 0.2), ep(3, 0.05), ep(4, None)]
+    assert [e["trial"] for e in worst_landings(eps)] == [1, 4, 2]
+    assert [e["trial"] for e in worst_landings(eps, failures=1, landed=2)] == [1, 2, 3]
+    assert worst_landings([]) == []
 
 
 @pytest.mark.parametrize("args, message", [

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import shlex
 import sys
@@ -16,6 +17,8 @@ from lander_hil.cli import UserError
 from lander_hil.commands.firmware_option import add_firmware_argument, check_firmware_argument
 
 HELP = "evaluate a controller over the paper's scenarios in simulation (Tables I-III, plots)"
+
+log = logging.getLogger("lander_hil.eval")
 
 #: Trajectory plots written per scenario (the first trials).
 PLOTS_PER_SCENARIO = 3
@@ -201,6 +204,8 @@ def _dispatch(args: argparse.Namespace, flights, tasks, backend, out: Path) -> i
         ran = run_episodes(tasks, backend, on_done=done)
     finally:
         bar.close()
+    if args.plots > 0:
+        _refly_worst(tasks, ran.results, backend)
     wall = time.perf_counter() - t0
     rc = _write_outputs(args, flights, ran.results, wall, backend, out, ran.missing)
     if ran.missing:
@@ -212,6 +217,31 @@ def _dispatch(args: argparse.Namespace, flights, tasks, backend, out: Path) -> i
               f"over the {len(ran.results)} that came back; results.json lists the missing ones.", file=sys.stderr)
         return 1
     return rc
+
+
+def _refly_worst(tasks, episodes: list[dict[str, Any]], backend) -> None:
+    """Fly each scenario's worst episodes (report.worst_landings) again, keeping their trajectory
+    this time, so they are plotted beside the first trials.  Episodes are deterministic (seeded,
+    lockstep); one whose second flight differs is not plotted, and a warning says so."""
+    import dataclasses
+
+    from lander_hil.evaluation.report import worst_landings
+    from lander_hil.evaluation.runner import run_episodes
+
+    by_key = {(t.scenario, t.trial): t for t in tasks}
+    first = {(e["scenario"], e["trial"]): e for e in episodes}
+    again = [dataclasses.replace(by_key[(e["scenario"], e["trial"])], keep_trajectory=True)
+             for name in dict.fromkeys(t.scenario for t in tasks)
+             for e in worst_landings([x for x in episodes if x["scenario"] == name]) if "trajectory" not in e]
+    if not again:
+        return
+    for e in run_episodes(again, backend).results:
+        orig = first[(e["scenario"], e["trial"])]
+        if e["result"] == orig["result"]:
+            orig["trajectory"] = e["trajectory"]
+        else:
+            log.warning("%s trial %d flew differently the second time (%s, first %s): not plotted",
+                        e["scenario"], e["trial"], e["result"]["outcome"], orig["result"]["outcome"])
 
 
 #: The rerun recording of the plotted trials, overlaid in one scene (world/flights/<scenario>-<trial>).
@@ -234,7 +264,7 @@ def _write_trials_recording(kept, flight, path: Path) -> None:
 
 def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()) -> int:
     from lander_hil.evaluation.plots import plot_precision_cdf, plot_touchdowns, plot_trajectory, trial_title
-    from lander_hil.evaluation.report import format_tables, markdown_report, summarise_scenario
+    from lander_hil.evaluation.report import format_tables, markdown_report, summarise_scenario, worst_landings
 
     label = "EKF-PID tracker" if args.controller == "tracker" else f"policy {Path(args.policy or '').name}"
     # a scenario whose every episode is missing (lost on the cluster) has no row: stderr names them
@@ -254,13 +284,20 @@ def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()
             "missing": [{"scenario": m.scenario, "trial": m.trial, "reason": m.reason} for m in missing]}
     plots = []
     kept = []
+    plotted: dict[tuple[str, int], str] = {}
     for e in episodes:
         traj = e.pop("trajectory", None)
         if traj is not None:
             p = plot_trajectory(traj, trial_title(e["scenario"], e["trial"], e["result"]),
                                 out / "plots" / f"{e['scenario']}-{e['trial']:03d}.png")
             plots.append(str(p.relative_to(out)))
+            plotted[(e["scenario"], e["trial"])] = plots[-1]
             kept.append((f"{e['scenario']}-{e['trial']:03d}", traj))
+    for name, s in summary.items():
+        s["worst"] = [{"trial": e["trial"], "episode_seed": e["episode_seed"], "success": e["result"]["success"],
+                       "outcome": e["result"]["outcome"], "precision_m": e["result"]["precision_m"],
+                       "plot": plotted.get((name, e["trial"]))}
+                      for e in worst_landings([x for x in episodes if x["scenario"] == name])]
     if kept:
         _write_trials_recording(kept, next(iter(flights.values())), out / TRIALS_RRD)
     if args.plots > 0:

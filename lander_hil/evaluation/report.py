@@ -14,7 +14,12 @@ from typing import Any, Sequence
 
 from lander_hil.evaluation.judge import summarise
 
-__all__ = ["summarise_scenario", "format_tables", "markdown_report"]
+__all__ = ["summarise_scenario", "worst_landings", "format_tables", "markdown_report"]
+
+#: Failed episodes per scenario that results.md lists (and eval plots); the rest are counted.
+WORST_FAILURES = 3
+#: Least precise successful landings per scenario that results.md lists (and eval plots).
+WORST_LANDED = 1
 
 
 def summarise_scenario(episodes: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -33,6 +38,17 @@ def summarise_scenario(episodes: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "peak_tilt_deg": summarise([math.degrees(r["peak_tilt_rad"]) for r in res]),
         "failures": dict(failures.most_common()),
     }
+
+
+def worst_landings(episodes: Sequence[dict[str, Any]], failures: int = WORST_FAILURES,
+                   landed: int = WORST_LANDED) -> list[dict[str, Any]]:
+    """The episodes of one scenario worth looking at first: the first `failures` failed ones (by
+    trial), then the `landed` least precise landings.  A mean or a p95 says how far the tail
+    reaches; these say which trials to look at (and eval plots them)."""
+    failed = sorted((e for e in episodes if not e["result"]["success"]), key=lambda e: e["trial"])[:failures]
+    ok = sorted((e for e in episodes if e["result"]["success"]),
+                key=lambda e: (-e["result"]["precision_m"], e["trial"]))[:landed]
+    return failed + ok
 
 
 def _plural(n: Any, word: str) -> str:
@@ -112,4 +128,12 @@ def markdown_report(summary: dict[str, dict[str, Any]], controller_label: str, m
         handovers = s.get("assurance_handovers")
         lines.append(f"- {n.upper()}: {fails}" + (f"; runtime-assurance hand-overs to the tracker in {handovers} of "
                                                    f"{s['trials']} episodes" if handovers else ""))
+    if any(s.get("worst") for s in summary.values()):
+        lines += ["", "## Worst landings", "",
+                  f"Per scenario the first {WORST_FAILURES} failed episodes and the least precise landing: "
+                  "the trials to look at first (same --seed, same episode).", ""]
+        for n, s in summary.items():
+            for w in s.get("worst", []):
+                plot = f" ({w['plot']})" if w.get("plot") else ""
+                lines.append(f"- {n.upper()} trial {w['trial']} (episode seed {w['episode_seed']}): {w['outcome']}{plot}")
     return "\n".join(lines) + "\n"
