@@ -14,7 +14,8 @@ with runtime assurance off, and the nominal drone in every scenario.  The rule:
    within what one checkpoint differs from the next).
 
 When no candidate passes, the least bad is taken (fewest failed hovering landings, then flips,
-then cells over the precision limit, then the worst cell, then the nominal mean) and the choice is
+then nominal scenarios below 100 % success, then cells over the precision limit, then the worst
+cell, then the nominal mean) and the choice is
 marked as not passing: the next stage may still mend it, and the recipe says so at the end.
 
 Everything is written into the stage folder: ``selection/<candidate>.pt`` (the exported policy),
@@ -197,7 +198,8 @@ def choose(scores: Sequence[CandidateScore], rule: SelectionRule) -> tuple[Candi
         best = min(passing, key=lambda s: s.nominal_mean_m)
         return best, f"the best nominal mean of the {len(passing)} candidates that pass"
     best = min(scores, key=_least_bad)
-    return best, "no candidate passes the rule: the least bad (fewest failed hovering landings, flips, cells over the limit)"
+    return best, ("no candidate passes the rule: the least bad (fewest failed hovering landings, then flips, "
+                  "nominal scenarios below 100 %, cells over the limit, worst cell, nominal mean)")
 
 
 def _sha256(path: Path) -> str:
