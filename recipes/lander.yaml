@@ -9,7 +9,8 @@ description: >-
   low-pass on its setpoint offset in the loop (model file format 2): the actor is initialised from
   lander_hil/data/model.pt, the critic (not in a policy file) is warmed up with the actor held,
   then both train over the full domain randomisation, then the landing's precision is paid more,
-  and the last stage narrows the spread so that the nominal drone's precision comes back; the last
+  and the last stage narrows the spread so that the nominal drone's precision comes back, a quarter
+  of its episodes on heavy, weak, slow (low-thrust-margin) drones so that they are not forgotten; the last
   two stages each choose their checkpoint on the selection seeds by the written rule below.
 algo: ppo
 seed: 1
@@ -76,16 +77,6 @@ stages:
     steps: 1000000                   # robust by 200-600 k steps; nominal precision decays after (docs/robustness)
   - name: precise                    # the same spread, the landing's precision paid more, smaller steps
     steps: 400000
-    randomisation:
-      # a quarter of the episodes fly a low-thrust-margin drone (heavy, weak propellers, slow motors):
-      # drawn independently from the ranges above, a drone in this box is about 1 in 30 episodes,
-      # yet it is the one the firmware's attitude loop has least to spare on.  The box is the full
-      # ranges' hard corner, motors cut at 150 ms: at 35 % heavier and 10 % weaker the firmware's PID
-      # itself stops hovering from 170 ms (the hover check), and no controller can land it.
-      low_margin_fraction: 0.25
-      low_margin_mass_factor: [1.15, 1.35]
-      low_margin_kf_factor: [0.90, 0.95]
-      low_margin_motor_tau_s: [0.10, 0.15]
     reward: {landed_bonus: 200, landing_precision_scale_m: 0.02}
     hyperparameters: {learning_rate: 0.00005}
     select: {checkpoints: [100000, 200000, 300000, 400000]}   # and the robust stage's last weights (start)
@@ -99,8 +90,12 @@ stages:
       mocap_noise_m: [0.0002, 0.002]
       mocap_latency_s: [0.0, 0.02]
       mocap_drop_probability: [0.0, 0.02]
-      # the same low-margin quarter as stage 3 (in this narrower spread a drone in that box is about
-      # 1 in 400 episodes, and none is heavier than +20 %)
+      # a quarter of the episodes fly a low-thrust-margin drone (heavy, weak propellers, slow motors):
+      # drawn independently from the ranges above, a drone in this box is about 1 in 400 episodes
+      # (and none is heavier than +20 %), yet it is the one the firmware's attitude loop has least to
+      # spare on.  The box is the full ranges' hard corner, motors cut at 150 ms: at 35 % heavier and
+      # 10 % weaker the firmware's PID itself stops hovering from 170 ms (the hover check).  Tried in
+      # stage 3 as well: no seed more passed its rule (docs/robustness/robust-policy.md, session 8).
       low_margin_fraction: 0.25
       low_margin_mass_factor: [1.15, 1.35]
       low_margin_kf_factor: [0.90, 0.95]
