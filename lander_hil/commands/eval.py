@@ -225,14 +225,12 @@ def _refly_worst(tasks, episodes: list[dict[str, Any]], backend) -> None:
     lockstep); one whose second flight differs is not plotted, and a warning says so."""
     import dataclasses
 
-    from lander_hil.evaluation.report import worst_landings
     from lander_hil.evaluation.runner import run_episodes
 
     by_key = {(t.scenario, t.trial): t for t in tasks}
     first = {(e["scenario"], e["trial"]): e for e in episodes}
     again = [dataclasses.replace(by_key[(e["scenario"], e["trial"])], keep_trajectory=True)
-             for name in dict.fromkeys(t.scenario for t in tasks)
-             for e in worst_landings([x for x in episodes if x["scenario"] == name]) if "trajectory" not in e]
+             for worst in _worst_by_scenario(episodes).values() for e in worst if "trajectory" not in e]
     if not again:
         return
     for e in run_episodes(again, backend).results:
@@ -242,6 +240,14 @@ def _refly_worst(tasks, episodes: list[dict[str, Any]], backend) -> None:
         else:
             log.warning("%s trial %d flew differently the second time (%s, first %s): not plotted",
                         e["scenario"], e["trial"], e["result"]["outcome"], orig["result"]["outcome"])
+
+
+def _worst_by_scenario(episodes: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    """scenario -> its worst episodes (report.worst_landings), scenarios in episode order."""
+    from lander_hil.evaluation.report import worst_landings
+
+    names = dict.fromkeys(e["scenario"] for e in episodes)
+    return {name: worst_landings([e for e in episodes if e["scenario"] == name]) for name in names}
 
 
 #: The rerun recording of the plotted trials, overlaid in one scene (world/flights/<scenario>-<trial>).
@@ -264,7 +270,7 @@ def _write_trials_recording(kept, flight, path: Path) -> None:
 
 def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()) -> int:
     from lander_hil.evaluation.plots import plot_precision_cdf, plot_touchdowns, plot_trajectory, trial_title
-    from lander_hil.evaluation.report import format_tables, markdown_report, summarise_scenario, worst_landings
+    from lander_hil.evaluation.report import format_tables, markdown_report, summarise_scenario
 
     label = "EKF-PID tracker" if args.controller == "tracker" else f"policy {Path(args.policy or '').name}"
     # a scenario whose every episode is missing (lost on the cluster) has no row: stderr names them
@@ -293,11 +299,11 @@ def _write_outputs(args, flights, episodes, wall, backend, out: Path, missing=()
             plots.append(str(p.relative_to(out)))
             plotted[(e["scenario"], e["trial"])] = plots[-1]
             kept.append((f"{e['scenario']}-{e['trial']:03d}", traj))
-    for name, s in summary.items():
-        s["worst"] = [{"trial": e["trial"], "episode_seed": e["episode_seed"], "success": e["result"]["success"],
-                       "outcome": e["result"]["outcome"], "precision_m": e["result"]["precision_m"],
-                       "plot": plotted.get((name, e["trial"]))}
-                      for e in worst_landings([x for x in episodes if x["scenario"] == name])]
+    for name, worst in _worst_by_scenario(episodes).items():
+        summary[name]["worst"] = [{"trial": e["trial"], "episode_seed": e["episode_seed"],
+                                   "success": e["result"]["success"], "outcome": e["result"]["outcome"],
+                                   "precision_m": e["result"]["precision_m"], "plot": plotted.get((name, e["trial"]))}
+                                  for e in worst]
     if kept:
         _write_trials_recording(kept, next(iter(flights.values())), out / TRIALS_RRD)
     if args.plots > 0:

@@ -128,9 +128,9 @@ def run(args: argparse.Namespace) -> int:
         path = train(cfg)
     except (ValueError, FileExistsError, FileNotFoundError, PolicyFileError) as exc:
         raise UserError(str(exc)) from None
-    from lander_hil.policy.export import network_from_checkpoint
+    from lander_hil.policy.export import checkpoint_steps
 
-    done = int(network_from_checkpoint(path)[1]["steps"])
+    done = checkpoint_steps(path)
     if done < cfg.steps:   # stopped by Ctrl-C / kill: a script or scheduler must not read it as finished
         print(f"interrupted at {done}/{cfg.steps} steps; checkpoint: {path}\n"
               "continue with the same command and --resume", file=sys.stderr)

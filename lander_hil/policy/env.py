@@ -165,10 +165,11 @@ class EnvConfig:
             raise ValueError(f"start_offset_m must be in [0, 1] m, got {self.start_offset_m!r}")
         if not (math.isfinite(self.motor_asymmetry) and 0.0 <= self.motor_asymmetry <= 0.2):
             raise ValueError(f"motor_asymmetry must be in [0, 0.2], got {self.motor_asymmetry!r}")
-        if self.motor_tau_s is not None:
-            lo, hi = self.motor_tau_s
-            if not (0.005 <= lo <= hi <= 1.0):
-                raise ValueError(f"motor_tau_s must be [low, high] s with 0.005 <= low <= high <= 1, got {[lo, hi]}")
+        for name in ("motor_tau_s", "low_margin_motor_tau_s"):
+            if getattr(self, name) is not None:
+                lo, hi = getattr(self, name)
+                if not (0.005 <= lo <= hi <= 1.0):
+                    raise ValueError(f"{name} must be [low, high] s with 0.005 <= low <= high <= 1, got {[lo, hi]}")
         lo, hi = self.rotor_drag_factor
         if not (0.0 <= lo <= hi <= 10.0):
             raise ValueError(f"rotor_drag_factor must be [low, high] with 0 <= low <= high <= 10, got {[lo, hi]}")
@@ -185,11 +186,6 @@ class EnvConfig:
             lo, hi = getattr(self, name)
             if not (0.3 <= lo <= hi <= 2.0):
                 raise ValueError(f"{name} must be [low, high] factors with 0.3 <= low <= high <= 2, got {[lo, hi]}")
-        if self.low_margin_motor_tau_s is not None:
-            lo, hi = self.low_margin_motor_tau_s
-            if not (0.005 <= lo <= hi <= 1.0):
-                raise ValueError("low_margin_motor_tau_s must be [low, high] s with 0.005 <= low <= high <= 1, "
-                                 f"got {[lo, hi]}")
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)

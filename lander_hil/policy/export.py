@@ -109,6 +109,11 @@ def _activation_ok(data: Mapping[str, Any], algo: str) -> None:
                           "is the paper's ReLU MLP (train with `lander-hil train`, which sets ReLU)")
 
 
+def checkpoint_steps(checkpoint: str | Path) -> int:
+    """The env steps a stable-baselines3 checkpoint was trained for (its num_timesteps)."""
+    return int(_read_checkpoint(Path(checkpoint))[0].get("num_timesteps") or 0)
+
+
 def network_from_checkpoint(checkpoint: str | Path) -> tuple[PolicyNetwork, dict[str, Any]]:
     """The actor as a PolicyNetwork, and facts about the checkpoint (algorithm, timesteps, seed)."""
     import torch

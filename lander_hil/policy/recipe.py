@@ -189,7 +189,7 @@ def stage_folder(out: Path, index: int, stage: Stage) -> Path:
 
 def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = None) -> Path:
     """Train every unfinished stage in order, export the result to OUT/model.pt; return its path."""
-    from lander_hil.policy.export import export_checkpoint
+    from lander_hil.policy.export import checkpoint_steps, export_checkpoint
     from lander_hil.policy.model_file import SHIPPED_MODEL_PATH
     from lander_hil.policy.train import TrainConfig, train
 
@@ -231,7 +231,7 @@ def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = No
             log.info("stage %d/%d %s: %s %d steps into %s", i + 1, len(recipe.stages), stage.name,
                      "resuming" if resume else "training", stage.steps, folder)
             train(cfg)
-            done = _steps_of(folder / "latest.zip")
+            done = checkpoint_steps(folder / "latest.zip")
             if done < stage.steps:
                 raise StageUnfinished(f"stage {stage.name} stopped at {done}/{stage.steps} steps; "
                                         "run the same command again to resume it")
@@ -304,8 +304,3 @@ def recipe_notes(recipe: Recipe, trained_in: Stage | None = None, selections: st
         notes += f"; chosen on the selection seeds (selection.json per stage): {selections}"
     return notes
 
-
-def _steps_of(checkpoint: Path) -> int:
-    from lander_hil.policy.export import network_from_checkpoint
-
-    return int(network_from_checkpoint(checkpoint)[1]["steps"])
