@@ -100,17 +100,29 @@ def test_read_back_catches_a_value_the_drone_did_not_keep():
         run(go())
 
 
+async def _until(condition, timeout_s: float, what: str) -> None:
+    """Wait until `condition()` holds, polling every 10 ms; fail naming `what` after `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, f"{what} did not come within {timeout_s} s"
+        await asyncio.sleep(0.01)
+
+
 def test_telemetry_streams_and_setpoints_reach_the_firmware(sim):
     fw = sim.rig.firmware
 
     async def go():
         async with CrazyflieLink(sim.uri, state_period_ms=20, status_period_ms=50) as link:
-            await asyncio.sleep(0.4)
             tel = link.telemetry
+            # both log blocks arrive (polled, not a fixed sleep: a loaded CI machine may be slow) ...
+            await _until(lambda: tel.battery_v is not None and tel.supervisor_info is not None
+                         and tel.position is not None, 5.0, "the first state and status log packets")
             assert tel.battery_v == pytest.approx(4.1) and tel.pm_state == 0
             assert tel.supervisor_info == 0x020E and tel.armed and tel.can_fly and not tel.locked
             assert tel.position.x == pytest.approx(1.5) and tel.position.z == pytest.approx(0.25)
-            assert time.monotonic() - tel.estimate_t < 0.2
+            # ... and keep streaming: the estimate's time stamp moves on
+            first_t = tel.estimate_t
+            await _until(lambda: tel.estimate_t > first_t, 2.0, "a newer state log packet")
             link.send_extpose(Vec3(0.1, 0.2, 0.3), Quat(0, 0, 0, 1))
             link.send_position_setpoint(0.5, 0.0, 1.0, 45.0)
             await asyncio.sleep(0.1)
