@@ -127,6 +127,10 @@ def test_telemetry_streams_and_setpoints_reach_the_firmware(sim):
             link.send_position_setpoint(0.5, 0.0, 1.0, 45.0)
             await asyncio.sleep(0.1)
     run(go())
+    # the closing packets may still be in the simulated drone's queue on a loaded machine
+    deadline = time.monotonic() + 2.0
+    while [c[0] for c in fw.calls][-1:] != ["command_rpyt"] and time.monotonic() < deadline:
+        time.sleep(0.01)
     names = [c[0] for c in fw.calls]
     assert names[:2] == ["external_pose", "command_position"]
     assert fw.calls[1][2:] == (0.5, 0.0, 1.0, 45.0)

@@ -30,9 +30,11 @@ REPO = Path(__file__).resolve().parents[1]
 #: How long each flood lasts (s).
 FLOOD_S = 2.0
 #: Longest CPU time one event-loop callback may take during a flood (s).  Measured on the 2 shared
-#: cores under load: 0.3-2.9 ms per udp datagram and 1.2-4.0 ms per 4 KiB TCP read now; 210-370 ms
-#: per TCP read before the reads were bounded (256 KiB at once, and a list search per name).
-MAX_CALLBACK_CPU_S = 0.010
+#: cores under load: 0.3-2.9 ms per udp datagram and 1.2-4.0 ms per 4 KiB TCP read now (once 15 ms at
+#: a load of 5, when cache and scheduler contention inflate CPU time too); 210-370 ms per TCP read
+#: before the reads were bounded (256 KiB at once, and a list search per name).  The bound sits
+#: between the two by a factor of about 8 each way.
+MAX_CALLBACK_CPU_S = 0.025
 
 #: The hostile senders and the CPU-per-callback instrument, shared with the figures' script.
 _spec = importlib.util.spec_from_file_location("hostile_mocap", REPO / "tools" / "hostile_mocap.py")
