@@ -33,9 +33,9 @@ def _run(tmp_path: Path, algo: str, steps: int, **kw) -> TrainConfig:
 
 
 def _fine_tune(tmp_path: Path, name: str, init_from: Path, env: EnvConfig, learning_rate: float | None = None,
-               seed: int = 4) -> TrainConfig:
+               seed: int = 4, **hyper_extra) -> TrainConfig:
     """Train 64 PPO steps from `init_from` into tmp_path/name (learning rate 0: the weights stay put)."""
-    hyper = SMALL["ppo"] | ({} if learning_rate is None else {"learning_rate": learning_rate})
+    hyper = SMALL["ppo"] | ({} if learning_rate is None else {"learning_rate": learning_rate}) | hyper_extra
     cfg = TrainConfig(algo="ppo", steps=64, envs=1, seed=seed, out=tmp_path / name, init_from=init_from, hyper=hyper,
                       env=env, checkpoint_every=1000, eval_every=1000, eval_episodes=1, progress_every_s=3600,
                       command=f"test {name}", evaluate_at_end=False)
@@ -192,6 +192,40 @@ def test_a_run_with_an_observation_history_starts_from_a_one_frame_checkpoint_un
                         EnvConfig(scenarios=("spl",), observe_setpoint_offset=True), seed=5)
     with pytest.raises(ValueError, match="another network or observation"):
         _fine_tune(tmp_path, "wrong", offset.out / "latest.zip", env, seed=6)
+
+
+def test_a_history_input_gain_is_folded_into_the_exported_file_and_unfolded_from_one(tmp_path: Path) -> None:
+    """history_input_gain scales the earlier frames' entries inside training only: the exported file
+    reads the raw observation and acts as the trained SB3 actor does; a policy file or a checkpoint
+    without the gain starts a run with it unchanged, and the other way round."""
+    from stable_baselines3 import PPO
+
+    from lander_hil.policy.input_gain import GAINS_KEY
+
+    base = _run(tmp_path, "ppo", 64)
+    env = EnvConfig(scenarios=("spl",), history_frames=3)
+    rng = np.random.default_rng(3)
+    obs = rng.uniform(-1, 1, (32, 45)).astype(np.float32)
+
+    def actions(run: TrainConfig, x: np.ndarray = obs) -> np.ndarray:
+        return PPO.load(run.out / "latest.zip", device="cpu").predict(x, deterministic=True)[0]
+
+    gained = _fine_tune(tmp_path, "gained", base.out / "latest.zip", env, 0.0, history_input_gain=0.25)
+    assert np.abs(actions(base, obs[:, :15]) - actions(gained)).max() < 1e-6   # widened from one frame, unchanged
+    gains = PPO.load(gained.out / "latest.zip", device="cpu").policy.state_dict()[GAINS_KEY].numpy()
+    assert gains.tolist() == [1.0] * 15 + [0.25] * 30
+    learnt = _fine_tune(tmp_path, "learnt", gained.out / "latest.zip", env, 1e-2, history_input_gain=0.25)
+    first = PPO.load(learnt.out / "latest.zip", device="cpu").policy.mlp_extractor.policy_net[0].weight
+    assert float(first[:, 15:].detach().abs().max()) > 0            # the earlier frames are in use now
+    a_learnt = actions(learnt)
+    policy = load_policy(export_checkpoint(learnt.out / "latest.zip", tmp_path / "learnt.pt"))
+    assert np.abs(np.stack([policy.act(o) for o in obs]) - a_learnt).max() < 1e-5   # folded: raw observation
+    from_file = _fine_tune(tmp_path, "from-file", tmp_path / "learnt.pt", env, 0.0, history_input_gain=0.5)
+    assert np.abs(actions(from_file) - a_learnt).max() < 1e-5                   # unfolded into other gains
+    plain = _fine_tune(tmp_path, "plain", learnt.out / "latest.zip", env, 0.0)
+    assert np.abs(actions(plain) - a_learnt).max() < 1e-5                       # and into none
+    with pytest.raises(ValueError, match="history_input_gain must be a number in"):
+        _fine_tune(tmp_path, "bad", base.out / "latest.zip", env, 0.0, history_input_gain=0.0)
 
 
 @pytest.mark.slow

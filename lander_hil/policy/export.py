@@ -123,6 +123,16 @@ def network_from_checkpoint(checkpoint: str | Path) -> tuple[PolicyNetwork, dict
     algo = detect_algorithm(state)
     _activation_ok(data, algo)
     layers = _layers(state, algo)
+    from lander_hil.policy.input_gain import GAINS_KEY
+
+    if algo == "ppo" and GAINS_KEY in state and layers:
+        # trained with input gains (policy/input_gain.py): fold them into the first layer, so that the
+        # file reads the raw observation
+        w, b = layers[0]
+        gains = state[GAINS_KEY].float()
+        if gains.shape[0] != w.shape[1]:
+            raise ExportError(f"{checkpoint}: {gains.shape[0]} input gains for a {w.shape[1]}-input first layer")
+        layers[0] = (w.float() * gains[None, :], b)
     if len(layers) < 2:
         raise ExportError(f"{checkpoint}: the {algo} actor has {len(layers)} layer(s); expected an MLP")
     sizes = [int(w.shape[0]) for w, _ in layers[:-1]]

@@ -104,7 +104,10 @@ def default_hyperparameters(algo: str, n_envs: int) -> dict[str, Any]:
                 "gamma": 0.99, "train_freq": 8, "gradient_steps": 2, "net_arch": PAPER_NET}
     return {"learning_rate": 3e-4, "n_steps": max(64, 2048 // n_envs), "batch_size": 256, "n_epochs": 5,
             "gamma": 0.995, "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0, "max_grad_norm": 0.5,
-            "log_std_init": -1.0, "net_arch": {"pi": PAPER_NET, "vf": [256, 256]}, "normalize_reward": True}
+            "log_std_init": -1.0, "net_arch": {"pi": PAPER_NET, "vf": [256, 256]}, "normalize_reward": True,
+            # < 1: the entries of earlier frames (a history policy) reach the first layer scaled by it,
+            # so that the frames' weights together do not learn n times as fast (policy/input_gain.py)
+            "history_input_gain": 1.0}
 
 
 def _make_env(config: EnvConfig, rank: int, seed: int, monitor_dir: Path | None):
@@ -153,6 +156,12 @@ def _build_model(cfg: TrainConfig, venv, hyper: dict[str, Any]):
         return SAC("MlpPolicy", venv, policy_kwargs=policy_kwargs, **hp, **common)
     hp.pop("normalize_reward", None)
     policy_kwargs["log_std_init"] = hp.pop("log_std_init")
+    gain = float(hp.pop("history_input_gain", 1.0))
+    if gain != 1.0:
+        from lander_hil.policy.input_gain import InputGain, input_gains
+
+        policy_kwargs["features_extractor_class"] = InputGain
+        policy_kwargs["features_extractor_kwargs"] = {"gains": input_gains(_layout_of(cfg.env), gain)}
     return PPO("MlpPolicy", venv, policy_kwargs=policy_kwargs, **hp, **common)
 
 
@@ -416,10 +425,23 @@ def _load_actor_from_policy_file(model, path: Path, layout: tuple[str, ...]) -> 
     if not shapes_ok:
         raise ValueError(f"--init-from {path}: its network ({[tuple(w.shape) for w, _ in src]}) does not match "
                          f"the PPO actor ({[tuple(d.weight.shape) for d in dst]})")
+    gains = _gains_of(pol.state_dict(), dst[0].weight.shape[1])
     with torch.no_grad():
-        for (w, b), d in zip(src, dst):
-            d.weight.copy_(_widened(w, d.weight))
+        for i, ((w, b), d) in enumerate(zip(src, dst)):
+            # a policy file reads the raw observation: the first layer of a run with input gains reads
+            # it scaled, so its weights are the file's divided by the gains (zero columns stay zero)
+            d.weight.copy_(_widened(w, d.weight) / gains if i == 0 else w)
             d.bias.copy_(b)
+
+
+def _gains_of(state, width: int):
+    """The input gains of a PPO policy's state dict (all ones without an InputGain extractor)."""
+    import torch
+
+    from lander_hil.policy.input_gain import GAINS_KEY
+
+    gains = state.get(GAINS_KEY)
+    return torch.ones(width) if gains is None else gains.detach().clone().float()
 
 
 #: First-layer weights of SB3's PPO MLP policy (actor and critic): the only tensors whose shape
@@ -464,11 +486,22 @@ def _set_parameters(model, path: Path, layout: tuple[str, ...]) -> bool:
     whether it was widened (then the optimiser starts afresh: its moments have the old shapes)."""
     from stable_baselines3.common.save_util import load_from_zip_file
 
+    import torch
+
+    from lander_hil.policy.input_gain import GAINS_KEY
+
     _, params, _ = load_from_zip_file(str(path), device="cpu")
     state = params["policy"]
     own = model.policy.state_dict()
+    width = own[_INPUT_LAYERS[0]].shape[1]
+    src_gains = _gains_of(state, state[_INPUT_LAYERS[0]].shape[1])
+    own_gains = _gains_of(own, width)
+    regained = tuple(src_gains.shape) != tuple(own_gains.shape) or not torch.equal(src_gains, own_gains) \
+        or (GAINS_KEY in state) != (GAINS_KEY in own)
     widened = False
-    for key, tensor in state.items():
+    for key, tensor in list(state.items()):
+        if key.endswith("features_extractor.gains"):
+            continue                                   # this run's own gains, set below
         if key in own and tuple(own[key].shape) != tuple(tensor.shape):
             if key in _INPUT_LAYERS:
                 if _widens(tuple(tensor.shape), tuple(own[key].shape), layout):
@@ -477,9 +510,18 @@ def _set_parameters(model, path: Path, layout: tuple[str, ...]) -> bool:
                     continue
             raise ValueError(f"--init-from {path}: {key} has shape {tuple(tensor.shape)}, this run's network "
                              f"{tuple(own[key].shape)} (another network or observation)")
-    if not widened:
+    if not widened and not regained:
         model.set_parameters(params, exact_match=True, device="cpu")   # the optimiser's state too
         return False
+    if regained:   # same function of the raw observation: W_own x g_own = W_src x g_src
+        scale = torch.ones(width)
+        scale[:src_gains.shape[0]] = src_gains / own_gains[:src_gains.shape[0]]
+        for key in _INPUT_LAYERS:
+            state[key] = state[key] * scale
+    for key in [k for k in state if k.endswith("features_extractor.gains")]:
+        del state[key]
+    for key in [k for k in own if k.endswith("features_extractor.gains")]:
+        state[key] = own[key]
     model.policy.load_state_dict(state, strict=True)
     return True
 
@@ -558,6 +600,10 @@ def train(cfg: TrainConfig) -> Path:
     if unknown:
         raise ValueError(f"unknown hyperparameter(s) for {cfg.algo}: {sorted(unknown)}; known: {sorted(hyper)}")
     hyper.update(cfg.hyper)
+    if cfg.algo == "ppo":
+        from lander_hil.policy.input_gain import input_gains
+
+        input_gains(_layout_of(cfg.env), hyper["history_input_gain"])   # refused before run.json is written
     if cfg.resume:
         old = json.loads((out / "run.json").read_text())
         if old.get("algorithm") != cfg.algo:
