@@ -78,5 +78,17 @@ def test_an_exported_policy_file_loads_flies_and_is_judged(tmp_path: Path) -> No
     assert isinstance(landing["success"], bool) and landing["outcome"], landing
     actions = log.rows("action")
     assert len(actions) > 50 and all(-1.0 <= r["a0"] <= 1.0 for r in actions)
+    # the policy's whole input, once per 25 Hz decision, recomputes the logged actions with the file
+    from lander_hil.policy.model_file import load_policy
+
+    given = log.rows("policy_input")
+    steps = sorted(b["t"] - a["t"] for a, b in zip(given, given[1:]))
+    assert len(given) > 5 and 0.03 < steps[len(steps) // 2] < 0.05, steps   # at its 25 Hz, not every tick
+    policy = load_policy(model)
+    decided = {round(r["t"], 6): r for r in actions}
+    for row in given[:20]:
+        recomputed = policy.act([row[n] for n in policy.metadata.observation_layout])
+        logged = decided[round(row["t"], 6)]
+        assert [logged["a0"], logged["a1"], logged["a2"]] == pytest.approx(list(recomputed), abs=1e-5)
     assert "takeoff" in run.states() and run.states()[-1] in ("done", "aborted")
     assert rrd.is_file() and read_recording(rrd)["series/action"]

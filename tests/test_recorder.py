@@ -122,3 +122,56 @@ def test_a_failing_rerun_sink_is_switched_off_and_said_in_the_log_which_goes_on(
     assert len(log.rows("mocap")) == 3          # the flight log went on
     assert [e["kind"] for e in log.events] == ["viewer_failed"] and log.events[0]["t"] == pytest.approx(1.0)
     assert "No space left on device" in log.events[0]["data"]["reason"]
+
+
+class _RecordingPolicy:
+    """A learned policy stand-in with an 8-frame, offset-observing input (format 4): it remembers
+    what it was given and answers a smooth function of it."""
+
+    def __init__(self) -> None:
+        from types import SimpleNamespace
+
+        from lander_hil.core.observation import policy_input_layout
+
+        self.metadata = SimpleNamespace(action_scale_m=0.5, control_rate_hz=25.0, action_filter_tau_s=0.15,
+                                        observation_layout=list(policy_input_layout(True, 8)))
+        self.calls: list = []
+
+    def act(self, obs):  # noqa: ANN001, ANN201
+        import numpy as np
+
+        self.calls.append(np.array(obs))
+        return np.tanh(np.array([obs[15] - obs[9], obs[16] + 0.3 * obs[22], -0.2 + obs[17]]))
+
+
+def test_a_history_policys_whole_input_is_logged_once_a_decision_under_its_layout_names(tmp_path: Path) -> None:
+    """policy_input.csv: the 144 entries the policy was given, a row per decision (25 Hz, not the
+    100 Hz tick), columns named by the policy's layout, so its actions can be recomputed offline."""
+    import numpy as np
+
+    from lander_hil.core.controllers import PolicyController
+    from lander_hil.core.estimator import DroneEstimate, PadEstimate
+
+    policy = _RecordingPolicy()
+    controller = PolicyController(policy)
+    writer = FlightLogWriter(tmp_path / "log", {"flight": "spl", "controller": "policy"}, t0=0.0)
+    rec = Recorder(t0=0.0)
+    rec.add(FlightLogSink(writer))
+    still, q = Vec3(0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)
+    for i in range(100):                                   # 1 s of 100 Hz ticks
+        now = i * 0.01
+        drone_at = Vec3(0.4 - 0.002 * i, 0.1, 1.0 - 0.004 * i)
+        drone = DroneEstimate(now, drone_at, q, Vec3(-0.2, 0.0, -0.4), still, now, True, drone_at)
+        pad = PadEstimate(now, Vec3(0.0, 0.0, 0.5), q, Vec3(0.1, 0.0, 0.0), still, now, True, Vec3(0.0, 0.0, 0.5))
+        sp = controller.command(now, drone, pad)
+        rec.tick(now, Decision(sp, False, [], MissionState.DESCEND), drone, pad, controller, _Timing(i), "cf1", "pad")
+    rec.close()
+    rows = read_flight_log(tmp_path / "log").rows("policy_input")
+    assert len(policy.calls) == 25 and len(rows) == 25
+    assert list(rows[0])[1:] == list(controller.input_layout) and len(controller.input_layout) == 144
+    assert "offset_x" in rows[0] and "vx@t-7" in rows[0]
+    for row, given in zip(rows, policy.calls):
+        logged = np.array([row[name] for name in controller.input_layout])
+        assert logged == pytest.approx(given, abs=1e-6)
+        assert np.allclose(policy.act(logged), policy.act(given), atol=1e-6)   # recomputable offline
+    assert [r["t"] for r in rows] == pytest.approx([0.04 * k for k in range(25)])

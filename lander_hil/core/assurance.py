@@ -88,6 +88,16 @@ class AssuredController:
         """The policy's last action while it flies (None after the hand-over)."""
         return None if self.handed_over else getattr(self.primary, "last_action", None)
 
+    @property
+    def last_policy_input(self) -> Any:
+        """The policy's whole input at its last decision while it flies (the policy_input stream)."""
+        return None if self.handed_over else getattr(self.primary, "last_policy_input", None)
+
+    @property
+    def input_layout(self) -> Any:
+        """The names of the policy input's entries (None for a primary that is not a learned policy)."""
+        return getattr(self.primary, "input_layout", None)
+
     def drain_events(self) -> list[Event]:
         """Events since the last call (the Pilot logs them as its own)."""
         out = []

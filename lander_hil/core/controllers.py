@@ -14,8 +14,8 @@ import numpy as np
 
 from lander_hil.config.flight import TrackerConfig
 from lander_hil.core.estimator import DroneEstimate, PadEstimate
-from lander_hil.core.observation import (OBSERVATION_LAYOUT, build_observation, policy_input_structure,
-                                         with_setpoint_offset)
+from lander_hil.core.observation import (OBSERVATION_LAYOUT, build_observation, policy_input_layout,
+                                         policy_input_structure, with_setpoint_offset)
 from lander_hil.core.tracker import DEFAULT_POSITION_KP, LandingGuidance, PadTracker
 from lander_hil.types import PositionSetpoint, euler_from_quat
 
@@ -118,6 +118,8 @@ class PolicyController:
         self.observes_setpoint_offset = offset
         #: frames in the policy input: the current one and history_frames - 1 earlier decisions'
         self.history_frames = frames
+        #: names of the policy input's entries, in order (the flight log's policy_input columns)
+        self.input_layout: tuple[str, ...] = policy_input_layout(offset, frames)
         self._history: list[np.ndarray] = []          # earlier decisions' frames, newest first
         self._period_s = 1.0 / self.control_rate_hz
         self._next_eval_t: float | None = None

@@ -64,6 +64,7 @@ STREAM_COLUMNS: dict[str, tuple[str, ...]] = {
     "estimate": ("t",),
     "observation": ("t",),
     "action": ("t",),
+    "policy_input": ("t",),     # a learned policy's whole input at each of its decisions (layout names)
     "setpoint": ("t", "x", "y", "z", "yaw", "stop"),
     "telemetry": ("t", "name", "value"),
     "timing": ("t", "period_s", "latency_s", "compute_s", "drone_age_s", "pad_age_s"),
@@ -252,6 +253,11 @@ class FlightLogWriter:
         from lander_hil.core.observation import OBSERVATION_COLUMNS
 
         self.write("observation", now, **{c: float(v) for c, v in zip(OBSERVATION_COLUMNS, observation)})
+
+    def write_policy_input(self, now: float, names: Sequence[str], values: Iterable[float]) -> None:
+        """Append what a learned policy was given at one decision, a column per entry of its layout
+        (``vx``, ``offset_x``, ``vx@t-1``, ...): with the policy file, its actions can be recomputed."""
+        self.write("policy_input", now, **{n: float(v) for n, v in zip(names, values)})
 
     def event(self, now: float, kind: str, reason: str = "", data: Mapping[str, Any] | None = None) -> None:
         """Append one event line (a safety decision, a mission transition, an operator action)."""

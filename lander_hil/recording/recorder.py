@@ -58,6 +58,7 @@ class RecordSink(Protocol):
     def estimate(self, now: float, row: Mapping[str, Any]) -> None: ...
     def observation(self, now: float, values: Vector) -> None: ...
     def action(self, now: float, values: Vector) -> None: ...
+    def policy_input(self, now: float, names: Sequence[str], values: Vector) -> None: ...
     def timing(self, now: float, period_s: float | None, latency_s: float | None, compute_s: float | None,
                drone_age_s: float | None, pad_age_s: float | None) -> None: ...
     def telemetry(self, now: float, name: str, value: float) -> None: ...
@@ -110,6 +111,9 @@ class FlightLogSink:
 
     def action(self, now: float, values: Vector) -> None:
         self.writer.write_vector("action", now, "a", values)
+
+    def policy_input(self, now: float, names: Sequence[str], values: Vector) -> None:
+        self.writer.write_policy_input(now, names, values)
 
     def timing(self, now: float, period_s: float | None, latency_s: float | None, compute_s: float | None,
                drone_age_s: float | None, pad_age_s: float | None) -> None:
@@ -189,6 +193,9 @@ class RerunSink:
     def action(self, now: float, values: Vector) -> None:
         self.viewer.action(now - self.t0, values)
 
+    def policy_input(self, now: float, names: Sequence[str], values: Vector) -> None:
+        pass   # the viewer plots the observation and the action; the whole input is the log's
+
     def timing(self, now: float, period_s: float | None, latency_s: float | None, compute_s: float | None,
                drone_age_s: float | None, pad_age_s: float | None) -> None:
         self.viewer.timing(now - self.t0, latency_s=latency_s, period_s=period_s, compute_s=compute_s,
@@ -252,6 +259,7 @@ class Recorder:
         #: sink name -> why it was switched off
         self.switched_off: dict[str, str] = {}
         self._telemetry_last: dict[str, tuple[float, float]] = {}
+        self._last_policy_input: Any = None     # the decision already recorded (by identity)
         self._stop_watch = threading.Event()
 
     # ------------------------------------------------------------------ sinks
@@ -360,6 +368,10 @@ class Recorder:
     def action(self, now: float, values: Vector) -> None:
         self._each("action", now, values)
 
+    def policy_input(self, now: float, names: Sequence[str], values: Vector) -> None:
+        """A learned policy's whole input at one of its decisions, named by its layout."""
+        self._each("policy_input", now, names, values)
+
     def timing(self, now: float, *, period_s: float | None = None, latency_s: float | None = None,
                compute_s: float | None = None, drone_age_s: float | None = None,
                pad_age_s: float | None = None) -> None:
@@ -428,6 +440,11 @@ class Recorder:
             action = getattr(controller, "last_action", None)
             if action is not None:
                 self.action(now, action)
+            given = getattr(controller, "last_policy_input", None)
+            layout = getattr(controller, "input_layout", None)
+            if given is not None and layout is not None and given is not self._last_policy_input:
+                self._last_policy_input = given      # once per decision, not every 100 Hz tick
+                self.policy_input(now, layout, given)
         ages = timing.ages_s
         self.timing(now, period_s=timing.period_s, latency_s=timing.latency_s, compute_s=timing.compute_s,
                     drone_age_s=ages.get(drone_body), pad_age_s=ages.get(pad_body))
