@@ -1,0 +1,114 @@
+# Session 9's experiment, not the shipped recipe: recipes/lander.yaml with an observation history
+# (8 frames with the setpoint offset, model file format 4) in every stage and PPO's history input gain
+# (policy/input_gain.py).  Seeds 2 and 3 were run: by the rule written before, it does not help (one
+# seed of two passes, as without history, with a worse nominal mean); it fixes the heavy, weak, slow
+# drone and lengthens the LMPL tail (docs/robustness/robust-policy.md, "an observation history").
+# `lander-hil train --recipe recipes/lander-history.yaml --seed 2 --out runs/h8g2-s2`
+# The robust policy's training recipe (lander_hil/data/model_robust.pt, `--policy robust`):
+# `lander-hil train --recipe recipes/lander.yaml --out runs/lander-f`.
+# Everything the run depends on is here; run.json of each stage, selection.json of each stage that
+# selects, and the exported model.pt's metadata record what was used and chosen.  Rerun the same
+# command to resume (a finished stage or selection is not redone).
+name: lander-robust-history8-gain
+description: >-
+  Fine-tune the shipped PPO policy (ppo-s6) over the spread of real Crazyflies, with a 0.15 s
+  low-pass on its setpoint offset in the loop (model file format 2): the actor is initialised from
+  lander_hil/data/model.pt, the critic (not in a policy file) is warmed up with the actor held,
+  then both train over the full domain randomisation, then the landing's precision is paid more,
+  and the last stage narrows the spread so that the nominal drone's precision comes back, a quarter
+  of its episodes on heavy, weak, slow (low-thrust-margin) drones so that they are not forgotten; the last
+  two stages each choose their checkpoint on the selection seeds by the written rule below.
+algo: ppo
+seed: 1
+envs: 2                      # a shared 2-core machine; more envs = more steps/s where cores allow
+init_from: shipped           # null: from scratch; "shipped": lander_hil/data/model.pt; or a .zip/.pt path
+export: selected             # which checkpoint of the last stage becomes OUT/model.pt (best | latest | selected: its select: block's choice)
+checkpoint_every: 50000
+eval_every: 100000           # nominal drone, the recipe's scenarios, eval_episodes trials each
+eval_episodes: 10
+progress_every_s: 120
+scenarios: {spl: 1, lmpl: 2, cmpl: 2, ctl: 1}   # draw weights: the moving pads are where policies fail
+# Domain randomisation around the chosen drone (drones/cf2.yaml unless `drone:` names another),
+# per episode, uniform in each range (policy/env.py EnvConfig documents each one).
+randomisation:
+  mass_spread: 0.35                  # +-35 % mass (markers, bigger batteries, light frames)
+  kf_spread: 0.10                    # +-10 % rotor thrust (propeller wear, motor spread)
+  motor_tau_s: [0.05, 0.20]          # motor time constants, spin-up and spin-down drawn apart (s)
+  rotor_drag_factor: [0.5, 3.0]      # x the model's rotor drag
+  motor_asymmetry: 0.03              # +-3 % thrust per motor
+  battery_sag: [0.0, 0.08]           # thrust lost linearly over the 20 s episode
+  mocap_noise_m: [0.0002, 0.003]     # position noise (m, 1 sigma)
+  mocap_latency_s: [0.0, 0.03]       # mocap latency (s)
+  mocap_drop_probability: [0.0, 0.05]
+  start_offset_m: 0.3
+  start_manoeuvre_s: [0.0, 0.6]
+env:
+  action_scale_m: 0.5
+  policy_rate_hz: 25.0
+  action_filter_tau_s: 0.15          # the setpoint offset's low-pass (s): heavy, slow drones are not shaken by 25 Hz steps
+  observe_setpoint_offset: true      # the policy sees the setpoint offset it flies...
+  history_frames: 8                  # ...and its last 7 decisions' frames (0.28 s): input and response, to tell drones apart
+reward:                              # policy/reward.py RewardParams overrides (ppo-s6's constants)
+  landing_precision_scale_m: 0.03
+  failure_penalty: 500
+  landed_bonus: 120
+  landed_bonus_min: 20
+hyperparameters:                     # policy/train.py default_hyperparameters overrides
+  learning_rate: 0.0001
+  gamma: 0.998
+  n_steps: 1024                      # x envs = 2048 samples per rollout
+  batch_size: 256
+  n_epochs: 5
+  log_std_init: -1.6                 # action std 0.2 (0.1 m setpoint noise): fine-tuning, not exploring afresh
+  history_input_gain: 0.125          # the 7 earlier frames together reach the first layer like one (policy/input_gain.py)
+# How a stage with a `select:` block picks the checkpoint the next stage starts from (and the last one
+# the file to export), policy/selection.py: its checkpoints and the policy it started from are flown on
+# the selection seeds - never the seeds results are reported on (grid 7 and 29, nominal 1) - with
+# runtime assurance off.  Rule: (1) every variant that hovers landed in every grid trial, no flip, and
+# the nominal drone in >= 99 % of each scenario's trials; (2) no hovering cell's mean precision above
+# 0.05 m; (3) of those, the best mean nominal precision; a checkpoint replaces a starting policy that
+# passes only if 10 % better.  None passing: the least bad, marked so in selection.json and the log.
+selection:
+  grid: robustness                   # grids/robustness.yaml: 13 drone variants x the four scenarios
+  grid_seed: 13
+  grid_trials: 5                     # 260 landings
+  nominal_seed: 3
+  nominal_trials: 100                # 400 landings: the LMPL tail is rare
+  max_cell_precision_m: 0.05
+  min_nominal_success: 0.99
+  replace_margin: 0.10
+stages:
+  - name: value-warmup               # the critic learns the shipped actor's returns; the actor is held
+    steps: 30000
+    freeze_actor: true
+    hyperparameters: {learning_rate: 0.0003}
+  - name: robust                     # actor and critic over the full randomisation
+    steps: 1000000                   # robust by 200-600 k steps; nominal precision decays after (docs/robustness)
+  - name: precise                    # the same spread, the landing's precision paid more, smaller steps
+    steps: 400000
+    reward: {landed_bonus: 200, landing_precision_scale_m: 0.02}
+    hyperparameters: {learning_rate: 0.00005}
+    select: {checkpoints: [100000, 200000, 300000, 400000]}   # and the robust stage's last weights (start)
+  - name: polish                     # a narrower spread for the last steps: nominal precision comes back, the grid stays landed
+    steps: 300000
+    randomisation:                   # the stages before flew the full ranges above; the model file records these (the last stage's)
+      mass_spread: 0.20
+      kf_spread: 0.06
+      motor_tau_s: [0.05, 0.15]
+      rotor_drag_factor: [0.7, 1.5]
+      mocap_noise_m: [0.0002, 0.002]
+      mocap_latency_s: [0.0, 0.02]
+      mocap_drop_probability: [0.0, 0.02]
+      # a quarter of the episodes fly a low-thrust-margin drone (heavy, weak propellers, slow motors):
+      # drawn independently from the ranges above, a drone in this box is about 1 in 400 episodes
+      # (and none is heavier than +20 %), yet it is the one the firmware's attitude loop has least to
+      # spare on.  The box is the full ranges' hard corner, motors cut at 150 ms: at 35 % heavier and
+      # 10 % weaker the firmware's PID itself stops hovering from 170 ms (the hover check).  Tried in
+      # stage 3 as well: no seed more passed its rule (docs/robustness/robust-policy.md, session 8).
+      low_margin_fraction: 0.25
+      low_margin_mass_factor: [1.15, 1.35]
+      low_margin_kf_factor: [0.90, 0.95]
+      low_margin_motor_tau_s: [0.10, 0.15]
+    reward: {landed_bonus: 200, landing_precision_scale_m: 0.02}
+    hyperparameters: {learning_rate: 0.00005}
+    select: {checkpoints: [100000, 200000, 300000]}           # and the precise stage's choice (start)
