@@ -157,7 +157,7 @@ def _build_model(cfg: TrainConfig, venv, hyper: dict[str, Any]):
     hp.pop("normalize_reward", None)
     policy_kwargs["log_std_init"] = hp.pop("log_std_init")
     gain = float(hp.pop("history_input_gain", 1.0))
-    if gain != 1.0:
+    if gain != 1.0 and cfg.env.history_frames > 1:   # without earlier frames every gain would be 1
         from lander_hil.policy.input_gain import InputGain, input_gains
 
         policy_kwargs["features_extractor_class"] = InputGain
@@ -484,9 +484,8 @@ def _set_parameters(model, path: Path, layout: tuple[str, ...]) -> bool:
     """Load a checkpoint's weights into `model`; a checkpoint that observed fewer inputs (the paper's
     15, for an 18-input run) has its first layers widened with zero weights (`_widened`).  Returns
     whether it was widened (then the optimiser starts afresh: its moments have the old shapes)."""
-    from stable_baselines3.common.save_util import load_from_zip_file
-
     import torch
+    from stable_baselines3.common.save_util import load_from_zip_file
 
     from lander_hil.policy.input_gain import GAINS_KEY
 
@@ -495,9 +494,10 @@ def _set_parameters(model, path: Path, layout: tuple[str, ...]) -> bool:
     own = model.policy.state_dict()
     width = own[_INPUT_LAYERS[0]].shape[1]
     src_gains = _gains_of(state, state[_INPUT_LAYERS[0]].shape[1])
-    own_gains = _gains_of(own, width)
-    regained = tuple(src_gains.shape) != tuple(own_gains.shape) or not torch.equal(src_gains, own_gains) \
-        or (GAINS_KEY in state) != (GAINS_KEY in own)
+    # what the source's first-layer columns are multiplied by so that W_own x g_own = W_src x g_src
+    scale = torch.ones(width)
+    scale[:src_gains.shape[0]] = src_gains / _gains_of(own, width)[:src_gains.shape[0]]
+    regained = (GAINS_KEY in state) != (GAINS_KEY in own) or not bool(torch.all(scale == 1.0))
     widened = False
     for key, tensor in list(state.items()):
         if key.endswith("features_extractor.gains"):
@@ -513,9 +513,7 @@ def _set_parameters(model, path: Path, layout: tuple[str, ...]) -> bool:
     if not widened and not regained:
         model.set_parameters(params, exact_match=True, device="cpu")   # the optimiser's state too
         return False
-    if regained:   # same function of the raw observation: W_own x g_own = W_src x g_src
-        scale = torch.ones(width)
-        scale[:src_gains.shape[0]] = src_gains / own_gains[:src_gains.shape[0]]
+    if regained:   # the same function of the raw observation
         for key in _INPUT_LAYERS:
             state[key] = state[key] * scale
     for key in [k for k in state if k.endswith("features_extractor.gains")]:
