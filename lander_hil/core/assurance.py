@@ -94,6 +94,16 @@ class AssuredController:
         return None if self.handed_over else getattr(self.primary, "last_policy_input", None)
 
     @property
+    def pad_feedforward(self) -> Any:
+        """The primary policy's pad feedforward (None: none; the flight log's feedforward columns)."""
+        return getattr(self.primary, "pad_feedforward", None)
+
+    @property
+    def last_feedforward_m(self) -> tuple[float, float]:
+        """What the feedforward added to the last setpoint (m); zero once the tracker flies."""
+        return (0.0, 0.0) if self.handed_over else getattr(self.primary, "last_feedforward_m", (0.0, 0.0))
+
+    @property
     def input_layout(self) -> Any:
         """The names of the policy input's entries (None for a primary that is not a learned policy)."""
         return getattr(self.primary, "input_layout", None)

@@ -14,6 +14,7 @@ import numpy as np
 
 from lander_hil.config.flight import TrackerConfig
 from lander_hil.core.estimator import DroneEstimate, PadEstimate
+from lander_hil.core.feedforward import PadAccelerationEstimator, PadFeedforward
 from lander_hil.core.observation import (OBSERVATION_LAYOUT, build_observation, policy_input_layout,
                                          policy_input_structure, with_setpoint_offset)
 from lander_hil.core.tracker import DEFAULT_POSITION_KP, LandingGuidance, PadTracker
@@ -89,12 +90,18 @@ class PolicyController:
     filter's state, which it cannot otherwise see.  A policy whose layout stacks earlier frames
     (format 4) is given the frames of its last decisions after the current one: the controller keeps
     them, one per decision, and `reset` forgets them.
+
+    With a pad feedforward (``pad_feedforward``, the model file's, format 5; core/feedforward.py)
+    ``gain_s2`` times the pad's fitted horizontal acceleration is added to the setpoint every tick,
+    after the filter: the setpoint leads a turning pad, which nothing in the observation shows.  It
+    is not part of the setpoint offset a format-3 policy observes (that is the policy's own).
     """
 
     name = "policy"
 
     def __init__(self, policy: Any, *, action_scale_m: float | None = None,
-                 control_rate_hz: float | None = None, action_filter_tau_s: float | None = None) -> None:
+                 control_rate_hz: float | None = None, action_filter_tau_s: float | None = None,
+                 pad_feedforward: PadFeedforward | None = None) -> None:
         meta = getattr(policy, "metadata", None)
         self.policy = policy
         self.action_scale_m = float(action_scale_m if action_scale_m is not None
@@ -109,6 +116,16 @@ class PolicyController:
                                          else getattr(meta, "action_filter_tau_s", 0.0))
         if not (self.action_filter_tau_s >= 0 and math.isfinite(self.action_filter_tau_s)):
             raise ValueError(f"action_filter_tau_s must be a number of seconds >= 0, got {self.action_filter_tau_s}")
+        #: the setpoint's lead on the pad's acceleration (None or gain 0: none)
+        self.pad_feedforward = pad_feedforward if pad_feedforward is not None else getattr(meta, "pad_feedforward", None)
+        if self.pad_feedforward is not None and not isinstance(self.pad_feedforward, PadFeedforward):
+            raise ValueError(f"pad_feedforward must be a PadFeedforward, got {self.pad_feedforward!r}")
+        if self.pad_feedforward is not None and self.pad_feedforward.gain_s2 == 0.0:
+            self.pad_feedforward = None
+        self._pad_accel = (PadAccelerationEstimator(self.pad_feedforward.window_s, self.pad_feedforward.max_accel_mps2)
+                           if self.pad_feedforward is not None else None)
+        #: what the feedforward added to the last setpoint (m, x y); zero without one
+        self.last_feedforward_m = (0.0, 0.0)
         layout = getattr(meta, "observation_layout", None)
         try:
             offset, frames = (False, 1) if layout is None else policy_input_structure(tuple(layout))
@@ -139,6 +156,9 @@ class PolicyController:
         self.last_observation = self.last_policy_input = self.last_action = None
         self._offset = None
         self._history = []
+        self.last_feedforward_m = (0.0, 0.0)
+        if self._pad_accel is not None:
+            self._pad_accel.reset()
 
     def due(self, now: float) -> bool:
         """Whether `command(now, ...)` evaluates the policy (else it holds the last setpoint); the
@@ -147,6 +167,18 @@ class PolicyController:
         return self._held is None or self._next_eval_t is None or now >= self._next_eval_t - 0.01 * self._period_s
 
     def command(self, now: float, drone: DroneEstimate, pad: PadEstimate) -> PositionSetpoint:
+        setpoint = self._policy_setpoint(now, drone, pad)
+        if self._pad_accel is None:
+            return setpoint
+        mp = pad.measured_position if pad.measured_position is not None else pad.position
+        self._pad_accel.observe(pad.sample_t, mp[0], mp[1])
+        ax, ay = self._pad_accel.acceleration(now)
+        k = self.pad_feedforward.gain_s2      # type: ignore[union-attr]
+        self.last_feedforward_m = (k * ax, k * ay)
+        return PositionSetpoint(setpoint.x + k * ax, setpoint.y + k * ay, setpoint.z, setpoint.yaw)
+
+    def _policy_setpoint(self, now: float, drone: DroneEstimate, pad: PadEstimate) -> PositionSetpoint:
+        """The policy's setpoint: its offset (filtered) from the drone's latest position."""
         if self._yaw is None:
             self._yaw = euler_from_quat(drone.orientation)[2]
         if not self.due(now):

@@ -58,6 +58,7 @@ from lander_hil.config.drone import with_drone
 from lander_hil.config.flight import SCENARIOS, FlightConfig, load_flight
 from lander_hil.core.controllers import PolicyController
 from lander_hil.core.events import Decision, MissionState
+from lander_hil.core.feedforward import DEFAULT_MAX_ACCEL_MPS2, DEFAULT_WINDOW_S, PadFeedforward
 from lander_hil.core.observation import policy_input_layout
 from lander_hil.core.pilot import Pilot
 from lander_hil.types import PositionSetpoint, tilt_from_quat
@@ -103,6 +104,12 @@ class EnvConfig:
     #: Frames in the policy input: the current one and history_frames - 1 earlier decisions' (an
     #: observation history, policy file format 4; core/observation.py).  1: memoryless.
     history_frames: int = 1
+    #: The setpoint's lead on the pad's fitted acceleration (s^2; 0: none; policy file format 5,
+    #: core/feedforward.py), over the last `pad_feedforward_window_s` of pad poses, clamped at
+    #: `pad_feedforward_max_accel_mps2`.  In training it is in the loop like the action filter.
+    pad_feedforward_gain_s2: float = 0.0
+    pad_feedforward_window_s: float = DEFAULT_WINDOW_S
+    pad_feedforward_max_accel_mps2: float = DEFAULT_MAX_ACCEL_MPS2
     physics_hz: float = 500.0
     randomise: bool = True
     mass_spread: float = 0.10                     # +- fraction of the airframe's mass
@@ -158,6 +165,7 @@ class EnvConfig:
         if not (math.isfinite(self.action_filter_tau_s) and 0.0 <= self.action_filter_tau_s <= 1.0):
             raise ValueError(f"action_filter_tau_s must be in [0, 1] s, got {self.action_filter_tau_s!r}")
         policy_input_layout(self.observe_setpoint_offset, self.history_frames)   # frames 1..HISTORY_FRAMES_MAX
+        self.pad_feedforward()                                                      # its ranges
         for name in ("mass_spread", "kf_spread"):
             if not 0.0 <= getattr(self, name) < 0.5:
                 raise ValueError(f"{name} must be in [0, 0.5), got {getattr(self, name)!r}")
@@ -186,6 +194,12 @@ class EnvConfig:
             lo, hi = getattr(self, name)
             if not (0.3 <= lo <= hi <= 2.0):
                 raise ValueError(f"{name} must be [low, high] factors with 0.3 <= low <= high <= 2, got {[lo, hi]}")
+
+    def pad_feedforward(self) -> PadFeedforward | None:
+        """The controller's pad feedforward (None when its gain is 0)."""
+        ff = PadFeedforward(float(self.pad_feedforward_gain_s2), float(self.pad_feedforward_window_s),
+                            float(self.pad_feedforward_max_accel_mps2))
+        return ff if ff.gain_s2 > 0.0 else None
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -340,7 +354,8 @@ class LanderEnv(gym.Env):
         self.airframe = self._randomise_airframe(self.rig, ep_rng) if self.config.randomise else {}
         controller = PolicyController(self._slot, action_scale_m=self.config.action_scale_m,
                                       control_rate_hz=self.config.policy_rate_hz,
-                                      action_filter_tau_s=self.config.action_filter_tau_s)
+                                      action_filter_tau_s=self.config.action_filter_tau_s,
+                                      pad_feedforward=self.config.pad_feedforward())
         self._controller = controller
         self.pilot = Pilot(self.flight, controller, airborne_start=True)
         self.loop = loop = LockstepLoop(self.rig, self.pilot)

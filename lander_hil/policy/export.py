@@ -24,6 +24,7 @@ import zipfile
 from pathlib import Path
 from typing import Any, Mapping
 
+from lander_hil.core.feedforward import DEFAULT_MAX_ACCEL_MPS2, DEFAULT_WINDOW_S, PadFeedforward
 from lander_hil.core.observation import (HISTORY_FRAMES_MAX, POLICY_INPUT_LAYOUTS, policy_input_bounds,
                                          policy_input_layout)
 from lander_hil.policy.model_file import PolicyFileError, PolicyMetadata, TrainingInfo, save_policy
@@ -158,11 +159,12 @@ def network_from_checkpoint(checkpoint: str | Path) -> tuple[PolicyNetwork, dict
 
 def export_checkpoint(checkpoint: str | Path, out: str | Path, *, run_file: str | Path | None = None,
                       action_scale_m: float | None = None, control_rate_hz: float | None = None,
-                      notes: str = "") -> Path:
+                      notes: str = "", pad_feedforward: PadFeedforward | None | str = "run") -> Path:
     """Write `out` (a policy file) from an SB3 checkpoint; return its path.
 
     Settings come from `run_file` (default: the run's run.json found next to the checkpoint);
-    explicit `action_scale_m`/`control_rate_hz` override it, and are required without one.
+    explicit `action_scale_m`/`control_rate_hz` override it, and are required without one; so does
+    `pad_feedforward` (a PadFeedforward or None; "run": the run's own).
     """
     checkpoint = Path(checkpoint)
     net, facts = network_from_checkpoint(checkpoint)
@@ -204,6 +206,19 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, run_file: str 
                           observation_layout=layout,
                           observation_bounds=tuple(float(b) for b in policy_input_bounds(layout)),
                           action_filter_tau_s=float(env.get("action_filter_tau_s", 0.0)),
+                          pad_feedforward=_pad_feedforward(env) if pad_feedforward == "run" else pad_feedforward,
                           hidden_sizes=tuple(facts["hidden_sizes"]),
                           output_bound=_ACTOR_PREFIXES[facts["algorithm"]][2])
     return save_policy(net, out, meta)
+
+
+def _pad_feedforward(env: dict[str, Any]) -> PadFeedforward | None:
+    """The run's pad feedforward from its env settings (a run before format 5 has none)."""
+    gain = float(env.get("pad_feedforward_gain_s2", 0.0))
+    if gain == 0.0:
+        return None
+    try:
+        return PadFeedforward(gain, float(env.get("pad_feedforward_window_s", DEFAULT_WINDOW_S)),
+                              float(env.get("pad_feedforward_max_accel_mps2", DEFAULT_MAX_ACCEL_MPS2)))
+    except ValueError as exc:
+        raise ExportError(f"run settings: {exc}") from None

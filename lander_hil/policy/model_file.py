@@ -18,6 +18,10 @@ one JSON document in the archive's extra files (`extra/lander_hil_policy.json`):
   added to the drone's latest position; 0 = no filter, the setpoint held between evaluations as in
   version 1.  The policy was trained with this filter in its loop, so it is part of the policy: a
   slow-motor, heavy drone's attitude loop is not stirred by the 25 Hz steps of the raw action;
+* ``pad_feedforward`` (version 5) - ``{gain_s2, window_s, max_accel_mps2}``: the setpoint also leads
+  the pad by gain_s2 times its acceleration fitted over the last window_s of its poses, clamped
+  (core/feedforward.py); absent = none.  An older lander-hil refuses such a file rather than fly
+  it without the lead it was chosen (or trained) with;
 * ``hidden_sizes``, ``output_bound`` - the network's shape (for the fast inference path);
 * ``training`` - how it was made: command, algorithm, seed, steps, date, and free-form notes.
 
@@ -48,18 +52,19 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from lander_hil.core.feedforward import PadFeedforward
 from lander_hil.core.observation import (OBSERVATION_BOUNDS, OBSERVATION_LAYOUT, policy_input_bounds,
                                          policy_input_structure)
 
 __all__ = ["FORMAT_VERSION", "READABLE_FORMAT_VERSIONS", "METADATA_NAME", "SHIPPED_MODEL_PATH", "SHIPPED_POLICIES", "PolicyFileError", "TrainingInfo", "PolicyMetadata",
-           "LoadedPolicy", "load_policy", "save_policy"]
+           "LoadedPolicy", "load_policy", "save_policy", "with_pad_feedforward"]
 
 #: Newest version of the policy-file contract (2: ``action_filter_tau_s``; 3: the setpoint offset
 #: may be part of the observation; 4: earlier frames may be too).  A file is written with the lowest
-#: version that describes it.
-FORMAT_VERSION = 4
+#: version that describes it.  5: ``pad_feedforward``.
+FORMAT_VERSION = 5
 #: Versions this code reads: a version-1 file (no action filter) flies as it always did.
-READABLE_FORMAT_VERSIONS = (1, 2, 3, 4)
+READABLE_FORMAT_VERSIONS = (1, 2, 3, 4, 5)
 #: Name of the metadata entry in the TorchScript archive's extra files.
 METADATA_NAME = "lander_hil_policy.json"
 #: The trained policy shipped in the package (`lander-hil fly --policy` without a file uses it).
@@ -134,10 +139,14 @@ class PolicyMetadata:
     action_size: int = 3
     #: Low-pass time constant (s) of the setpoint offset, 0 = none (see the module docstring).
     action_filter_tau_s: float = 0.0
+    #: The setpoint's lead on the pad's acceleration (None: none; format 5).
+    pad_feedforward: PadFeedforward | None = None
     format_version: int = FORMAT_VERSION
 
     def to_json(self) -> str:
         doc = asdict(self)
+        if self.pad_feedforward is None:
+            del doc["pad_feedforward"]
         doc["observation_layout"] = list(self.observation_layout)
         doc["observation_bounds"] = list(self.observation_bounds)
         doc["hidden_sizes"] = list(self.hidden_sizes)
@@ -163,7 +172,7 @@ class PolicyMetadata:
         missing = [k for k in required if k not in doc]
         if missing:
             raise PolicyFileError(f"{source}: metadata lacks {', '.join(missing)}")
-        optional = {"action_filter_tau_s"} if version >= 2 else set()
+        optional = ({"action_filter_tau_s"} if version >= 2 else set()) | ({"pad_feedforward"} if version >= 5 else set())
         unknown = set(doc) - set(required) - {"format_version"} - optional
         if unknown:
             raise PolicyFileError(f"{source}: metadata has unknown key(s) {sorted(unknown)}")
@@ -180,6 +189,18 @@ class PolicyMetadata:
         if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not math.isfinite(tau) or not 0.0 <= tau <= 1.0:
             raise PolicyFileError(f"{source}: metadata action_filter_tau_s={tau!r} must be a number of "
                                   "seconds in [0, 1] (0: no filter)")
+        feedforward = None
+        if "pad_feedforward" in doc:
+            ff = doc["pad_feedforward"]
+            keys = {"gain_s2", "window_s", "max_accel_mps2"}
+            if not (isinstance(ff, dict) and set(ff) == keys
+                    and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in ff.values())):
+                raise PolicyFileError(f"{source}: metadata pad_feedforward must be an object with the numbers "
+                                      f"{sorted(keys)}, got {ff!r}")
+            try:
+                feedforward = PadFeedforward(float(ff["gain_s2"]), float(ff["window_s"]), float(ff["max_accel_mps2"]))
+            except ValueError as exc:
+                raise PolicyFileError(f"{source}: metadata {exc}") from None
         layout = doc["observation_layout"]
         bounds = doc["observation_bounds"]
         if not (isinstance(layout, list) and all(isinstance(n, str) for n in layout)):
@@ -208,7 +229,8 @@ class PolicyMetadata:
         return PolicyMetadata(action_scale_m=scale, control_rate_hz=rate, training=training,
                               observation_layout=tuple(layout), observation_bounds=tuple(float(b) for b in bounds),
                               hidden_sizes=tuple(hidden), output_bound=doc["output_bound"], action_size=3,
-                              action_filter_tau_s=float(tau), format_version=int(version))
+                              action_filter_tau_s=float(tau), pad_feedforward=feedforward,
+                              format_version=int(version))
 
 
 def check_compatible(meta: PolicyMetadata, source: str = "<model>") -> None:
@@ -240,7 +262,9 @@ def _version_for_layout(layout: tuple[str, ...]) -> int:
 def required_format_version(meta: PolicyMetadata) -> int:
     """The lowest format that describes `meta`: 4 for a policy that observes earlier frames, 3 for
     one that observes the setpoint offset, else 2 (version 1 has no ``action_filter_tau_s``, which
-    every file now states)."""
+    every file now states); 5 for one with a pad feedforward."""
+    if meta.pad_feedforward is not None:
+        return 5
     return max(2, _version_for_layout(tuple(meta.observation_layout)))
 
 
@@ -272,6 +296,37 @@ def save_policy(network: Any, path: str | Path, metadata: PolicyMetadata) -> Pat
         raise
     tmp.replace(path)
     return path
+
+
+def with_pad_feedforward(src: str | Path, out: str | Path, feedforward: PadFeedforward | None,
+                         note: str = "") -> Path:
+    """Write `src`'s policy (its network unchanged, byte for byte in its weights) to `out` with
+    `feedforward` in its contract (None: none), `note` appended to its training notes.  How a
+    feedforward chosen for an already trained policy goes into its file (`lander-hil export
+    POLICY.pt OUT.pt --pad-feedforward GAIN`); loaded back through `load_policy` before it is kept."""
+    import dataclasses
+
+    import torch
+
+    policy = load_policy(src)
+    meta = policy.metadata
+    training = meta.training
+    if note:
+        training = dataclasses.replace(training, notes=(training.notes + "; " if training.notes else "") + note)
+    meta = dataclasses.replace(meta, pad_feedforward=feedforward, training=training)
+    meta = dataclasses.replace(meta, format_version=required_format_version(meta))
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    with _quiet_torchscript_deprecation():
+        torch.jit.save(policy._module, str(tmp), _extra_files={METADATA_NAME: meta.to_json()})
+    try:
+        load_policy(tmp)
+    except PolicyFileError:
+        tmp.unlink(missing_ok=True)
+        raise
+    tmp.replace(out)
+    return out
 
 
 def _archive_kind(path: Path) -> str:
@@ -424,7 +479,9 @@ class LoadedPolicy:
         t = self.metadata.training
         return (f"LoadedPolicy({self.path.name}: {t.algorithm}, {t.steps} steps, seed {t.seed}, "
                 f"scale {self.metadata.action_scale_m} m, {self.metadata.control_rate_hz:g} Hz"
-                + (f", action filter {self.metadata.action_filter_tau_s:g} s)" if self.metadata.action_filter_tau_s else ")"))
+                + (f", action filter {self.metadata.action_filter_tau_s:g} s" if self.metadata.action_filter_tau_s else "")
+                + (f", pad feedforward {self.metadata.pad_feedforward.gain_s2:g} s^2" if self.metadata.pad_feedforward else "")
+                + ")")
 
 
 def _probe_in_thread(policy: LoadedPolicy, budget_s: float | None, timeout_s: float) -> None:

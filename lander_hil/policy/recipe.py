@@ -21,7 +21,7 @@ Keys (see recipes/lander.yaml)::
     randomisation: {...}                 # EnvConfig ranges (policy/env.py RANDOMISATION_KEYS)
     env: {...}                           # other EnvConfig settings (action_scale_m, policy_rate_hz,
                                          # action_filter_tau_s, observe_setpoint_offset, history_frames,
-                                         # physics_hz)
+                                         # pad_feedforward_gain_s2 / _window_s / _max_accel_mps2, physics_hz)
     reward: {...}                        # RewardParams overrides
     hyperparameters: {...}               # algorithm hyperparameter overrides
     selection: {...}                     # SelectionRule defaults (grid, seeds, trials, thresholds)
@@ -50,7 +50,7 @@ _TOP_KEYS = {"name", "description", "algo", "seed", "envs", "init_from", "export
 _STAGE_KEYS = {"name", "steps", "freeze_actor", "scenarios", "randomisation", "env", "reward", "hyperparameters",
                "select"}
 _ENV_KEYS = {"action_scale_m", "policy_rate_hz", "action_filter_tau_s", "observe_setpoint_offset", "history_frames",
-             "physics_hz"}
+             "pad_feedforward_gain_s2", "pad_feedforward_window_s", "pad_feedforward_max_accel_mps2", "physics_hz"}
 #: File a finished stage leaves in its folder (a stage with it is not trained again).
 STAGE_DONE = "stage.json"
 
@@ -189,7 +189,7 @@ def stage_folder(out: Path, index: int, stage: Stage) -> Path:
 
 def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = None) -> Path:
     """Train every unfinished stage in order, export the result to OUT/model.pt; return its path."""
-    from lander_hil.policy.export import checkpoint_steps, export_checkpoint
+    from lander_hil.policy.export import checkpoint_steps
     from lander_hil.policy.model_file import SHIPPED_MODEL_PATH
     from lander_hil.policy.train import TrainConfig, train
 
@@ -240,10 +240,15 @@ def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = No
             previous, previous_run, previous_stage = folder / "latest.zip", folder / "run.json", stage
             normalizer = folder / "vecnormalize.pkl"
             continue
+        # every candidate flies with this stage's pad feedforward, the starting policy too (it was
+        # trained without it, or with another): the stage chooses among policies as it exports them
+        feedforward = stage.env.pad_feedforward()
         try:
             selection = select_checkpoint(
                 folder, stage.select, start=previous, start_run_file=previous_run, workers=workers,
-                export=lambda ckpt, pt, run: export_checkpoint(ckpt, pt, run_file=run, notes=f"selection candidate of {folder.name}"))
+                export=lambda ckpt, pt, run: _export(ckpt, pt, run, feedforward,
+                                                     notes=f"selection candidate of {folder.name}"),
+                flown_with={"pad_feedforward": feedforward.as_dict()} if feedforward is not None else None)
         except SelectionError as exc:
             raise RecipeError(str(exc)) from None
         selections.append(f"{stage.name} {selection.label}{'' if selection.passed else ' (none passed the rule)'}")
@@ -259,17 +264,27 @@ def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = No
     else:                                # the last selection's choice: what a next stage would start from
         assert previous is not None and selection is not None
         chosen, run_file, trained_in = previous, previous_run, previous_stage
-    if chosen.suffix == ".pt":           # the recipe's starting policy file itself, kept by every selection
-        model = out / "model.pt"
-        model.write_bytes(chosen.read_bytes())
-    else:
-        model = export_checkpoint(chosen, out / "model.pt", run_file=run_file,
-                                  notes=recipe_notes(recipe, trained_in, "; ".join(selections)))
+    model = _export(chosen, out / "model.pt", run_file, last_stage.env.pad_feedforward(),
+                    notes=recipe_notes(recipe, trained_in, "; ".join(selections)))
     log.info("exported %s -> %s", chosen, model)
     if selection is not None and last_stage.select is not None and not selection.passed:
         log.warning("no candidate of the last stage passed the selection rule (%s): %s is the least bad; see %s",
                     selection.reason, model, last / "selection.json")
     return model
+
+
+def _export(checkpoint: Path, out: Path, run_file: Path | None, feedforward: Any, *, notes: str) -> Path:
+    """A policy file of `checkpoint` (or of the recipe's starting policy file itself) with the pad
+    feedforward of the stage that flies or exports it (`feedforward`: PadFeedforward or None)."""
+    from lander_hil.policy.export import export_checkpoint
+    from lander_hil.policy.model_file import load_policy, with_pad_feedforward
+
+    if checkpoint.suffix == ".pt":       # the recipe's starting policy file itself, kept by every selection
+        if load_policy(checkpoint).metadata.pad_feedforward == feedforward:
+            out.write_bytes(checkpoint.read_bytes())
+            return out
+        return with_pad_feedforward(checkpoint, out, feedforward, note="pad feedforward of the recipe's stage")
+    return export_checkpoint(checkpoint, out, run_file=run_file, notes=notes, pad_feedforward=feedforward)
 
 
 def _check_started_from(folder: Path, previous: Path | None) -> None:

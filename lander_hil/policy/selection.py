@@ -315,12 +315,14 @@ def _evaluate(policy_file: Path, grid, flights, rule: SelectionRule, workers: in
 
 
 def select_checkpoint(folder: Path, rule: SelectionRule, *, start: Path | None, start_run_file: Path | None,
-                      export: Callable[[Path, Path, Path | None], Path], workers: int) -> Selection:
+                      export: Callable[[Path, Path, Path | None], Path], workers: int,
+                      flown_with: dict[str, Any] | None = None) -> Selection:
     """Score the stage's candidates on the selection seeds, apply the rule, write selection.json.
 
     `export(checkpoint, out_pt, run_file)` turns a checkpoint into a policy file (a policy file is
-    scored as it is).  Candidates already scored (same checkpoint bytes, same seeds and trials) are
-    not flown again."""
+    scored as it is, unless `flown_with` says the stage flies its candidates with more: e.g. its
+    pad feedforward, which `export` then adds).  Candidates already scored (same checkpoint bytes,
+    same seeds and trials, same `flown_with`) are not flown again."""
     from lander_hil.evaluation.grid import hover_checks
 
     done = read_selection(folder)
@@ -343,8 +345,8 @@ def select_checkpoint(folder: Path, rule: SelectionRule, *, start: Path | None, 
     for i, cand in enumerate(candidates):
         digest = _sha256(cand.source)      # the checkpoint's bytes: an exported file carries its export time
         cache = sel_dir / f"{cand.label}.json"
-        pt = cand.source if cand.source.suffix == ".pt" else sel_dir / f"{cand.label}.pt"
-        figures = _scored_before(folder, cache, digest, rule)
+        pt = cand.source if cand.source.suffix == ".pt" and flown_with is None else sel_dir / f"{cand.label}.pt"
+        figures = _scored_before(folder, cache, digest, rule, flown_with)
         if figures is not None:
             log.info("selection %d/%d: %s (%s) was flown on these seeds before (%s)", i + 1, len(candidates),
                      cand.label, cand.source, figures.get("source"))
@@ -357,6 +359,8 @@ def select_checkpoint(folder: Path, rule: SelectionRule, *, start: Path | None, 
                      i + 1, len(candidates), cand.label, cand.source, per_ep, rule.grid_seed, rule.nominal_seed)
             figures = _evaluate(pt, grid, flights, rule, workers, cand.label)
             figures |= {"source_sha256": digest, "rule": _flown_by(rule), "source": str(cand.source)}
+            if flown_with is not None:
+                figures["flown_with"] = flown_with
             tmp = cache.with_suffix(".tmp")
             tmp.write_text(json.dumps(figures, indent=1, default=str), encoding="utf-8")
             os.replace(tmp, cache)
@@ -379,16 +383,18 @@ def select_checkpoint(folder: Path, rule: SelectionRule, *, start: Path | None, 
     return read_selection(folder)  # type: ignore[return-value]
 
 
-def _scored_before(folder: Path, cache: Path, digest: str, rule: SelectionRule) -> dict[str, Any] | None:
-    """Figures of the same checkpoint flown on the same seeds before: this candidate's own file (a
-    selection stopped half way), or any selection of the run's other stages (the policy a stage starts
-    from is the stage before's choice, flown there already)."""
+def _scored_before(folder: Path, cache: Path, digest: str, rule: SelectionRule,
+                   flown_with: dict[str, Any] | None = None) -> dict[str, Any] | None:
+    """Figures of the same checkpoint flown on the same seeds, the same way, before: this candidate's
+    own file (a selection stopped half way), or any selection of the run's other stages (the policy a
+    stage starts from is the stage before's choice, flown there already)."""
     for path in [cache, *sorted(folder.parent.glob("*/selection/*.json"))]:
         try:
             doc = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             continue
-        if isinstance(doc, dict) and doc.get("source_sha256") == digest and doc.get("rule") == _flown_by(rule):
+        if isinstance(doc, dict) and doc.get("source_sha256") == digest and doc.get("rule") == _flown_by(rule) \
+                and doc.get("flown_with") == flown_with:
             return doc
     return None
 

@@ -184,6 +184,7 @@ class SB3Policy:
         self.metadata = SimpleNamespace(action_scale_m=env_config.action_scale_m,
                                         control_rate_hz=env_config.policy_rate_hz,
                                         action_filter_tau_s=env_config.action_filter_tau_s,
+                                        pad_feedforward=env_config.pad_feedforward(),
                                         observation_layout=policy_input_layout(env_config.observe_setpoint_offset,
                                                                                env_config.history_frames))
 

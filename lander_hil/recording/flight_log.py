@@ -5,7 +5,9 @@ A flight log is one folder (by default `flight_logs/<YYYYmmdd-HHMMSS>-<flight na
     meta.json         written first: flight name, command line, software versions, clock origin
     mocap.csv         t, body, x, y, z, qx, qy, qz, qw, received_at, source_time
     estimate.csv      t, drone_/pad_ x y z (m), vx vy vz (m/s), wx wy wz (rad/s), age_s, then
-                      drone_qx..qw, state (mission state), cut (1 = motors off), one row a tick
+                      drone_qx..qw, state (mission state), cut (1 = motors off), one row a tick;
+                      with a policy that leads the pad (format 5) also feedforward_x/y (m: what
+                      the pad feedforward added to the setpoint, core/feedforward.py)
     observation.csv   t, attitude.roll .. relative_velocity.dvz   (the normalised observation the
                       controller saw, named after the paper's components: core/observation.py)
     action.csv        t, a0 .. a2    (policy output in [-1, 1]; the tracker logs its velocity command)

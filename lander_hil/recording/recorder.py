@@ -431,6 +431,9 @@ class Recorder:
                 row[f"drone_{a}"] = v
             row["state"] = decision.state.value
             row["cut"] = int(decision.stop_motors)
+            if getattr(controller, "pad_feedforward", None) is not None:
+                fx, fy = controller.last_feedforward_m      # the setpoint's lead on the pad (m)
+                row["feedforward_x"], row["feedforward_y"] = fx, fy
             self.estimate(now, row)
             obs = getattr(controller, "last_observation", None)
             if obs is None:
