@@ -194,11 +194,16 @@ def test_a_file_carries_its_action_filter_and_version_2_and_1_files_still_fly(tm
     assert load_policy(SHIPPED_MODEL_PATH).metadata.format_version in (1, 2)
 
 
-def test_the_shipped_policies_load_by_name_and_the_robust_one_carries_its_filter_and_ranges() -> None:
+def test_the_shipped_policies_load_by_name_and_the_robust_one_carries_its_filter_lead_and_ranges() -> None:
+    from lander_hil.core.feedforward import PadFeedforward
+
     default = load_policy("shipped")
-    assert default.path == SHIPPED_MODEL_PATH
+    assert default.path == SHIPPED_MODEL_PATH and default.metadata.pad_feedforward is None
     robust = load_policy("robust")
-    assert robust.metadata.format_version == 2 and robust.metadata.action_filter_tau_s == 0.15
+    assert robust.metadata.format_version == 5 and robust.metadata.action_filter_tau_s == 0.15
+    # the pad feedforward chosen on the diagnostic seeds (docs/robustness/feedforward.md)
+    assert robust.metadata.pad_feedforward == PadFeedforward(gain_s2=0.45, window_s=0.4, max_accel_mps2=0.5)
+    assert "added by lander-hil export" in robust.metadata.training.notes
     # the ranges of the recipe's last stage, and the notes say so and name every stage
     ranges = robust.metadata.training.randomisation
     assert ranges["mass_spread"] == 0.2 and ranges["motor_tau_s"] == [0.05, 0.15]
