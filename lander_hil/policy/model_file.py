@@ -71,7 +71,8 @@ METADATA_NAME = "lander_hil_policy.json"
 SHIPPED_MODEL_PATH = Path(__file__).resolve().parents[1] / "data" / "model.pt"
 #: The policies shipped in the package, by the names `--policy` takes as well as a path: "shipped"
 #: (the default, the most precise on the nominal drone) and "robust" (trained over the spread of
-#: airframes with the action filter: lands heavy, weak, slow drones alone; see README, Robustness).
+#: airframes with the action filter: lands heavy, weak, slow drones alone; leads a turning pad with
+#: its pad feedforward; see README, Robustness).
 SHIPPED_POLICIES: dict[str, Path] = {"shipped": SHIPPED_MODEL_PATH,
                                      "robust": SHIPPED_MODEL_PATH.with_name("model_robust.pt")}
 #: Largest |difference| tolerated between the numpy path and the TorchScript graph on probes.
