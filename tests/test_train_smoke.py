@@ -266,3 +266,20 @@ def test_ctrl_c_stops_a_two_env_run_between_steps_and_its_checkpoint_resumes(tmp
                               "--resume"], capture_output=True, text=True, timeout=240)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert PPO.load(out / "latest.zip", device="cpu").num_timesteps >= stopped + 128
+
+
+def test_a_run_with_a_pad_feedforward_exports_it_and_export_can_override_it(tmp_path: Path) -> None:
+    """Format 5: a run whose env leads the pad records the lead in run.json, its export carries it
+    (the file flies as the run trained), and `lander-hil export --pad-feedforward` overrides it."""
+    from lander_hil.core.feedforward import PadFeedforward
+
+    run = _fine_tune(tmp_path, "lead", load_policy("shipped").path,
+                     EnvConfig(scenarios=("cmpl",), pad_feedforward_gain_s2=0.3, pad_feedforward_window_s=0.4))
+    assert json.loads((run.out / "run.json").read_text())["env"]["pad_feedforward_gain_s2"] == 0.3
+    policy = load_policy(export_checkpoint(run.out / "latest.zip", tmp_path / "lead.pt"))
+    assert policy.metadata.format_version == 5
+    assert policy.metadata.pad_feedforward == PadFeedforward(0.3, 0.4)
+    assert main(["export", str(run.out / "latest.zip"), str(tmp_path / "none.pt"), "--pad-feedforward", "0"]) == 0
+    assert load_policy(tmp_path / "none.pt").metadata.pad_feedforward is None
+    assert main(["export", str(run.out / "latest.zip"), str(tmp_path / "x.pt"),
+                 "--pad-feedforward-window-s", "0.3"]) != 0            # a window without a gain
