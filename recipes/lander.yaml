@@ -10,7 +10,8 @@ description: >-
   lander_hil/data/model.pt, the critic (not in a policy file) is warmed up with the actor held,
   then both train over the full domain randomisation, then the landing's precision is paid more,
   and the last stage narrows the spread so that the nominal drone's precision comes back, a quarter
-  of its episodes on heavy, weak, slow (low-thrust-margin) drones so that they are not forgotten; the last
+  of its episodes on heavy, weak, slow (low-thrust-margin) drones so that they are not forgotten,
+  with the pad-acceleration feedforward in its loop (model file format 5); the last
   two stages each choose their checkpoint on the selection seeds by the written rule below.
 algo: ppo
 seed: 1
@@ -100,6 +101,10 @@ stages:
       low_margin_mass_factor: [1.15, 1.35]
       low_margin_kf_factor: [0.90, 0.95]
       low_margin_motor_tau_s: [0.10, 0.15]
+    # the setpoint leads a turning pad by 0.45 s^2 x its acceleration fitted over 0.4 s of poses
+    # (core/feedforward.py; chosen on diagnostic seeds, docs/robustness/feedforward.md): in the loop
+    # here, every selection candidate flies with it (the starting policy too), and the file carries it
+    env: {pad_feedforward_gain_s2: 0.45, pad_feedforward_window_s: 0.4}
     reward: {landed_bonus: 200, landing_precision_scale_m: 0.02}
     hyperparameters: {learning_rate: 0.00005}
     select: {checkpoints: [100000, 200000, 300000]}           # and the precise stage's choice (start)

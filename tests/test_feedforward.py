@@ -252,3 +252,15 @@ def test_a_stage_with_a_feedforward_flies_every_candidate_with_it_and_reuses_no_
     assert load_policy(led["chosen"]["policy_file"]).metadata.pad_feedforward == lead
     assert (tmp_path / "run" / "04-polish" / "selection" / "start.json").exists()   # flown again
     assert plain["scores"][0]["nominal_precision_m"] != led["scores"][0]["nominal_precision_m"]
+
+
+def test_the_recipe_trains_its_last_stage_with_the_lead_the_shipped_robust_file_flies() -> None:
+    """recipes/lander.yaml and model_robust.pt say the same feedforward (chosen once,
+    docs/robustness/feedforward.md); the stages before the polish stage fly without it."""
+    from lander_hil.policy.model_file import load_policy
+    from lander_hil.policy.recipe import load_recipe
+
+    root = Path(__file__).resolve().parents[1]
+    stages = load_recipe(root / "recipes" / "lander.yaml").stages
+    assert [s.env.pad_feedforward() is not None for s in stages] == [False] * (len(stages) - 1) + [True]
+    assert stages[-1].env.pad_feedforward() == load_policy("robust").metadata.pad_feedforward
