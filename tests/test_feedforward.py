@@ -125,7 +125,7 @@ def test_bad_feedforward_settings_are_refused_with_the_setting_named() -> None:
     assert EnvConfig(pad_feedforward_gain_s2=0.3).pad_feedforward() == PadFeedforward(0.3)
 
 
-def test_export_gives_a_policy_file_a_feedforward_in_format_5_and_keeps_its_network(tmp_path: Path) -> None:
+def test_export_gives_a_policy_file_a_feedforward_in_format_5_and_keeps_its_network(tmp_path: Path, capsys) -> None:
     from lander_hil.cli import main
     from lander_hil.policy.model_file import METADATA_NAME, PolicyFileError, load_policy
 
@@ -144,6 +144,10 @@ def test_export_gives_a_policy_file_a_feedforward_in_format_5_and_keeps_its_netw
     plain = tmp_path / "plain.pt"
     assert main(["export", str(out), str(plain), "--pad-feedforward", "0"]) == 0
     assert load_policy(plain).metadata.pad_feedforward is None and load_policy(plain).metadata.format_version == 2
+    # a policy without an action filter may be given one, with a warning that says what was seen
+    capsys.readouterr()
+    assert main(["export", str(load_policy("shipped").path), str(tmp_path / "default_ff.pt"), "--pad-feedforward", "0.45"]) == 0
+    assert "has no action filter" in capsys.readouterr().err
     # a policy file without --pad-feedforward, and a feedforward key in a format-4 file, are refused
     assert main(["export", str(src.path), str(tmp_path / "x.pt")]) != 0
     import zipfile

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from lander_hil.cli import UserError
 from lander_hil.core.feedforward import DEFAULT_MAX_ACCEL_MPS2, DEFAULT_WINDOW_S
@@ -72,6 +73,11 @@ def run(args: argparse.Namespace) -> int:
         policy = load_policy(path)
     except PolicyFileError as exc:
         raise UserError(str(exc)) from None
+    if policy.metadata.pad_feedforward is not None and policy.metadata.action_filter_tau_s == 0.0:
+        print(f"warning: {path} leads the pad but has no action filter: the lead was chosen for the robust "
+              "policy with its 0.15 s filter, and on the default policy it flipped a nominal drone once in 100 "
+              "LMPL landings (docs/robustness/feedforward.md); evaluate it (lander-hil eval, and --grid) "
+              "before it flies", file=sys.stderr)
     meta = json.loads(policy.metadata.to_json())
     t = meta["training"]
     print(f"wrote {path}: {t['algorithm']} policy, {t['steps']} steps, seed {t['seed']}, "
