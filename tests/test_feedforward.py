@@ -241,7 +241,7 @@ def test_a_stage_with_a_feedforward_flies_every_candidate_with_it_and_reuses_no_
     start = load_policy("robust").path
     lead = PadFeedforward(0.3)
     docs = {}
-    for name, feedforward in (("03-precise", None), ("04-polish", lead)):
+    for name, feedforward in (("03-precise", None), ("04-polish", lead), ("05-plain", None)):
         folder = tmp_path / "run" / name
         folder.mkdir(parents=True)
 
@@ -256,6 +256,9 @@ def test_a_stage_with_a_feedforward_flies_every_candidate_with_it_and_reuses_no_
     assert load_policy(led["chosen"]["policy_file"]).metadata.pad_feedforward == lead
     assert (tmp_path / "run" / "04-polish" / "selection" / "start.json").exists()   # flown again
     assert plain["scores"][0]["nominal_precision_m"] != led["scores"][0]["nominal_precision_m"]
+    # a later stage without the lead reuses the figures flown without it (the same file, the same way)
+    assert not (tmp_path / "run" / "05-plain" / "selection" / "start.json").exists()
+    assert docs["05-plain"]["scores"][0]["nominal_precision_m"] == plain["scores"][0]["nominal_precision_m"]
 
 
 def test_the_recipe_trains_its_last_stage_with_the_lead_the_shipped_robust_file_flies() -> None:

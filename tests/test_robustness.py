@@ -149,15 +149,17 @@ def test_recipe_warms_the_critic_on_the_shipped_actor_selects_resumes_and_export
     assert [s["label"] for s in precise["scores"]] == ["start", "step_128"]
     assert [s["label"] for s in polish["scores"]] == ["start", "step_64", "step_128"]
     assert precise["scores"][0]["hovering_trials"] == 2 and polish["rule"]["nominal_seed"] == 3
-    # polish's starting policy is precise's choice, flown there already: its figures are reused
-    assert not (out / "04-polish" / "selection" / "start.json").exists()
-    assert polish["scores"][0]["nominal_precision_m"] == next(
-        s for s in precise["scores"] if s["label"] == precise["chosen"]["label"])["nominal_precision_m"]
+    # polish's starting policy is precise's choice, flown there already without the pad feedforward
+    # that polish flies with: it is flown again, with it (figures flown without are never reused)
+    start = json.loads((out / "04-polish" / "selection" / "start.json").read_text())
+    assert start["flown_with"]["pad_feedforward"]["gain_s2"] == recipe.stages[-1].env.pad_feedforward_gain_s2
+    assert load_policy(polish["scores"][0]["policy_file"]).metadata.pad_feedforward is not None
     # the next stage started from what the selection chose, and the exported file is the last choice
     started = json.loads((out / "04-polish" / "run.json").read_text())["init_from"]["checkpoint"]
     assert Path(started) == Path(precise["chosen"]["checkpoint"])
     chosen_pt = load_policy(polish["chosen"]["policy_file"])
     meta = load_policy(model).metadata
+    assert meta.pad_feedforward == recipe.stages[-1].env.pad_feedforward()     # the file flies as polish did
     assert np.array_equal(np.stack([chosen_pt.act(o) for o in obs]), np.stack([load_policy(model).act(o) for o in obs]))
     assert f"precise {precise['chosen']['label']}; polish {polish['chosen']['label']}" in meta.training.notes
     # the model records the ranges of the stage its weights were trained in, and says which
