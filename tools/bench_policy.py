@@ -8,7 +8,8 @@ simulated-time speed-up: the figure that sizes a training run.
 
 Without MODEL it exports a randomly initialised paper network (512-512-256-128, 3 outputs) to a
 temporary file, so the figure is the network's cost, not a trained model's.  Target: p99 <= 100 us.
-It also times the TorchScript graph itself and a pure-Python loop of similar length: on a shared
+It also times the TorchScript graph itself, the pad feedforward's fit (one 100 Hz tick's work:
+core/feedforward.py, the file's window or 0.4 s), and a pure-Python loop of similar length: on a shared
 or virtual machine the loop's own p99/p50 ratio shows how much of the tail is the machine; and
 `act` with the caches flushed before each call (EVICT_BYTES): the network's 1.7 MB of weights
 then come from memory, which is what a flight sees between two policy steps.
@@ -88,6 +89,19 @@ def main() -> int:
         return s
 
     rows.append(("pure-Python loop (machine jitter)", spin))
+    from lander_hil.core.feedforward import PadAccelerationEstimator, PadFeedforward
+
+    lead = policy.metadata.pad_feedforward or PadFeedforward(0.45, 0.4)   # the robust file's, if it has none
+    fit = PadAccelerationEstimator(lead.window_s, lead.max_accel_mps2)
+    pose = {"t": 0.0}
+
+    def feedforward_tick() -> None:   # a new 100 Hz pad pose and the fit over the window (every tick's work)
+        pose["t"] += 0.01
+        t = pose["t"]
+        fit.observe(t, 0.3 * t + 0.1 * t * t, 0.05 * t * t)
+        fit.acceleration(t)
+
+    rows.append((f"pad feedforward fit ({lead.window_s:g} s)", feedforward_tick))
     print(f"{'what':36s} {'p50 us':>8s} {'p99 us':>8s} {'p99.9 us':>9s}")
     for name, fn in rows:
         p50, p99, p999 = _percentiles(fn, args.calls)
