@@ -47,15 +47,10 @@ def run(args: argparse.Namespace) -> int:
             raise UserError("--pad-feedforward-window-s / --pad-feedforward-max-accel need --pad-feedforward GAIN")
     else:
         try:
-            feedforward = PadFeedforward(args.pad_feedforward,
-                                         args.pad_feedforward_window_s if args.pad_feedforward_window_s is not None
-                                         else DEFAULT_WINDOW_S,
-                                         args.pad_feedforward_max_accel if args.pad_feedforward_max_accel is not None
-                                         else DEFAULT_MAX_ACCEL_MPS2)
+            feedforward = PadFeedforward.from_settings(args.pad_feedforward, args.pad_feedforward_window_s,
+                                                       args.pad_feedforward_max_accel)
         except ValueError as exc:
             raise UserError(f"--pad-feedforward: {exc}") from None
-        if feedforward.gain_s2 == 0.0:
-            feedforward = None
     try:
         if Path(args.checkpoint).suffix == ".pt":
             if args.pad_feedforward is None:

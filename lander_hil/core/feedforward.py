@@ -62,6 +62,16 @@ class PadFeedforward:
     def as_dict(self) -> dict[str, float]:
         return {"gain_s2": self.gain_s2, "window_s": self.window_s, "max_accel_mps2": self.max_accel_mps2}
 
+    @classmethod
+    def from_settings(cls, gain_s2: float, window_s: float | None = None,
+                      max_accel_mps2: float | None = None) -> "PadFeedforward | None":
+        """The feedforward a set of settings asks for (None for a gain of 0: none), unset ones at
+        their defaults; the one reading of env settings, run files and command-line flags.
+        Raises ValueError naming the setting out of range."""
+        ff = cls(float(gain_s2), DEFAULT_WINDOW_S if window_s is None else float(window_s),
+                 DEFAULT_MAX_ACCEL_MPS2 if max_accel_mps2 is None else float(max_accel_mps2))
+        return ff if ff.gain_s2 > 0.0 else None
+
 
 class PadAccelerationEstimator:
     """The pad's horizontal acceleration (m/s^2) from its mocap poses (module docstring).
@@ -103,7 +113,8 @@ class PadAccelerationEstimator:
         if self._cache_t == t_new:
             return self._cache
         # least squares x = c0 + c1 u + c2 u^2 (u: time relative to the newest pose; positions too,
-        # so the sums stay small), both axes at once from the same normal matrix
+        # so the sums stay small), both axes at once from the same normal matrix; plain floats, as
+        # this runs every 100 Hz tick (np.polyfit with its covariance: ~50 us for 40 poses, this ~11)
         s1 = s2 = s3 = s4 = 0.0
         bx0 = bx1 = bx2 = by0 = by1 = by2 = xx = yy = 0.0
         for t, x, y in s:

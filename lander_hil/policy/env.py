@@ -197,9 +197,8 @@ class EnvConfig:
 
     def pad_feedforward(self) -> PadFeedforward | None:
         """The controller's pad feedforward (None when its gain is 0)."""
-        ff = PadFeedforward(float(self.pad_feedforward_gain_s2), float(self.pad_feedforward_window_s),
-                            float(self.pad_feedforward_max_accel_mps2))
-        return ff if ff.gain_s2 > 0.0 else None
+        return PadFeedforward.from_settings(self.pad_feedforward_gain_s2, self.pad_feedforward_window_s,
+                                            self.pad_feedforward_max_accel_mps2)
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)

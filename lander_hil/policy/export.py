@@ -24,7 +24,7 @@ import zipfile
 from pathlib import Path
 from typing import Any, Mapping
 
-from lander_hil.core.feedforward import DEFAULT_MAX_ACCEL_MPS2, DEFAULT_WINDOW_S, PadFeedforward
+from lander_hil.core.feedforward import PadFeedforward
 from lander_hil.core.observation import (HISTORY_FRAMES_MAX, POLICY_INPUT_LAYOUTS, policy_input_bounds,
                                          policy_input_layout)
 from lander_hil.policy.model_file import PolicyFileError, PolicyMetadata, TrainingInfo, save_policy
@@ -214,11 +214,8 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, run_file: str 
 
 def _pad_feedforward(env: dict[str, Any]) -> PadFeedforward | None:
     """The run's pad feedforward from its env settings (a run before format 5 has none)."""
-    gain = float(env.get("pad_feedforward_gain_s2", 0.0))
-    if gain == 0.0:
-        return None
     try:
-        return PadFeedforward(gain, float(env.get("pad_feedforward_window_s", DEFAULT_WINDOW_S)),
-                              float(env.get("pad_feedforward_max_accel_mps2", DEFAULT_MAX_ACCEL_MPS2)))
+        return PadFeedforward.from_settings(env.get("pad_feedforward_gain_s2", 0.0), env.get("pad_feedforward_window_s"),
+                                            env.get("pad_feedforward_max_accel_mps2"))
     except ValueError as exc:
         raise ExportError(f"run settings: {exc}") from None

@@ -285,11 +285,19 @@ def save_policy(network: Any, path: str | Path, metadata: PolicyMetadata) -> Pat
     check_compatible(metadata, "export")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    network = network.eval()
+    with _quiet_torchscript_deprecation():
+        scripted = torch.jit.script(network.eval())
+    return _publish(scripted, path, metadata)
+
+
+def _publish(module: Any, path: Path, metadata: PolicyMetadata) -> Path:
+    """Write the TorchScript `module` with `metadata` to `path` through a temporary file that is
+    loaded back first: a file that this module wrote is one the flight service accepts."""
+    import torch
+
     tmp = path.with_name(path.name + ".tmp")
     with _quiet_torchscript_deprecation():
-        scripted = torch.jit.script(network)
-        torch.jit.save(scripted, str(tmp), _extra_files={METADATA_NAME: metadata.to_json()})
+        torch.jit.save(module, str(tmp), _extra_files={METADATA_NAME: metadata.to_json()})
     try:
         load_policy(tmp)  # refuse to publish a file we would not fly
     except PolicyFileError:
@@ -307,8 +315,6 @@ def with_pad_feedforward(src: str | Path, out: str | Path, feedforward: PadFeedf
     POLICY.pt OUT.pt --pad-feedforward GAIN`); loaded back through `load_policy` before it is kept."""
     import dataclasses
 
-    import torch
-
     policy = load_policy(src)
     meta = policy.metadata
     training = meta.training
@@ -318,16 +324,7 @@ def with_pad_feedforward(src: str | Path, out: str | Path, feedforward: PadFeedf
     meta = dataclasses.replace(meta, format_version=required_format_version(meta))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    with _quiet_torchscript_deprecation():
-        torch.jit.save(policy._module, str(tmp), _extra_files={METADATA_NAME: meta.to_json()})
-    try:
-        load_policy(tmp)
-    except PolicyFileError:
-        tmp.unlink(missing_ok=True)
-        raise
-    tmp.replace(out)
-    return out
+    return _publish(policy._module, out, meta)
 
 
 def _archive_kind(path: Path) -> str:
