@@ -9,10 +9,10 @@ description: >-
   low-pass on its setpoint offset in the loop (model file format 2): the actor is initialised from
   lander_hil/data/model.pt, the critic (not in a policy file) is warmed up with the actor held,
   then both train over the full domain randomisation, then the landing's precision is paid more,
-  and the last stage narrows the spread so that the nominal drone's precision comes back, a quarter
-  of its episodes on heavy, weak, slow (low-thrust-margin) drones so that they are not forgotten,
-  with the pad-acceleration feedforward in its loop (model file format 5); the last
-  two stages each choose their checkpoint on the selection seeds by the written rule below.
+  and the last two stages narrow the spread so that the nominal drone's precision comes back, a
+  quarter of their episodes on heavy, weak, slow (low-thrust-margin) drones so that they are not
+  forgotten, with the pad-acceleration feedforward in their loop (model file format 5); the last
+  three stages each choose their checkpoint on the selection seeds by the written rule below.
 algo: ppo
 seed: 1
 envs: 2                      # a shared 2-core machine; more envs = more steps/s where cores allow
@@ -83,7 +83,7 @@ stages:
     select: {checkpoints: [100000, 200000, 300000, 400000]}   # and the robust stage's last weights (start)
   - name: polish                     # a narrower spread for the last steps: nominal precision comes back, the grid stays landed
     steps: 300000
-    randomisation:                   # the stages before flew the full ranges above; the model file records these (the last stage's)
+    randomisation:                   # the stages before flew the full ranges above (the model file records the last stage's)
       mass_spread: 0.20
       kf_spread: 0.06
       motor_tau_s: [0.05, 0.15]
@@ -108,3 +108,23 @@ stages:
     reward: {landed_bonus: 200, landing_precision_scale_m: 0.02}
     hyperparameters: {learning_rate: 0.00005}
     select: {checkpoints: [100000, 200000, 300000]}           # and the precise stage's choice (start)
+  - name: narrow                     # about ppo-s6's spread (slow motors kept), the low-margin quarter and the lead kept: SPL's precision comes back
+    steps: 200000
+    randomisation:                   # session 6's "polish2" ranges (alone it lost heavy-weak-slow's curves: 0.054-0.063 m), with the lead they hold
+      mass_spread: 0.12
+      kf_spread: 0.05
+      motor_tau_s: [0.05, 0.12]
+      rotor_drag_factor: [0.8, 1.25]
+      motor_asymmetry: 0.02
+      battery_sag: [0.0, 0.05]
+      mocap_noise_m: [0.0002, 0.002]
+      mocap_latency_s: [0.0, 0.02]
+      mocap_drop_probability: [0.0, 0.02]
+      low_margin_fraction: 0.25
+      low_margin_mass_factor: [1.15, 1.35]
+      low_margin_kf_factor: [0.90, 0.95]
+      low_margin_motor_tau_s: [0.10, 0.15]
+    env: {pad_feedforward_gain_s2: 0.45, pad_feedforward_window_s: 0.4}
+    reward: {landed_bonus: 200, landing_precision_scale_m: 0.02}
+    hyperparameters: {learning_rate: 0.00005}
+    select: {checkpoints: [100000, 200000]}                   # and the polish stage's choice (start)

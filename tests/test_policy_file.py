@@ -203,11 +203,13 @@ def test_the_shipped_policies_load_by_name_and_the_robust_one_carries_its_filter
     assert robust.metadata.format_version == 5 and robust.metadata.action_filter_tau_s == 0.15
     # the pad feedforward chosen on the diagnostic seeds (docs/robustness/feedforward.md)
     assert robust.metadata.pad_feedforward == PadFeedforward(gain_s2=0.45, window_s=0.4, max_accel_mps2=0.5)
-    assert "added by lander-hil export" in robust.metadata.training.notes
-    # the ranges of the recipe's last stage, and the notes say so and name every stage
+    # the ranges of the recipe's last stage ("narrow", session 11; the run that made the file called
+    # it polish2ff, docs/model-provenance/robust-n.recipe.yaml), and the notes say so and name every stage
     ranges = robust.metadata.training.randomisation
-    assert ranges["mass_spread"] == 0.2 and ranges["motor_tau_s"] == [0.05, 0.15]
-    assert "stages: value-warmup 30000, robust 1000000, precise 200000, polish 200000" in robust.metadata.training.notes
+    assert ranges["mass_spread"] == 0.12 and ranges["motor_tau_s"] == [0.05, 0.12]
+    assert ranges["low_margin_fraction"] == 0.25 and ranges["low_margin_motor_tau_s"] == [0.1, 0.15]
+    assert "stages: value-warmup 30000, polish2ff 200000" in robust.metadata.training.notes
+    assert "chosen on the selection seeds" in robust.metadata.training.notes
     assert "the last stage's" in robust.metadata.training.notes
     with pytest.raises(PolicyFileError, match="shipped ones by name: shipped, robust"):
         load_policy("robustest")

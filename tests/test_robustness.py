@@ -144,26 +144,29 @@ def test_recipe_warms_the_critic_on_the_shipped_actor_selects_resumes_and_export
     acts, _ = warm.predict(obs, deterministic=True)
     assert np.abs(acts - np.stack([shipped.act(o) for o in obs])).max() < 1e-5
     # the selecting stages scored their starting policy and the checkpoints named, on the selection seeds
-    precise, polish = (json.loads((out / f).read_text()) for f in ("03-precise/selection.json",
-                                                                   "04-polish/selection.json"))
+    precise, polish, narrow = (json.loads((out / f).read_text()) for f in (
+        "03-precise/selection.json", "04-polish/selection.json", "05-narrow/selection.json"))
     assert [s["label"] for s in precise["scores"]] == ["start", "step_128"]
-    assert [s["label"] for s in polish["scores"]] == ["start", "step_64", "step_128"]
-    assert precise["scores"][0]["hovering_trials"] == 2 and polish["rule"]["nominal_seed"] == 3
+    assert [s["label"] for s in polish["scores"]] == ["start", "step_128"]
+    assert [s["label"] for s in narrow["scores"]] == ["start", "step_64", "step_128"]
+    assert precise["scores"][0]["hovering_trials"] == 2 and narrow["rule"]["nominal_seed"] == 3
     # polish's starting policy is precise's choice, flown there already without the pad feedforward
     # that polish flies with: it is flown again, with it (figures flown without are never reused)
     start = json.loads((out / "04-polish" / "selection" / "start.json").read_text())
-    assert start["flown_with"]["pad_feedforward"]["gain_s2"] == recipe.stages[-1].env.pad_feedforward_gain_s2
+    assert start["flown_with"]["pad_feedforward"]["gain_s2"] == recipe.stages[3].env.pad_feedforward_gain_s2
     assert load_policy(polish["scores"][0]["policy_file"]).metadata.pad_feedforward is not None
     # the next stage started from what the selection chose, and the exported file is the last choice
-    started = json.loads((out / "04-polish" / "run.json").read_text())["init_from"]["checkpoint"]
-    assert Path(started) == Path(precise["chosen"]["checkpoint"])
-    chosen_pt = load_policy(polish["chosen"]["policy_file"])
+    for folder, before_it in (("04-polish", precise), ("05-narrow", polish)):
+        started = json.loads((out / folder / "run.json").read_text())["init_from"]["checkpoint"]
+        assert Path(started) == Path(before_it["chosen"]["checkpoint"])
+    chosen_pt = load_policy(narrow["chosen"]["policy_file"])
     meta = load_policy(model).metadata
-    assert meta.pad_feedforward == recipe.stages[-1].env.pad_feedforward()     # the file flies as polish did
+    assert meta.pad_feedforward == recipe.stages[-1].env.pad_feedforward()     # the file flies as narrow did
     assert np.array_equal(np.stack([chosen_pt.act(o) for o in obs]), np.stack([load_policy(model).act(o) for o in obs]))
-    assert f"precise {precise['chosen']['label']}; polish {polish['chosen']['label']}" in meta.training.notes
+    assert (f"precise {precise['chosen']['label']}; polish {polish['chosen']['label']}; "
+            f"narrow {narrow['chosen']['label']}") in meta.training.notes
     # the model records the ranges of the stage its weights were trained in, and says which
-    chosen_stage = next(s for s in recipe.stages if s.name == Path(polish["chosen"]["run_file"]).parent.name[3:])
+    chosen_stage = next(s for s in recipe.stages if s.name == Path(narrow["chosen"]["run_file"]).parent.name[3:])
     assert meta.training.randomisation["motor_tau_s"] == list(chosen_stage.env.motor_tau_s)
     assert meta.training.randomisation["mass_spread"] == chosen_stage.env.mass_spread
     assert "the randomisation recorded is" in meta.training.notes
@@ -176,19 +179,19 @@ def test_recipe_warms_the_critic_on_the_shipped_actor_selects_resumes_and_export
         assert json.loads((folder / "run.json").read_text())["randomisation"] == json.loads(json.dumps(stage.env.randomisation()))
     # a second run of the same recipe redoes nothing: every stage and selection is finished
     before = {p: p.stat().st_mtime_ns for p in (out / "01-value-warmup" / "latest.zip",
-                                                out / "04-polish" / "selection.json")}
+                                                out / "05-narrow" / "selection.json")}
     run_recipe(recipe, out, command="test again")
     assert all(p.stat().st_mtime_ns == t for p, t in before.items())
     # a selection stopped half way resumes: candidates already flown are not flown again
-    scored = {p: p.stat().st_mtime_ns for p in (out / "04-polish" / "selection").glob("step_*.json")}
-    (out / "04-polish" / "selection.json").unlink()
+    scored = {p: p.stat().st_mtime_ns for p in (out / "05-narrow" / "selection").glob("step_*.json")}
+    (out / "05-narrow" / "selection.json").unlink()
     run_recipe(recipe, out, command="resume the selection")
     assert len(scored) == 2 and all(p.stat().st_mtime_ns == t for p, t in scored.items())
-    assert json.loads((out / "04-polish" / "selection.json").read_text())["chosen"] == polish["chosen"]
+    assert json.loads((out / "05-narrow" / "selection.json").read_text())["chosen"] == narrow["chosen"]
     # the developer's table of the selections names every candidate and marks the choice
     table = subprocess.run([sys.executable, str(ROOT / "tools" / "selection_table.py"), str(out)],
                            capture_output=True, text=True, timeout=60, check=True).stdout
-    assert "### 03-precise" in table and "### 04-polish" in table and f"| **{polish['chosen']['label']}** |" in table
+    assert "### 03-precise" in table and "### 05-narrow" in table and f"| **{narrow['chosen']['label']}** |" in table
 
 
 def test_bad_recipe_and_bad_grid_are_one_line_errors(tmp_path: Path) -> None:
