@@ -153,7 +153,8 @@ def test_recipe_warms_the_critic_on_the_shipped_actor_selects_resumes_and_export
     # polish's starting policy is precise's choice, flown there already without the pad feedforward
     # that polish flies with: it is flown again, with it (figures flown without are never reused)
     start = json.loads((out / "04-polish" / "selection" / "start.json").read_text())
-    assert start["flown_with"]["pad_feedforward"]["gain_s2"] == recipe.stages[3].env.pad_feedforward_gain_s2
+    polish_stage = next(s for s in recipe.stages if s.name == "polish")
+    assert start["flown_with"]["pad_feedforward"]["gain_s2"] == polish_stage.env.pad_feedforward_gain_s2
     assert load_policy(polish["scores"][0]["policy_file"]).metadata.pad_feedforward is not None
     # the next stage started from what the selection chose, and the exported file is the last choice
     for folder, before_it in (("04-polish", precise), ("05-narrow", polish)):
