@@ -123,3 +123,57 @@ def test_bad_input_names_the_problem() -> None:
         terminal_reward("crashed", pad_half_size_m=HALF)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="precision"):
         terminal_reward("landed", pad_half_size_m=HALF)
+
+
+TRACK = RewardParams(track_weight=0.5)
+
+
+def tracked(pos, vel=STILL, pad_vel=STILL, params=TRACK):
+    return step_reward(pos, vel, PAD, pad_vel, pad_half_size_m=HALF, previous_distance_m=None, dt_s=DT,
+                       params=params)
+
+
+def test_tracking_price_is_off_unless_asked_for() -> None:
+    """Runs and recipes written before the term existed train on the same reward."""
+    state = ((0.03, 0.0, 0.6), (0.2, 0.0, -0.3))
+    assert reward(*state).tracking_term == 0.0
+    assert tracked(*state, params=RewardParams()).reward == pytest.approx(reward(*state).reward)
+
+
+def test_tracking_price_grows_towards_touchdown_from_nothing_at_the_band_top() -> None:
+    """No step at the band's top (a policy must not learn to hover above it); full weight at the pad."""
+    off = (0.03, 0.0)
+    at_top = tracked((*off, 0.5 + TRACK.track_height_m + 1e-6))
+    just_in = tracked((*off, 0.5 + TRACK.track_height_m - 1e-3))
+    low = tracked((*off, 0.5 + 0.02))
+    assert at_top.tracking_term == 0.0
+    assert just_in.tracking_term == pytest.approx(0.0, abs=1e-3)
+    ramp = 1.0 - 0.02 / TRACK.track_height_m
+    assert low.tracking_term == pytest.approx(-0.5 * ramp * 0.03 / TRACK.track_scale_m)
+    assert low.reward == pytest.approx(math.tanh(-low.potential + low.tracking_term))
+
+
+def test_tracking_price_is_for_moving_with_the_pad_not_for_moving() -> None:
+    """Flying with a moving pad, centred, costs nothing; hanging still above it costs by its speed."""
+    over = (0.0, 0.0, 0.6)
+    with_pad = tracked(over, vel=(0.4, 0.0, -0.2), pad_vel=(0.4, 0.0, 0.0))
+    still = tracked(over, vel=(0.0, 0.0, -0.2), pad_vel=(0.4, 0.0, 0.0))
+    assert with_pad.tracking_term == 0.0
+    ramp = 1.0 - 0.1 / TRACK.track_height_m
+    assert still.tracking_term == pytest.approx(-0.5 * ramp * 0.4 / TRACK.track_speed_scale_mps)
+    assert still.reward < with_pad.reward
+    centred = tracked((0.0, 0.0, 0.55)).reward
+    assert centred > tracked((0.01, 0.0, 0.55)).reward > tracked((0.04, 0.0, 0.55)).reward
+
+
+def test_tracking_price_is_not_added_beside_the_pad() -> None:
+    """Beside and below the pad top the 'below' case's own penalty applies, not the tracking price."""
+    t = tracked((HALF + 0.1, 0.0, 0.52))
+    assert t.case == "below" and t.tracking_term == 0.0
+
+
+def test_bad_tracking_constants_name_the_field() -> None:
+    with pytest.raises(ValueError, match="track_weight"):
+        RewardParams(track_weight=-1.0)
+    with pytest.raises(ValueError, match="track_height_m"):
+        RewardParams(track_height_m=0.0)

@@ -33,6 +33,15 @@ distance to the target".  Our reading, with every constant in `RewardParams`:
   (``landing_bonus_shape="linear"``: the first version, ``landed_bonus * (1 - 0.5 * min(1, rho /
   half_size))``, kept so that runs trained with it resume unchanged.)
 
+* Tracking over the pad (off by default, ``track_weight = 0``): in the ``target`` and ``approach``
+  cases, below ``track_height_m`` above the pad top, the argument of the tanh also gets
+  ``-track_weight * (1 - h / track_height_m) * (rho / track_scale_m + |v_rel,xy| / track_speed_scale_mps)``:
+  a dense price on being off-centre and not moving with the pad during the last part of the
+  descent, growing linearly from nothing at the band's top (no step for the policy to hover above)
+  to its full weight at touchdown.  The terminal bonus pays the same thing once, at touchdown; this
+  term says it at every step of the approach, where a robust policy learned to arrive late and
+  still moving relative to a moving pad (docs/robustness/robust-policy.md, session 11).
+
 Why these numbers: zeta = 1 m^-2 with gamma = -2 makes the reward continuous at R = 2 m
 (tanh(-U(2 m)) = tanh(-2)); alpha = 0.5 s/m lets closing at 1 m/s cancel the pull at 1 m; beta = 1
 is as strong as the pull from 1.4 m away; the speed allowance (0.3 m/s + 0.7 /s * R) lets the drone
@@ -74,14 +83,20 @@ class RewardParams:
     landing_precision_scale_m: float = 0.05
     landing_bonus_shape: Literal["exp", "linear"] = "exp"
     failure_penalty: float = 200.0
+    track_weight: float = 0.0            # the tracking term's weight at touchdown (0: off)
+    track_height_m: float = 0.4          # the tracking band: below this height above the pad top
+    track_scale_m: float = 0.05          # horizontal error that costs one track_weight
+    track_speed_scale_mps: float = 0.2   # horizontal relative speed that costs one track_weight
 
     def __post_init__(self) -> None:
         for name in ("far_distance_m", "near_distance_m", "zeta_per_m2", "below_height_m",
                      "v_allow0_mps", "landed_bonus", "landed_bonus_min", "landing_precision_scale_m",
-                     "failure_penalty"):
+                     "failure_penalty", "track_height_m", "track_scale_m", "track_speed_scale_mps"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"RewardParams.{name} must be a positive number, got {v!r}")
+        if not (math.isfinite(self.track_weight) and self.track_weight >= 0):
+            raise ValueError(f"RewardParams.track_weight must be a number >= 0 (0: off), got {self.track_weight!r}")
         if self.landing_bonus_shape not in ("exp", "linear"):
             raise ValueError(f"RewardParams.landing_bonus_shape must be 'exp' or 'linear', got {self.landing_bonus_shape!r}")
         if self.landed_bonus_min > self.landed_bonus:
@@ -102,6 +117,7 @@ class RewardTerms:
     potential: float           # U
     speed_term: float          # Delta (<= 0)
     closing_mps: float         # rate at which R shrinks (> 0: getting closer)
+    tracking_term: float = 0.0  # the tracking band's price (<= 0; 0 outside the band or when off)
 
 
 def _vec3(v: Sequence[float], what: str) -> tuple[float, float, float]:
@@ -140,6 +156,12 @@ def step_reward(drone_position_m: Sequence[float], drone_velocity_mps: Sequence[
     speed_term = -params.delta_s_per_m * max(0.0, rel_speed - allowed)
     half = pad_half_size_m - params.edge_margin_m
     over_pad = abs(ex) <= half and abs(ey) <= half
+    tracking = 0.0
+    if params.track_weight > 0.0 and ez < params.track_height_m:
+        ramp = min(1.0, 1.0 - ez / params.track_height_m)     # 0 at the band's top, 1 at the pad top
+        rel_xy = math.hypot(vx - ux, vy - uy)
+        tracking = -params.track_weight * ramp * (horizontal / params.track_scale_m
+                                                  + rel_xy / params.track_speed_scale_mps)
 
     case: Case
     if distance > params.far_distance_m:
@@ -147,10 +169,12 @@ def step_reward(drone_position_m: Sequence[float], drone_velocity_mps: Sequence[
     elif ez < params.below_height_m and not over_pad:
         case, value = "below", math.tanh(-potential - params.beta + speed_term)
     elif distance < params.near_distance_m:
-        case, value = "target", math.tanh(-potential + speed_term)
+        case, value = "target", math.tanh(-potential + speed_term + tracking)
     else:
-        case, value = "approach", math.tanh(params.alpha_s_per_m * closing - potential + speed_term)
-    return RewardTerms(value, case, distance, ez, horizontal, potential, speed_term, closing)
+        case, value = "approach", math.tanh(params.alpha_s_per_m * closing - potential + speed_term + tracking)
+    if case in ("far", "below"):
+        tracking = 0.0
+    return RewardTerms(value, case, distance, ez, horizontal, potential, speed_term, closing, tracking)
 
 
 def terminal_reward(outcome: Outcome, *, precision_m: float | None = None, pad_half_size_m: float,
