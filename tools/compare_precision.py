@@ -1,0 +1,147 @@
+"""Compare controllers' landing precision over the same episodes, pooled across eval seeds.
+
+One seed of 100 trials does not settle a difference of a millimetre: the moving pads' means are
+carried by a few reversal landings 0.07-0.17 m off.  `lander-hil eval` draws every episode (pad
+path, start, wind, noise) from (seed, scenario, trial), so two controllers flown with the same
+`--seed` and `--trials` meet the same episodes; this script pairs them by episode seed and prints,
+per scenario, each controller's landed count and pooled mean precision (m) with a bootstrap 95 %
+interval, and each controller's paired difference to the first one (m; < 0: more precise), with
+its interval, over the episodes both landed.
+
+    python tools/compare_precision.py robust=runs/r1,runs/r17 ppo-s6=runs/p1,runs/p17 [--boot 4000]
+
+Each DIR is an `eval --out` folder (its results.json).  Episodes one controller has and the
+other lacks are reported, not silently dropped.  With `--grid`, each DIR is a `eval --grid --out`
+folder (its grid.json) and the table is per controller over the pooled cells of the variants the
+firmware can hover: landed, flips, the worst cells' pooled mean precision and how many are above
+`--max-cell-m` (0.05 m, the issue's bar).  Five trials of a cell do not settle a mean either.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from lander_hil.evaluation.grid import failure_kind
+
+SCENARIOS = ("spl", "lmpl", "cmpl", "ctl")
+
+
+def load(dirs: list[str]) -> dict[tuple[str, int], dict]:
+    """(scenario, episode seed) -> the episode's result, over every results.json named."""
+    episodes: dict[tuple[str, int], dict] = {}
+    for d in dirs:
+        path = Path(d) / "results.json" if Path(d).is_dir() else Path(d)
+        if not path.exists():
+            sys.exit(f"compare_precision: {path} not found (an `lander-hil eval --out` folder or its results.json)")
+        doc = json.loads(path.read_text())
+        for e in doc.get("episodes", []):
+            episodes[(e["scenario"], int(e["episode_seed"]))] = e["result"]
+    return episodes
+
+
+def grid_summary(name: str, dirs: list[str], max_cell_m: float) -> str:
+    """One table row: the pooled cells of the hovering variants over every grid.json named."""
+    cells: dict[tuple[str, str], list[dict]] = {}
+    hovers: dict[str, bool] = {}
+    for d in dirs:
+        path = Path(d) / "grid.json" if Path(d).is_dir() else Path(d)
+        if not path.exists():
+            sys.exit(f"compare_precision: {path} not found (an `lander-hil eval --grid --out` folder or its grid.json)")
+        doc = json.loads(path.read_text())
+        for variant, meta in doc["meta"]["variants"].items():
+            hovers[variant] = hovers.get(variant, True) and bool(meta.get("hover_check", {}).get("hovers", True))
+        for e in doc["episodes"]:
+            cells.setdefault((e["variant"], e["scenario"]), []).append(e["result"])
+    n = landed = flips = 0
+    means: list[tuple[float, str, int]] = []
+    worst_rate = (1.0, "")
+    for (variant, scenario), results in sorted(cells.items()):
+        if not hovers.get(variant, True):
+            continue
+        ok = [r["precision_m"] for r in results if r["success"]]
+        n += len(results)
+        landed += len(ok)
+        flips += sum(1 for r in results if failure_kind(r) == "flip")
+        rate = len(ok) / len(results)
+        if rate < worst_rate[0]:
+            worst_rate = (rate, f"{variant} {scenario.upper()}")
+        if ok:
+            means.append((float(np.mean(ok)), f"{variant} {scenario.upper()}", len(results)))
+    means.sort(reverse=True)
+    over = sum(1 for m, _, _ in means if m > max_cell_m)
+    worst = "; ".join(f"{label} {m:.4f} ({k})" for m, label, k in means[:3])
+    rate = f"{worst_rate[0]:.0%} ({worst_rate[1]})" if worst_rate[1] else "100 %"
+    return f"| {name} | {landed}/{n} | {rate} | {flips} | {worst} | {over} |"
+
+
+def interval(values: np.ndarray, rng: np.random.Generator, boot: int) -> tuple[float, float]:
+    """Bootstrap 95 % interval of the mean."""
+    if len(values) < 2:
+        return float("nan"), float("nan")
+    means = rng.choice(values, size=(boot, len(values)), replace=True).mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return float(lo), float(hi)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("controllers", nargs="+", metavar="NAME=DIR[,DIR...]",
+                        help="a label and its eval folders; the first is the reference for the paired differences")
+    parser.add_argument("--boot", type=int, default=4000, help="bootstrap resamples (default 4000)")
+    parser.add_argument("--seed", type=int, default=0, help="the bootstrap's random seed")
+    parser.add_argument("--grid", action="store_true", help="the folders are grid evaluations (grid.json)")
+    parser.add_argument("--max-cell-m", type=float, default=0.05, help="a cell's mean precision bar (m)")
+    args = parser.parse_args(argv)
+    if args.grid:
+        print("| controller | hovering landings | worst cell's landed rate | flips | worst cells' pooled mean, m (trials) "
+              f"| cells above {args.max_cell_m} m |")
+        print("|---|---|---|---|---|---|")
+        for spec in args.controllers:
+            name, sep, dirs = spec.partition("=")
+            if not sep or not dirs:
+                parser.error(f"{spec!r}: expected NAME=DIR[,DIR...]")
+            print(grid_summary(name, dirs.split(","), args.max_cell_m))
+        return 0
+    runs: list[tuple[str, dict]] = []
+    for spec in args.controllers:
+        name, sep, dirs = spec.partition("=")
+        if not sep or not dirs:
+            parser.error(f"{spec!r}: expected NAME=DIR[,DIR...]")
+        runs.append((name, load(dirs.split(","))))
+    rng = np.random.default_rng(args.seed)
+    ref_name, ref = runs[0]
+    print(f"| scenario | controller | landed | mean precision (95 % interval), m | paired vs {ref_name} (95 %), m |")
+    print("|---|---|---|---|---|")
+    for scenario in SCENARIOS:
+        for name, eps in runs:
+            mine = {k: r for k, r in eps.items() if k[0] == scenario}
+            if not mine:
+                continue
+            landed = np.array([r["precision_m"] for r in mine.values() if r["success"]], dtype=float)
+            lo, hi = interval(landed, rng, args.boot)
+            mean = f"{landed.mean():.4f} ({lo:.4f}-{hi:.4f})" if len(landed) else "-"
+            paired = ""
+            if name != ref_name:
+                keys = sorted(set(mine) & {k for k in ref if k[0] == scenario})
+                both = [(ref[k]["precision_m"], mine[k]["precision_m"]) for k in keys
+                        if ref[k]["success"] and mine[k]["success"]]
+                missing = len(mine) - len(keys)
+                if both:
+                    diff = np.array([b - a for a, b in both])
+                    dlo, dhi = interval(diff, rng, args.boot)
+                    paired = f"{diff.mean():+.4f} ({dlo:+.4f} to {dhi:+.4f}), {len(both)} pairs"
+                    if missing:
+                        paired += f", {missing} episodes not in {ref_name}"
+                else:
+                    paired = f"no common landed episodes ({missing} not in {ref_name})"
+            print(f"| {scenario.upper()} | {name} | {len(landed)}/{len(mine)} | {mean} | {paired} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
