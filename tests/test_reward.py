@@ -177,3 +177,17 @@ def test_bad_tracking_constants_name_the_field() -> None:
         RewardParams(track_weight=-1.0)
     with pytest.raises(ValueError, match="track_height_m"):
         RewardParams(track_height_m=0.0)
+
+
+def test_time_cost_charges_every_step_by_its_length_and_is_off_by_default() -> None:
+    """A policy paid for landing sooner loses time_cost_per_s x dt every step, in every case."""
+    timed = RewardParams(time_cost_per_s=5.0)
+    for pos in [(3.0, 0.0, 1.0), (0.6, 0.0, 1.3), (0.03, 0.0, 0.54), (HALF + 0.1, 0.0, 0.52)]:
+        plain = reward(pos, prev=1.0)
+        charged = step_reward(pos, STILL, PAD, STILL, pad_half_size_m=HALF, previous_distance_m=1.0, dt_s=DT,
+                              params=timed)
+        assert charged.case == plain.case
+        assert charged.reward == pytest.approx(plain.reward - 5.0 * DT)
+    assert RewardParams().time_cost_per_s == 0.0
+    with pytest.raises(ValueError, match="time_cost_per_s"):
+        RewardParams(time_cost_per_s=float("nan"))

@@ -41,6 +41,11 @@ distance to the target".  Our reading, with every constant in `RewardParams`:
   to its full weight at touchdown.  The terminal bonus pays the same thing once, at touchdown; this
   term says it at every step of the approach, where a robust policy learned to arrive late and
   still moving relative to a moving pad (docs/robustness/robust-policy.md, session 11).
+* Time (off by default, ``time_cost_per_s = 0``): every step also costs ``time_cost_per_s * dt_s``,
+  outside the tanh.  With the discount at 0.998 per 40 ms step nothing else in the reward pays for
+  landing sooner, yet on LMPL it is what precision is made of: the pad first reverses 2-5 s into
+  the episode and nearly every landing 0.05 m or more off-centre comes after a reversal, so a
+  policy that lands 0.2 s later sees ~70 % more of them (robust-policy.md, session 12).
 
 Why these numbers: zeta = 1 m^-2 with gamma = -2 makes the reward continuous at R = 2 m
 (tanh(-U(2 m)) = tanh(-2)); alpha = 0.5 s/m lets closing at 1 m/s cancel the pull at 1 m; beta = 1
@@ -87,6 +92,7 @@ class RewardParams:
     track_height_m: float = 0.4          # the tracking band: below this height above the pad top
     track_scale_m: float = 0.05          # horizontal error that costs one track_weight
     track_speed_scale_mps: float = 0.2   # horizontal relative speed that costs one track_weight
+    time_cost_per_s: float = 0.0         # reward lost per second of flight (0: off)
 
     def __post_init__(self) -> None:
         for name in ("far_distance_m", "near_distance_m", "zeta_per_m2", "below_height_m",
@@ -95,6 +101,8 @@ class RewardParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"RewardParams.{name} must be a positive number, got {v!r}")
+        if not (math.isfinite(self.time_cost_per_s) and self.time_cost_per_s >= 0):
+            raise ValueError(f"RewardParams.time_cost_per_s must be a number >= 0 (0: off), got {self.time_cost_per_s!r}")
         if not (math.isfinite(self.track_weight) and self.track_weight >= 0):
             raise ValueError(f"RewardParams.track_weight must be a number >= 0 (0: off), got {self.track_weight!r}")
         if self.landing_bonus_shape not in ("exp", "linear"):
@@ -174,6 +182,7 @@ def step_reward(drone_position_m: Sequence[float], drone_velocity_mps: Sequence[
         case, value = "approach", math.tanh(params.alpha_s_per_m * closing - potential + speed_term + tracking)
     if case in ("far", "below"):
         tracking = 0.0
+    value -= params.time_cost_per_s * dt_s
     return RewardTerms(value, case, distance, ez, horizontal, potential, speed_term, closing, tracking)
 
 
