@@ -11,13 +11,17 @@ description: >-
   then both train over the full domain randomisation, then the landing's precision is paid more,
   and the last two stages narrow the spread so that the nominal drone's precision comes back, a
   quarter of their episodes on heavy, weak, slow (low-thrust-margin) drones so that they are not
-  forgotten, with the pad-acceleration feedforward in their loop (model file format 5); the last
-  three stages each choose their checkpoint on the selection seeds by the written rule below.
+  forgotten, with the pad-acceleration feedforward in their loop (model file format 5); the
+  precise, polish and narrow stages each choose their checkpoint on the selection seeds by the
+  written rule below.  The last three stages put a price on time (the robust policy landed 0.2 s
+  later than ppo-s6 and so met more LMPL reversals), then pay precision more, then fly more
+  low-margin drones; each goes on from the last weights of the stage before (session 12 chose each
+  one's 200 k weights on fresh seeds by a rule written first: docs/model-provenance/robust.md).
 algo: ppo
 seed: 1
 envs: 2                      # a shared 2-core machine; more envs = more steps/s where cores allow
 init_from: shipped           # null: from scratch; "shipped": lander_hil/data/model.pt; or a .zip/.pt path
-export: selected             # which checkpoint of the last stage becomes OUT/model.pt (best | latest | selected: its select: block's choice)
+export: latest               # which checkpoint of the last stage becomes OUT/model.pt (best | latest | selected: its select: block's choice)
 checkpoint_every: 50000
 eval_every: 100000           # nominal drone, the recipe's scenarios, eval_episodes trials each
 eval_episodes: 10
@@ -128,3 +132,60 @@ stages:
     reward: {landed_bonus: 200, landing_precision_scale_m: 0.02}
     hyperparameters: {learning_rate: 0.00005}
     select: {checkpoints: [100000, 200000]}                   # and the polish stage's choice (start)
+  - name: time                       # the narrow stage with a price on time: lands ~0.35 s sooner, meets fewer LMPL reversals
+    steps: 200000
+    randomisation:                   # the narrow stage's
+      mass_spread: 0.12
+      kf_spread: 0.05
+      motor_tau_s: [0.05, 0.12]
+      rotor_drag_factor: [0.8, 1.25]
+      motor_asymmetry: 0.02
+      battery_sag: [0.0, 0.05]
+      mocap_noise_m: [0.0002, 0.002]
+      mocap_latency_s: [0.0, 0.02]
+      mocap_drop_probability: [0.0, 0.02]
+      low_margin_fraction: 0.25
+      low_margin_mass_factor: [1.15, 1.35]
+      low_margin_kf_factor: [0.90, 0.95]
+      low_margin_motor_tau_s: [0.10, 0.15]
+    env: {pad_feedforward_gain_s2: 0.45, pad_feedforward_window_s: 0.4}
+    reward: {landed_bonus: 200, landing_precision_scale_m: 0.02, time_cost_per_s: 10.0}   # policy/reward.py: 10 per second of flight
+    hyperparameters: {learning_rate: 0.00005}
+  - name: time-precise               # SPL's precision back: the landing bonus steeper
+    steps: 200000
+    randomisation:                   # the narrow stage's
+      mass_spread: 0.12
+      kf_spread: 0.05
+      motor_tau_s: [0.05, 0.12]
+      rotor_drag_factor: [0.8, 1.25]
+      motor_asymmetry: 0.02
+      battery_sag: [0.0, 0.05]
+      mocap_noise_m: [0.0002, 0.002]
+      mocap_latency_s: [0.0, 0.02]
+      mocap_drop_probability: [0.0, 0.02]
+      low_margin_fraction: 0.25
+      low_margin_mass_factor: [1.15, 1.35]
+      low_margin_kf_factor: [0.90, 0.95]
+      low_margin_motor_tau_s: [0.10, 0.15]
+    env: {pad_feedforward_gain_s2: 0.45, pad_feedforward_window_s: 0.4}
+    reward: {landed_bonus: 200, landing_precision_scale_m: 0.015, time_cost_per_s: 10.0}
+    hyperparameters: {learning_rate: 0.00005}
+  - name: time-margin                # the heavy, weak, slow drone that a sooner landing lost once in ten: 40 % of the episodes
+    steps: 200000
+    randomisation:                   # the narrow stage's, more low-margin episodes
+      mass_spread: 0.12
+      kf_spread: 0.05
+      motor_tau_s: [0.05, 0.12]
+      rotor_drag_factor: [0.8, 1.25]
+      motor_asymmetry: 0.02
+      battery_sag: [0.0, 0.05]
+      mocap_noise_m: [0.0002, 0.002]
+      mocap_latency_s: [0.0, 0.02]
+      mocap_drop_probability: [0.0, 0.02]
+      low_margin_fraction: 0.4
+      low_margin_mass_factor: [1.15, 1.35]
+      low_margin_kf_factor: [0.90, 0.95]
+      low_margin_motor_tau_s: [0.10, 0.15]
+    env: {pad_feedforward_gain_s2: 0.45, pad_feedforward_window_s: 0.4}
+    reward: {landed_bonus: 200, landing_precision_scale_m: 0.015, time_cost_per_s: 10.0}
+    hyperparameters: {learning_rate: 0.00005}

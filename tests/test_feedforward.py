@@ -264,14 +264,17 @@ def test_a_stage_with_a_feedforward_flies_every_candidate_with_it_and_reuses_no_
 def test_the_recipe_trains_its_last_stage_with_the_lead_the_shipped_robust_file_flies() -> None:
     """recipes/lander.yaml and model_robust.pt say the same feedforward (chosen once,
     docs/robustness/feedforward.md); the stages before the polish stage fly without it, and
-    the shipped file's last stage is the recipe's (docs/model-provenance/robust-n.recipe.yaml)."""
+    the shipped file's last stage is the recipe's (docs/model-provenance/robust.md)."""
     from lander_hil.policy.model_file import load_policy
     from lander_hil.policy.recipe import load_recipe
 
     root = Path(__file__).resolve().parents[1]
     stages = load_recipe(root / "recipes" / "lander.yaml").stages
-    assert [s.name for s in stages] == ["value-warmup", "robust", "precise", "polish", "narrow"]
-    assert [s.env.pad_feedforward() is not None for s in stages] == [False, False, False, True, True]
+    assert [s.name for s in stages] == ["value-warmup", "robust", "precise", "polish", "narrow",
+                                        "time", "time-precise", "time-margin"]
+    assert [s.env.pad_feedforward() is not None for s in stages] == [False] * 3 + [True] * 5
+    # the last three stages pay for landing sooner (policy/reward.py time_cost_per_s)
+    assert [s.env.reward.time_cost_per_s for s in stages] == [0.0] * 5 + [10.0] * 3
     robust = load_policy("robust").metadata
     assert stages[-1].env.pad_feedforward() == stages[-2].env.pad_feedforward() == robust.pad_feedforward
     assert json.loads(json.dumps(stages[-1].env.randomisation())) == robust.training.randomisation

@@ -203,14 +203,15 @@ def test_the_shipped_policies_load_by_name_and_the_robust_one_carries_its_filter
     assert robust.metadata.format_version == 5 and robust.metadata.action_filter_tau_s == 0.15
     # the pad feedforward chosen on the diagnostic seeds (docs/robustness/feedforward.md)
     assert robust.metadata.pad_feedforward == PadFeedforward(gain_s2=0.45, window_s=0.4, max_accel_mps2=0.5)
-    # the ranges of the recipe's last stage ("narrow", session 11; the run that made the file called
-    # it polish2ff, docs/model-provenance/robust-n.recipe.yaml), and the notes say so and name every stage
+    # the ranges of the recipe's last stage ("time-margin", session 12: the narrow stage's with 40 %
+    # low-margin episodes), and the notes name the stages that made it and how each was chosen
     ranges = robust.metadata.training.randomisation
     assert ranges["mass_spread"] == 0.12 and ranges["motor_tau_s"] == [0.05, 0.12]
-    assert ranges["low_margin_fraction"] == 0.25 and ranges["low_margin_motor_tau_s"] == [0.1, 0.15]
-    assert "stages: value-warmup 30000, polish2ff 200000" in robust.metadata.training.notes
-    assert "chosen on the selection seeds" in robust.metadata.training.notes
-    assert "the last stage's" in robust.metadata.training.notes
+    assert ranges["low_margin_fraction"] == 0.4 and ranges["low_margin_motor_tau_s"] == [0.1, 0.15]
+    notes = robust.metadata.training.notes
+    assert "stages time 200000, time-precise 200000, time-margin 200000" in notes
+    assert "chosen on fresh seeds by rules written first" in notes
+    assert "the last stage's" in notes
     with pytest.raises(PolicyFileError, match="shipped ones by name: shipped, robust"):
         load_policy("robustest")
 

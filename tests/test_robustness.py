@@ -121,10 +121,11 @@ def _tiny_recipe(tmp_path: Path) -> Path:
     grid = tmp_path / "select-grid.yaml"      # the selection's grid, cut to two drones and one scenario
     grid.write_text("scenarios: [spl]\nvariants:\n  - {name: nominal}\n  - {name: light, mass_factor: 0.65}\n")
     doc["selection"].update(grid=str(grid), grid_trials=1, nominal_trials=1)
+    last_selecting = [stage for stage in doc["stages"] if "select" in stage][-1]
     for stage in doc["stages"]:
         stage["steps"] = 128
         if "select" in stage:
-            stage["select"]["checkpoints"] = [64, 128] if stage is doc["stages"][-1] else [128]
+            stage["select"]["checkpoints"] = [64, 128] if stage is last_selecting else [128]
     path = tmp_path / "tiny.yaml"
     path.write_text(yaml.safe_dump(doc))
     return path
@@ -156,20 +157,24 @@ def test_recipe_warms_the_critic_on_the_shipped_actor_selects_resumes_and_export
     polish_stage = next(s for s in recipe.stages if s.name == "polish")
     assert start["flown_with"]["pad_feedforward"]["gain_s2"] == polish_stage.env.pad_feedforward_gain_s2
     assert load_policy(polish["scores"][0]["policy_file"]).metadata.pad_feedforward is not None
-    # the next stage started from what the selection chose, and the exported file is the last choice
-    for folder, before_it in (("04-polish", precise), ("05-narrow", polish)):
+    # the next stage started from what the selection chose; the stages after the last selecting one
+    # (narrow) go on from the last weights, and the exported file is the last stage's last weights
+    for folder, before_it in (("04-polish", precise), ("05-narrow", polish), ("06-time", narrow)):
         started = json.loads((out / folder / "run.json").read_text())["init_from"]["checkpoint"]
         assert Path(started) == Path(before_it["chosen"]["checkpoint"])
-    chosen_pt = load_policy(narrow["chosen"]["policy_file"])
+    for folder, before_it in (("07-time-precise", "06-time"), ("08-time-margin", "07-time-precise")):
+        started = json.loads((out / folder / "run.json").read_text())["init_from"]["checkpoint"]
+        assert Path(started) == out / before_it / "latest.zip"
     meta = load_policy(model).metadata
-    assert meta.pad_feedforward == recipe.stages[-1].env.pad_feedforward()     # the file flies as narrow did
-    assert np.array_equal(np.stack([chosen_pt.act(o) for o in obs]), np.stack([load_policy(model).act(o) for o in obs]))
+    assert meta.pad_feedforward == recipe.stages[-1].env.pad_feedforward()     # the file flies as its stage did
+    last = PPO.load(out / "08-time-margin" / "latest.zip", device="cpu")
+    acts, _ = last.predict(obs, deterministic=True)
+    assert np.abs(acts - np.stack([load_policy(model).act(o) for o in obs])).max() < 1e-5
     assert (f"precise {precise['chosen']['label']}; polish {polish['chosen']['label']}; "
             f"narrow {narrow['chosen']['label']}") in meta.training.notes
     # the model records the ranges of the stage its weights were trained in, and says which
-    chosen_stage = next(s for s in recipe.stages if s.name == Path(narrow["chosen"]["run_file"]).parent.name[3:])
-    assert meta.training.randomisation["motor_tau_s"] == list(chosen_stage.env.motor_tau_s)
-    assert meta.training.randomisation["mass_spread"] == chosen_stage.env.mass_spread
+    assert meta.training.randomisation == json.loads(json.dumps(recipe.stages[-1].env.randomisation()))
+    assert meta.training.randomisation["low_margin_fraction"] == 0.4
     assert "the randomisation recorded is" in meta.training.notes
     assert meta.training.steps > shipped.metadata.training.steps
     run = json.loads((out / "02-robust" / "run.json").read_text())

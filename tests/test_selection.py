@@ -88,11 +88,15 @@ def _recipe_with(tmp_path: Path, **changes) -> Path:
     return path
 
 
-def test_the_shipped_recipe_selects_its_last_three_stages_on_the_selection_seeds() -> None:
+def test_the_shipped_recipe_selects_precise_polish_and_narrow_on_the_selection_seeds() -> None:
     recipe = load_recipe(ROOT / "recipes" / "lander.yaml")
     rules = {s.name: s.select for s in recipe.stages}
     steps = {s.name: s.steps for s in recipe.stages}
     assert rules["value-warmup"] is None and rules["robust"] is None
+    # the stages after narrow go on from their last weights (their session-12 runs were chosen on
+    # fresh seeds by rules written first, not by the selection: docs/model-provenance/robust.md)
+    assert rules["time"] is None and rules["time-precise"] is None and rules["time-margin"] is None
+    assert recipe.doc["export"] == "latest"
     assert rules["precise"].checkpoints == (100_000, 200_000, 300_000, 400_000)
     assert rules["polish"].checkpoints[-1] <= steps["polish"] and rules["narrow"].checkpoints[-1] <= steps["narrow"]
     # the selection seeds are not the seeds the README reports (grid 7 and 29, nominal 1)
@@ -106,8 +110,10 @@ def test_the_shipped_recipe_selects_its_last_three_stages_on_the_selection_seeds
     ({"stage_3": {"select": {"checkpoints": [100000], "grid_seeds": 4}}}, "select: unknown key(s) ['grid_seeds']"),
     ({"selection": {"max_cell_precision": 0.05}}, "selection: unknown key(s) ['max_cell_precision']"),
     ({"selection": {"replace_margin": 2}}, "replace_margin must be a number in [0, 0.9]"),
-    ({"export": "latest"}, "export: selected goes with a select: block on the last stage"),
-    ({"stage_4": {"select": None}}, "export: selected goes with a select: block on the last stage"),
+    # the recipe's last stages go on from the last weights (export: latest): asking for the last
+    # stage's selection without one, or giving the last stage one without asking, is refused
+    ({"export": "selected"}, "export: selected goes with a select: block on the last stage"),
+    ({"stage_7": {"select": {"checkpoints": [100000]}}}, "export: selected goes with a select: block on the last stage"),
 ])
 def test_bad_select_blocks_name_the_key(tmp_path: Path, changes: dict, message: str) -> None:
     with pytest.raises(RecipeError) as err:
