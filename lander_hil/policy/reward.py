@@ -39,13 +39,17 @@ distance to the target".  Our reading, with every constant in `RewardParams`:
   a dense price on being off-centre and not moving with the pad during the last part of the
   descent, growing linearly from nothing at the band's top (no step for the policy to hover above)
   to its full weight at touchdown.  The terminal bonus pays the same thing once, at touchdown; this
-  term says it at every step of the approach, where a robust policy learned to arrive late and
-  still moving relative to a moving pad (docs/robustness/robust-policy.md, session 11).
+  term says it at every step of the approach, where a robust policy arrived late and still moving
+  relative to a moving pad (session 11's diagnosis; tried in session 12 at 0.5 and 1.0, no gain:
+  docs/robustness/robust-policy.md).
 * Time (off by default, ``time_cost_per_s = 0``): every step also costs ``time_cost_per_s * dt_s``,
   outside the tanh.  With the discount at 0.998 per 40 ms step nothing else in the reward pays for
   landing sooner, yet on LMPL it is what precision is made of: the pad first reverses 2-5 s into
   the episode and nearly every landing 0.05 m or more off-centre comes after a reversal, so a
-  policy that lands 0.2 s later sees ~70 % more of them (robust-policy.md, session 12).
+  policy that lands 0.2 s later sees ~70 % more of them (robust-policy.md, session 12; the
+  shipped robust policy's last stages train with 10 /s).  A step then costs at most
+  ``1 + time_cost_per_s * dt_s``: at 10 /s and 25 Hz, 1.4, whose discounted sum over a whole 20 s
+  episode (0.998 per step) is 442, still below the 500 a crash costs in the recipes that use it.
 
 Why these numbers: zeta = 1 m^-2 with gamma = -2 makes the reward continuous at R = 2 m
 (tanh(-U(2 m)) = tanh(-2)); alpha = 0.5 s/m lets closing at 1 m/s cancel the pull at 1 m; beta = 1
