@@ -26,9 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lander_hil.evaluation.grid import failure_kind
-
-SCENARIOS = ("spl", "lmpl", "cmpl", "ctl")
+from lander_hil.config.flight import SCENARIOS
+from lander_hil.evaluation.grid import summarise_cell
 
 
 def load(dirs: list[str]) -> dict[tuple[str, int], dict]:
@@ -56,22 +55,21 @@ def grid_summary(name: str, dirs: list[str], max_cell_m: float) -> str:
         for variant, meta in doc["meta"]["variants"].items():
             hovers[variant] = hovers.get(variant, True) and bool(meta.get("hover_check", {}).get("hovers", True))
         for e in doc["episodes"]:
-            cells.setdefault((e["variant"], e["scenario"]), []).append(e["result"])
+            cells.setdefault((e["variant"], e["scenario"]), []).append(e)
     n = landed = flips = 0
     means: list[tuple[float, str, int]] = []
     worst_rate = (1.0, "")
-    for (variant, scenario), results in sorted(cells.items()):
+    for (variant, scenario), episodes in sorted(cells.items()):
         if not hovers.get(variant, True):
             continue
-        ok = [r["precision_m"] for r in results if r["success"]]
-        n += len(results)
-        landed += len(ok)
-        flips += sum(1 for r in results if failure_kind(r) == "flip")
-        rate = len(ok) / len(results)
-        if rate < worst_rate[0]:
-            worst_rate = (rate, f"{variant} {scenario.upper()}")
-        if ok:
-            means.append((float(np.mean(ok)), f"{variant} {scenario.upper()}", len(results)))
+        cell = summarise_cell(episodes)          # the same summary `eval --grid` writes per cell
+        n += cell["trials"]
+        landed += cell["successes"]
+        flips += cell["failures"].get("flip", 0)
+        if cell["success_rate"] < worst_rate[0]:
+            worst_rate = (cell["success_rate"], f"{variant} {scenario.upper()}")
+        if cell["precision_mean_m"] is not None:
+            means.append((cell["precision_mean_m"], f"{variant} {scenario.upper()}", cell["trials"]))
     means.sort(reverse=True)
     over = sum(1 for m, _, _ in means if m > max_cell_m)
     worst = "; ".join(f"{label} {m:.4f} ({k})" for m, label, k in means[:3])
@@ -88,6 +86,17 @@ def interval(values: np.ndarray, rng: np.random.Generator, boot: int) -> tuple[f
     return float(lo), float(hi)
 
 
+def _specs(parser: argparse.ArgumentParser, specs: list[str]) -> list[tuple[str, list[str]]]:
+    """NAME=DIR[,DIR...] arguments as (name, folders)."""
+    out = []
+    for spec in specs:
+        name, sep, dirs = spec.partition("=")
+        if not sep or not dirs:
+            parser.error(f"{spec!r}: expected NAME=DIR[,DIR...]")
+        out.append((name, dirs.split(",")))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("controllers", nargs="+", metavar="NAME=DIR[,DIR...]",
@@ -101,18 +110,10 @@ def main(argv: list[str] | None = None) -> int:
         print("| controller | hovering landings | worst cell's landed rate | flips | worst cells' pooled mean, m (trials) "
               f"| cells above {args.max_cell_m} m |")
         print("|---|---|---|---|---|---|")
-        for spec in args.controllers:
-            name, sep, dirs = spec.partition("=")
-            if not sep or not dirs:
-                parser.error(f"{spec!r}: expected NAME=DIR[,DIR...]")
-            print(grid_summary(name, dirs.split(","), args.max_cell_m))
+        for name, dirs in _specs(parser, args.controllers):
+            print(grid_summary(name, dirs, args.max_cell_m))
         return 0
-    runs: list[tuple[str, dict]] = []
-    for spec in args.controllers:
-        name, sep, dirs = spec.partition("=")
-        if not sep or not dirs:
-            parser.error(f"{spec!r}: expected NAME=DIR[,DIR...]")
-        runs.append((name, load(dirs.split(","))))
+    runs = [(name, load(dirs)) for name, dirs in _specs(parser, args.controllers)]
     rng = np.random.default_rng(args.seed)
     ref_name, ref = runs[0]
     print(f"| scenario | controller | landed | mean precision (95 % interval), m | paired vs {ref_name} (95 %), m |")
