@@ -4,7 +4,7 @@
 # seed of two passes, as without history, with a worse nominal mean); it fixes the heavy, weak, slow
 # drone and lengthens the LMPL tail (docs/robustness/robust-policy.md, "an observation history").
 # `lander-hil train --recipe recipes/lander-history.yaml --seed 2 --out runs/h8g2-s2`
-# The robust policy's training recipe (lander_hil/data/model_robust.pt, `--policy robust`):
+# The shipped policy's training recipe (lander_hil/data/model.pt, the default; `--policy robust` names it too):
 # `lander-hil train --recipe recipes/lander.yaml --out runs/lander-f`.
 # Everything the run depends on is here; run.json of each stage, selection.json of each stage that
 # selects, and the exported model.pt's metadata record what was used and chosen.  Rerun the same
@@ -13,7 +13,7 @@ name: lander-robust-history8-gain
 description: >-
   Fine-tune the shipped PPO policy (ppo-s6) over the spread of real Crazyflies, with a 0.15 s
   low-pass on its setpoint offset in the loop (model file format 2): the actor is initialised from
-  lander_hil/data/model.pt, the critic (not in a policy file) is warmed up with the actor held,
+  lander_hil/data/model_ppo_s6.pt, the critic (not in a policy file) is warmed up with the actor held,
   then both train over the full domain randomisation, then the landing's precision is paid more,
   and the last stage narrows the spread so that the nominal drone's precision comes back, a quarter
   of its episodes on heavy, weak, slow (low-thrust-margin) drones so that they are not forgotten; the last
@@ -21,7 +21,7 @@ description: >-
 algo: ppo
 seed: 1
 envs: 2                      # a shared 2-core machine; more envs = more steps/s where cores allow
-init_from: shipped           # null: from scratch; "shipped": lander_hil/data/model.pt; or a .zip/.pt path
+init_from: ppo-s6            # null: from scratch; a shipped policy by name (ppo-s6: lander_hil/data/model_ppo_s6.pt); or a .zip/.pt path
 export: selected             # which checkpoint of the last stage becomes OUT/model.pt (best | latest | selected: its select: block's choice)
 checkpoint_every: 50000
 eval_every: 100000           # nominal drone, the recipe's scenarios, eval_episodes trials each

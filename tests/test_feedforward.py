@@ -146,7 +146,7 @@ def test_export_gives_a_policy_file_a_feedforward_in_format_5_and_keeps_its_netw
     assert load_policy(plain).metadata.pad_feedforward is None and load_policy(plain).metadata.format_version == 2
     # a policy without an action filter may be given one, with a warning that says what was seen
     capsys.readouterr()
-    assert main(["export", str(load_policy("shipped").path), str(tmp_path / "default_ff.pt"), "--pad-feedforward", "0.45"]) == 0
+    assert main(["export", str(load_policy("ppo-s6").path), str(tmp_path / "default_ff.pt"), "--pad-feedforward", "0.45"]) == 0
     assert "has no action filter" in capsys.readouterr().err
     # a policy file without --pad-feedforward, and a feedforward key in a format-4 file, are refused
     assert main(["export", str(src.path), str(tmp_path / "x.pt")]) != 0
@@ -262,7 +262,7 @@ def test_a_stage_with_a_feedforward_flies_every_candidate_with_it_and_reuses_no_
 
 
 def test_the_recipe_trains_its_last_stage_with_the_lead_the_shipped_robust_file_flies() -> None:
-    """recipes/lander.yaml and model_robust.pt say the same feedforward (chosen once,
+    """recipes/lander.yaml and the shipped model.pt say the same feedforward (chosen once,
     docs/robustness/feedforward.md); the stages before the polish stage fly without it, and
     the shipped file's last stage is the recipe's (docs/model-provenance/robust.md)."""
     from lander_hil.policy.model_file import load_policy

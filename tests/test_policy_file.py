@@ -191,15 +191,17 @@ def test_a_file_carries_its_action_filter_and_version_2_and_1_files_still_fly(tm
     del doc["action_filter_tau_s"]
     old = load_policy(_script_with(tmp_path, PolicyNetwork(), json.dumps(doc), "v1.pt"))
     assert old.metadata.action_filter_tau_s == 0.0 and old.metadata.format_version == 1
-    assert load_policy(SHIPPED_MODEL_PATH).metadata.format_version in (1, 2)
+    assert load_policy("ppo-s6").metadata.format_version in (1, 2)   # written before the filter, still flies
 
 
-def test_the_shipped_policies_load_by_name_and_the_robust_one_carries_its_filter_lead_and_ranges() -> None:
+def test_the_shipped_policies_load_by_name_and_the_default_is_the_robust_one_with_its_filter_lead_and_ranges() -> None:
     from lander_hil.core.feedforward import PadFeedforward
 
-    default = load_policy("shipped")
-    assert default.path == SHIPPED_MODEL_PATH and default.metadata.pad_feedforward is None
-    robust = load_policy("robust")
+    robust = load_policy("shipped")          # the default: `--policy` without a name flies this file
+    assert robust.path == SHIPPED_MODEL_PATH == load_policy("robust").path
+    earlier = load_policy("ppo-s6")          # the default until session 13, the recipe's starting point
+    assert earlier.path != SHIPPED_MODEL_PATH and earlier.metadata.pad_feedforward is None
+    assert earlier.metadata.action_filter_tau_s == 0.0
     assert robust.metadata.format_version == 5 and robust.metadata.action_filter_tau_s == 0.15
     # the pad feedforward chosen on the diagnostic seeds (docs/robustness/feedforward.md)
     assert robust.metadata.pad_feedforward == PadFeedforward(gain_s2=0.45, window_s=0.4, max_accel_mps2=0.5)
@@ -212,7 +214,7 @@ def test_the_shipped_policies_load_by_name_and_the_robust_one_carries_its_filter
     assert "stages time 200000, time-precise 200000, time-margin 200000" in notes
     assert "chosen on fresh seeds by rules written first" in notes
     assert "the last stage's" in notes
-    with pytest.raises(PolicyFileError, match="shipped ones by name: shipped, robust"):
+    with pytest.raises(PolicyFileError, match="shipped ones by name: shipped, robust, ppo-s6"):
         load_policy("robustest")
 
 

@@ -136,7 +136,8 @@ def test_recipe_warms_the_critic_on_the_shipped_actor_selects_resumes_and_export
     recipe = load_recipe(_tiny_recipe(tmp_path))
     out = tmp_path / "run"
     model = run_recipe(recipe, out, command="test")
-    shipped = load_policy(ROOT / "lander_hil" / "data" / "model.pt")
+    shipped = load_policy(recipe.doc["init_from"])     # the shipped policy it starts from, by name (ppo-s6)
+    assert shipped.path.name == "model_ppo_s6.pt"
     obs = np.random.default_rng(0).uniform(-1, 1, (16, 15)).astype(np.float32)
     from stable_baselines3 import PPO
 

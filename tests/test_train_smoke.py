@@ -273,7 +273,7 @@ def test_a_run_with_a_pad_feedforward_exports_it_and_export_can_override_it(tmp_
     (the file flies as the run trained), and `lander-hil export --pad-feedforward` overrides it."""
     from lander_hil.core.feedforward import PadFeedforward
 
-    run = _fine_tune(tmp_path, "lead", load_policy("shipped").path,
+    run = _fine_tune(tmp_path, "lead", load_policy("ppo-s6").path,
                      EnvConfig(scenarios=("cmpl",), pad_feedforward_gain_s2=0.3, pad_feedforward_window_s=0.4))
     assert json.loads((run.out / "run.json").read_text())["env"]["pad_feedforward_gain_s2"] == 0.3
     policy = load_policy(export_checkpoint(run.out / "latest.zip", tmp_path / "lead.pt"))

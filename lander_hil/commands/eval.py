@@ -33,7 +33,7 @@ EVAL_START_NOTE = ("Each episode starts with the drone airborne at the scenario'
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", default="tracker", help="tracker | policy (default: tracker)")
     parser.add_argument("--policy", help="policy file (model.pt) for --controller policy, or a shipped one by "
-                                         "name: shipped (default), robust")
+                                         "name: shipped (default; also called robust), ppo-s6")
     parser.add_argument("--scenarios", default="spl,lmpl,cmpl,ctl",
                         help="comma-separated shipped scenario names or flight files (default: all four)")
     parser.add_argument("--trials", type=int, default=None, help="episodes per scenario (default: 10, or the grid's)")

@@ -44,7 +44,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="flight file (flights/*.yaml) or shipped scenario name (spl, lmpl, cmpl, ctl)")
     who = parser.add_mutually_exclusive_group(required=True)
     who.add_argument("--policy", metavar="MODEL.pt", help="exported policy file (lander-hil export), or a "
-                                                            "shipped one by name: shipped, robust")
+                                                            "shipped one by name: shipped (= robust), ppo-s6")
     who.add_argument("--controller", metavar="NAME",
                      help="'tracker' (the EKF-PID baseline), or MODULE:FACTORY for your own "
                           "controller class (called with the flight config)")

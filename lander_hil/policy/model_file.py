@@ -69,12 +69,15 @@ READABLE_FORMAT_VERSIONS = (1, 2, 3, 4, 5)
 METADATA_NAME = "lander_hil_policy.json"
 #: The trained policy shipped in the package (`lander-hil fly --policy` without a file uses it).
 SHIPPED_MODEL_PATH = Path(__file__).resolve().parents[1] / "data" / "model.pt"
-#: The policies shipped in the package, by the names `--policy` takes as well as a path: "shipped"
-#: (the default, the most precise on the nominal drone) and "robust" (trained over the spread of
-#: airframes with the action filter: lands heavy, weak, slow drones alone; leads a turning pad with
-#: its pad feedforward; see README, Robustness).
+#: The policies shipped in the package, by the names `--policy` takes as well as a path:
+#: "shipped" (the default: trained over the spread of airframes with the action filter and the pad
+#: feedforward; the most precise on the nominal drone too, and lands heavy, weak, slow drones alone;
+#: see README, Robustness), "robust" (the same file, its name before it became the default) and
+#: "ppo-s6" (the nominal-drone policy that was the default until session 13: the robust recipe's
+#: starting point and the baseline of README's older tables).
 SHIPPED_POLICIES: dict[str, Path] = {"shipped": SHIPPED_MODEL_PATH,
-                                     "robust": SHIPPED_MODEL_PATH.with_name("model_robust.pt")}
+                                     "robust": SHIPPED_MODEL_PATH,
+                                     "ppo-s6": SHIPPED_MODEL_PATH.with_name("model_ppo_s6.pt")}
 #: Largest |difference| tolerated between the numpy path and the TorchScript graph on probes.
 _PROBE_TOLERANCE = 1e-4
 #: Relative tolerance when comparing the file's observation bounds with this code's.

@@ -15,7 +15,7 @@ exported to ``OUT/model.pt``, whose metadata carries the randomisation ranges an
 
 Keys (see recipes/lander.yaml)::
 
-    name, algo, seed, envs, init_from (null | "shipped" | a .zip / .pt path), export (best | latest | selected)
+    name, algo, seed, envs, init_from (null | a shipped policy by name: "ppo-s6", "shipped" | a .zip / .pt path), export (best | latest | selected)
     checkpoint_every, eval_every, eval_episodes, progress_every_s
     scenarios: {spl: 1, lmpl: 2, ...}    # draw weights (integers)
     randomisation: {...}                 # EnvConfig ranges (policy/env.py RANDOMISATION_KEYS)
@@ -190,7 +190,7 @@ def stage_folder(out: Path, index: int, stage: Stage) -> Path:
 def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = None) -> Path:
     """Train every unfinished stage in order, export the result to OUT/model.pt; return its path."""
     from lander_hil.policy.export import checkpoint_steps
-    from lander_hil.policy.model_file import SHIPPED_MODEL_PATH
+    from lander_hil.policy.model_file import SHIPPED_POLICIES
     from lander_hil.policy.train import TrainConfig, train
 
     doc = recipe.doc
@@ -198,8 +198,8 @@ def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = No
     (out / "recipe.yaml").write_text(recipe.path.read_text(encoding="utf-8"), encoding="utf-8")
     init = doc.get("init_from")
     previous: Path | None = None
-    if init == "shipped":
-        previous = SHIPPED_MODEL_PATH
+    if init in SHIPPED_POLICIES:      # a shipped policy by name (model_file.SHIPPED_POLICIES)
+        previous = SHIPPED_POLICIES[init]
     elif init:
         previous = Path(init)
     normalizer: Path | None = None
