@@ -116,17 +116,16 @@ def _estimate(t: float, roll_rate_dps: float = 0.0, z: float = 1.0, x: float = 0
 _PAD = PadEstimate(0.0, (0.0, 0.0, 0.1), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
 
 
-def test_the_default_envelope_hands_over_past_90_deg_s_of_tilt_rate_and_the_tracker_flies_from_then() -> None:
-    # ppo-s6 on a heavy drone with weak propellers and slow motors starts an oscillation that grows
-    # past ~100 deg/s by itself: the default limit must catch it before (at 105 one such landing crashed,
-    # at 120 they flipped); the robust default policy's own approach peaks at 75-81 deg/s, not a reason
+def test_the_default_envelope_hands_over_past_75_deg_s_of_tilt_rate_and_the_tracker_flies_from_then() -> None:
+    # a heavy drone with weak propellers and slow motors oscillates past ~100 deg/s by itself once it
+    # passes ~80: the default limit must catch it before (handed over at 80-120 it flipped)
     cfg = AssuranceConfig()
-    assert cfg.max_tilt_rate_dps == 90.0
+    assert cfg.max_tilt_rate_dps == 75.0
     ctl = AssuredController(_Fixed("policy", 0.3), _Fixed("tracker", -0.2), cfg, pad_half_size_m=0.15)
-    assert ctl.command(0.00, _estimate(0.00, 81.0), _PAD).x == 0.3 and not ctl.handed_over
-    assert ctl.command(0.01, _estimate(0.01, 91.0), _PAD).x == -0.2
+    assert ctl.command(0.00, _estimate(0.00, 74.0), _PAD).x == 0.3 and not ctl.handed_over
+    assert ctl.command(0.01, _estimate(0.01, 76.0), _PAD).x == -0.2
     assert ctl.handed_over and ctl.active == "tracker"
-    assert ctl.handover is not None and ctl.handover.data == {"check": "tilt rate", "value": 91.0, "limit": 90.0,
+    assert ctl.handover is not None and ctl.handover.data == {"check": "tilt rate", "value": 76.0, "limit": 75.0,
                                                               "unit": "deg/s"}
     assert [e.kind for e in ctl.drain_events()] == [HANDOVER_EVENT]
     assert ctl.command(0.02, _estimate(0.02, 0.0), _PAD).x == -0.2     # for good, even once calm again
