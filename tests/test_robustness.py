@@ -210,6 +210,11 @@ def test_bad_recipe_and_bad_grid_are_one_line_errors(tmp_path: Path) -> None:
     bad_env.write_text("algo: ppo\nstages:\n  - {name: a, steps: 10, env: {observe_offset: true}}\n")
     with pytest.raises(RecipeError, match=r"stages\[0\]: env: unknown key\(s\) \['observe_offset'\]"):
         load_recipe(bad_env)
+    typo = tmp_path / "typo.yaml"          # a misspelt starting policy is refused before any training
+    typo.write_text("algo: ppo\ninit_from: ppo-s7\nstages:\n  - {name: a, steps: 10}\n")
+    with pytest.raises(RecipeError, match=r"init_from: 'ppo-s7' is neither a shipped policy \(shipped, robust, ppo-s6\)"):
+        load_recipe(typo)
+    assert load_recipe(ROOT / "recipes" / "lander.yaml").doc["init_from"] == "ppo-s6"
     proc = subprocess.run([sys.executable, "-m", "lander_hil", "train", "--recipe", str(bad), "--out",
                            str(tmp_path / "r")], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.returncode == 2 and "mass_sprad" in proc.stderr and not (tmp_path / "r").exists()

@@ -99,6 +99,18 @@ def _mapping(doc: dict[str, Any], key: str, where: str) -> dict[str, Any]:
     return dict(v)
 
 
+def _check_init_from(init: object, where: str) -> None:
+    """init_from must name something that exists before hours of training are planned on it."""
+    from lander_hil.policy.model_file import SHIPPED_POLICIES
+
+    if init is None or init in SHIPPED_POLICIES:
+        return
+    if not isinstance(init, str) or not Path(init).is_file():
+        raise RecipeError(f"{where}: init_from: {init!r} is neither a shipped policy "
+                          f"({', '.join(SHIPPED_POLICIES)}) nor a checkpoint or policy file that exists "
+                          "(null trains from scratch)")
+
+
 def load_recipe(path: str | Path, *, seed: int | None = None) -> Recipe:
     """Read and validate a recipe (`seed` overrides its seed: the second-seed reproduction)."""
     from lander_hil.config.yaml_file import YamlFileError, load_yaml_file
@@ -117,6 +129,7 @@ def load_recipe(path: str | Path, *, seed: int | None = None) -> Recipe:
         raise RecipeError(f"{path}: unknown key(s) {unknown}; known: {sorted(_TOP_KEYS)}")
     if seed is not None:
         doc["seed"] = seed
+    _check_init_from(doc.get("init_from"), str(path))
     stages_doc = doc.get("stages")
     if not isinstance(stages_doc, list) or not stages_doc:
         raise RecipeError(f"{path}: stages must be a non-empty list")
