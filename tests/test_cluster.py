@@ -133,17 +133,20 @@ def test_without_retries_the_lost_episode_is_named_and_exit_1(cluster, eval_args
     assert "1 of 4 episodes are missing" in err and name in err
 
 
-TINY_SWEEP = """\
+#: Steps of each tiny trial: long enough (about 8 s on a loaded 2-core machine) that a Ctrl-C sent at
+#: the first checkpoint reaches the trials before they finish (at 768 steps, 2 s, it sometimes did not).
+TINY_STEPS = 3072
+TINY_SWEEP = f"""\
 name: tiny
 algo: ppo
 base:
-  steps: 768
+  steps: {TINY_STEPS}
   envs: 1
   checkpoint_every: 64
   eval_every: 100000          # no periodic evaluation: the end-of-run gate evaluation ranks the trials
   eval_episodes: 1
-  hyper: {n_steps: 64, batch_size: 64, n_epochs: 1}
-  env: {scenarios: [spl]}
+  hyper: {{n_steps: 64, batch_size: 64, n_epochs: 1}}
+  env: {{scenarios: [spl]}}
 grid:
   seed: [1, 2]
 """
@@ -180,7 +183,7 @@ def test_a_two_trial_sweep_interrupted_with_ctrl_c_resumes_and_writes_its_table(
     stopped = [t for t in ("t000", "t001") if (out / "trials" / t / "latest.zip").is_file()
                and not (out / "trials" / t / "trial.json").exists()]
     assert stopped, "no trial was stopped with a checkpoint"
-    assert all(_steps(out / "trials" / t / "latest.zip") < 768 for t in stopped)
+    assert all(_steps(out / "trials" / t / "latest.zip") < TINY_STEPS for t in stopped)
 
     assert main(argv) == 0                                  # the same command resumes
     captured = capsys.readouterr()
@@ -190,7 +193,7 @@ def test_a_two_trial_sweep_interrupted_with_ctrl_c_resumes_and_writes_its_table(
         for name in ("run.json", "latest.zip", "best.zip", "best.json", "learning_curve.csv", "trial.json"):
             assert (folder / name).is_file(), f"{trial}/{name}"
         assert list((folder / "checkpoints").glob("step_*.zip"))
-        assert json.loads((folder / "trial.json").read_text())["steps"] >= 768
+        assert json.loads((folder / "trial.json").read_text())["steps"] >= TINY_STEPS
     for trial in stopped:                                   # continued from its checkpoint, not restarted
         assert len(json.loads((out / "trials" / trial / "run.json").read_text())["resumed"]) == 1
     results = json.loads((out / "results.json").read_text())

@@ -15,25 +15,31 @@ from lander_hil.policy.env import EnvConfig, LanderEnv
 from lander_hil.policy.model_file import load_policy
 from lander_hil.sim.rig import SimRig
 
-SHIPPED_MODEL = Path(lander_hil.__file__).parent / "data" / "model.pt"
+SHIPPED_MODELS = {"shipped": Path(lander_hil.__file__).parent / "data" / "model.pt",        # filter + feedforward
+                  "ppo-s6": Path(lander_hil.__file__).parent / "data" / "model_ppo_s6.pt"}  # neither
 TRACE_ARRAYS = ("t", "drone_position", "drone_velocity", "drone_orientation", "pad_position", "pad_velocity",
                 "motors_cut", "on_pad_contact")
 
 
-@pytest.fixture(scope="module")
-def shipped_policy():
-    return load_policy(SHIPPED_MODEL)
+def _env_config_for(meta, scenario: str) -> EnvConfig:  # noqa: ANN001
+    """The env as the file's contract says it flies: rate, scale, action filter and pad lead."""
+    lead = meta.pad_feedforward
+    return EnvConfig(scenarios=(scenario,), randomise=False, action_scale_m=meta.action_scale_m,
+                     policy_rate_hz=meta.control_rate_hz, action_filter_tau_s=meta.action_filter_tau_s,
+                     **({"pad_feedforward_gain_s2": lead.gain_s2, "pad_feedforward_window_s": lead.window_s,
+                         "pad_feedforward_max_accel_mps2": lead.max_accel_mps2} if lead else {}))
 
 
+@pytest.mark.parametrize("name", sorted(SHIPPED_MODELS))
 @pytest.mark.parametrize("scenario", ["spl", "lmpl"])
-def test_same_seed_same_trajectory_through_eval_and_through_the_env(shipped_policy, scenario):
-    policy, meta = shipped_policy, shipped_policy.metadata
+def test_same_seed_same_trajectory_through_eval_and_through_the_env(name, scenario):
+    policy = load_policy(SHIPPED_MODELS[name])
+    meta = policy.metadata
     flight = load_flight(scenario)
     seed = episode_seed(1, scenario, 0)
 
     # the env, randomisation off (no start manoeuvre), the shipped policy choosing every action
-    env = LanderEnv(EnvConfig(scenarios=(scenario,), randomise=False, action_scale_m=meta.action_scale_m,
-                              policy_rate_hz=meta.control_rate_hz), flights=[flight])
+    env = LanderEnv(_env_config_for(meta, scenario), flights=[flight])
     try:
         obs, _ = env.reset(seed=0, options={"scenario": scenario, "episode_seed": seed})
         done, info = False, {}
