@@ -133,20 +133,17 @@ def test_without_retries_the_lost_episode_is_named_and_exit_1(cluster, eval_args
     assert "1 of 4 episodes are missing" in err and name in err
 
 
-#: Steps of each tiny trial: long enough (about 8 s on a loaded 2-core machine) that a Ctrl-C sent at
-#: the first checkpoint reaches the trials before they finish (at 768 steps, 2 s, it sometimes did not).
-TINY_STEPS = 3072
-TINY_SWEEP = f"""\
+TINY_SWEEP = """\
 name: tiny
 algo: ppo
 base:
-  steps: {TINY_STEPS}
+  steps: 768
   envs: 1
   checkpoint_every: 64
   eval_every: 100000          # no periodic evaluation: the end-of-run gate evaluation ranks the trials
   eval_episodes: 1
-  hyper: {{n_steps: 64, batch_size: 64, n_epochs: 1}}
-  env: {{scenarios: [spl]}}
+  hyper: {n_steps: 64, batch_size: 64, n_epochs: 1}
+  env: {scenarios: [spl]}
 grid:
   seed: [1, 2]
 """
@@ -165,8 +162,11 @@ def test_a_two_trial_sweep_interrupted_with_ctrl_c_resumes_and_writes_its_table(
     out = tmp_path / "sweep"
     argv = ["sweep", str(sweep_file), "--ray", cluster.address, "--out", str(out)]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
+    # as from a terminal: a test run started in the background (`... &`, nohup) ignores SIGINT, and a
+    # child that starts with SIGINT ignored never turns Ctrl-C into KeyboardInterrupt
     driver = subprocess.Popen([sys.executable, "-m", "lander_hil", *argv], env=env, cwd=tmp_path,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 180
         while not list(out.glob("trials/t*/checkpoints/step_*.zip")) and time.monotonic() < deadline:
@@ -183,7 +183,7 @@ def test_a_two_trial_sweep_interrupted_with_ctrl_c_resumes_and_writes_its_table(
     stopped = [t for t in ("t000", "t001") if (out / "trials" / t / "latest.zip").is_file()
                and not (out / "trials" / t / "trial.json").exists()]
     assert stopped, "no trial was stopped with a checkpoint"
-    assert all(_steps(out / "trials" / t / "latest.zip") < TINY_STEPS for t in stopped)
+    assert all(_steps(out / "trials" / t / "latest.zip") < 768 for t in stopped)
 
     assert main(argv) == 0                                  # the same command resumes
     captured = capsys.readouterr()
@@ -193,7 +193,7 @@ def test_a_two_trial_sweep_interrupted_with_ctrl_c_resumes_and_writes_its_table(
         for name in ("run.json", "latest.zip", "best.zip", "best.json", "learning_curve.csv", "trial.json"):
             assert (folder / name).is_file(), f"{trial}/{name}"
         assert list((folder / "checkpoints").glob("step_*.zip"))
-        assert json.loads((folder / "trial.json").read_text())["steps"] >= TINY_STEPS
+        assert json.loads((folder / "trial.json").read_text())["steps"] >= 768
     for trial in stopped:                                   # continued from its checkpoint, not restarted
         assert len(json.loads((out / "trials" / trial / "run.json").read_text())["resumed"]) == 1
     results = json.loads((out / "results.json").read_text())
