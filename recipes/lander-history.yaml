@@ -11,8 +11,9 @@
 # command to resume (a finished stage or selection is not redone).
 name: lander-robust-history8-gain
 description: >-
-  Fine-tune the PPO policy ppo-s6 (the shipped default until session 13) over the spread of real Crazyflies, with a 0.15 s
-  low-pass on its setpoint offset in the loop (model file format 2): the actor is initialised from
+  Fine-tune the PPO policy ppo-s6 (the shipped default until session 13) over the spread of real
+  Crazyflies, with a 0.15 s low-pass on its setpoint offset in the loop (model file format 2): the
+  actor is initialised from
   lander_hil/data/model_ppo_s6.pt, the critic (not in a policy file) is warmed up with the actor held,
   then both train over the full domain randomisation, then the landing's precision is paid more,
   and the last stage narrows the spread so that the nominal drone's precision comes back, a quarter

@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-import lander_hil
 from lander_hil.config.flight import load_flight
 from lander_hil.core.controllers import PolicyController
 from lander_hil.evaluation.runner import episode_seed, run_episode_in_rig
@@ -15,8 +12,6 @@ from lander_hil.policy.env import EnvConfig, LanderEnv
 from lander_hil.policy.model_file import load_policy
 from lander_hil.sim.rig import SimRig
 
-SHIPPED_MODELS = {"shipped": Path(lander_hil.__file__).parent / "data" / "model.pt",        # filter + feedforward
-                  "ppo-s6": Path(lander_hil.__file__).parent / "data" / "model_ppo_s6.pt"}  # neither
 TRACE_ARRAYS = ("t", "drone_position", "drone_velocity", "drone_orientation", "pad_position", "pad_velocity",
                 "motors_cut", "on_pad_contact")
 
@@ -30,10 +25,10 @@ def _env_config_for(meta, scenario: str) -> EnvConfig:  # noqa: ANN001
                          "pad_feedforward_max_accel_mps2": lead.max_accel_mps2} if lead else {}))
 
 
-@pytest.mark.parametrize("name", sorted(SHIPPED_MODELS))
+@pytest.mark.parametrize("name", ["shipped", "ppo-s6"])    # with a filter and a pad lead, and without
 @pytest.mark.parametrize("scenario", ["spl", "lmpl"])
 def test_same_seed_same_trajectory_through_eval_and_through_the_env(name, scenario):
-    policy = load_policy(SHIPPED_MODELS[name])
+    policy = load_policy(name)
     meta = policy.metadata
     flight = load_flight(scenario)
     seed = episode_seed(1, scenario, 0)

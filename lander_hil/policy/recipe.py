@@ -99,16 +99,20 @@ def _mapping(doc: dict[str, Any], key: str, where: str) -> dict[str, Any]:
     return dict(v)
 
 
-def _check_init_from(init: object, where: str) -> None:
-    """init_from must name something that exists before hours of training are planned on it."""
+def init_from_path(init: object, where: str) -> Path | None:
+    """The weights a recipe's init_from names (None: from scratch); checked when the recipe loads, so
+    a misspelt starting policy is refused before hours of training are planned on it."""
     from lander_hil.policy.model_file import SHIPPED_POLICIES
 
-    if init is None or init in SHIPPED_POLICIES:
-        return
+    if init is None:
+        return None
+    if isinstance(init, str) and init in SHIPPED_POLICIES:
+        return SHIPPED_POLICIES[init]
     if not isinstance(init, str) or not Path(init).is_file():
         raise RecipeError(f"{where}: init_from: {init!r} is neither a shipped policy "
                           f"({', '.join(SHIPPED_POLICIES)}) nor a checkpoint or policy file that exists "
                           "(null trains from scratch)")
+    return Path(init)
 
 
 def load_recipe(path: str | Path, *, seed: int | None = None) -> Recipe:
@@ -129,7 +133,7 @@ def load_recipe(path: str | Path, *, seed: int | None = None) -> Recipe:
         raise RecipeError(f"{path}: unknown key(s) {unknown}; known: {sorted(_TOP_KEYS)}")
     if seed is not None:
         doc["seed"] = seed
-    _check_init_from(doc.get("init_from"), str(path))
+    init_from_path(doc.get("init_from"), str(path))
     stages_doc = doc.get("stages")
     if not isinstance(stages_doc, list) or not stages_doc:
         raise RecipeError(f"{path}: stages must be a non-empty list")
@@ -203,18 +207,12 @@ def stage_folder(out: Path, index: int, stage: Stage) -> Path:
 def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = None) -> Path:
     """Train every unfinished stage in order, export the result to OUT/model.pt; return its path."""
     from lander_hil.policy.export import checkpoint_steps
-    from lander_hil.policy.model_file import SHIPPED_POLICIES
     from lander_hil.policy.train import TrainConfig, train
 
     doc = recipe.doc
     out.mkdir(parents=True, exist_ok=True)
     (out / "recipe.yaml").write_text(recipe.path.read_text(encoding="utf-8"), encoding="utf-8")
-    init = doc.get("init_from")
-    previous: Path | None = None
-    if init in SHIPPED_POLICIES:      # a shipped policy by name (model_file.SHIPPED_POLICIES)
-        previous = SHIPPED_POLICIES[init]
-    elif init:
-        previous = Path(init)
+    previous = init_from_path(doc.get("init_from"), str(recipe.path))
     normalizer: Path | None = None
     previous_run: Path | None = None     # the run.json the starting checkpoint belongs to
     previous_stage: Stage | None = None  # the stage it was trained in (its ranges go in the file)
