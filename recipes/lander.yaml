@@ -22,7 +22,7 @@ algo: ppo
 seed: 1
 envs: 2                      # a shared 2-core machine; more envs = more steps/s where cores allow
 init_from: ppo-s6            # null: from scratch; a shipped policy by name (ppo-s6: lander_hil/data/model_ppo_s6.pt); or a .zip/.pt path
-export: latest               # which checkpoint of the last stage becomes OUT/model.pt (best | latest | selected: its select: block's choice)
+export: selected             # which checkpoint of the last stage becomes OUT/model.pt (best | latest | selected: its select: block's choice)
 checkpoint_every: 50000
 eval_every: 100000           # nominal drone, the recipe's scenarios, eval_episodes trials each
 eval_episodes: 10
@@ -190,3 +190,12 @@ stages:
     env: {pad_feedforward_gain_s2: 0.45, pad_feedforward_window_s: 0.4}
     reward: {landed_bonus: 200, landing_precision_scale_m: 0.015, time_cost_per_s: 10.0}
     hyperparameters: {learning_rate: 0.00005}
+    # the file that ships is chosen, not the last weights (session 13: the last weights of a second seed
+    # flipped the heavy, weak, slow drone at a fresh seed after every selection before had passed on 5
+    # trials a cell): the stage's checkpoints and its starting policy (the time-precise stage's last
+    # weights) flown on the selection seeds and on the low-margin grid, 10 trials a cell at its own seed
+    select:
+      checkpoints: [50000, 100000, 150000, 200000]
+      focus_grid: low-margin           # grids/low-margin.yaml: 6 low-thrust-margin drones x the four scenarios
+      focus_grid_seed: 19
+      focus_grid_trials: 10            # 240 landings more a candidate

@@ -88,20 +88,25 @@ def _recipe_with(tmp_path: Path, **changes) -> Path:
     return path
 
 
-def test_the_shipped_recipe_selects_precise_polish_and_narrow_on_the_selection_seeds() -> None:
+def test_the_shipped_recipe_selects_precise_polish_narrow_and_the_file_it_exports() -> None:
     recipe = load_recipe(ROOT / "recipes" / "lander.yaml")
     rules = {s.name: s.select for s in recipe.stages}
     steps = {s.name: s.steps for s in recipe.stages}
     assert rules["value-warmup"] is None and rules["robust"] is None
-    # the stages after narrow go on from their last weights (their session-12 runs were chosen on
-    # fresh seeds by rules written first, not by the selection: docs/model-provenance/robust.md)
-    assert rules["time"] is None and rules["time-precise"] is None and rules["time-margin"] is None
-    assert recipe.doc["export"] == "latest"
+    # time and time-precise go on from their last weights; the last stage's choice is what ships
+    assert rules["time"] is None and rules["time-precise"] is None
+    assert recipe.doc["export"] == "selected"
     assert rules["precise"].checkpoints == (100_000, 200_000, 300_000, 400_000)
     assert rules["polish"].checkpoints[-1] <= steps["polish"] and rules["narrow"].checkpoints[-1] <= steps["narrow"]
+    assert rules["time-margin"].checkpoints[-1] == steps["time-margin"]
+    # the exported file's selection flies the low-thrust-margin drones with more trials a cell, and
+    # every one of them is a drone the firmware's PID flies (a cell that cannot hover tests nothing)
+    last = rules["time-margin"]
+    assert last.focus_grid == "low-margin" and last.focus_grid_trials >= 2 * last.grid_trials
     # the selection seeds are not the seeds the README reports (grid 7 and 29, nominal 1)
-    for rule in (rules["precise"], rules["polish"], rules["narrow"]):
+    for rule in (rules["precise"], rules["polish"], rules["narrow"], last):
         assert rule.grid_seed not in (7, 29) and rule.nominal_seed != 1
+    assert last.focus_grid_seed not in (7, 29)
 
 
 @pytest.mark.parametrize(("changes", "message"), [
@@ -112,8 +117,10 @@ def test_the_shipped_recipe_selects_precise_polish_and_narrow_on_the_selection_s
     ({"selection": {"replace_margin": 2}}, "replace_margin must be a number in [0, 0.9]"),
     # the recipe's last stages go on from the last weights (export: latest): asking for the last
     # stage's selection without one, or giving the last stage one without asking, is refused
-    ({"export": "selected"}, "export: selected goes with a select: block on the last stage"),
-    ({"stage_7": {"select": {"checkpoints": [100000]}}}, "export: selected goes with a select: block on the last stage"),
+    ({"export": "latest"}, "export: selected goes with a select: block on the last stage"),
+    ({"stage_7": {"select": None}}, "export: selected goes with a select: block on the last stage"),
+    ({"stage_7": {"select": {"checkpoints": [100000], "focus_grid_trials": 0}}},
+     "focus_grid_trials must be a positive integer"),
 ])
 def test_bad_select_blocks_name_the_key(tmp_path: Path, changes: dict, message: str) -> None:
     with pytest.raises(RecipeError) as err:

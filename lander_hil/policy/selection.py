@@ -9,6 +9,11 @@ with runtime assurance off, and the nominal drone in every scenario.  The rule:
 1. every grid variant that hovers (the grid's hover check) landed in every trial, with no flip, and
    the nominal drone landed in at least ``min_nominal_success`` of the trials of each scenario;
 2. no hovering cell's mean precision above ``max_cell_precision_m``;
+
+   (1) and (2) hold on the *focus grid* too when the rule names one (``focus_grid``): a second grid
+   flown with more trials a cell (``focus_grid_trials``, at its own ``focus_grid_seed``), for the
+   low-thrust-margin drones where five trials a cell let a flip through (session 13: a selection
+   passed on 5 trials, a fresh seed flipped the heavy, weak, slow drone);
 3. of the candidates that pass, the best mean of the nominal precisions per scenario; a checkpoint
    replaces an incumbent that passes only if it is better by ``replace_margin`` (a smaller gain is
    within what one checkpoint differs from the next).
@@ -64,6 +69,10 @@ class SelectionRule:
     replace_margin: float = 0.10
     #: Score the policy the stage started from as well (it is kept unless beaten by the margin).
     include_start: bool = True
+    #: A second grid whose cells must pass (1)-(2) as well, flown with more trials (None: none).
+    focus_grid: str | None = None
+    focus_grid_seed: int = 19
+    focus_grid_trials: int = 10
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self) | {"checkpoints": list(self.checkpoints)}
@@ -85,10 +94,10 @@ def selection_rule(defaults: dict[str, Any], stage: dict[str, Any], where: str, 
         raise SelectionError(f"{where}: select.checkpoints must be a non-empty list of step counts within the "
                              f"stage's {stage_steps} steps, got {steps!r}")
     doc["checkpoints"] = tuple(sorted(set(steps)))
-    for key in ("grid_seed", "nominal_seed"):
+    for key in ("grid_seed", "nominal_seed", "focus_grid_seed"):
         if key in doc and (isinstance(doc[key], bool) or not isinstance(doc[key], int)):
             raise SelectionError(f"{where}: {key} must be an integer, got {doc[key]!r}")
-    for key in ("grid_trials", "nominal_trials"):
+    for key in ("grid_trials", "nominal_trials", "focus_grid_trials"):
         if key in doc and (isinstance(doc[key], bool) or not isinstance(doc[key], int) or doc[key] < 1):
             raise SelectionError(f"{where}: {key} must be a positive integer, got {doc[key]!r}")
     for key, lo, hi in (("max_cell_precision_m", 0.0, 1.0), ("min_nominal_success", 0.0, 1.0),
@@ -98,6 +107,8 @@ def selection_rule(defaults: dict[str, Any], stage: dict[str, Any], where: str, 
             raise SelectionError(f"{where}: {key} must be a number in [{lo:g}, {hi:g}], got {v!r}")
     if "grid" in doc:
         doc["grid"] = str(doc["grid"])
+    if doc.get("focus_grid") is not None:
+        doc["focus_grid"] = str(doc["focus_grid"])
     if "include_start" in doc and not isinstance(doc["include_start"], bool):
         raise SelectionError(f"{where}: include_start must be true or false")
     return SelectionRule(**doc)
@@ -264,24 +275,43 @@ def read_selection(folder: Path) -> Selection | None:
                      Path(c["policy_file"]), bool(c["passed"]), str(doc["reason"]))
 
 
-def _flights(rule: SelectionRule):
+def _grid_flights(name: str, what: str, prefix: str = ""):
+    """A selection grid and its scenarios' flights on its drone, the policy alone; `prefix` renames
+    its variants (``focus/heavy``) so that a second grid's cells stay apart from the first's."""
     from lander_hil.config.drone import with_drone
     from lander_hil.config.flight import load_flight
     from lander_hil.core.assurance import with_assurance
     from lander_hil.evaluation.grid import GridError, load_grid
 
     try:
-        grid = load_grid(rule.grid)
+        grid = load_grid(name)
     except GridError as exc:
-        raise SelectionError(f"selection grid: {exc}") from None
+        raise SelectionError(f"{what}: {exc}") from None
+    if prefix:
+        grid = dataclasses.replace(grid, variants=tuple(dataclasses.replace(v, name=f"{prefix}{v.name}")
+                                                        for v in grid.variants))
     flights = {}
-    for name in grid.scenarios:
-        flight = with_assurance(with_drone(load_flight(name), grid.drone), "off")   # the policy alone
-        flights[flight.name or name] = flight
+    for scenario in grid.scenarios:
+        flight = with_assurance(with_drone(load_flight(scenario), grid.drone), "off")   # the policy alone
+        flights[flight.name or scenario] = flight
     return grid, flights
 
 
-def _evaluate(policy_file: Path, grid, flights, rule: SelectionRule, workers: int, label: str) -> dict[str, Any]:
+#: What the focus grid's variants are called in the scores (``focus/heavy-weak-slow``).
+FOCUS_PREFIX = "focus/"
+
+
+def _flights(rule: SelectionRule):
+    """The selection grid, its flights (the nominal scenarios too), and the focus grid with its
+    flights or None."""
+    grid, flights = _grid_flights(rule.grid, "selection grid")
+    focus = None
+    if rule.focus_grid is not None:
+        focus = _grid_flights(rule.focus_grid, "selection focus_grid", FOCUS_PREFIX)
+    return grid, flights, focus
+
+
+def _evaluate(policy_file: Path, grid, flights, focus, rule: SelectionRule, workers: int, label: str) -> dict[str, Any]:
     """Fly one candidate on the selection seeds: its grid cells and nominal summary (plain data)."""
     from lander_hil.controller_spec import ControllerSpec
     from lander_hil.evaluation.grid import grid_cells, grid_tasks
@@ -290,6 +320,8 @@ def _evaluate(policy_file: Path, grid, flights, rule: SelectionRule, workers: in
 
     spec = ControllerSpec("policy", str(policy_file))
     tasks = grid_tasks(grid, flights, spec, seed=rule.grid_seed, trials=rule.grid_trials)
+    if focus is not None:
+        tasks += grid_tasks(focus[0], focus[1], spec, seed=rule.focus_grid_seed, trials=rule.focus_grid_trials)
     n_grid = len(tasks)
     tasks += [EpisodeTask(name, trial, rule.nominal_seed, flight, spec, keep_trajectory=False)
               for name, flight in flights.items() for trial in range(rule.nominal_trials)]
@@ -309,7 +341,10 @@ def _evaluate(policy_file: Path, grid, flights, rule: SelectionRule, workers: in
     grid_eps = [r for r in ran.results if r.get("variant")]
     nominal_eps = [r for r in ran.results if not r.get("variant")]
     assert len(grid_eps) == n_grid
-    return {"grid_cells": grid_cells(grid, list(flights), grid_eps),
+    cells = grid_cells(grid, list(flights), grid_eps)
+    if focus is not None:
+        cells |= grid_cells(focus[0], list(focus[1]), grid_eps)
+    return {"grid_cells": cells,
             "nominal": {s: summarise_scenario([e for e in nominal_eps if e["scenario"] == s]) for s in flights},
             "wall_s": round(time.monotonic() - t0, 1)}
 
@@ -330,18 +365,21 @@ def select_checkpoint(folder: Path, rule: SelectionRule, *, start: Path | None, 
         return done
     sel_dir = folder / "selection"
     sel_dir.mkdir(parents=True, exist_ok=True)
-    grid, flights = _flights(rule)
+    grid, flights, focus = _flights(rule)
     hover_file = sel_dir / "hover.json"
-    if hover_file.exists():
-        hovers = json.loads(hover_file.read_text(encoding="utf-8"))
-    else:
-        log.info("selection: hover checks of the %d grid variants (seed %d)", len(grid.variants), rule.grid_seed)
-        hovers = {k: h.hovers for k, h in hover_checks(grid, flights, seed=rule.grid_seed).items()}
+    hovers = json.loads(hover_file.read_text(encoding="utf-8")) if hover_file.exists() else {}
+    for g, fl, seed in [(grid, flights, rule.grid_seed)] + ([(*focus, rule.focus_grid_seed)] if focus else []):
+        if all(v.name in hovers for v in g.variants):
+            continue
+        log.info("selection: hover checks of the %d variants of grid %s (seed %d)", len(g.variants), g.name, seed)
+        hovers |= {k: h.hovers for k, h in hover_checks(g, fl, seed=seed).items()}
         hover_file.write_text(json.dumps(hovers, indent=1), encoding="utf-8")
     candidates = stage_candidates(folder, rule, start, start_run_file)
     scores: list[CandidateScore] = []
     policy_files: dict[str, Path] = {}
     per_ep = len(grid.variants) * len(flights) * rule.grid_trials + len(flights) * rule.nominal_trials
+    if focus is not None:
+        per_ep += len(focus[0].variants) * len(focus[1]) * rule.focus_grid_trials
     for i, cand in enumerate(candidates):
         digest = _sha256(cand.source)      # the checkpoint's bytes: an exported file carries its export time
         cache = sel_dir / f"{cand.label}.json"
@@ -357,7 +395,7 @@ def select_checkpoint(folder: Path, rule: SelectionRule, *, start: Path | None, 
                 export(cand.source, pt, cand.run_file)
             log.info("selection %d/%d: %s (%s): %d episodes on the selection seeds (grid %d, nominal %d)",
                      i + 1, len(candidates), cand.label, cand.source, per_ep, rule.grid_seed, rule.nominal_seed)
-            figures = _evaluate(pt, grid, flights, rule, workers, cand.label)
+            figures = _evaluate(pt, grid, flights, focus, rule, workers, cand.label)
             figures |= {"source_sha256": digest, "rule": _flown_by(rule), "source": str(cand.source)}
             if flown_with is not None:
                 figures["flown_with"] = flown_with
@@ -400,5 +438,9 @@ def _scored_before(folder: Path, cache: Path, digest: str, rule: SelectionRule,
 
 
 def _flown_by(rule: SelectionRule) -> dict[str, Any]:
-    """The settings a cached candidate's episodes depend on (not the thresholds: those only score)."""
-    return {k: getattr(rule, k) for k in ("grid", "grid_seed", "grid_trials", "nominal_seed", "nominal_trials")}
+    """The settings a cached candidate's episodes depend on (not the thresholds: those only score);
+    the focus grid's only when there is one (figures flown before it existed stay valid)."""
+    keys = ["grid", "grid_seed", "grid_trials", "nominal_seed", "nominal_trials"]
+    if rule.focus_grid is not None:
+        keys += ["focus_grid", "focus_grid_seed", "focus_grid_trials"]
+    return {k: getattr(rule, k) for k in keys}
