@@ -122,6 +122,11 @@ def _tiny_recipe(tmp_path: Path) -> Path:
     grid.write_text("scenarios: [spl]\nvariants:\n  - {name: nominal}\n  - {name: light, mass_factor: 0.65}\n")
     doc["selection"].update(grid=str(grid), grid_trials=1, nominal_trials=1)
     last_selecting = [stage for stage in doc["stages"] if "select" in stage][-1]
+    assert last_selecting is doc["stages"][-1] and last_selecting["select"]["focus_grid"] == "low-margin"
+    focus = tmp_path / "focus-grid.yaml"      # the last selection's low-margin grid, cut the same way
+    focus.write_text("scenarios: [spl]\nvariants:\n  - {name: heavy, mass_factor: 1.3}\n"
+                     "  - {name: slow, motor_tau_s: 0.15}\n")
+    last_selecting["select"].update(focus_grid=str(focus), focus_grid_trials=2)
     for stage in doc["stages"]:
         stage["steps"] = 128
         if "select" in stage:
@@ -146,20 +151,27 @@ def test_recipe_warms_the_critic_on_the_shipped_actor_selects_resumes_and_export
     acts, _ = warm.predict(obs, deterministic=True)
     assert np.abs(acts - np.stack([shipped.act(o) for o in obs])).max() < 1e-5
     # the selecting stages scored their starting policy and the checkpoints named, on the selection seeds
-    precise, polish, narrow = (json.loads((out / f).read_text()) for f in (
-        "03-precise/selection.json", "04-polish/selection.json", "05-narrow/selection.json"))
+    precise, polish, narrow, margin = (json.loads((out / f).read_text()) for f in (
+        "03-precise/selection.json", "04-polish/selection.json", "05-narrow/selection.json",
+        "08-time-margin/selection.json"))
     assert [s["label"] for s in precise["scores"]] == ["start", "step_128"]
     assert [s["label"] for s in polish["scores"]] == ["start", "step_128"]
-    assert [s["label"] for s in narrow["scores"]] == ["start", "step_64", "step_128"]
+    assert [s["label"] for s in narrow["scores"]] == ["start", "step_128"]
+    assert [s["label"] for s in margin["scores"]] == ["start", "step_64", "step_128"]
     assert precise["scores"][0]["hovering_trials"] == 2 and narrow["rule"]["nominal_seed"] == 3
+    # the exported file's selection flew the focus grid too (2 drones x 2 trials), under its own names
+    assert all(s["hovering_trials"] == 2 + 4 for s in margin["scores"])
+    start_figures = json.loads((out / "08-time-margin" / "selection" / "start.json").read_text())
+    assert {"focus/heavy", "focus/slow", "nominal", "light"} <= set(start_figures["grid_cells"])
+    assert start_figures["grid_cells"]["focus/heavy"]["spl"]["trials"] == 2
     # polish's starting policy is precise's choice, flown there already without the pad feedforward
     # that polish flies with: it is flown again, with it (figures flown without are never reused)
     start = json.loads((out / "04-polish" / "selection" / "start.json").read_text())
     polish_stage = next(s for s in recipe.stages if s.name == "polish")
     assert start["flown_with"]["pad_feedforward"]["gain_s2"] == polish_stage.env.pad_feedforward_gain_s2
     assert load_policy(polish["scores"][0]["policy_file"]).metadata.pad_feedforward is not None
-    # the next stage started from what the selection chose; the stages after the last selecting one
-    # (narrow) go on from the last weights, and the exported file is the last stage's last weights
+    # the next stage started from what the selection chose; time and time-precise go on from the last
+    # weights of the stage before, and the exported file is the last stage's selection's choice
     for folder, before_it in (("04-polish", precise), ("05-narrow", polish), ("06-time", narrow)):
         started = json.loads((out / folder / "run.json").read_text())["init_from"]["checkpoint"]
         assert Path(started) == Path(before_it["chosen"]["checkpoint"])
@@ -168,14 +180,16 @@ def test_recipe_warms_the_critic_on_the_shipped_actor_selects_resumes_and_export
         assert Path(started) == out / before_it / "latest.zip"
     meta = load_policy(model).metadata
     assert meta.pad_feedforward == recipe.stages[-1].env.pad_feedforward()     # the file flies as its stage did
-    last = PPO.load(out / "08-time-margin" / "latest.zip", device="cpu")
+    last = PPO.load(margin["chosen"]["checkpoint"], device="cpu")
     acts, _ = last.predict(obs, deterministic=True)
     assert np.abs(acts - np.stack([load_policy(model).act(o) for o in obs])).max() < 1e-5
     assert (f"precise {precise['chosen']['label']}; polish {polish['chosen']['label']}; "
-            f"narrow {narrow['chosen']['label']}") in meta.training.notes
-    # the model records the ranges of the stage its weights were trained in, and says which
-    assert meta.training.randomisation == json.loads(json.dumps(recipe.stages[-1].env.randomisation()))
-    assert meta.training.randomisation["low_margin_fraction"] == 0.4
+            f"narrow {narrow['chosen']['label']}; time-margin {margin['chosen']['label']}") in meta.training.notes
+    # the model records the ranges of the stage its weights were trained in, and says which (the
+    # time-margin stage's own, or the time-precise stage's when its starting policy was kept)
+    trained_in = recipe.stages[-2 if margin["chosen"]["label"] == "start" else -1]
+    assert meta.training.randomisation == json.loads(json.dumps(trained_in.env.randomisation()))
+    assert meta.training.randomisation["low_margin_fraction"] == (0.25 if trained_in is recipe.stages[-2] else 0.4)
     assert "the randomisation recorded is" in meta.training.notes
     assert meta.training.steps > shipped.metadata.training.steps
     run = json.loads((out / "02-robust" / "run.json").read_text())
@@ -186,19 +200,20 @@ def test_recipe_warms_the_critic_on_the_shipped_actor_selects_resumes_and_export
         assert json.loads((folder / "run.json").read_text())["randomisation"] == json.loads(json.dumps(stage.env.randomisation()))
     # a second run of the same recipe redoes nothing: every stage and selection is finished
     before = {p: p.stat().st_mtime_ns for p in (out / "01-value-warmup" / "latest.zip",
-                                                out / "05-narrow" / "selection.json")}
+                                                out / "08-time-margin" / "selection.json")}
     run_recipe(recipe, out, command="test again")
     assert all(p.stat().st_mtime_ns == t for p, t in before.items())
     # a selection stopped half way resumes: candidates already flown are not flown again
-    scored = {p: p.stat().st_mtime_ns for p in (out / "05-narrow" / "selection").glob("step_*.json")}
-    (out / "05-narrow" / "selection.json").unlink()
+    scored = {p: p.stat().st_mtime_ns for p in (out / "08-time-margin" / "selection").glob("step_*.json")}
+    (out / "08-time-margin" / "selection.json").unlink()
     run_recipe(recipe, out, command="resume the selection")
     assert len(scored) == 2 and all(p.stat().st_mtime_ns == t for p, t in scored.items())
-    assert json.loads((out / "05-narrow" / "selection.json").read_text())["chosen"] == narrow["chosen"]
+    assert json.loads((out / "08-time-margin" / "selection.json").read_text())["chosen"] == margin["chosen"]
     # the developer's table of the selections names every candidate and marks the choice
     table = subprocess.run([sys.executable, str(ROOT / "tools" / "selection_table.py"), str(out)],
                            capture_output=True, text=True, timeout=60, check=True).stdout
-    assert "### 03-precise" in table and "### 05-narrow" in table and f"| **{narrow['chosen']['label']}** |" in table
+    assert "### 03-precise" in table and "### 08-time-margin" in table and f"| **{margin['chosen']['label']}** |" in table
+    assert "focus grid" in table
 
 
 def test_bad_recipe_and_bad_grid_are_one_line_errors(tmp_path: Path) -> None:

@@ -146,3 +146,13 @@ def test_a_stage_started_from_other_weights_than_the_recipe_now_chooses_is_refus
     (stage / "run.json").write_text(json.dumps({"init_from": {"checkpoint": str(other)}}))
     with pytest.raises(RecipeError, match=f"started from {other}, but the recipe now starts it from {chosen}"):
         _check_started_from(stage, chosen)
+    # the starting file has gone since (a worktree removed, a shipped policy renamed): the digest the
+    # stage recorded decides, and other bytes under the recipe's path are still refused
+    import hashlib
+
+    gone = tmp_path / "gone" / "model.pt"
+    (stage / "run.json").write_text(json.dumps({"init_from": {
+        "checkpoint": str(gone), "sha256": hashlib.sha256(b"weights A").hexdigest()}}))
+    _check_started_from(stage, chosen)
+    with pytest.raises(RecipeError, match=f"started from {gone}"):
+        _check_started_from(stage, other)

@@ -32,6 +32,7 @@ Keys (see recipes/lander.yaml)::
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import logging
 from pathlib import Path
@@ -311,6 +312,9 @@ def _check_started_from(folder: Path, previous: Path | None) -> None:
         return
     if recorded.exists() and previous.exists() and recorded.read_bytes() == previous.read_bytes():
         return                            # a copied run folder: the same weights under another path
+    if (not recorded.exists() and previous.exists() and started.get("sha256")
+            and hashlib.sha256(previous.read_bytes()).hexdigest() == started["sha256"]):
+        return                            # the starting file moved or was renamed: the same bytes
     raise RecipeError(f"stage {folder.name} was started from {recorded}, but the recipe now starts it from "
                       f"{previous} (the stage before chose another checkpoint); move {folder} away to train "
                       "it again from there")

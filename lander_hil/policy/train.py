@@ -30,6 +30,7 @@ takes 3.5 s.
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import logging
 import math
@@ -375,12 +376,15 @@ def _check_init_from(cfg: TrainConfig) -> dict[str, Any]:
     from lander_hil.policy.export import find_run_file, network_from_checkpoint
 
     path = Path(cfg.init_from)  # type: ignore[arg-type]
+    # the bytes' digest too: a recipe resumed after its starting file moved (a renamed shipped policy,
+    # a worktree gone) still knows which weights its stages started from
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
     if path.suffix == ".pt":
-        return _check_policy_file(cfg, path)
+        return _check_policy_file(cfg, path) | {"sha256": digest}
     _, facts = network_from_checkpoint(path)
     if facts["algorithm"] != cfg.algo:
         raise ValueError(f"--init-from {path} holds a {facts['algorithm']} policy, not {cfg.algo}")
-    info: dict[str, Any] = {"checkpoint": str(path), "steps": facts["steps"]}
+    info: dict[str, Any] = {"checkpoint": str(path), "sha256": digest, "steps": facts["steps"]}
     rf = find_run_file(path)
     if rf is not None:
         old = json.loads(rf.read_text())
