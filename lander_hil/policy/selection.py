@@ -393,8 +393,9 @@ def select_checkpoint(folder: Path, rule: SelectionRule, *, start: Path | None, 
         if figures is None:
             if pt != cand.source:
                 export(cand.source, pt, cand.run_file)
-            log.info("selection %d/%d: %s (%s): %d episodes on the selection seeds (grid %d, nominal %d)",
-                     i + 1, len(candidates), cand.label, cand.source, per_ep, rule.grid_seed, rule.nominal_seed)
+            log.info("selection %d/%d: %s (%s): %d episodes on the selection seeds (grid %d, nominal %d%s)",
+                     i + 1, len(candidates), cand.label, cand.source, per_ep, rule.grid_seed, rule.nominal_seed,
+                     f", focus grid {focus[0].name} {rule.focus_grid_seed}" if focus is not None else "")
             figures = _evaluate(pt, grid, flights, focus, rule, workers, cand.label)
             figures |= {"source_sha256": digest, "rule": _flown_by(rule), "source": str(cand.source)}
             if flown_with is not None:
