@@ -199,3 +199,5 @@ stages:
       focus_grid: low-margin           # grids/low-margin.yaml: 6 low-thrust-margin drones x the four scenarios
       focus_grid_seed: 19
       focus_grid_trials: 10            # 240 landings more a candidate
+      fallback: [narrow]               # and the narrow stage's choice, flown the same way: a time stage that lost
+                                       # a drone the narrow choice landed cannot ship (session 14, seed 2)

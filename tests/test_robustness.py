@@ -157,7 +157,10 @@ def test_recipe_warms_the_critic_on_the_shipped_actor_selects_resumes_and_export
     assert [s["label"] for s in precise["scores"]] == ["start", "step_128"]
     assert [s["label"] for s in polish["scores"]] == ["start", "step_128"]
     assert [s["label"] for s in narrow["scores"]] == ["start", "step_128"]
-    assert [s["label"] for s in margin["scores"]] == ["start", "step_64", "step_128"]
+    assert [s["label"] for s in margin["scores"]] == ["start", "step_64", "step_128", "fallback-narrow"]
+    # the narrow stage's choice is scored again beside them, on the focus grid too
+    fallback = json.loads((out / "08-time-margin" / "selection" / "fallback-narrow.json").read_text())
+    assert fallback["source"] == narrow["chosen"]["checkpoint"] and "focus/heavy" in fallback["grid_cells"]
     assert precise["scores"][0]["hovering_trials"] == 2 and narrow["rule"]["nominal_seed"] == 3
     # the exported file's selection flew the focus grid too (2 drones x 2 trials), under its own names
     assert all(s["hovering_trials"] == 2 + 4 for s in margin["scores"])
@@ -186,10 +189,12 @@ def test_recipe_warms_the_critic_on_the_shipped_actor_selects_resumes_and_export
     assert (f"precise {precise['chosen']['label']}; polish {polish['chosen']['label']}; "
             f"narrow {narrow['chosen']['label']}; time-margin {margin['chosen']['label']}") in meta.training.notes
     # the model records the ranges of the stage its weights were trained in, and says which (the
-    # time-margin stage's own, or the time-precise stage's when its starting policy was kept)
-    trained_in = recipe.stages[-2 if margin["chosen"]["label"] == "start" else -1]
+    # time-margin stage's own, the time-precise stage's when its starting policy was kept, or those
+    # of the stage the narrow choice was trained in when the fallback won)
+    chosen = Path(margin["chosen"]["checkpoint"])
+    chosen_folder = chosen.parent.parent if chosen.parent.name == "checkpoints" else chosen.parent
+    trained_in = next(s for i, s in enumerate(recipe.stages) if chosen_folder == out / f"{i + 1:02d}-{s.name}")
     assert meta.training.randomisation == json.loads(json.dumps(trained_in.env.randomisation()))
-    assert meta.training.randomisation["low_margin_fraction"] == (0.25 if trained_in is recipe.stages[-2] else 0.4)
     assert "the randomisation recorded is" in meta.training.notes
     assert meta.training.steps > shipped.metadata.training.steps
     run = json.loads((out / "02-robust" / "run.json").read_text())

@@ -121,6 +121,10 @@ def test_the_shipped_recipe_selects_precise_polish_narrow_and_the_file_it_export
     ({"stage_7": {"select": None}}, "export: selected goes with a select: block on the last stage"),
     ({"stage_7": {"select": {"checkpoints": [100000], "focus_grid_trials": 0}}},
      "focus_grid_trials must be a positive integer"),
+    # a fallback is an earlier stage that chooses (time does not; a later stage is not yet chosen)
+    ({"stage_7": {"select": {"checkpoints": [100000], "fallback": ["time"]}}}, "select.fallback ['time']"),
+    ({"stage_4": {"select": {"checkpoints": [100000], "fallback": ["time-margin"]}}},
+     "select.fallback ['time-margin']"),
 ])
 def test_bad_select_blocks_name_the_key(tmp_path: Path, changes: dict, message: str) -> None:
     with pytest.raises(RecipeError) as err:

@@ -41,7 +41,8 @@ from typing import Any
 
 from lander_hil.policy.env import RANDOMISATION_KEYS, EnvConfig
 from lander_hil.policy.reward import RewardParams
-from lander_hil.policy.selection import SelectionError, SelectionRule, select_checkpoint, selection_rule
+from lander_hil.policy.selection import (FALLBACK_PREFIX, Candidate, SelectionError, SelectionRule, select_checkpoint,
+                                         selection_rule)
 
 log = logging.getLogger("lander_hil.train")
 
@@ -190,6 +191,11 @@ def load_recipe(path: str | Path, *, seed: int | None = None) -> Recipe:
             if off:
                 raise RecipeError(f"{where}: select.checkpoints {off} are not multiples of checkpoint_every "
                                   f"({checkpoint_every}): no checkpoint is saved there")
+            selecting_before = [s.name for s in stages if s.select is not None]
+            unknown = [n for n in select.fallback if n not in selecting_before]
+            if unknown:
+                raise RecipeError(f"{where}: select.fallback {unknown}: a fallback is an earlier stage with a "
+                                  f"select: block ({', '.join(selecting_before) or 'there is none'})")
         stages.append(Stage(name=name, steps=steps, freeze_actor=bool(st.get("freeze_actor", False)), env=env,
                             hyper={**base_hyper, **_mapping(st, "hyperparameters", where)}, select=select))
     export = doc.get("export", "best")
@@ -218,6 +224,7 @@ def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = No
     previous_run: Path | None = None     # the run.json the starting checkpoint belongs to
     previous_stage: Stage | None = None  # the stage it was trained in (its ranges go in the file)
     selection = None                     # the last selecting stage's choice
+    chosen_in: dict[str, tuple[Path, Path | None, Stage]] = {}   # selecting stage -> its choice, run.json, trained in
     selections: list[str] = []          # "stage candidate" per stage that selects, for the file's notes
     workers = int(envs if envs is not None else doc.get("envs", 2))
     for i, stage in enumerate(recipe.stages):
@@ -255,18 +262,27 @@ def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = No
         # every candidate flies with this stage's pad feedforward, the starting policy too (it was
         # trained without it, or with another): the stage chooses among policies as it exports them
         feedforward = stage.env.pad_feedforward()
+        fallbacks = [Candidate(FALLBACK_PREFIX + name, chosen_in[name][0], chosen_in[name][1])
+                     for name in stage.select.fallback]
         try:
             selection = select_checkpoint(
                 folder, stage.select, start=previous, start_run_file=previous_run, workers=workers,
                 export=lambda ckpt, pt, run: _export(ckpt, pt, run, feedforward,
                                                      notes=f"selection candidate of {folder.name}"),
-                flown_with={"pad_feedforward": feedforward.as_dict()} if feedforward is not None else None)
+                flown_with={"pad_feedforward": feedforward.as_dict()} if feedforward is not None else None,
+                fallbacks=fallbacks)
         except SelectionError as exc:
             raise RecipeError(str(exc)) from None
         selections.append(f"{stage.name} {selection.label}{'' if selection.passed else ' (none passed the rule)'}")
-        if not selection.is_start:       # the starting policy kept: what the next stage starts from stays
+        if selection.label.startswith(FALLBACK_PREFIX):  # an earlier stage's choice: trained there
+            fallen_back = chosen_in[selection.label[len(FALLBACK_PREFIX):]]
+            previous, previous_run, previous_stage = fallen_back
+            normalizer = (None if fallen_back[2] is None else      # None: the recipe's starting policy
+                          stage_folder(out, recipe.stages.index(fallen_back[2]), fallen_back[2]) / "vecnormalize.pkl")
+        elif not selection.is_start:     # the starting policy kept: what the next stage starts from stays
             previous, previous_run, previous_stage = selection.checkpoint, folder / "run.json", stage
             normalizer = folder / "vecnormalize.pkl"   # the stage's last reward statistics (only kept at its end)
+        chosen_in[stage.name] = (previous, previous_run, previous_stage)  # type: ignore[assignment]
     last_stage = recipe.stages[-1]
     last = stage_folder(out, len(recipe.stages) - 1, last_stage)
     if last_stage.select is None:

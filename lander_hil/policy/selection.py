@@ -73,9 +73,12 @@ class SelectionRule:
     focus_grid: str | None = None
     focus_grid_seed: int = 19
     focus_grid_trials: int = 10
+    #: Earlier selecting stages whose choices are scored beside this stage's candidates (labelled
+    #: ``fallback-<stage>``): a later stage that lost what an earlier choice had cannot ship it.
+    fallback: tuple[str, ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self) | {"checkpoints": list(self.checkpoints)}
+        return dataclasses.asdict(self) | {"checkpoints": list(self.checkpoints), "fallback": list(self.fallback)}
 
 
 _RULE_KEYS = {f.name for f in dataclasses.fields(SelectionRule)}
@@ -109,6 +112,10 @@ def selection_rule(defaults: dict[str, Any], stage: dict[str, Any], where: str, 
         doc["grid"] = str(doc["grid"])
     if doc.get("focus_grid") is not None:
         doc["focus_grid"] = str(doc["focus_grid"])
+    fallback = doc.get("fallback", [])
+    if not isinstance(fallback, list) or not all(isinstance(n, str) and n for n in fallback):
+        raise SelectionError(f"{where}: fallback must be a list of stage names, got {fallback!r}")
+    doc["fallback"] = tuple(fallback)
     if "include_start" in doc and not isinstance(doc["include_start"], bool):
         raise SelectionError(f"{where}: include_start must be true or false")
     return SelectionRule(**doc)
@@ -349,15 +356,21 @@ def _evaluate(policy_file: Path, grid, flights, focus, rule: SelectionRule, work
             "wall_s": round(time.monotonic() - t0, 1)}
 
 
+#: Label of an earlier stage's choice scored as a fallback (``fallback-narrow``).
+FALLBACK_PREFIX = "fallback-"
+
+
 def select_checkpoint(folder: Path, rule: SelectionRule, *, start: Path | None, start_run_file: Path | None,
                       export: Callable[[Path, Path, Path | None], Path], workers: int,
-                      flown_with: dict[str, Any] | None = None) -> Selection:
+                      flown_with: dict[str, Any] | None = None,
+                      fallbacks: Sequence[Candidate] = ()) -> Selection:
     """Score the stage's candidates on the selection seeds, apply the rule, write selection.json.
 
     `export(checkpoint, out_pt, run_file)` turns a checkpoint into a policy file (a policy file is
     scored as it is, unless `flown_with` says the stage flies its candidates with more: e.g. its
     pad feedforward, which `export` then adds).  Candidates already scored (same checkpoint bytes,
-    same seeds and trials, same `flown_with`) are not flown again."""
+    same seeds and trials, same `flown_with`) are not flown again.  `fallbacks`: earlier stages'
+    choices (rule.fallback, labelled FALLBACK_PREFIX + stage) scored as further candidates."""
     from lander_hil.evaluation.grid import hover_checks
 
     done = read_selection(folder)
@@ -374,7 +387,7 @@ def select_checkpoint(folder: Path, rule: SelectionRule, *, start: Path | None, 
         log.info("selection: hover checks of the %d variants of grid %s (seed %d)", len(g.variants), g.name, seed)
         hovers |= {k: h.hovers for k, h in hover_checks(g, fl, seed=seed).items()}
         hover_file.write_text(json.dumps(hovers, indent=1), encoding="utf-8")
-    candidates = stage_candidates(folder, rule, start, start_run_file)
+    candidates = stage_candidates(folder, rule, start, start_run_file) + list(fallbacks)
     scores: list[CandidateScore] = []
     policy_files: dict[str, Path] = {}
     per_ep = len(grid.variants) * len(flights) * rule.grid_trials + len(flights) * rule.nominal_trials
