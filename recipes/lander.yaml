@@ -17,7 +17,9 @@ description: >-
   written rule below.  The last three stages put a price on time (the robust policy landed 0.2 s
   later than ppo-s6 and so met more LMPL reversals), then pay precision more, then fly more
   low-margin drones; each goes on from the last weights of the stage before (session 12 chose each
-  one's 200 k weights on fresh seeds by a rule written first: docs/model-provenance/robust.md).
+  one's 200 k weights on fresh seeds by a rule written first: docs/model-provenance/robust.md).  The
+  last stage chooses the file it exports (since session 14): its checkpoints, its starting policy and
+  the narrow stage's choice, flown on the selection seeds and on the low-thrust-margin grid.
 algo: ppo
 seed: 1
 envs: 2                      # a shared 2-core machine; more envs = more steps/s where cores allow

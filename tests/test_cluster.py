@@ -156,23 +156,28 @@ def _steps(checkpoint: Path) -> int:
     return _checkpoint_steps(checkpoint)
 
 
-def test_a_two_trial_sweep_interrupted_with_ctrl_c_resumes_and_writes_its_table(cluster, tmp_path, capsys):
+@pytest.mark.parametrize(("stop", "sigint_at_start"), [
+    (signal.SIGINT, signal.SIG_DFL),     # Ctrl-C in a terminal
+    (signal.SIGTERM, signal.SIG_IGN),    # `kill` on a sweep started in the background (SIGINT ignored there)
+], ids=["ctrl-c", "sigterm-in-background"])
+def test_a_two_trial_sweep_interrupted_resumes_and_writes_its_table(cluster, tmp_path, capsys, stop, sigint_at_start):
     sweep_file = tmp_path / "tiny.yaml"
     sweep_file.write_text(TINY_SWEEP)
     out = tmp_path / "sweep"
     argv = ["sweep", str(sweep_file), "--ray", cluster.address, "--out", str(out)]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
-    # as from a terminal: a test run started in the background (`... &`, nohup) ignores SIGINT, and a
-    # child that starts with SIGINT ignored never turns Ctrl-C into KeyboardInterrupt
+    # SIGINT set as the case says, whatever this test run inherited: a run started in the background
+    # (`... &`, nohup) ignores SIGINT, and a child that starts with SIGINT ignored never turns Ctrl-C
+    # into KeyboardInterrupt
     driver = subprocess.Popen([sys.executable, "-m", "lander_hil", *argv], env=env, cwd=tmp_path,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                              preexec_fn=lambda: signal.signal(signal.SIGINT, sigint_at_start))
     try:
         deadline = time.monotonic() + 180
         while not list(out.glob("trials/t*/checkpoints/step_*.zip")) and time.monotonic() < deadline:
             assert driver.poll() is None, driver.communicate()
             time.sleep(0.05)
-        driver.send_signal(signal.SIGINT)                  # Ctrl-C on the sweep's driver, mid-training
+        driver.send_signal(stop)                           # on the sweep's driver, mid-training
         _, err = driver.communicate(timeout=120)
     finally:
         if driver.poll() is None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import shlex
+import signal
 import sys
 import time
 from pathlib import Path
@@ -63,12 +64,17 @@ def run(args: argparse.Namespace) -> int:
                 raise UserError(f"trial {too_big[0].id} needs {sweep.cpus_for(too_big[0])} CPUs and the cluster has "
                                 f"{cluster.cpus}: lower base.envs or set cpus_per_trial in {args.sweep}")
             print(f"sweep {sweep.name}: {total} trial{'s' if total != 1 else ''} on {cluster.description} into {out}", file=sys.stderr, flush=True)
+            # SIGTERM stops it as Ctrl-C does (trials save a checkpoint): a sweep started in the
+            # background (`... &`, nohup) ignores SIGINT, so `kill` is how it is stopped
+            previous = signal.signal(signal.SIGTERM, _interrupt)
             try:
                 rows = run_sweep(sweep, out, command, on_result=report)
             except KeyboardInterrupt:
                 print(f"lander-hil sweep: interrupted; running trials saved a checkpoint. Resume with: {command}",
                       file=sys.stderr)
                 return 130
+            finally:
+                signal.signal(signal.SIGTERM, previous)
     except ClusterError as exc:
         raise UserError(str(exc)) from None
     except SweepError as exc:
@@ -83,3 +89,7 @@ def run(args: argparse.Namespace) -> int:
               "again to resume them", file=sys.stderr)
         return 1
     return 0
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
