@@ -18,6 +18,10 @@ with runtime assurance off, and the nominal drone in every scenario.  The rule:
    replaces an incumbent that passes only if it is better by ``replace_margin`` (a smaller gain is
    within what one checkpoint differs from the next).
 
+A rule may name earlier selecting stages (``fallback``): their choices are scored as further
+candidates, so a stage that lost what an earlier choice had (a drone it no longer lands) cannot pass
+on to the exported file a policy the rule fails while that choice passes.
+
 When no candidate passes, the least bad is taken (fewest failed hovering landings, then flips,
 then nominal scenarios below 100 % success, then cells over the precision limit, then the worst
 cell, then the nominal mean) and the choice is
