@@ -76,6 +76,12 @@ selection:
   max_cell_precision_m: 0.05
   min_nominal_success: 0.99
   replace_margin: 0.10
+  # every selection also flies the low-thrust-margin grid, 10 trials a cell at its own seed (since
+  # session 14: at training seed 4 the narrow stage's choice passed the 5-trial grid and flipped the
+  # corner drone 4 times in 240 low-margin landings, found only by the last selection)
+  focus_grid: low-margin             # grids/low-margin.yaml: 6 low-thrust-margin drones x the four scenarios
+  focus_grid_seed: 19
+  focus_grid_trials: 10              # 240 landings more a candidate
 stages:
   - name: value-warmup               # the critic learns the shipped actor's returns; the actor is held
     steps: 30000
@@ -195,11 +201,8 @@ stages:
     # the file that ships is chosen, not the last weights (session 13: the last weights of a second seed
     # flipped the heavy, weak, slow drone at a fresh seed after every selection before had passed on 5
     # trials a cell): the stage's checkpoints and its starting policy (the time-precise stage's last
-    # weights) flown on the selection seeds and on the low-margin grid, 10 trials a cell at its own seed
+    # weights) flown on the selection seeds and the low-margin grid like every selection
     select:
       checkpoints: [50000, 100000, 150000, 200000]
-      focus_grid: low-margin           # grids/low-margin.yaml: 6 low-thrust-margin drones x the four scenarios
-      focus_grid_seed: 19
-      focus_grid_trials: 10            # 240 landings more a candidate
       fallback: [narrow]               # and the narrow stage's choice, flown the same way: a time stage that lost
                                        # a drone the narrow choice landed cannot ship (session 14, seed 2)

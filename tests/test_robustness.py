@@ -120,13 +120,14 @@ def _tiny_recipe(tmp_path: Path) -> Path:
     doc["hyperparameters"].update(n_steps=64, batch_size=64, n_epochs=1)
     grid = tmp_path / "select-grid.yaml"      # the selection's grid, cut to two drones and one scenario
     grid.write_text("scenarios: [spl]\nvariants:\n  - {name: nominal}\n  - {name: light, mass_factor: 0.65}\n")
-    doc["selection"].update(grid=str(grid), grid_trials=1, nominal_trials=1)
-    last_selecting = [stage for stage in doc["stages"] if "select" in stage][-1]
-    assert last_selecting is doc["stages"][-1] and last_selecting["select"]["focus_grid"] == "low-margin"
-    focus = tmp_path / "focus-grid.yaml"      # the last selection's low-margin grid, cut the same way
+    assert doc["selection"]["focus_grid"] == "low-margin"
+    focus = tmp_path / "focus-grid.yaml"      # the selections' low-margin grid, cut the same way
     focus.write_text("scenarios: [spl]\nvariants:\n  - {name: heavy, mass_factor: 1.3}\n"
                      "  - {name: slow, motor_tau_s: 0.15}\n")
-    last_selecting["select"].update(focus_grid=str(focus), focus_grid_trials=2)
+    doc["selection"].update(grid=str(grid), grid_trials=1, nominal_trials=1, focus_grid=str(focus),
+                            focus_grid_trials=2)
+    last_selecting = [stage for stage in doc["stages"] if "select" in stage][-1]
+    assert last_selecting is doc["stages"][-1]
     for stage in doc["stages"]:
         stage["steps"] = 128
         if "select" in stage:
@@ -158,12 +159,16 @@ def test_recipe_warms_the_critic_on_the_shipped_actor_selects_resumes_and_export
     assert [s["label"] for s in polish["scores"]] == ["start", "step_128"]
     assert [s["label"] for s in narrow["scores"]] == ["start", "step_128"]
     assert [s["label"] for s in margin["scores"]] == ["start", "step_64", "step_128", "fallback-narrow"]
-    # the narrow stage's choice is scored again beside them, on the focus grid too
-    fallback = json.loads((out / "08-time-margin" / "selection" / "fallback-narrow.json").read_text())
-    assert fallback["source"] == narrow["chosen"]["checkpoint"] and "focus/heavy" in fallback["grid_cells"]
-    assert precise["scores"][0]["hovering_trials"] == 2 and narrow["rule"]["nominal_seed"] == 3
-    # the exported file's selection flew the focus grid too (2 drones x 2 trials), under its own names
-    assert all(s["hovering_trials"] == 2 + 4 for s in margin["scores"])
+    # the narrow stage's choice is scored beside them: flown on the same seeds, focus grid and pad
+    # feedforward in narrow's own selection, so those figures are reused, not flown again
+    fallback = next(s for s in margin["scores"] if s["label"] == "fallback-narrow")
+    narrow_choice = next(s for s in narrow["scores"] if s["label"] == narrow["chosen"]["label"])
+    assert not (out / "08-time-margin" / "selection" / "fallback-narrow.json").exists()
+    assert fallback["nominal_precision_m"] == narrow_choice["nominal_precision_m"]
+    assert fallback["hovering_trials"] == narrow_choice["hovering_trials"] == 6
+    assert narrow["rule"]["nominal_seed"] == 3
+    # every selection flew the focus grid too (2 drones x 2 trials), under its own names
+    assert all(s["hovering_trials"] == 2 + 4 for doc in (precise, polish, narrow, margin) for s in doc["scores"])
     start_figures = json.loads((out / "08-time-margin" / "selection" / "start.json").read_text())
     assert {"focus/heavy", "focus/slow", "nominal", "light"} <= set(start_figures["grid_cells"])
     assert start_figures["grid_cells"]["focus/heavy"]["spl"]["trials"] == 2

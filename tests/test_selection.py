@@ -99,10 +99,12 @@ def test_the_shipped_recipe_selects_precise_polish_narrow_and_the_file_it_export
     assert rules["precise"].checkpoints == (100_000, 200_000, 300_000, 400_000)
     assert rules["polish"].checkpoints[-1] <= steps["polish"] and rules["narrow"].checkpoints[-1] <= steps["narrow"]
     assert rules["time-margin"].checkpoints[-1] == steps["time-margin"]
-    # the exported file's selection flies the low-thrust-margin drones with more trials a cell, and
-    # every one of them is a drone the firmware's PID flies (a cell that cannot hover tests nothing)
+    # every selection flies the low-thrust-margin drones with more trials a cell, and the last one
+    # may fall back to the narrow stage's choice
     last = rules["time-margin"]
-    assert last.focus_grid == "low-margin" and last.focus_grid_trials >= 2 * last.grid_trials
+    for rule in (rules["precise"], rules["polish"], rules["narrow"], last):
+        assert rule.focus_grid == "low-margin" and rule.focus_grid_trials >= 2 * rule.grid_trials
+    assert last.fallback == ("narrow",)
     # the selection seeds are not the seeds the README reports (grid 7 and 29, nominal 1)
     for rule in (rules["precise"], rules["polish"], rules["narrow"], last):
         assert rule.grid_seed not in (7, 29) and rule.nominal_seed != 1
