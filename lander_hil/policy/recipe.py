@@ -32,7 +32,6 @@ Keys (see recipes/lander.yaml)::
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import logging
 from pathlib import Path
@@ -40,6 +39,7 @@ from typing import Any
 
 
 from lander_hil.policy.env import RANDOMISATION_KEYS, EnvConfig
+from lander_hil.provenance import file_sha256
 from lander_hil.policy.reward import RewardParams
 from lander_hil.policy.selection import (FALLBACK_PREFIX, Candidate, SelectionError, SelectionRule, select_checkpoint,
                                          selection_rule)
@@ -224,7 +224,8 @@ def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = No
     previous_run: Path | None = None     # the run.json the starting checkpoint belongs to
     previous_stage: Stage | None = None  # the stage it was trained in (its ranges go in the file)
     selection = None                     # the last selecting stage's choice
-    chosen_in: dict[str, tuple[Path, Path | None, Stage]] = {}   # selecting stage -> its choice, run.json, trained in
+    # selecting stage -> what the next stage would start from: its choice, run.json, trained in, normaliser
+    chosen_in: dict[str, tuple[Path | None, Path | None, Stage | None, Path | None]] = {}
     selections: list[str] = []          # "stage candidate" per stage that selects, for the file's notes
     workers = int(envs if envs is not None else doc.get("envs", 2))
     for i, stage in enumerate(recipe.stages):
@@ -275,14 +276,11 @@ def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = No
             raise RecipeError(str(exc)) from None
         selections.append(f"{stage.name} {selection.label}{'' if selection.passed else ' (none passed the rule)'}")
         if selection.label.startswith(FALLBACK_PREFIX):  # an earlier stage's choice: trained there
-            fallen_back = chosen_in[selection.label[len(FALLBACK_PREFIX):]]
-            previous, previous_run, previous_stage = fallen_back
-            normalizer = (None if fallen_back[2] is None else      # None: the recipe's starting policy
-                          stage_folder(out, recipe.stages.index(fallen_back[2]), fallen_back[2]) / "vecnormalize.pkl")
+            previous, previous_run, previous_stage, normalizer = chosen_in[selection.label[len(FALLBACK_PREFIX):]]
         elif not selection.is_start:     # the starting policy kept: what the next stage starts from stays
             previous, previous_run, previous_stage = selection.checkpoint, folder / "run.json", stage
             normalizer = folder / "vecnormalize.pkl"   # the stage's last reward statistics (only kept at its end)
-        chosen_in[stage.name] = (previous, previous_run, previous_stage)  # type: ignore[assignment]
+        chosen_in[stage.name] = (previous, previous_run, previous_stage, normalizer)
     last_stage = recipe.stages[-1]
     last = stage_folder(out, len(recipe.stages) - 1, last_stage)
     if last_stage.select is None:
@@ -329,7 +327,7 @@ def _check_started_from(folder: Path, previous: Path | None) -> None:
     if recorded.exists() and previous.exists() and recorded.read_bytes() == previous.read_bytes():
         return                            # a copied run folder: the same weights under another path
     if (not recorded.exists() and previous.exists() and started.get("sha256")
-            and hashlib.sha256(previous.read_bytes()).hexdigest() == started["sha256"]):
+            and file_sha256(previous) == started["sha256"]):
         return                            # the starting file moved or was renamed: the same bytes
     raise RecipeError(f"stage {folder.name} was started from {recorded}, but the recipe now starts it from "
                       f"{previous} (the stage before chose another checkpoint); move {folder} away to train "

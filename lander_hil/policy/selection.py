@@ -36,7 +36,6 @@ The scoring (`score_candidate`, `choose`) is plain data in, decision out.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import logging
 import math
@@ -44,6 +43,8 @@ import os
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
+
+from lander_hil.provenance import file_sha256
 
 log = logging.getLogger("lander_hil.train")
 
@@ -224,10 +225,6 @@ def choose(scores: Sequence[CandidateScore], rule: SelectionRule) -> tuple[Candi
                   "nominal scenarios below 100 %, cells over the limit, worst cell, nominal mean)")
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 @dataclasses.dataclass(frozen=True)
 class Candidate:
     """Something to score: a label, the checkpoint (or policy file) it is, and the run.json it belongs to."""
@@ -398,7 +395,7 @@ def select_checkpoint(folder: Path, rule: SelectionRule, *, start: Path | None, 
     if focus is not None:
         per_ep += len(focus[0].variants) * len(focus[1]) * rule.focus_grid_trials
     for i, cand in enumerate(candidates):
-        digest = _sha256(cand.source)      # the checkpoint's bytes: an exported file carries its export time
+        digest = file_sha256(cand.source)      # the checkpoint's bytes: an exported file carries its export time
         cache = sel_dir / f"{cand.label}.json"
         pt = cand.source if cand.source.suffix == ".pt" and flown_with is None else sel_dir / f"{cand.label}.pt"
         figures = _scored_before(folder, cache, digest, rule, flown_with)

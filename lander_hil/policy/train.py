@@ -30,7 +30,6 @@ takes 3.5 s.
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 import logging
 import math
@@ -46,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from lander_hil.policy.env import EnvConfig, LanderEnv
+from lander_hil.provenance import file_sha256
 
 log = logging.getLogger("lander_hil.train")
 
@@ -378,7 +378,7 @@ def _check_init_from(cfg: TrainConfig) -> dict[str, Any]:
     path = Path(cfg.init_from)  # type: ignore[arg-type]
     # the bytes' digest too: a recipe resumed after its starting file moved (a renamed shipped policy,
     # a worktree gone) still knows which weights its stages started from
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    digest = file_sha256(path)
     if path.suffix == ".pt":
         return _check_policy_file(cfg, path) | {"sha256": digest}
     _, facts = network_from_checkpoint(path)
