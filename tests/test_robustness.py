@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from lander_hil.config.flight import load_flight
-from lander_hil.evaluation.grid import GridError, failure_kind, load_grid
+from lander_hil.evaluation.grid import GridError, failed_landings, failure_kind, load_grid
 from lander_hil.evaluation.hover_check import hover_check
 from lander_hil.policy.env import EnvConfig, LanderEnv
 from lander_hil.policy.model_file import load_policy
@@ -261,6 +261,25 @@ def test_failure_kinds() -> None:
     assert failure_kind({"success": False, "outcome": "motors never cut: no touchdown", "peak_tilt_rad": 0.1}) == "timeout"
 
 
+def test_a_grid_lists_each_failed_landing_with_its_seed_and_the_judges_words() -> None:
+    def episode(variant: str, trial: int, success: bool, outcome: str, tilt: float = 0.1) -> dict:
+        return {"variant": variant, "scenario": "lmpl", "trial": trial, "episode_seed": 1000 + trial,
+                "result": {"success": success, "outcome": outcome, "peak_tilt_rad": tilt}}
+
+    eps = [episode("nominal", 0, True, "landed on the pad 0.010 m from its centre"),
+           episode("weak-slow", 7, False, "still moving relative to the pad (0.19 m/s)"),
+           episode("corner", 2, False, "crash: tilted 170 deg in flight", tilt=2.9)]
+    text = failed_landings(eps)
+    assert text.startswith("Failed landings (2):")
+    assert "- corner LMPL trial 2 (episode seed 1002): flip - crash: tilted 170 deg in flight" in text
+    assert "- weak-slow LMPL trial 7 (episode seed 1007): other - still moving relative to the pad (0.19 m/s)" in text
+    assert "nominal" not in text
+    assert failed_landings(eps[:1]) == "Failed landings: none.\n"
+    many = [episode("heavy", t, False, "motors never cut: no touchdown within the trace") for t in range(5)]
+    short = failed_landings(many, limit=3)
+    assert short.count("- heavy LMPL") == 3 and "and 2 more" in short
+
+
 @pytest.mark.slow
 def test_grid_eval_flies_each_variant_on_the_same_seeds(tmp_path: Path) -> None:
     grid = tmp_path / "g.yaml"
@@ -282,6 +301,12 @@ def test_grid_eval_flies_each_variant_on_the_same_seeds(tmp_path: Path) -> None:
     assert doc["meta"]["variants"]["heavy-slow"]["hover_check"]["hovers"] is False
     table = (out / "grid.md").read_text()
     assert "| hovers |" in table and "no: past 30°" in table and "firmware's own PID" in table
+    # every failed landing is listed under the table with its episode seed and the judge's words
+    failed = [e for e in doc["episodes"] if not e["result"]["success"]]
+    assert ("Failed landings: none." in table) == (not failed)
+    for e in failed:
+        assert f"{e['variant']} SPL trial {e['trial']} (episode seed {e['episode_seed']})" in table
+        assert e["result"]["outcome"] in table
 
 
 def test_hover_check_tells_a_drone_the_firmware_cannot_fly_from_one_it_can() -> None:

@@ -328,7 +328,8 @@ def _run_grid(args: argparse.Namespace, grid, flights, spec, out: Path) -> int:
     """Every variant x scenario x trial on the same seeds; grid.json, grid.md, grid.png."""
     from tqdm import tqdm
 
-    from lander_hil.evaluation.grid import grid_cells, grid_table, grid_tasks, hover_checks, plot_heatmap
+    from lander_hil.evaluation.grid import (failed_landings, grid_cells, grid_table, grid_tasks, hover_checks,
+                                            plot_heatmap)
     from lander_hil.evaluation.runner import run_episodes
 
     tasks = grid_tasks(grid, flights, spec, seed=args.seed, trials=args.trials, firmware=args.firmware)
@@ -359,6 +360,7 @@ def _run_grid(args: argparse.Namespace, grid, flights, spec, out: Path) -> int:
                         for e in ran.results]}
     (out / "grid.json").write_text(json.dumps(doc, indent=1, default=str) + "\n", encoding="utf-8")
     table = grid_table(cells, list(flights), label, hovers={k: h.describe() for k, h in hovers.items()})
+    table += "\n" + failed_landings(ran.results)
     (out / "grid.md").write_text(f"`{command}`\n\n{args.trials} trials per cell, seed {args.seed}, "
                                  f"wall {wall:.0f} s.\n\n" + table, encoding="utf-8")
     plot_heatmap(cells, list(flights), f"{grid.name}: {label}, {args.trials} trials per cell, seed {args.seed}",

@@ -231,6 +231,27 @@ def grid_table(cells: dict[str, dict[str, dict[str, Any]]], scenarios: Sequence[
     return "\n".join(lines) + "\n"
 
 
+#: At most this many failed landings are listed under a grid table (the rest are counted).
+FAILED_LANDINGS_LISTED = 40
+
+
+def failed_landings(episodes: Sequence[dict[str, Any]], limit: int = FAILED_LANDINGS_LISTED) -> str:
+    """Markdown: every failed landing of a grid (variant, scenario, trial, episode seed, kind and the
+    judge's words), so a cell's "other 1" can be read and the episode flown again alone."""
+    failed = [e for e in episodes if not e["result"]["success"]]
+    if not failed:
+        return "Failed landings: none.\n"
+    failed.sort(key=lambda e: (str(e.get("variant")), e["scenario"], e["trial"]))
+    lines = [f"Failed landings ({len(failed)}):", ""]
+    for e in failed[:limit]:
+        r = e["result"]
+        lines.append(f"- {e.get('variant')} {e['scenario'].upper()} trial {e['trial']} (episode seed "
+                     f"{e.get('episode_seed')}): {failure_kind(r)} - {r['outcome']}")
+    if len(failed) > limit:
+        lines.append(f"- and {len(failed) - limit} more (grid.json, `episodes`)")
+    return "\n".join(lines) + "\n"
+
+
 def plot_heatmap(cells: dict[str, dict[str, dict[str, Any]]], scenarios: Sequence[str], title: str,
                  path: Path) -> Path:
     """Two heatmaps side by side (variants x scenarios): success rate and mean precision, annotated."""
