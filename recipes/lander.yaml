@@ -1,4 +1,5 @@
-# The shipped policy's training recipe (lander_hil/data/model.pt, the default; `--policy robust` names it too):
+# The training recipe of the shipped policy's line (lander_hil/data/model.pt, the default, came from session-12
+# runs of these stages chained by hand: docs/model-provenance/robust.md):
 # `lander-hil train --recipe recipes/lander.yaml --out runs/lander-f`.
 # Everything the run depends on is here; run.json of each stage, selection.json of each stage that
 # selects, and the exported model.pt's metadata record what was used and chosen.  Rerun the same
@@ -141,9 +142,12 @@ stages:
     reward: {landed_bonus: 200, landing_precision_scale_m: 0.02}
     hyperparameters: {learning_rate: 0.00005}
     select: {checkpoints: [100000, 200000]}                   # and the polish stage's choice (start)
+  # Stages 6-8 since session 15: 40 % low-margin episodes in each (not only time-margin) and a flip
+  # or crash priced at 1000 instead of 500 against the time saved - chosen on development seeds from
+  # training seed 5's narrow choice over half the time cost (docs/robustness/session-15-rules.md)
   - name: time                       # the narrow stage with a price on time: lands ~0.35 s sooner, meets fewer LMPL reversals
     steps: 200000
-    randomisation:                   # the narrow stage's
+    randomisation:                   # the narrow stage's, more low-margin episodes
       mass_spread: 0.12
       kf_spread: 0.05
       motor_tau_s: [0.05, 0.12]
@@ -153,16 +157,16 @@ stages:
       mocap_noise_m: [0.0002, 0.002]
       mocap_latency_s: [0.0, 0.02]
       mocap_drop_probability: [0.0, 0.02]
-      low_margin_fraction: 0.25
+      low_margin_fraction: 0.4                 # since session 15 (time-margin's share in all three time stages)
       low_margin_mass_factor: [1.15, 1.35]
       low_margin_kf_factor: [0.90, 0.95]
       low_margin_motor_tau_s: [0.10, 0.15]
     env: {pad_feedforward_gain_s2: 0.45, pad_feedforward_window_s: 0.4}
-    reward: {landed_bonus: 200, landing_precision_scale_m: 0.02, time_cost_per_s: 10.0}   # policy/reward.py: 10 per second of flight
+    reward: {landed_bonus: 200, landing_precision_scale_m: 0.02, time_cost_per_s: 10.0, failure_penalty: 1000}   # policy/reward.py: 10 per second of flight
     hyperparameters: {learning_rate: 0.00005}
   - name: time-precise               # SPL's precision back: the landing bonus steeper
     steps: 200000
-    randomisation:                   # the narrow stage's
+    randomisation:                   # the narrow stage's, more low-margin episodes
       mass_spread: 0.12
       kf_spread: 0.05
       motor_tau_s: [0.05, 0.12]
@@ -172,12 +176,12 @@ stages:
       mocap_noise_m: [0.0002, 0.002]
       mocap_latency_s: [0.0, 0.02]
       mocap_drop_probability: [0.0, 0.02]
-      low_margin_fraction: 0.25
+      low_margin_fraction: 0.4                 # since session 15 (time-margin's share in all three time stages)
       low_margin_mass_factor: [1.15, 1.35]
       low_margin_kf_factor: [0.90, 0.95]
       low_margin_motor_tau_s: [0.10, 0.15]
     env: {pad_feedforward_gain_s2: 0.45, pad_feedforward_window_s: 0.4}
-    reward: {landed_bonus: 200, landing_precision_scale_m: 0.015, time_cost_per_s: 10.0}
+    reward: {landed_bonus: 200, landing_precision_scale_m: 0.015, time_cost_per_s: 10.0, failure_penalty: 1000}
     hyperparameters: {learning_rate: 0.00005}
   - name: time-margin                # the heavy, weak, slow drone that a sooner landing lost once in ten: 40 % of the episodes
     steps: 200000
@@ -196,7 +200,7 @@ stages:
       low_margin_kf_factor: [0.90, 0.95]
       low_margin_motor_tau_s: [0.10, 0.15]
     env: {pad_feedforward_gain_s2: 0.45, pad_feedforward_window_s: 0.4}
-    reward: {landed_bonus: 200, landing_precision_scale_m: 0.015, time_cost_per_s: 10.0}
+    reward: {landed_bonus: 200, landing_precision_scale_m: 0.015, time_cost_per_s: 10.0, failure_penalty: 1000}
     hyperparameters: {learning_rate: 0.00005}
     # the file that ships is chosen, not the last weights (session 13: the last weights of a second seed
     # flipped the heavy, weak, slow drone at a fresh seed after every selection before had passed on 5
