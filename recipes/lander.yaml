@@ -16,8 +16,9 @@ description: >-
   forgotten, with the pad-acceleration feedforward in their loop (model file format 5); the
   precise, polish and narrow stages each choose their checkpoint on the selection seeds by the
   written rule below.  The last three stages put a price on time (the robust policy landed 0.2 s
-  later than ppo-s6 and so met more LMPL reversals), then pay precision more, then fly more
-  low-margin drones; each goes on from the last weights of the stage before (session 12 chose each
+  later than ppo-s6 and so met more LMPL reversals), then pay precision more, then go on and select
+  (since session 15 all three fly 40 % low-margin drones and price a failure at 1000); each goes on
+  from the last weights of the stage before (session 12 chose each
   one's 200 k weights on fresh seeds by a rule written first: docs/model-provenance/robust.md).  The
   last stage chooses the file it exports (since session 14): its checkpoints, its starting policy and
   the narrow stage's choice, flown on the selection seeds and on the low-thrust-margin grid.
@@ -183,7 +184,8 @@ stages:
     env: {pad_feedforward_gain_s2: 0.45, pad_feedforward_window_s: 0.4}
     reward: {landed_bonus: 200, landing_precision_scale_m: 0.015, time_cost_per_s: 10.0, failure_penalty: 1000}
     hyperparameters: {learning_rate: 0.00005}
-  - name: time-margin                # the heavy, weak, slow drone that a sooner landing lost once in ten: 40 % of the episodes
+  - name: time-margin                # 200 k more of time-precise's settings (until session 15 the only time stage with 40 %
+                                     # low-margin episodes: a sooner landing lost the heavy, weak, slow drone once in ten)
     steps: 200000
     randomisation:                   # the narrow stage's, more low-margin episodes
       mass_spread: 0.12

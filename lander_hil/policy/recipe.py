@@ -39,10 +39,10 @@ from typing import Any
 
 
 from lander_hil.policy.env import RANDOMISATION_KEYS, EnvConfig
-from lander_hil.provenance import file_sha256
 from lander_hil.policy.reward import RewardParams
 from lander_hil.policy.selection import (FALLBACK_PREFIX, Candidate, SelectionError, SelectionRule, select_checkpoint,
                                          selection_rule)
+from lander_hil.provenance import file_sha256
 
 log = logging.getLogger("lander_hil.train")
 

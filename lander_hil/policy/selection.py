@@ -395,7 +395,7 @@ def select_checkpoint(folder: Path, rule: SelectionRule, *, start: Path | None, 
     if focus is not None:
         per_ep += len(focus[0].variants) * len(focus[1]) * rule.focus_grid_trials
     for i, cand in enumerate(candidates):
-        digest = file_sha256(cand.source)      # the checkpoint's bytes: an exported file carries its export time
+        digest = file_sha256(cand.source)   # the checkpoint's bytes: an exported file carries its export time
         cache = sel_dir / f"{cand.label}.json"
         pt = cand.source if cand.source.suffix == ".pt" and flown_with is None else sel_dir / f"{cand.label}.pt"
         figures = _scored_before(folder, cache, digest, rule, flown_with)
