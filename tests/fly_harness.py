@@ -37,6 +37,25 @@ class FlyRun:
         """Mission states entered, in order."""
         return [e["data"]["new"] for e in (self.log.events if self.log else []) if e["kind"] == "state"]
 
+    def states_without_mocap_holds(self) -> list[str]:
+        """`states()` with each mocap hold taken out - after checking that it was one: a real-time
+        run on a starved machine (CI beside other work) can see the drone's poses late; the Pilot
+        then holds, logged with the pose's age, and goes back to the state it interrupted."""
+        events = self.log.events if self.log else []
+        out: list[str] = []
+        for i, e in enumerate(events):
+            if e["kind"] != "state" or e["data"]["old"] == "hold_mocap":
+                continue  # a hold's return to the state it interrupted is checked with the hold
+            if e["data"]["new"] != "hold_mocap":
+                out.append(e["data"]["new"])
+                continue
+            stale = [x for x in events[:i] if x["kind"] == "mocap_stale_hold"]
+            assert stale and stale[-1]["t"] == e["t"], f"a mocap hold without a stale pose: {e}"
+            back = next((x for x in events[i + 1:] if x["kind"] == "state"), None)
+            assert back is not None and back["data"]["new"] == e["data"]["old"], \
+                f"the hold did not go back to {e['data']['old']}: {e} then {back}"
+        return out
+
     def first(self, kind: str) -> dict[str, Any]:
         assert self.log is not None
         for e in self.log.events:

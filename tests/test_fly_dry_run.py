@@ -22,34 +22,11 @@ def _assert_landed(run) -> None:  # noqa: ANN001
     assert s["landing"]["precision_m"] < 0.25  # inside the pad's top face
 
 
-def _stages_without_mocap_holds(run) -> list[str]:  # noqa: ANN001
-    """The mission states entered, each mocap hold taken out - after checking that it was one: a
-    real-time run on a starved machine (CI beside other work) can see the drone's poses late, and
-    the Pilot then holds, logged with the pose's age, and goes back to the state it interrupted."""
-    events = run.log.events
-    out: list[str] = []
-    for i, e in enumerate(events):
-        if e["kind"] != "state":
-            continue
-        new = e["data"]["new"]
-        if new == "hold_mocap":
-            stale = [x for x in events[:i] if x["kind"] == "mocap_stale_hold"]
-            assert stale and stale[-1]["t"] == e["t"], f"a mocap hold without a stale pose: {e}"
-            back = next((x for x in events[i + 1:] if x["kind"] == "state"), None)
-            assert back is not None and back["data"]["new"] == e["data"]["old"], \
-                f"the hold did not go back to {e['data']['old']}: {e} then {back}"
-            continue
-        if e["data"]["old"] == "hold_mocap":
-            continue  # the return to the state the hold interrupted, checked above
-        out.append(new)
-    return out
-
-
 def test_spl_with_the_tracker_lands_and_leaves_a_complete_log_and_recording(tmp_path: Path) -> None:
     run = fly(tmp_path, "--flight", "spl", "--controller", "tracker")
     _assert_landed(run)
     # the mission went through every stage, in order (a mocap hold on a loaded machine aside)
-    assert _stages_without_mocap_holds(run) == ["takeoff", "approach", "descend", "touchdown", "done"]
+    assert run.states_without_mocap_holds() == ["takeoff", "approach", "descend", "touchdown", "done"]
     kinds = run.kinds()
     for needed in ("mocap_up", "link_up", "params_applied", "estimator_converged", "preflight_ok", "motor_cut"):
         assert needed in kinds
