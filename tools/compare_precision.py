@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from lander_hil.config.flight import SCENARIOS
+from lander_hil.evaluation.bars import MAX_CELL_PRECISION_M
 from lander_hil.evaluation.grid import summarise_cell
 
 
@@ -104,7 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--boot", type=int, default=4000, help="bootstrap resamples (default 4000)")
     parser.add_argument("--seed", type=int, default=0, help="the bootstrap's random seed")
     parser.add_argument("--grid", action="store_true", help="the folders are grid evaluations (grid.json)")
-    parser.add_argument("--max-cell-m", type=float, default=0.05, help="a cell's mean precision bar (m)")
+    parser.add_argument("--max-cell-m", type=float, default=MAX_CELL_PRECISION_M,
+                        help=f"a cell's mean precision bar (m; default {MAX_CELL_PRECISION_M}, the issue's)")
     args = parser.parse_args(argv)
     if args.grid:
         print("| controller | hovering landings | worst cell's landed rate | flips | worst cells' pooled mean, m (trials) "

@@ -31,10 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lander_hil.config.flight import SCENARIOS
-
-MIN_NOMINAL_SUCCESS = 0.995    # bar 1, each scenario
-MIN_CELL_SUCCESS = 0.98        # bar 3, each hovering cell
-MAX_CELL_PRECISION_M = 0.05    # bar 3, each hovering cell's mean
+from lander_hil.evaluation.bars import MAX_CELL_PRECISION_M, MIN_CELL_SUCCESS, MIN_NOMINAL_SUCCESS
 
 
 @dataclass

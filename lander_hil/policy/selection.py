@@ -44,6 +44,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from lander_hil.evaluation.bars import MAX_CELL_PRECISION_M
 from lander_hil.provenance import file_sha256
 
 log = logging.getLogger("lander_hil.train")
@@ -69,7 +70,7 @@ class SelectionRule:
     grid_trials: int = 5
     nominal_seed: int = 3
     nominal_trials: int = 100
-    max_cell_precision_m: float = 0.05
+    max_cell_precision_m: float = MAX_CELL_PRECISION_M
     min_nominal_success: float = 0.99
     replace_margin: float = 0.10
     #: Score the policy the stage started from as well (it is kept unless beaten by the margin).
