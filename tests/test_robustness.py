@@ -320,3 +320,75 @@ def test_hover_check_tells_a_drone_the_firmware_cannot_fly_from_one_it_can() -> 
                                                        motor_tau_up_s=0.2, motor_tau_down_s=0.2))
     assert not heavy_slow.hovers and heavy_slow.diverged_at_s is not None and heavy_slow.diverged_at_s > 1.0
     assert heavy_slow.describe().startswith("no: past 30°")
+
+
+def _two_stage_recipe(tmp_path: Path, second: dict) -> Path:
+    """From nothing: a 128-step stage, then `second` (a 128-step stage) after it."""
+    doc = yaml.safe_load((ROOT / "recipes" / "lander.yaml").read_text())
+    doc.update(envs=1, init_from=None, export="latest", checkpoint_every=64, eval_every=10_000, eval_episodes=1,
+               progress_every_s=3600)
+    doc.pop("selection")
+    doc["hyperparameters"].update(n_steps=64, batch_size=64, n_epochs=1, log_std_init=-1.0)
+    doc["stages"] = [{"name": "first", "steps": 128},
+                     {"name": "second", "steps": 128, **second}]
+    path = tmp_path / "two.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+@pytest.mark.slow
+def test_a_stage_can_start_from_the_actor_alone_as_from_a_policy_file(tmp_path: Path) -> None:
+    """`start_from_actor`: the stage begins as `init_from: ppo-s6` begins a recipe - the stage before's
+    actor, but a new critic, the stage's own action noise and a new reward normaliser - not with the
+    stage before's whole state (a from-scratch chain would otherwise carry its shrunken noise on)."""
+    import io
+    import zipfile
+
+    import torch
+    from stable_baselines3 import PPO
+
+    path = _two_stage_recipe(tmp_path, {"start_from_actor": True, "freeze_actor": True,
+                                        "hyperparameters": {"log_std_init": -1.6}})
+    out = tmp_path / "run"
+    run_recipe(load_recipe(path), out, command="test")
+    first, second = out / "01-first", out / "02-second"
+    started = json.loads((second / "run.json").read_text())["init_from"]
+    assert started["policy_file"] is True and Path(started["checkpoint"]) == second / "start-actor.pt"
+    a, b = (PPO.load(f / "latest.zip", device="cpu") for f in (first, second))
+    obs = np.random.default_rng(1).uniform(-1, 1, (16, a.observation_space.shape[0])).astype(np.float32)
+    # the actor came across (held by the warm-up), the action noise is the stage's own, the critic new
+    assert np.abs(a.predict(obs, deterministic=True)[0] - b.predict(obs, deterministic=True)[0]).max() < 1e-5
+    assert torch.allclose(b.policy.log_std, torch.full_like(b.policy.log_std, -1.6))
+    assert not torch.allclose(a.policy.log_std, b.policy.log_std)
+    with zipfile.ZipFile(first / "latest.zip") as z:    # the critic first trained, before stage 2 ran
+        critic_first = torch.load(io.BytesIO(z.read("policy.pth")), map_location="cpu")["value_net.weight"]
+    assert critic_first.shape == b.policy.value_net.weight.shape
+    assert not torch.allclose(critic_first, b.policy.value_net.weight)
+    # the reward normaliser began again: it counts the second stage's steps only
+    import pickle
+    counts = [pickle.loads((f / "vecnormalize.pkl").read_bytes()).ret_rms.count for f in (first, second)]
+    assert counts[1] <= counts[0] + 1
+    # a rerun redoes nothing; a stage before that now holds other weights is refused, by name
+    run_recipe(load_recipe(path), out, command="again")
+    (first / "latest.zip").write_bytes((first / "checkpoints" / "step_64.zip").read_bytes())
+    with pytest.raises(RecipeError, match=r"02-second starts from the actor of .*01-first/latest.zip"):
+        run_recipe(load_recipe(path), out, command="changed")
+
+    # without the key a stage goes on with all of the stage before's weights, its noise included
+    (tmp_path / "plain").mkdir()
+    plain = _two_stage_recipe(tmp_path / "plain", {"freeze_actor": True, "hyperparameters": {"log_std_init": -1.6}})
+    out2 = tmp_path / "run2"
+    run_recipe(load_recipe(plain), out2, command="plain")
+    c, d = (PPO.load(out2 / f / "latest.zip", device="cpu") for f in ("01-first", "02-second"))
+    assert torch.allclose(c.policy.log_std, d.policy.log_std) and not (out2 / "02-second" / "start-actor.pt").exists()
+
+
+def test_start_from_actor_is_refused_on_the_first_stage_and_when_not_a_boolean(tmp_path: Path) -> None:
+    doc = {"algo": "ppo", "stages": [{"name": "a", "steps": 10, "start_from_actor": True}]}
+    (tmp_path / "first.yaml").write_text(yaml.safe_dump(doc))
+    with pytest.raises(RecipeError, match=r"stages\[0\]: start_from_actor: the first stage starts from init_from"):
+        load_recipe(tmp_path / "first.yaml")
+    doc["stages"] = [{"name": "a", "steps": 10}, {"name": "b", "steps": 10, "start_from_actor": "yes"}]
+    (tmp_path / "word.yaml").write_text(yaml.safe_dump(doc))
+    with pytest.raises(RecipeError, match=r"stages\[1\]: start_from_actor must be true or false, got 'yes'"):
+        load_recipe(tmp_path / "word.yaml")

@@ -25,8 +25,13 @@ Keys (see recipes/lander.yaml)::
     reward: {...}                        # RewardParams overrides
     hyperparameters: {...}               # algorithm hyperparameter overrides
     selection: {...}                     # SelectionRule defaults (grid, seeds, trials, thresholds)
-    stages: [{name, steps, freeze_actor?, scenarios?, randomisation?, env?, reward?, hyperparameters?,
-              select?: {checkpoints: [steps, ...], ...}}, ...]
+    stages: [{name, steps, freeze_actor?, start_from_actor?, scenarios?, randomisation?, env?, reward?,
+              hyperparameters?, select?: {checkpoints: [steps, ...], ...}}, ...]
+
+``start_from_actor: true`` starts a stage from the stage before's actor only, exported to a policy
+file (``NN-name/start-actor.pt``), as ``init_from: ppo-s6`` starts the first: a new critic, the
+stage's ``log_std_init`` and a new reward normaliser, where a stage otherwise goes on with all of
+the stage before's weights (its critic, its action noise) and its reward statistics.
 """
 
 from __future__ import annotations
@@ -49,12 +54,15 @@ log = logging.getLogger("lander_hil.train")
 _TOP_KEYS = {"name", "description", "algo", "seed", "envs", "init_from", "export", "checkpoint_every",
              "eval_every", "eval_episodes", "progress_every_s", "scenarios", "randomisation", "env", "reward",
              "hyperparameters", "selection", "stages"}
-_STAGE_KEYS = {"name", "steps", "freeze_actor", "scenarios", "randomisation", "env", "reward", "hyperparameters",
-               "select"}
+_STAGE_KEYS = {"name", "steps", "freeze_actor", "start_from_actor", "scenarios", "randomisation", "env", "reward",
+               "hyperparameters", "select"}
 _ENV_KEYS = {"action_scale_m", "policy_rate_hz", "action_filter_tau_s", "observe_setpoint_offset", "history_frames",
              "pad_feedforward_gain_s2", "pad_feedforward_window_s", "pad_feedforward_max_accel_mps2", "physics_hz"}
 #: File a finished stage leaves in its folder (a stage with it is not trained again).
 STAGE_DONE = "stage.json"
+#: The policy file a ``start_from_actor`` stage starts from (in its folder), and what it was made of.
+ACTOR_START = "start-actor.pt"
+ACTOR_START_SOURCE = "start-actor.json"
 
 
 class RecipeError(ValueError):
@@ -74,6 +82,8 @@ class Stage:
     hyper: dict[str, Any]
     #: How the stage picks the checkpoint the next stage starts from (None: its latest).
     select: SelectionRule | None = None
+    #: Start from the stage before's actor only (a policy file): new critic, log_std_init, reward normaliser.
+    start_from_actor: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -196,8 +206,15 @@ def load_recipe(path: str | Path, *, seed: int | None = None) -> Recipe:
             if unknown:
                 raise RecipeError(f"{where}: select.fallback {unknown}: a fallback is an earlier stage with a "
                                   f"select: block ({', '.join(selecting_before) or 'there is none'})")
+        start_from_actor = st.get("start_from_actor", False)
+        if not isinstance(start_from_actor, bool):
+            raise RecipeError(f"{where}: start_from_actor must be true or false, got {start_from_actor!r}")
+        if start_from_actor and not stages:
+            raise RecipeError(f"{where}: start_from_actor: the first stage starts from init_from (a policy file "
+                              "already starts from its actor only)")
         stages.append(Stage(name=name, steps=steps, freeze_actor=bool(st.get("freeze_actor", False)), env=env,
-                            hyper={**base_hyper, **_mapping(st, "hyperparameters", where)}, select=select))
+                            hyper={**base_hyper, **_mapping(st, "hyperparameters", where)}, select=select,
+                            start_from_actor=start_from_actor))
     export = doc.get("export", "best")
     if export not in ("best", "latest", "selected"):
         raise RecipeError(f"{path}: export must be 'best', 'latest' or 'selected', got {export!r}")
@@ -230,6 +247,9 @@ def run_recipe(recipe: Recipe, out: Path, *, command: str, envs: int | None = No
     workers = int(envs if envs is not None else doc.get("envs", 2))
     for i, stage in enumerate(recipe.stages):
         folder = stage_folder(out, i, stage)
+        if stage.start_from_actor and previous is not None:
+            previous = _actor_start(folder, previous, previous_run)
+            normalizer = None
         if (folder / STAGE_DONE).exists():
             _check_started_from(folder, previous)
             log.info("stage %s: finished before, not redone", folder.name)
@@ -311,6 +331,29 @@ def _export(checkpoint: Path, out: Path, run_file: Path | None, feedforward: Any
             return out
         return with_pad_feedforward(checkpoint, out, feedforward, note="pad feedforward of the recipe's stage")
     return export_checkpoint(checkpoint, out, run_file=run_file, notes=notes, pad_feedforward=feedforward)
+
+
+def _actor_start(folder: Path, previous: Path, previous_run: Path | None) -> Path:
+    """The policy file of `previous`'s actor a ``start_from_actor`` stage starts from: exported once
+    into the stage's folder (so a resumed stage starts from the same file), and refused if the stage
+    before has since chosen other weights."""
+    if previous.suffix == ".pt":         # the recipe's starting policy file, kept by a selection: already one
+        return previous
+    start, source = folder / ACTOR_START, folder / ACTOR_START_SOURCE
+    digest = file_sha256(previous)
+    if start.exists() and source.exists():
+        made_of = json.loads(source.read_text(encoding="utf-8"))
+        if made_of.get("sha256") != digest:
+            raise RecipeError(f"stage {folder.name} starts from the actor of {made_of.get('checkpoint')}, but the "
+                              f"recipe now starts it from {previous} (the stage before chose another "
+                              f"checkpoint); move {folder} away to train it again from there")
+        return start
+    folder.mkdir(parents=True, exist_ok=True)
+    _export(previous, start, previous_run, None, notes=f"the actor stage {folder.name} starts from (start_from_actor)")
+    source.write_text(json.dumps({"checkpoint": str(previous), "sha256": digest}, indent=2), encoding="utf-8")
+    log.info("stage %s starts from the actor of %s only (%s): a new critic, action noise and reward normaliser",
+             folder.name, previous, start)
+    return start
 
 
 def _check_started_from(folder: Path, previous: Path | None) -> None:
