@@ -124,8 +124,8 @@ def run(args: argparse.Namespace) -> int:
             if landing.get("outcome"):
                 print(f"landing: {landing['outcome']}")
         if args.serve_web is not None:
-            print(f"serving rerun's web viewer at {viewer.web_url}  (Ctrl-C to stop)", flush=True)
-            try:
+            try:   # entered before the line is printed: a Ctrl-C right after it is a clean stop too
+                print(f"serving rerun's web viewer at {viewer.web_url}  (Ctrl-C to stop)", flush=True)
                 while True:
                     time.sleep(3600)
             except KeyboardInterrupt:
