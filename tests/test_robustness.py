@@ -342,6 +342,7 @@ def test_a_stage_can_start_from_the_actor_alone_as_from_a_policy_file(tmp_path: 
     actor, but a new critic, the stage's own action noise and a new reward normaliser - not with the
     stage before's whole state (a from-scratch chain would otherwise carry its shrunken noise on)."""
     import io
+    import pickle
     import zipfile
 
     import torch
@@ -365,7 +366,6 @@ def test_a_stage_can_start_from_the_actor_alone_as_from_a_policy_file(tmp_path: 
     assert critic_first.shape == b.policy.value_net.weight.shape
     assert not torch.allclose(critic_first, b.policy.value_net.weight)
     # the reward normaliser began again: it counts the second stage's steps only
-    import pickle
     counts = [pickle.loads((f / "vecnormalize.pkl").read_bytes()).ret_rms.count for f in (first, second)]
     assert counts[1] <= counts[0] + 1
     # a rerun redoes nothing; a stage before that now holds other weights is refused, by name
