@@ -28,7 +28,7 @@ import numpy as np
 
 from lander_hil.config.flight import SCENARIOS
 from lander_hil.evaluation.bars import MAX_CELL_PRECISION_M
-from lander_hil.evaluation.grid import summarise_cell
+from lander_hil.evaluation.grid import summarise_cell, variant_hovers
 
 
 def load(dirs: list[str]) -> dict[tuple[str, int], dict]:
@@ -53,8 +53,8 @@ def grid_summary(name: str, dirs: list[str], max_cell_m: float) -> str:
         if not path.exists():
             sys.exit(f"compare_precision: {path} not found (an `lander-hil eval --grid --out` folder or its grid.json)")
         doc = json.loads(path.read_text())
-        for variant, meta in doc["meta"]["variants"].items():
-            hovers[variant] = hovers.get(variant, True) and bool(meta.get("hover_check", {}).get("hovers", True))
+        for variant, hovered in variant_hovers(doc).items():
+            hovers[variant] = hovers.get(variant, True) and hovered
         for e in doc["episodes"]:
             cells.setdefault((e["variant"], e["scenario"]), []).append(e)
     n = landed = flips = 0

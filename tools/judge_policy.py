@@ -32,6 +32,7 @@ from pathlib import Path
 
 from lander_hil.config.flight import SCENARIOS
 from lander_hil.evaluation.bars import MAX_CELL_PRECISION_M, MIN_CELL_SUCCESS, MIN_NOMINAL_SUCCESS
+from lander_hil.evaluation.grid import variant_hovers
 
 
 @dataclass
@@ -90,8 +91,7 @@ def bar_grid(grids: dict[str, dict]) -> tuple[Verdict, dict[str, str]]:
     v = Verdict()
     lines = {}
     for label, doc in grids.items():
-        hovering = {name for name, meta in doc["meta"]["variants"].items()
-                    if meta.get("hover_check", {}).get("hovers", True)}
+        hovering = {name for name, hovers in variant_hovers(doc).items() if hovers}
         landed = trials = flips = over = 0
         worst = (0.0, "-")
         for variant, cells in doc["cells"].items():

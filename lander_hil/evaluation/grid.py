@@ -196,6 +196,14 @@ def hover_checks(grid: Grid, flights: dict[str, Any], *, seed: int, firmware: st
     return {v.name: hover_check(v.flight(first), v.airframe, seed=seed, firmware=firmware) for v in grid.variants}
 
 
+def variant_hovers(grid_doc: dict[str, Any]) -> dict[str, bool]:
+    """Variant -> whether its hover check passed, from a `grid.json` document that `eval --grid`
+    wrote; a variant without a check counts as hovering. Judging keeps only the variants that hover:
+    the others measure the firmware's gains, not the controller."""
+    return {name: bool(meta.get("hover_check", {}).get("hovers", True))
+            for name, meta in grid_doc["meta"]["variants"].items()}
+
+
 #: Said under a grid table that has hover checks (evaluation/hover_check.py).
 HOVER_NOTE = ("hovers: the firmware's own PID holding a fixed setpoint, then a 0.2 m step, with no ground-station "
               "controller (evaluation/hover_check.py). A variant that does not hover is beyond what its firmware "
