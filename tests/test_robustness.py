@@ -322,14 +322,14 @@ def test_hover_check_tells_a_drone_the_firmware_cannot_fly_from_one_it_can() -> 
     assert heavy_slow.describe().startswith("no: past 30°")
 
 
-def _two_stage_recipe(tmp_path: Path, second: dict) -> Path:
-    """From nothing: a 128-step stage, then `second` (a 128-step stage) after it."""
+def _two_stage_recipe(tmp_path: Path, second: dict, first: dict | None = None) -> Path:
+    """From nothing: a 128-step stage (with `first`'s keys), then `second` (a 128-step stage) after it."""
     doc = yaml.safe_load((ROOT / "recipes" / "lander.yaml").read_text())
     doc.update(envs=1, init_from=None, export="latest", checkpoint_every=64, eval_every=10_000, eval_episodes=1,
                progress_every_s=3600)
     doc.pop("selection")
     doc["hyperparameters"].update(n_steps=64, batch_size=64, n_epochs=1, log_std_init=-1.0)
-    doc["stages"] = [{"name": "first", "steps": 128},
+    doc["stages"] = [{"name": "first", "steps": 128, **(first or {})},
                      {"name": "second", "steps": 128, **second}]
     path = tmp_path / "two.yaml"
     path.write_text(yaml.safe_dump(doc))
@@ -392,3 +392,53 @@ def test_start_from_actor_is_refused_on_the_first_stage_and_when_not_a_boolean(t
     (tmp_path / "word.yaml").write_text(yaml.safe_dump(doc))
     with pytest.raises(RecipeError, match=r"stages\[1\]: start_from_actor must be true or false, got 'yes'"):
         load_recipe(tmp_path / "word.yaml")
+
+
+@pytest.mark.slow
+def test_a_nominal_stage_can_choose_its_checkpoint_on_the_nominal_drone_alone(tmp_path: Path) -> None:
+    """`select: {grid: null}`: as ppo-s6 was chosen among its run's checkpoints, the candidates fly
+    the four scenarios on the nominal drone only (no grid, no hover checks), and the next stage
+    starts from the actor of the one chosen."""
+    from lander_hil.policy.selection import choose, read_selection, score_candidate, selection_rule
+
+    select = {"grid": None, "focus_grid": None, "include_start": False, "checkpoints": [64, 128],
+              "nominal_seed": 3, "nominal_trials": 1}
+    path = _two_stage_recipe(tmp_path, {"start_from_actor": True, "freeze_actor": True}, first={"select": select})
+    out = tmp_path / "run"
+    run_recipe(load_recipe(path), out, command="test")
+    first = out / "01-first"
+    doc = json.loads((first / "selection.json").read_text())
+    assert doc["rule"]["grid"] is None and doc["grid_variants_hovering"] == {}
+    assert [s["label"] for s in doc["scores"]] == ["step_64", "step_128"]       # no start: the stage's own
+    for s in doc["scores"]:
+        assert s["hovering_trials"] == 0 and set(s["nominal_success"]) == {"spl", "lmpl", "cmpl", "ctl"}
+        figures = json.loads((first / "selection" / f"{s['label']}.json").read_text())
+        assert figures["grid_cells"] == {} and all(v["trials"] == 1 for v in figures["nominal"].values())
+    # the rule's choice, from those figures, and the next stage starts from its actor
+    rule = selection_rule({}, select, "first", 128)
+    scores = [score_candidate(s["label"], s["policy_file"], {}, {},
+                              json.loads((first / "selection" / f"{s['label']}.json").read_text())["nominal"], rule)
+              for s in doc["scores"]]
+    assert doc["chosen"]["label"] == choose(scores, rule)[0].label == read_selection(first).label
+    source = json.loads((out / "02-second" / "start-actor.json").read_text())
+    assert Path(source["checkpoint"]) == Path(doc["chosen"]["checkpoint"])
+
+
+def test_a_nominal_only_selection_chooses_by_nominal_precision_and_refuses_a_focus_grid() -> None:
+    from lander_hil.policy.selection import SelectionError, choose, score_candidate, selection_rule
+
+    rule = selection_rule({"focus_grid": "low-margin"}, {"grid": None, "focus_grid": None, "checkpoints": [100],
+                                                         "include_start": False}, "nominal-6", 100)
+    assert rule.grid is None and rule.focus_grid is None
+
+    def nominal(spl: float, landed: int = 100) -> dict:
+        return {s: {"trials": 100, "successes": landed if s == "spl" else 100, "precision_m": {"mean": p}}
+                for s, p in (("spl", spl), ("lmpl", 0.015), ("cmpl", 0.018), ("ctl", 0.02))}
+
+    coarse, fine, unsure = (score_candidate(label, f"{label}.pt", {}, {}, nominal(spl, landed), rule)
+                            for label, spl, landed in (("step_1", 0.008, 100), ("step_2", 0.005, 100),
+                                                       ("step_3", 0.003, 98)))
+    assert coarse.passes and fine.passes and not unsure.passes and "nominal spl 98%" in unsure.why_not
+    assert choose([coarse, fine, unsure], rule)[0].label == "step_2"
+    with pytest.raises(SelectionError, match=r"grid: null flies the nominal drone alone; a focus_grid \(low-margin\)"):
+        selection_rule({"focus_grid": "low-margin"}, {"grid": None, "checkpoints": [100]}, "nominal-6", 100)

@@ -18,7 +18,9 @@ from pathlib import Path
 def stage_table(doc: dict) -> str:
     rule = doc["rule"]
     scenarios = list(doc["scores"][0]["nominal_precision_m"]) if doc["scores"] else []
-    lines = [f"Selection seeds: grid {rule['grid']} seed {rule['grid_seed']} x {rule['grid_trials']}, nominal seed "
+    flown = (f"grid {rule['grid']} seed {rule['grid_seed']} x {rule['grid_trials']}" if rule.get("grid")
+             else "no grid (the nominal drone alone)")
+    lines = [f"Selection seeds: {flown}, nominal seed "
              f"{rule['nominal_seed']} x {rule['nominal_trials']}; cell limit {rule['max_cell_precision_m']} m, "
              f"replace margin {rule['replace_margin']:.0%}"
              + (f"; focus grid {rule['focus_grid']} seed {rule['focus_grid_seed']} x {rule['focus_grid_trials']}"

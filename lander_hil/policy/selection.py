@@ -18,6 +18,11 @@ with runtime assurance off, and the nominal drone in every scenario.  The rule:
    replaces an incumbent that passes only if it is better by ``replace_margin`` (a smaller gain is
    within what one checkpoint differs from the next).
 
+A rule with ``grid: null`` flies the nominal drone alone (no grid, no focus grid): test (1) is then
+the nominal success alone and (3) the choice, as `ppo-s6` was chosen among its run's checkpoints by
+nominal precision (docs/model-provenance/selection.md); for a stage trained on the nominal drone,
+whose policies a robustness grid would only rank by the drones they were not trained for.
+
 A rule may name earlier selecting stages (``fallback``): their choices are scored as further
 candidates, so a stage that lost what an earlier choice had (a drone it no longer lands) cannot pass
 on to the exported file a policy the rule fails while that choice passes.
@@ -65,7 +70,8 @@ class SelectionRule:
 
     #: The stage's checkpoints to score, by their step counts within the stage.
     checkpoints: tuple[int, ...]
-    grid: str = "robustness"
+    #: The robustness grid the candidates fly (None: the nominal drone alone, see the module's text).
+    grid: str | None = "robustness"
     grid_seed: int = 13
     grid_trials: int = 5
     nominal_seed: int = 3
@@ -114,9 +120,12 @@ def selection_rule(defaults: dict[str, Any], stage: dict[str, Any], where: str, 
         v = doc.get(key, getattr(SelectionRule, key))
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
             raise SelectionError(f"{where}: {key} must be a number in [{lo:g}, {hi:g}], got {v!r}")
-    if "grid" in doc:
+    if doc.get("grid") is not None:
         doc["grid"] = str(doc["grid"])
     if doc.get("focus_grid") is not None:
+        if "grid" in doc and doc["grid"] is None:
+            raise SelectionError(f"{where}: grid: null flies the nominal drone alone; a focus_grid "
+                                 f"({doc['focus_grid']}) needs a grid (give one, or focus_grid: null)")
         doc["focus_grid"] = str(doc["focus_grid"])
     fallback = doc.get("fallback", [])
     if not isinstance(fallback, list) or not all(isinstance(n, str) and n for n in fallback):
@@ -310,9 +319,23 @@ def _grid_flights(name: str, what: str, prefix: str = ""):
 FOCUS_PREFIX = "focus/"
 
 
+def _nominal_flights() -> dict[str, Any]:
+    """The four scenarios' flights on their own (nominal) drone, the policy alone."""
+    from lander_hil.config.flight import SCENARIOS, load_flight
+    from lander_hil.core.assurance import with_assurance
+
+    flights = {}
+    for scenario in SCENARIOS:
+        flight = with_assurance(load_flight(scenario), "off")
+        flights[flight.name or scenario] = flight
+    return flights
+
+
 def _flights(rule: SelectionRule):
-    """The selection grid, its flights (the nominal scenarios too), and the focus grid with its
-    flights or None."""
+    """The selection grid (None for ``grid: null``), its flights (the nominal scenarios too), and
+    the focus grid with its flights or None."""
+    if rule.grid is None:
+        return None, _nominal_flights(), None
     grid, flights = _grid_flights(rule.grid, "selection grid")
     focus = None
     if rule.focus_grid is not None:
@@ -328,7 +351,7 @@ def _evaluate(policy_file: Path, grid, flights, focus, rule: SelectionRule, work
     from lander_hil.evaluation.runner import EpisodeTask, ProcessBackend, run_episodes
 
     spec = ControllerSpec("policy", str(policy_file))
-    tasks = grid_tasks(grid, flights, spec, seed=rule.grid_seed, trials=rule.grid_trials)
+    tasks = grid_tasks(grid, flights, spec, seed=rule.grid_seed, trials=rule.grid_trials) if grid is not None else []
     if focus is not None:
         tasks += grid_tasks(focus[0], focus[1], spec, seed=rule.focus_grid_seed, trials=rule.focus_grid_trials)
     n_grid = len(tasks)
@@ -350,7 +373,7 @@ def _evaluate(policy_file: Path, grid, flights, focus, rule: SelectionRule, work
     grid_eps = [r for r in ran.results if r.get("variant")]
     nominal_eps = [r for r in ran.results if not r.get("variant")]
     assert len(grid_eps) == n_grid
-    cells = grid_cells(grid, list(flights), grid_eps)
+    cells = grid_cells(grid, list(flights), grid_eps) if grid is not None else {}
     if focus is not None:
         cells |= grid_cells(focus[0], list(focus[1]), grid_eps)
     return {"grid_cells": cells,
@@ -383,7 +406,8 @@ def select_checkpoint(folder: Path, rule: SelectionRule, *, start: Path | None, 
     grid, flights, focus = _flights(rule)
     hover_file = sel_dir / "hover.json"
     hovers = json.loads(hover_file.read_text(encoding="utf-8")) if hover_file.exists() else {}
-    for g, fl, seed in [(grid, flights, rule.grid_seed)] + ([(*focus, rule.focus_grid_seed)] if focus else []):
+    grids = [(grid, flights, rule.grid_seed)] if grid is not None else []
+    for g, fl, seed in grids + ([(*focus, rule.focus_grid_seed)] if focus else []):
         if all(v.name in hovers for v in g.variants):
             continue
         log.info("selection: hover checks of the %d variants of grid %s (seed %d)", len(g.variants), g.name, seed)
@@ -392,7 +416,9 @@ def select_checkpoint(folder: Path, rule: SelectionRule, *, start: Path | None, 
     candidates = stage_candidates(folder, rule, start, start_run_file) + list(fallbacks)
     scores: list[CandidateScore] = []
     policy_files: dict[str, Path] = {}
-    per_ep = len(grid.variants) * len(flights) * rule.grid_trials + len(flights) * rule.nominal_trials
+    per_ep = len(flights) * rule.nominal_trials
+    if grid is not None:
+        per_ep += len(grid.variants) * len(flights) * rule.grid_trials
     if focus is not None:
         per_ep += len(focus[0].variants) * len(focus[1]) * rule.focus_grid_trials
     for i, cand in enumerate(candidates):
@@ -408,8 +434,9 @@ def select_checkpoint(folder: Path, rule: SelectionRule, *, start: Path | None, 
         if figures is None:
             if pt != cand.source:
                 export(cand.source, pt, cand.run_file)
-            log.info("selection %d/%d: %s (%s): %d episodes on the selection seeds (grid %d, nominal %d%s)",
-                     i + 1, len(candidates), cand.label, cand.source, per_ep, rule.grid_seed, rule.nominal_seed,
+            log.info("selection %d/%d: %s (%s): %d episodes on the selection seeds (%snominal %d%s)",
+                     i + 1, len(candidates), cand.label, cand.source, per_ep,
+                     f"grid {rule.grid_seed}, " if grid is not None else "no grid, ", rule.nominal_seed,
                      f", focus grid {focus[0].name} {rule.focus_grid_seed}" if focus is not None else "")
             figures = _evaluate(pt, grid, flights, focus, rule, workers, cand.label)
             figures |= {"source_sha256": digest, "rule": _flown_by(rule), "source": str(cand.source)}
