@@ -422,6 +422,9 @@ def test_a_nominal_stage_can_choose_its_checkpoint_on_the_nominal_drone_alone(tm
     assert doc["chosen"]["label"] == choose(scores, rule)[0].label == read_selection(first).label
     source = json.loads((out / "02-second" / "start-actor.json").read_text())
     assert Path(source["checkpoint"]) == Path(doc["chosen"]["checkpoint"])
+    table = subprocess.run([sys.executable, str(ROOT / "tools" / "selection_table.py"), str(out)],
+                           capture_output=True, text=True, timeout=60, check=True).stdout
+    assert "no grid (the nominal drone alone), nominal seed 3 x 1" in table and "| - (no grid) |" in table
 
 
 def test_a_nominal_only_selection_chooses_by_nominal_precision_and_refuses_a_focus_grid() -> None:
@@ -440,5 +443,6 @@ def test_a_nominal_only_selection_chooses_by_nominal_precision_and_refuses_a_foc
                                                        ("step_3", 0.003, 98)))
     assert coarse.passes and fine.passes and not unsure.passes and "nominal spl 98%" in unsure.why_not
     assert choose([coarse, fine, unsure], rule)[0].label == "step_2"
+    assert "no grid flown" in fine.describe() and "hovering" not in fine.describe()
     with pytest.raises(SelectionError, match=r"grid: null flies the nominal drone alone; a focus_grid \(low-margin\)"):
         selection_rule({"focus_grid": "low-margin"}, {"grid": None, "checkpoints": [100]}, "nominal-6", 100)

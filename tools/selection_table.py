@@ -32,8 +32,8 @@ def stage_table(doc: dict) -> str:
         nominal = " / ".join("-" if p is None else f"{p:.4f}" for p in s["nominal_precision_m"].values())
         verdict = "passes" if s["passes"] else f"fails: {s['why_not']}"
         label = f"**{s['label']}**" if s["label"] == chosen else s["label"]
-        lines.append(f"| {label} | {verdict} | {s['worst_precision_m']:.3f} m ({s['worst_precision_cell']}) | "
-                     f"{nominal} ({s['nominal_mean_m']:.4f}) |")
+        worst = f"{s['worst_precision_m']:.3f} m ({s['worst_precision_cell']})" if s["hovering_trials"] else "- (no grid)"
+        lines.append(f"| {label} | {verdict} | {worst} | {nominal} ({s['nominal_mean_m']:.4f}) |")
     lines += ["", f"Chosen: {chosen} - {doc['reason']}" + ("" if doc["chosen"]["passed"] else " (does not pass)")]
     return "\n".join(lines)
 

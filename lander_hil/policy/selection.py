@@ -162,9 +162,10 @@ class CandidateScore:
     def describe(self) -> str:
         nominal = " / ".join("-" if p is None else f"{p:.4f}" for p in self.nominal_precision_m.values())
         verdict = "passes" if self.passes else f"fails ({self.why_not})"
-        return (f"{self.label}: {verdict}; worst hovering cell {self.worst_cell_success:.0%} ({self.worst_cell}), "
-                f"{self.flips} flips, worst precision {self.worst_precision_m:.3f} m ({self.worst_precision_cell}); "
-                f"nominal {nominal} (mean {self.nominal_mean_m:.4f} m)")
+        grid = (f"worst hovering cell {self.worst_cell_success:.0%} ({self.worst_cell}), {self.flips} flips, "
+                f"worst precision {self.worst_precision_m:.3f} m ({self.worst_precision_cell})"
+                if self.hovering_trials else "no grid flown")
+        return f"{self.label}: {verdict}; {grid}; nominal {nominal} (mean {self.nominal_mean_m:.4f} m)"
 
 
 def score_candidate(label: str, policy_file: str, cells: dict[str, dict[str, dict[str, Any]]],
