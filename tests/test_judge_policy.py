@@ -1,6 +1,7 @@
 """tools/judge_policy.py: a training run's file is shipped or not by its three bars, so each bar must
 catch what it is for (a lost nominal landing, a worse mean, a flip or an off-centre cell of a drone
-the firmware hovers) and ignore what it is not for (a variant the firmware cannot hover)."""
+the firmware hovers) and ignore what it is not for (a variant the firmware cannot hover); and "the
+same quality as the shipped file" must see a small paired gap and one flip more."""
 
 from __future__ import annotations
 
@@ -107,3 +108,64 @@ def test_a_controller_spec_becomes_eval_arguments() -> None:
     assert judge.controller_args("s1=runs/s1/model.pt")[1][3] == "runs/s1/model.pt"
     with pytest.raises(SystemExit, match="expected NAME=POLICY"):
         judge.controller_args("runs/x.pt")
+
+
+def _episodes(precisions: dict[str, list[float | None]]) -> dict:
+    """A results.json with episodes (episode seed = trial) and its summary; None: a failed landing."""
+    eps = [{"scenario": sc, "trial": i, "episode_seed": i,
+            "result": {"success": p is not None, "precision_m": p}}
+           for sc, ps in precisions.items() for i, p in enumerate(ps)]
+    summary = {sc: {"trials": len(ps), "successes": sum(p is not None for p in ps),
+                    "precision_m": {"mean": sum(p for p in ps if p is not None) / max(1, sum(p is not None for p in ps))}}
+               for sc, ps in precisions.items()}
+    return {"episodes": eps, "summary": summary}
+
+
+def _grid_episodes(outcomes: list[tuple[str, str, float | None, float]]) -> dict:
+    """A grid.json with episodes: (variant, scenario, precision or None, peak tilt rad)."""
+    from lander_hil.evaluation.grid import summarise_cell
+
+    variants = {v for v, _, _, _ in outcomes}
+    episodes = [{"variant": v, "scenario": s, "trial": i, "episode_seed": i,
+                 "result": {"success": p is not None, "precision_m": p, "outcome": "landed" if p else "crash",
+                            "peak_tilt_rad": tilt, "crashed": p is None}}
+                for i, (v, s, p, tilt) in enumerate(outcomes)]
+    cells = {v: {s: summarise_cell([e for e in episodes if e["variant"] == v and e["scenario"] == s])
+                 for s in {e["scenario"] for e in episodes if e["variant"] == v}} for v in variants}
+    return {"meta": {"variants": {v: {"hover_check": {"hovers": True}} for v in variants}},
+            "cells": cells, "episodes": episodes}
+
+
+def test_same_quality_as_the_shipped_file_pairs_episodes_and_pools_the_grids(tmp_path: Path,
+                                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """Q1 fails a file 2 mm worse on every SPL episode (a small mean gap the pairing settles) and
+    passes one level within the noise; Q2 fails a file with one flip more than the shipped file."""
+    rng = __import__("numpy").random.default_rng(3)
+    base = {sc: list(rng.uniform(0.003, 0.03, 40)) for sc in ("spl", "lmpl", "cmpl", "ctl")}
+    noisy = {sc: [p + (0.001 if i % 2 else -0.001) for i, p in enumerate(ps)] for sc, ps in base.items()}  # level: +-1 mm
+    worse_spl = {**noisy, "spl": [p + 0.002 for p in base["spl"]]}
+    clean = [("heavy", "spl", 0.01, 0.2)] * 5 + [("light", "lmpl", 0.02, 0.2)] * 5
+    flipped = clean[:4] + [("heavy", "spl", None, 2.5)] + clean[5:]
+
+    def write(name: str, tag: str, doc: dict, grid: bool = False) -> None:
+        folder = tmp_path / f"{name}-{tag}"
+        folder.mkdir()
+        (folder / ("grid.json" if grid else "results.json")).write_text(json.dumps(doc))
+    for name, nominal, grid in (("shipped", base, clean), ("level", noisy, clean), ("worse", worse_spl, clean),
+                                ("flips", noisy, flipped)):
+        write(name, "nom5", _episodes(nominal))
+        write(name, "grid7", _grid_episodes(grid), grid=True)
+        write(name, "lm9", _grid_episodes(clean), grid=True)
+    assert judge.main(["--no-fly", "--out", str(tmp_path), "--nominal-seed", "5", "--grid-seeds", "7",
+                       "--low-margin-seed", "9", "shipped", "level", "worse", "flips"]) == 0
+    out = capsys.readouterr().out.split("the same quality as the shipped file?")[1]
+    section = {name: out.split(f"== {name}\n")[1].split("==")[0] for name in ("level", "worse", "flips")}
+    assert "Q1 (bar 1, no paired precision significantly worse): passes" in section["level"]
+    assert "Q2 (no more failed landings, flips, cells over): passes" in section["level"]
+    assert "the same quality: yes" in section["level"]
+    assert "FAILS: SPL +2.0 mm (+2.0 to +2.0), 40 pairs: significantly worse" in section["worse"]
+    assert "the same quality: no" in section["worse"]
+    assert "Q1 (bar 1, no paired precision significantly worse): passes" in section["flips"]
+    assert "FAILS: 1 failed hovering landings against the shipped file's 0; 1 flips against the shipped file's 0" \
+        in section["flips"]
+    assert "pooled: failed 1 / 20, flips 1" in section["flips"]

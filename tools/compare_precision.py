@@ -28,63 +28,33 @@ import numpy as np
 
 from lander_hil.config.flight import SCENARIOS
 from lander_hil.evaluation.bars import MAX_CELL_PRECISION_M
-from lander_hil.evaluation.grid import summarise_cell, variant_hovers
+from lander_hil.evaluation.paired import Episodes, bootstrap_interval, episodes_of, paired_difference, pool_grids
 
 
-def load(dirs: list[str]) -> dict[tuple[str, int], dict]:
+def load(dirs: list[str]) -> Episodes:
     """(scenario, episode seed) -> the episode's result, over every results.json named."""
-    episodes: dict[tuple[str, int], dict] = {}
+    episodes: Episodes = {}
     for d in dirs:
         path = Path(d) / "results.json" if Path(d).is_dir() else Path(d)
         if not path.exists():
             sys.exit(f"compare_precision: {path} not found (an `lander-hil eval --out` folder or its results.json)")
-        doc = json.loads(path.read_text())
-        for e in doc.get("episodes", []):
-            episodes[(e["scenario"], int(e["episode_seed"]))] = e["result"]
+        episodes |= episodes_of(json.loads(path.read_text()))
     return episodes
 
 
 def grid_summary(name: str, dirs: list[str], max_cell_m: float) -> str:
     """One table row: the pooled cells of the hovering variants over every grid.json named."""
-    cells: dict[tuple[str, str], list[dict]] = {}
-    hovers: dict[str, bool] = {}
+    docs = []
     for d in dirs:
         path = Path(d) / "grid.json" if Path(d).is_dir() else Path(d)
         if not path.exists():
             sys.exit(f"compare_precision: {path} not found (an `lander-hil eval --grid --out` folder or its grid.json)")
-        doc = json.loads(path.read_text())
-        for variant, hovered in variant_hovers(doc).items():
-            hovers[variant] = hovers.get(variant, True) and hovered
-        for e in doc["episodes"]:
-            cells.setdefault((e["variant"], e["scenario"]), []).append(e)
-    n = landed = flips = 0
-    means: list[tuple[float, str, int]] = []
-    worst_rate = (1.0, "")
-    for (variant, scenario), episodes in sorted(cells.items()):
-        if not hovers.get(variant, True):
-            continue
-        cell = summarise_cell(episodes)          # the same summary `eval --grid` writes per cell
-        n += cell["trials"]
-        landed += cell["successes"]
-        flips += cell["failures"].get("flip", 0)
-        if cell["success_rate"] < worst_rate[0]:
-            worst_rate = (cell["success_rate"], f"{variant} {scenario.upper()}")
-        if cell["precision_mean_m"] is not None:
-            means.append((cell["precision_mean_m"], f"{variant} {scenario.upper()}", cell["trials"]))
-    means.sort(reverse=True)
-    over = sum(1 for m, _, _ in means if m > max_cell_m)
-    worst = "; ".join(f"{label} {m:.4f} ({k})" for m, label, k in means[:3])
-    rate = f"{worst_rate[0]:.0%} ({worst_rate[1]})" if worst_rate[1] else "100 %"
-    return f"| {name} | {landed}/{n} | {rate} | {flips} | {worst} | {over} |"
-
-
-def interval(values: np.ndarray, rng: np.random.Generator, boot: int) -> tuple[float, float]:
-    """Bootstrap 95 % interval of the mean."""
-    if len(values) < 2:
-        return float("nan"), float("nan")
-    means = rng.choice(values, size=(boot, len(values)), replace=True).mean(axis=1)
-    lo, hi = np.percentile(means, [2.5, 97.5])
-    return float(lo), float(hi)
+        docs.append(json.loads(path.read_text()))
+    pooled = pool_grids(docs)
+    worst = "; ".join(f"{label} {m:.4f} ({k})" for m, label, k in pooled.cell_means[:3])
+    rate = f"{pooled.worst_rate:.0%} ({pooled.worst_rate_cell})" if pooled.worst_rate_cell else "100 %"
+    return (f"| {name} | {pooled.landed}/{pooled.trials} | {rate} | {pooled.flips} | {worst} | "
+            f"{pooled.cells_over(max_cell_m)} |")
 
 
 def _specs(parser: argparse.ArgumentParser, specs: list[str]) -> list[tuple[str, list[str]]]:
@@ -126,21 +96,17 @@ def main(argv: list[str] | None = None) -> int:
             if not mine:
                 continue
             landed = np.array([r["precision_m"] for r in mine.values() if r["success"]], dtype=float)
-            lo, hi = interval(landed, rng, args.boot)
+            lo, hi = bootstrap_interval(landed, rng, args.boot)
             mean = f"{landed.mean():.4f} ({lo:.4f}-{hi:.4f})" if len(landed) else "-"
             paired = ""
             if name != ref_name:
-                keys = sorted(set(mine) & {k for k in ref if k[0] == scenario})
-                both = [(ref[k]["precision_m"], mine[k]["precision_m"]) for k in keys
-                        if ref[k]["success"] and mine[k]["success"]]
-                missing = len(mine) - len(keys)
-                if both:
-                    diff = np.array([b - a for a, b in both])
-                    dlo, dhi = interval(diff, rng, args.boot)
-                    paired = f"{diff.mean():+.4f} ({dlo:+.4f} to {dhi:+.4f}), {len(both)} pairs"
-                    if missing:
-                        paired += f", {missing} episodes not in {ref_name}"
+                d = paired_difference(ref, eps, scenario, rng, args.boot)
+                if d is not None:
+                    paired = f"{d.mean_m:+.4f} ({d.low_m:+.4f} to {d.high_m:+.4f}), {d.pairs} pairs"
+                    if d.unpaired:
+                        paired += f", {d.unpaired} episodes not in {ref_name}"
                 else:
+                    missing = sum(1 for k in mine if k not in ref)
                     paired = f"no common landed episodes ({missing} not in {ref_name})"
             print(f"| {scenario.upper()} | {name} | {len(landed)}/{len(mine)} | {mean} | {paired} |")
     return 0

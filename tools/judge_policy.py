@@ -16,9 +16,19 @@ controller, the bars the sessions' rules use (docs/robustness/session-14-rules.m
     python tools/judge_policy.py --out runs/judge --nominal-seed 229 --lmpl-seed 907 \\
         --grid-seeds 233,239 --low-margin-seed 241 mine=runs/scratch-s1/model.pt shipped ppo-s6 tracker
 
+Then, for each controller but the shipped file and the tracker, whether it is **of the same quality
+as the shipped file** on the same episodes (docs/robustness/session-16-rules.md, section 1):
+
+- Q1: bar 1, and none of the five paired precision differences to the shipped file (SPL, LMPL, CMPL,
+  CTL x 100, LMPL x 1000; `lander_hil/evaluation/paired.py`) significantly worse: each 95 %
+  bootstrap interval reaches 0 or below;
+- Q2: pooled over the robustness grid seeds (cell by cell) and the low-margin grid, no more failed
+  hovering landings than the shipped file, no more flips, no more cells over 0.05 m.
+
 A controller is NAME=POLICY (a policy file), a shipped policy's name (`shipped`, `ppo-s6`) or
-`tracker`.  The paired comparison to the shipped file is `tools/compare_precision.py` on the same
-folders (the script prints the command).
+`tracker`.  The full tables behind Q1 and Q2 are `tools/compare_precision.py` on the same folders
+(the script prints the commands; its intervals come from one bootstrap stream over all rows, Q1's
+from one per comparison, so a last digit may differ).
 """
 
 from __future__ import annotations
@@ -30,9 +40,15 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from lander_hil.config.flight import SCENARIOS
 from lander_hil.evaluation.bars import MAX_CELL_PRECISION_M, MIN_CELL_SUCCESS, MIN_NOMINAL_SUCCESS
 from lander_hil.evaluation.grid import variant_hovers
+from lander_hil.evaluation.paired import episodes_of, paired_difference, pool_grids
+
+#: Bootstrap resamples of Q1's paired intervals (compare_precision.py's default).
+BOOTSTRAP_RESAMPLES = 4000
 
 
 @dataclass
@@ -118,6 +134,57 @@ def bar_grid(grids: dict[str, dict]) -> tuple[Verdict, dict[str, str]]:
     if not grids:
         v.fail("no grid results")
     return v, lines
+
+
+def same_precision(mine: dict[str, dict], shipped: dict[str, dict], nominal_tag: str,
+                   lmpl_tag: str | None) -> tuple[Verdict, list[str]]:
+    """Q1's paired half: `mine` / `shipped`: flight tag -> results.json document. Each comparison
+    bootstraps from its own stream (seed 0), so its verdict does not depend on what else is compared."""
+    v, lines = Verdict(), []
+    pairs = [(sc.upper(), nominal_tag, sc) for sc in SCENARIOS]
+    if lmpl_tag is not None:
+        pairs.append(("LMPL x 1000", lmpl_tag, "lmpl"))
+    for label, tag, sc in pairs:
+        if tag not in mine or tag not in shipped:
+            v.fail(f"{label}: not flown")
+            continue
+        d = paired_difference(episodes_of(shipped[tag]), episodes_of(mine[tag]), sc,
+                              np.random.default_rng(0), BOOTSTRAP_RESAMPLES)
+        if d is None:
+            v.fail(f"{label}: no episode both landed")
+            continue
+        lines.append(f"{label} {d.describe()}")
+        if d.significantly_worse:
+            v.fail(f"{label} {d.describe()}: significantly worse")
+    return v, lines
+
+
+def same_robustness(mine: dict[str, dict], shipped: dict[str, dict], grid_tags: list[str],
+                    low_margin_tag: str | None) -> tuple[Verdict, str]:
+    """Q2: flight tag -> grid.json document; the robustness grid's seeds pooled cell by cell, the
+    low-margin grid's cells on their own; failed hovering landings, flips and cells over the bar
+    summed over both, each no more than the shipped file's."""
+    def totals(docs: dict[str, dict]) -> tuple[int, int, int, int]:
+        groups = [[docs[t] for t in grid_tags if t in docs]]
+        if low_margin_tag is not None and low_margin_tag in docs:
+            groups.append([docs[low_margin_tag]])
+        pooled = [pool_grids(g) for g in groups if g]
+        return (sum(p.failed for p in pooled), sum(p.flips for p in pooled),
+                sum(p.cells_over(MAX_CELL_PRECISION_M) for p in pooled), sum(p.trials for p in pooled))
+
+    v = Verdict()
+    wanted = grid_tags + ([low_margin_tag] if low_margin_tag else [])
+    missing = [t for t in wanted if t not in mine or t not in shipped]
+    if missing or not wanted:
+        v.fail("not flown: " + (", ".join(missing) or "no grid"))
+        return v, ""
+    m, r = totals(mine), totals(shipped)
+    for i, what in enumerate(("failed hovering landings", "flips", f"cells over {MAX_CELL_PRECISION_M} m")):
+        if m[i] > r[i]:
+            v.fail(f"{m[i]} {what} against the shipped file's {r[i]}")
+    line = (f"failed {m[0]} / {m[3]}, flips {m[1]}, cells over {m[2]}; "
+            f"shipped failed {r[0]} / {r[3]}, flips {r[1]}, cells over {r[2]}")
+    return v, line
 
 
 @dataclass(frozen=True)
@@ -230,6 +297,25 @@ def main(argv: list[str] | None = None) -> int:
               f"{b3.describe()}")
     others = [n for n, _ in ctrls if n not in ("shipped", "tracker")]
     if "shipped" in nominal and others:
+        tags = {f.tag: f.grid for f in flights}
+        docs = {name: {t: doc for t, grid in tags.items()
+                       for doc in [_load(result_file(args.out / f"{name}-{t}", grid))] if doc is not None}
+                for name in ["shipped", *others]}
+        lm_tag = f"lm{args.low_margin_seed}" if args.low_margin_seed is not None else None
+        grid_tags = [f.tag for f in flights if f.grid and f.tag != lm_tag]
+        print("\nthe same quality as the shipped file? (the same episodes; session-16 rules, section 1)")
+        for name in others:
+            if nominal[name] is None:
+                continue
+            q1, lines = same_precision(docs[name], docs["shipped"], flights[0].tag,
+                                       f"lmpl{args.lmpl_seed}" if args.lmpl_seed is not None else None)
+            b1 = bar_success(nominal[name])
+            if not b1.passed:
+                q1.fail("bar 1: " + "; ".join(b1.reasons))
+            q2, line = same_robustness(docs[name], docs["shipped"], grid_tags, lm_tag)
+            print(f"== {name}\n  paired vs shipped: {'; '.join(lines)}\n  Q1 (bar 1, no paired precision "
+                  f"significantly worse): {q1.describe()}\n  pooled: {line}\n  Q2 (no more failed landings, "
+                  f"flips, cells over): {q2.describe()}\n  the same quality: {'yes' if q1.passed and q2.passed else 'no'}")
         print("\npaired against the shipped file (the same episodes):")
         for f in flights:
             if not f.grid:
