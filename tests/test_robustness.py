@@ -446,3 +446,52 @@ def test_a_nominal_only_selection_chooses_by_nominal_precision_and_refuses_a_foc
     assert "no grid flown" in fine.describe() and "hovering" not in fine.describe()
     with pytest.raises(SelectionError, match=r"grid: null flies the nominal drone alone; a focus_grid \(low-margin\)"):
         selection_rule({"focus_grid": "low-margin"}, {"grid": None, "checkpoints": [100]}, "nominal-6", 100)
+
+
+@pytest.mark.slow
+def test_the_mean_of_a_stages_checkpoints_is_their_weights_mean_exported_as_the_stage_exports(tmp_path: Path) -> None:
+    """tools/average_checkpoints.py (session 19's development): the mean policy's layers are the
+    checkpoints' mean, it carries the pad feedforward of the stage's own export, and a checkpoint of
+    another network is refused by name."""
+    import importlib.util
+    import io
+    import zipfile
+
+    import torch
+
+    from lander_hil.core.feedforward import PadFeedforward
+    from lander_hil.policy.export import export_checkpoint, network_from_checkpoint
+
+    path = _two_stage_recipe(tmp_path, {})
+    run_recipe(load_recipe(path), tmp_path / "run", command="test")
+    stage = tmp_path / "run" / "01-first"
+    ckpts = [stage / "checkpoints" / "step_64.zip", stage / "checkpoints" / "step_128.zip"]
+    ff = PadFeedforward(gain_s2=0.45, window_s=0.4, max_accel_mps2=0.5)
+    like = export_checkpoint(ckpts[-1], tmp_path / "like.pt", pad_feedforward=ff)
+    spec = importlib.util.spec_from_file_location("average_checkpoints", ROOT / "tools" / "average_checkpoints.py")
+    assert spec is not None and spec.loader is not None
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    assert tool.main([*map(str, ckpts), "--like", str(like), "--out", str(tmp_path / "mean.pt")]) == 0
+    nets = [network_from_checkpoint(c)[0] for c in ckpts]
+    mean = network_from_checkpoint(tmp_path / "mean.zip")[0]
+    for got, a, b in zip(mean.linear_layers(), nets[0].linear_layers(), nets[1].linear_layers()):
+        assert torch.allclose(got.weight, (a.weight + b.weight) / 2, atol=1e-7)
+        assert not torch.allclose(a.weight, b.weight)
+    assert load_policy(tmp_path / "mean.pt").metadata.pad_feedforward == ff
+    # a checkpoint of another network (one layer a unit wider) is refused
+    other = tmp_path / "other.zip"
+    with zipfile.ZipFile(ckpts[0]) as zin, zipfile.ZipFile(other, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "policy.pth":
+                state = torch.load(io.BytesIO(data), map_location="cpu")
+                key = next(k for k in state if k.endswith("weight") and state[k].ndim == 2)
+                state[key] = torch.zeros(state[key].shape[0] + 1, state[key].shape[1])
+                buf = io.BytesIO()
+                torch.save(state, buf)
+                data = buf.getvalue()
+            zout.writestr(item, data)
+    with pytest.raises(SystemExit, match=r"other.zip is not the same network as .*step_128.zip"):
+        tool.main([str(ckpts[1]), str(other), "--like", str(like), "--run-file", str(stage / "run.json"),
+                   "--out", str(tmp_path / "bad.pt")])
