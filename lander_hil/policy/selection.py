@@ -297,9 +297,6 @@ def read_selection(folder: Path) -> Selection | None:
 def _grid_flights(name: str, what: str, prefix: str = ""):
     """A selection grid and its scenarios' flights on its drone, the policy alone; `prefix` renames
     its variants (``focus/heavy``) so that a second grid's cells stay apart from the first's."""
-    from lander_hil.config.drone import with_drone
-    from lander_hil.config.flight import load_flight
-    from lander_hil.core.assurance import with_assurance
     from lander_hil.evaluation.grid import GridError, load_grid
 
     try:
@@ -309,25 +306,23 @@ def _grid_flights(name: str, what: str, prefix: str = ""):
     if prefix:
         grid = dataclasses.replace(grid, variants=tuple(dataclasses.replace(v, name=f"{prefix}{v.name}")
                                                         for v in grid.variants))
-    flights = {}
-    for scenario in grid.scenarios:
-        flight = with_assurance(with_drone(load_flight(scenario), grid.drone), "off")   # the policy alone
-        flights[flight.name or scenario] = flight
-    return grid, flights
+    return grid, _policy_alone_flights(grid.scenarios, grid.drone)
 
 
 #: What the focus grid's variants are called in the scores (``focus/heavy-weak-slow``).
 FOCUS_PREFIX = "focus/"
 
 
-def _nominal_flights() -> dict[str, Any]:
-    """The four scenarios' flights on their own (nominal) drone, the policy alone."""
-    from lander_hil.config.flight import SCENARIOS, load_flight
+def _policy_alone_flights(scenarios: Sequence[str], drone: str | None) -> dict[str, Any]:
+    """The scenarios' flights on `drone` (None: the flight files' own, the nominal drone), runtime
+    assurance off: a selection scores the policy alone."""
+    from lander_hil.config.drone import with_drone
+    from lander_hil.config.flight import load_flight
     from lander_hil.core.assurance import with_assurance
 
     flights = {}
-    for scenario in SCENARIOS:
-        flight = with_assurance(load_flight(scenario), "off")
+    for scenario in scenarios:
+        flight = with_assurance(with_drone(load_flight(scenario), drone), "off")
         flights[flight.name or scenario] = flight
     return flights
 
@@ -336,7 +331,9 @@ def _flights(rule: SelectionRule):
     """The selection grid (None for ``grid: null``), its flights (the nominal scenarios too), and
     the focus grid with its flights or None."""
     if rule.grid is None:
-        return None, _nominal_flights(), None
+        from lander_hil.config.flight import SCENARIOS
+
+        return None, _policy_alone_flights(SCENARIOS, None), None
     grid, flights = _grid_flights(rule.grid, "selection grid")
     focus = None
     if rule.focus_grid is not None:
