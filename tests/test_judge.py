@@ -82,3 +82,37 @@ def test_bad_trace_shape_is_refused():
     with pytest.raises(ValueError, match="drone_position"):
         EpisodeTrace(tr.t, tr.drone_position[:, :2], tr.drone_velocity, tr.drone_orientation,
                      tr.pad_position, tr.pad_velocity, tr.motors_cut)
+
+
+def _arrival(speed_mps: float, pad_vz: float = 0.0, contact: bool = True, n: int = 200, dt: float = 0.01):
+    """A drone coming straight down at `speed_mps` (relative to a pad moving at `pad_vz`) that stops
+    on the pad top at tick 100 (centre 0.015 m above it) and rests there, motors cut at 110."""
+    t = np.arange(n) * dt
+    pad = np.zeros((n, 3))
+    pad[:, 2] = 0.5 + pad_vz * t
+    pad_vel = np.zeros((n, 3))
+    pad_vel[:, 2] = pad_vz
+    rel_z = np.maximum(0.015, 0.015 + speed_mps * (100 - np.arange(n)) * dt)
+    drone = pad.copy()
+    drone[:, 2] += rel_z
+    drone_vel = pad_vel.copy()
+    drone_vel[:100, 2] -= speed_mps
+    quats = np.array([quat_from_euler(0.0, 0.0, 0.0)] * n)
+    cut = np.arange(n) >= 110
+    flags = (np.arange(n) >= 100) if contact else None
+    return EpisodeTrace(t, drone, drone_vel, quats, pad, pad_vel, cut, on_pad_contact=flags)
+
+
+@pytest.mark.parametrize("contact", [True, False])
+def test_touchdown_speed_is_the_arrival_relative_to_the_pad_with_or_without_contact_flags(contact):
+    # simulation (contact flags) and a real flight (mocap heights only) read the same arrival
+    assert judge_episode(_arrival(0.8, contact=contact), WORLD).touchdown_speed_mps == pytest.approx(0.8)
+    # a pad rising at 0.2 m/s under a drone closing at 0.5 m/s: 0.5 relative, not 0.3 in the room
+    r = judge_episode(_arrival(0.5, pad_vz=0.2, contact=contact), WORLD)
+    assert r.success and r.touchdown_speed_mps == pytest.approx(0.5)
+
+
+def test_a_drone_that_never_reached_the_pad_has_no_touchdown_speed():
+    r = judge_episode(_trace(final_rel=(0.6, 0.0, 0.02), contact=False), WORLD)
+    assert not r.success and r.touchdown_speed_mps is None
+    assert r.as_dict()["touchdown_speed_mps"] is None

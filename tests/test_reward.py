@@ -191,3 +191,21 @@ def test_time_cost_charges_every_step_by_its_length_and_is_off_by_default() -> N
     assert RewardParams().time_cost_per_s == 0.0
     with pytest.raises(ValueError, match="time_cost_per_s"):
         RewardParams(time_cost_per_s=float("nan"))
+
+
+def test_a_hard_touchdown_costs_the_landing_bonus_by_its_speed_above_the_allowance() -> None:
+    priced = RewardParams(touchdown_speed_cost_per_mps=100.0, touchdown_speed_allow_mps=0.3)
+    full = terminal_reward("landed", precision_m=0.01, pad_half_size_m=HALF, params=priced)   # speed unknown
+    at = {v: terminal_reward("landed", precision_m=0.01, pad_half_size_m=HALF, params=priced, touchdown_speed_mps=v)
+          for v in (0.1, 0.3, 0.5, 0.8)}
+    assert at[0.1] == at[0.3] == pytest.approx(full)                  # a soft arrival pays in full
+    assert at[0.5] == pytest.approx(full - 20.0) and at[0.8] == pytest.approx(full - 50.0)
+    # off by default: the recipes that never set it train exactly as before
+    assert terminal_reward("landed", precision_m=0.01, pad_half_size_m=HALF, touchdown_speed_mps=1.5) \
+        == pytest.approx(terminal_reward("landed", precision_m=0.01, pad_half_size_m=HALF))
+    # a failure costs its penalty whatever the arrival
+    assert terminal_reward("failed", pad_half_size_m=HALF, params=priced, touchdown_speed_mps=1.0) == -priced.failure_penalty
+    with pytest.raises(ValueError, match="touchdown_speed_cost_per_mps"):
+        RewardParams(touchdown_speed_cost_per_mps=-1.0)
+    with pytest.raises(ValueError, match="touchdown speed"):
+        terminal_reward("landed", precision_m=0.01, pad_half_size_m=HALF, params=priced, touchdown_speed_mps=math.nan)

@@ -25,6 +25,13 @@ coefficient says how well the drone follows the pad in the horizontal plane).  I
 e.g. a static pad in simulation.  Vertical velocity is left out: the drone's descent would
 dominate it.
 
+**Touchdown speed** — how fast (m/s) the drone was coming down onto the pad, relative to it, when
+it reached it: minus the drone-minus-pad vertical velocity at the sample before the first one that
+touches the pad (contact flags, where the trace has them; otherwise its centre over the top face
+and less than `CONTACT_HEIGHT_M` above it); None if it never reached the pad.  A learned policy that
+arrives at 0.5-0.8 m/s is what bounces and flips a drone with little thrust to spare
+(docs/robustness/failure-mechanisms.md); the EKF-PID tracker arrives at about 0.1 m/s.
+
 **Time to land** — motor-cut time minus mission start (s).  **Peak tilt** — largest angle (rad)
 between the drone's z axis and world up before the motor cut.
 """
@@ -40,7 +47,7 @@ import numpy as np
 from lander_hil.types import tilt_from_quat
 
 __all__ = ["EpisodeTrace", "WorldFacts", "LandingResult", "judge_episode", "velocity_correlation",
-           "REST_HEIGHT_MAX_M", "UPRIGHT_TILT_RAD", "CRASH_TILT_RAD"]
+           "REST_HEIGHT_MAX_M", "UPRIGHT_TILT_RAD", "CRASH_TILT_RAD", "CONTACT_HEIGHT_M", "touchdown_speed"]
 
 #: Highest drone-centre height above the pad top (m) that counts as sitting on it.
 REST_HEIGHT_MAX_M = 0.06
@@ -50,6 +57,9 @@ REST_REL_SPEED_MPS = 0.15
 UPRIGHT_TILT_RAD = math.radians(30.0)
 #: Tilt (rad) that means a crash while flying (the firmware's tumble detector uses ~60 deg).
 CRASH_TILT_RAD = math.radians(60.0)
+#: Without contact flags (real flights), a drone centre this close above the pad top (m), over it,
+#: has reached the pad (the default touchdown band; the centre rests about 0.015 m above the top).
+CONTACT_HEIGHT_M = 0.03
 #: Below this standard deviation (m/s) a velocity series is constant: no correlation is defined.
 MIN_VELOCITY_STD_MPS = 1e-3
 #: The final state is averaged over this many trailing samples (noise in mocap traces).
@@ -109,6 +119,7 @@ class LandingResult:
     peak_tilt_rad: float
     final_offset_m: tuple[float, float] | None
     crashed: bool
+    touchdown_speed_mps: float | None = None   # downwards, relative to the pad, on reaching it
 
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -125,6 +136,23 @@ def velocity_correlation(drone_velocity: np.ndarray, pad_velocity: np.ndarray) -
     if dv.size < 3 or dv.std() < MIN_VELOCITY_STD_MPS or pv.std() < MIN_VELOCITY_STD_MPS:
         return math.nan
     return float(np.corrcoef(dv, pv)[0, 1])
+
+
+def touchdown_speed(trace: EpisodeTrace, pad_half_size_m: float) -> float | None:
+    """The drone's downward speed relative to the pad (m/s) on reaching it (module docstring)."""
+    dpos = np.asarray(trace.drone_position, float)
+    ppos = np.asarray(trace.pad_position, float)
+    if trace.on_pad_contact is not None:
+        reached = np.asarray(trace.on_pad_contact, bool)
+    else:
+        rel = dpos - ppos
+        reached = ((np.abs(rel[:, 0]) <= pad_half_size_m) & (np.abs(rel[:, 1]) <= pad_half_size_m)
+                   & (rel[:, 2] < CONTACT_HEIGHT_M))
+    if not reached.any():
+        return None
+    first = max(int(np.argmax(reached)) - 1, 0)
+    rel_vz = float(np.asarray(trace.drone_velocity, float)[first, 2] - np.asarray(trace.pad_velocity, float)[first, 2])
+    return -rel_vz
 
 
 def judge_episode(trace: EpisodeTrace, world: WorldFacts) -> LandingResult:
@@ -155,10 +183,11 @@ def judge_episode(trace: EpisodeTrace, world: WorldFacts) -> LandingResult:
     rel_v_end = (np.asarray(trace.drone_velocity, float)[tail] - np.asarray(trace.pad_velocity, float)[tail]).mean(axis=0)
     final_offset = (float(rel_end[0]), float(rel_end[1]))
     half = world.pad_half_size_m
+    arrival = touchdown_speed(trace, half)
 
     def result(success: bool, outcome: str) -> LandingResult:
         return LandingResult(success, outcome, precision, offset, time_to_land, corr, peak_tilt,
-                             final_offset, crashed)
+                             final_offset, crashed, arrival)
 
     if cut_idx is None:
         return result(False, "motors never cut: no touchdown within the trace")

@@ -36,6 +36,9 @@ def summarise_scenario(episodes: Sequence[dict[str, Any]]) -> dict[str, Any]:
                                            if r["velocity_correlation"] is not None]),
         "time_to_land_s": summarise([r["time_to_land_s"] for r in ok]),
         "peak_tilt_deg": summarise([math.degrees(r["peak_tilt_rad"]) for r in res]),
+        # every episode that reached the pad, landed or not: hard arrivals are how landings fail
+        "touchdown_speed_mps": summarise([r["touchdown_speed_mps"] for r in res
+                                          if r.get("touchdown_speed_mps") is not None]),
         "failures": dict(failures.most_common()),
     }
 
@@ -64,13 +67,14 @@ def _rows(summary: dict[str, dict[str, Any]], label: str) -> tuple[list[list[str
     names = list(summary)
     t1 = [["Test case", label]] + [[n.upper(), f"{100 * summary[n]['success_rate']:.0f}% "
                                     f"({summary[n]['successes']}/{summary[n]['trials']})"] for n in names]
-    t2 = [["Test case", "Mean", "STD", "Median", "p95", "Time to land", "Peak tilt"]]
+    t2 = [["Test case", "Mean", "STD", "Median", "p95", "Time to land", "Peak tilt", "Touchdown speed"]]
     for n in names:
         s = summary[n]
         p = s["precision_m"]
         t2.append([n.upper(), _f(p["mean"], "{:.4f} m"), _f(p["std"], "{:.4f} m"), _f(p.get("median"), "{:.4f} m"),
                    _f(p.get("p95"), "{:.4f} m"),
-                   _f(s["time_to_land_s"]["mean"], "{:.2f} s"), _f(s["peak_tilt_deg"]["mean"], "{:.1f} deg")])
+                   _f(s["time_to_land_s"]["mean"], "{:.2f} s"), _f(s["peak_tilt_deg"]["mean"], "{:.1f} deg"),
+                   _f(s.get("touchdown_speed_mps", {}).get("mean"), "{:.2f} m/s")])
     t3 = [["Correlation"] + [n.upper() for n in names]]
     for stat in ("mean", "median", "std", "min", "max"):
         t3.append([stat.capitalize() if stat != "std" else "STD"]
@@ -101,7 +105,8 @@ def format_tables(summary: dict[str, dict[str, Any]], controller_label: str) -> 
     t1, t2, t3 = _rows(summary, controller_label)
     return "\n\n".join([
         "Table I: landing success rate\n" + _text_table(t1),
-        "Table II: landing precision (touchdown distance to the pad centre, successful landings)\n"
+        "Table II: landing precision (touchdown distance to the pad centre, successful landings; touchdown "
+        "speed: every episode that reached the pad, downwards relative to it)\n"
         + _text_table(t2),
         "Table III: correlation of drone and pad horizontal velocity (n/a: static pad)\n" + _text_table(t3),
     ])
@@ -118,7 +123,8 @@ def markdown_report(summary: dict[str, dict[str, Any]], controller_label: str, m
              "## Table I: landing success rate", "", _md_table(t1), "",
              "## Table II: landing precision", "",
              "Horizontal distance between the drone's centre and the pad centre at the motor cut, "
-             "successful landings only (p95: 95th percentile).", "", _md_table(t2), "",
+             "successful landings only (p95: 95th percentile); touchdown speed: the mean downward speed "
+             "relative to the pad on reaching it, every episode that did.", "", _md_table(t2), "",
              "## Table III: velocity correlation", "",
              "Pearson correlation of drone and pad horizontal velocity (x and y pooled) from the start "
              "to the motor cut; n/a where the pad does not move.", "", _md_table(t3), "",

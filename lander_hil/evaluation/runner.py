@@ -28,6 +28,7 @@ from lander_hil.core.controllers import Controller
 from lander_hil.core.pilot import SETTLE_AFTER_CUT_S, Pilot
 from lander_hil.evaluation.judge import EpisodeTrace, WorldFacts, judge_episode
 from lander_hil.evaluation.lockstep import LockstepLoop
+from lander_hil.evaluation.trace import TraceRecorder
 from lander_hil.sim.variation import AirframeVariation
 
 __all__ = ["episode_seed", "ControllerFactory", "run_episode_in_rig", "EpisodeRun", "EpisodeTask",
@@ -69,12 +70,17 @@ class EpisodeRun:
     wall_s: float
 
 
+#: Builds the trace recorder of one episode from its rig and Pilot (default: the world's truth alone).
+RecorderFactory = Callable[[Any, Pilot], TraceRecorder]
+
+
 def run_episode_in_rig(rig: Any, flight: FlightConfig, controller: Controller, *,
-                       airborne_start: bool = True) -> EpisodeRun:
-    """Fly one episode in lockstep in `rig` (a SimRig) and return its trace."""
+                       airborne_start: bool = True, recorder: RecorderFactory | None = None) -> EpisodeRun:
+    """Fly one episode in lockstep in `rig` (a SimRig) and return its trace (`recorder`: a recorder
+    that keeps more than the judge's rows, tools/episode_trace.py's)."""
     t_wall = time.perf_counter()
     pilot = Pilot(flight, controller, airborne_start=airborne_start)
-    loop = LockstepLoop(rig, pilot)
+    loop = LockstepLoop(rig, pilot, recorder(rig, pilot) if recorder is not None else None)
     loop.run(flight.episode_s + SETTLE_AFTER_CUT_S + 2 * loop.period_s)
     trace = loop.trace()
     return EpisodeRun(trace, trace.events, pilot.outcome, rig.t, loop.ticks, time.perf_counter() - t_wall)
@@ -101,7 +107,7 @@ class EpisodeTask:
     variant: str = ""
 
 
-def run_episode_task(task: EpisodeTask) -> dict[str, Any]:
+def run_episode_task(task: EpisodeTask, recorder: RecorderFactory | None = None) -> dict[str, Any]:
     """Worker entry: build the rig here, fly, judge; return plain data."""
     from lander_hil.sim.rig import SimRig  # pybullet lives in the worker
 
@@ -112,7 +118,7 @@ def run_episode_task(task: EpisodeTask) -> dict[str, Any]:
     if task.airframe is not None:
         task.airframe.apply(rig.world)
     try:
-        run = run_episode_in_rig(rig, task.flight, controller)
+        run = run_episode_in_rig(rig, task.flight, controller, recorder=recorder)
         facts = WorldFacts(pad_half_size_m=rig.world.pad_half_size_m, episode_s=task.flight.episode_s)
     finally:
         rig.close()

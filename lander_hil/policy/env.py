@@ -463,7 +463,8 @@ class LanderEnv(gym.Env):
         if terminated:
             precision = self._result.precision_m if outcome == "landed" else None
             reward += terminal_reward(outcome, precision_m=precision, pad_half_size_m=rig.world.pad_half_size_m,
-                                      params=self.config.reward)
+                                      params=self.config.reward,
+                                      touchdown_speed_mps=self._result.touchdown_speed_mps if outcome == "landed" else None)
             info.update(outcome=why, is_success=outcome == "landed", precision_m=precision,
                         time_s=mission_t)
         elif truncated:

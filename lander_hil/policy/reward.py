@@ -42,6 +42,15 @@ distance to the target".  Our reading, with every constant in `RewardParams`:
   term says it at every step of the approach, where a robust policy arrived late and still moving
   relative to a moving pad (session 11's diagnosis; tried in session 12 at 0.5 and 1.0, no gain:
   docs/robustness/robust-policy.md).
+* Touchdown speed (off by default, ``touchdown_speed_cost_per_mps = 0``): a landing's bonus loses
+  ``touchdown_speed_cost_per_mps * max(0, v_td - touchdown_speed_allow_mps)``, v_td the drone's
+  downward speed relative to the pad on reaching it (evaluation/judge.py).  Session 20 re-flew
+  every stored judging failure: nearly all of the learned policies' losses on drones with little
+  thrust to spare follow a touchdown at 0.5-1.3 m/s (a bounce with the motors on, then a flip, or a
+  drone still rocking when judged), and their successful landings arrive at 0.5-0.8 m/s where the
+  tracker's arrive at 0.1 (docs/robustness/failure-mechanisms.md).  Nothing else in the reward
+  prices the arrival: the per-step speed term is inside a tanh over a few steps, against a landing
+  bonus of 120-200.  The allowance is the speed term's own ``v_allow0_mps`` (0.3 m/s).
 * Time (off by default, ``time_cost_per_s = 0``): every step also costs ``time_cost_per_s * dt_s``,
   outside the tanh.  With the discount at 0.998 per 40 ms step nothing else in the reward pays for
   landing sooner, yet on LMPL it is what precision is made of: the pad first reverses 2-5 s into
@@ -97,6 +106,8 @@ class RewardParams:
     track_scale_m: float = 0.05          # horizontal error that costs one track_weight
     track_speed_scale_mps: float = 0.2   # horizontal relative speed that costs one track_weight
     time_cost_per_s: float = 0.0         # reward lost per second of flight (0: off)
+    touchdown_speed_allow_mps: float = 0.3     # a landing that reaches the pad this fast or slower pays in full
+    touchdown_speed_cost_per_mps: float = 0.0  # landing reward lost per m/s of touchdown speed above it (0: off)
 
     def __post_init__(self) -> None:
         for name in ("far_distance_m", "near_distance_m", "zeta_per_m2", "below_height_m",
@@ -107,6 +118,10 @@ class RewardParams:
                 raise ValueError(f"RewardParams.{name} must be a positive number, got {v!r}")
         if not (math.isfinite(self.time_cost_per_s) and self.time_cost_per_s >= 0):
             raise ValueError(f"RewardParams.time_cost_per_s must be a number >= 0 (0: off), got {self.time_cost_per_s!r}")
+        for name in ("touchdown_speed_allow_mps", "touchdown_speed_cost_per_mps"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"RewardParams.{name} must be a number >= 0, got {v!r}")
         if not (math.isfinite(self.track_weight) and self.track_weight >= 0):
             raise ValueError(f"RewardParams.track_weight must be a number >= 0 (0: off), got {self.track_weight!r}")
         if self.landing_bonus_shape not in ("exp", "linear"):
@@ -191,15 +206,21 @@ def step_reward(drone_position_m: Sequence[float], drone_velocity_mps: Sequence[
 
 
 def terminal_reward(outcome: Outcome, *, precision_m: float | None = None, pad_half_size_m: float,
-                    params: RewardParams = RewardParams()) -> float:
-    """Extra reward when an episode ends: landed (by precision), failed, or timed out (0)."""
+                    params: RewardParams = RewardParams(), touchdown_speed_mps: float | None = None) -> float:
+    """Extra reward when an episode ends: landed (by precision, less the price of a hard touchdown
+    where `touchdown_speed_mps` is given and the price is on), failed, or timed out (0)."""
     if outcome == "landed":
         if precision_m is None or not math.isfinite(precision_m) or precision_m < 0:
             raise ValueError(f"a landing needs its precision (m, >= 0), got {precision_m!r}")
+        hard = 0.0
+        if params.touchdown_speed_cost_per_mps > 0.0 and touchdown_speed_mps is not None:
+            if not math.isfinite(touchdown_speed_mps):
+                raise ValueError(f"a landing's touchdown speed must be a number (m/s), got {touchdown_speed_mps!r}")
+            hard = params.touchdown_speed_cost_per_mps * max(0.0, touchdown_speed_mps - params.touchdown_speed_allow_mps)
         if params.landing_bonus_shape == "linear":
-            return params.landed_bonus * (1.0 - 0.5 * min(1.0, precision_m / pad_half_size_m))
+            return params.landed_bonus * (1.0 - 0.5 * min(1.0, precision_m / pad_half_size_m)) - hard
         spread = params.landed_bonus - params.landed_bonus_min
-        return params.landed_bonus_min + spread * math.exp(-precision_m / params.landing_precision_scale_m)
+        return params.landed_bonus_min + spread * math.exp(-precision_m / params.landing_precision_scale_m) - hard
     if outcome == "failed":
         return -params.failure_penalty
     if outcome == "timeout":
