@@ -64,7 +64,7 @@ stages:
   freeze_actor: true
   hyperparameters:
     learning_rate: 0.0003
-  randomisation: &id001
+  randomisation:
     mass_spread: 0.12
     kf_spread: 0.05
     motor_tau_s:
@@ -96,10 +96,10 @@ stages:
     low_margin_motor_tau_s:
     - 0.1
     - 0.15
-  env: &id002
+  env:
     pad_feedforward_gain_s2: 0.45
     pad_feedforward_window_s: 0.4
-  reward: &id003
+  reward:
     landed_bonus: 200
     landing_precision_scale_m: 0.015
     time_cost_per_s: 10.0
@@ -108,8 +108,47 @@ stages:
     touchdown_speed_allow_mps: 0.3
 - name: soft
   steps: 300000
-  randomisation: *id001
-  env: *id002
-  reward: *id003
+  randomisation:
+    mass_spread: 0.12
+    kf_spread: 0.05
+    motor_tau_s:
+    - 0.05
+    - 0.12
+    rotor_drag_factor:
+    - 0.8
+    - 1.25
+    motor_asymmetry: 0.02
+    battery_sag:
+    - 0.0
+    - 0.05
+    mocap_noise_m:
+    - 0.0002
+    - 0.002
+    mocap_latency_s:
+    - 0.0
+    - 0.02
+    mocap_drop_probability:
+    - 0.0
+    - 0.02
+    low_margin_fraction: 0.4
+    low_margin_mass_factor:
+    - 1.15
+    - 1.35
+    low_margin_kf_factor:
+    - 0.9
+    - 0.95
+    low_margin_motor_tau_s:
+    - 0.1
+    - 0.15
+  env:
+    pad_feedforward_gain_s2: 0.45
+    pad_feedforward_window_s: 0.4
+  reward:
+    landed_bonus: 200
+    landing_precision_scale_m: 0.015
+    time_cost_per_s: 10.0
+    failure_penalty: 1000
+    touchdown_speed_cost_per_mps: 100.0
+    touchdown_speed_allow_mps: 0.3
   hyperparameters:
     learning_rate: 5.0e-05
