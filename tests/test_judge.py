@@ -116,3 +116,21 @@ def test_a_drone_that_never_reached_the_pad_has_no_touchdown_speed():
     r = judge_episode(_trace(final_rel=(0.6, 0.0, 0.02), contact=False), WORLD)
     assert not r.success and r.touchdown_speed_mps is None
     assert r.as_dict()["touchdown_speed_mps"] is None
+
+
+def test_a_slow_arrival_cut_just_above_the_pad_is_measured_as_it_came_in_not_by_its_drop():
+    # the tracker's way: in at 0.1 m/s, held 1 cm above the resting height, cut, drops at 0.4 m/s
+    n, dt = 200, 0.01
+    t = np.arange(n) * dt
+    pad = np.tile([0.0, 0.0, 0.5], (n, 1))
+    rel_z = np.concatenate([0.025 + 0.1 * (90 - np.arange(90)) * dt, np.full(20, 0.025), np.full(n - 110, 0.015)])
+    vz = np.concatenate([np.full(90, -0.1), np.zeros(20), [-0.4] * 3, np.zeros(n - 113)])
+    drone = pad.copy()
+    drone[:, 2] += rel_z
+    vel = np.zeros((n, 3))
+    vel[:, 2] = vz
+    quats = np.array([quat_from_euler(0.0, 0.0, 0.0)] * n)
+    flags = np.arange(n) >= 113
+    r = judge_episode(EpisodeTrace(t, drone, vel, quats, pad, np.zeros((n, 3)), np.arange(n) >= 110,
+                                   on_pad_contact=flags), WORLD)
+    assert r.success and r.touchdown_speed_mps == pytest.approx(0.1)

@@ -26,9 +26,11 @@ e.g. a static pad in simulation.  Vertical velocity is left out: the drone's des
 dominate it.
 
 **Touchdown speed** — how fast (m/s) the drone was coming down onto the pad, relative to it, when
-it reached it: minus the drone-minus-pad vertical velocity at the sample before the first one that
-touches the pad (contact flags, where the trace has them; otherwise its centre over the top face
-and less than `CONTACT_HEIGHT_M` above it); None if it never reached the pad.  A learned policy that
+it reached it: minus the drone-minus-pad vertical velocity at the sample before the first one with
+its centre over the top face and less than `CONTACT_HEIGHT_M` above it, or (where the trace has
+contact flags) touching the pad; None if it never reached the pad.  A drone that comes into that
+band slowly and is cut there is measured as it came in, not by the centimetre it then drops with
+its motors off.  A learned policy that
 arrives at 0.5-0.8 m/s is what bounces and flips a drone with little thrust to spare
 (docs/robustness/failure-mechanisms.md); the EKF-PID tracker arrives at about 0.1 m/s.
 
@@ -140,14 +142,11 @@ def velocity_correlation(drone_velocity: np.ndarray, pad_velocity: np.ndarray) -
 
 def touchdown_speed(trace: EpisodeTrace, pad_half_size_m: float) -> float | None:
     """The drone's downward speed relative to the pad (m/s) on reaching it (module docstring)."""
-    dpos = np.asarray(trace.drone_position, float)
-    ppos = np.asarray(trace.pad_position, float)
+    rel = np.asarray(trace.drone_position, float) - np.asarray(trace.pad_position, float)
+    reached = ((np.abs(rel[:, 0]) <= pad_half_size_m) & (np.abs(rel[:, 1]) <= pad_half_size_m)
+               & (rel[:, 2] < CONTACT_HEIGHT_M))
     if trace.on_pad_contact is not None:
-        reached = np.asarray(trace.on_pad_contact, bool)
-    else:
-        rel = dpos - ppos
-        reached = ((np.abs(rel[:, 0]) <= pad_half_size_m) & (np.abs(rel[:, 1]) <= pad_half_size_m)
-                   & (rel[:, 2] < CONTACT_HEIGHT_M))
+        reached |= np.asarray(trace.on_pad_contact, bool)   # a hit on the pad's edge or side counts too
     if not reached.any():
         return None
     first = max(int(np.argmax(reached)) - 1, 0)
