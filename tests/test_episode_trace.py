@@ -69,3 +69,26 @@ def test_the_tool_re_flies_the_episode_eval_flew(tmp_path, capsys):
     ticks = doc["ticks"]
     assert len(ticks) > 100 and all(len(t["motors"]) == 4 for t in ticks)
     assert ticks[0]["thrust"] > 0 and ticks[-1]["motors_off"]
+
+
+def test_a_grid_episode_is_named_as_grid_md_names_it_and_a_wrong_name_says_what_there_is():
+    import argparse
+
+    import pytest
+
+    from lander_hil.evaluation.runner import episode_seed
+
+    def task(**kw):
+        args = dict(grid=str(REPO / "grids" / "low-margin.yaml"), seed=7, variant="corner", scenario="ctl", trial=3,
+                    drone=None, controller="tracker", policy="shipped", assurance="off")
+        return trace_tool._task(argparse.Namespace(**{**args, **kw}))
+
+    t = task()
+    assert (t.variant, t.scenario, t.trial, t.seed) == ("corner", "ctl", 3, 7)
+    assert t.airframe is not None and t.airframe.mass_factor == pytest.approx(1.35)
+    assert episode_seed(t.seed, t.scenario, t.trial) == episode_seed(7, "ctl", 3)
+    assert task(seed=None).seed == 19                       # the grid's own seed, as eval takes it
+    with pytest.raises(SystemExit, match="no variant 'cornr'.*heavy-weak-slow"):
+        task(variant="cornr")
+    with pytest.raises(SystemExit, match="--variant needs --grid"):
+        task(grid=None)
