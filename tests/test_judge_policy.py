@@ -169,3 +169,15 @@ def test_same_quality_as_the_shipped_file_pairs_episodes_and_pools_the_grids(tmp
     assert "FAILS: 1 failed hovering landings against the shipped file's 0; 1 flips against the shipped file's 0" \
         in section["flips"]
     assert "pooled: failed 1 / 20, flips 1" in section["flips"]
+
+
+def test_the_arrival_line_takes_the_landings_that_record_a_touchdown_speed_and_says_when_none_do() -> None:
+    def ep(success: bool, speed: float | None) -> dict:
+        result = {"success": success}
+        if speed is not None:
+            result["touchdown_speed_mps"] = speed
+        return {"result": result}
+
+    docs = [{"episodes": [ep(True, 0.4), ep(True, 0.6), ep(False, 1.3)]}, {"episodes": [ep(True, 0.5), ep(True, None)]}]
+    assert judge.arrival_median(docs) == pytest.approx(0.5)      # the failed 1.3 m/s arrival is not a landing
+    assert judge.arrival_median([{"episodes": [ep(True, None)]}]) is None   # flown before the judge recorded it

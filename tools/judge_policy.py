@@ -195,6 +195,15 @@ class Flight:
     grid: bool
 
 
+def arrival_median(docs: list[dict]) -> float | None:
+    """Median touchdown speed (m/s) of the landed episodes of eval results (results.json or grid.json
+    documents); None where none records it (folders flown before session 20).  Informational: the
+    learned files' hard arrivals are how their low-margin landings fail (failure-mechanisms.md)."""
+    speeds = [e["result"]["touchdown_speed_mps"] for d in docs for e in d.get("episodes", [])
+              if e["result"].get("success") and e["result"].get("touchdown_speed_mps") is not None]
+    return float(np.median(speeds)) if speeds else None
+
+
 def judging_set(args: argparse.Namespace) -> list[Flight]:
     flights = [Flight(f"nom{args.nominal_seed}", ("--trials", str(args.nominal_trials), "--seed", str(args.nominal_seed)), False)]
     if args.lmpl_seed is not None:
@@ -295,6 +304,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {label}: {line}")
         print(f"  bar 3 (every hovering cell >= {MIN_CELL_SUCCESS:.0%}, no flip, mean <= {MAX_CELL_PRECISION_M} m): "
               f"{b3.describe()}")
+        nominal_docs = [d for f in flights if not f.grid
+                        for d in [_load(result_file(args.out / f"{name}-{f.tag}", False))] if d is not None]
+        arrivals = {"nominal": arrival_median(nominal_docs), "grids": arrival_median(list(grids.values()))}
+        print("  arrival (median touchdown speed of the landings, informational): " + ", ".join(
+            f"{k} {v:.2f} m/s" if v is not None else f"{k} not recorded" for k, v in arrivals.items()))
     others = [n for n, _ in ctrls if n not in ("shipped", "tracker")]
     if "shipped" in nominal and others:
         tags = {f.tag: f.grid for f in flights}
