@@ -71,7 +71,7 @@ def test_the_tool_re_flies_the_episode_eval_flew(tmp_path, capsys):
     assert ticks[0]["thrust"] > 0 and ticks[-1]["motors_off"]
 
 
-def test_a_grid_episode_is_named_as_grid_md_names_it_and_a_wrong_name_says_what_there_is():
+def test_a_grid_episode_is_named_as_grid_md_names_it_and_a_wrong_name_says_what_there_is(capsys):
     import argparse
 
     import pytest
@@ -88,7 +88,9 @@ def test_a_grid_episode_is_named_as_grid_md_names_it_and_a_wrong_name_says_what_
     assert t.airframe is not None and t.airframe.mass_factor == pytest.approx(1.35)
     assert episode_seed(t.seed, t.scenario, t.trial) == episode_seed(7, "ctl", 3)
     assert task(seed=None).seed == 19                       # the grid's own seed, as eval takes it
-    with pytest.raises(SystemExit, match="no variant 'cornr'.*heavy-weak-slow"):
-        task(variant="cornr")
-    with pytest.raises(SystemExit, match="--variant needs --grid"):
-        task(grid=None)
+    for bad, said in ((dict(variant="cornr"), "no variant 'cornr'; it has heavy-weak-slow, corner"),
+                      (dict(grid=None), "--variant needs --grid"),
+                      (dict(controller="policy", policy="/nonexistent/model.pt"), "no policy file at /nonexistent")):
+        with pytest.raises(SystemExit) as stop:
+            task(**bad)
+        assert stop.value.code == 2 and said in capsys.readouterr().err

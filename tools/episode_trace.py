@@ -127,6 +127,12 @@ def failure_mechanism(ticks: list[TickRow], result: dict[str, Any], dt_s: float)
             f"tilt over the last 0.3 s {min(tilts):.0f}-{max(tilts):.0f} deg")
 
 
+def _bad(message: str) -> None:
+    """Bad input: one line that names it, exit status 2 (as lander-hil's commands)."""
+    print(f"episode_trace: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
 def _task(args: argparse.Namespace):
     from lander_hil.commands.eval import _load_scenarios
     from lander_hil.controller_spec import ControllerSpec
@@ -135,19 +141,21 @@ def _task(args: argparse.Namespace):
 
     policy = None
     if args.controller == "policy":
-        from lander_hil.policy.model_file import load_policy
-        policy = str(Path(load_policy(args.policy).path).resolve())
+        from lander_hil.policy.model_file import PolicyFileError, load_policy
+        try:
+            policy = str(Path(load_policy(args.policy).path).resolve())
+        except PolicyFileError as exc:
+            _bad(f"--policy {args.policy}: {exc}")
     spec = ControllerSpec(args.controller, policy)
     if args.grid:
         from lander_hil.evaluation.grid import grid_tasks, load_grid
         grid = load_grid(args.grid)
         if args.variant not in [v.name for v in grid.variants]:
-            raise SystemExit(f"{args.grid}: no variant {args.variant!r}; it has "
-                             f"{', '.join(v.name for v in grid.variants)}")
+            _bad(f"{args.grid}: no variant {args.variant!r}; it has {', '.join(v.name for v in grid.variants)}")
         flights = {n: with_assurance(f, args.assurance)
                    for n, f in _load_scenarios(",".join(grid.scenarios), args.drone or grid.drone).items()}
         if args.scenario not in flights:
-            raise SystemExit(f"{args.grid}: no scenario {args.scenario!r}; it flies {', '.join(flights)}")
+            _bad(f"{args.grid}: no scenario {args.scenario!r}; it flies {', '.join(flights)}")
         seed = grid.seed if args.seed is None else args.seed
         for task in grid_tasks(grid, {args.scenario: flights[args.scenario]}, spec, seed=seed,
                                trials=args.trial + 1):
@@ -155,7 +163,7 @@ def _task(args: argparse.Namespace):
                 return task
         raise AssertionError("grid_tasks lists every trial")
     if args.variant:
-        raise SystemExit("--variant needs --grid")
+        _bad("--variant needs --grid")
     flights = _load_scenarios(args.scenario, args.drone)
     (name, flight), = flights.items()
     return EpisodeTask(name, args.trial, 0 if args.seed is None else args.seed, with_assurance(flight, args.assurance),
