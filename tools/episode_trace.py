@@ -32,13 +32,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from lander_hil.evaluation.judge import CONTACT_HEIGHT_M, CRASH_TILT_RAD
 from lander_hil.evaluation.trace import TraceRecorder, WorldTruth
+from lander_hil.types import tilt_from_quat
 
-#: Tilt (deg) past which the drone counts as lost (the firmware's supervisor calls it tumbled near here).
-LOST_TILT_DEG = 60.0
-#: Height of the drone's centre above the pad's top (m) below which it is touching the pad: the
-#: collision cylinder's half length (0.0125 m) plus the touchdown band's room for a tilted body.
-CONTACT_HEIGHT_M = 0.03
+#: Tilt (deg) past which the drone counts as lost: the judge's crash tilt (the firmware's tumble limit).
+LOST_TILT_DEG = math.degrees(CRASH_TILT_RAD)
 #: A touchdown this fast (m/s, downwards relative to the pad) is hard.
 HARD_TOUCHDOWN_MPS = 0.3
 #: Ticks before contact over which the thrust's saturation is counted.
@@ -70,12 +69,6 @@ class TickRow:
         return math.hypot(self.drone[0] - self.pad[0], self.drone[1] - self.pad[1])
 
 
-def tilt_deg(q: tuple[float, float, float, float]) -> float:
-    """Angle (deg) between the body's z axis and the world's, from a quaternion (x, y, z, w)."""
-    x, y, _, _ = q
-    return math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y)))))
-
-
 class TickRecorder(TraceRecorder):
     """The judge's rows (the world's truth) and a TickRow per tick from the rig and the Pilot."""
 
@@ -90,7 +83,7 @@ class TickRecorder(TraceRecorder):
         pad, _ = world.pad_raw()
         sp = pilot.last_setpoint if not motors_off else None
         self.ticks.append(TickRow(
-            now, pilot.state.value, tuple(pos), tuple(pad), tilt_deg(orn),
+            now, pilot.state.value, tuple(pos), tuple(pad), math.degrees(tilt_from_quat(orn)),
             None if sp is None else (sp.x - pos[0], sp.y - pos[1], sp.z - pos[2]),
             fw.log_value("stabilizer.thrust"),
             tuple(int(fw.log_value(f"motor.m{i}")) for i in range(1, 5)), motors_off))
