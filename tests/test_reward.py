@@ -209,3 +209,32 @@ def test_a_hard_touchdown_costs_the_landing_bonus_by_its_speed_above_the_allowan
         RewardParams(touchdown_speed_cost_per_mps=-1.0)
     with pytest.raises(ValueError, match="touchdown speed"):
         terminal_reward("landed", precision_m=0.01, pad_half_size_m=HALF, params=priced, touchdown_speed_mps=math.nan)
+
+
+def test_late_braking_prices_descent_over_the_glide_slope_only() -> None:
+    """Fast down high up is free; the same speed near the pad costs by its excess over the slope."""
+    brake = RewardParams(brake_cost_per_m=1000.0, brake_allow_mps=0.1, brake_allow_per_s=4.0)
+    pad_top = PAD[2]
+
+    def at(height_m: float, descent_mps: float, pad_vz: float = 0.0) -> float:
+        pos = (0.0, 0.0, pad_top + height_m)
+        vel, pad_vel = (0.0, 0.0, pad_vz - descent_mps), (0.0, 0.0, pad_vz)
+        priced = step_reward(pos, vel, PAD, pad_vel, pad_half_size_m=HALF, previous_distance_m=None, dt_s=DT,
+                             params=brake)
+        plain = step_reward(pos, vel, PAD, pad_vel, pad_half_size_m=HALF, previous_distance_m=None, dt_s=DT)
+        assert priced.reward == pytest.approx(plain.reward + priced.braking_term)
+        return priced.braking_term
+
+    assert at(0.2, 0.45) == 0.0                   # above the slope: 0.1 + 4 x 0.2 = 0.9 m/s allowed
+    assert at(0.05, 0.2) == 0.0                   # braked: 0.3 allowed there
+    assert at(0.05, 0.45) == pytest.approx(-1000.0 * 0.15 * DT)
+    assert at(0.02, 0.45) == pytest.approx(-1000.0 * 0.27 * DT)
+    assert at(0.02, -0.3) == 0.0                  # climbing is never priced
+    assert at(0.02, 0.45, pad_vz=0.5) == pytest.approx(-1000.0 * 0.27 * DT)   # relative to a rising pad
+    assert at(-0.02, 1.0) == 0.0                  # below the pad's level: the 'below' case's business
+    assert RewardParams().brake_cost_per_m == 0.0
+    off = step_reward((0.0, 0.0, pad_top + 0.02), (0.0, 0.0, -0.45), PAD, STILL, pad_half_size_m=HALF,
+                      previous_distance_m=None, dt_s=DT)
+    assert off.braking_term == 0.0
+    with pytest.raises(ValueError, match="brake_cost_per_m"):
+        RewardParams(brake_cost_per_m=-1.0)

@@ -51,6 +51,17 @@ distance to the target".  Our reading, with every constant in `RewardParams`:
   tracker's arrive at 0.1 (docs/robustness/failure-mechanisms.md).  Nothing else in the reward
   prices the arrival: the per-step speed term is inside a tanh over a few steps, against a landing
   bonus of 120-200.  The allowance is the speed term's own ``v_allow0_mps`` (0.3 m/s).
+* Late braking (off by default, ``brake_cost_per_m = 0``): over the pad's level (h >= 0) every step
+  also costs ``brake_cost_per_m * max(0, v_down - (brake_allow_mps + brake_allow_per_s * h)) * dt``,
+  outside the tanh, v_down the drone's downward speed relative to the pad (m/s).  The allowed
+  descent shrinks with height, a glide slope: 0.5 m/s is free down to 0.1 m at the defaults, and the
+  last centimetres ask for 0.1-0.2 m/s.  Session 20's terminal price on the arrival slowed the whole
+  descent and paid for it in time and LMPL precision (docs/robustness/session-20-rules.md, section
+  5); this one prices only the speed the drone still has where little height is left to brake in.
+  A descent at a steady v (m/s) from above the slope down to height h_end pays ``brake_cost_per_m *
+  (v - a(h_end))**2 / (2 * v * brake_allow_per_s)``, a(h) the allowance: at 0.45 m/s down to the
+  centre's rest height (about 0.015 m), 0.023 m at the defaults, so 1000 /m costs such an arrival
+  23; one that brakes to the slope from 0.09 m down pays nothing.
 * Time (off by default, ``time_cost_per_s = 0``): every step also costs ``time_cost_per_s * dt_s``,
   outside the tanh.  With the discount at 0.998 per 40 ms step nothing else in the reward pays for
   landing sooner, yet on LMPL it is what precision is made of: the pad first reverses 2-5 s into
@@ -108,6 +119,9 @@ class RewardParams:
     time_cost_per_s: float = 0.0         # reward lost per second of flight (0: off)
     touchdown_speed_allow_mps: float = 0.3     # a landing that reaches the pad this fast or slower pays in full
     touchdown_speed_cost_per_mps: float = 0.0  # landing reward lost per m/s of touchdown speed above it (0: off)
+    brake_allow_mps: float = 0.1         # downward relative speed allowed at the pad's level (late-braking price)
+    brake_allow_per_s: float = 4.0       # ... plus this much per metre of height above it (m/s per m)
+    brake_cost_per_m: float = 0.0        # reward lost per (m/s over the slope) x s, i.e. per m (0: off)
 
     def __post_init__(self) -> None:
         for name in ("far_distance_m", "near_distance_m", "zeta_per_m2", "below_height_m",
@@ -118,7 +132,8 @@ class RewardParams:
                 raise ValueError(f"RewardParams.{name} must be a positive number, got {v!r}")
         if not (math.isfinite(self.time_cost_per_s) and self.time_cost_per_s >= 0):
             raise ValueError(f"RewardParams.time_cost_per_s must be a number >= 0 (0: off), got {self.time_cost_per_s!r}")
-        for name in ("touchdown_speed_allow_mps", "touchdown_speed_cost_per_mps"):
+        for name in ("touchdown_speed_allow_mps", "touchdown_speed_cost_per_mps", "brake_allow_mps",
+                     "brake_allow_per_s", "brake_cost_per_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"RewardParams.{name} must be a number >= 0, got {v!r}")
@@ -145,6 +160,7 @@ class RewardTerms:
     speed_term: float          # Delta (<= 0)
     closing_mps: float         # rate at which R shrinks (> 0: getting closer)
     tracking_term: float = 0.0  # the tracking band's price (<= 0; 0 outside the band or when off)
+    braking_term: float = 0.0   # the late-braking price (<= 0, outside the tanh; 0 when off)
 
 
 def _vec3(v: Sequence[float], what: str) -> tuple[float, float, float]:
@@ -201,8 +217,13 @@ def step_reward(drone_position_m: Sequence[float], drone_velocity_mps: Sequence[
         case, value = "approach", math.tanh(params.alpha_s_per_m * closing - potential + speed_term + tracking)
     if case in ("far", "below"):
         tracking = 0.0
-    value -= params.time_cost_per_s * dt_s
-    return RewardTerms(value, case, distance, ez, horizontal, potential, speed_term, closing, tracking)
+    braking = 0.0
+    if params.brake_cost_per_m > 0.0 and ez >= 0.0:
+        descent = uz - vz                                       # downward speed relative to the pad
+        over_slope = descent - (params.brake_allow_mps + params.brake_allow_per_s * ez)
+        braking = -params.brake_cost_per_m * max(0.0, over_slope) * dt_s
+    value += braking - params.time_cost_per_s * dt_s
+    return RewardTerms(value, case, distance, ez, horizontal, potential, speed_term, closing, tracking, braking)
 
 
 def terminal_reward(outcome: Outcome, *, precision_m: float | None = None, pad_half_size_m: float,
