@@ -52,12 +52,12 @@ def test_a_cut_drone_still_rocking_when_judged_says_so():
 
 
 def test_the_tool_re_flies_the_episode_eval_flew(tmp_path, capsys):
-    from lander_hil.commands.eval import _load_scenarios
+    from lander_hil.commands.eval import load_scenarios
     from lander_hil.controller_spec import ControllerSpec
     from lander_hil.core.assurance import with_assurance
     from lander_hil.evaluation.runner import EpisodeTask, run_episode_task
 
-    flight = with_assurance(_load_scenarios("lmpl")["lmpl"], "off")
+    flight = with_assurance(load_scenarios("lmpl")["lmpl"], "off")
     evaluated = run_episode_task(EpisodeTask("lmpl", 2, 5, flight, ControllerSpec("tracker", None), keep_trajectory=False))
     out = tmp_path / "ticks.json"
     assert trace_tool.main(["--scenario", "lmpl", "--seed", "5", "--trial", "2", "--controller", "tracker",

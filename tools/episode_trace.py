@@ -127,7 +127,7 @@ def _bad(message: str) -> None:
 
 
 def _task(args: argparse.Namespace):
-    from lander_hil.commands.eval import _load_scenarios
+    from lander_hil.commands.eval import load_scenarios
     from lander_hil.controller_spec import ControllerSpec
     from lander_hil.core.assurance import with_assurance
     from lander_hil.evaluation.runner import EpisodeTask
@@ -146,7 +146,7 @@ def _task(args: argparse.Namespace):
         if args.variant not in [v.name for v in grid.variants]:
             _bad(f"{args.grid}: no variant {args.variant!r}; it has {', '.join(v.name for v in grid.variants)}")
         flights = {n: with_assurance(f, args.assurance)
-                   for n, f in _load_scenarios(",".join(grid.scenarios), args.drone or grid.drone).items()}
+                   for n, f in load_scenarios(",".join(grid.scenarios), args.drone or grid.drone).items()}
         if args.scenario not in flights:
             _bad(f"{args.grid}: no scenario {args.scenario!r}; it flies {', '.join(flights)}")
         seed = grid.seed if args.seed is None else args.seed
@@ -157,7 +157,7 @@ def _task(args: argparse.Namespace):
         raise AssertionError("grid_tasks lists every trial")
     if args.variant:
         _bad("--variant needs --grid")
-    flights = _load_scenarios(args.scenario, args.drone)
+    flights = load_scenarios(args.scenario, args.drone)
     (name, flight), = flights.items()
     return EpisodeTask(name, args.trial, 0 if args.seed is None else args.seed, with_assurance(flight, args.assurance),
                        spec, keep_trajectory=False)

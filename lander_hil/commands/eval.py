@@ -67,7 +67,10 @@ def _configure_cluster(parser: argparse.ArgumentParser) -> None:
                        help="times Ray retries an episode lost with its worker or node (default: 3)")
 
 
-def _load_scenarios(spec: str, drone: str | None = None):
+def load_scenarios(spec: str, drone: str | None = None) -> dict:
+    """The flights named by a --scenarios spec ("spl,lmpl" or flight files), by label, each with
+    `drone` (a drones/ model name or file) applied; UserError naming the bad entry otherwise.
+    Shared with tools/episode_trace.py, which must fly exactly what eval flies."""
     from lander_hil.config.drone import DroneConfigError, with_drone
     from lander_hil.config.flight import FlightConfigError, load_flight
 
@@ -125,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         except ClusterError as exc:
             raise UserError(str(exc)) from None
     check_firmware_argument(args.firmware)
-    flights = _load_scenarios(args.scenarios, args.drone)
+    flights = load_scenarios(args.scenarios, args.drone)
     if args.assurance is not None:
         from lander_hil.core.assurance import with_assurance
 
