@@ -197,4 +197,5 @@ def test_routing_emergency_stop_else_setpoint_else_stop(decision, expected):
     pilot = _ScriptedPilot(decision)
     assert control_tick(pilot, port, 1.0) is decision
     assert [s[0] for s in port.sent] == ([expected] if expected else [])
-    assert pilot.telemetry == [(1.0, {"battery_v": 3.9, "link_ok": False, "supervisor_info": 3, "onboard": None})]
+    assert pilot.telemetry == [(1.0, {"battery_v": 3.9, "link_ok": False, "supervisor_info": 3, "onboard": None,
+                                      "thrust": None})]

@@ -58,7 +58,7 @@ def test_metadata_is_plain_json_inside_the_archive(tmp_path: Path) -> None:
     with zipfile.ZipFile(path) as zf:
         entry = next(n for n in zf.namelist() if n.endswith(f"extra/{METADATA_NAME}"))
         doc = json.loads(zf.read(entry))
-    assert doc["format_version"] == 2 and FORMAT_VERSION == 5   # the lowest version that describes it
+    assert doc["format_version"] == 2 and FORMAT_VERSION == 6   # the lowest version that describes it
     assert doc["action_filter_tau_s"] == 0.0
     assert doc["observation_bounds"] == pytest.approx(list(OBSERVATION_BOUNDS))
     assert set(doc["training"]) >= {"algorithm", "command", "seed", "steps", "date"}

@@ -59,7 +59,7 @@ def _telemetry_in(pilot: Pilot, drone: DronePort, now: float) -> None:
     tel = drone.telemetry(now)
     if tel is not None:
         pilot.on_telemetry(now, battery_v=tel.battery_v, link_ok=tel.link_ok,
-                           supervisor_info=tel.supervisor_info, onboard=tel.onboard)
+                           supervisor_info=tel.supervisor_info, onboard=tel.onboard, thrust=tel.thrust)
 
 
 def _decision_out(drone: DronePort, now: float, decision: Decision) -> Decision:

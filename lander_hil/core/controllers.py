@@ -15,16 +15,54 @@ import numpy as np
 from lander_hil.config.flight import TrackerConfig
 from lander_hil.core.estimator import DroneEstimate, PadEstimate
 from lander_hil.core.feedforward import PadAccelerationEstimator, PadFeedforward
-from lander_hil.core.observation import (OBSERVATION_LAYOUT, build_observation, policy_input_layout,
-                                         policy_input_structure, with_setpoint_offset)
+from lander_hil.core.observation import (OBSERVATION_LAYOUT, THRUST_FILTER_TAU_S, THRUST_LAYOUT, build_observation,
+                                         policy_input_layout, policy_input_structure, with_setpoint_offset,
+                                         with_thrust)
 from lander_hil.core.tracker import DEFAULT_POSITION_KP, LandingGuidance, PadTracker
 from lander_hil.types import PositionSetpoint, euler_from_quat
 
-__all__ = ["Controller", "TrackerController", "PolicyController", "ControllerError"]
+__all__ = ["Controller", "TrackerController", "PolicyController", "ControllerError", "ThrustFilter",
+           "wants_firmware_thrust", "THRUST_STALE_S"]
+
+#: A thrust report older than this (s) is not flown on: the drone's 100 Hz log block has stopped.
+THRUST_STALE_S = 0.25
 
 
 class ControllerError(RuntimeError):
     """A controller produced something that must not be flown (wrong shape, non-finite)."""
+
+
+def wants_firmware_thrust(controller: Any) -> bool:
+    """Whether `controller` (or the learned policy inside a runtime-assurance wrapper, which exposes
+    its `input_layout`) observes the firmware's thrust: the drone must then report it."""
+    layout = getattr(controller, "input_layout", None)
+    return layout is not None and THRUST_LAYOUT[0] in tuple(layout)
+
+
+class ThrustFilter:
+    """First-order low-pass of the thrust reports (fraction of full), keyed on their receipt times:
+    a report seen twice (the same tick asked twice, or no new report) changes nothing."""
+
+    __slots__ = ("tau_s", "value", "last_t")
+
+    def __init__(self, tau_s: float = THRUST_FILTER_TAU_S) -> None:
+        self.tau_s = float(tau_s)
+        self.value: float | None = None
+        self.last_t: float | None = None
+
+    def reset(self) -> None:
+        self.value = self.last_t = None
+
+    def observe(self, report: tuple[float, float]) -> float:
+        t, x = float(report[0]), float(report[1])
+        if not math.isfinite(x):
+            raise ControllerError(f"the drone reported a non-finite thrust ({x!r})")
+        if self.value is None or self.last_t is None:
+            self.value, self.last_t = x, t
+        elif t > self.last_t:
+            self.value += (1.0 - math.exp(-(t - self.last_t) / self.tau_s)) * (x - self.value)
+            self.last_t = t
+        return self.value
 
 
 @runtime_checkable
@@ -91,6 +129,11 @@ class PolicyController:
     (format 4) is given the frames of its last decisions after the current one: the controller keeps
     them, one per decision, and `reset` forgets them.
 
+    A policy whose frame ends in the thrust (format 6) is given the firmware's thrust command as the
+    drone estimate carries it (`DroneEstimate.firmware_thrust`, telemetry the Pilot attaches),
+    low-passed by a `ThrustFilter`; with no report, or one older than `THRUST_STALE_S`, the call
+    raises ControllerError (the Pilot holds and lands without the controller).
+
     With a pad feedforward (``pad_feedforward``, the model file's, format 5; core/feedforward.py)
     ``gain_s2`` times the pad's fitted horizontal acceleration is added to the setpoint every tick,
     after the filter: the setpoint leads a turning pad, which nothing in the observation shows.  It
@@ -128,15 +171,18 @@ class PolicyController:
         self.last_feedforward_m = (0.0, 0.0)
         layout = getattr(meta, "observation_layout", None)
         try:
-            offset, frames = (False, 1) if layout is None else policy_input_structure(tuple(layout))
+            offset, frames, thrust = (False, 1, False) if layout is None else policy_input_structure(tuple(layout))
         except ValueError as exc:
             raise ValueError(f"the policy expects an observation layout this build does not produce: {exc}") from None
         #: whether the policy input carries the setpoint offset (entries 15-17 of each frame)
         self.observes_setpoint_offset = offset
         #: frames in the policy input: the current one and history_frames - 1 earlier decisions'
         self.history_frames = frames
+        #: whether each frame ends in the firmware's thrust (format 6)
+        self.observes_thrust = thrust
+        self._thrust = ThrustFilter()
         #: names of the policy input's entries, in order (the flight log's policy_input columns)
-        self.input_layout: tuple[str, ...] = policy_input_layout(offset, frames)
+        self.input_layout: tuple[str, ...] = policy_input_layout(offset, frames, thrust)
         self._history: list[np.ndarray] = []          # earlier decisions' frames, newest first
         self._period_s = 1.0 / self.control_rate_hz
         self._next_eval_t: float | None = None
@@ -156,6 +202,7 @@ class PolicyController:
         self.last_observation = self.last_policy_input = self.last_action = None
         self._offset = None
         self._history = []
+        self._thrust.reset()
         self.last_feedforward_m = (0.0, 0.0)
         if self._pad_accel is not None:
             self._pad_accel.reset()
@@ -167,6 +214,8 @@ class PolicyController:
         return self._held is None or self._next_eval_t is None or now >= self._next_eval_t - 0.01 * self._period_s
 
     def command(self, now: float, drone: DroneEstimate, pad: PadEstimate) -> PositionSetpoint:
+        if self.observes_thrust:       # every tick: the filter runs at the reports' rate
+            self._thrust_fraction(now, drone)
         setpoint = self._policy_setpoint(now, drone, pad)
         if self._pad_accel is None:
             return setpoint
@@ -207,15 +256,31 @@ class PolicyController:
 
     def policy_input(self, now: float, drone: DroneEstimate, pad: PadEstimate) -> np.ndarray:
         """What the policy is given at `now` (the training env hands its agent exactly this).
-        Changes nothing: the frame joins the history when `command` decides on it."""
+        Changes nothing but taking in a new thrust report: the frame joins the history when
+        `command` decides on it."""
         frame = build_observation(drone, pad)
         if self.observes_setpoint_offset:
             frame = with_setpoint_offset(frame, self.setpoint_offset(now, drone), self.action_scale_m)
+        if self.observes_thrust:
+            frame = with_thrust(frame, self._thrust_fraction(now, drone))
         if self.history_frames == 1:
             return frame
         earlier = self._history + [self._history[-1] if self._history else frame] * (
             self.history_frames - 1 - len(self._history))     # before the first decisions: repeated
         return np.concatenate([frame, *earlier]).astype(np.float32)
+
+    def _thrust_fraction(self, now: float, drone: DroneEstimate) -> float:
+        """The low-passed thrust (fraction of full) with the drone estimate's report taken in."""
+        report = getattr(drone, "firmware_thrust", None)
+        if report is None:
+            raise ControllerError("this policy observes the firmware's thrust, and the drone has reported "
+                                  "none: does its firmware log stabilizer.thrust, and is the link's thrust "
+                                  "block running?")
+        age = now - float(report[0])
+        if age > THRUST_STALE_S:
+            raise ControllerError(f"the drone's last thrust report is {age:.2f} s old (more than "
+                                  f"{THRUST_STALE_S:g} s): its thrust log block has stopped")
+        return self._thrust.observe(report)
 
     def setpoint_offset(self, now: float, drone: DroneEstimate) -> tuple[float, float, float]:
         """Setpoint - drone position (m) that this controller would fly at `now` without a new

@@ -25,6 +25,9 @@ class Telemetry:
     supervisor_info: int | None = None   # the firmware's supervisor.info bits
     #: The drone's own state estimate: (time received s, position m, velocity m/s), mocap frame.
     onboard: tuple[float, Vec3, Vec3] | None = None
+    #: The firmware's collective thrust command (stabilizer.thrust): (time received s, fraction of
+    #: full scale); reported only for a controller that observes it (core/observation.py, format 6).
+    thrust: tuple[float, float] | None = None
 
 
 class DronePort(Protocol):

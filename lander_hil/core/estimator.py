@@ -141,10 +141,16 @@ class BodyEstimate:
         return now - self.sample_t
 
 
+@dataclass(frozen=True, slots=True)
 class DroneEstimate(BodyEstimate):
-    """The drone's estimate (its mocap body origin)."""
+    """The drone's estimate (its mocap body origin).
 
-    __slots__ = ()
+    `firmware_thrust` is the drone's own latest report of its collective thrust command, (time
+    received s, fraction of full scale): telemetry, not mocap, which the Pilot attaches for a
+    controller that observes it (core/observation.py, format 6); None when none is attached.
+    """
+
+    firmware_thrust: tuple[float, float] | None = None
 
 
 class PadEstimate(BodyEstimate):

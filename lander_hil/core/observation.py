@@ -42,6 +42,14 @@ the entry).  Until k-1 decisions have been made the oldest frame known is repeat
 first, the current one).  A
 memoryless policy cannot tell a heavy drone with slow motors from a nominal one by one look at
 its state; how the drone answered its last few setpoints says which it is.
+
+Policy files of format 6 may also observe the firmware's **thrust** (the frame's last entry,
+`THRUST_LAYOUT`): the collective thrust command the drone's own controller is sending
+(`stabilizer.thrust`, 0-65535, reported as telemetry) as a fraction of full scale, low-passed with
+time constant `THRUST_FILTER_TAU_S` by the controller (core/controllers.py `ThrustFilter`), clipped to
+[0, 1].  A drone with little thrust to spare (heavy, weak propellers, a sagging battery) hovers at a
+larger fraction and saturates when it brakes; by its state alone a memoryless policy cannot tell it
+from a nominal one, and it lands such a drone too hard (docs/robustness/failure-mechanisms.md).
 """
 
 from __future__ import annotations
@@ -55,6 +63,7 @@ from lander_hil.types import euler_from_quat
 
 __all__ = ["OBSERVATION_LAYOUT", "OBSERVATION_BOUNDS", "OBSERVATION_SIZE", "OBSERVATION_GROUPS",
            "OBSERVATION_COLUMNS", "SETPOINT_OFFSET_LAYOUT", "OFFSET_OBSERVATION_LAYOUT", "POLICY_INPUT_LAYOUTS",
+           "THRUST_LAYOUT", "THRUST_FULL_SCALE", "THRUST_FILTER_TAU_S", "with_thrust",
            "HISTORY_FRAMES_MAX", "policy_input_layout", "policy_input_bounds", "known_policy_inputs",
            "policy_input_structure", "with_setpoint_offset",
            "build_observation",
@@ -104,46 +113,71 @@ SETPOINT_OFFSET_LAYOUT: tuple[str, ...] = ("offset_x", "offset_y", "offset_z")
 SETPOINT_OFFSET_BOUND = 1.0
 #: The paper's observation followed by the setpoint offset (18 entries).
 OFFSET_OBSERVATION_LAYOUT: tuple[str, ...] = OBSERVATION_LAYOUT + SETPOINT_OFFSET_LAYOUT
-#: Every single-frame policy input this build can produce: the paper's 15, or those + the setpoint offset.
-POLICY_INPUT_LAYOUTS: tuple[tuple[str, ...], ...] = (OBSERVATION_LAYOUT, OFFSET_OBSERVATION_LAYOUT)
+#: The firmware's thrust a format-6 policy may observe, last in its frame (see the module docstring).
+THRUST_LAYOUT: tuple[str, ...] = ("thrust",)
+#: Its clip bound: full thrust (the entry is already a fraction, 0-1).
+THRUST_BOUND = 1.0
+#: stabilizer.thrust at full scale (the firmware's motor command range, UINT16).
+THRUST_FULL_SCALE = 65535.0
+#: Time constant (s) of the low-pass the controller runs the reported thrust through: the 100 Hz
+#: command follows the height loop's every correction; over a fifth of a second it says how hard the
+#: drone is working (hover, or braking at its ceiling).
+THRUST_FILTER_TAU_S = 0.2
+#: Every single-frame policy input this build can produce: the paper's 15, with or without the
+#: setpoint offset, each with or without the thrust.
+POLICY_INPUT_LAYOUTS: tuple[tuple[str, ...], ...] = (
+    OBSERVATION_LAYOUT, OFFSET_OBSERVATION_LAYOUT,
+    OBSERVATION_LAYOUT + THRUST_LAYOUT, OFFSET_OBSERVATION_LAYOUT + THRUST_LAYOUT)
 #: Most frames a policy input may stack (the current one included): 16 decisions, 0.64 s at 25 Hz.
 HISTORY_FRAMES_MAX = 16
 
 
-def policy_input_layout(observe_setpoint_offset: bool, history_frames: int = 1) -> tuple[str, ...]:
-    """The policy input's layout: the paper's observation, with the setpoint offset or not, followed
-    by `history_frames` - 1 earlier frames (``<entry>@t-<j>``, newest first)."""
+def _frame_layout(observe_setpoint_offset: bool, observe_thrust: bool) -> tuple[str, ...]:
+    frame = OFFSET_OBSERVATION_LAYOUT if observe_setpoint_offset else OBSERVATION_LAYOUT
+    return frame + THRUST_LAYOUT if observe_thrust else frame
+
+
+def policy_input_layout(observe_setpoint_offset: bool, history_frames: int = 1,
+                        observe_thrust: bool = False) -> tuple[str, ...]:
+    """The policy input's layout: the paper's observation, with the setpoint offset or not, with the
+    firmware's thrust or not, followed by `history_frames` - 1 earlier frames (``<entry>@t-<j>``,
+    newest first)."""
     if isinstance(history_frames, bool) or not isinstance(history_frames, int) \
             or not 1 <= history_frames <= HISTORY_FRAMES_MAX:
         raise ValueError(f"history_frames must be an integer from 1 to {HISTORY_FRAMES_MAX}, got {history_frames!r}")
-    frame = OFFSET_OBSERVATION_LAYOUT if observe_setpoint_offset else OBSERVATION_LAYOUT
+    frame = _frame_layout(observe_setpoint_offset, observe_thrust)
     return frame + tuple(f"{name}@t-{j}" for j in range(1, history_frames) for name in frame)
 
 
-def policy_input_structure(layout: tuple[str, ...]) -> tuple[bool, int]:
-    """(observes the setpoint offset, history frames) of a layout this build produces; ValueError
-    naming what it produces for any other layout."""
+def policy_input_structure(layout: tuple[str, ...]) -> tuple[bool, int, bool]:
+    """(observes the setpoint offset, history frames, observes the thrust) of a layout this build
+    produces; ValueError naming what it produces for any other layout."""
     layout = tuple(layout)
-    for offset, frame in ((False, OBSERVATION_LAYOUT), (True, OFFSET_OBSERVATION_LAYOUT)):
-        frames, rest = divmod(len(layout), len(frame))
-        if not rest and 1 <= frames <= HISTORY_FRAMES_MAX and layout == policy_input_layout(offset, frames):
-            return offset, frames
+    for offset in (False, True):
+        for thrust in (False, True):
+            frames, rest = divmod(len(layout), len(_frame_layout(offset, thrust)))
+            if not rest and 1 <= frames <= HISTORY_FRAMES_MAX and layout == policy_input_layout(offset, frames, thrust):
+                return offset, frames, thrust
     raise ValueError(f"unknown policy input layout {list(layout)[:20]}{' ...' if len(layout) > 20 else ''} "
                      f"({len(layout)} entries); this build produces {known_policy_inputs()}")
 
 
 def known_policy_inputs() -> str:
     """The layouts this build produces, for error messages."""
-    return (" or ".join(str(list(known)) for known in POLICY_INPUT_LAYOUTS)
-            + f", each optionally followed by up to {HISTORY_FRAMES_MAX - 1} earlier frames of the same "
-              "entries named '<entry>@t-<j>' (j = 1, 2, ...)")
+    return (f"{list(OBSERVATION_LAYOUT)}, optionally followed by {list(SETPOINT_OFFSET_LAYOUT)}, then "
+            f"optionally by {list(THRUST_LAYOUT)}; that frame optionally followed by up to "
+            f"{HISTORY_FRAMES_MAX - 1} earlier frames of the same entries named '<entry>@t-<j>' (j = 1, 2, ...)")
 
 
 def policy_input_bounds(layout: tuple[str, ...]) -> np.ndarray:
     """Clip bound of each entry of a known policy-input layout (ValueError for another layout)."""
-    offset, frames = policy_input_structure(layout)
-    frame = OBSERVATION_BOUNDS if not offset else np.concatenate(
-        [OBSERVATION_BOUNDS, np.full(len(SETPOINT_OFFSET_LAYOUT), SETPOINT_OFFSET_BOUND)])
+    offset, frames, thrust = policy_input_structure(layout)
+    parts = [OBSERVATION_BOUNDS]
+    if offset:
+        parts.append(np.full(len(SETPOINT_OFFSET_LAYOUT), SETPOINT_OFFSET_BOUND))
+    if thrust:
+        parts.append(np.full(len(THRUST_LAYOUT), THRUST_BOUND))
+    frame = np.concatenate(parts) if len(parts) > 1 else OBSERVATION_BOUNDS
     return frame if frames == 1 else np.tile(frame, frames)
 
 
@@ -155,6 +189,15 @@ def with_setpoint_offset(observation: np.ndarray, offset_m: tuple[float, float, 
         raise ValueError(f"setpoint offset must be 3 finite numbers (m), got {off.tolist()}")
     scaled = np.clip(off / action_scale_m, -SETPOINT_OFFSET_BOUND, SETPOINT_OFFSET_BOUND)
     return np.concatenate([np.asarray(observation, dtype=np.float32), scaled.astype(np.float32)])
+
+
+def with_thrust(frame: np.ndarray, thrust_fraction: float) -> np.ndarray:
+    """The frame followed by the firmware's thrust (fraction of full scale), clipped to [0, 1]."""
+    f = float(thrust_fraction)
+    if not math.isfinite(f):
+        raise ValueError(f"non-finite observation entries: thrust ({f!r})")
+    return np.concatenate([np.asarray(frame, dtype=np.float32),
+                           np.array([min(THRUST_BOUND, max(0.0, f))], dtype=np.float32)])
 
 
 def observation_from_arrays(euler_rad: np.ndarray, velocity: np.ndarray, omega: np.ndarray,

@@ -207,6 +207,7 @@ class Pilot:
         self.controller_overruns = 0
         self.controller_waits = 0                # late only because the machine was busy
         self._onboard: tuple[float, Vec3, Vec3] | None = None   # (receipt time, position, velocity)
+        self._firmware_thrust: tuple[float, float] | None = None  # (receipt time, fraction of full)
         self._onboard_down_since: float | None = None
         self._onboard_descended = False
         self._battery_known = False
@@ -259,13 +260,18 @@ class Pilot:
 
     def on_telemetry(self, now: float, *, battery_v: float | None = None, link_ok: bool = True,
                      supervisor_info: int | None = None,
-                     onboard: tuple[float, Vec3, Vec3] | None = None) -> None:
+                     onboard: tuple[float, Vec3, Vec3] | None = None,
+                     thrust: tuple[float, float] | None = None) -> None:
         """Feed what the drone reports: battery voltage (V), whether the radio link is up (lost:
         the flight ends, see the module docstring), its supervisor bits (`supervisor.info`:
         preflight refuses a locked/crashed/tumbled/flying drone; a lock or crash in the air ends the
         flight, as the firmware has stopped the motors; after an emergency stop the locked bit
-        confirms it), and its own state estimate `onboard` = (time received, position m, velocity
-        m/s), same frame as mocap."""
+        confirms it), its own state estimate `onboard` = (time received, position m, velocity
+        m/s), same frame as mocap, and its collective thrust command `thrust` = (time received,
+        fraction of full scale), which the drone estimate handed to the controller then carries
+        (`DroneEstimate.firmware_thrust`: a format-6 policy observes it)."""
+        if thrust is not None:
+            self._firmware_thrust = thrust
         if supervisor_info is not None:
             self._on_supervisor(now, int(supervisor_info))
         if onboard is not None:
@@ -490,7 +496,10 @@ class Pilot:
         if self._first_tick is None:
             self._first_tick = now
         est = self.estimator      # StateEstimator.drone_estimate / pad_estimate, one call less
-        self.drone = est.drone.estimate(now, DroneEstimate)  # type: ignore[assignment]
+        d = self.drone = est.drone.estimate(now, DroneEstimate)  # type: ignore[assignment]
+        if self._firmware_thrust is not None and d is not None:
+            self.drone = DroneEstimate(d.t, d.position, d.orientation, d.velocity, d.angular_velocity,
+                                       d.sample_t, d.velocity_valid, d.measured_position, self._firmware_thrust)
         self.pad = est.pad.estimate(now, PadEstimate)  # type: ignore[assignment]
         return self._handlers[self.state](now)
 

@@ -10,7 +10,10 @@ in, the Pilot's estimates and whether it asks the controller), its agent decides
 
 `LockstepDrone` is the `DronePort` of the simulated drone: commands go to the firmware emulator as
 the radio's setpoints would, and the battery and the supervisor's bits are reported every
-`TELEMETRY_EVERY` ticks (10 Hz at 100 Hz, as the flight service's log block does).
+`TELEMETRY_EVERY` ticks (10 Hz at 100 Hz, as the flight service's log block does).  For a
+controller that observes the firmware's thrust (`wants_firmware_thrust`) the thrust command is
+reported every tick, as read one tick earlier: the flight service's 100 Hz thrust log block arrives
+a radio round trip after the drone sampled it.
 """
 
 from __future__ import annotations
@@ -19,7 +22,9 @@ import math
 from typing import Any
 
 from lander_hil.core.control_step import begin_control_tick, control_tick, finish_control_tick
+from lander_hil.core.controllers import wants_firmware_thrust
 from lander_hil.core.drone_port import Telemetry
+from lander_hil.core.observation import THRUST_FULL_SCALE
 from lander_hil.core.events import Decision, MissionState
 from lander_hil.core.pilot import Pilot
 from lander_hil.types import PositionSetpoint
@@ -37,11 +42,14 @@ _FINISHED = (MissionState.DONE, MissionState.ABORTED)   # MissionState.finished,
 class LockstepDrone:
     """A SimRig's firmware emulator as a `DronePort` (sim/rig.py, sim/firmware.py)."""
 
-    __slots__ = ("firmware", "_ticks")
+    __slots__ = ("firmware", "report_thrust", "_ticks", "_thrust_read")
 
-    def __init__(self, rig: Any) -> None:
+    def __init__(self, rig: Any, *, report_thrust: bool = False) -> None:
         self.firmware = rig.firmware
+        #: report stabilizer.thrust every tick (a controller observes it)
+        self.report_thrust = report_thrust
         self._ticks = 0
+        self._thrust_read: float | None = None    # the thrust read at the previous tick (fraction)
 
     def send_setpoint(self, now: float, setpoint: PositionSetpoint) -> None:
         self.firmware.command_position(now, setpoint.x, setpoint.y, setpoint.z, math.degrees(setpoint.yaw))
@@ -58,10 +66,15 @@ class LockstepDrone:
         the Pilot confirms an emergency stop and hears of a crash here as it does over the radio."""
         n = self._ticks
         self._ticks = n + 1
-        if n % TELEMETRY_EVERY:
-            return None
         fw = self.firmware
-        return Telemetry(battery_v=fw.log_value("pm.vbat"), supervisor_info=fw.supervisor_info())
+        thrust = None
+        if self.report_thrust:
+            read = fw.log_value("stabilizer.thrust") / THRUST_FULL_SCALE
+            thrust = (now, read if self._thrust_read is None else self._thrust_read)   # the first: as it is
+            self._thrust_read = read
+        if n % TELEMETRY_EVERY:
+            return None if thrust is None else Telemetry(thrust=thrust)
+        return Telemetry(battery_v=fw.log_value("pm.vbat"), supervisor_info=fw.supervisor_info(), thrust=thrust)
 
 
 class LockstepLoop:
@@ -73,7 +86,7 @@ class LockstepLoop:
     def __init__(self, rig: Any, pilot: Pilot, recorder: TraceRecorder | None = None) -> None:
         self.rig = rig
         self.pilot = pilot
-        self.drone = LockstepDrone(rig)
+        self.drone = LockstepDrone(rig, report_thrust=wants_firmware_thrust(pilot.controller))
         self.recorder = recorder if recorder is not None else TraceRecorder(WorldTruth(rig.world))
         self.period_s = 1.0 / pilot.mission.control_rate_hz
         #: The motors have been stopped (sticky: the trace's motors_cut from the first stop on).

@@ -55,6 +55,10 @@ KALMAN_VARIANCES = ("kalman.varPX", "kalman.varPY", "kalman.varPZ")
 #: `motor_period_ms=None` leaves the block out (e.g. on a congested channel).
 MOTOR_VARIABLES = (("motor.m1", "uint16_t"), ("motor.m2", "uint16_t"), ("motor.m3", "uint16_t"),
                    ("motor.m4", "uint16_t"), ("pm.vbat", "float"))
+#: The firmware's collective thrust command, for a policy that observes it (`require_thrust`).  It
+#: rides in the motor block (16 data bytes then, the same 100 packets/s): a block of its own would
+#: add 100 packets/s to the 160 that the 200 exchanges a second carry.
+THRUST_VARIABLE = ("stabilizer.thrust", "float")
 #: Motor samples kept until the owner drains them (10 s at 100 Hz).
 MOTOR_QUEUE_LEN = 1000
 
@@ -89,6 +93,8 @@ class Telemetry:
     velocity: Vec3 | None = None             # m/s
     estimate_t: float | None = None
     attitude_deg: Vec3 | None = None         # roll, pitch, yaw as the firmware logs them (deg)
+    thrust: float | None = None              # stabilizer.thrust (0-65535), with `require_thrust`
+    thrust_t: float | None = None
     drone_time_ms: int | None = None         # the firmware's own log timestamp
 
     def _bit(self, bit: int) -> bool | None:
@@ -215,6 +221,7 @@ class CrazyflieLink:
         self._cache_dir = cache_dir
         self._state_period_ms, self._status_period_ms = state_period_ms, status_period_ms
         self._motor_period_ms = motor_period_ms
+        self._report_thrust = False
         #: Motor-block samples not yet taken by the owner (`drain_motor_samples`), oldest first.
         self.motor_samples: deque[MotorSample] = deque(maxlen=MOTOR_QUEUE_LEN)
         self._lost_after_s = link_lost_after_s
@@ -268,12 +275,27 @@ class CrazyflieLink:
         except BaseException:
             await self._shutdown_cflib(command_motors=False)
             raise
+        if self._report_thrust and THRUST_VARIABLE[0] not in self._log_names():
+            await self._shutdown_cflib(command_motors=False)
+            raise LinkError(f"the drone at {self.uri} logs no {THRUST_VARIABLE[0]}, and this flight's policy "
+                            "observes the firmware's thrust: fly a firmware that logs it, or a policy that does "
+                            "not observe it")
         self._connected = True
         self._last_rx = time.monotonic()
         self._start_telemetry()
         self._watchdog = loop.create_task(self._watch_link())
         log.info("connected to %s (%d params, %d log variables)", self.uri,
                  len(self.param_names()), len(self._log_names()))
+
+    def require_thrust(self) -> None:
+        """Log the firmware's thrust command with the motor block (before `connect`): the flight's
+        policy observes it, so `connect` fails if the drone does not log it."""
+        if self._cf is not None:
+            raise LinkError("require_thrust() must come before connect()")
+        if not self._motor_period_ms:
+            raise LinkError("the thrust rides in the motor log block, which this link was built without "
+                            "(motor_period_ms=None)")
+        self._report_thrust = True
 
     def _hint(self) -> str:
         return RADIO_HINT if self.uri.startswith(("radio://", "usb://")) else UDP_HINT
@@ -357,9 +379,11 @@ class CrazyflieLink:
         blocks = [("lander_state", STATE_VARIABLES, self._state_period_ms, self._on_state),
                   ("lander_status", STATUS_VARIABLES, self._status_period_ms, self._on_status)]
         if self._motor_period_ms:
-            blocks.append(("lander_motors", MOTOR_VARIABLES, self._motor_period_ms, self._on_motors))
+            motors = MOTOR_VARIABLES + ((THRUST_VARIABLE,) if self._report_thrust else ())
+            blocks.append(("lander_motors", motors, self._motor_period_ms, self._on_motors))
         for name, variables, period, handler in blocks:
-            if name == "lander_motors" and not all(v in available for v, _ in variables[:4]):
+            if name == "lander_motors" and not self._report_thrust \
+                    and not all(v in available for v, _ in variables[:4]):
                 log.warning("the drone has no motor.m1..m4 log variables; the flight log will have no "
                             "motors.csv (lander-hil identify needs it)")
                 continue
@@ -394,6 +418,8 @@ class CrazyflieLink:
         tel.estimate_t, tel.drone_time_ms = t, stamp
 
     def _on_motors(self, stamp: int, d: dict, t: float) -> None:
+        if THRUST_VARIABLE[0] in d:
+            self.telemetry.thrust, self.telemetry.thrust_t = float(d[THRUST_VARIABLE[0]]), t
         self.motor_samples.append(MotorSample(
             int(stamp), t, int(d.get("motor.m1", 0)), int(d.get("motor.m2", 0)), int(d.get("motor.m3", 0)),
             int(d.get("motor.m4", 0)), float(d.get("pm.vbat", math.nan))))

@@ -104,6 +104,10 @@ class EnvConfig:
     #: Frames in the policy input: the current one and history_frames - 1 earlier decisions' (an
     #: observation history, policy file format 4; core/observation.py).  1: memoryless.
     history_frames: int = 1
+    #: The policy also observes the firmware's thrust command, low-passed (each frame's last entry;
+    #: policy file format 6; core/observation.py): how hard the drone is working, which says how much
+    #: thrust it has to spare.
+    observe_thrust: bool = False
     #: The setpoint's lead on the pad's fitted acceleration (s^2; 0: none; policy file format 5,
     #: core/feedforward.py), over the last `pad_feedforward_window_s` of pad poses, clamped at
     #: `pad_feedforward_max_accel_mps2`.  In training it is in the loop like the action filter.
@@ -164,7 +168,7 @@ class EnvConfig:
             raise ValueError(f"policy_rate_hz must be positive, got {self.policy_rate_hz!r}")
         if not (math.isfinite(self.action_filter_tau_s) and 0.0 <= self.action_filter_tau_s <= 1.0):
             raise ValueError(f"action_filter_tau_s must be in [0, 1] s, got {self.action_filter_tau_s!r}")
-        policy_input_layout(self.observe_setpoint_offset, self.history_frames)   # frames 1..HISTORY_FRAMES_MAX
+        self.input_layout()                                                         # frames 1..HISTORY_FRAMES_MAX
         self.pad_feedforward()                                                      # its ranges
         for name in ("mass_spread", "kf_spread"):
             if not 0.0 <= getattr(self, name) < 0.5:
@@ -194,6 +198,10 @@ class EnvConfig:
             lo, hi = getattr(self, name)
             if not (0.3 <= lo <= hi <= 2.0):
                 raise ValueError(f"{name} must be [low, high] factors with 0.3 <= low <= high <= 2, got {[lo, hi]}")
+
+    def input_layout(self) -> tuple[str, ...]:
+        """The policy input's layout these settings give (core/observation.py)."""
+        return policy_input_layout(self.observe_setpoint_offset, self.history_frames, self.observe_thrust)
 
     def pad_feedforward(self) -> PadFeedforward | None:
         """The controller's pad feedforward (None when its gain is 0)."""
@@ -229,8 +237,8 @@ class _ActionSlot:
 
 
 class LanderEnv(gym.Env):
-    """Land on the (moving) pad; observation (15,) in [-1, 1] (18 with `observe_setpoint_offset`,
-    times `history_frames`), action (3,) in [-1, 1]."""
+    """Land on the (moving) pad; observation (15,) in [-1, 1] (18 with `observe_setpoint_offset`, one
+    more with `observe_thrust`, times `history_frames`), action (3,) in [-1, 1]."""
 
     metadata = {"render_modes": []}
 
@@ -255,7 +263,7 @@ class LanderEnv(gym.Env):
         self.ticks_per_step = int(round(ticks))
         self.control_dt = 1.0 / self.control_rate_hz
         self.step_dt = self.ticks_per_step * self.control_dt
-        self.observation_layout = policy_input_layout(cfg.observe_setpoint_offset, cfg.history_frames)
+        self.observation_layout = cfg.input_layout()
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (len(self.observation_layout),), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
         self.rig: SimRig | None = None

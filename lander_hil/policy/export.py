@@ -197,11 +197,13 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, run_file: str 
                             notes=(notes + "; " if notes else "") + auto_notes, randomisation=randomisation)
     observes_offset = bool(env.get("observe_setpoint_offset", False))
     frames = int(env.get("history_frames", 1))
-    layout = policy_input_layout(observes_offset, frames)
+    observes_thrust = bool(env.get("observe_thrust", False))
+    layout = policy_input_layout(observes_offset, frames, observes_thrust)
     if len(layout) != facts["observation_size"]:
         raise ExportError(f"{checkpoint}: the actor takes {facts['observation_size']} inputs, but its run settings "
                           f"say the policy observes {len(layout)} (observe_setpoint_offset: {observes_offset}, "
-                          f"history_frames: {frames}): wrong run.json for this checkpoint?")
+                          f"history_frames: {frames}, observe_thrust: {observes_thrust}): wrong run.json for "
+                          "this checkpoint?")
     meta = PolicyMetadata(action_scale_m=float(scale), control_rate_hz=float(rate), training=training,
                           observation_layout=layout,
                           observation_bounds=tuple(float(b) for b in policy_input_bounds(layout)),

@@ -9,8 +9,10 @@ one JSON document in the archive's extra files (`extra/lander_hil_policy.json`):
   trained on; they must be a layout `core.observation.policy_input_structure` knows, with its bounds,
   or the policy would see wrongly scaled inputs: the paper's 15 entries, or (version 3) those
   followed by the setpoint offset the controller is flying (``offset_x/y/z``, the action filter's
-  state), and (version 4) either followed by the frames of the policy's earlier decisions
-  (``<entry>@t-<j>``, newest first: an observation history, the controller keeps it);
+  state), (version 6) either frame ending in the firmware's ``thrust`` (its collective thrust
+  command as a fraction of full scale, low-passed: the drone must report ``stabilizer.thrust``), and
+  (version 4) followed by the frames of the policy's earlier decisions (``<entry>@t-<j>``, newest
+  first: an observation history, the controller keeps it);
 * ``action_scale_m`` - setpoint = drone position + action_scale_m * action (m per unit action);
 * ``control_rate_hz`` - how often the policy was queried in training (setpoints held between);
 * ``action_filter_tau_s`` (version 2) - the time constant (s) of the first-order low-pass its
@@ -61,10 +63,10 @@ __all__ = ["FORMAT_VERSION", "READABLE_FORMAT_VERSIONS", "METADATA_NAME", "SHIPP
 
 #: Newest version of the policy-file contract (2: ``action_filter_tau_s``; 3: the setpoint offset
 #: may be part of the observation; 4: earlier frames may be too).  A file is written with the lowest
-#: version that describes it.  5: ``pad_feedforward``.
-FORMAT_VERSION = 5
+#: version that describes it.  5: ``pad_feedforward``.  6: the firmware's thrust may be observed.
+FORMAT_VERSION = 6
 #: Versions this code reads: a version-1 file (no action filter) flies as it always did.
-READABLE_FORMAT_VERSIONS = (1, 2, 3, 4, 5)
+READABLE_FORMAT_VERSIONS = (1, 2, 3, 4, 5, 6)
 #: Name of the metadata entry in the TorchScript archive's extra files.
 METADATA_NAME = "lander_hil_policy.json"
 #: The trained policy shipped in the package (`lander-hil fly --policy` without a file uses it).
@@ -247,7 +249,8 @@ def check_compatible(meta: PolicyMetadata, source: str = "<model>") -> None:
                               "the policy would read the wrong inputs") from None
     if meta.format_version < _version_for_layout(layout):
         what = (f"the paper's {len(OBSERVATION_LAYOUT)} entries only" if meta.format_version < 3
-                else "one frame only (earlier frames came with format 4)")
+                else "one frame only (earlier frames came with format 4)" if meta.format_version < 4
+                else "no thrust (the firmware's thrust came with format 6)")
         raise PolicyFileError(f"{source}: a format-{meta.format_version} policy file observes {what}, but declares "
                               f"{len(layout)} entries: the file is damaged")
     ours = np.asarray(policy_input_bounds(layout), dtype=float)
@@ -259,17 +262,16 @@ def check_compatible(meta: PolicyMetadata, source: str = "<model>") -> None:
 
 
 def _version_for_layout(layout: tuple[str, ...]) -> int:
-    offset, frames = policy_input_structure(layout)
-    return 4 if frames > 1 else 3 if offset else 1
+    offset, frames, thrust = policy_input_structure(layout)
+    return 6 if thrust else 4 if frames > 1 else 3 if offset else 1
 
 
 def required_format_version(meta: PolicyMetadata) -> int:
     """The lowest format that describes `meta`: 4 for a policy that observes earlier frames, 3 for
     one that observes the setpoint offset, else 2 (version 1 has no ``action_filter_tau_s``, which
-    every file now states); 5 for one with a pad feedforward."""
-    if meta.pad_feedforward is not None:
-        return 5
-    return max(2, _version_for_layout(tuple(meta.observation_layout)))
+    every file now states); 5 for one with a pad feedforward; 6 for one that observes the thrust."""
+    by_layout = max(2, _version_for_layout(tuple(meta.observation_layout)))
+    return max(5, by_layout) if meta.pad_feedforward is not None else by_layout
 
 
 def save_policy(network: Any, path: str | Path, metadata: PolicyMetadata) -> Path:

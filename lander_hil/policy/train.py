@@ -179,15 +179,12 @@ class SB3Policy:
     def __init__(self, model, env_config: EnvConfig) -> None:
         from types import SimpleNamespace
 
-        from lander_hil.core.observation import policy_input_layout
-
         self.model = model
         self.metadata = SimpleNamespace(action_scale_m=env_config.action_scale_m,
                                         control_rate_hz=env_config.policy_rate_hz,
                                         action_filter_tau_s=env_config.action_filter_tau_s,
                                         pad_feedforward=env_config.pad_feedforward(),
-                                        observation_layout=policy_input_layout(env_config.observe_setpoint_offset,
-                                                                               env_config.history_frames))
+                                        observation_layout=env_config.input_layout())
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         action, _ = self.model.predict(observation, deterministic=True)
@@ -456,9 +453,7 @@ _INPUT_LAYERS = ("mlp_extractor.policy_net.0.weight", "mlp_extractor.value_net.0
 
 
 def _layout_of(env: EnvConfig) -> tuple[str, ...]:
-    from lander_hil.core.observation import policy_input_layout
-
-    return policy_input_layout(env.observe_setpoint_offset, env.history_frames)
+    return env.input_layout()
 
 
 def _widens(old: tuple[int, ...], new: tuple[int, ...], layout: tuple[str, ...]) -> bool:
@@ -469,7 +464,8 @@ def _widens(old: tuple[int, ...], new: tuple[int, ...], layout: tuple[str, ...])
 
     if not (len(old) == len(new) == 2 and old[0] == new[0] and old[1] < new[1] == len(layout)):
         return False
-    known = (policy_input_layout(o, k) for o in (False, True) for k in range(1, HISTORY_FRAMES_MAX + 1))
+    known = (policy_input_layout(o, k, th) for o in (False, True) for th in (False, True)
+             for k in range(1, HISTORY_FRAMES_MAX + 1))
     return any(len(k) == old[1] and tuple(layout[:old[1]]) == k for k in known)
 
 

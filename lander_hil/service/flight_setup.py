@@ -24,6 +24,8 @@ import asyncio
 import enum
 from typing import Any, Awaitable, Callable, Mapping
 
+from lander_hil.core.controllers import wants_firmware_thrust
+
 __all__ = ["SetupStage", "TRANSITIONS", "FlightSetupError", "DroneRefusedError", "FlightSetup",
            "SUPERVISOR_WAIT_S", "MOCAP_POLL_S"]
 
@@ -172,6 +174,12 @@ class FlightSetup:
     async def _connect(self) -> None:
         plan = self.plan
         self.link = link = self._link_factory(plan.uri, plan.flight)
+        if wants_firmware_thrust(plan.controller):
+            try:
+                link.require_thrust()
+            except Exception as exc:  # noqa: BLE001 - a link that cannot report the thrust
+                raise FlightSetupError(f"this policy observes the firmware's thrust, and the link to {plan.uri} "
+                                       f"cannot report it: {exc}", _S.LINK.value) from exc
         self._say(f"connecting to {plan.uri} ...")
         try:
             await link.connect(timeout_s=plan.connect_timeout_s)

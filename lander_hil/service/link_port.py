@@ -19,6 +19,7 @@ import math
 from typing import Any
 
 from lander_hil.core.drone_port import Telemetry
+from lander_hil.core.observation import THRUST_FULL_SCALE
 from lander_hil.types import PositionSetpoint
 
 __all__ = ["CflibDronePort"]
@@ -86,7 +87,8 @@ class CflibDronePort:
         if tel is None:
             return Telemetry(link_ok=link_ok)
         battery, info, est_t, pos, vel = tel.battery_v, tel.supervisor_info, tel.estimate_t, tel.position, tel.velocity
-        key = (link_ok, battery, info, est_t, pos, vel)
+        thrust, thrust_t = getattr(tel, "thrust", None), getattr(tel, "thrust_t", None)
+        key = (link_ok, battery, info, est_t, pos, vel, thrust_t)
         if key == self._last_key:
             return self._last
         if battery is not None and not (isinstance(battery, (int, float)) and math.isfinite(battery)):
@@ -94,5 +96,7 @@ class CflibDronePort:
         onboard = (est_t, pos, vel) if est_t is not None and pos is not None and vel is not None else None
         self._last_key = key
         self._last = Telemetry(battery_v=battery, link_ok=link_ok,
-                               supervisor_info=info if isinstance(info, int) else None, onboard=onboard)
+                               supervisor_info=info if isinstance(info, int) else None, onboard=onboard,
+                               thrust=(thrust_t, thrust / THRUST_FULL_SCALE)
+                               if thrust is not None and thrust_t is not None else None)
         return self._last
