@@ -495,13 +495,18 @@ class Pilot:
     def _begin(self, now: float) -> object:
         if self._first_tick is None:
             self._first_tick = now
-        est = self.estimator      # StateEstimator.drone_estimate / pad_estimate, one call less
-        d = self.drone = est.drone.estimate(now, DroneEstimate)  # type: ignore[assignment]
-        if self._firmware_thrust is not None and d is not None:
-            self.drone = DroneEstimate(d.t, d.position, d.orientation, d.velocity, d.angular_velocity,
-                                       d.sample_t, d.velocity_valid, d.measured_position, self._firmware_thrust)
-        self.pad = est.pad.estimate(now, PadEstimate)  # type: ignore[assignment]
+        self.drone, self.pad = self.estimates(now)
         return self._handlers[self.state](now)
+
+    def estimates(self, now: float) -> tuple[DroneEstimate | None, PadEstimate | None]:
+        """The drone's and the pad's estimates at `now`, the drone's carrying the latest thrust report
+        (what a tick hands the controller; None before a body's first pose)."""
+        est = self.estimator      # StateEstimator.drone_estimate / pad_estimate, one call less
+        d = est.drone.estimate(now, DroneEstimate)
+        if self._firmware_thrust is not None and d is not None:
+            d = DroneEstimate(d.t, d.position, d.orientation, d.velocity, d.angular_velocity,
+                              d.sample_t, d.velocity_valid, d.measured_position, self._firmware_thrust)
+        return d, est.pad.estimate(now, PadEstimate)  # type: ignore[return-value]
 
     def _end(self, now: float, setpoint: PositionSetpoint | None) -> Decision:
         if self._controller_events is not None:   # decisions of the controller's own (runtime assurance)

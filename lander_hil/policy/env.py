@@ -396,8 +396,7 @@ class LanderEnv(gym.Env):
         if loop.tick_begun:
             drone, pad = pilot.drone, pilot.pad
         else:
-            est = pilot.estimator
-            drone, pad = est.drone_estimate(self._t), est.pad_estimate(self._t)
+            drone, pad = pilot.estimates(self._t)
         if drone is None or pad is None:
             return np.zeros(len(self.observation_layout), dtype=np.float32)
         return controller.policy_input(self._t, drone, pad)
