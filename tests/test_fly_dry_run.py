@@ -92,3 +92,18 @@ def test_an_exported_policy_file_loads_flies_and_is_judged(tmp_path: Path) -> No
         assert [logged["a0"], logged["a1"], logged["a2"]] == pytest.approx(list(recomputed), abs=1e-5)
     assert "takeoff" in run.states() and run.states()[-1] in ("done", "aborted")
     assert rrd.is_file() and read_recording(rrd)["series/action"]
+
+
+def test_a_policy_that_observes_the_firmware_thrust_gets_it_over_the_radio_and_lands(tmp_path: Path) -> None:
+    """Format 6 through the service a real flight runs: the link logs stabilizer.thrust with its motor
+    block (cflib, udp://), the Pilot hands it to the controller, and the logged policy input carries
+    it: a hovering Crazyflie's share of full thrust."""
+    pytest.importorskip("torch")
+    from test_thrust_input import _thrust_twin
+
+    model = _thrust_twin(tmp_path)          # the shipped file, with a thrust input it ignores
+    run = fly(tmp_path, "--flight", "spl", "--policy", str(model))
+    _assert_landed(run)
+    given = run.log.rows("policy_input")
+    thrust = [r["thrust"] for r in given]
+    assert len(thrust) > 20 and all(0.3 < x < 0.95 for x in thrust), thrust[:10]

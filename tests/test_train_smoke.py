@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from lander_hil.cli import main
-from lander_hil.policy.env import EnvConfig
+from lander_hil.policy.env import EnvConfig, LanderEnv
 from lander_hil.policy.export import export_checkpoint
 from lander_hil.policy.model_file import load_policy
 from lander_hil.policy.train import TrainConfig, train
@@ -192,6 +192,30 @@ def test_a_run_with_an_observation_history_starts_from_a_one_frame_checkpoint_un
                         EnvConfig(scenarios=("spl",), observe_setpoint_offset=True), seed=5)
     with pytest.raises(ValueError, match="another network or observation"):
         _fine_tune(tmp_path, "wrong", offset.out / "latest.zip", env, seed=6)
+
+
+def test_a_run_that_observes_the_thrust_starts_from_a_15_input_checkpoint_unchanged(tmp_path: Path) -> None:
+    """Format 6: a paper-observation checkpoint initialises a run that also observes the firmware's
+    thrust (the new input with zero weights), so it starts as exactly the old policy; the env hands
+    it the thrust the simulated drone reports; its export is a format-6 file."""
+    from stable_baselines3 import PPO
+
+    from lander_hil.core.observation import policy_input_layout
+
+    base = _run(tmp_path, "ppo", 64)
+    env = EnvConfig(scenarios=("spl",), observe_thrust=True)
+    wide = _fine_tune(tmp_path, "thrust", base.out / "latest.zip", env, 0.0)
+    old = PPO.load(base.out / "latest.zip", device="cpu")
+    new = PPO.load(wide.out / "latest.zip", device="cpu")
+    obs = np.random.default_rng(3).uniform(-1, 1, (32, 16)).astype(np.float32)
+    a_old, _ = old.predict(obs[:, :15], deterministic=True)
+    a_new, _ = new.predict(obs, deterministic=True)
+    assert np.abs(a_old - a_new).max() < 1e-6
+    first, _ = LanderEnv(env).reset(seed=1)
+    assert first.shape == (16,) and 0.3 < first[-1] < 0.9        # a hovering drone's share of full thrust
+    policy = load_policy(export_checkpoint(wide.out / "latest.zip", tmp_path / "thrust.pt"))
+    assert policy.metadata.format_version == 6
+    assert policy.metadata.observation_layout == policy_input_layout(False, 1, True)
 
 
 def test_a_history_input_gain_is_folded_into_the_exported_file_and_unfolded_from_one(tmp_path: Path) -> None:
