@@ -105,5 +105,5 @@ def test_a_policy_that_observes_the_firmware_thrust_gets_it_over_the_radio_and_l
     run = fly(tmp_path, "--flight", "spl", "--policy", str(model))
     _assert_landed(run)
     given = run.log.rows("policy_input")
-    thrust = [r["thrust"] for r in given]
+    thrust = [(r["thrust"] + 1.0) / 2.0 for r in given]        # the entry is 2 f - 1
     assert len(thrust) > 20 and all(0.3 < x < 0.95 for x in thrust), thrust[:10]

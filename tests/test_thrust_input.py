@@ -64,10 +64,10 @@ def test_the_thrust_ends_each_frame_and_its_layouts_are_known() -> None:
         policy_input_structure(OBSERVATION_LAYOUT + ("thrust", "thrust"))
 
 
-def test_the_thrust_entry_is_clipped_to_full_scale_and_a_nan_is_refused() -> None:
+def test_the_thrust_entry_spans_no_thrust_to_full_thrust_as_minus_one_to_one_and_a_nan_is_refused() -> None:
     frame = np.zeros(15, dtype=np.float32)
-    assert with_thrust(frame, 0.62)[-1] == pytest.approx(0.62)
-    assert with_thrust(frame, 1.3)[-1] == 1.0 and with_thrust(frame, -0.2)[-1] == 0.0
+    assert with_thrust(frame, 0.62)[-1] == pytest.approx(0.24)
+    assert with_thrust(frame, 1.3)[-1] == 1.0 and with_thrust(frame, -0.2)[-1] == -1.0
     with pytest.raises(ValueError, match="thrust"):
         with_thrust(frame, math.nan)
 
@@ -89,7 +89,7 @@ def test_a_thrust_policy_is_given_the_filtered_thrust_and_a_plain_one_is_not() -
     for k in range(30):
         t = k * 0.01
         ctl.command(t, _drone(t, (t, 0.55 if k < 10 else 0.85)), _pad(t))
-    got = [float(x[-1]) for x in thrusty.inputs]
+    got = [(float(x[-1]) + 1.0) / 2.0 for x in thrusty.inputs]     # back to the fraction of full thrust
     assert len(thrusty.inputs[0]) == 16 and got[0] == pytest.approx(0.55)
     assert got[9] == pytest.approx(0.55) and 0.55 < got[12] < got[20] < got[29] < 0.85   # rising, low-passed
     expected = ThrustFilter()

@@ -212,7 +212,7 @@ def test_a_run_that_observes_the_thrust_starts_from_a_15_input_checkpoint_unchan
     a_new, _ = new.predict(obs, deterministic=True)
     assert np.abs(a_old - a_new).max() < 1e-6
     first, _ = LanderEnv(env).reset(seed=1)
-    assert first.shape == (16,) and 0.3 < first[-1] < 0.9        # a hovering drone's share of full thrust
+    assert first.shape == (16,) and 0.3 < (first[-1] + 1) / 2 < 0.9   # a hovering drone's share of full thrust
     policy = load_policy(export_checkpoint(wide.out / "latest.zip", tmp_path / "thrust.pt"))
     assert policy.metadata.format_version == 6
     assert policy.metadata.observation_layout == policy_input_layout(False, 1, True)
@@ -250,6 +250,28 @@ def test_a_history_input_gain_is_folded_into_the_exported_file_and_unfolded_from
     assert np.abs(actions(plain) - a_learnt).max() < 1e-5                       # and into none
     with pytest.raises(ValueError, match="history_input_gain must be a number in"):
         _fine_tune(tmp_path, "bad", base.out / "latest.zip", env, 0.0, history_input_gain=0.0)
+
+
+def test_a_thrust_input_gain_scales_the_thrust_alone_and_is_folded_into_the_file(tmp_path: Path) -> None:
+    """thrust_input_gain (> 1) multiplies the thrust entry inside training only, so its zero-started
+    column can matter within a fine-tune; the exported file reads the raw input and acts as the
+    trained actor does; a gain outside [1, 100] is refused before anything runs."""
+    from stable_baselines3 import PPO
+
+    from lander_hil.policy.input_gain import GAINS_KEY
+
+    base = _run(tmp_path, "ppo", 64)
+    env = EnvConfig(scenarios=("spl",), observe_thrust=True)
+    obs = np.random.default_rng(4).uniform(-1, 1, (32, 16)).astype(np.float32)
+    learnt = _fine_tune(tmp_path, "learnt", base.out / "latest.zip", env, 1e-2, thrust_input_gain=10.0)
+    model = PPO.load(learnt.out / "latest.zip", device="cpu")
+    assert model.policy.state_dict()[GAINS_KEY].numpy().tolist() == [1.0] * 15 + [10.0]
+    assert float(model.policy.mlp_extractor.policy_net[0].weight[:, 15].detach().abs().max()) > 0
+    policy = load_policy(export_checkpoint(learnt.out / "latest.zip", tmp_path / "learnt.pt"))
+    sb3 = model.predict(obs, deterministic=True)[0]
+    assert np.abs(np.stack([policy.act(o) for o in obs]) - sb3).max() < 1e-5     # folded: the raw input
+    with pytest.raises(ValueError, match="thrust_input_gain must be a number in"):
+        _fine_tune(tmp_path, "bad", base.out / "latest.zip", env, 0.0, thrust_input_gain=0.5)
 
 
 @pytest.mark.slow

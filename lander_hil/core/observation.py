@@ -45,9 +45,9 @@ its state; how the drone answered its last few setpoints says which it is.
 
 Policy files of format 6 may also observe the firmware's **thrust** (the frame's last entry,
 `THRUST_LAYOUT`): the collective thrust command the drone's own controller is sending
-(`stabilizer.thrust`, 0-65535, reported as telemetry) as a fraction of full scale, low-passed with
-time constant `THRUST_FILTER_TAU_S` by the controller (core/controllers.py `ThrustFilter`), clipped to
-[0, 1].  A drone with little thrust to spare (heavy, weak propellers, a sagging battery) hovers at a
+(`stabilizer.thrust`, 0-65535, reported as telemetry) as a fraction f of full scale, low-passed with
+time constant `THRUST_FILTER_TAU_S` by the controller (core/controllers.py `ThrustFilter`), entered
+as 2 f - 1 (so [-1, 1] spans no thrust to full thrust, like every other entry), clipped.  A drone with little thrust to spare (heavy, weak propellers, a sagging battery) hovers at a
 larger fraction and saturates when it brakes; by its state alone a memoryless policy cannot tell it
 from a nominal one, and it lands such a drone too hard (docs/robustness/failure-mechanisms.md).
 """
@@ -115,7 +115,7 @@ SETPOINT_OFFSET_BOUND = 1.0
 OFFSET_OBSERVATION_LAYOUT: tuple[str, ...] = OBSERVATION_LAYOUT + SETPOINT_OFFSET_LAYOUT
 #: The firmware's thrust a format-6 policy may observe, last in its frame (see the module docstring).
 THRUST_LAYOUT: tuple[str, ...] = ("thrust",)
-#: Its clip bound: full thrust (the entry is already a fraction, 0-1).
+#: Its clip bound: the entry is 2 f - 1, f the fraction of full thrust.
 THRUST_BOUND = 1.0
 #: stabilizer.thrust at full scale (the firmware's motor command range, UINT16).
 THRUST_FULL_SCALE = 65535.0
@@ -192,12 +192,12 @@ def with_setpoint_offset(observation: np.ndarray, offset_m: tuple[float, float, 
 
 
 def with_thrust(frame: np.ndarray, thrust_fraction: float) -> np.ndarray:
-    """The frame followed by the firmware's thrust (fraction of full scale), clipped to [0, 1]."""
+    """The frame followed by the firmware's thrust, fraction f of full scale entered as 2 f - 1, clipped."""
     f = float(thrust_fraction)
     if not math.isfinite(f):
         raise ValueError(f"non-finite observation entries: thrust ({f!r})")
-    return np.concatenate([np.asarray(frame, dtype=np.float32),
-                           np.array([min(THRUST_BOUND, max(0.0, f))], dtype=np.float32)])
+    entry = min(THRUST_BOUND, max(-THRUST_BOUND, 2.0 * f - 1.0))
+    return np.concatenate([np.asarray(frame, dtype=np.float32), np.array([entry], dtype=np.float32)])
 
 
 def observation_from_arrays(euler_rad: np.ndarray, velocity: np.ndarray, omega: np.ndarray,

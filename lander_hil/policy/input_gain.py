@@ -1,4 +1,4 @@
-"""A fixed gain on the history entries of a PPO policy's input, for training only.
+"""A fixed gain on the history entries (or the thrust) of a PPO policy's input, for training only.
 
 Why: Adam moves every first-layer weight by about the learning rate per update, whatever its
 gradient's size, so a hidden unit's input changes by about lr x (the sum of |x| over the inputs
@@ -7,7 +7,10 @@ current frame, so their weights move together: with 8 frames the first layer lea
 as fast in function space as with one, and a fine-tuned policy loses the precision it started with
 (session 9: the robust stage with 8 frames flew the nominal drone 4 times less precisely after
 100 k steps than the same stage without history).  A gain g < 1 on the earlier frames divides their
-share of that by 1/g.
+share of that by 1/g.  The other way round, a gain > 1 on one new input (the firmware's thrust,
+widened into a trained policy with zero weights) lets its weights matter g times sooner: with the
+fine-tuning learning rate its column barely moved in 300 k steps (session 21: 0.003 against the
+other columns' 0.09).
 
 The gain is not part of the policy file: `export.network_from_checkpoint` folds it into the first
 layer's weights (W x diag(g)), so an exported policy reads the raw observation as every other
@@ -22,13 +25,21 @@ from typing import Any, Sequence
 GAINS_KEY = "features_extractor.gains"
 
 
-def input_gains(layout: Sequence[str], history_gain: float) -> list[float]:
+#: Largest thrust input gain: beyond it one input would swamp the first layer's others.
+MAX_THRUST_GAIN = 100.0
+
+
+def input_gains(layout: Sequence[str], history_gain: float, thrust_gain: float = 1.0) -> list[float]:
     """One gain per entry of a policy input `layout`: 1 for the current frame, `history_gain` for
-    the entries of earlier frames (``<entry>@t-<j>``)."""
+    the entries of earlier frames (``<entry>@t-<j>``), times `thrust_gain` for the thrust's."""
     if isinstance(history_gain, bool) or not isinstance(history_gain, (int, float)) \
             or not 0.0 < float(history_gain) <= 1.0:
         raise ValueError(f"history_input_gain must be a number in (0, 1], got {history_gain!r}")
-    return [float(history_gain) if "@t-" in name else 1.0 for name in layout]
+    if isinstance(thrust_gain, bool) or not isinstance(thrust_gain, (int, float)) \
+            or not 1.0 <= float(thrust_gain) <= MAX_THRUST_GAIN:
+        raise ValueError(f"thrust_input_gain must be a number in [1, {MAX_THRUST_GAIN:g}], got {thrust_gain!r}")
+    return [(float(history_gain) if "@t-" in name else 1.0) * (float(thrust_gain) if name.split("@")[0] == "thrust" else 1.0)
+            for name in layout]
 
 
 def _input_gain_class() -> type:

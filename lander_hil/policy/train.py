@@ -108,7 +108,10 @@ def default_hyperparameters(algo: str, n_envs: int) -> dict[str, Any]:
             "log_std_init": -1.0, "net_arch": {"pi": PAPER_NET, "vf": [256, 256]}, "normalize_reward": True,
             # < 1: the entries of earlier frames (a history policy) reach the first layer scaled by it,
             # so that the frames' weights together do not learn n times as fast (policy/input_gain.py)
-            "history_input_gain": 1.0}
+            "history_input_gain": 1.0,
+            # > 1: the firmware's thrust (format 6) reaches the first layer scaled by it, so a column
+            # widened from zero learns in a fine-tune's budget (policy/input_gain.py)
+            "thrust_input_gain": 1.0}
 
 
 def _make_env(config: EnvConfig, rank: int, seed: int, monitor_dir: Path | None):
@@ -158,11 +161,12 @@ def _build_model(cfg: TrainConfig, venv, hyper: dict[str, Any]):
     hp.pop("normalize_reward", None)
     policy_kwargs["log_std_init"] = hp.pop("log_std_init")
     gain = float(hp.pop("history_input_gain", 1.0))
-    if gain != 1.0 and cfg.env.history_frames > 1:   # without earlier frames every gain would be 1
-        from lander_hil.policy.input_gain import InputGain, input_gains
+    thrust_gain = float(hp.pop("thrust_input_gain", 1.0))
+    if (gain != 1.0 and cfg.env.history_frames > 1) or (thrust_gain != 1.0 and cfg.env.observe_thrust):
+        from lander_hil.policy.input_gain import InputGain, input_gains   # (else every gain would be 1)
 
         policy_kwargs["features_extractor_class"] = InputGain
-        policy_kwargs["features_extractor_kwargs"] = {"gains": input_gains(_layout_of(cfg.env), gain)}
+        policy_kwargs["features_extractor_kwargs"] = {"gains": input_gains(_layout_of(cfg.env), gain, thrust_gain)}
     return PPO("MlpPolicy", venv, policy_kwargs=policy_kwargs, **hp, **common)
 
 
@@ -602,7 +606,8 @@ def train(cfg: TrainConfig) -> Path:
     if cfg.algo == "ppo":
         from lander_hil.policy.input_gain import input_gains
 
-        input_gains(_layout_of(cfg.env), hyper["history_input_gain"])   # refused before run.json is written
+        input_gains(_layout_of(cfg.env), hyper["history_input_gain"],   # refused before run.json is written
+                    hyper.get("thrust_input_gain", 1.0))
     if cfg.resume:
         old = json.loads((out / "run.json").read_text())
         if old.get("algorithm") != cfg.algo:
