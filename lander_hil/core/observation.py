@@ -119,10 +119,13 @@ THRUST_LAYOUT: tuple[str, ...] = ("thrust",)
 THRUST_BOUND = 1.0
 #: stabilizer.thrust at full scale (the firmware's motor command range, UINT16).
 THRUST_FULL_SCALE = 65535.0
-#: Time constant (s) of the low-pass the controller runs the reported thrust through: the 100 Hz
-#: command follows the height loop's every correction; over a fifth of a second it says how hard the
-#: drone is working (hover, or braking at its ceiling).
-THRUST_FILTER_TAU_S = 0.2
+#: Time constant (s) of the low-pass the controller runs the reported thrust through.  The 100 Hz
+#: command follows the height loop's every correction, and a policy that weighs the entry strongly
+#: flies that jitter (session 21: at 0.2 s and a training gain of 30 a fine-tune lost 10 mm of nominal
+#: SPL, the jitter a likely cause); over 0.6 s it says how hard the drone has been working (its hover
+#: share, or braking at its ceiling).  Format-6 files are trained with this value: it is part of
+#: their contract.
+THRUST_FILTER_TAU_S = 0.6
 #: Every single-frame policy input this build can produce: the paper's 15, with or without the
 #: setpoint offset, each with or without the thrust.
 POLICY_INPUT_LAYOUTS: tuple[tuple[str, ...], ...] = (
