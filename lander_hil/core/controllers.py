@@ -274,12 +274,12 @@ class PolicyController:
         report = getattr(drone, "firmware_thrust", None)
         if report is None:
             raise ControllerError("this policy observes the firmware's thrust, and the drone has reported "
-                                  "none: does its firmware log stabilizer.thrust, and is the link's thrust "
-                                  "block running?")
+                                  "none: does its firmware log stabilizer.thrust, and does the link log it "
+                                  "(CrazyflieLink.require_thrust, in the motor block)?")
         age = now - float(report[0])
         if age > THRUST_STALE_S:
             raise ControllerError(f"the drone's last thrust report is {age:.2f} s old (more than "
-                                  f"{THRUST_STALE_S:g} s): its thrust log block has stopped")
+                                  f"{THRUST_STALE_S:g} s): the link's motor log block has stopped")
         return self._thrust.observe(report)
 
     def setpoint_offset(self, now: float, drone: DroneEstimate) -> tuple[float, float, float]:

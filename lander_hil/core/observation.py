@@ -47,9 +47,10 @@ Policy files of format 6 may also observe the firmware's **thrust** (the frame's
 `THRUST_LAYOUT`): the collective thrust command the drone's own controller is sending
 (`stabilizer.thrust`, 0-65535, reported as telemetry) as a fraction f of full scale, low-passed with
 time constant `THRUST_FILTER_TAU_S` by the controller (core/controllers.py `ThrustFilter`), entered
-as 2 f - 1 (so [-1, 1] spans no thrust to full thrust, like every other entry), clipped.  A drone with little thrust to spare (heavy, weak propellers, a sagging battery) hovers at a
-larger fraction and saturates when it brakes; by its state alone a memoryless policy cannot tell it
-from a nominal one, and it lands such a drone too hard (docs/robustness/failure-mechanisms.md).
+as 2 f - 1 (so [-1, 1] spans no thrust to full thrust, like every other entry), clipped.  A drone
+with little thrust to spare (heavy, weak propellers, a sagging battery) hovers at a larger fraction
+and saturates when it brakes; by its state alone a memoryless policy cannot tell it from a nominal
+one, and it lands such a drone too hard (docs/robustness/failure-mechanisms.md).
 """
 
 from __future__ import annotations
