@@ -77,6 +77,7 @@ def test_the_filter_takes_the_first_report_as_it_is_then_low_passes_by_receipt_t
     f = ThrustFilter()
     assert f.observe((0.0, 0.6)) == 0.6
     assert f.observe((0.0, 0.9)) == 0.6                   # the same report again: nothing new
+    assert f.observe((-0.05, 0.1)) == 0.6                 # nor an older one (out of order)
     for k in range(1, 21):                                 # a step to 0.9, reported at 100 Hz for 0.2 s
         f.observe((k * 0.01, 0.9))
     assert f.value == pytest.approx(0.6 + 0.3 * (1.0 - math.exp(-0.2 / THRUST_FILTER_TAU_S)), abs=1e-9)
