@@ -171,7 +171,7 @@ def _thrust_twin(tmp_path: Path, thrust_weight: float = 0.0) -> Path:
                 lin.weight.copy_(w)
             lin.bias.copy_(b)
     layout = THRUST_LAYOUT_15
-    twin = dataclasses.replace(meta, observation_layout=layout,
+    twin = dataclasses.replace(meta, observation_layout=layout, thrust_filter_tau_s=THRUST_FILTER_TAU_S,
                                observation_bounds=tuple(float(x) for x in policy_input_bounds(layout)))
     return save_policy(net, tmp_path / "thrust.pt", twin)
 
@@ -205,14 +205,32 @@ def test_a_thrust_file_that_ignores_its_thrust_flies_the_shipped_files_episode(t
     assert other["precision_m"] != shipped["precision_m"]
 
 
-def test_a_format_5_file_that_declares_the_thrust_is_refused(tmp_path: Path) -> None:
+def test_a_thrust_file_states_its_filter_and_a_format_5_one_that_declares_the_thrust_is_refused(tmp_path: Path) -> None:
     import dataclasses
 
     from lander_hil.policy.model_file import PolicyFileError, check_compatible, load_policy
 
     meta = load_policy(_thrust_twin(tmp_path)).metadata
+    assert meta.thrust_filter_tau_s == THRUST_FILTER_TAU_S
     with pytest.raises(PolicyFileError, match="format 6"):
         check_compatible(dataclasses.replace(meta, format_version=5))
+    with pytest.raises(PolicyFileError, match="thrust_filter_tau_s"):      # what it was trained with, unstated
+        check_compatible(dataclasses.replace(meta, thrust_filter_tau_s=None))
+    with pytest.raises(PolicyFileError, match="observes no thrust"):
+        check_compatible(dataclasses.replace(meta, observation_layout=OBSERVATION_LAYOUT,
+                                             observation_bounds=tuple(float(x) for x in policy_input_bounds(OBSERVATION_LAYOUT))))
+
+
+def test_the_controller_low_passes_the_thrust_with_the_files_own_time_constant() -> None:
+    slow = _Recorder(THRUST_LAYOUT_15)
+    slow.metadata.thrust_filter_tau_s = 2.0
+    ctl = PolicyController(slow)
+    assert ctl.thrust_filter_tau_s == 2.0
+    for k in range(21):
+        ctl.command(k * 0.01, _drone(k * 0.01, (k * 0.01, 0.6 if k == 0 else 0.9)), _pad(k * 0.01))
+    got = (float(slow.inputs[-1][-1]) + 1.0) / 2.0
+    assert got == pytest.approx(0.6 + 0.3 * (1.0 - math.exp(-0.2 / 2.0)), abs=1e-6)
+    assert PolicyController(_Recorder(THRUST_LAYOUT_15)).thrust_filter_tau_s == THRUST_FILTER_TAU_S
 
 
 # ---------------------------------------------------------------------------------- the real link

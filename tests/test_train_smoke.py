@@ -216,6 +216,7 @@ def test_a_run_that_observes_the_thrust_starts_from_a_15_input_checkpoint_unchan
     policy = load_policy(export_checkpoint(wide.out / "latest.zip", tmp_path / "thrust.pt"))
     assert policy.metadata.format_version == 6
     assert policy.metadata.observation_layout == policy_input_layout(False, 1, True)
+    assert policy.metadata.thrust_filter_tau_s == env.thrust_filter_tau_s     # the run's own, in the contract
 
 
 def test_a_history_input_gain_is_folded_into_the_exported_file_and_unfolded_from_one(tmp_path: Path) -> None:

@@ -180,7 +180,9 @@ class PolicyController:
         self.history_frames = frames
         #: whether each frame ends in the firmware's thrust (format 6)
         self.observes_thrust = thrust
-        self._thrust = ThrustFilter()
+        #: the file's thrust low-pass (s); the training default for a file that states none
+        self.thrust_filter_tau_s = float(getattr(meta, "thrust_filter_tau_s", None) or THRUST_FILTER_TAU_S)
+        self._thrust = ThrustFilter(self.thrust_filter_tau_s)
         #: names of the policy input's entries, in order (the flight log's policy_input columns)
         self.input_layout: tuple[str, ...] = policy_input_layout(offset, frames, thrust)
         self._history: list[np.ndarray] = []          # earlier decisions' frames, newest first

@@ -124,8 +124,8 @@ THRUST_FULL_SCALE = 65535.0
 #: command follows the height loop's every correction, and a policy that weighs the entry strongly
 #: flies that jitter (session 21: at 0.2 s and a training gain of 30 a fine-tune lost 10 mm of nominal
 #: SPL, the jitter a likely cause); over 0.6 s it says how hard the drone has been working (its hover
-#: share, or braking at its ceiling).  Format-6 files are trained with this value: it is part of
-#: their contract.
+#: share, or braking at its ceiling).  The training default; a format-6 file states the value it was
+#: trained with (`thrust_filter_tau_s`), which the controller then uses.
 THRUST_FILTER_TAU_S = 0.6
 #: Every single-frame policy input this build can produce: the paper's 15, with or without the
 #: setpoint offset, each with or without the thrust.

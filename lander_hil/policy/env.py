@@ -59,7 +59,7 @@ from lander_hil.config.flight import SCENARIOS, FlightConfig, load_flight
 from lander_hil.core.controllers import PolicyController
 from lander_hil.core.events import Decision, MissionState
 from lander_hil.core.feedforward import DEFAULT_MAX_ACCEL_MPS2, DEFAULT_WINDOW_S, PadFeedforward
-from lander_hil.core.observation import policy_input_layout
+from lander_hil.core.observation import THRUST_FILTER_TAU_S, policy_input_layout
 from lander_hil.core.pilot import Pilot
 from lander_hil.types import PositionSetpoint, tilt_from_quat
 from lander_hil.evaluation.judge import CRASH_TILT_RAD, EpisodeTrace, WorldFacts, judge_episode
@@ -108,6 +108,8 @@ class EnvConfig:
     #: policy file format 6; core/observation.py): how hard the drone is working, which says how much
     #: thrust it has to spare.
     observe_thrust: bool = False
+    #: The low-pass time constant (s) of that thrust (recorded in the model file).
+    thrust_filter_tau_s: float = THRUST_FILTER_TAU_S
     #: The setpoint's lead on the pad's fitted acceleration (s^2; 0: none; policy file format 5,
     #: core/feedforward.py), over the last `pad_feedforward_window_s` of pad poses, clamped at
     #: `pad_feedforward_max_accel_mps2`.  In training it is in the loop like the action filter.
@@ -168,6 +170,8 @@ class EnvConfig:
             raise ValueError(f"policy_rate_hz must be positive, got {self.policy_rate_hz!r}")
         if not (math.isfinite(self.action_filter_tau_s) and 0.0 <= self.action_filter_tau_s <= 1.0):
             raise ValueError(f"action_filter_tau_s must be in [0, 1] s, got {self.action_filter_tau_s!r}")
+        if not (math.isfinite(self.thrust_filter_tau_s) and 0.0 < self.thrust_filter_tau_s <= 10.0):
+            raise ValueError(f"thrust_filter_tau_s must be in (0, 10] s, got {self.thrust_filter_tau_s!r}")
         self.input_layout()                                                         # frames 1..HISTORY_FRAMES_MAX
         self.pad_feedforward()                                                      # its ranges
         for name in ("mass_spread", "kf_spread"):
@@ -223,9 +227,11 @@ class _ActionSlot:
     """The 'policy' the PolicyController calls: it returns the action the agent set for this step."""
 
     def __init__(self, scale: float, rate: float, filter_tau_s: float = 0.0,
-                 layout: tuple[str, ...] = policy_input_layout(False)) -> None:
+                 layout: tuple[str, ...] = policy_input_layout(False),
+                 thrust_filter_tau_s: float = THRUST_FILTER_TAU_S) -> None:
         self.metadata = SimpleNamespace(action_scale_m=scale, control_rate_hz=rate,
-                                        action_filter_tau_s=filter_tau_s, observation_layout=layout)
+                                        action_filter_tau_s=filter_tau_s, observation_layout=layout,
+                                        thrust_filter_tau_s=thrust_filter_tau_s)
         self.action = np.zeros(3)
         self.calls = 0
         self.last_observation: np.ndarray | None = None
@@ -272,7 +278,7 @@ class LanderEnv(gym.Env):
         self.scenario = ""
         self.episode_seed = 0
         self._slot = _ActionSlot(cfg.action_scale_m, cfg.policy_rate_hz, cfg.action_filter_tau_s,
-                                 self.observation_layout)
+                                 self.observation_layout, cfg.thrust_filter_tau_s)
         self.loop: LockstepLoop | None = None
         self._controller: PolicyController | None = None
         self._t = 0.0

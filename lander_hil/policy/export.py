@@ -25,7 +25,8 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from lander_hil.core.feedforward import PadFeedforward
-from lander_hil.core.observation import (HISTORY_FRAMES_MAX, POLICY_INPUT_LAYOUTS, policy_input_bounds,
+from lander_hil.core.observation import (HISTORY_FRAMES_MAX, POLICY_INPUT_LAYOUTS, THRUST_FILTER_TAU_S,
+                                         policy_input_bounds,
                                          policy_input_layout)
 from lander_hil.policy.model_file import PolicyFileError, PolicyMetadata, TrainingInfo, save_policy
 from lander_hil.policy.network import PolicyNetwork
@@ -209,6 +210,8 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, run_file: str 
                           observation_bounds=tuple(float(b) for b in policy_input_bounds(layout)),
                           action_filter_tau_s=float(env.get("action_filter_tau_s", 0.0)),
                           pad_feedforward=_pad_feedforward(env) if pad_feedforward == "run" else pad_feedforward,
+                          thrust_filter_tau_s=float(env.get("thrust_filter_tau_s", THRUST_FILTER_TAU_S))
+                          if observes_thrust else None,
                           hidden_sizes=tuple(facts["hidden_sizes"]),
                           output_bound=_ACTOR_PREFIXES[facts["algorithm"]][2])
     return save_policy(net, out, meta)

@@ -24,6 +24,9 @@ one JSON document in the archive's extra files (`extra/lander_hil_policy.json`):
   the pad by gain_s2 times its acceleration fitted over the last window_s of its poses, clamped
   (core/feedforward.py); absent = none.  An older lander-hil refuses such a file rather than fly
   it without the lead it was chosen (or trained) with;
+* ``thrust_filter_tau_s`` (version 6, with a layout that observes the thrust, and only then) - the
+  time constant (s) of the low-pass the controller runs the firmware's thrust reports through before
+  the policy sees them: part of what it was trained on;
 * ``hidden_sizes``, ``output_bound`` - the network's shape (for the fast inference path);
 * ``training`` - how it was made: command, algorithm, seed, steps, date, and free-form notes.
 
@@ -147,12 +150,17 @@ class PolicyMetadata:
     action_filter_tau_s: float = 0.0
     #: The setpoint's lead on the pad's acceleration (None: none; format 5).
     pad_feedforward: PadFeedforward | None = None
+    #: Time constant (s) of the low-pass on the firmware's thrust it observes (format 6; None: it
+    #: observes no thrust).  The policy was trained with it: a file that observes the thrust states it.
+    thrust_filter_tau_s: float | None = None
     format_version: int = FORMAT_VERSION
 
     def to_json(self) -> str:
         doc = asdict(self)
         if self.pad_feedforward is None:
             del doc["pad_feedforward"]
+        if self.thrust_filter_tau_s is None:
+            del doc["thrust_filter_tau_s"]
         doc["observation_layout"] = list(self.observation_layout)
         doc["observation_bounds"] = list(self.observation_bounds)
         doc["hidden_sizes"] = list(self.hidden_sizes)
@@ -178,7 +186,8 @@ class PolicyMetadata:
         missing = [k for k in required if k not in doc]
         if missing:
             raise PolicyFileError(f"{source}: metadata lacks {', '.join(missing)}")
-        optional = ({"action_filter_tau_s"} if version >= 2 else set()) | ({"pad_feedforward"} if version >= 5 else set())
+        optional = (({"action_filter_tau_s"} if version >= 2 else set()) | ({"pad_feedforward"} if version >= 5 else set())
+                    | ({"thrust_filter_tau_s"} if version >= 6 else set()))
         unknown = set(doc) - set(required) - {"format_version"} - optional
         if unknown:
             raise PolicyFileError(f"{source}: metadata has unknown key(s) {sorted(unknown)}")
@@ -195,6 +204,9 @@ class PolicyMetadata:
         if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not math.isfinite(tau) or not 0.0 <= tau <= 1.0:
             raise PolicyFileError(f"{source}: metadata action_filter_tau_s={tau!r} must be a number of "
                                   "seconds in [0, 1] (0: no filter)")
+        thrust_tau = None
+        if "thrust_filter_tau_s" in doc:
+            thrust_tau = number("thrust_filter_tau_s", 0.0, 10.0)
         feedforward = None
         if "pad_feedforward" in doc:
             ff = doc["pad_feedforward"]
@@ -236,7 +248,7 @@ class PolicyMetadata:
                               observation_layout=tuple(layout), observation_bounds=tuple(float(b) for b in bounds),
                               hidden_sizes=tuple(hidden), output_bound=doc["output_bound"], action_size=3,
                               action_filter_tau_s=float(tau), pad_feedforward=feedforward,
-                              format_version=int(version))
+                              thrust_filter_tau_s=thrust_tau, format_version=int(version))
 
 
 def check_compatible(meta: PolicyMetadata, source: str = "<model>") -> None:
@@ -253,6 +265,13 @@ def check_compatible(meta: PolicyMetadata, source: str = "<model>") -> None:
                 else "no thrust (the firmware's thrust came with format 6)")
         raise PolicyFileError(f"{source}: a format-{meta.format_version} policy file observes {what}, but declares "
                               f"{len(layout)} entries: the file is damaged")
+    observes_thrust = policy_input_structure(layout)[2]
+    if observes_thrust and meta.thrust_filter_tau_s is None:
+        raise PolicyFileError(f"{source}: the policy observes the firmware's thrust but the file does not say over "
+                              "what time constant it was low-passed (thrust_filter_tau_s): re-export it")
+    if not observes_thrust and meta.thrust_filter_tau_s is not None:
+        raise PolicyFileError(f"{source}: thrust_filter_tau_s is given but the policy observes no thrust: "
+                              "the file is damaged")
     ours = np.asarray(policy_input_bounds(layout), dtype=float)
     theirs = np.asarray(meta.observation_bounds, dtype=float)
     if not np.allclose(theirs, ours, rtol=_BOUNDS_RTOL, atol=0.0):

@@ -57,7 +57,7 @@ _TOP_KEYS = {"name", "description", "algo", "seed", "envs", "init_from", "export
 _STAGE_KEYS = {"name", "steps", "freeze_actor", "start_from_actor", "scenarios", "randomisation", "env", "reward",
                "hyperparameters", "select"}
 _ENV_KEYS = {"action_scale_m", "policy_rate_hz", "action_filter_tau_s", "observe_setpoint_offset", "history_frames",
-             "observe_thrust",
+             "observe_thrust", "thrust_filter_tau_s",
              "pad_feedforward_gain_s2", "pad_feedforward_window_s", "pad_feedforward_max_accel_mps2", "physics_hz"}
 #: File a finished stage leaves in its folder (a stage with it is not trained again).
 STAGE_DONE = "stage.json"

@@ -188,7 +188,8 @@ class SB3Policy:
                                         control_rate_hz=env_config.policy_rate_hz,
                                         action_filter_tau_s=env_config.action_filter_tau_s,
                                         pad_feedforward=env_config.pad_feedforward(),
-                                        observation_layout=env_config.input_layout())
+                                        observation_layout=env_config.input_layout(),
+                                        thrust_filter_tau_s=env_config.thrust_filter_tau_s)
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         action, _ = self.model.predict(observation, deterministic=True)
