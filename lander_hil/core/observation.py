@@ -64,7 +64,7 @@ from lander_hil.types import euler_from_quat
 
 __all__ = ["OBSERVATION_LAYOUT", "OBSERVATION_BOUNDS", "OBSERVATION_SIZE", "OBSERVATION_GROUPS",
            "OBSERVATION_COLUMNS", "SETPOINT_OFFSET_LAYOUT", "OFFSET_OBSERVATION_LAYOUT", "POLICY_INPUT_LAYOUTS",
-           "THRUST_LAYOUT", "THRUST_FULL_SCALE", "THRUST_FILTER_TAU_S", "with_thrust",
+           "THRUST_LAYOUT", "THRUST_FULL_SCALE", "THRUST_FILTER_TAU_S", "THRUST_FILTER_TAU_MAX_S", "with_thrust",
            "HISTORY_FRAMES_MAX", "policy_input_layout", "policy_input_bounds", "known_policy_inputs",
            "policy_input_structure", "with_setpoint_offset",
            "build_observation",
@@ -127,6 +127,8 @@ THRUST_FULL_SCALE = 65535.0
 #: share, or braking at its ceiling).  The training default; a format-6 file states the value it was
 #: trained with (`thrust_filter_tau_s`), which the controller then uses.
 THRUST_FILTER_TAU_S = 0.6
+#: Longest thrust filter a recipe or a policy file may state (s).
+THRUST_FILTER_TAU_MAX_S = 10.0
 #: Every single-frame policy input this build can produce: the paper's 15, with or without the
 #: setpoint offset, each with or without the thrust.
 POLICY_INPUT_LAYOUTS: tuple[tuple[str, ...], ...] = (

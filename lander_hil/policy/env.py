@@ -59,7 +59,7 @@ from lander_hil.config.flight import SCENARIOS, FlightConfig, load_flight
 from lander_hil.core.controllers import PolicyController
 from lander_hil.core.events import Decision, MissionState
 from lander_hil.core.feedforward import DEFAULT_MAX_ACCEL_MPS2, DEFAULT_WINDOW_S, PadFeedforward
-from lander_hil.core.observation import THRUST_FILTER_TAU_S, policy_input_layout
+from lander_hil.core.observation import THRUST_FILTER_TAU_MAX_S, THRUST_FILTER_TAU_S, policy_input_layout
 from lander_hil.core.pilot import Pilot
 from lander_hil.types import PositionSetpoint, tilt_from_quat
 from lander_hil.evaluation.judge import CRASH_TILT_RAD, EpisodeTrace, WorldFacts, judge_episode
@@ -170,8 +170,9 @@ class EnvConfig:
             raise ValueError(f"policy_rate_hz must be positive, got {self.policy_rate_hz!r}")
         if not (math.isfinite(self.action_filter_tau_s) and 0.0 <= self.action_filter_tau_s <= 1.0):
             raise ValueError(f"action_filter_tau_s must be in [0, 1] s, got {self.action_filter_tau_s!r}")
-        if not (math.isfinite(self.thrust_filter_tau_s) and 0.0 < self.thrust_filter_tau_s <= 10.0):
-            raise ValueError(f"thrust_filter_tau_s must be in (0, 10] s, got {self.thrust_filter_tau_s!r}")
+        if not (math.isfinite(self.thrust_filter_tau_s) and 0.0 < self.thrust_filter_tau_s <= THRUST_FILTER_TAU_MAX_S):
+            raise ValueError(f"thrust_filter_tau_s must be in (0, {THRUST_FILTER_TAU_MAX_S:g}] s, "
+                             f"got {self.thrust_filter_tau_s!r}")
         self.input_layout()                                                         # frames 1..HISTORY_FRAMES_MAX
         self.pad_feedforward()                                                      # its ranges
         for name in ("mass_spread", "kf_spread"):

@@ -58,7 +58,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from lander_hil.core.feedforward import PadFeedforward
-from lander_hil.core.observation import (OBSERVATION_BOUNDS, OBSERVATION_LAYOUT, policy_input_bounds,
+from lander_hil.core.observation import (OBSERVATION_BOUNDS, OBSERVATION_LAYOUT, THRUST_FILTER_TAU_MAX_S,
+                                         policy_input_bounds,
                                          policy_input_structure)
 
 __all__ = ["FORMAT_VERSION", "READABLE_FORMAT_VERSIONS", "METADATA_NAME", "SHIPPED_MODEL_PATH", "SHIPPED_POLICIES", "PolicyFileError", "TrainingInfo", "PolicyMetadata",
@@ -206,7 +207,7 @@ class PolicyMetadata:
                                   "seconds in [0, 1] (0: no filter)")
         thrust_tau = None
         if "thrust_filter_tau_s" in doc:
-            thrust_tau = number("thrust_filter_tau_s", 0.0, 10.0)
+            thrust_tau = number("thrust_filter_tau_s", 0.0, THRUST_FILTER_TAU_MAX_S)
         feedforward = None
         if "pad_feedforward" in doc:
             ff = doc["pad_feedforward"]
