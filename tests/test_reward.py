@@ -238,3 +238,28 @@ def test_late_braking_prices_descent_over_the_glide_slope_only() -> None:
     assert off.braking_term == 0.0
     with pytest.raises(ValueError, match="brake_cost_per_m"):
         RewardParams(brake_cost_per_m=-1.0)
+
+
+def test_late_braking_price_is_paid_only_by_drones_with_little_thrust_to_spare() -> None:
+    """Weighted by the hover thrust fraction, the nominal drone's descent is free and a heavy, weak
+    drone's pays in full; between the two the weight ramps; off (both 0) every drone pays."""
+    weighted = RewardParams(brake_cost_per_m=1000.0, brake_free_hover_fraction=0.53, brake_full_hover_fraction=0.60)
+    assert weighted.brake_weight(0.45) == 0.0           # the nominal CF2 (weight / full thrust)
+    assert weighted.brake_weight(0.669) == 1.0          # 35 % heavier, 10 % weaker
+    assert weighted.brake_weight(0.565) == pytest.approx(0.5)
+    assert RewardParams(brake_cost_per_m=1000.0).brake_weight(0.2) == 1.0
+    pos, vel = (0.0, 0.0, PAD[2] + 0.02), (0.0, 0.0, -0.45)
+
+    def braking(weight: float) -> float:
+        return step_reward(pos, vel, PAD, STILL, pad_half_size_m=HALF, previous_distance_m=None, dt_s=DT,
+                           params=weighted, brake_weight=weight).braking_term
+
+    assert braking(1.0) == pytest.approx(-1000.0 * 0.27 * DT)
+    assert braking(0.5) == pytest.approx(-500.0 * 0.27 * DT)
+    assert braking(0.0) == 0.0
+    with pytest.raises(ValueError, match="brake_weight"):
+        braking(1.5)
+    with pytest.raises(ValueError, match="brake_free_hover_fraction"):
+        RewardParams(brake_free_hover_fraction=0.6, brake_full_hover_fraction=0.5)
+    with pytest.raises(ValueError, match="hover thrust fraction"):
+        weighted.brake_weight(math.nan)

@@ -7,6 +7,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -18,6 +19,8 @@ from lander_hil.evaluation.hover_check import hover_check
 from lander_hil.policy.env import EnvConfig, LanderEnv
 from lander_hil.policy.model_file import load_policy
 from lander_hil.policy.recipe import RecipeError, load_recipe, run_recipe
+from lander_hil.policy.reward import RewardParams
+from lander_hil.sim.crazyflie_model import load_model as load_drone_model
 from lander_hil.sim.variation import AirframeVariation
 from lander_hil.sim.world import World
 
@@ -112,6 +115,38 @@ def test_low_margin_episodes_fly_the_heavy_weak_slow_box_and_leave_other_runs_un
         EnvConfig(low_margin_kf_factor=(0.95, 0.9))
     rand = load_recipe(ROOT / "recipes" / "lander.yaml").stages[-1].env.randomisation()
     assert rand["low_margin_fraction"] > 0 and rand["low_margin_mass_factor"][1] > 1 + rand["mass_spread"]
+
+
+def test_the_late_braking_price_weighted_by_hover_thrust_spares_the_nominal_drone_only() -> None:
+    """The env works out each episode's hover thrust fraction (weight / full thrust); with the
+    price weighted by it a nominal drone diving at the pad earns exactly what it earns unpriced,
+    and a heavy, weak one pays."""
+    weighted = RewardParams(brake_cost_per_m=4000.0, brake_free_hover_fraction=0.53, brake_full_hover_fraction=0.60)
+    box = dict(low_margin_fraction=1.0, low_margin_mass_factor=(1.3, 1.35), low_margin_kf_factor=(0.9, 0.92))
+
+    def dive(reward: RewardParams, **drone: Any) -> tuple[float, float]:
+        env = LanderEnv(EnvConfig(scenarios=("spl",), randomise=bool(drone), mass_spread=0.0, kf_spread=0.0,
+                                  reward=reward, **drone))
+        try:
+            env.reset(seed=3)
+            fraction, total = env.hover_thrust_fraction, 0.0
+            for _ in range(60):
+                _, r, terminated, truncated, _ = env.step(np.array([0.0, 0.0, -1.0]))
+                total += r
+                if terminated or truncated:
+                    break
+            return fraction, total
+        finally:
+            env.close()
+
+    model = load_drone_model("cf2")
+    nominal_fraction, nominal_plain = dive(RewardParams())
+    assert nominal_fraction == pytest.approx(model.weight_n / model.max_thrust_n)
+    assert dive(weighted)[1] == nominal_plain
+    assert dive(RewardParams(brake_cost_per_m=4000.0))[1] < nominal_plain      # unweighted: it pays too
+    heavy_fraction, heavy_plain = dive(RewardParams(), **box)
+    assert heavy_fraction == pytest.approx(nominal_fraction * 1.3 / 0.9, rel=0.05) and heavy_fraction > 0.6
+    assert dive(weighted, **box)[1] < heavy_plain
 
 
 def _tiny_recipe(tmp_path: Path) -> Path:

@@ -289,6 +289,8 @@ class LanderEnv(gym.Env):
         self._motor_gains: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
         self._sag = 0.0              # fraction of thrust lost over the episode (battery sag)
         self.airframe: dict[str, float] = {}
+        self.hover_thrust_fraction = 0.0   # weight / full thrust of this episode's drone (set by reset)
+        self._brake_weight = 1.0           # the share of the late-braking price it pays (set by reset)
 
     # ------------------------------------------------------------------ episode set-up
     def _episode_flight(self, rng: np.random.Generator, scenario: str) -> FlightConfig:
@@ -340,6 +342,16 @@ class LanderEnv(gym.Env):
         self._apply_motor_gains()
         return facts
 
+    def _hover_thrust_fraction(self) -> float:
+        """The episode's drone's weight over its full thrust at the start (nominal CF2: 0.45): how
+        little it has to spare for braking.  The reward's late-braking price may be weighted by it;
+        the policy is not told (it may see the firmware's thrust command, format 6)."""
+        world = self.rig.world  # type: ignore[union-attr]
+        model = world.model                       # its rotor constants scaled; the mass is pybullet's
+        mass_factor = float(self.airframe.get("mass_factor", 1.0))
+        gain = sum(self._motor_gains) / 4.0
+        return model.weight_n * mass_factor / (model.max_thrust_n * gain)
+
     def _apply_motor_gains(self) -> None:
         """This episode's per-motor asymmetry times the battery sag reached by now."""
         if self._sag == 0.0 and self._motor_gains == (1.0, 1.0, 1.0, 1.0):
@@ -366,6 +378,8 @@ class LanderEnv(gym.Env):
         self._t = 0.0
         self._motor_gains, self._sag = (1.0, 1.0, 1.0, 1.0), 0.0
         self.airframe = self._randomise_airframe(self.rig, ep_rng) if self.config.randomise else {}
+        self.hover_thrust_fraction = self._hover_thrust_fraction()
+        self._brake_weight = self.config.reward.brake_weight(self.hover_thrust_fraction)
         controller = PolicyController(self._slot, action_scale_m=self.config.action_scale_m,
                                       control_rate_hz=self.config.policy_rate_hz,
                                       action_filter_tau_s=self.config.action_filter_tau_s,
@@ -467,7 +481,7 @@ class LanderEnv(gym.Env):
         pstate = rig.world.pad_state()
         terms = step_reward(dstate.position, dstate.velocity, pstate.position, pstate.velocity,
                             pad_half_size_m=rig.world.pad_half_size_m, previous_distance_m=self._prev_distance,
-                            dt_s=self.step_dt, params=self.config.reward)
+                            dt_s=self.step_dt, params=self.config.reward, brake_weight=self._brake_weight)
         self._prev_distance = terms.distance_m
         reward = terms.reward
         info: dict[str, Any] = {"scenario": self.scenario, "reward_case": terms.case}

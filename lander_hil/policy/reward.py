@@ -62,6 +62,13 @@ distance to the target".  Our reading, with every constant in `RewardParams`:
   (v - a(h_end))**2 / (2 * v * brake_allow_per_s)``, a(h) the allowance: at 0.45 m/s down to the
   centre's rest height (about 0.015 m), 0.023 m at the defaults, so 1000 /m costs such an arrival
   23; one that brakes to the slope from 0.09 m down pays nothing.
+  Only the drones that need it pay (session 22): ``brake_free_hover_fraction`` and
+  ``brake_full_hover_fraction`` ramp the price's weight with the episode's hover thrust fraction
+  (weight / full thrust: 0.45 for the nominal CF2, 0.60-0.67 for the heavy, weak drones that bounce;
+  not the firmware's thrust command, which hovers the nominal drone at 0.58 of its range):
+  none at or below the first, in full from the second (the env works it out per episode and passes
+  it as ``brake_weight``).  Both 0 (the default): every drone pays in full.  Session 21 priced every
+  drone alike and each run paid 3-10 mm of nominal precision for it (session-21-rules.md).
 * Time (off by default, ``time_cost_per_s = 0``): every step also costs ``time_cost_per_s * dt_s``,
   outside the tanh.  With the discount at 0.998 per 40 ms step nothing else in the reward pays for
   landing sooner, yet on LMPL it is what precision is made of: the pad first reverses 2-5 s into
@@ -122,6 +129,8 @@ class RewardParams:
     brake_allow_mps: float = 0.1         # downward relative speed allowed at the pad's level (late-braking price)
     brake_allow_per_s: float = 4.0       # ... plus this much per metre of height above it (m/s per m)
     brake_cost_per_m: float = 0.0        # reward lost per (m/s over the slope) x s, i.e. per m (0: off)
+    brake_free_hover_fraction: float = 0.0   # drones hovering at or below this fraction of full thrust pay no brake price
+    brake_full_hover_fraction: float = 0.0   # ... from this one on they pay it in full (both 0: every drone in full)
 
     def __post_init__(self) -> None:
         for name in ("far_distance_m", "near_distance_m", "zeta_per_m2", "below_height_m",
@@ -137,6 +146,10 @@ class RewardParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"RewardParams.{name} must be a number >= 0, got {v!r}")
+        lo, hi = self.brake_free_hover_fraction, self.brake_full_hover_fraction
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi <= 1.0):
+            raise ValueError("RewardParams.brake_free_hover_fraction and brake_full_hover_fraction must satisfy "
+                             f"0 <= free <= full <= 1 (hover thrust fractions), got {lo!r} and {hi!r}")
         if not (math.isfinite(self.track_weight) and self.track_weight >= 0):
             raise ValueError(f"RewardParams.track_weight must be a number >= 0 (0: off), got {self.track_weight!r}")
         if self.landing_bonus_shape not in ("exp", "linear"):
@@ -145,6 +158,18 @@ class RewardParams:
             raise ValueError("RewardParams.landed_bonus_min must not exceed landed_bonus")
         if self.near_distance_m >= self.far_distance_m:
             raise ValueError("RewardParams.near_distance_m must be below far_distance_m")
+
+    def brake_weight(self, hover_fraction: float) -> float:
+        """How much of the late-braking price a drone hovering at `hover_fraction` of its full
+        thrust pays (0..1): 0 at or below brake_free_hover_fraction, 1 from brake_full_hover_fraction."""
+        if not (math.isfinite(hover_fraction) and hover_fraction > 0):
+            raise ValueError(f"a hover thrust fraction must be a positive number, got {hover_fraction!r}")
+        lo, hi = self.brake_free_hover_fraction, self.brake_full_hover_fraction
+        if hover_fraction >= hi:
+            return 1.0
+        if hover_fraction <= lo:
+            return 0.0
+        return (hover_fraction - lo) / (hi - lo)
 
 
 @dataclass(frozen=True, slots=True)
@@ -175,12 +200,15 @@ def _vec3(v: Sequence[float], what: str) -> tuple[float, float, float]:
 def step_reward(drone_position_m: Sequence[float], drone_velocity_mps: Sequence[float],
                 pad_position_m: Sequence[float], pad_velocity_mps: Sequence[float], *,
                 pad_half_size_m: float, previous_distance_m: float | None, dt_s: float,
-                params: RewardParams = RewardParams()) -> RewardTerms:
+                params: RewardParams = RewardParams(), brake_weight: float = 1.0) -> RewardTerms:
     """The per-step reward for the drone's state after a policy step of `dt_s` seconds.
 
     `pad_position_m` is the centre of the pad's top face; `previous_distance_m` is R one step
-    earlier (None on the first step: no closing term).
+    earlier (None on the first step: no closing term); `brake_weight` (0..1) scales the late-braking
+    price (`RewardParams.brake_weight` of the episode's drone).
     """
+    if not (math.isfinite(brake_weight) and 0.0 <= brake_weight <= 1.0):
+        raise ValueError(f"brake_weight must be in [0, 1], got {brake_weight!r}")
     if not (math.isfinite(dt_s) and dt_s > 0):
         raise ValueError(f"dt_s must be a positive number of seconds, got {dt_s!r}")
     if not (math.isfinite(pad_half_size_m) and pad_half_size_m > 0):
@@ -218,10 +246,10 @@ def step_reward(drone_position_m: Sequence[float], drone_velocity_mps: Sequence[
     if case in ("far", "below"):
         tracking = 0.0
     braking = 0.0
-    if params.brake_cost_per_m > 0.0 and ez >= 0.0:
+    if params.brake_cost_per_m > 0.0 and brake_weight > 0.0 and ez >= 0.0:
         descent = uz - vz                                       # downward speed relative to the pad
         over_slope = descent - (params.brake_allow_mps + params.brake_allow_per_s * ez)
-        braking = -params.brake_cost_per_m * max(0.0, over_slope) * dt_s
+        braking = -params.brake_cost_per_m * brake_weight * max(0.0, over_slope) * dt_s
     value += braking - params.time_cost_per_s * dt_s
     return RewardTerms(value, case, distance, ez, horizontal, potential, speed_term, closing, tracking, braking)
 
