@@ -107,3 +107,7 @@ def test_a_policy_that_observes_the_firmware_thrust_gets_it_over_the_radio_and_l
     given = run.log.rows("policy_input")
     thrust = [(r["thrust"] + 1.0) / 2.0 for r in given]        # the entry is 2 f - 1
     assert len(thrust) > 20 and all(0.3 < x < 0.95 for x in thrust), thrust[:10]
+    # the raw command the drone logged (0-65535, 0 on the ground), in the flight log's telemetry too
+    raw = [r["value"] for r in run.log.rows("telemetry") if r["name"] == "thrust"]
+    flying = sorted(v for v in raw if v > 0)
+    assert len(flying) > 20 and 0.4 * 65535 < flying[len(flying) // 2] < 0.8 * 65535, raw[:10]   # hover, mostly
