@@ -342,16 +342,6 @@ class LanderEnv(gym.Env):
         self._apply_motor_gains()
         return facts
 
-    def _hover_thrust_fraction(self) -> float:
-        """The episode's drone's weight over its full thrust at the start (nominal CF2: 0.45): how
-        little it has to spare for braking.  The reward's late-braking price may be weighted by it;
-        the policy is not told (it may see the firmware's thrust command, format 6)."""
-        world = self.rig.world  # type: ignore[union-attr]
-        model = world.model                       # its rotor constants scaled; the mass is pybullet's
-        mass_factor = float(self.airframe.get("mass_factor", 1.0))
-        gain = sum(self._motor_gains) / 4.0
-        return model.weight_n * mass_factor / (model.max_thrust_n * gain)
-
     def _apply_motor_gains(self) -> None:
         """This episode's per-motor asymmetry times the battery sag reached by now."""
         if self._sag == 0.0 and self._motor_gains == (1.0, 1.0, 1.0, 1.0):
@@ -378,7 +368,9 @@ class LanderEnv(gym.Env):
         self._t = 0.0
         self._motor_gains, self._sag = (1.0, 1.0, 1.0, 1.0), 0.0
         self.airframe = self._randomise_airframe(self.rig, ep_rng) if self.config.randomise else {}
-        self.hover_thrust_fraction = self._hover_thrust_fraction()
+        # how little this drone has to spare for braking (the late-braking price may be weighted by
+        # it; the policy is not told, though it may see the firmware's thrust command, format 6)
+        self.hover_thrust_fraction = self.rig.world.hover_thrust_fraction
         self._brake_weight = self.config.reward.brake_weight(self.hover_thrust_fraction)
         controller = PolicyController(self._slot, action_scale_m=self.config.action_scale_m,
                                       control_rate_hz=self.config.policy_rate_hz,

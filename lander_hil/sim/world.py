@@ -365,6 +365,16 @@ class World:
         p = self.path
         return (p.x, p.y, p.z + self.pad_half_size_m), (p.vx, p.vy, p.vz)
 
+    @property
+    def hover_thrust_fraction(self) -> float:
+        """This drone's weight over its full thrust now (nominal CF2: 0.45): how little it has to
+        spare for braking.  The body's mass as pybullet has it (`scale_airframe` scales it there, not
+        in the model), the rotors' thrust with their per-motor factors (asymmetry, battery sag)."""
+        mass_kg = pb.getDynamicsInfo(self.drone_id, -1, physicsClientId=self._client)[0]
+        factors = self._motor_thrust_factors
+        gain = 1.0 if factors is None else sum(factors) / 4.0
+        return mass_kg * GRAVITY_MPS2 / (self.model.max_thrust_n * gain)
+
     def drone_on_pad(self) -> bool:
         """True when the drone touches the pad (any contact point after the last step)."""
         return bool(pb.getContactPoints(self.drone_id, self.pad_id, physicsClientId=self._client))
